@@ -1,0 +1,1 @@
+"""link layer of pmpc-offboard (see DESIGN.md)."""

@@ -1,0 +1,1 @@
+"""replay layer of pmpc-offboard (see DESIGN.md)."""

@@ -1,0 +1,1 @@
+"""service layer of pmpc-offboard (see DESIGN.md)."""
