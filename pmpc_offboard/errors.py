@@ -18,7 +18,7 @@ class LinkError(PmpcError):
 
 
 class VehicleError(PmpcError):
-    """The vehicle refused or did not answer a command (carries what was attempted and the result)."""
+    """The vehicle refused or did not answer a command (says what was attempted and the answer)."""
 
 
 class LogFormatError(PmpcError):

@@ -1,0 +1,765 @@
+"""Predictive experiments (paper Sec. 3.3, eq. 19–25, Alg. 2): a linear time-varying MPC.
+
+Each :meth:`LinearTimeVaryingMPC.solve` is one real-time iteration (RTI) of sequential quadratic
+programming:
+
+1. linearise the model (the artificial system, eq. 19) along the previous solution shifted by one
+   step: one batched ``model.linearize`` call on the N points (x̄_k, ū_k), k = 0..N−1;
+2. build the sparse QP in z = [u_0..u_{N−1}, x_1..x_N, s_1..s_N] (scipy CSC built directly, the
+   sparsity pattern is fixed at construction and only the data arrays change per solve)::
+
+       min  Σ_{k=1..N} e_kᵀ R e_k  +  Σ_{k=0..N−1} ‖(u_k − ū_k^trim)/σ‖²_Q + ‖(u_k − u_{k−1})/σ‖²_Q̇
+            + ρ₁ Σ s + ρ₂ Σ s²
+       s.t. x_{k+1} = f_k + A_k (x_k − x̄_k) + B_k (u_k − ū_k)          (linearised eq. 19)
+            U_min ≤ u_k ≤ U_max                                         (23), hard
+            v_min − s ≤ v_k ≤ v_max + s,  η̇_min − s ≤ η̇_k ≤ η̇_max + s   (24), (25), soft
+            s ≥ 0
+
+   with e_k = x_k − S^d_k (angles wrapped about the linearisation point). This is the cost
+   (20)–(21) with two documented changes (DESIGN.md): the input term penalises the deviation from
+   the trim (hover) input plus the input rate, not U itself (which would penalise the thrust needed
+   to hover), and the tracking sum runs over the predicted states x_1..x_N (e_0 is fixed by the
+   measured state and does not change the minimiser). The L1 slack weight ρ₁ is an exact penalty
+   (larger than the multipliers of the hard-constrained problem when that is feasible), so the
+   soft constraints hold exactly whenever they can, and every QP is feasible;
+3. solve it with qpsolvers (``solver="clarabel"``) and apply the first input (Alg. 2 step 6).
+
+Optional further SQP iterations re-linearise about the new plan. When the QP fails, the shifted
+previous plan is used (``FALLBACK_PREVIOUS``); when that is exhausted or absent, a hover input
+(``FALLBACK_HOVER``). A setpoint is never NaN.
+
+The paper's weights (26) are 2×2 matrices Q = 10·I (input) and R = I (tracking) of unstated
+dimensions; they cannot be applied literally to a 12-state, 4-input problem. The defaults keep their
+roles (R weighs the tracking error, Q the input) and were tuned by closed-loop simulation (see
+``DEFAULT_STATE_WEIGHTS``); inputs are weighted after scaling by σ (half the input range), so the
+input weights are interface-independent.
+
+Timings are the one wall-clock reading in the numerical core: they come from a ``time_fn`` injected
+by the caller (default ``time.perf_counter``), are reported as data and never steer control flow.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Final
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+from qpsolvers import Problem, solve_problem
+
+from pmpc_offboard.algorithm.layout import ANGLE_INDICES, EULER_RATES, NU, NX, VEL, YAW, Interface
+from pmpc_offboard.algorithm.quadrotor import DiscreteModel, input_bounds, nominal_model
+from pmpc_offboard.errors import ConfigError, InputError
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int_]
+
+_LOG = logging.getLogger(__name__)
+
+#: Number of soft-constrained state components per stage: velocity (24) and Euler rates (25).
+_NSOFT: Final = 6
+_SOFT_INDICES: Final = np.r_[np.arange(NX)[VEL], np.arange(NX)[EULER_RATES]]
+_ANGLES: Final = np.array(ANGLE_INDICES)
+
+
+class MPCStatus(StrEnum):
+    """Outcome of one MPC step (a value, not an exception: STYLE.md principle 4)."""
+
+    #: The QP was solved; u0 is its first input.
+    SOLVED = "solved"
+    #: The QP failed; u0 is the next input of the last solved plan.
+    FALLBACK_PREVIOUS = "fallback_previous"
+    #: The QP failed and no usable plan was left; u0 is the model's hover (trim) input.
+    FALLBACK_HOVER = "fallback_hover"
+
+
+def _tuple_of(name: str, value: Any, n: int, allow_inf: bool = False) -> tuple[float, ...]:
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{name} must be a sequence of {n} numbers, got {value!r}") from exc
+    if len(out) != n:
+        raise ConfigError(f"{name} must have {n} entries, got {len(out)}")
+    ok = (lambda v: not math.isnan(v)) if allow_inf else math.isfinite
+    if not all(ok(v) for v in out):
+        raise ConfigError(f"{name} must be {'non-NaN' if allow_inf else 'finite'}, got {out!r}")
+    return out
+
+
+def _nonneg(name: str, values: tuple[float, ...]) -> None:
+    if any(v < 0.0 for v in values):
+        raise ConfigError(f"{name} must be >= 0, got {values!r}")
+
+
+#: Default tracking weights R (eq. 20), per state component: north/east position 10, down 50
+#: (altitude errors are the costly ones and thrust acts fast), velocity 2, roll/pitch and rates
+#: 0.1 (they are means, not goals), yaw 1. Tuned on the nominal attitude model: from 2 m off, it
+#: converges without overshooting the soft limits (24)–(25) and with < 0.15 m altitude excursion.
+DEFAULT_STATE_WEIGHTS: Final = (10.0, 10.0, 50.0, 2.0, 2.0, 2.0, 0.1, 0.1, 1.0, 0.1, 0.1, 0.1)
+#: Default input-deviation weights Q (eq. 20, on (u − u_trim)/σ).
+DEFAULT_INPUT_WEIGHTS: Final = (1.0, 1.0, 1.0, 1.0)
+#: Default input-rate weights (on (u_k − u_{k−1})/σ).
+DEFAULT_INPUT_RATE_WEIGHTS: Final = (10.0, 10.0, 10.0, 10.0)
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Configuration of the LTV-MPC (paper Sec. 3.3 and Sec. 4 defaults). Validated on creation.
+
+    ``u_min``/``u_max`` (eq. 23) default to :func:`quadrotor.input_bounds` of ``interface``;
+    ``input_scale`` σ defaults to half the input range (1 for an unbounded input such as the
+    attitude yaw setpoint). Infinite input bounds are allowed and add no constraint row.
+    """
+
+    #: Control interface the model and the bounds belong to.
+    interface: Interface = Interface.ATTITUDE
+    #: [-] prediction/control horizon N (Alg. 2 step 2).
+    horizon: int = 20
+    #: Tracking weights R (12, diagonal) on e = S − S^d (eq. 20).
+    state_weights: tuple[float, ...] = DEFAULT_STATE_WEIGHTS
+    #: Multiplier of R on the last stage e_N (terminal cost; 1 = none beyond (21)).
+    terminal_weight_scale: float = 5.0
+    #: Input weights Q (4, diagonal) on (u − u_trim)/σ (eq. 20, deviation from trim).
+    input_weights: tuple[float, ...] = DEFAULT_INPUT_WEIGHTS
+    #: Input-rate weights (4, diagonal) on (u_k − u_{k−1})/σ.
+    input_rate_weights: tuple[float, ...] = DEFAULT_INPUT_RATE_WEIGHTS
+    #: Input lower bounds U_min (4,) (eq. 23), hard. None: from the interface.
+    u_min: tuple[float, ...] | None = None
+    #: Input upper bounds U_max (4,) (eq. 23), hard. None: from the interface.
+    u_max: tuple[float, ...] | None = None
+    #: Input scale σ (4,) used in the input weights. None: (U_max − U_min)/2, 1 if unbounded.
+    input_scale: tuple[float, ...] | None = None
+    #: [m/s] NED velocity lower bounds (eq. 24), soft; paper Sec. 4: −1 m/s.
+    velocity_min_m_s: tuple[float, ...] = (-1.0, -1.0, -1.0)
+    #: [m/s] NED velocity upper bounds (eq. 24), soft; paper Sec. 4: 1 m/s.
+    velocity_max_m_s: tuple[float, ...] = (1.0, 1.0, 1.0)
+    #: [rad/s] Euler-rate lower bounds (eq. 25), soft; paper Sec. 4: −π/15 rad/s.
+    euler_rate_min_rad_s: tuple[float, ...] = (-math.pi / 15,) * 3
+    #: [rad/s] Euler-rate upper bounds (eq. 25), soft; paper Sec. 4: π/15 rad/s.
+    euler_rate_max_rad_s: tuple[float, ...] = (math.pi / 15,) * 3
+    #: L1 (exact) penalty ρ₁ on the slacks of (24)–(25), per unit of violation.
+    slack_l1_weight: float = 1.0e3
+    #: L2 penalty ρ₂ on the slacks (keeps the QP strictly convex).
+    slack_l2_weight: float = 10.0
+    #: SQP iterations per step (1 = real-time iteration).
+    sqp_iterations: int = 1
+    #: Clarabel iteration limit.
+    solver_max_iter: int = 50
+    #: Clarabel tolerances (gap abs/rel and feasibility).
+    solver_tol: float = 1.0e-6
+    #: [s] Clarabel time limit; None = no limit (in-process runs stay machine-independent).
+    solver_time_limit_s: float | None = None
+
+    def __post_init__(self) -> None:
+        try:
+            iface = Interface(self.interface)
+        except ValueError as exc:
+            raise ConfigError(f"interface must be one of {list(Interface)}, got "
+                              f"{self.interface!r}") from exc
+        object.__setattr__(self, "interface", iface)
+        if not (isinstance(self.horizon, int) and 1 <= self.horizon <= 500):
+            raise ConfigError(f"horizon must be an integer in [1, 500], got {self.horizon!r}")
+        for name, n in (
+            ("state_weights", NX),
+            ("input_weights", NU),
+            ("input_rate_weights", NU),
+            ("velocity_min_m_s", 3),
+            ("velocity_max_m_s", 3),
+            ("euler_rate_min_rad_s", 3),
+            ("euler_rate_max_rad_s", 3),
+        ):
+            object.__setattr__(self, name, _tuple_of(name, getattr(self, name), n))
+        _nonneg("state_weights", self.state_weights)
+        _nonneg("input_weights", self.input_weights)
+        _nonneg("input_rate_weights", self.input_rate_weights)
+        lo_default, hi_default = input_bounds(iface)
+        u_min = _tuple_of("u_min", lo_default if self.u_min is None else self.u_min, NU, True)
+        u_max = _tuple_of("u_max", hi_default if self.u_max is None else self.u_max, NU, True)
+        object.__setattr__(self, "u_min", u_min)
+        object.__setattr__(self, "u_max", u_max)
+        if any(lo >= hi for lo, hi in zip(u_min, u_max, strict=True)):
+            raise ConfigError(f"u_min {u_min} must be below u_max {u_max} (inverted bounds)")
+        if self.input_scale is None:
+            scale = [(hi - lo) / 2.0 for lo, hi in zip(u_min, u_max, strict=True)]
+            scale = [s if math.isfinite(s) else 1.0 for s in scale]
+            object.__setattr__(self, "input_scale", tuple(scale))
+        else:
+            object.__setattr__(self, "input_scale", _tuple_of("input_scale", self.input_scale, NU))
+        assert self.input_scale is not None
+        if any(s <= 0.0 for s in self.input_scale):
+            raise ConfigError(f"input_scale must be > 0, got {self.input_scale!r}")
+        for lo_name, hi_name in (
+            ("velocity_min_m_s", "velocity_max_m_s"),
+            ("euler_rate_min_rad_s", "euler_rate_max_rad_s"),
+        ):
+            lo_v, hi_v = getattr(self, lo_name), getattr(self, hi_name)
+            if any(a >= b for a, b in zip(lo_v, hi_v, strict=True)):
+                raise ConfigError(f"{lo_name} {lo_v} must be below {hi_name} {hi_v}")
+        for name in ("terminal_weight_scale", "slack_l1_weight", "slack_l2_weight"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ConfigError(f"{name} must be finite and >= 0, got {v!r}")
+        if self.slack_l1_weight + self.slack_l2_weight <= 0.0:
+            raise ConfigError("slack_l1_weight and slack_l2_weight must not both be 0")
+        for name in ("sqp_iterations", "solver_max_iter"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ConfigError(f"{name} must be an integer >= 1, got {v!r}")
+        if not (math.isfinite(self.solver_tol) and 0.0 < self.solver_tol < 1.0):
+            raise ConfigError(f"solver_tol must be in (0, 1), got {self.solver_tol!r}")
+        lim = self.solver_time_limit_s
+        if lim is not None and not (math.isfinite(lim) and lim > 0.0):
+            raise ConfigError(f"solver_time_limit_s must be > 0 or None, got {lim!r}")
+
+
+@dataclass(frozen=True)
+class MPCResult:
+    """One MPC step: the input to apply, how it was obtained, and the plan behind it."""
+
+    #: Input to apply now (4,), within [u_min, u_max]; never NaN.
+    u0: FloatArray
+    #: How u0 was obtained.
+    status: MPCStatus
+    #: Planned inputs u_0..u_{N−1} (N, 4).
+    u_plan: FloatArray
+    #: Predicted states x_0..x_N (N+1, 12) of the linearised model (row 0 = measured state).
+    x_plan: FloatArray
+    #: [s] time spent in model.linearize (all SQP iterations).
+    linearize_time_s: float
+    #: [s] time spent building and solving the QPs.
+    solve_time_s: float
+    #: [s] total time of the step.
+    total_time_s: float
+    #: Largest planned violation of the soft constraints: "velocity_m_s", "euler_rate_rad_s"
+    #: (over the horizon), "velocity_first_m_s", "euler_rate_first_rad_s" (at x_1), and
+    #: "input_bound" (solver's excess over (23) before clipping; u0/u_plan are clipped).
+    constraint_violation: dict[str, float] = field(default_factory=dict)
+    #: SQP iterations run.
+    iterations: int = 0
+    #: Clarabel status text of the last QP ("" if none ran).
+    solver_status: str = ""
+    #: Clarabel interior-point iterations of the last QP.
+    solver_iterations: int = 0
+    #: QP objective of the last solve (NaN on fallback).
+    cost: float = math.nan
+
+
+def _check_finite(name: str, a: FloatArray) -> None:
+    if not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))
+        raise InputError(f"{name} must be finite; non-finite entries at {bad[:4].tolist()}")
+
+
+class _QPLayout:
+    """Fixed index layout and sparsity pattern of the QP for horizon N (built once)."""
+
+    def __init__(self, cfg: MPCConfig) -> None:
+        n = cfg.horizon
+        self.n = n
+        self.iu = 0
+        self.ix = NU * n
+        self.is_ = self.ix + NX * n
+        self.nz = self.is_ + _NSOFT * n
+        assert cfg.input_scale is not None and cfg.u_min is not None and cfg.u_max is not None
+        sigma2 = np.asarray(cfg.input_scale) ** 2
+        wq = np.asarray(cfg.input_weights) / sigma2
+        wr = np.asarray(cfg.input_rate_weights) / sigma2
+        self.wq, self.wr = wq, wr
+        r = np.asarray(cfg.state_weights)
+        self.r_stage = np.tile(r, (n, 1))
+        self.r_stage[-1] *= cfg.terminal_weight_scale
+
+        # --- Hessian P (constant), upper triangle, of ½ zᵀ P z -----------------------------
+        rows: list[IntArray] = []
+        cols: list[IntArray] = []
+        vals: list[FloatArray] = []
+        # input block: Σ wq (u_k)² + Σ_{k≥0} wr (u_k − u_{k−1})², u_{−1} fixed
+        diag_u = np.tile(wq + wr, n)
+        diag_u[: NU * (n - 1)] += np.tile(wr, n - 1)
+        iu_all = np.arange(NU * n)
+        rows.append(iu_all)
+        cols.append(iu_all)
+        vals.append(2.0 * diag_u)
+        if n > 1:
+            a = np.arange(NU * (n - 1))
+            rows.append(a)
+            cols.append(a + NU)
+            vals.append(-2.0 * np.tile(wr, n - 1))
+        ix_all = self.ix + np.arange(NX * n)
+        rows.append(ix_all)
+        cols.append(ix_all)
+        vals.append(2.0 * self.r_stage.ravel())
+        is_all = self.is_ + np.arange(_NSOFT * n)
+        rows.append(is_all)
+        cols.append(is_all)
+        vals.append(np.full(_NSOFT * n, 2.0 * cfg.slack_l2_weight))
+        self.P = sp.csc_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(self.nz, self.nz),
+        )
+
+        # --- equality pattern: x_{k+1} − A_k x_k − B_k u_k = b_k ----------------------------
+        er: list[IntArray] = []
+        ec: list[IntArray] = []
+        for k in range(n):
+            r0 = NX * k
+            er.append(r0 + np.arange(NX))
+            ec.append(self.ix + NX * k + np.arange(NX))  # +I on x_{k+1}
+        for k in range(1, n):  # −A_k on x_k, row-major (i, j)
+            r0 = NX * k
+            ii, jj = np.meshgrid(np.arange(NX), np.arange(NX), indexing="ij")
+            er.append(r0 + ii.ravel())
+            ec.append(self.ix + NX * (k - 1) + jj.ravel())
+        for k in range(n):  # −B_k on u_k, row-major (i, j)
+            r0 = NX * k
+            ii, jj = np.meshgrid(np.arange(NX), np.arange(NU), indexing="ij")
+            er.append(r0 + ii.ravel())
+            ec.append(self.iu + NU * k + jj.ravel())
+        e_rows = np.concatenate(er)
+        e_cols = np.concatenate(ec)
+        marker = np.arange(1, e_rows.size + 1, dtype=float)
+        a_eq = sp.csc_matrix((marker, (e_rows, e_cols)), shape=(NX * n, self.nz))
+        a_eq.sort_indices()
+        #: CSC data position -> index into [ones (12N), −A_1..A_{N−1} (144(N−1)), −B (48N)]
+        self.eq_perm = np.rint(a_eq.data).astype(np.int64) - 1
+        self.A_eq = a_eq
+        self.n_ones = NX * n
+
+        # --- inequalities G z ≤ h (constant) ------------------------------------------------
+        gr: list[IntArray] = []
+        gc: list[IntArray] = []
+        gv: list[FloatArray] = []
+        h: list[FloatArray] = []
+        row = 0
+        u_lo = np.asarray(cfg.u_min)
+        u_hi = np.asarray(cfg.u_max)
+        up = np.flatnonzero(np.isfinite(u_hi))
+        dn = np.flatnonzero(np.isfinite(u_lo))
+        for k in range(n):
+            gr += [row + np.arange(up.size), row + up.size + np.arange(dn.size)]
+            gc += [self.iu + NU * k + up, self.iu + NU * k + dn]
+            gv += [np.ones(up.size), -np.ones(dn.size)]
+            h += [u_hi[up], -u_lo[dn]]
+            row += up.size + dn.size
+        soft_lo = np.r_[cfg.velocity_min_m_s, cfg.euler_rate_min_rad_s]
+        soft_hi = np.r_[cfg.velocity_max_m_s, cfg.euler_rate_max_rad_s]
+        self.soft_lo, self.soft_hi = soft_lo, soft_hi
+        for k in range(n):
+            cx = self.ix + NX * k + _SOFT_INDICES
+            cs = self.is_ + _NSOFT * k + np.arange(_NSOFT)
+            ar = np.arange(_NSOFT)
+            # x − s ≤ hi ; −x − s ≤ −lo ; −s ≤ 0
+            gr += [row + ar, row + ar, row + _NSOFT + ar, row + _NSOFT + ar, row + 2 * _NSOFT + ar]
+            gc += [cx, cs, cx, cs, cs]
+            gv += [np.ones(_NSOFT), -np.ones(_NSOFT), -np.ones(_NSOFT), -np.ones(_NSOFT),
+                   -np.ones(_NSOFT)]
+            h += [soft_hi, -soft_lo, np.zeros(_NSOFT)]
+            row += 3 * _NSOFT
+        self.G = sp.csc_matrix(
+            (np.concatenate(gv), (np.concatenate(gr), np.concatenate(gc))), shape=(row, self.nz)
+        )
+        self.h = np.concatenate(h)
+        self.q_slack = np.full(_NSOFT * n, cfg.slack_l1_weight)
+        self.u_lo, self.u_hi = u_lo, u_hi
+
+    def equality_data(self, a: FloatArray, b: FloatArray) -> FloatArray:
+        """Return CSC data of the equality matrix for Jacobians A (N,12,12), B (N,12,4)."""
+        raw = np.concatenate([np.ones(self.n_ones), -a[1:].ravel(), -b.ravel()])
+        return raw[self.eq_perm]
+
+
+class LinearTimeVaryingMPC:
+    """LTV-MPC over N steps solved by RTI/SQP with Clarabel (paper eq. 19–25, Alg. 2).
+
+    Stateful only in the warm start: it keeps the last plan to linearise about (shifted) and to
+    fall back on. Not thread-safe; one instance per control loop.
+    """
+
+    def __init__(
+        self, config: MPCConfig | None = None, time_fn: Callable[[], float] = time.perf_counter
+    ) -> None:
+        self.config = config if config is not None else MPCConfig()
+        self._time_fn = time_fn
+        self._qp = _QPLayout(self.config)
+        self._plan_u: FloatArray | None = None
+        self._plan_x: FloatArray | None = None
+        #: ticks since the stored plan was solved (0 = solved on the last call)
+        self._plan_age = 0
+        settings: dict[str, Any] = {
+            "max_iter": self.config.solver_max_iter,
+            "tol_gap_abs": self.config.solver_tol,
+            "tol_gap_rel": self.config.solver_tol,
+            "tol_feas": self.config.solver_tol,
+            # measured (tools/bench_mpc.py): explicit zeros of structured Jacobians dropped and
+            # a looser refinement tolerance halve the time per interior-point iteration
+            "input_sparse_dropzeros": True,
+            "iterative_refinement_reltol": 1e-8,
+            "iterative_refinement_abstol": 1e-9,
+        }
+        if self.config.solver_time_limit_s is not None:
+            settings["time_limit"] = self.config.solver_time_limit_s
+        self._settings = settings
+
+    @property
+    def horizon(self) -> int:
+        """Return the horizon N."""
+        return self.config.horizon
+
+    def reset(self) -> None:
+        """Forget the stored plan (next solve starts cold from the trim input)."""
+        self._plan_u = None
+        self._plan_x = None
+        self._plan_age = 0
+
+    # ------------------------------------------------------------------------------------
+    def _validate(
+        self, x0: ArrayLike, x_ref: ArrayLike, model: DiscreteModel, u_prev: ArrayLike | None
+    ) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        n = self.config.horizon
+        x = np.asarray(x0, dtype=float)
+        if x.shape != (NX,):
+            raise InputError(f"x0 must have shape ({NX},), got {x.shape}")
+        _check_finite("x0", x)
+        ref = np.asarray(x_ref, dtype=float)
+        if ref.shape == (n + 1, NX):
+            ref = ref[1:]
+        if ref.shape != (n, NX):
+            raise InputError(
+                f"x_ref must have shape ({n}, {NX}) or ({n + 1}, {NX}), got {ref.shape}"
+            )
+        _check_finite("x_ref", ref)
+        up: FloatArray | None = None
+        if u_prev is not None:
+            up = np.asarray(u_prev, dtype=float)
+            if up.shape != (NU,):
+                raise InputError(f"u_prev must have shape ({NU},), got {up.shape}")
+            _check_finite("u_prev", up)
+        if Interface(model.interface) is not self.config.interface:
+            raise InputError(
+                f"model.interface {model.interface!r} does not match the MPC's "
+                f"{self.config.interface.value!r}"
+            )
+        return x, ref, up
+
+    def hover_input(self, x0: FloatArray, model: DiscreteModel) -> FloatArray:
+        """Return the model's trim input at x0, clipped to the bounds (nominal if not finite)."""
+        qp = self._qp
+        try:
+            u = np.asarray(model.trim_input(x0), dtype=float).reshape(NU)
+        except Exception:  # a broken learned model must not take the fallback down with it
+            _LOG.exception("model.trim_input failed; using the nominal hover input")
+            u = np.full(NU, np.nan)
+        if not np.all(np.isfinite(u)):
+            x_safe = np.where(np.isfinite(x0), x0, 0.0)
+            u = nominal_model(self.config.interface).trim_input(x_safe)
+        return np.clip(u, qp.u_lo, qp.u_hi)
+
+    def _initial_guess(
+        self, x0: FloatArray, model: DiscreteModel
+    ) -> tuple[FloatArray, FloatArray]:
+        """Return the linearisation trajectory (x̄ (N,12), ū (N,4)): the shifted plan, else trim."""
+        n = self.config.horizon
+        if self._plan_u is not None and self._plan_x is not None and self._plan_age < n - 1:
+            s = self._plan_age + 1
+            u_bar = np.vstack([self._plan_u[s:], np.repeat(self._plan_u[-1:], s, axis=0)])
+            x_tail = np.vstack([self._plan_x[s + 1 :], np.repeat(self._plan_x[-1:], s, axis=0)])
+            x_bar = np.vstack([x0[None], x_tail[: n - 1]])
+            # keep the angles continuous with the measured state (it is wrapped, the plan is not)
+            d = x_bar[1:, _ANGLES] - x0[_ANGLES]
+            x_bar[1:, _ANGLES] = x0[_ANGLES] + (d + np.pi) % (2.0 * np.pi) - np.pi
+            if self.config.interface is Interface.ATTITUDE:
+                du = u_bar[:, 3] - x0[YAW]
+                u_bar[:, 3] = x0[YAW] + (du + np.pi) % (2.0 * np.pi) - np.pi
+            return x_bar, u_bar
+        u_trim = self.hover_input(x0, model)
+        u_bar = np.tile(u_trim, (n, 1))
+        x_bar = np.empty((n, NX))
+        x_bar[0] = x0
+        xk = x0[None]
+        for k in range(1, n):
+            xk = np.asarray(model.predict(xk, u_trim[None]), dtype=float).reshape(1, NX)
+            x_bar[k] = xk[0]
+        return x_bar, u_bar
+
+    def _solve_qp(
+        self,
+        x0: FloatArray,
+        ref: FloatArray,
+        x_bar: FloatArray,
+        u_bar: FloatArray,
+        f: FloatArray,
+        a: FloatArray,
+        b: FloatArray,
+        model: DiscreteModel,
+        u_prev: FloatArray | None,
+    ) -> tuple[FloatArray | None, str, int, float]:
+        qp = self._qp
+        n = self.config.horizon
+        # angles of the targets wrapped about the predicted linearisation point
+        anchor = f
+        ref_adj = ref.copy()
+        d = ref[:, _ANGLES] - anchor[:, _ANGLES]
+        ref_adj[:, _ANGLES] = anchor[:, _ANGLES] + (d + np.pi) % (2.0 * np.pi) - np.pi
+        u_trim = np.empty((n, NU))
+        for k in range(n):
+            u_trim[k] = model.trim_input(ref_adj[k])
+        if not np.all(np.isfinite(u_trim)):
+            return None, "non-finite trim input", 0, math.nan
+        q = np.zeros(qp.nz)
+        q_u = -2.0 * qp.wq * u_trim
+        u_first = u_prev if u_prev is not None else u_bar[0]
+        q_u[0] += -2.0 * qp.wr * u_first
+        q[: qp.ix] = q_u.ravel()
+        q[qp.ix : qp.is_] = (-2.0 * qp.r_stage * ref_adj).ravel()
+        q[qp.is_ :] = qp.q_slack
+        # b_k = f_k − A_k x̄_k − B_k ū_k (k ≥ 1); b_0 = f_0 − B_0 ū_0 (x_0 = x̄_0 fixed)
+        beq = f - np.einsum("kij,kj->ki", b, u_bar)
+        beq[1:] -= np.einsum("kij,kj->ki", a[1:], x_bar[1:])
+        beq[0] += a[0] @ (x0 - x_bar[0])
+        a_eq = qp.A_eq.copy()
+        a_eq.data = qp.equality_data(a, b)
+        problem = Problem(qp.P, q, qp.G, qp.h, a_eq, beq.ravel())
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                sol = solve_problem(problem, solver="clarabel", **self._settings)
+            except Exception as exc:  # solver build failures are an outcome, not a crash
+                _LOG.warning("QP solver raised %s: %s", type(exc).__name__, exc)
+                return None, f"error: {type(exc).__name__}", 0, math.nan
+        for w in caught:
+            _LOG.debug("qpsolvers: %s", w.message)
+        status = str(sol.extras.get("status", "")) if sol.extras else ""
+        iters = int(sol.extras.get("iterations", 0)) if sol.extras else 0
+        ok = sol.found or status.endswith("AlmostSolved")
+        if not ok or sol.x is None or not np.all(np.isfinite(sol.x)):
+            return None, status or "failed", iters, math.nan
+        z = np.asarray(sol.x, dtype=float)
+        const = float(np.sum(qp.r_stage * ref_adj**2) + np.sum(qp.wq * u_trim**2)
+                      + np.sum(qp.wr * u_first**2))
+        cost = float(sol.obj) + const if sol.obj is not None else math.nan
+        return z, status, iters, cost
+
+    def solve(
+        self,
+        x0: ArrayLike,
+        x_ref: ArrayLike,
+        model: DiscreteModel,
+        u_prev: ArrayLike | None = None,
+    ) -> MPCResult:
+        """Return the MPC step for measured state x0 (12,) and targets x_ref (N or N+1, 12).
+
+        ``x_ref[k]`` is the target S^d for x_{k+1} (a leading row for x_0 is accepted and
+        ignored); ``u_prev`` is the input applied last (for the input-rate cost; None: no rate
+        cost on u_0). Raises :class:`InputError` on non-finite or mis-shaped input; solver
+        trouble and non-finite model outputs give a fallback status, never an exception.
+        """
+        t_start = self._time_fn()
+        x, ref, up = self._validate(x0, x_ref, model, u_prev)
+        cfg = self.config
+        n = cfg.horizon
+        qp = self._qp
+        lin_time = 0.0
+        qp_time = 0.0
+        try:
+            x_bar, u_bar = self._initial_guess(x, model)
+        except Exception:
+            _LOG.exception("initial guess failed (model.predict)")
+            x_bar = np.tile(x, (n, 1))
+            u_bar = np.tile(self.hover_input(x, model), (n, 1))
+        z: FloatArray | None = None
+        solver_status = ""
+        solver_iters = 0
+        cost = math.nan
+        iterations = 0
+        for _ in range(cfg.sqp_iterations):
+            t0 = self._time_fn()
+            try:
+                f, a, b = (np.asarray(v, dtype=float) for v in model.linearize(x_bar, u_bar))
+                shapes_ok = f.shape == (n, NX) and a.shape == (n, NX, NX) and b.shape == (n, NX, NU)
+                finite = shapes_ok and all(bool(np.isfinite(v).all()) for v in (f, a, b))
+            except Exception:
+                _LOG.exception("model.linearize failed")
+                finite, shapes_ok = False, False
+            t1 = self._time_fn()
+            lin_time += t1 - t0
+            if not (finite and shapes_ok):
+                solver_status = "model returned non-finite or mis-shaped linearisation"
+                z = None
+                break
+            z_new, solver_status, solver_iters, cost = self._solve_qp(
+                x, ref, x_bar, u_bar, f, a, b, model, up
+            )
+            qp_time += self._time_fn() - t1
+            iterations += 1
+            if z_new is None:
+                z = None
+                break
+            z = z_new
+            u_bar = z[: qp.ix].reshape(n, NU)
+            x_bar = np.vstack([x[None], z[qp.ix : qp.is_].reshape(n, NX)[: n - 1]])
+
+        if z is not None:
+            u_raw = z[: qp.ix].reshape(n, NU)
+            excess = float(np.max(np.maximum(u_raw - qp.u_hi, qp.u_lo - u_raw)))
+            u_plan = np.clip(u_raw, qp.u_lo, qp.u_hi)
+            x_plan = np.vstack([x[None], z[qp.ix : qp.is_].reshape(n, NX)])
+            soft = x_plan[1:, _SOFT_INDICES]
+            over = np.maximum(np.maximum(soft - qp.soft_hi, qp.soft_lo - soft), 0.0)
+            violation = {
+                "velocity_m_s": float(over[:, :3].max()),
+                "euler_rate_rad_s": float(over[:, 3:].max()),
+                "velocity_first_m_s": float(over[0, :3].max()),
+                "euler_rate_first_rad_s": float(over[0, 3:].max()),
+                "input_bound": max(excess, 0.0),
+            }
+            self._plan_u, self._plan_x, self._plan_age = u_plan, x_plan, 0
+            return MPCResult(
+                u0=u_plan[0].copy(),
+                status=MPCStatus.SOLVED,
+                u_plan=u_plan,
+                x_plan=x_plan,
+                linearize_time_s=lin_time,
+                solve_time_s=qp_time,
+                total_time_s=self._time_fn() - t_start,
+                constraint_violation=violation,
+                iterations=iterations,
+                solver_status=solver_status,
+                solver_iterations=solver_iters,
+                cost=cost,
+            )
+        return self._fallback(x, model, t_start, lin_time, qp_time, iterations, solver_status)
+
+    def _fallback(
+        self,
+        x: FloatArray,
+        model: DiscreteModel,
+        t_start: float,
+        lin_time: float,
+        qp_time: float,
+        iterations: int,
+        solver_status: str,
+    ) -> MPCResult:
+        n = self.config.horizon
+        if self._plan_u is not None and self._plan_x is not None and self._plan_age < n - 1:
+            self._plan_age += 1
+            s = self._plan_age
+            u_plan = np.vstack([self._plan_u[s:], np.repeat(self._plan_u[-1:], s, axis=0)])
+            x_plan = np.vstack([x[None], self._plan_x[s + 1 :],
+                                np.repeat(self._plan_x[-1:], s, axis=0)])
+            status = MPCStatus.FALLBACK_PREVIOUS
+        else:
+            self.reset()
+            u_hover = self.hover_input(x, model)
+            u_plan = np.tile(u_hover, (n, 1))
+            x_plan = np.tile(x, (n + 1, 1))
+            status = MPCStatus.FALLBACK_HOVER
+        _LOG.warning("MPC fallback %s (%s)", status.value, solver_status)
+        return MPCResult(
+            u0=u_plan[0].copy(),
+            status=status,
+            u_plan=u_plan,
+            x_plan=x_plan,
+            linearize_time_s=lin_time,
+            solve_time_s=qp_time,
+            total_time_s=self._time_fn() - t_start,
+            constraint_violation={},
+            iterations=iterations,
+            solver_status=solver_status,
+        )
+
+
+@dataclass(frozen=True)
+class BenchmarkReport:
+    """Timing and tracking figures of a closed-loop run of the MPC on a model (milliseconds)."""
+
+    steps: int
+    horizon: int
+    interface: str
+    total_ms_p50: float
+    total_ms_p99: float
+    linearize_ms_p50: float
+    linearize_ms_p99: float
+    solve_ms_p50: float
+    solve_ms_p99: float
+    #: fraction of steps with status SOLVED
+    solved_fraction: float
+    #: [m] RMS position error over the second half of the run
+    position_rms_m: float
+    #: [m/s] largest velocity excess over (24) of the flown trajectory
+    velocity_excess_m_s: float
+    #: [rad/s] largest Euler-rate excess over (25) of the flown trajectory
+    euler_rate_excess_rad_s: float
+
+
+def benchmark_closed_loop(
+    config: MPCConfig | None = None,
+    *,
+    steps: int = 500,
+    start_offset_ned_m: tuple[float, float, float] = (2.0, 0.0, 0.0),
+    model: DiscreteModel | None = None,
+    time_fn: Callable[[], float] = time.perf_counter,
+) -> BenchmarkReport:
+    """Return p50/p99 step timings of the MPC flying the helix (eq. 27) on a model in closed loop.
+
+    The plant is the prediction model itself (nominal by default), started at rest
+    ``start_offset_ned_m`` away from the helix's first point. ``tools/bench_mpc.py`` wraps this.
+    """
+    from pmpc_offboard.algorithm.references import Helix  # local: only the benchmark needs it
+
+    cfg = config if config is not None else MPCConfig()
+    if not (isinstance(steps, int) and steps >= 2):
+        raise ConfigError(f"steps must be an integer >= 2, got {steps!r}")
+    mdl = model if model is not None else nominal_model(cfg.interface)
+    ref = Helix()
+    mpc = LinearTimeVaryingMPC(cfg, time_fn=time_fn)
+    n = cfg.horizon
+    x = np.zeros(NX)
+    x[:3] = ref.target_states([0.0])[0, :3] + np.asarray(start_offset_ned_m, dtype=float)
+    u_prev: FloatArray | None = None
+    tot, lin, sol, err = [], [], [], []
+    solved = 0
+    v_exc = 0.0
+    r_exc = 0.0
+    soft_lo = np.r_[cfg.velocity_min_m_s, cfg.euler_rate_min_rad_s]
+    soft_hi = np.r_[cfg.velocity_max_m_s, cfg.euler_rate_max_rad_s]
+    for k in range(steps):
+        t_s = k * mdl.dt_s
+        targets = ref.target_states(t_s + mdl.dt_s * np.arange(1, n + 1))
+        res = mpc.solve(x, targets, mdl, u_prev)
+        tot.append(res.total_time_s)
+        lin.append(res.linearize_time_s)
+        sol.append(res.solve_time_s)
+        solved += res.status is MPCStatus.SOLVED
+        u_prev = res.u0
+        x = np.asarray(mdl.predict(x[None], res.u0[None]), dtype=float)[0]
+        over = np.maximum(np.maximum(x[_SOFT_INDICES] - soft_hi, soft_lo - x[_SOFT_INDICES]), 0.0)
+        v_exc = max(v_exc, float(over[:3].max()))
+        r_exc = max(r_exc, float(over[3:].max()))
+        if k >= steps // 2:
+            err.append(float(np.sum((x[:3] - ref.target_states([t_s + mdl.dt_s])[0, :3]) ** 2)))
+
+    def pct(v: list[float], q: float) -> float:
+        return float(np.percentile(np.asarray(v) * 1e3, q))
+
+    return BenchmarkReport(
+        steps=steps,
+        horizon=n,
+        interface=cfg.interface.value,
+        total_ms_p50=pct(tot, 50),
+        total_ms_p99=pct(tot, 99),
+        linearize_ms_p50=pct(lin, 50),
+        linearize_ms_p99=pct(lin, 99),
+        solve_ms_p50=pct(sol, 50),
+        solve_ms_p99=pct(sol, 99),
+        solved_fraction=solved / steps,
+        position_rms_m=math.sqrt(float(np.mean(err))),
+        velocity_excess_m_s=v_exc,
+        euler_rate_excess_rad_s=r_exc,
+    )

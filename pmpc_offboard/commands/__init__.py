@@ -1,0 +1,1 @@
+"""Thin argparse front ends of the ``pmpc-offboard`` subcommands (each calls a library function)."""

@@ -1,0 +1,47 @@
+"""Replay throughput: how much faster than the flight a log is read and resampled (issue #6)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from pmpc_offboard.replay.detect import read_log
+
+
+@dataclass(frozen=True)
+class ReadTiming:
+    """Wall time of one ``read_log`` against the flight it covers."""
+
+    path: str
+    format: str
+    wall_s: float  #: [s] best wall time of read + resample over the repeats
+    flight_s: float  #: [s] span of the uniform time base
+    airborne_s: float  #: [s] total duration of the used segments
+    samples: int  #: samples of the uniform time base
+    speedup: float  #: flight_s / wall_s (>= 20 is the target)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Return the fields as a JSON-ready dict."""
+        return asdict(self)
+
+
+def measure_read(path: str | Path, rate_hz: float = 50.0, repeats: int = 3) -> ReadTiming:
+    """Return the best-of-``repeats`` timing of reading and resampling one log at ``rate_hz``."""
+    best = float("inf")
+    series = None
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        series = read_log(path, rate_hz=rate_hz)
+        best = min(best, time.perf_counter() - t0)
+    assert series is not None
+    return ReadTiming(
+        path=str(path),
+        format=series.format,
+        wall_s=best,
+        flight_s=series.duration_s,
+        airborne_s=series.airborne_duration_s,
+        samples=int(series.t_s.size),
+        speedup=series.duration_s / best if best > 0 else float("inf"),
+    )

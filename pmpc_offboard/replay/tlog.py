@@ -1,0 +1,342 @@
+"""MAVLink telemetry log (``.tlog``) reader -> ``RawLog`` -> ``FlightSeries``.
+
+A tlog is a sequence of records: an 8-byte big-endian receive time stamp (µs since the Unix
+epoch) followed by one MAVLink 1 (magic 0xFE) or MAVLink 2 (magic 0xFD) frame. This module walks
+the records itself rather than through ``mavutil`` (which picks its parser from the file *name*):
+frames are framed by their length byte, only the messages replay needs are decoded (CRC checked
+by pymavlink), and garbage is skipped by resynchronising on the next record whose time stamp is
+plausible. Corrupt frames (bad CRC, impossible length, garbage runs) are counted, never fatal.
+
+Time base: the vehicle's own clock (``time_boot_ms`` / ``time_usec`` of the message), so a log of
+a simulator run faster than real time replays correctly; messages without a vehicle time
+(HEARTBEAT, EXTENDED_SYS_STATE) take the latest vehicle time seen. A vehicle reboot (clock going
+back) is stitched with an offset and splits segments.
+
+Messages: LOCAL_POSITION_NED (32), ATTITUDE (30) / ATTITUDE_QUATERNION (31), ATTITUDE_TARGET (83)
+or the controller's own SET_ATTITUDE_TARGET (82), POSITION_TARGET_LOCAL_NED (85) /
+SET_POSITION_TARGET_LOCAL_NED (84), HEARTBEAT (0, armed = base_mode bit 128) and
+EXTENDED_SYS_STATE (245, landed_state).
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pmpc_offboard.errors import LogFormatError
+from pmpc_offboard.replay.timeseries import (
+    Channel,
+    FlightSeries,
+    RawLog,
+    SeriesConfig,
+    build_series,
+    euler_from_quat_array,
+)
+
+_LOG = logging.getLogger(__name__)
+
+MAGIC_V1 = 0xFE
+MAGIC_V2 = 0xFD
+
+_MSG_HEARTBEAT = 0
+_MSG_ATTITUDE = 30
+_MSG_ATTITUDE_QUATERNION = 31
+_MSG_LOCAL_POSITION_NED = 32
+_MSG_SET_ATTITUDE_TARGET = 82
+_MSG_ATTITUDE_TARGET = 83
+_MSG_SET_POSITION_TARGET_LOCAL_NED = 84
+_MSG_POSITION_TARGET_LOCAL_NED = 85
+_MSG_EXTENDED_SYS_STATE = 245
+_WANTED = frozenset(
+    {
+        _MSG_HEARTBEAT,
+        _MSG_ATTITUDE,
+        _MSG_ATTITUDE_QUATERNION,
+        _MSG_LOCAL_POSITION_NED,
+        _MSG_SET_ATTITUDE_TARGET,
+        _MSG_ATTITUDE_TARGET,
+        _MSG_SET_POSITION_TARGET_LOCAL_NED,
+        _MSG_POSITION_TARGET_LOCAL_NED,
+        _MSG_EXTENDED_SYS_STATE,
+    }
+)
+_MAV_TYPE_GCS = 6
+_MAV_AUTOPILOT_INVALID = 8
+_MAV_MODE_FLAG_SAFETY_ARMED = 128
+_LANDED_IN_AIR = {2, 4}  # MAV_LANDED_STATE IN_AIR, LANDING
+_ATT_TYPEMASK_ATTITUDE_IGNORE = 128
+_PLAUSIBLE_TS_JUMP_US = 3_600_000_000  # a resync candidate's time stamp within 1 h of the last one
+_REBOOT_BACKSTEP_S = 1.0
+
+
+def _frame_length(data: bytes, i: int) -> int:
+    """Return the length of the MAVLink frame starting at ``i`` (0 if no magic there)."""
+    magic = data[i]
+    if magic == MAGIC_V1:
+        return 6 + data[i + 1] + 2
+    if magic == MAGIC_V2:
+        signed = data[i + 2] & 0x01
+        return 10 + data[i + 1] + 2 + (13 if signed else 0)
+    return 0
+
+
+def _msg_id(data: bytes, i: int) -> int:
+    """Return the message id of the frame at ``i``."""
+    if data[i] == MAGIC_V1:
+        return data[i + 5]
+    return data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+
+
+class TlogScan:
+    """The wanted messages of a tlog, decoded, with counts of what was skipped."""
+
+    def __init__(self) -> None:
+        self.messages: list[tuple[int, Any]] = []  # (receive time µs, decoded message)
+        self.frames_total = 0
+        self.bad_crc = 0
+        self.garbage_runs = 0
+        self.garbage_bytes = 0
+        self.truncated_tail = 0  # bytes of an incomplete last record
+        self.unknown_ids = 0  # frames of message ids outside the dialect (skipped, not corrupt)
+
+    @property
+    def frames_skipped(self) -> int:
+        """Return the number of corrupt frames and garbage runs skipped."""
+        return self.bad_crc + self.garbage_runs
+
+
+def scan_tlog(data: bytes) -> TlogScan:
+    """Return the decoded wanted messages of tlog bytes (see the module docstring)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink  # common + ArduPilot, v1 + v2
+
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    known = frozenset(mavlink.mavlink_map)
+    scan = TlogScan()
+    n = len(data)
+    i = 0
+    last_ts: int | None = None
+    unpack_ts = struct.Struct(">Q").unpack_from
+
+    def plausible(j: int) -> bool:
+        if j + 8 + 3 > n or data[j + 8] not in (MAGIC_V1, MAGIC_V2):
+            return False
+        if last_ts is None:
+            return True
+        (ts,) = unpack_ts(data, j)
+        return abs(ts - last_ts) < _PLAUSIBLE_TS_JUMP_US
+
+    while i + 8 < n:
+        flen = _frame_length(data, i + 8) if i + 8 + 3 <= n else 0
+        if flen == 0 or not plausible(i):
+            # Garbage: resynchronise on the next record that looks like one.
+            j = i + 1
+            while j + 8 < n and not plausible(j):
+                j += 1
+            scan.garbage_runs += 1
+            scan.garbage_bytes += j - i
+            i = j
+            continue
+        end = i + 8 + flen
+        if end > n:
+            scan.truncated_tail = n - i
+            break
+        (ts,) = unpack_ts(data, i)
+        scan.frames_total += 1
+        mid = _msg_id(data, i + 8)
+        if mid not in known:
+            scan.unknown_ids += 1  # another dialect's message: not corrupt, just not ours
+        else:
+            # Every known frame is CRC-checked (decoded), so corrupt frames are counted even
+            # when they are of a type replay does not use.
+            try:
+                msg = mav.decode(bytearray(data[i + 8 : end]))
+            except Exception:  # pymavlink raises MAVError / struct.error on corrupt frames
+                scan.bad_crc += 1
+                # A wrong length byte also fails the CRC: go on at the end of the frame only
+                # if a record starts there, else resynchronise from the next byte.
+                if end + 8 < n and plausible(end):
+                    last_ts = ts
+                    i = end
+                else:
+                    i += 1
+                continue
+            if mid in _WANTED:
+                scan.messages.append((ts, msg))
+        last_ts = ts
+        i = end
+    return scan
+
+
+def _autopilot_sysid(scan: TlogScan) -> int | None:
+    """Return the system id of the vehicle (the first non-GCS HEARTBEAT), if any."""
+    for _, m in scan.messages:
+        if (
+            m.get_msgId() == _MSG_HEARTBEAT
+            and m.type != _MAV_TYPE_GCS
+            and m.autopilot != _MAV_AUTOPILOT_INVALID
+        ):
+            return int(m.get_srcSystem())
+    return None
+
+
+def tlog_to_raw(scan: TlogScan, source: str) -> RawLog:
+    """Return the ``RawLog`` of a scanned tlog (vehicle messages only, vehicle time base)."""
+    raw = RawLog(source=source, format="tlog")
+    raw.missing_hint = {
+        "position": "LOCAL_POSITION_NED",
+        "attitude": "ATTITUDE or ATTITUDE_QUATERNION",
+        "input": "ATTITUDE_TARGET or SET_ATTITUDE_TARGET",
+    }
+    raw.frames_skipped = scan.frames_skipped
+    if scan.frames_skipped:
+        raw.warnings.append(
+            f"{scan.frames_skipped} corrupt frame(s) skipped ({scan.bad_crc} bad CRC,"
+            f" {scan.garbage_runs} garbage run(s), {scan.garbage_bytes} bytes)"
+        )
+    if scan.truncated_tail:
+        raw.warnings.append(
+            f"file truncated: the last {scan.truncated_tail} bytes are an incomplete frame"
+        )
+    sysid = _autopilot_sysid(scan)
+
+    keys = (
+        "pos", "vel", "euler", "rates", "q", "thr", "attsp", "ratesp", "s_thr", "s_attsp",
+        "s_ratesp", "possp", "yawsp", "armed", "air",
+    )  # fmt: skip
+    rows: dict[str, list[list[float]]] = {k: [] for k in keys}
+    t_vehicle: float | None = None  # latest vehicle time in s (stitched across reboots)
+    offset_s = 0.0
+    last_boot_s: float | None = None
+
+    def vehicle_time(boot_s: float) -> float:
+        nonlocal offset_s, last_boot_s
+        if last_boot_s is not None and boot_s < last_boot_s - _REBOOT_BACKSTEP_S:
+            offset_s += last_boot_s - boot_s + 1.0
+            raw.reset_t_s.append(boot_s + offset_s)
+            raw.warnings.append(
+                f"vehicle clock went back from {last_boot_s:.1f} s to {boot_s:.1f} s (reboot):"
+                " stitched and split"
+            )
+            last_boot_s = boot_s
+        else:
+            last_boot_s = boot_s if last_boot_s is None else max(boot_s, last_boot_s)
+        return boot_s + offset_s
+
+    for _, m in scan.messages:
+        mid = m.get_msgId()
+        src = int(m.get_srcSystem())
+        # Setpoints the offboard controller sent (82, 84) come from another system id.
+        if (
+            sysid is not None
+            and src != sysid
+            and mid not in (_MSG_SET_ATTITUDE_TARGET, _MSG_SET_POSITION_TARGET_LOCAL_NED)
+        ):
+            continue
+        if mid == _MSG_HEARTBEAT:
+            if (
+                m.type == _MAV_TYPE_GCS
+                or m.autopilot == _MAV_AUTOPILOT_INVALID
+                or t_vehicle is None
+            ):
+                continue
+            rows["armed"].append(
+                [t_vehicle, float(bool(m.base_mode & _MAV_MODE_FLAG_SAFETY_ARMED))]
+            )
+            continue
+        if mid == _MSG_EXTENDED_SYS_STATE:
+            if t_vehicle is not None:
+                rows["air"].append([t_vehicle, float(m.landed_state in _LANDED_IN_AIR)])
+            continue
+        sent = mid in (_MSG_SET_ATTITUDE_TARGET, _MSG_SET_POSITION_TARGET_LOCAL_NED)
+        if sent:
+            # The controller's own time_boot_ms is not the vehicle clock: stamp a setpoint
+            # with the latest vehicle time (when the vehicle got it, to the log's resolution).
+            if t_vehicle is None:
+                continue
+            t = t_vehicle
+        else:
+            t = vehicle_time(m.time_boot_ms * 1e-3)
+            t_vehicle = t
+        if mid == _MSG_LOCAL_POSITION_NED:
+            rows["pos"].append([t, m.x, m.y, m.z])
+            rows["vel"].append([t, m.vx, m.vy, m.vz])
+        elif mid == _MSG_ATTITUDE:
+            rows["euler"].append([t, m.roll, m.pitch, m.yaw])
+            rows["rates"].append([t, m.rollspeed, m.pitchspeed, m.yawspeed])
+        elif mid == _MSG_ATTITUDE_QUATERNION:
+            rows["q"].append([t, m.q1, m.q2, m.q3, m.q4])
+        elif mid in (_MSG_ATTITUDE_TARGET, _MSG_SET_ATTITUDE_TARGET):
+            pre = "s_" if sent else ""
+            rows[pre + "thr"].append([t, m.thrust])
+            if m.type_mask & _ATT_TYPEMASK_ATTITUDE_IGNORE:
+                rows[pre + "ratesp"].append(
+                    [t, m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate]
+                )
+            else:
+                q = np.asarray(m.q, dtype=float).reshape(1, 4)
+                if np.linalg.norm(q) > 0.5:
+                    rows[pre + "attsp"].append([t, *euler_from_quat_array(q)[0]])
+        elif mid in (_MSG_POSITION_TARGET_LOCAL_NED, _MSG_SET_POSITION_TARGET_LOCAL_NED) and not (
+            m.type_mask & 0x7  # position not ignored
+        ):
+            rows["possp"].append([t, m.x, m.y, m.z])
+            rows["yawsp"].append([t, m.yaw])
+
+    def ch(key: str, name: str) -> Channel | None:
+        r = rows[key]
+        if not r:
+            return None
+        a = np.asarray(r, dtype=float)
+        return Channel(a[:, 0], a[:, 1:], name)
+
+    raw.pos_ned_m = ch("pos", "LOCAL_POSITION_NED.x/y/z")
+    raw.vel_ned_m_s = ch("vel", "LOCAL_POSITION_NED.vx/vy/vz")
+    raw.q_wxyz = ch("q", "ATTITUDE_QUATERNION.q1..q4")
+    raw.euler_rad = ch("euler", "ATTITUDE.roll/pitch/yaw")
+    raw.rates_frd_rad_s = ch("rates", "ATTITUDE.rollspeed/pitchspeed/yawspeed")
+    # What the offboard controller sent (SET_ATTITUDE_TARGET) is the commanded input; the
+    # vehicle's ATTITUDE_TARGET echo is the fallback (e.g. a log of a manual or PX4 flight).
+    pre, name = ("s_", "SET_ATTITUDE_TARGET") if rows["s_thr"] else ("", "ATTITUDE_TARGET")
+    raw.thrust_norm = ch(pre + "thr", f"{name}.thrust")
+    raw.att_sp_euler_rad = ch(pre + "attsp", f"{name}.q")
+    raw.rates_sp_frd_rad_s = ch(pre + "ratesp", f"{name}.body_*_rate")
+    raw.pos_sp_ned_m = ch("possp", "POSITION_TARGET_LOCAL_NED.x/y/z")
+    raw.yaw_sp_rad = ch("yawsp", "POSITION_TARGET_LOCAL_NED.yaw")
+    raw.armed = ch("armed", "HEARTBEAT.base_mode")
+    raw.airborne = ch("air", "EXTENDED_SYS_STATE.landed_state")
+    if raw.pos_ned_m is not None and raw.pos_ned_m.n >= 2:
+        rate = 1.0 / raw.pos_ned_m.median_period_s()
+        if rate < 5.0:
+            raw.warnings.append(f"LOCAL_POSITION_NED only at {rate:.1f} Hz: predictions are coarse")
+    return raw
+
+
+def read_tlog(path: str | Path, cfg: SeriesConfig | None = None) -> FlightSeries:
+    """Return the ``FlightSeries`` of a MAVLink telemetry log.
+
+    Raises ``LogFormatError`` for an empty file, a file with no decodable frame, or one without
+    vehicle state (the message names the missing messages and the modes still possible).
+    """
+    p = Path(path)
+    data = p.read_bytes()
+    if not data:
+        raise LogFormatError(f"{p}: the file is empty")
+    scan = scan_tlog(data)
+    if not scan.messages:
+        if scan.frames_total == 0:
+            raise LogFormatError(
+                f"{p}: no MAVLink frame found ({len(data)} bytes"
+                + (", truncated mid-frame" if scan.truncated_tail else "")
+                + "); not a readable .tlog"
+            )
+        raise LogFormatError(
+            f"{p}: {scan.frames_total} MAVLink frame(s) but none with vehicle state"
+            " (LOCAL_POSITION_NED, ATTITUDE); no replay mode is possible"
+        )
+    raw = tlog_to_raw(scan, str(p))
+    return build_series(raw, cfg)

@@ -1,0 +1,412 @@
+"""The control loop: ticks clocked by vehicle time, ParallelMPC.step, safety filter, setpoint out.
+
+A tick runs when the assembled state's vehicle time (the older of position and attitude, so both
+parts are fresh) crosses the next multiple of the control period. This works at any simulator
+speed and in lockstep, where the simulator only advances when a setpoint arrives. A wall-clock
+watchdog in the same task catches missing telemetry: after ``stale_hold_periods`` periods without
+a fresh sample it sends a level hover setpoint each period (stale hold, with a warning); beyond
+``stale_limit_s`` it stops commanding for good, so PX4's own offboard-loss failsafe acts
+(COM_OF_LOSS_T) and the daemon does not fight it.
+
+Every setpoint, MPC or hover, passes :func:`safety.filter_setpoint`. When the loop is switched
+off (vehicle left OFFBOARD, stop requested) no further setpoint is sent — also not one whose step
+was already running.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pmpc_offboard.algorithm.layout import POS, YAW, Interface
+from pmpc_offboard.service.plan import FlightPlan
+from pmpc_offboard.service.recorder import ControllerLog, TickRecord
+from pmpc_offboard.service.safety import (
+    SafetyFlag,
+    SafetyLimits,
+    filter_setpoint,
+    hover_setpoint,
+)
+from pmpc_offboard.service.state_assembly import AssembledState, StateAssembler
+
+FloatArray = NDArray[np.float64]
+
+log = logging.getLogger(__name__)
+
+
+class LoopMode(StrEnum):
+    """What the loop sends each tick."""
+
+    #: nothing (before pre-stream, after a takeover, after the stale limit, after the flight).
+    OFF = "off"
+    #: level hover setpoints at the current yaw (pre-stream before OFFBOARD).
+    HOVER = "hover"
+    #: ParallelMPC.step on the flight plan (approach, tracking, hold).
+    TRACK = "track"
+
+
+class SetpointSink(Protocol):
+    """Where safe setpoints go (the link adapter encodes SET_ATTITUDE_TARGET)."""
+
+    def send_setpoint(self, u: FloatArray, interface: Interface, t_vehicle_s: float) -> None:
+        """Send one setpoint now (u in the interface's layout; vehicle time in s)."""
+        ...
+
+
+class StepController(Protocol):
+    """What the loop needs of ``ParallelMPC`` (Alg. 3)."""
+
+    def step(self, state12: FloatArray, t_s: float) -> Any:
+        """Return a ControlStep (``u``, ``status``, ``model_source``, ``model_version``...)."""
+        ...
+
+
+@dataclass
+class LoopStats:
+    """Figures of the run (summary.json)."""
+
+    ticks: int = 0
+    track_ticks: int = 0
+    sent: int = 0
+    #: [s] telemetry received -> setpoint sent, per tick (track and hover ticks).
+    latencies_s: list[float] = field(default_factory=list)
+    #: [s] wall time of ParallelMPC.step per track tick.
+    step_s: list[float] = field(default_factory=list)
+    #: ticks over the period, plus tick boundaries lost while a step was still running.
+    deadline_misses: int = 0
+    skipped_boundaries: int = 0
+    #: ticks whose setpoint was not the MPC's solution (status not solved, step error).
+    fallbacks: int = 0
+    step_errors: int = 0
+    #: setpoints the safety filter changed, by flag name.
+    safety_limited: dict[str, int] = field(default_factory=dict)
+    stale_hold_ticks: int = 0
+    stale_events: int = 0
+    #: model versions seen in ControlStep results (learner publications).
+    model_versions: set[int] = field(default_factory=set)
+    stalls: int = 0
+
+
+def _field(obj: Any, name: str, default: Any) -> Any:
+    return getattr(obj, name, default) if obj is not None else default
+
+
+def _float_or_nan(v: Any) -> float:
+    try:
+        return float(v) if v is not None else math.nan
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _status_name(status: Any) -> str:
+    if status is None:
+        return ""
+    return str(getattr(status, "name", status)).lower()
+
+
+class ControlLoop:
+    """Tick on vehicle time, call the controller, filter, send, record (see module docstring).
+
+    Dependencies are injected: ``controller`` (ParallelMPC or a fake), ``assembler``, ``plan``,
+    ``sink``, ``recorder``. ``hover_thrust_fn(state12) -> thrust_norm`` gives the hover estimate.
+    ``time_scale`` is vehicle seconds per wall second (simulator speed) for the wall-clock
+    watchdog thresholds; ``clock`` is a monotonic wall clock in s.
+    """
+
+    def __init__(
+        self,
+        *,
+        controller: StepController,
+        assembler: StateAssembler,
+        plan: FlightPlan,
+        sink: SetpointSink,
+        limits: SafetyLimits,
+        interface: Interface,
+        period_s: float,
+        hover_thrust_fn: Callable[[FloatArray], float],
+        recorder: ControllerLog | None = None,
+        status_fn: Callable[[], tuple[str, str]] = lambda: ("", ""),
+        step_in_thread: bool = True,
+        stale_hold_periods: int = 3,
+        stale_limit_s: float = 1.0,
+        time_scale: float = 1.0,
+        watchdog_stall_s: float = 0.5,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.controller = controller
+        self.assembler = assembler
+        self.plan = plan
+        self.sink = sink
+        self.limits = limits
+        self.interface = interface
+        self.period_s = period_s
+        self.hover_thrust_fn = hover_thrust_fn
+        self.recorder = recorder
+        self.status_fn = status_fn
+        self.stale_hold_periods = stale_hold_periods
+        self.stale_limit_s = stale_limit_s
+        self.time_scale = time_scale
+        self.watchdog_stall_s = watchdog_stall_s
+        self.clock = clock
+        self.stats = LoopStats()
+        self._mode = LoopMode.OFF
+        #: why commanding stopped for good (``operator``, ``stale_limit``, ``done``...), or None.
+        self.off_reason: str | None = None
+        self._wake = asyncio.Event()
+        self._last_k: int | None = None
+        self._last_tick_wall = -math.inf
+        self._stale = False
+        self._executor = (
+            concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="pmpc-step")
+            if step_in_thread
+            else None
+        )
+        #: the last track tick's ControlStep (console, summary).
+        self.last_step: Any = None
+        self.last_error_m = math.nan
+        #: set once when the stale limit is crossed (the supervisor waits on it).
+        self.stale_limit_event = asyncio.Event()
+        self.last_state: AssembledState | None = None
+
+    # -- mode -------------------------------------------------------------------------------
+
+    @property
+    def mode(self) -> LoopMode:
+        """Return what the loop sends each tick."""
+        return self._mode
+
+    @property
+    def latched_off(self) -> bool:
+        """Return True once commanding stopped for good."""
+        return self.off_reason is not None
+
+    def set_mode(self, mode: LoopMode) -> None:
+        """Switch what the loop sends (ignored once latched off)."""
+        if self.latched_off:
+            return
+        if mode is not self._mode:
+            log.info("control loop: %s -> %s", self._mode, mode)
+        self._mode = mode
+        self._wake.set()
+
+    def stop_commanding(self, reason: str) -> None:
+        """Stop sending setpoints at once and for good (never switches back by itself)."""
+        if self.off_reason is None:
+            self.off_reason = reason
+            log.warning("control loop: stop commanding (%s)", reason)
+        self._mode = LoopMode.OFF
+        self._wake.set()
+
+    def notify(self) -> None:
+        """Tell the loop that a telemetry sample arrived (called by the receive path)."""
+        self._wake.set()
+
+    # -- run --------------------------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Run ticks and the watchdog until cancelled."""
+        try:
+            while True:
+                timeout = self.period_s / self.time_scale
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._wake.wait(), timeout)
+                self._wake.clear()
+                await self._service()
+        finally:
+            self.close()
+
+    async def _service(self) -> None:
+        now = self.clock()
+        silence = now - self.assembler.last_rx_s
+        if (
+            self._mode is not LoopMode.OFF
+            and math.isfinite(silence)
+            and self._check_stale(now, silence)
+        ):
+            return
+        st = self.assembler.assemble()
+        if st is None or self._mode is LoopMode.OFF:
+            return
+        k = math.floor(st.t_s / self.period_s + 1e-6)
+        if self._last_k is not None and k <= self._last_k:
+            return
+        if self._last_k is not None and k - self._last_k > 1 and not self._stale:
+            self.stats.skipped_boundaries += k - self._last_k - 1
+        self._last_k = k
+        if self._stale:
+            log.warning("telemetry fresh again after %.2f s: resume", silence)
+            self._stale = False
+        await self._tick(st, kind=str(self._mode))
+
+    def _check_stale(self, now: float, silence_wall_s: float) -> bool:
+        """Handle missing telemetry; return True if this wake-up was a stale-hold tick."""
+        hold_after = self.stale_hold_periods * self.period_s / self.time_scale
+        if silence_wall_s <= hold_after:
+            return False
+        if silence_wall_s * self.time_scale > self.stale_limit_s:
+            log.error(
+                "no fresh telemetry for %.2f s (limit %.2f s): stop commanding, PX4 failsafe acts",
+                silence_wall_s * self.time_scale,
+                self.stale_limit_s,
+            )
+            self.stop_commanding("stale_limit")
+            self.stale_limit_event.set()
+            return True
+        if not self._stale:
+            self._stale = True
+            self.stats.stale_events += 1
+            log.warning("telemetry stale for %.3f s: hold setpoint", silence_wall_s)
+        if now - self._last_tick_wall >= 0.999 * self.period_s / self.time_scale:
+            self._stale_hold(now)
+        return True
+
+    def _stale_hold(self, now: float) -> None:
+        st = self.assembler.assemble()
+        x = st.x if st is not None else np.full(12, math.nan)
+        t = st.t_newest_s if st is not None else math.nan
+        hover = self._hover_thrust(x)
+        u = hover_setpoint(self.interface, float(x[YAW]), hover, self.limits)
+        safe = filter_setpoint(u, self.interface, x, self.limits, hover)
+        self._send(safe.u, t)
+        self._last_tick_wall = now
+        self.stats.stale_hold_ticks += 1
+        self._count_flags(safe.flags)
+        self._record(st, x, t, "stale_hold", u, safe.u, int(safe.flags), None, 0.0, math.nan, False)
+
+    def _hover_thrust(self, x: FloatArray) -> float:
+        try:
+            return float(self.hover_thrust_fn(x))
+        except Exception:  # a hover estimate must never stop a hold
+            log.exception("hover thrust estimate failed; using mid-range thrust")
+            return 0.5 * (self.limits.thrust_min_norm + self.limits.thrust_max_norm)
+
+    async def _run_step(self, x: FloatArray, t_s: float) -> Any:
+        if self._executor is None:
+            return self.controller.step(x, t_s)
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._executor, self.controller.step, x, t_s)
+
+    async def _tick(self, st: AssembledState, kind: str) -> None:
+        x = st.x
+        t = st.t_s
+        hover = self._hover_thrust(x)
+        res: Any = None
+        step_s = 0.0
+        if self._mode is LoopMode.TRACK:
+            t0 = self.clock()
+            try:
+                res = await self._run_step(x.copy(), t)
+                u_raw = np.asarray(res.u, dtype=float)
+            except Exception:
+                # A failing step is a bug or bad data: hover, count it, keep flying.
+                log.exception("ParallelMPC.step failed at t=%.3f s: hover setpoint", t)
+                self.stats.step_errors += 1
+                self.stats.fallbacks += 1
+                u_raw = hover_setpoint(self.interface, float(x[YAW]), hover, self.limits)
+                res = None
+            step_s = self.clock() - t0
+            self.stats.step_s.append(step_s)
+            self.stats.track_ticks += 1
+            if res is not None:
+                status = _status_name(_field(res, "status", None))
+                if status and status not in ("solved", "ok"):
+                    self.stats.fallbacks += 1
+                version = _field(res, "model_version", None)
+                if version is not None:
+                    self.stats.model_versions.add(int(version))
+                self.last_step = res
+        else:
+            u_raw = hover_setpoint(self.interface, float(x[YAW]), hover, self.limits)
+        if self._mode is LoopMode.OFF:
+            return  # switched off while the step ran: send nothing
+        safe = filter_setpoint(u_raw, self.interface, x, self.limits, hover)
+        self._send(safe.u, t)
+        done = self.clock()
+        self._last_tick_wall = done
+        latency = done - st.rx_s
+        miss = latency > self.period_s / self.time_scale
+        self.stats.ticks += 1
+        self.stats.latencies_s.append(latency)
+        if miss:
+            self.stats.deadline_misses += 1
+        if step_s > self.watchdog_stall_s:
+            self.stats.stalls += 1
+            log.warning("control tick stalled: step took %.3f s", step_s)
+        self._count_flags(safe.flags)
+        self.last_state = st
+        ref = self.plan.ref_position(t)
+        self.last_error_m = float(np.linalg.norm(x[POS] - ref))
+        self._record(st, x, t, kind, u_raw, safe.u, int(safe.flags), res, step_s, latency, miss)
+
+    def _send(self, u: FloatArray, t_s: float) -> None:
+        try:
+            self.sink.send_setpoint(u, self.interface, t_s)
+            self.stats.sent += 1
+        except Exception:
+            log.exception("sending a setpoint failed")
+
+    def _count_flags(self, flags: SafetyFlag) -> None:
+        for f in SafetyFlag:
+            if f.value and flags & f and f.name:
+                self.stats.safety_limited[f.name] = self.stats.safety_limited.get(f.name, 0) + 1
+
+    def _record(
+        self,
+        st: AssembledState | None,
+        x: FloatArray,
+        t: float,
+        kind: str,
+        u_raw: FloatArray,
+        u_sent: FloatArray,
+        flags: int,
+        res: Any,
+        step_s: float,
+        latency_s: float,
+        miss: bool,
+    ) -> None:
+        if self.recorder is None:
+            return
+        phase, mode = self.status_fn()
+        t_traj = self.plan.trajectory_time_s(t) if math.isfinite(t) else None
+        ref = self.plan.ref_position(t) if math.isfinite(t) else np.full(3, math.nan)
+        self.recorder.write(
+            TickRecord(
+                t_vehicle_s=t,
+                t_traj_s=math.nan if t_traj is None else t_traj,
+                phase=phase,
+                mode=mode,
+                kind=kind,
+                state=tuple(float(v) for v in x),
+                ref_pos_ned_m=(float(ref[0]), float(ref[1]), float(ref[2])),
+                u_raw=tuple(float(v) for v in u_raw),  # type: ignore[arg-type]
+                u_sent=tuple(float(v) for v in u_sent),  # type: ignore[arg-type]
+                safety_flags=flags,
+                status=_status_name(_field(res, "status", None)),
+                model_source=str(_field(res, "model_source", "")),
+                model_version=int(_field(res, "model_version", -1)),
+                pred_err_m=_float_or_nan(_field(res, "onestep_pred_error_m", None)),
+                pool_size=int(_field(res, "pool_size", -1)),
+                step_ms=step_s * 1e3,
+                latency_ms=latency_s * 1e3,
+                pos_age_s=st.pos_age_s if st is not None else math.nan,
+                att_age_s=st.att_age_s if st is not None else math.nan,
+                deadline_miss=miss,
+            )
+        )
+
+    def close(self) -> None:
+        """Shut the step worker thread down (idempotent)."""
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None

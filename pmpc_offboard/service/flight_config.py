@@ -1,0 +1,182 @@
+"""``FlightConfig``: everything the offboard daemon needs for one flight, typed, frozen, validated.
+
+Built from a plain dict (a parsed TOML table) with :meth:`FlightConfig.from_dict`; unknown keys
+and out-of-range values raise :class:`~pmpc_offboard.errors.ConfigError` naming the field.
+The learner/MPC settings stay a plain mapping (``pmpc``) handed to ``PMPCConfig`` by the runner,
+so this module does not depend on the algorithm's config layout.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.config import dataclass_from_dict
+from pmpc_offboard.errors import ConfigError
+
+#: Allowed values of :attr:`FlightConfig.reference_clock`.
+REFERENCE_CLOCKS = ("track_start", "vehicle")
+#: Allowed values of :attr:`FlightConfig.takeoff`.
+TAKEOFF_MODES = ("px4",)
+
+
+def _finite(name: str, value: float) -> None:
+    if not math.isfinite(value):
+        raise ConfigError(f"{name} must be finite, got {value!r}")
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """One flight of the offboard daemon (issue #5 items 2–4); SI units, NED frame."""
+
+    #: [Hz] control rate, ticks clocked by vehicle time (50 default, 100 possible).
+    rate_hz: float = 50.0
+    #: control interface: ``attitude`` (q + thrust) or ``rates`` (body rates + thrust).
+    interface: Interface = Interface.ATTITUDE
+    #: reference trajectory name for ``references.reference_from_name`` (``helix`` = eq. 27).
+    trajectory: str = "helix"
+    #: keyword parameters of the trajectory (e.g. ``{"z0_m": -1.0}``).
+    trajectory_params: dict[str, Any] = field(default_factory=dict)
+    #: [s] tracking duration (trajectory time; the paper's experiment runs 40 s).
+    duration_s: float = 40.0
+    #: built-in simulator scenario name (``paper``, ``nominal``...; ignored for real vehicles).
+    scenario: str = "paper"
+    #: seed of the simulator scenario and the learner.
+    seed: int = 0
+    #: [rad] maximum tilt of any attitude setpoint (PX4 MPC_TILTMAX_AIR is 45°; we stay lower).
+    tilt_max_rad: float = math.radians(35.0)
+    #: [-] normalised collective thrust limits of every setpoint (0..1).
+    thrust_min_norm: float = 0.05
+    thrust_max_norm: float = 0.9
+    #: [rad/s] body-rate limit of ``rates`` setpoints (and the tilt-recovery gain's output).
+    rate_max_rad_s: float = 2.0
+    #: [m] geofence box, NED, relative to the vehicle's local origin: min and max corners.
+    geofence_min_ned_m: tuple[float, float, float] = (-10.0, -10.0, -12.0)
+    geofence_max_ned_m: tuple[float, float, float] = (10.0, 10.0, 0.5)
+    #: [m/s²] horizontal braking acceleration assumed by the geofence's stopping distance.
+    geofence_brake_m_s2: float = 2.0
+    #: stale state: after this many control periods without fresh telemetry -> hold setpoint.
+    stale_hold_periods: int = 3
+    #: [s] stale beyond this -> stop commanding and let PX4's own failsafe act (COM_OF_LOSS_T).
+    stale_limit_s: float = 1.0
+    #: [s] how long setpoints are streamed before the switch to OFFBOARD (PX4 needs > 1 s).
+    prestream_s: float = 1.5
+    #: [m] take-off altitude above the local origin (positive up).
+    takeoff_alt_m: float = 1.0
+    #: how the take-off is flown: ``px4`` = AUTO.TAKEOFF, then OFFBOARD in the air.
+    takeoff: str = "px4"
+    #: [m/s] speed of the approach from the take-off point to the reference start.
+    approach_speed_m_s: float = 0.5
+    #: trajectory clock: ``track_start`` (t = 0 when tracking starts) or ``vehicle`` (t = vehicle
+    #: time since boot, so a simulator scenario and the metric phases line up with the paper run).
+    reference_clock: str = "track_start"
+    #: land and disarm at the end of the track (False: switch to hold and leave it to the pilot).
+    land_at_end: bool = True
+    #: must be True to arm anything that is not the built-in simulator.
+    confirm_real_vehicle: bool = False
+    #: run ``ParallelMPC.step`` in a dedicated worker thread (True) or inline on the event loop.
+    step_in_thread: bool = True
+    #: [s] wall-clock watchdog: a control tick taking longer than this is logged as a stall.
+    watchdog_stall_s: float = 0.5
+    #: [s] timeouts of the supervisor's phases (wall/vehicle time, see Supervisor).
+    connect_timeout_s: float = 15.0
+    phase_timeout_s: float = 30.0
+    #: built-in simulator: time mode ``lockstep`` or ``realtime``, and speed factor for realtime.
+    sim_time_mode: str = "lockstep"
+    sim_speed: float = 1.0
+    #: ``PMPCConfig`` fields as a plain table (passed to the algorithm's config by the runner).
+    pmpc: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        """Validate every field; ConfigError names the first bad one."""
+        for name in (
+            "rate_hz", "duration_s", "tilt_max_rad", "thrust_min_norm", "thrust_max_norm",
+            "rate_max_rad_s", "geofence_brake_m_s2", "stale_limit_s", "prestream_s",
+            "takeoff_alt_m", "approach_speed_m_s", "watchdog_stall_s", "connect_timeout_s",
+            "phase_timeout_s", "sim_speed",
+        ):
+            _finite(name, float(getattr(self, name)))
+        if not isinstance(self.interface, Interface):
+            try:
+                object.__setattr__(self, "interface", Interface(self.interface))
+            except ValueError as exc:
+                raise ConfigError(f"interface: {self.interface!r} is not attitude|rates") from exc
+        if self.interface is Interface.TORQUE:
+            raise ConfigError("interface: torque is for the in-process reproduction only")
+        if not 1.0 <= self.rate_hz <= 250.0:
+            raise ConfigError(f"rate_hz must be in [1, 250], got {self.rate_hz}")
+        if self.duration_s <= 0.0:
+            raise ConfigError(f"duration_s must be > 0, got {self.duration_s}")
+        if not 0.0 < self.tilt_max_rad < math.radians(80.0):
+            raise ConfigError(f"tilt_max_rad must be in (0, 80°), got {self.tilt_max_rad}")
+        if not 0.0 <= self.thrust_min_norm < self.thrust_max_norm <= 1.0:
+            raise ConfigError(
+                "thrust_min_norm/thrust_max_norm must satisfy 0 <= min < max <= 1, got "
+                f"{self.thrust_min_norm}, {self.thrust_max_norm}"
+            )
+        if self.rate_max_rad_s <= 0.0:
+            raise ConfigError(f"rate_max_rad_s must be > 0, got {self.rate_max_rad_s}")
+        lo, hi = self.geofence_min_ned_m, self.geofence_max_ned_m
+        if len(lo) != 3 or len(hi) != 3:
+            raise ConfigError("geofence_min_ned_m/geofence_max_ned_m must have 3 values each")
+        for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
+            _finite(f"geofence_min_ned_m[{i}]", float(a))
+            _finite(f"geofence_max_ned_m[{i}]", float(b))
+            if not a < b:
+                raise ConfigError(f"geofence_min_ned_m[{i}] must be < geofence_max_ned_m[{i}]")
+        if self.geofence_brake_m_s2 <= 0.0:
+            raise ConfigError("geofence_brake_m_s2 must be > 0")
+        if not isinstance(self.stale_hold_periods, int) or self.stale_hold_periods < 1:
+            raise ConfigError(
+                f"stale_hold_periods must be an int >= 1, got {self.stale_hold_periods}"
+            )
+        if self.stale_limit_s <= self.stale_hold_periods / self.rate_hz:
+            raise ConfigError("stale_limit_s must exceed stale_hold_periods control periods")
+        if self.prestream_s <= 1.0:
+            raise ConfigError(
+                f"prestream_s must be > 1 s (PX4 offboard rule), got {self.prestream_s}"
+            )
+        if not 0.3 <= self.takeoff_alt_m <= 50.0:
+            raise ConfigError(f"takeoff_alt_m must be in [0.3, 50], got {self.takeoff_alt_m}")
+        if -self.takeoff_alt_m <= lo[2] or -self.takeoff_alt_m >= hi[2]:
+            raise ConfigError("takeoff_alt_m must lie inside the geofence's altitude range")
+        if self.takeoff not in TAKEOFF_MODES:
+            raise ConfigError(f"takeoff must be one of {TAKEOFF_MODES}, got {self.takeoff!r}")
+        if self.approach_speed_m_s <= 0.0:
+            raise ConfigError("approach_speed_m_s must be > 0")
+        if self.reference_clock not in REFERENCE_CLOCKS:
+            raise ConfigError(
+                f"reference_clock must be one of {REFERENCE_CLOCKS}, got {self.reference_clock!r}"
+            )
+        if self.sim_time_mode not in ("lockstep", "realtime"):
+            raise ConfigError(
+                f"sim_time_mode must be lockstep|realtime, got {self.sim_time_mode!r}"
+            )
+        if not 0.1 <= self.sim_speed <= 100.0:
+            raise ConfigError(f"sim_speed must be in [0.1, 100], got {self.sim_speed}")
+        for name in ("watchdog_stall_s", "connect_timeout_s", "phase_timeout_s"):
+            if float(getattr(self, name)) <= 0.0:
+                raise ConfigError(f"{name} must be > 0")
+        if not isinstance(self.trajectory, str) or not self.trajectory:
+            raise ConfigError("trajectory must be a non-empty name")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed must be an int >= 0, got {self.seed!r}")
+
+    @property
+    def period_s(self) -> float:
+        """Return the control period in s."""
+        return 1.0 / self.rate_hz
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> FlightConfig:
+        """Return a FlightConfig from a plain (TOML) table; ConfigError names a bad key."""
+        return dataclass_from_dict(cls, d)
+
+    def with_overrides(self, **changes: Any) -> FlightConfig:
+        """Return a copy with some fields replaced (validated again)."""
+        from dataclasses import replace
+
+        return replace(self, **changes)

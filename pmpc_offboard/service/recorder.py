@@ -1,0 +1,133 @@
+"""The per-tick controller log: one CSV row per control tick, flushed per row (crash-safe).
+
+Kept a separate class so the log issue can add recorders (tlog, ULog-like) beside it. Columns are
+stable and named with units (``pandas.read_csv`` reads the file as is); ``nan`` marks an absent
+value.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from pmpc_offboard.algorithm.layout import STATE_NAMES
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """What one control tick did (SI units; NED; vehicle time)."""
+
+    #: [s] vehicle time of the state used.
+    t_vehicle_s: float
+    #: [s] trajectory time (nan outside tracking).
+    t_traj_s: float
+    #: supervisor phase and vehicle flight mode at the tick.
+    phase: str
+    mode: str
+    #: loop mode: ``track`` (MPC), ``hover`` (pre-stream / hold), ``stale_hold``.
+    kind: str
+    #: state S (12) used.
+    state: tuple[float, ...]
+    #: [m] reference position (NED) at the tick.
+    ref_pos_ned_m: tuple[float, float, float]
+    #: controller output before and after the safety filter.
+    u_raw: tuple[float, float, float, float]
+    u_sent: tuple[float, float, float, float]
+    #: safety flags (``SafetyFlag`` bits).
+    safety_flags: int
+    #: MPC status name, model source/version, one-step prediction error [m], pool size.
+    status: str
+    model_source: str
+    model_version: int
+    pred_err_m: float
+    pool_size: int
+    #: [ms] MPC step time (wall) and tick latency (telemetry received -> setpoint sent).
+    step_ms: float
+    latency_ms: float
+    #: [s] vehicle-time ages of the position and attitude parts of the state.
+    pos_age_s: float
+    att_age_s: float
+    #: True if the tick's latency exceeded the control period.
+    deadline_miss: bool
+
+
+def _columns() -> list[str]:
+    cols: list[str] = []
+    for f in fields(TickRecord):
+        if f.name == "state":
+            cols += list(STATE_NAMES)
+        elif f.name == "ref_pos_ned_m":
+            cols += ["ref_x_n_m", "ref_y_e_m", "ref_z_d_m"]
+        elif f.name in ("u_raw", "u_sent"):
+            cols += [f"{f.name}_{i}" for i in range(4)]
+        else:
+            cols.append(f.name)
+    return cols
+
+
+#: CSV header of the controller log.
+COLUMNS: tuple[str, ...] = tuple(_columns())
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool):
+        return "1" if v else "0"
+    if isinstance(v, float | np.floating):
+        return "nan" if not math.isfinite(float(v)) else repr(float(v))
+    return str(v)
+
+
+class ControllerLog:
+    """Append-only CSV of :class:`TickRecord` rows; ``flush`` after every row.
+
+    Opening happens in :meth:`open`, never in the constructor (STYLE: no I/O in constructors).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._fh: IO[str] | None = None
+        self._writer: Any = None
+        #: rows written.
+        self.rows = 0
+
+    def open(self) -> None:
+        """Create the file (and its directory) and write the header."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = self.path.open("w", newline="", encoding="utf-8")
+        self._writer = csv.writer(self._fh)
+        self._writer.writerow(COLUMNS)
+        self._fh.flush()
+
+    def write(self, rec: TickRecord) -> None:
+        """Append one row and flush it to the OS."""
+        if self._fh is None:
+            return
+        row: list[str] = []
+        for f in fields(TickRecord):
+            v = getattr(rec, f.name)
+            if isinstance(v, tuple):
+                row += [_fmt(x) for x in v]
+            else:
+                row.append(_fmt(v))
+        self._writer.writerow(row)
+        self._fh.flush()
+        self.rows += 1
+
+    def close(self) -> None:
+        """Flush and close (idempotent)."""
+        if self._fh is not None:
+            self._fh.flush()
+            self._fh.close()
+            self._fh = None
+
+    def __enter__(self) -> ControllerLog:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

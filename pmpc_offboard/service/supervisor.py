@@ -1,0 +1,428 @@
+"""The supervisor: the flight's state machine and the PX4 safety behaviour around the control loop.
+
+connect -> wait for telemetry -> pre-stream setpoints (> 1 s) -> arm -> take off (AUTO.TAKEOFF)
+-> OFFBOARD -> approach the reference start -> track for the configured duration -> land ->
+disarm -> summary.
+
+Safety (issue #5 item 3):
+
+- the vehicle leaves OFFBOARD while we command it (pilot or ground station took over, or PX4's
+  failsafe): the heartbeat handler stops the control loop *synchronously* (so no further setpoint
+  leaves, also not one already being computed) and the supervisor never switches back by itself;
+  it waits for the vehicle to be disarmed by whoever took over, then reports;
+- stale telemetry beyond the limit: the loop stops commanding; PX4's offboard-loss failsafe acts
+  and is reported, not fought;
+- a stop request (Ctrl-C / SIGTERM): land (AUTO.LAND), wait for the landing and the disarm,
+  finish the logs; the outcome is ``interrupted`` and the exit status 0;
+- arming anything but the built-in simulator needs ``confirm_real_vehicle``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Protocol
+
+import numpy as np
+
+from pmpc_offboard.algorithm.layout import POS, YAW
+from pmpc_offboard.errors import VehicleError
+from pmpc_offboard.service.control_loop import ControlLoop, LoopMode
+from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.plan import FlightPlan
+from pmpc_offboard.service.state_assembly import StateAssembler
+
+log = logging.getLogger(__name__)
+
+#: MAV_LANDED_STATE values.
+LANDED_ON_GROUND = 1
+LANDED_IN_AIR = 2
+
+
+class Phase(StrEnum):
+    """Supervisor phases (the console and the log show them)."""
+
+    CONNECT = "connect"
+    WAIT_TELEMETRY = "wait_telemetry"
+    PRESTREAM = "prestream"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    OFFBOARD = "offboard"
+    APPROACH = "approach"
+    TRACK = "track"
+    LAND = "land"
+    DISARM = "disarm"
+    DONE = "done"
+    TAKEN_OVER = "taken_over"
+    FAILSAFE = "failsafe"
+    ABORTED = "aborted"
+
+
+class Outcome(StrEnum):
+    """How the flight ended (summary.json ``outcome``)."""
+
+    COMPLETED = "completed"
+    INTERRUPTED = "interrupted"
+    TAKEN_OVER = "taken_over"
+    FAILSAFE = "failsafe"
+    ABORTED = "aborted"
+
+
+class VehicleCommands(Protocol):
+    """PX4 commands the supervisor uses (``link.px4.Px4Client`` satisfies it)."""
+
+    async def arm(self) -> Any:
+        """Arm; raise VehicleError if refused."""
+        ...
+
+    async def disarm(self, force: bool = False) -> Any:
+        """Disarm; raise VehicleError if refused."""
+        ...
+
+    async def takeoff(self, alt_m: float = math.nan) -> Any:
+        """Take off (AUTO.TAKEOFF); raise VehicleError if refused."""
+        ...
+
+    async def set_mode_offboard(self) -> Any:
+        """Switch to OFFBOARD; raise VehicleError if refused."""
+        ...
+
+    async def land(self) -> Any:
+        """Land (AUTO.LAND); raise VehicleError if refused."""
+        ...
+
+
+@dataclass
+class VehicleStatus:
+    """Mode, armed state and landed state from HEARTBEAT / EXTENDED_SYS_STATE."""
+
+    mode: str = "UNKNOWN"
+    armed: bool = False
+    landed_state: int = 0
+    heartbeats: int = 0
+    #: mode history [(vehicle time s, mode)] for the summary.
+    mode_changes: list[tuple[float, str]] = field(default_factory=list)
+    _listeners: list[Callable[[VehicleStatus], None]] = field(default_factory=list)
+
+    def add_listener(self, fn: Callable[[VehicleStatus], None]) -> None:
+        """Call ``fn(status)`` synchronously on every heartbeat or landed-state update."""
+        self._listeners.append(fn)
+
+    def on_heartbeat(self, mode: str, armed: bool, t_vehicle_s: float = math.nan) -> None:
+        """Update from a HEARTBEAT (mode name as ``codec.px4_mode_name`` gives it)."""
+        if mode != self.mode:
+            self.mode_changes.append((t_vehicle_s, mode))
+            log.info("vehicle mode %s -> %s", self.mode, mode)
+        self.mode, self.armed = mode, armed
+        self.heartbeats += 1
+        for fn in list(self._listeners):
+            fn(self)
+
+    def on_landed_state(self, landed_state: int) -> None:
+        """Update from EXTENDED_SYS_STATE (MAV_LANDED_STATE)."""
+        self.landed_state = int(landed_state)
+        for fn in list(self._listeners):
+            fn(self)
+
+    @property
+    def in_air(self) -> bool:
+        """Return True in air, taking off or landing (MAV_LANDED_STATE 2, 3, 4)."""
+        return self.landed_state in (2, 3, 4)
+
+
+class StopRequested(Exception):
+    """Internal: a stop (Ctrl-C / SIGTERM) was requested while waiting."""
+
+
+class TakenOver(Exception):
+    """Internal: the vehicle left OFFBOARD (operator or failsafe) while we were commanding."""
+
+
+@dataclass
+class SupervisorReport:
+    """What happened, for the summary."""
+
+    outcome: Outcome = Outcome.ABORTED
+    reason: str = ""
+    phases: list[tuple[float, str]] = field(default_factory=list)
+    #: [s] vehicle time when tracking started / ended.
+    track_start_s: float | None = None
+    track_end_s: float | None = None
+    stale_limit_hit: bool = False
+
+
+class Supervisor:
+    """Run one flight (see module docstring). Dependencies are injected.
+
+    ``is_simulator``: the vehicle is the built-in simulator (no confirmation needed to arm).
+    ``time_scale``: vehicle seconds per wall second, used to size wall-clock timeouts.
+    """
+
+    def __init__(
+        self,
+        *,
+        config: FlightConfig,
+        vehicle: VehicleCommands,
+        status: VehicleStatus,
+        assembler: StateAssembler,
+        loop: ControlLoop,
+        plan: FlightPlan,
+        is_simulator: bool,
+        time_scale: float = 1.0,
+        poll_s: float = 0.005,
+    ) -> None:
+        self.config = config
+        self.vehicle = vehicle
+        self.status = status
+        self.assembler = assembler
+        self.loop = loop
+        self.plan = plan
+        self.is_simulator = is_simulator
+        self.time_scale = time_scale
+        self.poll_s = poll_s
+        self.phase = Phase.CONNECT
+        self.report = SupervisorReport()
+        self._stop = asyncio.Event()
+        self._taken_over = asyncio.Event()
+        self._commanding_offboard = False
+        self._expect_mode_exit = False
+        status.add_listener(self._on_status)
+
+    # -- external requests ------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        """Ask for a graceful end (land, disarm, flush): called by the SIGINT/SIGTERM handler."""
+        if not self._stop.is_set():
+            log.warning("stop requested in phase %s: landing", self.phase)
+        self._stop.set()
+
+    @property
+    def stop_requested(self) -> bool:
+        """Return True once a stop was requested."""
+        return self._stop.is_set()
+
+    # -- the safety hook (synchronous, called for every heartbeat) ---------------------------
+
+    def _on_status(self, st: VehicleStatus) -> None:
+        if not self._commanding_offboard or self._expect_mode_exit:
+            return
+        if st.heartbeats and st.mode != "OFFBOARD":
+            # Operator or PX4 failsafe took the vehicle: stop at once, never switch back.
+            stale = self.loop.off_reason == "stale_limit"
+            self.loop.stop_commanding("stale_limit" if stale else "mode_exit")
+            self._commanding_offboard = False
+            self.report.reason = f"vehicle left OFFBOARD for {st.mode}"
+            self._taken_over.set()
+            log.warning("vehicle left OFFBOARD (now %s): stopped commanding", st.mode)
+
+    # -- helpers ----------------------------------------------------------------------------
+
+    def _set_phase(self, phase: Phase) -> None:
+        self.phase = phase
+        self.report.phases.append((self.assembler.vehicle_time_s, str(phase)))
+        log.info("phase %s", phase)
+
+    async def _until(
+        self, pred: Callable[[], bool], timeout_s: float, what: str, *, interruptible: bool = True
+    ) -> None:
+        """Wait until ``pred()``; raise StopRequested / TakenOver / VehicleError (timeout)."""
+        deadline = time.monotonic() + timeout_s
+        while not pred():
+            if interruptible and self._stop.is_set():
+                raise StopRequested
+            if interruptible and (
+                self._taken_over.is_set() or self.loop.off_reason == "stale_limit"
+            ):
+                raise TakenOver
+            if time.monotonic() > deadline:
+                raise VehicleError(f"timed out after {timeout_s:.1f} s waiting for {what}")
+            await asyncio.sleep(self.poll_s)
+
+    async def _vehicle_sleep(self, duration_s: float, what: str) -> None:
+        """Wait ``duration_s`` of vehicle time (the telemetry clock)."""
+        t_end = self.assembler.vehicle_time_s + duration_s
+        wall = duration_s / self.time_scale * 3.0 + self.config.phase_timeout_s
+        await self._until(lambda: self.assembler.vehicle_time_s >= t_end, wall, what)
+
+    async def _command(self, what: str, coro: Awaitable[Any]) -> None:
+        try:
+            await coro
+        except VehicleError:
+            raise
+        except TimeoutError as exc:
+            raise VehicleError(f"{what}: no answer from the vehicle") from exc
+
+    def _state(self) -> np.ndarray:
+        st = self.assembler.assemble()
+        if st is None:
+            raise VehicleError("no state assembled from telemetry")
+        return st.x
+
+    # -- the flight -------------------------------------------------------------------------
+
+    async def run(self) -> SupervisorReport:
+        """Fly the whole sequence and return the report (never raises for flight outcomes)."""
+        try:
+            await self._fly()
+            self.report.outcome = Outcome.COMPLETED
+            self._set_phase(Phase.DONE)
+        except StopRequested:
+            await self._graceful_land()
+        except TakenOver:
+            await self._after_takeover()
+        except VehicleError as exc:
+            log.error("flight aborted: %s", exc)
+            self.report.outcome = Outcome.ABORTED
+            self.report.reason = str(exc)
+            self._set_phase(Phase.ABORTED)
+            await self._abort_safely()
+        finally:
+            if not self.loop.latched_off:
+                self.loop.stop_commanding("done")
+        return self.report
+
+    async def _fly(self) -> None:
+        cfg = self.config
+        self._set_phase(Phase.WAIT_TELEMETRY)
+        await self._until(
+            lambda: self.assembler.assemble() is not None and self.status.heartbeats > 0,
+            cfg.connect_timeout_s,
+            "position and attitude telemetry and a heartbeat",
+        )
+        if not self.is_simulator and not cfg.confirm_real_vehicle:
+            raise VehicleError(
+                "refusing to arm a vehicle that is not the built-in simulator: set "
+                "confirm_real_vehicle (--confirm-real-vehicle) to fly it"
+            )
+        if self.status.armed:
+            raise VehicleError("the vehicle is already armed: land and disarm it first")
+        self._set_phase(Phase.PRESTREAM)
+        x = self._state()
+        self.plan.hold(x[POS], float(x[YAW]))
+        self.loop.set_mode(LoopMode.HOVER)
+        await self._vehicle_sleep(cfg.prestream_s, "the setpoint pre-stream")
+
+        self._set_phase(Phase.ARM)
+        await self._command("arm", self.vehicle.arm())
+        await self._until(lambda: self.status.armed, cfg.phase_timeout_s, "armed")
+
+        self._set_phase(Phase.TAKEOFF)
+        await self._command("takeoff", self.vehicle.takeoff())
+        alt = cfg.takeoff_alt_m
+        await self._until(
+            lambda: self.status.in_air and -self._state()[POS][2] >= 0.8 * alt,
+            cfg.phase_timeout_s,
+            f"take-off to {0.8 * alt:.2f} m",
+        )
+        # Let the take-off settle (PX4 reaches its height, then loiters).
+        await self._vehicle_sleep(1.0, "take-off settling")
+
+        self._set_phase(Phase.OFFBOARD)
+        x = self._state()
+        self.plan.hold(x[POS], float(x[YAW]))
+        self.loop.set_mode(LoopMode.TRACK)
+        self._commanding_offboard = True
+        await self._command("offboard", self.vehicle.set_mode_offboard())
+        await self._until(lambda: self.status.mode == "OFFBOARD", cfg.phase_timeout_s, "OFFBOARD")
+
+        if cfg.reference_clock == "track_start":
+            self._set_phase(Phase.APPROACH)
+            x = self._state()
+            t_now = self.assembler.vehicle_time_s
+            dur = self.plan.approach(t_now, x[POS], float(x[YAW]), cfg.approach_speed_m_s)
+            await self._vehicle_sleep(dur + 1.0, "the approach")
+            t0 = self.assembler.vehicle_time_s
+        else:
+            t0 = 0.0
+        self.plan.track(t0)
+        self._set_phase(Phase.TRACK)
+        self.report.track_start_s = self.assembler.vehicle_time_s
+        t_end = t0 + cfg.duration_s
+        wall = (t_end - self.assembler.vehicle_time_s) / self.time_scale * 3 + cfg.phase_timeout_s
+        await self._until(lambda: self.assembler.vehicle_time_s >= t_end, wall, "the track")
+        self.report.track_end_s = self.assembler.vehicle_time_s
+
+        if not cfg.land_at_end:
+            x = self._state()
+            self.plan.hold(x[POS], float(x[YAW]))
+            return
+        await self._land()
+
+    async def _land(self) -> None:
+        cfg = self.config
+        self._set_phase(Phase.LAND)
+        self._expect_mode_exit = True
+        await self._command("land", self.vehicle.land())
+        self.loop.stop_commanding("landing")
+        self._commanding_offboard = False
+        await self._until(
+            lambda: self.status.landed_state == LANDED_ON_GROUND or not self.status.armed,
+            cfg.phase_timeout_s * 2,
+            "the landing",
+            interruptible=False,
+        )
+        self._set_phase(Phase.DISARM)
+        try:
+            # PX4 disarms by itself after landing (COM_DISARM_LAND); ask if it has not.
+            await self._until(lambda: not self.status.armed, 3.0 / self.time_scale + 1.0,
+                              "auto-disarm", interruptible=False)
+        except VehicleError:
+            await self._command("disarm", self.vehicle.disarm())
+            await self._until(lambda: not self.status.armed, cfg.phase_timeout_s, "disarmed",
+                              interruptible=False)
+
+    async def _graceful_land(self) -> None:
+        self.report.outcome = Outcome.INTERRUPTED
+        self.report.reason = self.report.reason or f"stop requested in phase {self.phase}"
+        try:
+            if self.status.armed and self.status.in_air:
+                await self._land()
+            elif self.status.armed:
+                self.loop.stop_commanding("stop")
+                await self._command("disarm", self.vehicle.disarm())
+            else:
+                self.loop.stop_commanding("stop")
+            self._set_phase(Phase.DONE)
+        except VehicleError as exc:
+            log.error("landing after the stop request failed: %s", exc)
+            self.report.outcome = Outcome.ABORTED
+            self.report.reason += f"; landing failed: {exc}"
+
+    async def _after_takeover(self) -> None:
+        stale = self.loop.off_reason == "stale_limit"
+        self.report.outcome = Outcome.FAILSAFE if stale else Outcome.TAKEN_OVER
+        self.report.stale_limit_hit = stale
+        self._set_phase(Phase.FAILSAFE if stale else Phase.TAKEN_OVER)
+        # Whoever has the vehicle now lands it; we only watch (no command, no setpoint).
+        try:
+            await self._until(lambda: not self.status.armed or self._stop.is_set(),
+                              self.config.phase_timeout_s * 4,
+                              "the vehicle to be disarmed by whoever took over",
+                              interruptible=False)
+        except VehicleError as exc:
+            log.warning("%s; leaving the vehicle to its operator", exc)
+
+    async def _abort_safely(self) -> None:
+        """After an error: if we were commanding it in the air, hand it to PX4's land mode."""
+        if self._commanding_offboard and self.status.armed and self.status.in_air:
+            try:
+                await self._land()
+            except VehicleError as exc:
+                log.error("landing after the abort failed: %s", exc)
+        self.loop.stop_commanding("aborted")
+
+
+def stale_watch_task(sup: Supervisor) -> Callable[[], Awaitable[None]]:
+    """Return a coroutine function that marks the stale-limit failsafe in the report."""
+
+    async def watch() -> None:
+        await sup.loop.stale_limit_event.wait()
+        sup.report.stale_limit_hit = True
+        log.error("telemetry lost beyond the limit: PX4 failsafe expected, not fought")
+
+    return watch

@@ -1,0 +1,202 @@
+"""``sim-bridge`` / ``python -m sim_bridge``: run the loopback vehicle (``run``) or the demo.
+
+``sim-bridge run`` starts a :class:`sim_bridge.vehicle.SimVehicle` with PX4 SITL's two default
+links (offboard/API: 127.0.0.1:14580 -> 14540, ground station: 18570 -> 14550) and prints a
+status line on stderr once a second while it runs (Ctrl-C stops it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import importlib
+import logging
+import math
+import sys
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from pmpc_offboard.errors import ConfigError, LinkError
+
+from .impairments import ImpairmentConfig
+from .signing import SigningConfig, SigningMode, load_key
+from .telemetry import HomeConfig
+from .vehicle import LinkConfig, SimVehicle, VehicleConfig
+
+_LOG = logging.getLogger("sim_bridge")
+
+DEFAULT_OFFBOARD_URI = "udpout://127.0.0.1:14540?bind=14580"
+DEFAULT_GCS_URI = "udpout://127.0.0.1:14550?bind=18570"
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError as exc:
+        raise ConfigError(f"{what}: {text!r} is not {n} comma-separated numbers") from exc
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise ConfigError(f"{what}: {text!r} is not {n} finite comma-separated numbers")
+    return vals
+
+
+def _outage(text: str) -> tuple[float, float]:
+    a, b = _floats(text.replace(":", ","), 2, "--outage")
+    return (a, b)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of ``sim-bridge``."""
+    parser = argparse.ArgumentParser(prog="sim-bridge", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run the simulated PX4-like vehicle")
+    run.add_argument("--offboard-uri", default=DEFAULT_OFFBOARD_URI,
+                     help="offboard/API link (default %(default)s); 'none' disables it")
+    run.add_argument("--gcs-uri", default=DEFAULT_GCS_URI,
+                     help="ground-station link (default %(default)s); 'none' disables it")
+    run.add_argument("--link", action="append", default=[], metavar="URI[,PROFILE]",
+                     help="an extra link, e.g. tcpin://127.0.0.1:5760,normal (repeatable)")
+    run.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    run.add_argument("--speed", type=float, default=1.0,
+                     help="simulated seconds per wall second (inf = unpaced)")
+    run.add_argument("--lockstep", action="store_true",
+                     help="advance by --lockstep-dt per setpoint on the offboard link")
+    run.add_argument("--lockstep-dt", type=float, default=0.02, help="[s] per lockstep setpoint")
+    run.add_argument("--scenario", default="nominal",
+                     help="named scenario (nominal, paper, wind, payload, ...) or a TOML file")
+    run.add_argument("--wind", default=None, metavar="N,E,D",
+                     help="[m/s] mean NED wind added to the scenario")
+    run.add_argument("--gust", type=float, default=0.0, help="[m/s] RMS gust with --wind")
+    run.add_argument("--seed", type=int, default=0, help="seed of scenario and impairments")
+    run.add_argument("--home", default=None, metavar="LAT,LON,ALT",
+                     help="geodetic origin (deg, deg, m AMSL); default PX4 SITL's Zurich")
+    sig = run.add_argument_group("signing (MAVLink 2)")
+    sig.add_argument("--signing-key-file", default=None, help="32-byte, hex or passphrase file")
+    sig.add_argument("--signing-key-env", default=None, help="environment variable with the key")
+    sig.add_argument("--signing", choices=[m.value for m in SigningMode],
+                     default=SigningMode.ALLOW_UNSIGNED.value,
+                     help="receive policy of signed links (default %(default)s: MAVSDK can't sign)")
+    sig.add_argument("--signing-links", default="all",
+                     help="comma-separated link names to sign (offboard, gcs, linkN) or 'all'")
+    imp = run.add_argument_group("link impairments (both directions, every link)")
+    imp.add_argument("--loss", type=float, default=0.0, help="packet loss probability 0..1")
+    imp.add_argument("--latency", type=float, default=0.0, help="[s] one-way latency")
+    imp.add_argument("--jitter", type=float, default=0.0, help="[s] uniform extra delay")
+    imp.add_argument("--duplicate", type=float, default=0.0, help="duplication probability")
+    imp.add_argument("--outage", action="append", type=_outage, default=[], metavar="T0:T1",
+                     help="[s] since start: everything lost in [T0, T1) (repeatable)")
+    run.add_argument("--duration", type=float, default=None, help="[s] wall time, then exit")
+    run.add_argument("--no-status", action="store_true", help="no console status line")
+    run.add_argument("--log-level", default="WARNING", help="logging level (default WARNING)")
+    demo = sub.add_parser("demo", help="the autopilot demo (sim_bridge.demo)", add_help=False)
+    demo.add_argument("rest", nargs=argparse.REMAINDER)
+    return parser
+
+
+def build_scenario(args: argparse.Namespace) -> Any:
+    """Return the ``sim_bridge.scenario.Scenario`` selected by --scenario / --wind / --seed."""
+    from . import scenario as sc
+
+    spec = str(args.scenario)
+    if spec.endswith(".toml"):
+        try:
+            data = tomllib.loads(Path(spec).read_text(encoding="utf-8"))
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(f"--scenario {spec}: cannot read TOML ({exc})") from exc
+        table = dict(data.get("scenario", data))
+        table.setdefault("seed", args.seed)
+        scenario = sc.scenario_from_dict(table)
+    else:
+        scenario = sc.named_scenario(spec, seed=args.seed)
+    if args.wind is not None:
+        n, e, d = _floats(args.wind, 3, "--wind")
+        mean = (n, e, d)
+        g = float(args.gust)
+        if not (math.isfinite(g) and g >= 0.0):
+            raise ConfigError(f"--gust: {g} must be >= 0")
+        wind = sc.Wind(mean_ned_m_s=mean, gust_rms_m_s=(g, g, g / 3.0))
+        scenario = sc.Scenario(scenario.name, scenario.events, wind=wind,
+                               battery=scenario.battery, seed=scenario.seed,
+                               nominal=scenario.nominal)
+    return scenario
+
+
+def build_config(args: argparse.Namespace) -> VehicleConfig:
+    """Return the :class:`VehicleConfig` of parsed ``run`` arguments (ConfigError if invalid)."""
+    impair = ImpairmentConfig(loss=args.loss, latency_s=args.latency, jitter_s=args.jitter,
+                              duplicate=args.duplicate, outages_s=tuple(args.outage))
+    specs: list[tuple[str, str, str]] = []
+    if args.offboard_uri != "none":
+        specs.append((args.offboard_uri, "offboard", "onboard"))
+    if args.gcs_uri != "none":
+        specs.append((args.gcs_uri, "gcs", "normal"))
+    for i, text in enumerate(args.link):
+        uri, _, profile = text.partition(",")
+        specs.append((uri, f"link{i + 2}", profile or "normal"))
+    key = None
+    if args.signing_key_file or args.signing_key_env:
+        key = load_key(args.signing_key_file, args.signing_key_env)
+    chosen = {n.strip() for n in str(args.signing_links).split(",")}
+    links = []
+    for idx, (uri, name, profile) in enumerate(specs):
+        signing = None
+        if key is not None and ("all" in chosen or name in chosen):
+            signing = SigningConfig(key, SigningMode(args.signing), link_id=idx)
+        links.append(LinkConfig(uri, name, profile, signing, impair, impair))
+    home = HomeConfig(*_floats(args.home, 3, "--home")) if args.home else HomeConfig()
+    return VehicleConfig(
+        links=tuple(links), sysid=args.sysid, speed=args.speed, lockstep=args.lockstep,
+        lockstep_dt_s=args.lockstep_dt, home=home, seed=args.seed,
+    )
+
+
+async def run_vehicle(
+    config: VehicleConfig, simulation: Any, duration_s: float | None, status: bool
+) -> None:
+    """Run the vehicle until cancelled or ``duration_s`` of wall time; status line on stderr."""
+    async with SimVehicle(config, simulation) as vehicle:
+        for lc, (host, port) in zip(config.links, vehicle.addresses, strict=True):
+            _LOG.warning("link %s %s bound to %s:%d", lc.name, lc.uri, host, port)
+        loop = asyncio.get_running_loop()
+        t_end = math.inf if duration_s is None else loop.time() + duration_s
+        while loop.time() < t_end:
+            await asyncio.sleep(min(1.0, max(0.0, t_end - loop.time())))
+            if status:
+                sys.stderr.write("\r" + vehicle.status().line() + "\x1b[K")
+                sys.stderr.flush()
+        if status:
+            sys.stderr.write("\n")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point: return the process exit status."""
+    raw = list(sys.argv[1:] if argv is None else argv)
+    if raw[:1] == ["demo"]:
+        try:
+            demo = importlib.import_module("sim_bridge.demo")
+        except ImportError:
+            sys.stderr.write("sim-bridge demo: sim_bridge.demo is not available\n")
+            return 2
+        return int(demo.main_demo(raw[1:]) or 0)
+    args = build_parser().parse_args(raw)
+    logging.basicConfig(level=str(args.log_level).upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        from .sim import Simulation
+
+        config = build_config(args)
+        simulation = Simulation(scenario=build_scenario(args), seed=args.seed)
+    except ConfigError as exc:
+        sys.stderr.write(f"sim-bridge: {exc}\n")
+        return 2
+    try:
+        asyncio.run(run_vehicle(config, simulation, args.duration, not args.no_status))
+    except LinkError as exc:
+        sys.stderr.write(f"sim-bridge: {exc}\n")
+        return 1
+    except KeyboardInterrupt:
+        with contextlib.suppress(Exception):
+            sys.stderr.write("\n")
+    return 0

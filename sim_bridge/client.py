@@ -1,0 +1,147 @@
+"""A small asyncio MAVLink client over loopback UDP, for tests and benchmarks of the simulator.
+
+It plays the ground-station / companion side: one UDP socket, a pymavlink ``MAVLink`` codec
+(optionally signing), a queue of received messages and helpers for COMMAND_LONG / COMMAND_ACK.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections import Counter, deque
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from pmpc_offboard.errors import VehicleError
+
+from .signing import signing_timestamp_now
+
+
+class _Proto(asyncio.DatagramProtocol):
+    def __init__(self, client: MavClient) -> None:
+        self._client = client
+
+    def datagram_received(self, data: bytes, addr: tuple[str | int, ...]) -> None:
+        self._client._datagram(data, (str(addr[0]), int(addr[1])))
+
+    def error_received(self, exc: Exception) -> None:
+        self._client.errors += 1
+
+
+class MavClient:
+    """UDP MAVLink endpoint: ``async with MavClient(bind_port=0) as c: await c.recv("HEARTBEAT")``.
+
+    With ``remote`` None it answers the address of the first datagram it receives (like a
+    ``udpin`` client: the vehicle sends to it first); otherwise it sends to ``remote``.
+    """
+
+    def __init__(
+        self,
+        remote: tuple[str, int] | None = None,
+        bind_port: int = 0,
+        sysid: int = 255,
+        compid: int = 190,
+        key: bytes | None = None,
+        history: int = 20000,
+    ) -> None:
+        self.remote = remote
+        self.bind_port = bind_port
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        if key is not None:
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = signing_timestamp_now()
+        self._transport: asyncio.DatagramTransport | None = None
+        self._queue: asyncio.Queue[Any] = asyncio.Queue()
+        #: (wall time s, message) of the last ``history`` messages received.
+        self.received: deque[tuple[float, Any]] = deque(maxlen=history)
+        self.counts: Counter[str] = Counter()
+        self.errors = 0
+
+    async def __aenter__(self) -> MavClient:
+        loop = asyncio.get_running_loop()
+        self._transport, _ = await loop.create_datagram_endpoint(
+            lambda: _Proto(self), local_addr=("127.0.0.1", self.bind_port)
+        )
+        self.bind_port = int(self._transport.get_extra_info("sockname")[1])
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+    @property
+    def port(self) -> int:
+        """Return the bound local UDP port."""
+        return self.bind_port
+
+    def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        if self.remote is None:
+            self.remote = addr
+        now = time.monotonic()
+        for msg in self.mav.parse_buffer(data) or []:
+            self.counts[msg.get_type()] += 1
+            self.received.append((now, msg))
+            self._queue.put_nowait(msg)
+
+    def send_bytes(self, data: bytes) -> None:
+        """Send raw bytes (one datagram) to the vehicle."""
+        if self._transport is None or self.remote is None:
+            raise VehicleError("MavClient: no vehicle address yet")
+        self._transport.sendto(data, self.remote)
+
+    def pack(self, msg: Any) -> bytes:
+        """Return ``msg`` packed as the next frame of this client (sequence number advances)."""
+        data = bytes(msg.pack(self.mav))
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return data
+
+    def send(self, msg: Any) -> None:
+        """Pack and send one message."""
+        self.send_bytes(self.pack(msg))
+
+    def drain(self) -> None:
+        """Forget queued messages (the history in ``received`` is kept)."""
+        while not self._queue.empty():
+            self._queue.get_nowait()
+
+    async def recv(self, mtype: str | None = None, timeout_s: float = 5.0, **match: Any) -> Any:
+        """Return the next message of type ``mtype`` whose fields equal ``match``; raise on timeout."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while True:
+            left = deadline - loop.time()
+            if left <= 0:
+                raise TimeoutError(f"no {mtype or 'message'} {match or ''} within {timeout_s} s")
+            msg = await asyncio.wait_for(self._queue.get(), left)
+            if mtype is not None and msg.get_type() != mtype:
+                continue
+            if all(getattr(msg, k, None) == v for k, v in match.items()):
+                return msg
+
+    async def command(
+        self,
+        command: int,
+        *params: float,
+        target_system: int = 1,
+        target_component: int = 1,
+        timeout_s: float = 3.0,
+    ) -> int:
+        """Send COMMAND_LONG (missing params NaN, like MAVSDK); return the ACK's MAV_RESULT."""
+        p = list(params) + [math.nan] * (7 - len(params))
+        self.send(self.mav.command_long_encode(target_system, target_component, command, 0, *p))
+        ack = await self.recv("COMMAND_ACK", timeout_s, command=command)
+        return int(ack.result)
+
+    async def collect(self, duration_s: float) -> Counter[str]:
+        """Return the message counts by type received during the next ``duration_s`` seconds."""
+        before = Counter(self.counts)
+        await asyncio.sleep(duration_s)
+        with contextlib.suppress(Exception):
+            self.drain()
+        return self.counts - before

@@ -1,0 +1,997 @@
+"""The simulated vehicle's MAVLink front end: an asyncio service that speaks like PX4 SITL.
+
+:class:`SimVehicle` owns the links (``sim_bridge.links``), one MAVLink parser/encoder per peer,
+per-peer telemetry streams (``sim_bridge.streams``), command dispatch with COMMAND_ACK, the
+parameter protocol, signing and impairments, and paces a pure ``sim_bridge.sim.Simulation``.
+
+Time
+----
+Simulation time drives every time field and every stream rate. Three pacings:
+
+- real time (``speed=1``): the sim follows the event loop clock;
+- ``speed=K``: K times faster than the wall clock (``math.inf``: as fast as the CPU allows);
+- ``lockstep=True``: **the lockstep protocol**. While no setpoint has arrived on the lockstep link
+  (``lockstep_link``, default the first link) for ``lockstep_stall_s`` of wall time, the sim free
+  runs at ``speed`` (so arming, takeoff and failsafes work). Each accepted setpoint message
+  (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED, SET_ACTUATOR_CONTROL_TARGET) received on that
+  link is applied, then the sim advances by exactly ``lockstep_dt_s`` and sends the telemetry due in
+  that interval, then waits for the next setpoint. A controller that answers each telemetry burst
+  with one setpoint therefore drives time, deterministically and as fast as it computes. When the
+  setpoints stop for ``lockstep_stall_s`` the sim free runs again (and PX4's offboard-loss
+  failsafe follows after COM_OF_LOSS_T of simulated time).
+
+Physics runs in 1 ms steps (the Simulation's ``physics_dt_s``) batched between telemetry events, on
+the event loop.
+
+Drops are counted by reason in :attr:`SimVehicle.stats` (``drops``): ``bad_data``, ``bad_crc``,
+``truncated``, ``bad_signature``, ``unsigned``, ``wrong_target``, ``non_finite``,
+``rejected_setpoint``, ``unknown_message``, ``rx_impairment``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import functools
+import logging
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Final
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from pmpc_offboard.errors import ConfigError, InputError, LinkError
+from pmpc_offboard.frames import body_rates_from_euler_rates, quat_from_euler
+
+from .impairments import Impairment, ImpairmentConfig
+from .links import Link, LinkUri, PeerKey, make_link, parse_link_uri
+from .params import ParamStore, ParamType, decode_wire, encode_wire
+from .signing import SigningConfig, apply_signing, frame_is_signed, is_forged
+from .streams import PROFILES, StreamScheduler
+from .telemetry import HomeConfig, TelemetryEncoder, VehicleSnapshot
+
+_LOG = logging.getLogger(__name__)
+
+# MAV_RESULT
+ACCEPTED: Final = 0
+TEMPORARILY_REJECTED: Final = 1
+DENIED: Final = 2
+UNSUPPORTED: Final = 3
+FAILED: Final = 4
+
+# MAV_CMD
+CMD_NAV_RETURN_TO_LAUNCH: Final = 20
+CMD_NAV_LAND: Final = 21
+CMD_NAV_TAKEOFF: Final = 22
+CMD_DO_SET_MODE: Final = 176
+CMD_COMPONENT_ARM_DISARM: Final = 400
+CMD_SET_MESSAGE_INTERVAL: Final = 511
+CMD_REQUEST_MESSAGE: Final = 512
+CMD_REQUEST_AUTOPILOT_CAPABILITIES: Final = 520
+#: param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces arming/disarming (PX4's magic number).
+FORCE_MAGIC: Final = 21196
+
+_MESSAGE_INTERVAL_ID: Final = 244
+#: Parameters served for information only (PARAM_SET answers with the unchanged value).
+_READ_ONLY_PARAMS: Final = frozenset(
+    {"MAV_SYS_ID", "MAV_COMP_ID", "SYS_AUTOSTART", "SIM_HOVER_THR"}
+)
+_FRAME_LOCAL_NED: Final = 1
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """One link of the vehicle: URI, stream profile, signing, impairments per direction."""
+
+    #: ``udpin://host:port``, ``udpout://host:port[?bind=P]`` or ``tcpin://host:port``.
+    uri: str
+    name: str = ""
+    #: Default stream rates: a key of ``sim_bridge.streams.PROFILES`` (onboard, normal, minimal).
+    profile: str = "onboard"
+    signing: SigningConfig | None = None
+    rx_impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)
+    tx_impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)
+
+    def __post_init__(self) -> None:
+        parse_link_uri(self.uri)
+        if self.profile not in PROFILES:
+            raise ConfigError(f"link.profile: {self.profile!r} is not one of {sorted(PROFILES)}")
+
+    @property
+    def parsed(self) -> LinkUri:
+        """Return the parsed URI."""
+        return parse_link_uri(self.uri)
+
+
+#: PX4 SITL's two default links: offboard/API (14580 -> 14540) and ground station (18570 -> 14550).
+DEFAULT_LINKS: Final = (
+    LinkConfig("udpout://127.0.0.1:14540?bind=14580", "offboard", "onboard"),
+    LinkConfig("udpout://127.0.0.1:14550?bind=18570", "gcs", "normal"),
+)
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Front-end configuration of :class:`SimVehicle`."""
+
+    links: tuple[LinkConfig, ...] = DEFAULT_LINKS
+    #: MAVLink system / component id of the autopilot (MAVSDK takes only component 1).
+    sysid: int = 1
+    compid: int = 1
+    #: Simulated seconds per wall second (math.inf = as fast as possible).
+    speed: float = 1.0
+    lockstep: bool = False
+    #: [s] simulated time advanced per lockstep setpoint.
+    lockstep_dt_s: float = 0.02
+    #: [s] wall time without lockstep setpoints after which the sim free runs again.
+    lockstep_stall_s: float = 0.5
+    #: Index in ``links`` of the link whose setpoints drive lockstep.
+    lockstep_link: int = 0
+    #: [s] wall period of the pacing loop.
+    tick_s: float = 0.004
+    #: [s] wall time after which a silent (non-fixed) UDP peer is forgotten.
+    peer_timeout_s: float = 10.0
+    home: HomeConfig = field(default_factory=HomeConfig)
+    #: Seed of the impairment generators.
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.links:
+            raise ConfigError("vehicle.links: at least one link is needed")
+        if not 1 <= self.sysid <= 255:
+            raise ConfigError(f"vehicle.sysid: {self.sysid} not in 1..255")
+        if not 1 <= self.compid <= 255:
+            raise ConfigError(f"vehicle.compid: {self.compid} not in 1..255")
+        if not (self.speed > 0.0) or math.isnan(self.speed):
+            raise ConfigError(f"vehicle.speed: {self.speed!r} must be > 0 (inf = unpaced)")
+        if not (math.isfinite(self.lockstep_dt_s) and 1e-3 <= self.lockstep_dt_s <= 1.0):
+            raise ConfigError(f"vehicle.lockstep_dt_s: {self.lockstep_dt_s!r} not in [0.001, 1]")
+        if not (math.isfinite(self.lockstep_stall_s) and 0.01 <= self.lockstep_stall_s <= 60.0):
+            raise ConfigError(
+                f"vehicle.lockstep_stall_s: {self.lockstep_stall_s!r} not in [0.01, 60]"
+            )
+        if not 0 <= self.lockstep_link < len(self.links):
+            raise ConfigError(f"vehicle.lockstep_link: {self.lockstep_link} is not a link index")
+        if not (math.isfinite(self.tick_s) and 5e-4 <= self.tick_s <= 0.1):
+            raise ConfigError(f"vehicle.tick_s: {self.tick_s!r} not in [0.0005, 0.1]")
+        if not (math.isfinite(self.peer_timeout_s) and self.peer_timeout_s > 0.0):
+            raise ConfigError(f"vehicle.peer_timeout_s: {self.peer_timeout_s!r} must be > 0")
+
+
+@dataclass
+class VehicleStats:
+    """Counters exposed to tests and the status line."""
+
+    #: Dropped inbound frames / messages by reason.
+    drops: Counter[str] = field(default_factory=Counter)
+    #: Accepted inbound messages by type name.
+    rx: Counter[str] = field(default_factory=Counter)
+    #: Sent messages by type name (all links, all peers).
+    tx: Counter[str] = field(default_factory=Counter)
+    #: (command id, MAV_RESULT) of every COMMAND_ACK sent.
+    acks: Counter[tuple[int, int]] = field(default_factory=Counter)
+    #: Physics steps taken, lockstep steps taken.
+    physics_steps: int = 0
+    lockstep_steps: int = 0
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """One-line summary for the console."""
+
+    t_s: float
+    mode: str
+    armed: bool
+    pos_ned_m: tuple[float, float, float]
+    #: Per link: (name, number of peers, messages sent per second over the last second).
+    links: tuple[tuple[str, int, float], ...]
+
+    def line(self) -> str:
+        """Return the status as one console line."""
+        n, e, d = self.pos_ned_m
+        parts = [
+            f"t={self.t_s:8.2f}s",
+            f"{self.mode:<12}",
+            "ARMED   " if self.armed else "disarmed",
+            f"ned=({n:+7.2f},{e:+7.2f},{d:+7.2f})m",
+        ]
+        parts += [f"{name}:{peers}p {rate:5.0f}msg/s" for name, peers, rate in self.links]
+        return " ".join(parts)
+
+
+class _Peer:
+    """One client of a link: its MAVLink codec (seq, signing) and its stream rates."""
+
+    def __init__(self, key: PeerKey, mav: Any, streams: StreamScheduler, fixed: bool) -> None:
+        self.key = key
+        self.mav = mav
+        self.streams = streams
+        self.fixed = fixed
+        self.last_rx_wall_s = -math.inf
+        self.client_sysid = 0
+        self.client_compid = 0
+
+
+class _LinkState:
+    def __init__(self, index: int, config: LinkConfig, seed: int) -> None:
+        self.index = index
+        self.config = config
+        self.name = config.name or f"link{index}"
+        self.link: Link | None = None
+        self.peers: dict[PeerKey, _Peer] = {}
+        self.rx_imp = Impairment(config.rx_impairment, seed * 1000 + 2 * index)
+        self.tx_imp = Impairment(config.tx_impairment, seed * 1000 + 2 * index + 1)
+        self.opened_wall_s = 0.0
+        self.tx_msgs = 0
+        self.tx_rate_hz = 0.0
+        self._tx_msgs_prev = 0
+
+
+def _transition(result: Any) -> int:
+    """Return the MAV_RESULT PX4's commander sends for a refused state transition.
+
+    PX4 answers a denied arming or mode transition (failed checks, no offboard stream, RTL on the
+    ground) with TEMPORARILY_REJECTED; the pure autopilot reports it as DENIED.
+    """
+    r = int(result)
+    return TEMPORARILY_REJECTED if r == DENIED else r
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def _param_id(raw: Any) -> str:
+    if isinstance(raw, bytes | bytearray):
+        raw = raw.decode("ascii", errors="replace")
+    return str(raw).rstrip("\x00")
+
+
+def _default_simulation() -> Any:
+    from .sim import Simulation  # imported lazily: the front end can be tested with a fake
+
+    return Simulation()
+
+
+class SimVehicle:
+    """Asyncio MAVLink service around a pure ``Simulation``: ``async with SimVehicle(cfg) as v``."""
+
+    def __init__(self, config: VehicleConfig | None = None, simulation: Any | None = None) -> None:
+        self.config = config or VehicleConfig()
+        self.simulation = simulation if simulation is not None else _default_simulation()
+        self.stats = VehicleStats()
+        self._links = [
+            _LinkState(i, lc, self.config.seed) for i, lc in enumerate(self.config.links)
+        ]
+        self._encoder = TelemetryEncoder(self.config.sysid, self.config.compid, self.config.home)
+        self.params = ParamStore(
+            self._initial_params(), on_change=self._param_changed, read_only=_READ_ONLY_PARAMS
+        )
+        self._runner: asyncio.Task[None] | None = None
+        self._timers: set[asyncio.TimerHandle] = set()
+        self._last_hb_key: tuple[bool, int] | None = None
+        self._snapshot_cache: VehicleSnapshot | None = None
+        self._last_lockstep_wall_s = -math.inf
+        self._held = False
+        self._wall0 = 0.0
+        self._sim0 = 0.0
+        self._behind_warned = False
+        self._started = False
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def start(self) -> None:
+        """Open every link and start the pacing task; raise LinkError if a link cannot open."""
+        if self._started:
+            raise RuntimeError("SimVehicle already started")
+        opened: list[Link] = []
+        loop = asyncio.get_running_loop()
+        try:
+            for ls in self._links:
+                ls.link = make_link(
+                    ls.config.parsed,
+                    functools.partial(self._on_receive, ls),
+                    functools.partial(self._peer_gone, ls),
+                )
+                await ls.link.open()
+                opened.append(ls.link)
+                ls.opened_wall_s = loop.time()
+                for key in ls.link.fixed_peers:
+                    self._add_peer(ls, key, fixed=True)
+        except LinkError:
+            for link in opened:
+                await link.close()
+            raise
+        self._started = True
+        self._runner = asyncio.create_task(self._run(), name="sim-vehicle")
+        _LOG.info("sim vehicle sysid %d up on %s", self.config.sysid, self.addresses)
+
+    async def stop(self) -> None:
+        """Stop pacing, cancel pending impaired sends and close the links."""
+        if self._runner is not None:
+            self._runner.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._runner
+            self._runner = None
+        for h in self._timers:
+            h.cancel()
+        self._timers.clear()
+        for ls in self._links:
+            if ls.link is not None:
+                await ls.link.close()
+        self._started = False
+
+    async def __aenter__(self) -> SimVehicle:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.stop()
+
+    @property
+    def addresses(self) -> list[tuple[str, int]]:
+        """Return the bound local (host, port) of every link, in config order."""
+        return [ls.link.local_address if ls.link else ("", 0) for ls in self._links]
+
+    def peer_rates_hz(self, link_index: int) -> dict[PeerKey, dict[int, float]]:
+        """Return the configured stream rates (msg id -> Hz) of every peer of a link."""
+        return {k: p.streams.rates_hz() for k, p in self._links[link_index].peers.items()}
+
+    def status(self) -> VehicleStatus:
+        """Return the current :class:`VehicleStatus`."""
+        snap = self.snapshot()
+        ap = self.simulation.autopilot
+        return VehicleStatus(
+            snap.t_s,
+            str(ap.mode.name if hasattr(ap.mode, "name") else ap.mode),
+            bool(ap.armed),
+            (float(snap.pos_ned_m[0]), float(snap.pos_ned_m[1]), float(snap.pos_ned_m[2])),
+            tuple((ls.name, len(ls.peers), ls.tx_rate_hz) for ls in self._links),
+        )
+
+    async def _run(self) -> None:
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(self._pace(), name="sim-pace")
+            tg.create_task(self._housekeeping(), name="sim-housekeeping")
+
+    # ------------------------------------------------------------------ time
+
+    async def _pace(self) -> None:
+        loop = asyncio.get_running_loop()
+        self._wall0, self._sim0 = loop.time(), self.simulation.t_s
+        self._send_heartbeats()
+        unpaced = math.isinf(self.config.speed)
+        while True:
+            await asyncio.sleep(0.0 if unpaced else self.config.tick_s)
+            now = loop.time()
+            stall_s = self.config.lockstep_stall_s
+            if self.config.lockstep and now - self._last_lockstep_wall_s < stall_s:
+                self._held = True
+                continue
+            if self._held:  # leaving lockstep: resume free running from here, no jump
+                self._held = False
+                self._wall0, self._sim0 = now, self.simulation.t_s
+            if unpaced:
+                target = self.simulation.t_s + 0.02
+            else:
+                target = self._sim0 + (now - self._wall0) * self.config.speed
+                if target - self.simulation.t_s > 0.5:  # cannot keep up: drop the backlog
+                    if not self._behind_warned:
+                        _LOG.warning("simulation cannot keep up with speed %.1f", self.config.speed)
+                        self._behind_warned = True
+                    self._wall0, self._sim0 = now, self.simulation.t_s
+                    target = self.simulation.t_s + self.config.tick_s * self.config.speed
+            self.advance_to(target)
+
+    def advance_to(self, target_t_s: float) -> None:
+        """Step the physics up to ``target_t_s`` (s), sending telemetry when it falls due."""
+        sim = self.simulation
+        dt = float(sim.physics_dt_s)
+        while True:
+            n_max = int((target_t_s - sim.t_s) / dt + 1e-6)
+            if n_max <= 0:
+                return
+            next_due = min(
+                (p.streams.next_due_s() for ls in self._links for p in ls.peers.values()),
+                default=math.inf,
+            )
+            n = min(n_max, max(1, math.ceil((next_due - sim.t_s) / dt - 1e-6)))
+            for _ in range(n):
+                sim.step()
+            self.stats.physics_steps += n
+            self._snapshot_cache = None
+            self._after_change()
+            self._emit_due()
+
+    def _lockstep_setpoint(self, ls: _LinkState) -> None:
+        if not self.config.lockstep or ls.index != self.config.lockstep_link:
+            return
+        self._last_lockstep_wall_s = asyncio.get_running_loop().time()
+        self.stats.lockstep_steps += 1
+        self.advance_to(self.simulation.t_s + self.config.lockstep_dt_s)
+
+    # ------------------------------------------------------------------ state -> telemetry
+
+    def snapshot(self) -> VehicleSnapshot:
+        """Return the telemetry view of the simulation now (cached until the next step)."""
+        if self._snapshot_cache is None:
+            self._snapshot_cache = self._build_snapshot()
+        return self._snapshot_cache
+
+    def _build_snapshot(self) -> VehicleSnapshot:
+        sim = self.simulation
+        ap = sim.autopilot
+        x = np.asarray(sim.state, dtype=float)
+        euler = x[6:9]
+        rates = body_rates_from_euler_rates(euler, x[9:12])
+        q = quat_from_euler(float(euler[0]), float(euler[1]), float(euler[2]))
+        att = _attitude_target_fields(ap)
+        pos = _position_target_fields(ap)
+        batt = _battery_fields(sim)
+        failsafe = getattr(ap, "failsafe", None)
+        status = 5 if failsafe else (4 if ap.armed else 3)
+        return VehicleSnapshot(
+            t_s=float(sim.t_s),
+            pos_ned_m=x[0:3].copy(),
+            vel_ned_m_s=x[3:6].copy(),
+            acc_ned_m_s2=np.asarray(sim.acc_ned_m_s2, dtype=float),
+            q_wxyz=q,
+            euler_rad=euler.copy(),
+            rates_frd_rad_s=rates,
+            armed=bool(ap.armed),
+            custom_mode=int(ap.mode.px4_custom_mode),
+            landed_state=int(ap.landed_state),
+            system_status=status,
+            prearm_ok=_prearm_ok(ap, euler),
+            battery_voltage_v=batt[0],
+            battery_current_a=batt[1],
+            battery_remaining=batt[2],
+            battery_consumed_mah=batt[3],
+            att_target_type_mask=att[0],
+            att_target_q_wxyz=att[1],
+            att_target_rates_frd_rad_s=att[2],
+            att_target_thrust_norm=att[3],
+            pos_target_type_mask=pos[0],
+            pos_target_pos_ned_m=pos[1],
+            pos_target_vel_ned_m_s=pos[2],
+            pos_target_acc_ned_m_s2=pos[3],
+            pos_target_yaw_rad=pos[4],
+            pos_target_yaw_rate_rad_s=pos[5],
+        )
+
+    def _after_change(self) -> None:
+        """Send a HEARTBEAT at once when the armed state or the mode changed (MAVSDK needs it)."""
+        ap = self.simulation.autopilot
+        key = (bool(ap.armed), int(ap.mode.px4_custom_mode))
+        if key != self._last_hb_key:
+            self._last_hb_key = key
+            self._snapshot_cache = None
+            self._send_heartbeats()
+
+    def _send_heartbeats(self) -> None:
+        msg = self._encoder.heartbeat(self.snapshot())
+        for ls in self._links:
+            for peer in ls.peers.values():
+                self._send(ls, peer, msg)
+
+    def _emit_due(self) -> None:
+        t = float(self.simulation.t_s)
+        cache: dict[int, Any] = {}
+        unix_usec = int(time.time() * 1e6)
+        for ls in self._links:
+            for peer in ls.peers.values():
+                for msg_id in peer.streams.due(t):
+                    msg = cache.get(msg_id)
+                    if msg is None:
+                        msg = self._encoder.encode(msg_id, self.snapshot(), unix_usec)
+                        cache[msg_id] = msg
+                    if msg is not None:
+                        self._send(ls, peer, msg)
+
+    # ------------------------------------------------------------------ sending
+
+    def _send(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        try:
+            data = bytes(msg.pack(peer.mav))
+        except Exception:  # a struct error here is a bug in an encoder: log, keep flying
+            _LOG.exception("cannot pack %s", msg.get_type())
+            return
+        peer.mav.seq = (peer.mav.seq + 1) % 256
+        self.stats.tx[msg.get_type()] += 1
+        ls.tx_msgs += 1
+        link = ls.link
+        if link is None:
+            return
+        if not ls.tx_imp.config.active:
+            link.send(peer.key, data)
+            return
+        loop = asyncio.get_running_loop()
+        for delay in ls.tx_imp.delays(loop.time() - ls.opened_wall_s):
+            if delay <= 0.0:
+                link.send(peer.key, data)
+            else:
+                self._later(delay, link.send, peer.key, data)
+
+    def _later(self, delay_s: float, fn: Callable[..., None], *args: Any) -> None:
+        loop = asyncio.get_running_loop()
+        holder: list[asyncio.TimerHandle] = []
+
+        def run() -> None:
+            self._timers.discard(holder[0])
+            fn(*args)
+
+        handle = loop.call_later(delay_s, run)
+        holder.append(handle)
+        self._timers.add(handle)
+
+    def _broadcast(self, msg: Any) -> None:
+        for ls in self._links:
+            for peer in ls.peers.values():
+                self._send(ls, peer, msg)
+
+    # ------------------------------------------------------------------ receiving
+
+    def _add_peer(self, ls: _LinkState, key: PeerKey, fixed: bool = False) -> _Peer:
+        mav = mavlink.MAVLink(None, srcSystem=self.config.sysid, srcComponent=self.config.compid)
+        mav.robust_parsing = True
+        apply_signing(mav, ls.config.signing)
+        sched = StreamScheduler(PROFILES[ls.config.profile], float(self.simulation.t_s))
+        peer = _Peer(key, mav, sched, fixed)
+        ls.peers[key] = peer
+        _LOG.info("link %s: new peer %s", ls.name, key)
+        return peer
+
+    def _peer_gone(self, ls: _LinkState, key: PeerKey) -> None:
+        ls.peers.pop(key, None)
+
+    def _on_receive(self, ls: _LinkState, key: PeerKey, data: bytes) -> None:
+        if not ls.rx_imp.config.active:
+            self._process(ls, key, data)
+            return
+        loop = asyncio.get_running_loop()
+        delays = ls.rx_imp.delays(loop.time() - ls.opened_wall_s)
+        if not delays:
+            self.stats.drops["rx_impairment"] += 1
+        for delay in delays:
+            if delay <= 0.0:
+                self._process(ls, key, data)
+            else:
+                self._later(delay, self._process, ls, key, data)
+
+    def _process(self, ls: _LinkState, key: PeerKey, data: bytes) -> None:
+        peer = ls.peers.get(key) or self._add_peer(ls, key)
+        peer.last_rx_wall_s = asyncio.get_running_loop().time()
+        mav = peer.mav
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except Exception:  # robust parsing should not raise; never let bytes kill the loop
+            msgs = []
+            self.stats.drops["bad_data"] += 1
+            self._reset_parser(mav)
+        if key[0] != "tcp" and mav.buf_len() > 0:
+            # A datagram holds whole frames: a partial one left over is a truncated frame.
+            self.stats.drops["truncated"] += 1
+            self._reset_parser(mav)
+        for msg in msgs:
+            try:
+                self._handle(ls, peer, msg)
+            except Exception:
+                _LOG.exception("link %s: handling %s failed", ls.name, msg.get_type())
+                self.stats.drops["handler_error"] += 1
+
+    @staticmethod
+    def _reset_parser(mav: Any) -> None:
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+
+    def _drop(self, reason: str, detail: str = "") -> None:
+        self.stats.drops[reason] += 1
+        _LOG.debug("dropped (%s) %s", reason, detail)
+
+    def _targets_me(self, target_system: int, target_component: int) -> bool:
+        return target_system in (0, self.config.sysid) and target_component in (
+            0,
+            self.config.compid,
+        )
+
+    def _handle(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            reason = str(getattr(msg, "reason", ""))
+            if "signature" in reason:
+                self._drop("bad_signature" if frame_is_signed(msg.data) else "unsigned", reason)
+            elif "CRC" in reason:
+                self._drop("bad_crc", reason)
+            else:
+                self._drop("bad_data", reason)
+            return
+        if mtype.startswith("UNKNOWN"):
+            self._drop("unknown_message", mtype)
+            return
+        if ls.config.signing is not None and is_forged(msg):
+            self._drop("bad_signature", mtype)  # allow_unsigned still refuses wrong keys
+            return
+        peer.client_sysid, peer.client_compid = msg.get_srcSystem(), msg.get_srcComponent()
+        handler = self._HANDLERS.get(mtype)
+        self.stats.rx[mtype] += 1
+        if handler is not None:
+            handler(self, ls, peer, msg)
+
+    # ------------------------------------------------------------------ commands
+
+    def _ack(self, ls: _LinkState, peer: _Peer, command: int, result: int) -> None:
+        self.stats.acks[(command, result)] += 1
+        msg = self._encoder._mav.command_ack_encode(
+            command, result, 0, 0, peer.client_sysid, peer.client_compid
+        )
+        self._send(ls, peer, msg)
+
+    def _on_command_long(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        if not self._targets_me(msg.target_system, msg.target_component):
+            self._drop("wrong_target", f"COMMAND_LONG {msg.command} for {msg.target_system}")
+            return
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._command(ls, peer, int(msg.command), p)
+
+    def _on_command_int(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        if not self._targets_me(msg.target_system, msg.target_component):
+            self._drop("wrong_target", f"COMMAND_INT {msg.command}")
+            return
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7, msg.z)
+        self._command(ls, peer, int(msg.command), p)
+
+    def _command(self, ls: _LinkState, peer: _Peer, command: int, p: tuple[float, ...]) -> None:
+        result, follow = self.command_result(command, p, peer)
+        self._ack(ls, peer, command, result)
+        for m in follow:
+            self._send(ls, peer, m)
+        self._after_change()
+
+    def command_result(
+        self, command: int, p: tuple[float, ...], peer: _Peer | None = None
+    ) -> tuple[int, list[Any]]:
+        """Run one MAV_CMD (params p1..p7); return (MAV_RESULT, messages to send after the ACK)."""
+        sim = self.simulation
+        ap = sim.autopilot
+        t = float(sim.t_s)
+        if command == CMD_COMPONENT_ARM_DISARM:
+            if not math.isfinite(p[0]) or round(p[0]) not in (0, 1):
+                return DENIED, []
+            force = math.isfinite(p[1]) and round(p[1]) == FORCE_MAGIC
+            if round(p[0]) == 0:
+                return int(ap.disarm(t, force=force)), []  # in the air: DENIED, as PX4
+            return _transition(ap.arm(t, force=force)), []
+        if command == CMD_DO_SET_MODE:
+            return self._set_mode(t, p), []
+        if command == CMD_NAV_TAKEOFF:
+            alt = p[6] - self.config.home.alt_m if math.isfinite(p[6]) else None
+            if alt is not None and not 0.1 <= alt <= 500.0:
+                return DENIED, []
+            return _transition(ap.takeoff(t, alt)), []
+        if command == CMD_NAV_LAND:
+            return _transition(ap.land(t)), []
+        if command == CMD_NAV_RETURN_TO_LAUNCH:
+            return _transition(ap.return_to_launch(t)), []
+        if command == CMD_SET_MESSAGE_INTERVAL:
+            if peer is None or not _finite(p[0], p[1]):
+                return DENIED, []
+            ok = peer.streams.set_interval_us(round(p[0]), float(p[1]), t)
+            return (ACCEPTED if ok else FAILED), []
+        if command == CMD_REQUEST_MESSAGE:
+            if not math.isfinite(p[0]):
+                return DENIED, []
+            msg_id = round(p[0])
+            if msg_id == _MESSAGE_INTERVAL_ID and peer is not None and math.isfinite(p[1]):
+                rate = peer.streams.rate_hz(int(p[1]))
+                iv = int(1e6 / rate) if rate > 0 else -1
+                return ACCEPTED, [self._encoder._mav.message_interval_encode(int(p[1]), iv)]
+            m = self._encoder.encode(msg_id, self.snapshot(), int(time.time() * 1e6))
+            return (ACCEPTED, [m]) if m is not None else (DENIED, [])
+        if command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return ACCEPTED, [self._encoder.autopilot_version()]
+        return UNSUPPORTED, []
+
+    def _set_mode(self, t: float, p: tuple[float, ...]) -> int:
+        from .autopilot import FlightMode
+
+        if not _finite(p[0], p[1], p[2]):
+            return DENIED
+        base = round(p[0])
+        if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return TEMPORARILY_REJECTED  # base-mode-only switching needs RC modes we do not have
+        mode = _mode_from_px4(FlightMode, round(p[1]), round(p[2]))
+        if mode is None:
+            return TEMPORARILY_REJECTED  # PX4 rejects modes it cannot enter (no RC, no mission)
+        return _transition(self.simulation.autopilot.set_mode(t, mode))
+
+    # ------------------------------------------------------------------ setpoints
+
+    def _setpoint_target_ok(self, msg: Any) -> bool:
+        if self._targets_me(msg.target_system, msg.target_component):
+            return True
+        self._drop("wrong_target", msg.get_type())
+        return False
+
+    def _on_set_attitude_target(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        if not self._setpoint_target_ok(msg):
+            return
+        mask = int(msg.type_mask)
+        q = np.asarray(msg.q, dtype=float)
+        rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float)
+        thrust = float(msg.thrust)
+        used = []
+        if not mask & 128:
+            used += list(q)
+        used += [rates[i] for i in range(3) if not mask & (1 << i)]
+        if not mask & 64:
+            used.append(thrust)
+        if not _finite(*used):
+            self._drop("non_finite", "SET_ATTITUDE_TARGET")
+            return
+        if not mask & 128 and not 0.5 < float(np.linalg.norm(q)) < 1.5:
+            self._drop("rejected_setpoint", "SET_ATTITUDE_TARGET q is not a unit quaternion")
+            return
+        rates = np.where([bool(mask & (1 << i)) for i in range(3)], 0.0, rates)
+        try:
+            self.simulation.autopilot.set_attitude_target(
+                float(self.simulation.t_s), q, rates, thrust, mask
+            )
+        except (InputError, ValueError) as exc:
+            self._drop("rejected_setpoint", str(exc))
+            return
+        self._lockstep_setpoint(ls)
+
+    def _on_set_position_target_local_ned(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        if not self._setpoint_target_ok(msg):
+            return
+        mask = int(msg.type_mask)
+        if int(msg.coordinate_frame) != _FRAME_LOCAL_NED or mask & 512:
+            self._drop("rejected_setpoint", "SET_POSITION_TARGET_LOCAL_NED frame/force")
+            return
+        groups = (
+            np.array([msg.x, msg.y, msg.z], dtype=float),
+            np.array([msg.vx, msg.vy, msg.vz], dtype=float),
+            np.array([msg.afx, msg.afy, msg.afz], dtype=float),
+        )
+        vecs: list[np.ndarray | None] = []
+        for gi, g in enumerate(groups):
+            bits = (mask >> (3 * gi)) & 0b111
+            if bits == 0b111:
+                vecs.append(None)
+            elif bits == 0:
+                if not _finite(*g):
+                    self._drop("non_finite", "SET_POSITION_TARGET_LOCAL_NED")
+                    return
+                vecs.append(g)
+            else:  # per-axis masks (e.g. xy position + z velocity) are not modelled
+                self._drop("rejected_setpoint", f"SET_POSITION_TARGET_LOCAL_NED mask {mask:#x}")
+                return
+        yaw = None if mask & 1024 else float(msg.yaw)
+        yaw_rate = None if mask & 2048 else float(msg.yaw_rate)
+        if not _finite(*(v for v in (yaw, yaw_rate) if v is not None)):
+            self._drop("non_finite", "SET_POSITION_TARGET_LOCAL_NED yaw")
+            return
+        if all(v is None for v in vecs) and yaw is None and yaw_rate is None:
+            self._drop("rejected_setpoint", "SET_POSITION_TARGET_LOCAL_NED ignores everything")
+            return
+        try:
+            self.simulation.autopilot.set_position_target_ned(
+                float(self.simulation.t_s), vecs[0], vecs[1], vecs[2], yaw, yaw_rate
+            )
+        except (InputError, ValueError) as exc:
+            self._drop("rejected_setpoint", str(exc))
+            return
+        self._lockstep_setpoint(ls)
+
+    def _on_set_actuator_control_target(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        if not self._setpoint_target_ok(msg):
+            return
+        if int(msg.group_mlx) != 0:
+            self._drop("rejected_setpoint", f"SET_ACTUATOR_CONTROL_TARGET group {msg.group_mlx}")
+            return
+        u = np.asarray(msg.controls[:4], dtype=float)
+        if not _finite(*u):
+            self._drop("non_finite", "SET_ACTUATOR_CONTROL_TARGET")
+            return
+        try:
+            self.simulation.autopilot.set_actuator_target(float(self.simulation.t_s), u)
+        except (InputError, ValueError) as exc:
+            self._drop("rejected_setpoint", str(exc))
+            return
+        self._lockstep_setpoint(ls)
+
+    # ------------------------------------------------------------------ small protocols
+
+    def _on_timesync(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        if int(msg.tc1) == 0:  # a request: answer with our (simulation) clock in ns
+            now_ns = int(self.simulation.t_s * 1e9)
+            self._send(ls, peer, self._encoder._mav.timesync_encode(now_ns, int(msg.ts1)))
+
+    def _on_ping(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        if int(msg.target_system) == 0:
+            reply = self._encoder._mav.ping_encode(
+                int(msg.time_usec), int(msg.seq), msg.get_srcSystem(), msg.get_srcComponent()
+            )
+            self._send(ls, peer, reply)
+
+    def _param_value(self, name: str) -> Any:
+        ptype = self.params.type_of(name)
+        return self._encoder._mav.param_value_encode(
+            name.encode("ascii"), encode_wire(self.params.get(name), ptype), int(ptype),
+            self.params.count, self.params.index(name),
+        )
+
+    def _on_param_request_list(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        if not self._targets_me(msg.target_system, msg.target_component):
+            self._drop("wrong_target", "PARAM_REQUEST_LIST")
+            return
+        for name in self.params.names:
+            self._send(ls, peer, self._param_value(name))
+
+    def _on_param_request_read(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        if not self._targets_me(msg.target_system, msg.target_component):
+            self._drop("wrong_target", "PARAM_REQUEST_READ")
+            return
+        index = int(msg.param_index)
+        name = self.params.name_at(index) if index >= 0 else _param_id(msg.param_id)
+        if name is None or name not in self.params:
+            self._drop("unknown_param", str(name))
+            return
+        self._send(ls, peer, self._param_value(name))
+
+    def _on_param_set(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        if not self._targets_me(msg.target_system, msg.target_component):
+            self._drop("wrong_target", "PARAM_SET")
+            return
+        name = _param_id(msg.param_id)
+        if name not in self.params:
+            self._drop("unknown_param", name)
+            return
+        ptype = self.params.type_of(name)
+        sent_type = int(msg.param_type)
+        wire_type = ParamType(sent_type) if sent_type in (6, 9) else ptype
+        value = decode_wire(float(msg.param_value), wire_type)
+        if not self.params.set(name, value):
+            _LOG.info("PARAM_SET %s=%r refused", name, value)
+        self._broadcast(self._param_value(name))  # PX4 answers with the value now in force
+
+    # ------------------------------------------------------------------ parameters
+
+    def _initial_params(self) -> dict[str, float | int]:
+        values: dict[str, float | int] = {}
+        ap = self.simulation.autopilot
+        values.update(ap.params.as_dict())
+        values["MAV_SYS_ID"] = self.config.sysid
+        values["MAV_COMP_ID"] = self.config.compid
+        values["SYS_AUTOSTART"] = 10016  # PX4 SITL's generic quadrotor airframe id
+        hover = _hover_thrust(self.simulation)
+        if hover is not None:
+            values["SIM_HOVER_THR"] = hover
+        return values
+
+    def _param_changed(self, name: str, value: float | int) -> None:
+        _apply_autopilot_param(self.simulation.autopilot, name, value)
+
+    # ------------------------------------------------------------------ housekeeping
+
+    async def _housekeeping(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            await asyncio.sleep(1.0)
+            now = loop.time()
+            for ls in self._links:
+                ls.tx_rate_hz = float(ls.tx_msgs - ls._tx_msgs_prev)
+                ls._tx_msgs_prev = ls.tx_msgs
+                for key, peer in list(ls.peers.items()):
+                    if not peer.fixed and now - peer.last_rx_wall_s > self.config.peer_timeout_s:
+                        del ls.peers[key]
+                        _LOG.info("link %s: peer %s timed out", ls.name, key)
+
+    _HANDLERS: Final[dict[str, Callable[[SimVehicle, _LinkState, _Peer, Any], None]]] = {
+        "COMMAND_LONG": _on_command_long,
+        "COMMAND_INT": _on_command_int,
+        "SET_ATTITUDE_TARGET": _on_set_attitude_target,
+        "SET_POSITION_TARGET_LOCAL_NED": _on_set_position_target_local_ned,
+        "SET_ACTUATOR_CONTROL_TARGET": _on_set_actuator_control_target,
+        "TIMESYNC": _on_timesync,
+        "PING": _on_ping,
+        "PARAM_REQUEST_LIST": _on_param_request_list,
+        "PARAM_REQUEST_READ": _on_param_request_read,
+        "PARAM_SET": _on_param_set,
+    }
+
+
+# ---------------------------------------------------------------------- autopilot adapters
+# The only place that knows the shape of ``sim_bridge.autopilot`` / ``sim_bridge.sim`` objects.
+
+
+def _mode_from_px4(flight_mode: Any, main: int, sub: int) -> Any | None:
+    try:
+        return flight_mode.from_px4(main, sub)
+    except (ValueError, KeyError, InputError):
+        return None
+
+
+def _prearm_ok(ap: Any, euler_rad: np.ndarray) -> bool:
+    """Return True if ``Autopilot.arm`` would accept now (the PREARM_CHECK health bit)."""
+    from .autopilot import FlightMode
+
+    if ap.armed:
+        return True
+    if ap.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL):
+        return False
+    if ap.mode is FlightMode.OFFBOARD and not ap.offboard_stream_ok:
+        return False
+    return math.cos(float(euler_rad[0])) * math.cos(float(euler_rad[1])) >= 0.5
+
+
+def _hover_thrust(sim: Any) -> float | None:
+    """Return the nominal airframe's hover thrust (0..1) as the autopilot's allocation sees it."""
+    alloc = getattr(sim.autopilot, "allocation", None)
+    return None if alloc is None else float(alloc.hover_thrust_norm)
+
+
+def _battery_fields(sim: Any) -> tuple[float, float, float, float]:
+    """Return (voltage V, current A or NaN, remaining 0..1, consumed mAh) of the battery model."""
+    b = sim.scenario.battery
+    remaining = float(sim.battery_remaining)
+    consumed = 0.0 if b is None else (float(b.initial_soc) - remaining) * float(b.capacity_mah)
+    return (float(sim.battery_voltage_v), float(sim.battery_current_a), remaining, consumed)
+
+
+def _attitude_target_fields(ap: Any) -> tuple[int, np.ndarray, np.ndarray, float]:
+    a = ap.attitude_target
+    return (
+        int(a.type_mask),
+        np.asarray(a.q_wxyz, dtype=float),
+        np.asarray(a.body_rates_frd_rad_s, dtype=float),
+        float(a.thrust_norm),
+    )
+
+
+#: POSITION_TARGET_TYPEMASK: everything ignored.
+_POS_IGNORE_ALL: Final = 0x0FFF & ~0x0200
+
+
+def _position_target_fields(
+    ap: Any,
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, float, float]:
+    nan3 = np.full(3, math.nan)
+    t = ap.position_target
+    if t is None:
+        return (_POS_IGNORE_ALL, nan3, nan3, nan3, math.nan, math.nan)
+    mask = 0
+    vecs = []
+    for gi, v in enumerate((t.pos_ned_m, t.vel_ned_m_s, t.acc_ned_m_s2)):
+        if v is None:
+            mask |= 0b111 << (3 * gi)
+            vecs.append(nan3)
+        else:
+            vecs.append(np.asarray(v, dtype=float))
+    yaw = math.nan if t.yaw_rad is None else float(t.yaw_rad)
+    yaw_rate = math.nan if t.yaw_rate_rad_s is None else float(t.yaw_rate_rad_s)
+    if t.yaw_rad is None:
+        mask |= 1024
+    if t.yaw_rate_rad_s is None:
+        mask |= 2048
+    return (mask, vecs[0], vecs[1], vecs[2], yaw, yaw_rate)
+
+
+def _apply_autopilot_param(ap: Any, name: str, value: float | int) -> None:
+    """Apply a PARAM_SET to the autopilot (ConfigError if out of range: the store rolls back)."""
+    ap.set_param(name, value)
+
+
+__all__ = [
+    "DEFAULT_LINKS",
+    "LinkConfig",
+    "SimVehicle",
+    "VehicleConfig",
+    "VehicleStats",
+    "VehicleStatus",
+]

@@ -1,0 +1,187 @@
+"""State assembly, vehicle-time ticks (lockstep style), the recorder and FlightConfig."""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.errors import ConfigError
+from pmpc_offboard.frames import body_rates_from_euler_rates, quat_from_euler
+from pmpc_offboard.service.control_loop import ControlLoop, LoopMode
+from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.plan import FlightPlan
+from pmpc_offboard.service.recorder import COLUMNS, ControllerLog
+from pmpc_offboard.service.safety import SafetyLimits
+from pmpc_offboard.service.state_assembly import AttitudeSample, PositionSample, StateAssembler
+from tests.service.fakes import FakeController
+from tests.service.test_supervisor import LineTrajectory
+
+
+def test_assembler_builds_state_with_euler_rates_and_ages():
+    a = StateAssembler()
+    assert a.assemble() is None
+    euler = np.array([0.1, -0.2, 0.3])
+    euler_rates = np.array([0.05, -0.02, 0.1])
+    rates = body_rates_from_euler_rates(euler, euler_rates)
+    assert a.on_position(PositionSample(1.00, np.array([1.0, 2.0, -3.0]), np.ones(3), 5.0))
+    assert a.assemble() is None
+    q = quat_from_euler(*euler)
+    assert a.on_attitude(AttitudeSample.from_quaternion(1.02, q, rates, 5.1))
+    s = a.assemble()
+    assert s is not None
+    np.testing.assert_allclose(s.x[0:3], [1.0, 2.0, -3.0])
+    np.testing.assert_allclose(s.x[6:9], euler, atol=1e-12)
+    np.testing.assert_allclose(s.x[9:12], euler_rates, atol=1e-12)
+    assert s.t_s == 1.00 and s.t_newest_s == 1.02
+    assert s.pos_age_s == pytest.approx(0.02) and s.att_age_s == 0.0
+    assert s.rx_s == 5.1
+
+
+def test_assembler_drops_non_finite_and_out_of_order():
+    a = StateAssembler()
+    a.on_position(PositionSample(2.0, np.zeros(3), np.zeros(3), 0.0))
+    assert not a.on_position(PositionSample(1.0, np.zeros(3), np.zeros(3), 0.0))
+    assert not a.on_position(PositionSample(3.0, np.array([math.nan, 0, 0]), np.zeros(3), 0.0))
+    assert not a.on_attitude(AttitudeSample(3.0, np.zeros(3), np.array([0, math.inf, 0]), 0.0))
+    assert a.dropped == {"out_of_order": 1, "non_finite": 2}
+    assert a.position.t_s == 2.0
+
+
+class LockstepSim:
+    """Advances one period per setpoint, then publishes telemetry (like the sim's lockstep)."""
+
+    def __init__(self, assembler, dt=0.02, steps_per_setpoint=1):
+        self.a = assembler
+        self.dt = dt
+        self.t = 0.0
+        self.n = steps_per_setpoint
+        self.sent = []
+        self.loop = None
+
+    def publish(self):
+        import time
+
+        rx = time.monotonic()
+        self.a.on_position(PositionSample(self.t, np.array([0, 0, -1.0]), np.zeros(3), rx))
+        self.a.on_attitude(AttitudeSample(self.t, np.zeros(3), np.zeros(3), rx))
+        self.loop.notify()
+
+    def send_setpoint(self, u, interface, t_vehicle_s):
+        self.sent.append((t_vehicle_s, np.array(u)))
+        self.t = round(self.t + self.dt * self.n, 9)
+        asyncio.get_running_loop().call_soon(self.publish)
+
+
+def _loop(assembler, sink, ctrl, rate_hz=50.0, recorder=None, step_in_thread=False):
+    limits = SafetyLimits()
+    plan = FlightPlan(LineTrajectory(), limits)
+    plan.hold([0, 0, -1.0], 0.0)
+    return ControlLoop(
+        controller=ctrl,
+        assembler=assembler,
+        plan=plan,
+        sink=sink,
+        limits=limits,
+        interface=Interface.ATTITUDE,
+        period_s=1.0 / rate_hz,
+        hover_thrust_fn=lambda x: 0.4,
+        recorder=recorder,
+        step_in_thread=step_in_thread,
+        time_scale=1.0,
+        stale_limit_s=5.0,
+    )
+
+
+@pytest.mark.parametrize("rate_hz,steps", [(50.0, 1), (100.0, 1), (50.0, 2)])
+@pytest.mark.timeout(30)
+async def test_loop_ticks_once_per_period_of_vehicle_time_in_lockstep(rate_hz, steps):
+    # GIVEN a lockstep simulator (time advances only when a setpoint arrives)
+    a = StateAssembler()
+    sim = LockstepSim(a, dt=1.0 / rate_hz, steps_per_setpoint=steps)
+    ctrl = FakeController()
+    loop = _loop(a, sim, ctrl, rate_hz=rate_hz, step_in_thread=True)
+    sim.loop = loop
+    loop.set_mode(LoopMode.TRACK)
+    task = asyncio.create_task(loop.run())
+    sim.publish()
+    # WHEN it runs for 2 s of vehicle time
+    while sim.t < 2.0:
+        await asyncio.sleep(0.001)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    # THEN exactly one tick per telemetry sample at each period boundary, no stale holds
+    times = [t for t, _ in sim.sent]
+    assert np.allclose(np.diff(times), steps / rate_hz)
+    assert loop.stats.stale_hold_ticks == 0
+    assert loop.stats.track_ticks == len(times)
+    assert ctrl.calls - len(times) in (0, 1)  # one step may be running at the cancel
+    # skipped boundaries are counted when the vehicle advances two periods per setpoint
+    assert loop.stats.skipped_boundaries == (len(times) - 1) * (steps - 1)
+
+
+@pytest.mark.timeout(30)
+async def test_off_mode_sends_nothing_even_if_step_running(tmp_path):
+    a = StateAssembler()
+    sim = LockstepSim(a)
+    log_path = tmp_path / "controller.csv"
+    rec = ControllerLog(log_path)
+    rec.open()
+
+    class SlowCtrl(FakeController):
+        def step(self, x, t_s):
+            import time
+
+            time.sleep(0.05)
+            return super().step(x, t_s)
+
+    loop = _loop(a, sim, SlowCtrl(), recorder=rec, step_in_thread=True)
+    sim.loop = loop
+    loop.set_mode(LoopMode.TRACK)
+    task = asyncio.create_task(loop.run())
+    sim.publish()
+    while len(sim.sent) < 3:
+        await asyncio.sleep(0.001)
+    await asyncio.sleep(0.01)  # a step is running now
+    n = len(sim.sent)
+    loop.stop_commanding("mode_exit")
+    loop.set_mode(LoopMode.TRACK)  # latched: ignored
+    await asyncio.sleep(0.15)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    rec.close()
+    assert len(sim.sent) == n
+    assert loop.mode is LoopMode.OFF and loop.off_reason == "mode_exit"
+    rows = list(csv.DictReader(log_path.open()))
+    assert len(rows) == n and tuple(rows[0].keys()) == COLUMNS
+    assert float(rows[-1]["u_sent_0"]) == pytest.approx(0.4, abs=0.1)
+    assert rows[0]["kind"] == "track" and float(rows[0]["latency_ms"]) > 0.0
+
+
+def test_flight_config_from_dict_and_validation():
+    cfg = FlightConfig.from_dict(
+        {"rate_hz": 100, "interface": "rates", "trajectory": "helix", "duration_s": 20,
+         "geofence_min_ned_m": [-5, -5, -8], "pmpc": {"pool_capacity": 300}}
+    )
+    assert cfg.rate_hz == 100.0 and cfg.interface is Interface.RATES
+    assert cfg.period_s == 0.01 and cfg.pmpc == {"pool_capacity": 300}
+    for bad, field in [
+        ({"rate_hz": 0}, "rate_hz"),
+        ({"interface": "torque"}, "interface"),
+        ({"interface": "banana"}, "interface"),
+        ({"tilt_max_rad": math.nan}, "tilt_max_rad"),
+        ({"thrust_min_norm": 0.9, "thrust_max_norm": 0.5}, "thrust"),
+        ({"geofence_min_ned_m": [0, 0, 0], "geofence_max_ned_m": [0, 1, 1]}, "geofence"),
+        ({"prestream_s": 0.5}, "prestream_s"),
+        ({"reference_clock": "wall"}, "reference_clock"),
+        ({"nonsense": 1}, "nonsense"),
+        ({"takeoff_alt_m": 20.0}, "takeoff_alt_m"),
+    ]:
+        with pytest.raises(ConfigError, match=field):
+            FlightConfig.from_dict(bad)

@@ -1,0 +1,245 @@
+"""Supervisor + control loop against an in-process fake vehicle (4x real time)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+import pytest
+
+from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.service.control_loop import ControlLoop
+from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.plan import FlightPlan
+from pmpc_offboard.service.safety import SafetyLimits
+from pmpc_offboard.service.state_assembly import StateAssembler
+from pmpc_offboard.service.supervisor import Outcome, Phase, Supervisor, VehicleStatus
+from tests.service.fakes import FakeController, FakeVehicle
+
+SPEED = 4.0
+
+
+class LineTrajectory:
+    """Hover at (1, 0, -1.2) moving east at 0.2 m/s (a Reference-like fake)."""
+
+    def sample(self, t_s):
+        class S:
+            pos_ned_m = np.array([1.0, 0.2 * t_s, -1.2])
+            vel_ned_m_s = np.array([0.0, 0.2, 0.0])
+            acc_ned_m_s2 = np.zeros(3)
+            yaw_rad = 0.0
+            yaw_rate_rad_s = 0.0
+
+        return S()
+
+    def target_states(self, t_s):
+        t = np.atleast_1d(np.asarray(t_s, float))
+        out = np.zeros((t.size, 12))
+        out[:, 0] = 1.0
+        out[:, 1] = 0.2 * t
+        out[:, 2] = -1.2
+        out[:, 4] = 0.2
+        return out
+
+
+def build(is_simulator=True, **over):
+    cfg = FlightConfig(duration_s=over.pop("duration_s", 3.0), phase_timeout_s=10.0, **over)
+    assembler = StateAssembler()
+    status = VehicleStatus()
+    vehicle = FakeVehicle(assembler, status, speed=SPEED)
+    limits = SafetyLimits(
+        tilt_max_rad=cfg.tilt_max_rad,
+        thrust_min_norm=cfg.thrust_min_norm,
+        thrust_max_norm=cfg.thrust_max_norm,
+        geofence_min_ned_m=cfg.geofence_min_ned_m,
+        geofence_max_ned_m=cfg.geofence_max_ned_m,
+    )
+    plan = FlightPlan(LineTrajectory(), limits)
+    ctrl = FakeController(plan)
+    loop = ControlLoop(
+        controller=ctrl,
+        assembler=assembler,
+        plan=plan,
+        sink=vehicle,
+        limits=limits,
+        interface=Interface.ATTITUDE,
+        period_s=cfg.period_s,
+        hover_thrust_fn=lambda x: 0.4,
+        step_in_thread=False,
+        stale_hold_periods=cfg.stale_hold_periods,
+        stale_limit_s=cfg.stale_limit_s,
+        time_scale=SPEED,
+    )
+    vehicle.notify = loop.notify
+    sup = Supervisor(
+        config=cfg,
+        vehicle=vehicle,
+        status=status,
+        assembler=assembler,
+        loop=loop,
+        plan=plan,
+        is_simulator=is_simulator,
+        time_scale=SPEED,
+    )
+    return sup, loop, vehicle
+
+
+async def fly(sup, loop, vehicle, during=None):
+    stop = asyncio.Event()
+    async with asyncio.TaskGroup() as tg:
+        tv = tg.create_task(vehicle.run(stop))
+        tl = tg.create_task(loop.run())
+        extra = tg.create_task(during()) if during is not None else None
+        report = await sup.run()
+        # Let the fake run a little so late setpoints (a bug) would show.
+        await asyncio.sleep(0.3 / SPEED)
+        stop.set()
+        tl.cancel()
+        if extra is not None:
+            extra.cancel()
+        await tv
+    return report
+
+
+@pytest.mark.timeout(60)
+async def test_full_flight_sequence_completes_and_lands():
+    # GIVEN a fake PX4 vehicle WHEN the supervisor flies a 3 s track
+    sup, loop, vehicle = build()
+    report = await fly(sup, loop, vehicle)
+    # THEN the sequence is complete, in order, and ends landed and disarmed
+    assert report.outcome is Outcome.COMPLETED
+    phases = [p for _, p in report.phases]
+    assert phases == [
+        "wait_telemetry", "prestream", "arm", "takeoff", "offboard", "approach", "track",
+        "land", "disarm", "done",
+    ]
+    assert vehicle.commands[:3] == ["arm", "takeoff", "offboard"]
+    assert vehicle.commands.count("offboard") == 1
+    assert "land" in vehicle.commands
+    assert not vehicle.armed and vehicle.landed_state == 1
+    # setpoints were streamed > 1 s before OFFBOARD was asked for (PX4 rule)
+    offboard = [s for s in vehicle.sent if s.mode == "OFFBOARD"]
+    assert len(offboard) > 3.0 * 50 * 0.8
+    # the track lasted the configured duration of vehicle time
+    assert report.track_end_s - report.track_start_s == pytest.approx(3.0, abs=0.1)
+    # nothing was sent after the land command
+    land_idx = [s for s in vehicle.sent if s.mode in ("AUTO_LAND",)]
+    assert len(land_idx) <= 1
+    assert loop.stats.track_ticks > 100
+    assert loop.stats.model_versions  # versions seen
+
+
+@pytest.mark.timeout(60)
+async def test_operator_takeover_stops_setpoints_and_never_reenters():
+    # GIVEN a flight WHEN a ground station switches the vehicle to AUTO_LOITER mid-track
+    sup, loop, vehicle = build(duration_s=6.0)
+    switched = {}
+
+    async def gcs():
+        while sup.phase is not Phase.TRACK:
+            await asyncio.sleep(0.005)
+        await asyncio.sleep(0.5 / SPEED)
+        switched["t"] = vehicle.t_s
+        vehicle.gcs_set_mode("AUTO_LOITER")
+        # the operator later lands and disarms the vehicle
+        await asyncio.sleep(1.0 / SPEED)
+        await vehicle.land()
+
+    report = await fly(sup, loop, vehicle, during=gcs)
+    # THEN no setpoint is sent after the mode change and offboard is never asked again
+    assert report.outcome is Outcome.TAKEN_OVER
+    after = [s for s in vehicle.sent if s.t_vehicle_s > switched["t"] + 0.02]
+    assert after == []
+    assert vehicle.commands.count("offboard") == 1
+    assert "land" in vehicle.commands  # the operator's
+    assert loop.off_reason == "mode_exit"
+
+
+@pytest.mark.timeout(60)
+async def test_short_telemetry_cut_holds_then_resumes():
+    # GIVEN a flight WHEN telemetry stops for 0.5 s during the track
+    sup, loop, vehicle = build(duration_s=5.0)
+
+    async def cut():
+        while sup.phase is not Phase.TRACK:
+            await asyncio.sleep(0.005)
+        t = vehicle.t_s + 0.5
+        vehicle.telemetry_cut = (t, t + 0.5)
+
+    report = await fly(sup, loop, vehicle, during=cut)
+    # THEN hold setpoints bridge the gap (PX4 stays in OFFBOARD) and the track completes
+    assert report.outcome is Outcome.COMPLETED
+    assert loop.stats.stale_events >= 1
+    assert loop.stats.stale_hold_ticks >= 5
+    assert vehicle.failsafe is None
+    t0 = vehicle.telemetry_cut[1]
+    resumed = [s for s in vehicle.sent if s.t_vehicle_s > t0 + 0.1 and s.mode == "OFFBOARD"]
+    assert len(resumed) > 50
+
+
+@pytest.mark.timeout(60)
+async def test_long_telemetry_cut_lets_px4_failsafe_act():
+    # GIVEN a flight WHEN telemetry stops for 3 s
+    sup, loop, vehicle = build(duration_s=8.0)
+
+    async def cut():
+        while sup.phase is not Phase.TRACK:
+            await asyncio.sleep(0.005)
+        t = vehicle.t_s + 0.3
+        vehicle.telemetry_cut = (t, t + 3.0)
+        while vehicle.mode == "OFFBOARD":
+            await asyncio.sleep(0.005)
+        await asyncio.sleep(2.5 / SPEED)
+        await vehicle.land()  # PX4's hold, then the operator lands
+
+    report = await fly(sup, loop, vehicle, during=cut)
+    # THEN the daemon stopped commanding, the vehicle's own failsafe acted, and it was reported
+    assert vehicle.failsafe == "offboard_loss"
+    assert report.outcome is Outcome.FAILSAFE
+    assert report.stale_limit_hit
+    assert loop.off_reason == "stale_limit"
+    assert vehicle.commands.count("offboard") == 1
+    cut_end = vehicle.telemetry_cut[1]
+    assert not [s for s in vehicle.sent if s.t_vehicle_s >= cut_end]
+
+
+@pytest.mark.timeout(60)
+async def test_stop_request_mid_track_lands_and_disarms():
+    sup, loop, vehicle = build(duration_s=20.0)
+
+    async def interrupt():
+        while sup.phase is not Phase.TRACK:
+            await asyncio.sleep(0.005)
+        await asyncio.sleep(0.5 / SPEED)
+        sup.request_stop()
+
+    report = await fly(sup, loop, vehicle, during=interrupt)
+    assert report.outcome is Outcome.INTERRUPTED
+    assert "land" in vehicle.commands
+    assert not vehicle.armed and vehicle.landed_state == 1
+    assert [p for _, p in report.phases][-1] == "done"
+
+
+@pytest.mark.timeout(30)
+async def test_real_vehicle_needs_confirmation_to_arm():
+    sup, loop, vehicle = build(is_simulator=False)
+    report = await fly(sup, loop, vehicle)
+    assert report.outcome is Outcome.ABORTED
+    assert "confirm_real_vehicle" in report.reason
+    assert "arm" not in vehicle.commands
+    assert vehicle.sent == []
+
+
+@pytest.mark.timeout(60)
+async def test_step_exception_falls_back_to_hover_and_flight_goes_on():
+    sup, loop, vehicle = build(duration_s=2.0)
+    # GIVEN a controller whose step always raises
+    loop.controller.fail_at = -math.inf
+    report = await fly(sup, loop, vehicle)
+    # THEN every track tick fell back to a finite hover setpoint and the flight still completed
+    assert report.outcome is Outcome.COMPLETED
+    assert loop.stats.step_errors == loop.stats.track_ticks > 50
+    assert loop.stats.fallbacks == loop.stats.step_errors
+    offboard = [s for s in vehicle.sent if s.mode == "OFFBOARD"]
+    assert all(abs(s.u[0] - 0.4) < 1e-12 and s.u[1] == 0.0 and s.u[2] == 0.0 for s in offboard)

@@ -1,0 +1,30 @@
+"""Benchmark the LTV-MPC step (linearise + QP) in closed loop on the nominal model.
+
+Usage: python tools/bench_mpc.py [--interface attitude] [--horizon 20] [--steps 500]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+
+from pmpc_offboard.algorithm.predictive_control import MPCConfig, benchmark_closed_loop
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--interface", default="attitude", choices=["attitude", "rates", "torque"])
+    ap.add_argument("--horizon", type=int, default=20)
+    ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--sqp-iterations", type=int, default=1)
+    args = ap.parse_args()
+    cfg = MPCConfig(
+        interface=args.interface, horizon=args.horizon, sqp_iterations=args.sqp_iterations
+    )
+    report = benchmark_closed_loop(cfg, steps=args.steps)
+    print(json.dumps(dataclasses.asdict(report), indent=2))
+
+
+if __name__ == "__main__":
+    main()
