@@ -229,8 +229,8 @@ class AutopilotParams:
     MC_DTERM_CUTOFF: float = _f(30.0, "[Hz] low-pass cutoff of the rate derivative")
     # position controller (PX4 PositionControl)
     MPC_XY_P: float = _f(1.0, "[1/s] horizontal position error -> velocity setpoint")
-    MPC_XY_VEL_P_ACC: float = _f(2.5, "[m/s² / (m/s)] horizontal velocity P")
-    MPC_XY_VEL_I_ACC: float = _f(1.2, "[m/s² / m] horizontal velocity I")
+    MPC_XY_VEL_P_ACC: float = _f(3.0, "[m/s² / (m/s)] horizontal velocity P")
+    MPC_XY_VEL_I_ACC: float = _f(2.0, "[m/s² / m] horizontal velocity I")
     MPC_XY_VEL_D_ACC: float = _f(0.1, "[m/s² / (m/s²)] horizontal velocity D")
     MPC_Z_P: float = _f(1.0, "[1/s] vertical position error -> velocity setpoint")
     MPC_Z_VEL_P_ACC: float = _f(4.0, "[m/s² / (m/s)] vertical velocity P")
@@ -1681,8 +1681,13 @@ class Autopilot:
         hi = max(rp0, rp1, rp2, rp3)
         lo = min(rp0, rp1, rp2, rp3)
         t = thrust
-        if t + hi > 1.0:
-            t = max(1.0 - hi, 0.0)
+        # 1. collective, reduce only (PX4 desaturateActuators(thrust, increase_only)): to fit
+        #    the upper side, or to the middle of the band when both sides saturate
+        over = t + hi - 1.0
+        if over > 0.0:
+            t_new = 0.5 * (1.0 - hi - lo) if t + lo < 0.0 else t - over
+            t = max(0.0, min(t, t_new))
+        # 2. roll and pitch scaled together to fit [0, 1] around that collective
         scale = 1.0
         if t + lo < 0.0:
             scale = t / -lo

@@ -91,6 +91,7 @@ _MAX_SPEED_M_S: Final = 1.0e3
 _MAX_RATE_RAD_S: Final = 1.0e3
 _MAX_POS_M: Final = 1.0e6
 _MIN_COS_PITCH: Final = 1.0e-4
+_ZERO9: Final = (0.0,) * 9
 
 
 def _check_finite(name: str, values: Sequence[float], exc: type[Exception] = InputError) -> None:
@@ -102,6 +103,9 @@ def _check_finite(name: str, values: Sequence[float], exc: type[Exception] = Inp
 def _vec(
     name: str, value: ArrayLike, n: int, exc: type[Exception] = InputError
 ) -> tuple[float, ...]:
+    if type(value) is tuple and len(value) == n and all(type(v) is float for v in value):
+        _check_finite(name, value, exc)  # fast path: the common case in a 1 kHz loop
+        return value
     try:
         arr = np.asarray(value, dtype=float).reshape(-1)
     except (TypeError, ValueError) as err:
@@ -301,9 +305,22 @@ class Disturbance:
     def __post_init__(self) -> None:
         for name in ("force_ned_n", "torque_frd_n_m", "wind_ned_m_s"):
             object.__setattr__(self, name, _vec(name, getattr(self, name), 3))
+        self._set_flat()
+
+    def _set_flat(self) -> None:
         flat = self.force_ned_n + self.torque_frd_n_m + self.wind_ned_m_s
         # the derivative's view: None when nothing acts (skips the work)
-        object.__setattr__(self, "_flat", flat if any(v != 0.0 for v in flat) else None)
+        object.__setattr__(self, "_flat", None if flat == _ZERO9 else flat)
+
+    @classmethod
+    def unchecked(cls, force_ned_n: Vec3, torque_frd_n_m: Vec3, wind_ned_m_s: Vec3) -> Disturbance:
+        """Return a disturbance without validation, for values finite by construction (fast)."""
+        d = object.__new__(cls)
+        object.__setattr__(d, "force_ned_n", force_ned_n)
+        object.__setattr__(d, "torque_frd_n_m", torque_frd_n_m)
+        object.__setattr__(d, "wind_ned_m_s", wind_ned_m_s)
+        d._set_flat()
+        return d
 
 
 NO_DISTURBANCE: Final = Disturbance()

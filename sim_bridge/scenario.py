@@ -36,6 +36,8 @@ Vec3 = tuple[float, float, float]
 #: Quantum of the battery scale handed to the plant: new ``TrueParams`` only when it moves.
 BATTERY_SCALE_QUANTUM: Final = 1e-4
 _MIN_BATTERY_SCALE: Final = 0.3
+#: [s] sample period of the wind field (linear interpolation between samples).
+_WIND_GRID_S: Final = 0.01
 
 
 def _finite(owner: str, name: str, v: Any) -> float:
@@ -237,7 +239,12 @@ class _WindField:
                 ]
             )
 
-    def at(self, t_s: float) -> Vec3:
+        self._k = -(2**62)
+        self._w0: Vec3 = (0.0, 0.0, 0.0)
+        self._w1: Vec3 = (0.0, 0.0, 0.0)
+
+    def exact(self, t_s: float) -> Vec3:
+        """Return the wind [m/s, NED] at ``t_s`` [s] from the sum of sines itself."""
         w = self.wind
         if t_s < w.start_s:
             return (0.0, 0.0, 0.0)
@@ -249,6 +256,26 @@ class _WindField:
                 gust += a * math.sin(om * t_s + ph)
             out.append(ramp * (mean + gust))
         return (out[0], out[1], out[2])
+
+    def at(self, t_s: float) -> Vec3:
+        """Return the wind [m/s, NED] at ``t_s`` [s], linear between 100 Hz samples of ``exact``.
+
+        The gusts' highest frequency is 10 rad/s, so the interpolation error is below 0.2 %;
+        it keeps a 1 kHz caller from evaluating dozens of sines per step. Pure in t.
+        """
+        h = _WIND_GRID_S
+        k = math.floor(t_s / h)
+        if k != self._k:
+            self._w0 = self._w1 if k == self._k + 1 else self.exact(k * h)
+            self._w1 = self.exact((k + 1) * h)
+            self._k = k
+        a = t_s / h - k
+        w0, w1 = self._w0, self._w1
+        return (
+            w0[0] + a * (w1[0] - w0[0]),
+            w0[1] + a * (w1[1] - w0[1]),
+            w0[2] + a * (w1[2] - w0[2]),
+        )
 
 
 # -- battery ---------------------------------------------------------------------------------
@@ -452,14 +479,17 @@ class Scenario:
         active = [e for e in self._impulses if e.active(t_s)]
         if not active and self._wind is None:
             return NO_DISTURBANCE
-        fx = sum(e.force_ned_n[0] for e in active)
-        fy = sum(e.force_ned_n[1] for e in active)
-        fz = sum(e.force_ned_n[2] for e in active)
-        tx = sum(e.torque_frd_n_m[0] for e in active)
-        ty = sum(e.torque_frd_n_m[1] for e in active)
-        tz = sum(e.torque_frd_n_m[2] for e in active)
+        fx = fy = fz = tx = ty = tz = 0.0
+        for e in active:
+            fx += e.force_ned_n[0]
+            fy += e.force_ned_n[1]
+            fz += e.force_ned_n[2]
+            tx += e.torque_frd_n_m[0]
+            ty += e.torque_frd_n_m[1]
+            tz += e.torque_frd_n_m[2]
         wind = self._wind.at(t_s) if self._wind is not None else (0.0, 0.0, 0.0)
-        return Disturbance(force_ned_n=(fx, fy, fz), torque_frd_n_m=(tx, ty, tz), wind_ned_m_s=wind)
+        # every term is a sum of validated finite numbers and sines: skip re-validation
+        return Disturbance.unchecked((fx, fy, fz), (tx, ty, tz), wind)
 
     def conditions(self, t_s: float) -> Conditions:
         """Return the true parameters and disturbance at ``t_s`` [s] (deterministic per seed)."""

@@ -281,6 +281,8 @@ class SimVehicle:
         self._sim0 = 0.0
         self._behind_warned = False
         self._started = False
+        #: The exception that stopped the simulation task, if any.
+        self.failure: BaseException | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -354,9 +356,16 @@ class SimVehicle:
         )
 
     async def _run(self) -> None:
-        async with asyncio.TaskGroup() as tg:
-            tg.create_task(self._pace(), name="sim-pace")
-            tg.create_task(self._housekeeping(), name="sim-housekeeping")
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._pace(), name="sim-pace")
+                tg.create_task(self._housekeeping(), name="sim-housekeeping")
+        except Exception as exc:
+            # A bug in the simulation must not pass in silence: log it and stop pacing (the
+            # links stay open, heartbeats stop, so clients see the vehicle go away).
+            _LOG.exception("sim vehicle stopped: %s", exc)
+            self.failure = exc
+            raise
 
     # ------------------------------------------------------------------ time
 

@@ -965,15 +965,24 @@ class ArtificialSystem:
                 cfg.gamma_m,
             )
             self._warned_lr = True
+        # eq. (10) in Gram form: (1/𝒩) Σ Ψ_i S̃_iᵀ = G Ŵ − C with G = ΨᵀΨ/𝒩, C = ΨᵀY/𝒩, and
+        # mean ‖S̃‖² = tr(ŴᵀGŴ) − 2 tr(ŴᵀC) + mean ‖Y‖²: identical iterates at O(p²·ny) per step
+        n = psi.shape[0]
+        gram = psi.T @ psi / n
+        cross = psi.T @ yn / n
+        y2 = float(np.sum(yn * yn) / n)
         w = self._w_out
         stop = math.inf
         converged = False
         it = 0
         for it in range(1, budget + 1):  # noqa: B007 - the count is reported
-            w_new, _err = paper_update(w, psi, yn, cfg.learning_rate)
-            err_new = psi @ w_new - yn
-            stop = stop_test_value(w, w_new, err_new)
-            w = w_new
+            gw = gram @ w
+            grad = gw - cross
+            # training error (8) of the current weights, then the update (10), then test (11)
+            mse = max(float(np.sum(w * gw) - 2.0 * np.sum(w * cross)) + y2, 0.0)
+            step = cfg.learning_rate * grad
+            w = w - step
+            stop = float(np.sum(step * step)) + mse
             if stop <= cfg.zeta:
                 converged = True
                 break
@@ -1077,16 +1086,15 @@ class ArtificialSystem:
             it = 0
             for it in range(1, budget + 1):  # noqa: B007 - the count is reported
                 idx = torch.randint(0, n, (bs,), generator=st.gen)
-                before = [q.detach().clone() for q in params]
+                before = torch.cat([q.detach().reshape(-1) for q in params])
                 st.opt.zero_grad(set_to_none=True)
                 err = st.net(zt[idx]) - yt[idx]
                 loss = 0.5 * (err * err).sum(dim=1).mean()
                 loss.backward()
                 st.opt.step()
                 with torch.no_grad():
-                    dw2 = sum(
-                        float(((q - b) ** 2).sum()) for q, b in zip(params, before, strict=True)
-                    )
+                    after = torch.cat([q.detach().reshape(-1) for q in params])
+                    dw2 = float(torch.sum((after - before) ** 2))
                 stop = dw2 + 2.0 * float(loss.detach())
                 if stop <= cfg.zeta:
                     converged = True

@@ -335,7 +335,6 @@ def _ms(t_ms: Any) -> float:
 # MAV_FRAME values used by ODOMETRY.
 _FRAME_LOCAL_NED: Final = 1
 _FRAME_BODY_FRD: Final = 12
-_FRAME_LOCAL_FRD: Final = 20
 _UINT16_MAX: Final = 0xFFFF
 
 
@@ -376,7 +375,7 @@ def _decode_attitude_quaternion(m: Any) -> AttitudeQuaternion:
 
 
 def _decode_odometry(m: Any) -> Odometry:
-    if int(m.frame_id) not in (_FRAME_LOCAL_NED, _FRAME_LOCAL_FRD):
+    if int(m.frame_id) != _FRAME_LOCAL_NED:  # LOCAL_FRD etc. have no known heading: refuse
         raise _Reject(DropReason.UNSUPPORTED_FRAME, f"frame_id {int(m.frame_id)}")
     q = _quat(m.q, "q_wxyz")
     vel = _v3((m.vx, m.vy, m.vz), "vel", MAX_SPEED_M_S)
@@ -385,7 +384,7 @@ def _decode_odometry(m: Any) -> Odometry:
         r = rotation_from_quat(q)
         v = r @ np.asarray(vel)
         vel = (float(v[0]), float(v[1]), float(v[2]))
-    elif child not in (_FRAME_LOCAL_NED, 0):
+    elif child != _FRAME_LOCAL_NED:
         raise _Reject(DropReason.UNSUPPORTED_FRAME, f"child_frame_id {child}")
     return Odometry(
         t_s=int(m.time_usec) * 1e-6,

@@ -443,17 +443,17 @@ class Px4Client:
             raise InputError(f"timeout_s must be > 0, got {timeout_s}")
         if not 0 <= retries <= 255:
             raise InputError(f"retries {retries} out of range 0..255")
-        msg_of = [codec.command_long(command, params, target_system=self.target_sysid,
-                                     target_component=self.target_compid, confirmation=c)
-                  for c in range(min(retries, 254) + 1)]
+        codec.command_long(command, params)  # validate before taking the lock (InputError)
         async with self._cmd_locks[int(command)]:
             acks: asyncio.Queue[CommandAck] = asyncio.Queue()
             self._ack_waiters[int(command)] = acks
             t_start = self.now_s()
             attempts = 0
             try:
-                for msg in msg_of:
-                    self.link.send(msg)
+                for confirmation in range(retries + 1):
+                    self.link.send(codec.command_long(
+                        command, params, target_system=self.target_sysid,
+                        target_component=self.target_compid, confirmation=confirmation))
                     attempts += 1
                     in_progress = False
                     while True:

@@ -569,6 +569,9 @@ class MavlinkLink:
             if isinstance(msg, mavlink.MAVLink_unknown):
                 self.stats.count_drop(DropReason.UNKNOWN_MESSAGE)
                 continue
+            if self._signing is not None and self._forged(msg):
+                self.stats.count_drop(DropReason.BAD_SIGNATURE)
+                continue
             valid += 1
             self.stats.frames_in += 1
             if self.frame_hook is not None:
@@ -583,6 +586,18 @@ class MavlinkLink:
             self.stats.count_drop(DropReason.TRUNCATED)
             self._reset_parser()
         return valid
+
+    @staticmethod
+    def _forged(msg: Any) -> bool:
+        """Return True for a frame that carries a signature which did not verify.
+
+        pymavlink asks ``allow_unsigned_callback`` for badly *signed* frames too, so a link that
+        accepts unsigned frames would otherwise accept forged ones.
+        """
+        buf = msg.get_msgbuf()
+        signed = (len(buf) > 2 and buf[0] == mavlink.PROTOCOL_MARKER_V2
+                  and bool(buf[2] & mavlink.MAVLINK_IFLAG_SIGNED))
+        return signed and not getattr(msg, "_signed", False)
 
     def _call_hook(self, direction: Direction, frame: bytes) -> None:
         assert self.frame_hook is not None

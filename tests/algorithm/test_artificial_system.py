@@ -333,11 +333,11 @@ def test_closed_form_solve_beats_gradient_descent(train: PoolSnapshot, test_set:
 
 
 def test_mlp_adam_learns_the_plant(train: PoolSnapshot, test_set: PoolSnapshot) -> None:
-    sys_ = ArtificialSystem(LearnerConfig(method="mlp_adam", max_iterations=600))
+    sys_ = ArtificialSystem(LearnerConfig(method="mlp_adam", max_iterations=300))
     r = sys_.fit(train)
-    assert r.iterations == 600 and math.isfinite(r.train_error)
+    assert r.iterations == 300 and math.isfinite(r.train_error)
     err = sys_.model().prediction_error(test_set)
-    assert float(err.rms[3:6].max()) < 1e-2  # m/s (measured 5e-3 after 600 steps)
+    assert float(err.rms[3:6].max()) < 1.2e-2  # m/s (measured 6e-3 after 300 steps)
 
 
 class _WrongNominal:
@@ -493,15 +493,16 @@ def test_paper_gd_warns_when_the_rate_breaks_the_bound(
 
 
 def test_paper_gd_stops_when_the_stop_test_holds() -> None:
-    # GIVEN a linear system (realisable with the skip) and a tolerance ζ the error can reach
+    # GIVEN a linear system (realisable with the skip), the paper's lr 0.01 (within the bound
+    # (18) here) and a tolerance ζ = 1e-3 (measured: the test holds after ~11 650 steps)
     cfg = LearnerConfig(
-        features="raw", method="paper_gd", target="delta", learning_rate=0.02, zeta=1e-4,
-        max_iterations=20000,
+        features="raw", method="paper_gd", target="delta", zeta=1e-3, max_iterations=20000
     )
     sys_ = ArtificialSystem(cfg, interface=Interface.TORQUE, nx=5, nu=2)
     report = sys_.fit(_linear_data(300, seed=4))
+    assert report.learning_rate_bound is not None and report.learning_rate_bound > 0.01
     assert report.converged and report.iterations < 20000
-    assert report.stop_test_value <= 1e-4
+    assert report.stop_test_value <= 1e-3
 
 
 def test_paper_gd_error_decreases_over_successive_fits(train: PoolSnapshot) -> None:

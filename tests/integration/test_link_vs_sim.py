@@ -14,7 +14,12 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.link import codec
-from pmpc_offboard.link.codec import AttitudeQuaternion, ExtendedSysState, LocalPosition
+from pmpc_offboard.link.codec import (
+    AttitudeQuaternion,
+    ExtendedSysState,
+    LocalPosition,
+    Odometry,
+)
 from pmpc_offboard.link.px4 import CommandFailed, MavResult, Px4Client, VehicleTimeout
 from pmpc_offboard.link.transport import DropReason, SigningConfig, open_link
 from sim_bridge.impairments import ImpairmentConfig
@@ -25,6 +30,7 @@ pytestmark = pytest.mark.integration
 
 LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 AQ = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+ODOM = mavlink.MAVLINK_MSG_ID_ODOMETRY
 KEY = bytes(range(32))
 
 
@@ -80,6 +86,12 @@ async def test_connect_stream_arm_takeoff_offboard_hold_land() -> None:
             10.0, "climbing above 0.5 m")
         ess = client.get(ExtendedSysState)
         assert ess is not None and ess.in_air
+        # THEN ODOMETRY's body-frame velocity, rotated by the codec, agrees with the NED one
+        await client.ensure_streams({ODOM: 50.0}, timeout_s=3.0, window_s=0.3)
+        odo, lp = client.get(Odometry), client.get(LocalPosition)
+        assert odo is not None and lp is not None and abs(odo.t_s - lp.t_s) < 0.05
+        assert odo.vel_ned_m_s == pytest.approx(lp.vel_ned_m_s, abs=0.3)
+        assert odo.vel_ned_m_s[2] < -0.2  # climbing: NED down velocity is negative
         # WHEN setpoints stream for > 1 s, THEN OFFBOARD is accepted and shown
         await stream_setpoints(client, 1.2)
         res = await client.set_mode_offboard()

@@ -91,7 +91,6 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
                 await _until(healthy, 10, "health ok / armable")
                 assert not await tel.armed()
                 assert not await tel.in_air()
-                assert (await tel.flight_mode()).name == "POSCTL"
                 pv = await tel.position_velocity_ned()
                 q = await tel.attitude_quaternion()
                 assert math.isfinite(pv.position.down_m) and abs(pv.velocity.north_m_s) < 0.01
@@ -119,9 +118,9 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
                 assert (await tel.flight_mode()).name in ("TAKEOFF", "HOLD")
                 await _until(lambda: _mode_is(tel, "HOLD"), 10, "hold after take-off")
 
-                # AND flies offboard with a position setpoint 3 m north
+                # AND flies offboard with a position setpoint 1.5 m north
                 p0 = (await tel.position_velocity_ned()).position
-                await offb.set_position_ned(PositionNedYaw(p0.north_m + 3.0, p0.east_m,
+                await offb.set_position_ned(PositionNedYaw(p0.north_m + 1.5, p0.east_m,
                                                            p0.down_m, 0.0))
                 await asyncio.sleep(1.5 / SPEED + 0.2)  # PX4 wants > 1 s of stream first
                 await offb.start()
@@ -129,10 +128,11 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
 
                 async def reached_north() -> bool:
                     p = (await tel.position_velocity_ned()).position
-                    return abs(p.north_m - (p0.north_m + 3.0)) < 0.25
+                    assert abs(p.down_m - p0.down_m) < 0.3, "lost height in offboard"
+                    return abs(p.north_m - (p0.north_m + 1.5)) < 0.15
 
-                # THEN it moves north by the commanded 3 m (and not east or down)
-                await _until(reached_north, 15, "3 m north")
+                # THEN it moves north by the commanded 1.5 m (and not east or down)
+                await _until(reached_north, 15, "1.5 m north")
                 p1 = (await tel.position_velocity_ned()).position
                 assert abs(p1.east_m - p0.east_m) < 0.3
                 assert abs(p1.down_m - p0.down_m) < 0.3
@@ -141,7 +141,6 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
                 await offb.set_attitude(Attitude(10.0, 0.0, 0.0, hover))
                 await asyncio.sleep(1.5 / SPEED)
                 e = await tel.attitude_euler()
-                print("DEBUG", vehicle.stats.drops, vehicle.simulation.euler_rad, e, vehicle.simulation.autopilot.mode, vehicle.stats.rx, vehicle.simulation.autopilot.attitude_target, vehicle.simulation.autopilot.offboard_setpoint, vehicle.simulation.t_s)
                 v = (await tel.position_velocity_ned()).velocity
                 # THEN it banks right and accelerates east (NED: +east), pitch and yaw stay level
                 assert e.roll_deg == pytest.approx(10.0, abs=3.0)
@@ -177,16 +176,31 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
                 gcs.drain()
                 await m.remove_connection(handle)
                 loss_t = float(params["COM_OF_LOSS_T"])
-                # THEN after COM_OF_LOSS_T the vehicle leaves OFFBOARD for the failsafe (hold),
-                # as the ground station sees in the next HEARTBEAT
-                hb = await gcs.recv("HEARTBEAT", (loss_t + 2.0) / SPEED + 2.0,
-                                    custom_mode=(4 << 16) | (3 << 24))
+                # THEN after COM_OF_LOSS_T the vehicle leaves OFFBOARD for the COM_OBL_RC_ACT
+                # failsafe (0: position hold), as the ground station sees in the next HEARTBEAT
+                offboard_mode = 6 << 16
+                while True:
+                    hb = await gcs.recv("HEARTBEAT", (loss_t + 2.0) / SPEED + 2.0)
+                    if hb.custom_mode != offboard_mode:
+                        break
+                ap = vehicle.simulation.autopilot
+                last_sp = ap.offboard_setpoint
+                assert last_sp is not None
+                # sim time of the switch: the telemetry stamp just before that HEARTBEAT
+                msgs = [msg for _, msg in gcs.received]
+                i = max(k for k, msg in enumerate(msgs) if msg is hb)
+                t_switch_s = next(msg.time_boot_ms for msg in reversed(msgs[:i])
+                                  if hasattr(msg, "time_boot_ms")) / 1000.0
+                waited_s = t_switch_s - last_sp.t_s
+                assert loss_t - 0.25 <= waited_s <= loss_t + 0.25
+                assert hb.custom_mode == 3 << 16  # POSCTL
                 assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-                assert vehicle.simulation.autopilot.failsafe is not None
+                assert ap.failsafe is not None
 
                 # WHEN MAVSDK comes back and lands
                 await m.add_any_connection(f"udpin://0.0.0.0:{port}")
                 await _until(system.is_connected, 10, "reconnected")
+                await _until(lambda: _mode_is(tel, "POSCTL"), 5, "MAVSDK sees the failsafe mode")
                 await action.land()
                 # THEN it lands and disarms (auto-disarm after landing, as PX4)
                 await _until(lambda: _not(tel.in_air), 40, "landed")

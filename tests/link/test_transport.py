@@ -276,6 +276,17 @@ def test_signing_can_allow_chosen_unsigned_message_ids() -> None:
     assert link.stats.drops[DropReason.BAD_SIGNATURE] == 1
 
 
+def test_a_link_allowing_unsigned_frames_still_drops_forged_signatures() -> None:
+    # pymavlink consults allow_unsigned_callback for bad signatures too: the link must not
+    link = MavlinkLink(parse_uri("udpin://127.0.0.1:0"),
+                       signing=SigningConfig(KEY, allow_unsigned=True))
+    assert link.feed(frame(encoder(), 1), datagram=True) == 1  # unsigned (e.g. MAVSDK): ok
+    assert link.feed(frame(encoder(key=bytes(32)), 2), datagram=True) == 0  # forged
+    assert link.feed(frame(encoder(key=KEY), 3), datagram=True) == 1
+    assert link.stats.drops[DropReason.BAD_SIGNATURE] == 1
+    assert [m.time_boot_ms for m in drain(link)] == [1, 3]
+
+
 async def test_outgoing_frames_are_signed_and_verify_with_the_key(raw_udp: socket.socket) -> None:
     host, port = raw_udp.getsockname()
     async with await open_link(f"udpout://{host}:{port}", signing=SigningConfig(KEY)) as link:

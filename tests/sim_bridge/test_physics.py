@@ -62,7 +62,8 @@ def paper_inputs_from_rotor_speeds(w: np.ndarray, kf: float, kappa: float, L: fl
     """U and Ω_R in the paper's frame, derived independently in FLU (z up) geometry."""
     d = L / math.sqrt(2.0)
     t = kf * w**2
-    # FLU positions: 1 front-right (d, -d), 2 rear-left (-d, d), 3 front-left (d, d), 4 rear-right (-d, -d)
+    # FLU positions: 1 front-right (d, -d), 2 rear-left (-d, d), 3 front-left (d, d),
+    # 4 rear-right (-d, -d)
     pos = np.array([[d, -d], [-d, d], [d, d], [-d, -d]])
     # thrust +z: τ = r × (0, 0, T) = (y T, -x T, 0)
     tau_x = float(np.sum(pos[:, 1] * t))
@@ -82,7 +83,12 @@ def test_plant_derivative_is_eq1_exactly_at_random_states():
     rng = np.random.default_rng(1)
     for _ in range(200):
         s_ned = np.concatenate(
-            [rng.normal(0, 5, 3), rng.normal(0, 2, 3), rng.uniform(-1.2, 1.2, 3), rng.normal(0, 2, 3)]
+            [
+                rng.normal(0, 5, 3),
+                rng.normal(0, 2, 3),
+                rng.uniform(-1.2, 1.2, 3),
+                rng.normal(0, 2, 3),
+            ]
         )
         w = rng.uniform(110.0, 860.0, 4)
         params = TrueParams(
@@ -93,10 +99,18 @@ def test_plant_derivative_is_eq1_exactly_at_random_states():
         # WHEN the plant's derivative is taken
         got = derivative(x16, w, params, Effects.none(), None, AF)
         # THEN it equals eq. (1) evaluated in the paper's frame and mapped to NED
-        u_p, om_p = paper_inputs_from_rotor_speeds(w, AF.k_thrust, AF.torque_thrust_ratio_m, AF.arm_length_m)
+        u_p, om_p = paper_inputs_from_rotor_speeds(
+            w, AF.k_thrust, AF.torque_thrust_ratio_m, AF.arm_length_m
+        )
         want_p = eq1_paper(
-            SIGN * s_ned, u_p, om_p, params.mass_kg, params.inertia_kg_m2,
-            AF.rotor_inertia_kg_m2, AF.gravity_m_s2, AF.arm_length_m,
+            SIGN * s_ned,
+            u_p,
+            om_p,
+            params.mass_kg,
+            params.inertia_kg_m2,
+            AF.rotor_inertia_kg_m2,
+            AF.gravity_m_s2,
+            AF.arm_length_m,
         )
         np.testing.assert_allclose(got[:12], SIGN * want_p, rtol=1e-10, atol=1e-10)
         np.testing.assert_array_equal(got[12:], 0.0)
@@ -201,7 +215,11 @@ def _vertical_spinup_exact(t, z0, w0, c, af):
     a = w0 - c
     e1, e2 = math.exp(-t / tau), math.exp(-2 * t / tau)
     k = 4 * af.k_thrust / af.mass_kg
-    int_w2 = c * c * t**2 / 2 + 2 * c * a * tau * (t - tau * (1 - e1)) + a * a * tau / 2 * (t - tau / 2 * (1 - e2))
+    int_w2 = (
+        c * c * t**2 / 2
+        + 2 * c * a * tau * (t - tau * (1 - e1))
+        + a * a * tau / 2 * (t - tau / 2 * (1 - e2))
+    )
     return z0 + af.gravity_m_s2 * t**2 / 2 - k * int_w2, c + a * e1
 
 
@@ -209,7 +227,9 @@ def test_rk4_is_fourth_order_on_a_known_trajectory():
     # GIVEN level flight with rotors spinning up from 300 to 700 rad/s (closed-form solution)
     errors = []
     for dt in (4e-3, 2e-3, 1e-3):
-        plant = QuadrotorPlant(effects=ONLY["rotor_dynamics"], dt_s=dt, x0=hover_state(-50.0, 300.0))
+        plant = QuadrotorPlant(
+            effects=ONLY["rotor_dynamics"], dt_s=dt, x0=hover_state(-50.0, 300.0)
+        )
         n = round(0.2 / dt)
         for _ in range(n):
             x = plant.step([700.0] * 4)
@@ -300,7 +320,9 @@ def test_aero_drag_opposes_air_relative_velocity():
     still = hover_state()
     assert _xd(ONLY["aero_drag"], still, dist=Disturbance(wind_ned_m_s=(5.0, 0, 0)))[3] > 0.0
     # moving with the wind: no drag
-    assert _xd(ONLY["aero_drag"], x, dist=Disturbance(wind_ned_m_s=(5.0, 0, 0)))[3] == pytest.approx(0.0, abs=1e-12)
+    assert _xd(ONLY["aero_drag"], x, dist=Disturbance(wind_ned_m_s=(5.0, 0, 0)))[
+        3
+    ] == pytest.approx(0.0, abs=1e-12)
     # climbing (vz < 0) meets drag downward
     x = hover_state()
     x[5] = -3.0
@@ -315,7 +337,11 @@ def test_blade_flapping_drags_and_pitches_nose_up_in_forward_flight():
     assert xd[10] > 0.0  # nose-up moment from the rotor plane above the cog
     # and scales with rotor speed
     x_fast = x.copy()
-    assert _xd(ONLY["blade_flapping"], x_fast, w=(700.0,) * 4)[3] - _xd(Effects.none(), x_fast, w=(700.0,) * 4)[3] < xd[3]
+    assert (
+        _xd(ONLY["blade_flapping"], x_fast, w=(700.0,) * 4)[3]
+        - _xd(Effects.none(), x_fast, w=(700.0,) * 4)[3]
+        < xd[3]
+    )
 
 
 def test_hub_force_damps_translation_and_yaw():
@@ -337,7 +363,9 @@ def test_gyroscopic_term_couples_roll_rate_into_pitch():
     without = _xd(Effects(**{**Effects.none().__dict__, "rotor_gyroscopic": False}), x, w=w)
     # THEN θ̈ gains J_R Ω_R φ̇ / I_y > 0
     omega_r = -480 - 480 + 520 + 520
-    assert with_g[10] - without[10] == pytest.approx(AF.rotor_inertia_kg_m2 * omega_r * 1.0 / 3.4e-3)
+    assert with_g[10] - without[10] == pytest.approx(
+        AF.rotor_inertia_kg_m2 * omega_r * 1.0 / 3.4e-3
+    )
     assert with_g[10] > without[10]
 
 
@@ -399,7 +427,9 @@ def test_ground_contact_no_sinking_landed_and_takeoff():
 
 def test_external_disturbance_force_and_torque():
     x = hover_state()
-    xd = _xd(Effects.none(), x, dist=Disturbance(force_ned_n=(0.25, 0, 0), torque_frd_n_m=(1e-3, 0, 0)))
+    xd = _xd(
+        Effects.none(), x, dist=Disturbance(force_ned_n=(0.25, 0, 0), torque_frd_n_m=(1e-3, 0, 0))
+    )
     assert xd[3] == pytest.approx(0.25 / AF.mass_kg)
     assert xd[9] == pytest.approx(1e-3 / 3.4e-3)
 
@@ -434,12 +464,17 @@ def test_rotor_commands_give_affine_thrust_and_respect_battery():
 )
 def test_rotor_speeds_never_leave_the_limits(cmds, scale, eff, dyn):
     params = TrueParams(battery_scale=scale, rotor_efficiency=(eff, 1.0, 1.0, 1.0))
-    plant = QuadrotorPlant(effects=Effects(rotor_dynamics=dyn, ground_contact=False),
-                           params=params, x0=hover_state(-1000.0, 860.0))
+    plant = QuadrotorPlant(
+        effects=Effects(rotor_dynamics=dyn, ground_contact=False),
+        params=params,
+        x0=hover_state(-1000.0, 860.0),
+    )
     for _ in range(30):
         w = plant.step(cmds)[12:]
         assert np.all(w >= 110.0) and np.all(w <= 860.0)
-    assert np.all(w <= max(110.0, 860.0 * scale) + 860.0 * (1 - scale) * math.exp(-30e-3 / 0.02) + 0.5)
+    assert np.all(
+        w <= max(110.0, 860.0 * scale) + 860.0 * (1 - scale) * math.exp(-30e-3 / 0.02) + 0.5
+    )
     w_t = torque_inputs_to_rotor_speeds([cmds[0] * 1e-3, 0.5, -0.5, 0.01], AF, params)
     assert np.all(w_t >= 110.0) and np.all(w_t <= 860.0 * scale + 1e-9)
 
@@ -448,8 +483,13 @@ def test_rotor_speeds_never_leave_the_limits(cmds, scale, eff, dyn):
 def test_bad_inputs_raise_project_errors_and_never_integrate_nan():
     plant = QuadrotorPlant(x0=hover_state())
     before = plant.state
-    for bad in ([math.nan, 500, 500, 500], [500, math.inf, 500, 500], [-1.0, 500, 500, 500],
-                [500, 500, 500, 900.0], [500, 500, 500]):
+    for bad in (
+        [math.nan, 500, 500, 500],
+        [500, math.inf, 500, 500],
+        [-1.0, 500, 500, 500],
+        [500, 500, 500, 900.0],
+        [500, 500, 500],
+    ):
         with pytest.raises(InputError, match="omega_cmd"):
             plant.step(bad)
     np.testing.assert_array_equal(plant.state, before)
@@ -506,5 +546,14 @@ def test_physics_is_pure():
             imported |= {a.name.split(".")[0] for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module:
             imported.add(node.module)
-    assert imported <= {"__future__", "math", "collections.abc", "dataclasses", "typing", "numpy",
-                        "numpy.typing", "pmpc_offboard.algorithm.layout", "pmpc_offboard.errors"}
+    assert imported <= {
+        "__future__",
+        "math",
+        "collections.abc",
+        "dataclasses",
+        "typing",
+        "numpy",
+        "numpy.typing",
+        "pmpc_offboard.algorithm.layout",
+        "pmpc_offboard.errors",
+    }

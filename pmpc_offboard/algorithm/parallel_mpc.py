@@ -1,0 +1,469 @@
+"""Parallel MPC (paper Sec. 3.4, Alg. 3): the artificial system learns while the MPC flies.
+
+One :meth:`ParallelMPC.step` per control tick:
+
+1. store the last transition (S_{k−1}, U_{k−1}, S_k) in the experience pool (Alg. 3 steps 7–12)
+   and measure the one-step prediction error of the model that planned it;
+2. let the learner train on the pool (Alg. 3 step 13), either
+   - ``mode='sync'``: in the calling thread every ``train_every_ticks`` ticks with a fixed
+     ``train_budget`` (bit-for-bit reproducible: what the in-process experiments use), or
+   - ``mode='worker'``: in a ``threading.Thread`` fed with pool snapshots every
+     ``train_every_ticks`` ticks; it publishes immutable model snapshots that the control thread
+     picks up atomically (training never blocks a tick);
+3. run the MPC (Alg. 2, ``predictive_control``) on the last *published* model and return the
+   first input (Alg. 3 steps 14–17).
+
+The gate (DESIGN.md): the MPC starts on the nominal model and hands over to the learned one only
+when, after a fit, the learned model's one-step prediction error on held-out transitions (the
+newest ``holdout_fraction`` of the pool, never trained on in that fit) is below ``margin`` times
+the nominal model's error on the same transitions. The gate is re-evaluated after every fit, so
+it stays in force in flight: a learned model that becomes worse than the nominal one is dropped.
+
+The gate error is Σ_i MSE_i / var_i over the 12 state components: the mean squared one-step error
+of component i (angles wrapped) divided by the variance of that component's change over the
+held-out transitions (floored), so position, velocity, angle and rate errors count alike.
+
+No clock is read here: ticks are counted, times come from the caller (vehicle time ``t_s``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Final, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pmpc_offboard.algorithm.experience_pool import ExperiencePool, PoolSnapshot
+from pmpc_offboard.algorithm.layout import ANGLE_INDICES, NU, NX, POS, Interface
+from pmpc_offboard.algorithm.predictive_control import (
+    LinearTimeVaryingMPC,
+    MPCConfig,
+    MPCResult,
+    MPCStatus,
+)
+from pmpc_offboard.algorithm.quadrotor import DiscreteModel, nominal_model
+from pmpc_offboard.algorithm.references import Reference
+from pmpc_offboard.errors import ConfigError, InputError
+
+FloatArray = NDArray[np.float64]
+
+_LOG = logging.getLogger(__name__)
+
+_ANGLES: Final = np.array(ANGLE_INDICES)
+#: Floor of the per-component variance of the state change in the gate error (state units²).
+_GATE_VAR_FLOOR: Final = 1e-10
+#: A tick farther than this fraction of dt_s from the expected time breaks the transition chain.
+_TICK_TOLERANCE: Final = 0.25
+
+
+class ModelSource(StrEnum):
+    """Which model the MPC predicted with."""
+
+    NOMINAL = "nominal"
+    LEARNED = "learned"
+
+
+class TrainingMode(StrEnum):
+    """Where the learner trains (module docstring)."""
+
+    SYNC = "sync"
+    WORKER = "worker"
+
+
+class ModelSelection(StrEnum):
+    """How the MPC's model is chosen."""
+
+    #: held-out gate (default, DESIGN.md)
+    GATE = "gate"
+    #: always the nominal model (the 'nominal MPC' and 'oracle MPC' baselines)
+    NOMINAL = "nominal"
+    #: the learned model as soon as one exists (the 'frozen-NN MPC' baseline, ablations)
+    LEARNED = "learned"
+
+
+class Learner(Protocol):
+    """What ParallelMPC needs of ``artificial_system.ArtificialSystem``."""
+
+    @property
+    def fitted(self) -> bool:
+        """Return True once a model has been published."""
+        ...
+
+    def fit(self, snapshot: PoolSnapshot, budget: int | None = None) -> object:
+        """Train on a snapshot and publish a new model (returns a FitReport)."""
+        ...
+
+    def model(self) -> DiscreteModel:
+        """Return the last published (immutable) model."""
+        ...
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """Hand-over gate from the nominal to the learned model (DESIGN.md)."""
+
+    #: newest fraction of the pool held out of each fit and used to validate it
+    holdout_fraction: float = 0.1
+    #: the learned model is used when its held-out error < margin × the nominal model's
+    margin: float = 0.9
+    #: fewest held-out transitions for a gate decision (fewer: the decision stays as it was)
+    min_holdout: int = 20
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.holdout_fraction) and 0.0 < self.holdout_fraction < 1.0):
+            raise ConfigError(f"gate.holdout_fraction must be in (0, 1), got "
+                              f"{self.holdout_fraction!r}")
+        if not (math.isfinite(self.margin) and self.margin > 0.0):
+            raise ConfigError(f"gate.margin must be finite and > 0, got {self.margin!r}")
+        if not (isinstance(self.min_holdout, int) and self.min_holdout >= 1):
+            raise ConfigError(f"gate.min_holdout must be an integer >= 1, got {self.min_holdout!r}")
+
+
+@dataclass(frozen=True)
+class PMPCConfig:
+    """Configuration of the parallel MPC (paper Alg. 3)."""
+
+    #: the predictive control (Alg. 2)
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+    #: 𝒩, the experience-pool length (Alg. 3 step 1): 10 s at 50 Hz
+    pool_capacity: int = 500
+    #: train every k control ticks (Alg. 3 step 13); 0 = never train (frozen model)
+    train_every_ticks: int = 25
+    #: work budget per fit, passed to ``ArtificialSystem.fit(budget=...)``
+    train_budget: int = 200
+    #: fewest pool transitions before the first fit
+    min_train_samples: int = 100
+    #: the nominal -> learned hand-over gate
+    gate: GateConfig = field(default_factory=GateConfig)
+    #: 'sync' (in-process, reproducible) or 'worker' (live, a training thread)
+    mode: TrainingMode = TrainingMode.SYNC
+    #: 'gate' | 'nominal' | 'learned'
+    model_selection: ModelSelection = ModelSelection.GATE
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.mpc, MPCConfig):
+            raise ConfigError(f"mpc must be an MPCConfig, got {type(self.mpc).__name__}")
+        if not isinstance(self.gate, GateConfig):
+            raise ConfigError(f"gate must be a GateConfig, got {type(self.gate).__name__}")
+        for name, lo in (
+            ("pool_capacity", 2),
+            ("train_every_ticks", 0),
+            ("train_budget", 1),
+            ("min_train_samples", 1),
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ConfigError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if self.min_train_samples > self.pool_capacity:
+            raise ConfigError(
+                f"min_train_samples ({self.min_train_samples}) exceeds pool_capacity "
+                f"({self.pool_capacity})"
+            )
+        for name, enum in (("mode", TrainingMode), ("model_selection", ModelSelection)):
+            try:
+                object.__setattr__(self, name, enum(getattr(self, name)))
+            except ValueError as exc:
+                raise ConfigError(
+                    f"{name} must be one of {[e.value for e in enum]}, got {getattr(self, name)!r}"
+                ) from exc
+
+
+@dataclass(frozen=True)
+class GateReport:
+    """Outcome of one gate evaluation (after a fit)."""
+
+    #: version of the learned model evaluated
+    version: int
+    #: gate error (module docstring) of the learned model on the held-out transitions
+    learned_error: float
+    #: gate error of the nominal model on the same transitions
+    nominal_error: float
+    #: number of held-out transitions
+    n_holdout: int
+    #: whether the learned model passed (learned_error < margin × nominal_error)
+    use_learned: bool
+
+
+@dataclass(frozen=True)
+class _Published:
+    """Immutable hand-over record: swapped atomically (one reference assignment)."""
+
+    model: DiscreteModel | None
+    version: int
+    gate: GateReport | None
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """What one tick produced: the setpoint and how it came about."""
+
+    #: input to apply (4,), in the interface's units; never NaN
+    u: FloatArray
+    #: how the MPC obtained u
+    status: MPCStatus
+    #: which model the MPC predicted with
+    model_source: ModelSource
+    #: learned-model version used (0 = nominal)
+    model_version: int
+    #: the MPC step in full (plan, timings, violations)
+    mpc: MPCResult
+    #: [m] position error of the one-step prediction of this state by the model that planned
+    #: the previous tick (NaN when there was no previous tick)
+    onestep_pred_error_m: float
+    #: transitions in the experience pool
+    pool_size: int
+    #: [s] the tick's time as given
+    t_s: float
+    #: the last gate evaluation (None before the first fit)
+    gate: GateReport | None = None
+
+
+def gate_error(model: DiscreteModel, holdout: PoolSnapshot) -> float:
+    """Return Σ_i MSE_i / var_i of the one-step predictions on held-out transitions (unitless)."""
+    pred = np.asarray(model.predict(holdout.s, holdout.u), dtype=float)
+    err = pred - holdout.s_next
+    change = holdout.s_next - holdout.s
+    for a in (err, change):
+        a[:, _ANGLES] = (a[:, _ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
+    var = np.maximum(change.var(axis=0), _GATE_VAR_FLOOR)
+    value = float(np.sum(np.mean(err * err, axis=0) / var))
+    return value if math.isfinite(value) else math.inf
+
+
+def _slice(snap: PoolSnapshot, start: int, stop: int) -> PoolSnapshot:
+    return PoolSnapshot(
+        snap.s[start:stop], snap.u[start:stop], snap.s_next[start:stop], snap.first_seq + start
+    )
+
+
+class ParallelMPC:
+    """Alg. 3: owns the experience pool, the learner (in a worker or in line) and the MPC.
+
+    ``ParallelMPC(config, nominal_model, learner, reference)``: ``nominal_model`` is the prior
+    (:func:`quadrotor.nominal_model`, perturbed or not, or the true model for the oracle
+    baseline); ``learner`` an ``ArtificialSystem`` (None: nominal MPC only); ``reference`` gives
+    the targets S^d. Call :meth:`close` (or use ``with``) to stop a worker.
+    """
+
+    def __init__(
+        self,
+        config: PMPCConfig | None,
+        nominal_model: DiscreteModel,
+        learner: Learner | None,
+        reference: Reference,
+    ) -> None:
+        self.config = cfg = config if config is not None else PMPCConfig()
+        if Interface(nominal_model.interface) is not cfg.mpc.interface:
+            raise ConfigError(
+                f"nominal_model.interface {nominal_model.interface!r} does not match "
+                f"mpc.interface {cfg.mpc.interface.value!r}"
+            )
+        dt = float(nominal_model.dt_s)
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ConfigError(f"nominal_model.dt_s must be > 0, got {dt!r}")
+        self.dt_s = dt
+        self.nominal = nominal_model
+        self.learner = learner
+        self.reference = reference
+        self.mpc = LinearTimeVaryingMPC(cfg.mpc)
+        self.pool = ExperiencePool(cfg.pool_capacity, NX, NU)
+        self._ticks = 0
+        self._prev: tuple[FloatArray, FloatArray, float] | None = None
+        self._prev_model: DiscreteModel | None = None
+        self._last_yaw = 0.0
+        self.skipped_transitions = 0
+        self.fits = 0
+        initial: DiscreteModel | None = None
+        version = 0
+        if (
+            learner is not None
+            and cfg.model_selection is ModelSelection.LEARNED
+            and learner.fitted
+        ):
+            initial = learner.model()
+            version = int(getattr(initial, "version", 0))
+        self._published = _Published(initial, version, None)
+        # worker machinery
+        self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._pending: PoolSnapshot | None = None
+        self._stop = False
+        self._thread: threading.Thread | None = None
+        self.worker_error: BaseException | None = None
+        if cfg.mode is TrainingMode.WORKER and learner is not None and cfg.train_every_ticks > 0:
+            self._thread = threading.Thread(
+                target=self._worker_loop, name="pmpc-learner", daemon=True
+            )
+            self._thread.start()
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def close(self, timeout_s: float | None = 30.0) -> None:
+        """Stop and join the training worker (no-op in sync mode)."""
+        with self._lock:
+            self._stop = True
+            self._wake.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                _LOG.warning("learner worker did not stop within %s s", timeout_s)
+            self._thread = None
+
+    def __enter__(self) -> ParallelMPC:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- training ----------------------------------------------------------------------------
+    def _fit_and_gate(self, snap: PoolSnapshot) -> _Published | None:
+        """Fit on all but the newest held-out transitions, gate, and return what to publish."""
+        assert self.learner is not None
+        cfg = self.config
+        n = len(snap)
+        n_hold = max(cfg.gate.min_holdout, int(round(cfg.gate.holdout_fraction * n)))
+        use_gate = cfg.model_selection is ModelSelection.GATE
+        n_train = n - n_hold if use_gate else n
+        if n_train < cfg.min_train_samples:
+            return None
+        report = self.learner.fit(_slice(snap, 0, n_train), cfg.train_budget)
+        if getattr(report, "skipped", None):
+            _LOG.debug("fit skipped: %s", getattr(report, "skipped", ""))
+            return None
+        self.fits += 1
+        model = self.learner.model()
+        version = int(getattr(model, "version", self.fits))
+        if cfg.model_selection is ModelSelection.LEARNED:
+            return _Published(model, version, None)
+        if cfg.model_selection is ModelSelection.NOMINAL:
+            return _Published(None, version, None)
+        hold = _slice(snap, n_train, n)
+        e_learned = gate_error(model, hold)
+        e_nominal = gate_error(self.nominal, hold)
+        use = e_learned < cfg.gate.margin * e_nominal
+        gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use))
+        _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
+                   e_nominal, "learned" if use else "nominal")
+        return _Published(model if use else None, version, gate)
+
+    def _worker_loop(self) -> None:
+        while True:
+            with self._lock:
+                while self._pending is None and not self._stop:
+                    self._wake.wait()
+                if self._stop:
+                    return
+                snap, self._pending = self._pending, None
+            try:
+                pub = self._fit_and_gate(snap) if snap is not None else None
+            except Exception as exc:  # the control loop keeps flying on the last model
+                _LOG.exception("learner worker: fit failed")
+                self.worker_error = exc
+                continue
+            if pub is not None:
+                self._published = pub  # one reference assignment: atomic under the GIL
+
+    def _maybe_train(self) -> None:
+        cfg = self.config
+        if (
+            self.learner is None
+            or cfg.train_every_ticks == 0
+            or self._ticks % cfg.train_every_ticks != 0
+            or len(self.pool) < cfg.min_train_samples
+        ):
+            return
+        snap = self.pool.snapshot()
+        if cfg.mode is TrainingMode.SYNC:
+            pub = self._fit_and_gate(snap)
+            if pub is not None:
+                self._published = pub
+        else:
+            with self._lock:
+                self._pending = snap  # the newest snapshot wins if the worker is busy
+                self._wake.notify()
+
+    # -- control -----------------------------------------------------------------------------
+    @property
+    def model_in_use(self) -> tuple[ModelSource, int, DiscreteModel]:
+        """Return (source, version, model) the next step will plan with."""
+        pub = self._published
+        if pub.model is not None:
+            return ModelSource.LEARNED, pub.version, pub.model
+        return ModelSource.NOMINAL, 0, self.nominal
+
+    def hover_setpoint(self, state12: ArrayLike | None = None) -> FloatArray:
+        """Return the nominal hover input (4,) at a state: what to send on a stale or bad state.
+
+        Never raises on a non-finite state (the yaw of the last good state is held). The
+        transition chain is broken: the next step stores no transition across this gap.
+        """
+        x = np.zeros(NX)
+        x[8] = self._last_yaw
+        if state12 is not None:
+            s = np.asarray(state12, dtype=float).reshape(-1)
+            if s.shape == (NX,):
+                x = np.where(np.isfinite(s), s, x)
+        self._prev = None
+        self.mpc.reset()
+        return self.mpc.hover_input(x, self.nominal)
+
+    def step(self, state12: ArrayLike, t_s: float) -> ControlStep:
+        """Return the setpoint for measured state S_k (12,) at vehicle time t_s (s) (Alg. 3)."""
+        x = np.asarray(state12, dtype=float)
+        if x.shape != (NX,):
+            raise InputError(f"state12 must have shape ({NX},), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise InputError(f"state12 must be finite, got {x.tolist()}")
+        if not math.isfinite(t_s):
+            raise InputError(f"t_s must be finite, got {t_s!r}")
+        x = x.copy()
+        self._last_yaw = float(x[8])
+        self._ticks += 1
+        pred_err = math.nan
+        u_prev: FloatArray | None = None
+        if self._prev is not None:
+            s_prev, u_last, t_prev = self._prev
+            gap = t_s - t_prev
+            if abs(gap - self.dt_s) <= _TICK_TOLERANCE * self.dt_s:
+                self.pool.add(s_prev, u_last, x)  # Alg. 3 steps 7–12
+                u_prev = u_last
+                if self._prev_model is not None:
+                    pred = np.asarray(self._prev_model.predict(s_prev[None], u_last[None]))[0]
+                    pred_err = float(np.linalg.norm(pred[POS] - x[POS]))
+            else:
+                self.skipped_transitions += 1
+                _LOG.debug("tick gap %.4f s (dt %.4f s): transition not stored", gap, self.dt_s)
+        self._maybe_train()  # Alg. 3 step 13
+        pub = self._published
+        source, version, model = self.model_in_use
+        n = self.config.mpc.horizon
+        targets = np.asarray(
+            self.reference.target_states(t_s + self.dt_s * np.arange(1, n + 1)), dtype=float
+        )
+        res = self.mpc.solve(x, targets, model, u_prev)  # Alg. 3 steps 14–16
+        self._prev = (x, res.u0.copy(), float(t_s))
+        self._prev_model = model
+        return ControlStep(
+            u=res.u0,
+            status=res.status,
+            model_source=source,
+            model_version=version,
+            mpc=res,
+            onestep_pred_error_m=pred_err,
+            pool_size=len(self.pool),
+            t_s=float(t_s),
+            gate=pub.gate,
+        )
+
+
+def nominal_parallel_mpc(
+    interface: Interface | str, reference: Reference, config: PMPCConfig | None = None
+) -> ParallelMPC:
+    """Return a ParallelMPC on the default nominal model of an interface with no learner."""
+    iface = Interface(interface)
+    cfg = config if config is not None else PMPCConfig(mpc=MPCConfig(interface=iface))
+    return ParallelMPC(cfg, nominal_model(iface), None, reference)

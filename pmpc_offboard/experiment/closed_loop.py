@@ -1,0 +1,233 @@
+"""Closed-loop runs in process: a controller at 50 Hz on the simulator's plant and autopilot at 1 kHz.
+
+The vehicle starts hovering (AUTO.LOITER) at the start position; the harness streams hover
+setpoints for ``pre_roll_s`` (PX4 needs > 1 s of stream before OFFBOARD), switches to OFFBOARD at
+experiment time t = 0 and then calls the controller every control period with the true state
+(the paper's setting: full state feedback). Scenario events are in experiment time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pmpc_offboard import frames
+from pmpc_offboard.algorithm import layout
+from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.algorithm.quadrotor import QuadrotorParams
+from pmpc_offboard.algorithm.references import Reference, ReferenceSample
+from pmpc_offboard.errors import PmpcError
+from pmpc_offboard.experiment.report import RunRecord
+from sim_bridge import physics
+from sim_bridge.autopilot import FlightMode
+from sim_bridge.sim import Simulation
+
+FloatArray = NDArray[np.float64]
+
+#: SET_ATTITUDE_TARGET type_mask: ignore the three body rates (attitude + thrust).
+_ATTITUDE_MASK = 1 | 2 | 4
+#: SET_ATTITUDE_TARGET type_mask: ignore the attitude (body rates + thrust).
+_RATES_MASK = 128
+
+
+@dataclass(frozen=True)
+class Command:
+    """What a controller asks for in one control period."""
+
+    #: interface input (layout.INPUT_NAMES order), or None when ``position_target`` is used
+    u: FloatArray | None = None
+    #: a PX4 position/velocity/acceleration target (the ``px4_cascade`` baseline)
+    position_target: ReferenceSample | None = None
+    #: [m] position error of the model's one-step prediction made one period ago (NaN: none)
+    onestep_error_m: float = math.nan
+    #: version of the model used (0: nominal / none)
+    model_version: int = 0
+    #: the learned model was used for this step
+    learned: bool = False
+    #: the MPC fell back (QP failed or over budget)
+    fallback: bool = False
+
+
+class Controller(Protocol):
+    """An in-process controller: one call per control period."""
+
+    name: str
+
+    def step(self, t_s: float, state: FloatArray, sim: Simulation) -> Command:
+        """Return the command for experiment time ``t_s`` given the 12-state ``state``."""
+        ...
+
+
+def oracle_params(sim: Simulation, base: QuadrotorParams | None = None) -> QuadrotorParams:
+    """Return the model parameters equal to the plant's true ones now (the oracle MPC's model).
+
+    Mass and inertia are the scenario's; the collective thrust range folds in the battery scale
+    and the mean rotor efficiency (a lost rotor's thrust is compensated by the attitude loop, so
+    its collective effect is what the translational dynamics sees).
+    """
+    true = sim.true_params()
+    af = sim.airframe
+    eff = float(np.mean(true.rotor_efficiency))
+    w_max = af.omega_max_rad_s * true.battery_scale
+    t_min = 4.0 * af.k_thrust * af.omega_min_rad_s**2 * eff
+    t_max = 4.0 * af.k_thrust * w_max**2 * eff
+    b = base or QuadrotorParams()
+    return QuadrotorParams(
+        mass_kg=true.mass_kg,
+        inertia_kg_m2=true.inertia_kg_m2,
+        rotor_inertia_kg_m2=af.rotor_inertia_kg_m2,
+        arm_length_m=af.arm_length_m,
+        gravity_m_s2=af.gravity_m_s2,
+        thrust_min_n=t_min,
+        thrust_max_n=t_max,
+        diff_force_max_n=b.diff_force_max_n,
+        yaw_torque_max_n_m=b.yaw_torque_max_n_m,
+        attitude_natural_freq_rad_s=b.attitude_natural_freq_rad_s,
+        attitude_damping=b.attitude_damping,
+        yaw_natural_freq_rad_s=b.yaw_natural_freq_rad_s,
+        yaw_damping=b.yaw_damping,
+        rate_time_constant_s=b.rate_time_constant_s,
+        yaw_rate_time_constant_s=b.yaw_rate_time_constant_s,
+    )
+
+
+def nominal_params_of(sim: Simulation) -> QuadrotorParams:
+    """Return the model parameters of the unchanged airframe (before any scenario event)."""
+    af = sim.airframe
+    return QuadrotorParams(
+        mass_kg=af.mass_kg,
+        inertia_kg_m2=af.inertia_kg_m2,
+        rotor_inertia_kg_m2=af.rotor_inertia_kg_m2,
+        arm_length_m=af.arm_length_m,
+        gravity_m_s2=af.gravity_m_s2,
+        thrust_min_n=4.0 * af.k_thrust * af.omega_min_rad_s**2,
+        thrust_max_n=4.0 * af.k_thrust * af.omega_max_rad_s**2,
+    )
+
+
+def apply_command(sim: Simulation, t_sim_s: float, interface: Interface, cmd: Command) -> None:
+    """Send a command to the simulated autopilot as the MAVLink front end would."""
+    ap = sim.autopilot
+    if cmd.position_target is not None:
+        p = cmd.position_target
+        ap.set_position_target_ned(
+            t_sim_s, p.pos_ned_m, p.vel_ned_m_s, p.acc_ned_m_s2, p.yaw_rad, p.yaw_rate_rad_s
+        )
+        return
+    if cmd.u is None:
+        raise PmpcError("a command needs an input or a position target")
+    u = cmd.u
+    if interface is Interface.ATTITUDE:
+        q = frames.quat_from_euler(float(u[1]), float(u[2]), float(u[3]))
+        ap.set_attitude_target(t_sim_s, q, None, float(u[0]), _ATTITUDE_MASK)
+    elif interface is Interface.RATES:
+        ap.set_attitude_target(t_sim_s, None, u[1:4], float(u[0]), _RATES_MASK)
+    else:
+        ap.set_actuator_target(t_sim_s, u)
+
+
+def start_in_offboard(
+    sim: Simulation, start_ned_m: tuple[float, float, float], pre_roll_s: float = 1.5
+) -> None:
+    """Reset ``sim`` hovering at ``start_ned_m`` and engage OFFBOARD at simulation time 0.
+
+    The pre-roll runs from t = −``pre_roll_s`` streaming hover attitude setpoints at 50 Hz, as
+    PX4 requires before it accepts OFFBOARD (PX4_MAVLINK.md).
+    """
+    x0 = np.zeros(physics.PLANT_NX)
+    x0[layout.POS] = start_ned_m
+    x0[12:] = physics.hover_omega_rad_s(sim.airframe, sim.scenario.params_at(0.0))
+    sim.reset(x0, in_air=True, t0_s=-pre_roll_s)
+    hover = physics.hover_thrust_norm(sim.airframe, sim.scenario.params_at(0.0))
+    q = frames.quat_from_euler(0.0, 0.0, 0.0)
+    period = 0.02
+    while sim.t_s < -1e-9:
+        sim.autopilot.set_attitude_target(sim.t_s, q, None, hover, _ATTITUDE_MASK)
+        sim.advance(min(period, -sim.t_s))
+    sim.autopilot.set_attitude_target(sim.t_s, q, None, hover, _ATTITUDE_MASK)
+    result = sim.autopilot.set_mode(sim.t_s, FlightMode.OFFBOARD)
+    if sim.autopilot.mode is not FlightMode.OFFBOARD:
+        raise PmpcError(f"the simulated autopilot refused OFFBOARD after the pre-roll: {result!r}")
+
+
+def run_closed_loop(
+    sim: Simulation,
+    controller: Controller,
+    reference: Reference,
+    interface: Interface,
+    duration_s: float,
+    control_rate_hz: float = 50.0,
+    progress: Callable[[float], None] | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+) -> RunRecord:
+    """Fly ``controller`` for ``duration_s`` from the current (OFFBOARD, t = 0) state; return the record.
+
+    Each period: read the true 12-state, time the controller's step with ``clock``, send its
+    command, advance the plant one period. The record is sampled at the control instants.
+    """
+    period = 1.0 / control_rate_hz
+    n = int(round(duration_s * control_rate_hz))
+    t_rec = np.empty(n)
+    states = np.empty((n, layout.NX))
+    u_rec = np.full((n, layout.NU), np.nan)
+    step_time = np.empty(n)
+    err = np.full(n, np.nan)
+    ver = np.zeros(n, dtype=np.int64)
+    learned = np.zeros(n, dtype=bool)
+    fallbacks = 0
+    for k in range(n):
+        t = k * period
+        x = sim.state[: layout.NX].copy()
+        t0 = clock()
+        cmd = controller.step(t, x, sim)
+        step_time[k] = clock() - t0
+        apply_command(sim, sim.t_s, interface, cmd)
+        t_rec[k] = t
+        states[k] = x
+        if cmd.u is not None:
+            u_rec[k] = cmd.u
+        err[k] = cmd.onestep_error_m
+        ver[k] = cmd.model_version
+        learned[k] = cmd.learned
+        fallbacks += int(cmd.fallback)
+        target = (k + 1) * period
+        sim.advance(target - sim.t_s)
+        if progress is not None and k % 25 == 0:
+            progress(t)
+    ref = reference.target_states(t_rec)
+    return RunRecord(
+        controller=controller.name,
+        t_s=t_rec,
+        state=states,
+        reference=ref,
+        u=u_rec,
+        step_time_s=step_time,
+        onestep_error_m=err,
+        model_version=ver,
+        learned_in_use=learned,
+        fallbacks=fallbacks,
+    )
+
+
+class CascadeController:
+    """The ``px4_cascade`` baseline: the reference as PX4 position/velocity/acceleration targets.
+
+    What a PX4 user flies today: SET_POSITION_TARGET_LOCAL_NED with feed-forward, tracked by the
+    PX4-like position controller of the simulator.
+    """
+
+    name = "px4_cascade"
+
+    def __init__(self, reference: Reference) -> None:
+        """Track ``reference``."""
+        self._ref = reference
+
+    def step(self, t_s: float, state: FloatArray, sim: Simulation) -> Command:
+        """Return the reference sample at ``t_s`` as a position target."""
+        return Command(position_target=self._ref.sample(t_s))

@@ -1,0 +1,283 @@
+"""Replay ``fit`` mode: run a logged flight through the experience pool and the learner offline.
+
+The transitions of every airborne segment, in time order, go into an ``ExperiencePool`` of
+capacity 𝒩 exactly as Alg. 3 steps 7–12 would have stored them online (eq. (7)); the artificial
+system (eq. (4)–(6)) is retrained on the pool every ``fit_every`` ticks (Alg. 3 step 13; online
+it trains continuously in a worker, so every few ticks is what it achieves in practice).
+
+Errors are *prequential*: at each evaluated tick k the model is the one trained on data up to k
+only, and it predicts forward — one step (S_k, U_k) -> Ŝ_{k+1}, and N steps (the MPC horizon of
+Alg. 2) from S_k under the logged inputs U_k..U_{k+N-1} — and is compared with the logged
+S_{k+1}, S_{k+N}. The same predictions are made with the nominal model of eq. (1) (with the
+attitude or rates inner-loop approximation of ``quadrotor.py``), its thrust map calibrated to the
+log's own hover thrust so the comparison is not against a different vehicle. The figure reported
+is the mean position error in metres over the airborne segments.
+
+The final pool is saved as a checkpoint (``save_checkpoint``): refitting the learner on it
+(``load_checkpoint``) reproduces the final model exactly (lstsq is a function of the pool).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.experience_pool import ExperiencePool, PoolSnapshot
+from pmpc_offboard.algorithm.layout import NU, NX, POS, Interface
+from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
+from pmpc_offboard.errors import ConfigError, LogFormatError
+from pmpc_offboard.replay.timeseries import MODE_FIT, FlightSeries
+
+_LOG = logging.getLogger(__name__)
+
+CHECKPOINT_FORMAT = "pmpc-offboard/pool-checkpoint/1"
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Replay fit parameters.
+
+    ``pool_capacity`` is 𝒩 of Alg. 3 step 1 (500 transitions = the latest 10 s at 50 Hz);
+    ``horizon`` is N of Alg. 3 step 3 (the MPC's, ``MPCConfig.horizon``); ``fit_every`` ticks
+    between refits (Alg. 3 step 13); ``eval_every`` ticks between error evaluations;
+    ``calibrate_nominal`` scales the nominal thrust map to the log's median airborne thrust.
+    """
+
+    interface: str = "attitude"
+    pool_capacity: int = 500
+    horizon: int = 20
+    fit_every: int = 5
+    eval_every: int = 2
+    calibrate_nominal: bool = True
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    nominal_params: QuadrotorParams = field(default_factory=QuadrotorParams)
+
+    def __post_init__(self) -> None:
+        if self.interface not in ("attitude", "rates"):
+            raise ConfigError(f"FitConfig.interface must be attitude|rates, got {self.interface!r}")
+        for name in ("pool_capacity", "horizon", "fit_every", "eval_every"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                raise ConfigError(f"FitConfig.{name} must be a positive integer, got {v!r}")
+
+
+@dataclass(frozen=True)
+class SegmentErrors:
+    """Prediction errors of one segment (mean position error in m over its evaluated ticks)."""
+
+    segment: int
+    t_start_s: float
+    t_end_s: float
+    n_transitions: int
+    n_eval_onestep: int
+    n_eval_nstep: int
+    learned_onestep_error: float
+    nominal_onestep_error: float
+    learned_nstep_error: float
+    nominal_nstep_error: float
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Outcome of a replay fit: summary figures, per-segment errors and error time series."""
+
+    summary: dict[str, Any]
+    segments: tuple[SegmentErrors, ...]
+    #: (n, 5): t_s, learned 1-step, nominal 1-step, learned N-step, nominal N-step [m]
+    #: (NaN where not evaluated), one row per evaluated tick in time order
+    error_series: np.ndarray
+    final_pool: PoolSnapshot
+    learner: ArtificialSystem
+    nominal_params: QuadrotorParams
+
+
+def calibrated_params(series: FlightSeries, params: QuadrotorParams) -> QuadrotorParams:
+    """Return ``params`` with T_max set so that the hover thrust_norm is the log's median.
+
+    Normalised thrust is affine in newtons (docs/INTERFACES.md): hover = (m g − T_min)/(T_max −
+    T_min), so T_max = T_min + (m g − T_min) / hover.
+    """
+    inside = series.segment_id >= 0
+    thr = series.u[inside, 0] if series.has_input else series.u_rates[inside, 0]
+    thr = thr[np.isfinite(thr) & (thr > 0.05) & (thr < 0.95)]
+    if thr.size == 0:
+        return params
+    hover = float(np.median(thr))
+    t_max = params.thrust_min_n + (params.hover_thrust_n - params.thrust_min_n) / hover
+    return replace(params, thrust_max_n=t_max)
+
+
+def _pos_err(pred: np.ndarray, true: np.ndarray) -> float:
+    return float(np.linalg.norm(pred[POS] - true[POS]))
+
+
+def replay_fit(series: FlightSeries, cfg: FitConfig | None = None) -> FitResult:
+    """Return the replay fit of a flight (see the module docstring).
+
+    Raises ``LogFormatError`` if the log cannot support fit mode (no state or no input).
+    """
+    cfg = cfg or FitConfig()
+    series.require(MODE_FIT)
+    iface = Interface(cfg.interface)
+    dt = series.dt_s
+    params = calibrated_params(series, cfg.nominal_params) if cfg.calibrate_nominal else (
+        cfg.nominal_params
+    )
+    nominal = nominal_model(iface, params, dt)
+    pool = ExperiencePool(cfg.pool_capacity, NX, NU)
+    learner = ArtificialSystem(cfg.learner, interface=iface, dt_s=dt)
+    n_h = cfg.horizon
+    rows: list[list[float]] = []
+    seg_results: list[SegmentErrors] = []
+    tick = 0
+    for seg in series.segments():
+        s = series.state[seg.start : seg.stop]
+        u = (series.u if iface is Interface.ATTITUDE else series.u_rates)[seg.start : seg.stop]
+        t = series.t_s[seg.start : seg.stop]
+        ok_u = np.isfinite(u).all(axis=1)
+        seg_rows: list[list[float]] = []
+        n_tr = 0
+        for k in range(1, s.shape[0]):
+            # Alg. 3 steps 8-11: store (S_{k-1}, U_{k-1}, S_k) (the pool rejects NaN input)
+            n_tr += int(pool.add(s[k - 1], u[k - 1], s[k]))
+            tick += 1
+            if tick % cfg.fit_every == 0 and len(pool) >= cfg.learner.min_samples:
+                learner.fit(pool.snapshot())  # Alg. 3 step 13
+            if tick % cfg.eval_every or not learner.fitted or not ok_u[k]:
+                continue
+            model = learner.model()
+            row = [float(t[k]), math.nan, math.nan, math.nan, math.nan]
+            if k + 1 < s.shape[0]:
+                row[1] = _pos_err(model.predict(s[k], u[k]), s[k + 1])
+                row[2] = _pos_err(nominal.predict(s[k][None], u[k][None])[0], s[k + 1])
+            if k + n_h < s.shape[0] and ok_u[k : k + n_h].all():
+                xl = s[k][None].copy()
+                xn = s[k][None].copy()
+                for j in range(n_h):
+                    xl = model.predict(xl, u[k + j][None])
+                    xn = nominal.predict(xn, u[k + j][None])
+                row[3] = _pos_err(xl[0], s[k + n_h])
+                row[4] = _pos_err(xn[0], s[k + n_h])
+            seg_rows.append(row)
+        arr = np.asarray(seg_rows, dtype=float).reshape(-1, 5)
+        rows += seg_rows
+
+        def mean(col: int, a: np.ndarray = arr) -> float:
+            v = a[:, col]
+            v = v[np.isfinite(v)]
+            return float(v.mean()) if v.size else math.nan
+
+        seg_results.append(
+            SegmentErrors(
+                segment=seg.id,
+                t_start_s=seg.t_start_s,
+                t_end_s=seg.t_end_s,
+                n_transitions=n_tr,
+                n_eval_onestep=int(np.isfinite(arr[:, 1]).sum()),
+                n_eval_nstep=int(np.isfinite(arr[:, 3]).sum()),
+                learned_onestep_error=mean(1),
+                nominal_onestep_error=mean(2),
+                learned_nstep_error=mean(3),
+                nominal_nstep_error=mean(4),
+            )
+        )
+    err = np.asarray(rows, dtype=float).reshape(-1, 5)
+    if not learner.fitted:
+        raise LogFormatError(
+            f"{series.source}: fit mode: only {len(pool)} usable transitions, fewer than the"
+            f" learner's min_samples={cfg.learner.min_samples}"
+        )
+
+    def overall(col: int) -> float:
+        v = err[:, col]
+        v = v[np.isfinite(v)]
+        return float(v.mean()) if v.size else math.nan
+
+    summary: dict[str, Any] = {
+        "mode": MODE_FIT,
+        "log": series.source,
+        "format": series.format,
+        "interface": cfg.interface,
+        "rate_hz": series.rate_hz,
+        "horizon": n_h,
+        "pool_capacity": cfg.pool_capacity,
+        "learner": {"method": cfg.learner.method, "target": cfg.learner.target},
+        "learned_onestep_error": overall(1),
+        "nominal_onestep_error": overall(2),
+        "learned_nstep_error": overall(3),
+        "nominal_nstep_error": overall(4),
+        "error_unit": "m (mean position prediction error over the airborne segments)",
+        "n_eval_onestep": int(np.isfinite(err[:, 1]).sum()),
+        "n_eval_nstep": int(np.isfinite(err[:, 3]).sum()),
+        "segments": len(seg_results),
+        "frames_skipped": series.frames_skipped,
+        "airborne_s": series.airborne_duration_s,
+        "flight_s": series.duration_s,
+        "transitions": int(sum(r.n_transitions for r in seg_results)),
+        "pool_rejected": dict(pool.rejected),
+        "model_version": learner.version,
+        "nominal_hover_thrust_norm": params.hover_thrust_norm,
+        "per_segment": [asdict(r) for r in seg_results],
+        "warnings": list(series.warnings),
+    }
+    return FitResult(
+        summary=summary,
+        segments=tuple(seg_results),
+        error_series=err,
+        final_pool=pool.snapshot(),
+        learner=learner,
+        nominal_params=params,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Checkpoint: the final pool + the learner configuration (JSON metadata in an .npz)
+
+
+def save_checkpoint(path: str | Path, result: FitResult, cfg: FitConfig, dt_s: float) -> Path:
+    """Write the final pool and learner configuration to ``path`` (.npz); return the path."""
+    p = Path(path)
+    meta = {
+        "format": CHECKPOINT_FORMAT,
+        "interface": cfg.interface,
+        "dt_s": dt_s,
+        "learner": asdict(cfg.learner),
+        "model_version": result.learner.version,
+        "source": result.summary.get("log"),
+    }
+    snap = result.final_pool
+    with p.open("wb") as f:
+        np.savez(f, s=snap.s, u=snap.u, s_next=snap.s_next, meta=np.array(json.dumps(meta)))
+    return p
+
+
+def load_checkpoint(path: str | Path) -> tuple[ArtificialSystem, PoolSnapshot]:
+    """Return a learner refitted on a checkpoint's pool (its model = the saved final model).
+
+    Raises ``LogFormatError`` if the file is not a pool checkpoint of this project.
+    """
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            snap = PoolSnapshot(z["s"], z["u"], z["s_next"])
+    except (OSError, KeyError, ValueError) as exc:
+        raise LogFormatError(f"{p}: not a pmpc-offboard model checkpoint ({exc})") from exc
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise LogFormatError(f"{p}: unknown checkpoint format {meta.get('format')!r}")
+    known = {f.name for f in fields(LearnerConfig)}
+    lc = {k: v for k, v in meta["learner"].items() if k in known}
+    if "mlp_hidden" in lc:
+        lc["mlp_hidden"] = tuple(lc["mlp_hidden"])
+    learner = ArtificialSystem(
+        LearnerConfig(**lc), interface=Interface(meta["interface"]), dt_s=float(meta["dt_s"])
+    )
+    learner.fit(snap)
+    return learner, snap
