@@ -29,7 +29,7 @@ EXIT_VEHICLE = 4
 EXIT_LOG = 5
 
 #: Modules that provide ``register(subparsers)``; only subcommands that really work are listed.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("pmpc_offboard.commands.reproduce",)
 
 EPILOG = """\
 exit codes: 0 success, 1 run failed, 2 bad usage/config, 3 link error or no vehicle,

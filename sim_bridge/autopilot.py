@@ -566,6 +566,11 @@ def _finite_scalar(name: str, value: float) -> float:
     return v
 
 
+_ON_GROUND: Final = LandedState.ON_GROUND
+_OFFBOARD: Final = FlightMode.OFFBOARD
+_INV_400_DEG: Final = 1.0 / (400.0 * _DEG)
+
+
 class _Kind(StrEnum):
     """Which offboard setpoint type drives the vehicle (the last one set wins, like PX4)."""
 
@@ -655,13 +660,19 @@ class Autopilot:
 
     # ------------------------------------------------------------------ state
     def reset(
-        self, t_s: float = 0.0, x16: ArrayLike | None = None, *, in_air: bool = False
+        self,
+        t_s: float = 0.0,
+        x16: ArrayLike | None = None,
+        *,
+        in_air: bool = False,
+        home_ned_m: ArrayLike | None = None,
     ) -> None:
         """Reset to disarmed on the ground in POSCTL; with ``in_air``, armed and holding ``x16``.
 
         ``in_air=True`` (needs ``x16``) starts the vehicle flying in AUTO.LOITER at the position
-        and heading of ``x16``, home directly below it on the ground plane z = 0 — what the
-        in-process experiments need to begin from hover without a take-off.
+        and heading of ``x16``, home at ``home_ned_m`` [m] (default: directly below it on the
+        ground plane z = 0) — what the in-process experiments need to begin from hover without
+        a take-off.
         """
         t = _finite_scalar("t_s", t_s)
         self._t_s = t
@@ -727,7 +738,9 @@ class Autopilot:
             self._armed = True
             self._armed_t_s = t
             self._landed_state = LandedState.IN_AIR
-            self._home = (s[0], s[1], 0.0)
+            home = _finite_vec("home_ned_m", home_ned_m, 3)
+            self._home = (s[0], s[1], 0.0) if home is None else (home[0], home[1], home[2])
+            self._ground_z = self._home[2]
             self._mode = FlightMode.AUTO_LOITER
             self._hold_pos = (s[0], s[1], s[2])
             self._hold_yaw = s[8]
@@ -1224,7 +1237,7 @@ class Autopilot:
             self._omega = np.zeros(4)
             return self._omega
 
-        offboard = self._mode is FlightMode.OFFBOARD
+        offboard = self._mode is _OFFBOARD
         if offboard and self._kind is _Kind.ACTUATOR and self._act_target is not None:
             u_t = np.asarray(self._act_target.u_torque)
             self._omega = np.asarray(
@@ -1239,7 +1252,7 @@ class Autopilot:
             self._reset_integrators()
             return self._omega
 
-        if self._landed_state is LandedState.ON_GROUND and not offboard:
+        if self._landed_state is _ON_GROUND and not offboard:
             # armed on the ground, not taking off: spin at idle (PX4 spool-up idle)
             self._reset_integrators()
             self._thrust_sp = 0.0
@@ -1651,15 +1664,21 @@ class Autopilot:
         out = (kp[0] * e0 + ri[0] - kd[0] * f[0],
                kp[1] * e1 + ri[1] - kd[1] * f[1],
                kp[2] * e2 + ri[2] - kd[2] * f[2])
-        if self._landed_state is not LandedState.ON_GROUND:
+        if self._landed_state is not _ON_GROUND:
             ki, lim, sat_p, sat_n = self._rate_i, self._rate_int_lim, self._sat_pos, self._sat_neg
-            inv400 = 1.0 / (400.0 * _DEG)
-            for i, e in ((0, e0), (1, e1), (2, e2)):
-                if ki[i] == 0.0 or (sat_p[i] and e > 0.0) or (sat_n[i] and e < 0.0):
-                    continue
-                fe = e * inv400
-                v = ri[i] + max(0.0, 1.0 - fe * fe) * ki[i] * e * dt
-                ri[i] = lim[i] if v > lim[i] else -lim[i] if v < -lim[i] else v
+            # unrolled per axis (1 kHz): PX4's i_factor = max(0, 1 - (e / 400°/s)²)
+            if not ((sat_p[0] and e0 > 0.0) or (sat_n[0] and e0 < 0.0)):
+                fe = e0 * _INV_400_DEG
+                v = ri[0] + max(0.0, 1.0 - fe * fe) * ki[0] * e0 * dt
+                ri[0] = lim[0] if v > lim[0] else -lim[0] if v < -lim[0] else v
+            if not ((sat_p[1] and e1 > 0.0) or (sat_n[1] and e1 < 0.0)):
+                fe = e1 * _INV_400_DEG
+                v = ri[1] + max(0.0, 1.0 - fe * fe) * ki[1] * e1 * dt
+                ri[1] = lim[1] if v > lim[1] else -lim[1] if v < -lim[1] else v
+            if not ((sat_p[2] and e2 > 0.0) or (sat_n[2] and e2 < 0.0)):
+                fe = e2 * _INV_400_DEG
+                v = ri[2] + max(0.0, 1.0 - fe * fe) * ki[2] * e2 * dt
+                ri[2] = lim[2] if v > lim[2] else -lim[2] if v < -lim[2] else v
         return out
 
     def _mix_and_map(

@@ -163,6 +163,8 @@ async def run_vehicle(
         t_end = math.inf if duration_s is None else loop.time() + duration_s
         while loop.time() < t_end:
             await asyncio.sleep(min(1.0, max(0.0, t_end - loop.time())))
+            if vehicle.failure is not None:
+                raise vehicle.failure
             if status:
                 sys.stderr.write("\r" + vehicle.status().line() + "\x1b[K")
                 sys.stderr.flush()
@@ -195,6 +197,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         asyncio.run(run_vehicle(config, simulation, args.duration, not args.no_status))
     except LinkError as exc:
         sys.stderr.write(f"sim-bridge: {exc}\n")
+        return 1
+    except Exception as exc:  # the simulation failed: logged with its traceback by the vehicle
+        sys.stderr.write(f"sim-bridge: simulation stopped: {exc!r}\n")
         return 1
     except KeyboardInterrupt:
         with contextlib.suppress(Exception):

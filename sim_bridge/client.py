@@ -46,6 +46,7 @@ class MavClient:
         compid: int = 190,
         key: bytes | None = None,
         history: int = 20000,
+        parse: bool = True,
     ) -> None:
         self.remote = remote
         self.bind_port = bind_port
@@ -55,12 +56,18 @@ class MavClient:
             self.mav.signing.secret_key = key
             self.mav.signing.sign_outgoing = True
             self.mav.signing.timestamp = signing_timestamp_now()
+            # sign what we send, but read anything (a test client must see a wrong-key vehicle)
+            self.mav.signing.allow_unsigned_callback = lambda _mav, _msg_id: True
         self._transport: asyncio.DatagramTransport | None = None
         self._queue: asyncio.Queue[Any] = asyncio.Queue()
         #: (wall time s, message) of the last ``history`` messages received.
         self.received: deque[tuple[float, Any]] = deque(maxlen=history)
         self.counts: Counter[str] = Counter()
         self.errors = 0
+        #: With ``parse`` False only datagrams and bytes are counted (a cheap sink for benches).
+        self.parse = parse
+        self.rx_datagrams = 0
+        self.rx_bytes = 0
 
     async def __aenter__(self) -> MavClient:
         loop = asyncio.get_running_loop()
@@ -83,6 +90,10 @@ class MavClient:
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.remote is None:
             self.remote = addr
+        self.rx_datagrams += 1
+        self.rx_bytes += len(data)
+        if not self.parse:
+            return
         now = time.monotonic()
         for msg in self.mav.parse_buffer(data) or []:
             self.counts[msg.get_type()] += 1
@@ -111,7 +122,7 @@ class MavClient:
             self._queue.get_nowait()
 
     async def recv(self, mtype: str | None = None, timeout_s: float = 5.0, **match: Any) -> Any:
-        """Return the next message of type ``mtype`` whose fields equal ``match``; raise on timeout."""
+        """Return the next ``mtype`` message whose fields equal ``match``; TimeoutError if none."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
         while True:

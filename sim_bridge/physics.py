@@ -456,12 +456,14 @@ def _rhs(
     cp, sp = math.cos(th), math.sin(th)
     cy, sy = math.cos(psi), math.sin(psi)
     # R (FRD -> NED), ZYX; its third column is the body z axis in NED.
-    r02 = cr * sp * cy + sr * sy
-    r12 = cr * sp * sy - sr * cy
+    crsp = cr * sp
+    r02 = crsp * cy + sr * sy
+    r12 = crsp * sy - sr * cy
     r22 = cr * cp
     if aero_drag or flapping or hub_force:
-        r00, r01 = cp * cy, sr * sp * cy - cr * sy
-        r10, r11 = cp * sy, sr * sp * sy + cr * cy
+        srsp = sr * sp
+        r00, r01 = cp * cy, srsp * cy - cr * sy
+        r10, r11 = cp * sy, srsp * sy + cr * cy
         r20, r21 = -sp, sr * cp
         an, ae, ad = vn - wn, ve - we, vd - wdn
         vbx = r00 * an + r10 * ae + r20 * ad
@@ -485,7 +487,7 @@ def _rhs(
             # Σ_i −k_hub ω_i (v_b + ω_b × r_i)_xy and Σ_i r_i × H_i, summed in closed form.
             p = dphi - sp * dpsi
             q = cr * dth + sr * cp * dpsi
-            r = -sr * dth + cr * cp * dpsi
+            r = r22 * dpsi - sr * dth
             wsum = w0 + w1 + w2 + w3
             sx = w0 * ax0 + w1 * ax1 + w2 * ax2 + w3 * ax3
             sy_ = w0 * ay0 + w1 * ay1 + w2 * ay2 + w3 * ay3
@@ -510,17 +512,19 @@ def _rhs(
 
     jr_om = jr * (w2 + w3 - w0 - w1) if gyro else 0.0  # J_R Ω_R, Ω_R along FRD z
     if full_rb:
+        srcp = sr * cp
         p = dphi - sp * dpsi
-        q = cr * dth + sr * cp * dpsi
-        r = -sr * dth + cr * cp * dpsi
+        q = cr * dth + srcp * dpsi
+        r = r22 * dpsi - sr * dth
         # Euler's equations with the rotor gyroscopic torque −ω_b × (J_R Ω_R e_z).
         pd = (tx - jr_om * q - (iz - iy) * q * r) / ix
         qd = (ty + jr_om * p - (ix - iz) * r * p) / iy
         rd = (tz - (iy - ix) * p * q) / iz
         # Invert d/dt(W(Θ) Θ̇) = ω̇_b: [a, b, cc] = W(Θ) Θ̈.
-        a = pd + cp * dth * dpsi
-        b = qd + sr * dphi * dth - cr * cp * dphi * dpsi + sr * sp * dth * dpsi
-        cc = rd + cr * dphi * dth + sr * cp * dphi * dpsi + cr * sp * dth * dpsi
+        dphth, dphps, dthps = dphi * dth, dphi * dpsi, dth * dpsi
+        a = pd + cp * dthps
+        b = qd + sr * dphth - r22 * dphps + sr * sp * dthps
+        cc = rd + cr * dphth + srcp * dphps + crsp * dthps
         ddth = cr * b - sr * cc
         ddpsi = (sr * b + cr * cc) / cp
         ddphi = a + sp * ddpsi
@@ -699,11 +703,16 @@ class QuadrotorPlant:
             raise InputError(f"omega_cmd_rad_s must have 4 elements, got {omega_cmd_rad_s!r}")
         w_min, w_max, hi = c.w_min, c.w_max, self._cmd_max
         wc = []
-        for v in omega_cmd_rad_s:
-            v = float(v)
-            if not 0.0 <= v <= hi:  # also rejects NaN
-                _clip_commands([float(u) for u in omega_cmd_rad_s], self.airframe, c)
-            wc.append(w_min if v < w_min else (w_max if v > w_max else v))
+        try:
+            for v in omega_cmd_rad_s:
+                v = float(v)
+                if not 0.0 <= v <= hi:  # also rejects NaN
+                    _clip_commands([float(u) for u in omega_cmd_rad_s], self.airframe, c)
+                wc.append(w_min if v < w_min else (w_max if v > w_max else v))
+        except (TypeError, ValueError) as err:
+            if isinstance(err, InputError):
+                raise
+            raise InputError(f"omega_cmd_rad_s must be 4 numbers, got {omega_cmd_rad_s!r}") from err
         x = self._x
         dt = self.dt_s
         if self._landed and not self._lifts_off(x, wc, c, dflat):

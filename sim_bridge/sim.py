@@ -106,9 +106,13 @@ class Simulation:
         self.sensor_noise = sensor_noise if sensor_noise is not None else SensorNoise()
         self.plant = QuadrotorPlant(self.airframe, self.effects, dt_s=dt)
         self.autopilot = Autopilot(autopilot_params, self.airframe)
-        # the disturbance is a constant unless the scenario has wind or impulses
+        # the disturbance is a constant unless the scenario has wind or impulses, the true
+        # parameters unless it has dynamics changes or a battery: skip what cannot change
         self._dist_varies = self.scenario.wind is not None or any(
             isinstance(e, Impulse) for e in self.scenario.events
+        )
+        self._params_vary = self.scenario.battery is not None or bool(
+            self.scenario.change_times_s
         )
         self._rng = np.random.default_rng(self.seed)
         self._sigma = self.sensor_noise.sigma12()
@@ -116,24 +120,38 @@ class Simulation:
         self._x: FloatArray = np.zeros(16)
         self._step_index = 0
         self._t0_s = 0.0
-        self._acc_ned = np.zeros(3)
+        self._scenario_start_s = 0.0
+        self._v_prev = (0.0, 0.0, 0.0)
         self._params: TrueParams = nominal
         self._disturbance: Disturbance = NO_DISTURBANCE
         self.reset(x0)
 
     # ------------------------------------------------------------------ control
-    def reset(self, x16: ArrayLike | None = None, *, in_air: bool = False) -> FloatArray:
+    def reset(
+        self,
+        x16: ArrayLike | None = None,
+        *,
+        in_air: bool = False,
+        scenario_start_s: float = 0.0,
+    ) -> FloatArray:
         """Restart at t = 0 (scenario battery too); return the state.
+
+        ``scenario_start_s`` [s] >= 0 delays the scenario's clock: its event times count from
+        that simulation time, so an experiment can pre-roll (e.g. the > 1 s setpoint stream PX4
+        needs before OFFBOARD) and start its own t = 0, with the scenario, after it.
 
         ``x16`` None: on the ground at the origin, disarmed. ``in_air=True`` starts flying at
         ``x16`` (default: hovering 2 m above the origin, rotors at the hover speed), armed and
         holding position in AUTO.LOITER: the start of the in-process experiments.
         """
         self.scenario.reset()
+        t0 = float(scenario_start_s)
+        if not (math.isfinite(t0) and t0 >= 0.0):
+            raise ConfigError(f"scenario_start_s: {scenario_start_s!r} must be finite and >= 0")
         self._step_index = 0
         self._t0_s = 0.0
+        self._scenario_start_s = t0
         self._rng = np.random.default_rng(self.seed)
-        self._acc_ned = np.zeros(3)
         if in_air and x16 is None:
             x = np.zeros(16)
             x[2] = self.airframe.ground_z_ned_m - 2.0
@@ -142,7 +160,8 @@ class Simulation:
         state = self.plant.reset(x16)
         self._x = state.copy()
         self.autopilot.reset(0.0, state, in_air=in_air)
-        self._refresh_conditions(0.0)
+        self._v_prev = (0.0, 0.0, 0.0)
+        self._refresh_conditions(0.0, force=True)
         return state
 
     @property
@@ -163,9 +182,12 @@ class Simulation:
         """Return the external disturbance acting now (impulses and wind)."""
         return self._disturbance
 
-    def _refresh_conditions(self, t: float) -> None:
-        self._params = self.scenario.params_at(t)
-        self._disturbance = self.scenario.disturbance_at(t) if self._dist_varies else NO_DISTURBANCE
+    def _refresh_conditions(self, t: float, force: bool = False) -> None:
+        ts = t - self._scenario_start_s
+        if force or self._params_vary:
+            self._params = self.scenario.params_at(ts)
+        if force or self._dist_varies:
+            self._disturbance = self.scenario.disturbance_at(ts)
 
     def step(self) -> FloatArray:
         """Advance one physics step; return the new state x16.
@@ -182,13 +204,10 @@ class Simulation:
             meas = x.copy()
             meas[:12] += self._rng.normal(0.0, 1.0, 12) * self._sigma
         omega = self.autopilot.update(t, meas, dt, self._params)
-        v0n, v0e, v0d = x[3], x[4], x[5]
+        self._v_prev = (x[3], x[4], x[5])
         new = plant.step(omega, self._params, self._disturbance)
         self._x = new
         self._step_index += 1
-        self._acc_ned = np.array(
-            [(new[3] - v0n) / dt, (new[4] - v0e) / dt, (new[5] - v0d) / dt]
-        )
         if self.scenario.battery is not None:
             self.scenario.step_battery(dt, plant.total_thrust_n)
         self._refresh_conditions(self.t_s)
@@ -271,7 +290,9 @@ class Simulation:
     @property
     def acc_ned_m_s2(self) -> FloatArray:
         """Return [m/s²] the NED acceleration over the last step (finite difference)."""
-        return self._acc_ned.copy()
+        if self._step_index == 0:
+            return np.zeros(3)
+        return np.asarray((self._x[3:6] - np.array(self._v_prev)) / self.physics_dt_s)
 
     @property
     def specific_force_frd_m_s2(self) -> FloatArray:
@@ -288,7 +309,7 @@ class Simulation:
             [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
             [-sp, sr * cp, cr * cp],
         ])
-        f_ned = self._acc_ned - np.array([0.0, 0.0, self.airframe.gravity_m_s2])
+        f_ned = self.acc_ned_m_s2 - np.array([0.0, 0.0, self.airframe.gravity_m_s2])
         return np.asarray(rot.T @ f_ned)
 
     @property

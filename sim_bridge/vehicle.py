@@ -408,7 +408,10 @@ class SimVehicle:
                 (p.streams.next_due_s() for ls in self._links for p in ls.peers.values()),
                 default=math.inf,
             )
-            n = min(n_max, max(1, math.ceil((next_due - sim.t_s) / dt - 1e-6)))
+            if math.isfinite(next_due):
+                n = min(n_max, max(1, math.ceil((next_due - sim.t_s) / dt - 1e-6)))
+            else:
+                n = n_max  # nobody listening: nothing falls due
             for _ in range(n):
                 sim.step()
             self.stats.physics_steps += n
@@ -818,7 +821,7 @@ class SimVehicle:
 
     def _on_timesync(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
         if int(msg.tc1) == 0:  # a request: answer with our (simulation) clock in ns
-            now_ns = int(self.simulation.t_s * 1e9)
+            now_ns = max(1, int(self.simulation.t_s * 1e9))  # tc1 = 0 would read as a request
             self._send(ls, peer, self._encoder._mav.timesync_encode(now_ns, int(msg.ts1)))
 
     def _on_ping(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:

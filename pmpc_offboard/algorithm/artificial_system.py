@@ -124,7 +124,7 @@ class LearnerConfig:
     ridge: float = 1e-6
     #: RLS forgetting factor in (0, 1]; 1 = no forgetting; effective memory 1/(1 − λ) samples
     forgetting_factor: float = 0.999
-    #: RLS initial covariance P₀ = rls_initial_variance · I (also the anti-windup trace cap / p)
+    #: RLS prior covariance P₀ = v·I (the prior information I/v is never forgotten)
     rls_initial_variance: float = 1e3
     #: scale of the random input layer Φ (pre-activation std ≈ scale for unit-variance features)
     input_scale: float = 1.0
@@ -717,9 +717,9 @@ class LearnedModel:
 
 @dataclass
 class _RlsState:
-    p: FloatArray  # (p, p) inverse information matrix
-    w: FloatArray  # (p, ny)
-    next_seq: int = 0
+    info: FloatArray  # (p, p) information matrix R = P⁻¹ (discounted Σ ΨΨᵀ + prior)
+    cross: FloatArray  # (p, ny) discounted Σ Ψ Sᵀ
+    next_seq: int = 0  # sequence number of the first transition not yet absorbed
 
 
 @dataclass
@@ -993,7 +993,15 @@ class ArtificialSystem:
     def _fit_rls(
         self, z: FloatArray, y: FloatArray, snap: PoolSnapshot, budget: int | None
     ) -> tuple[int, float, float, bool]:
-        """Recursive least squares with forgetting on the rows not yet absorbed (O(p²) each)."""
+        """Recursive least squares with exponential forgetting on the rows not yet absorbed.
+
+        Information form (R = P⁻¹, r = Σ λ^age Ψ_i S_iᵀ): each transition adds Ψ_iΨ_iᵀ (O(p²)),
+        older information is discounted by λ per transition, and the prior I/v is never
+        forgotten (regularised forgetting: no covariance wind-up when the data stop exciting a
+        direction, so the well-excited directions keep adapting). The rows of one fit are
+        absorbed in one weighted product, identical to absorbing them one by one; Ŵ = R⁻¹r is
+        solved once per fit (O(p³)). With λ = 1 this is ridge regression with ridge 1/v.
+        """
         cfg = self.config
         drift = False
         if self._norm is not None:
@@ -1007,49 +1015,30 @@ class ArtificialSystem:
         psi = self._psi(zn)
         w_prev = self._w_out.copy()
         p_dim = self._n_psi
+        prior = np.eye(p_dim) / cfg.rls_initial_variance
         if self._rls is None or drift:
-            if self._rls is None:
-                # first fit: plain RLS from P0 = v·I, W = 0 over the whole snapshot
-                self._rls = _RlsState(
-                    np.eye(p_dim) * cfg.rls_initial_variance, np.zeros((p_dim, self.nx))
+            if self._rls is not None:
+                _log.info(
+                    "RLS restarted on the pool's %d transitions (statistics drifted)", len(snap)
                 )
-                start = 0
-            else:
-                # re-anchor on the pool: batch solution with its exact inverse information matrix
-                lam = max(cfg.ridge * psi.shape[0], 1.0 / cfg.rls_initial_variance)
-                gram = psi.T @ psi + lam * np.eye(p_dim)
-                self._rls.p = np.linalg.inv(gram)
-                self._rls.w = self._rls.p @ (psi.T @ yn)
-                start = psi.shape[0]
-                _log.info("RLS re-anchored on %d pool transitions (statistics drifted)", start)
-            self._rls.next_seq = snap.first_seq + start
+            # (re)start: prior information only, then absorb every row of the pool
+            self._rls = _RlsState(prior.copy(), np.zeros((p_dim, self.nx)), snap.first_seq)
         st = self._rls
-        start = max(0, st.next_seq - snap.first_seq)
+        start = min(max(0, st.next_seq - snap.first_seq), psi.shape[0])
         stop_row = psi.shape[0] if budget is None else min(psi.shape[0], start + budget)
-        lam_f = cfg.forgetting_factor
-        trace_cap = cfg.rls_initial_variance * p_dim
-        p, w = st.p, st.w
-        for i in range(start, stop_row):
-            phi = psi[i]
-            pphi = p @ phi
-            k = pphi / (lam_f + phi @ pphi)
-            w += np.outer(k, yn[i] - phi @ w)
-            p -= np.outer(k, pphi)
-            p /= lam_f
-            tr = float(np.trace(p))
-            if tr > trace_cap:  # covariance wind-up when the data stop exciting some direction
-                p *= trace_cap / tr
-        p[:] = 0.5 * (p + p.T)
-        st.next_seq = snap.first_seq + max(stop_row, start)
-        self._w_out = w.copy()
+        m = stop_row - start
+        if m > 0:
+            lam = cfg.forgetting_factor
+            weights = lam ** np.arange(m - 1, -1, -1, dtype=float)  # newest row weight 1
+            rows = psi[start:stop_row]
+            decay = lam**m
+            st.info = decay * st.info + (rows.T * weights) @ rows + (1.0 - decay) * prior
+            st.info = 0.5 * (st.info + st.info.T)
+            st.cross = decay * st.cross + (rows.T * weights) @ yn[start:stop_row]
+            st.next_seq = snap.first_seq + stop_row
+            self._w_out = np.asarray(np.linalg.solve(st.info, st.cross))
         err = psi @ self._w_out - yn
-        absorbed = max(0, stop_row - start)
-        return (
-            absorbed,
-            _em(err),
-            stop_test_value(w_prev, self._w_out, err),
-            stop_row == psi.shape[0],
-        )
+        return m, _em(err), stop_test_value(w_prev, self._w_out, err), stop_row == psi.shape[0]
 
     def _fit_mlp(self, z: FloatArray, y: FloatArray, budget: int) -> tuple[int, float, float, bool]:
         """Full MLP, all layers trained with Adam on minibatches; stop test (11) on the params."""

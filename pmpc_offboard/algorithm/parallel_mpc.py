@@ -21,7 +21,8 @@ it stays in force in flight: a learned model that becomes worse than the nominal
 
 The gate error is Σ_i MSE_i / var_i over the 12 state components: the mean squared one-step error
 of component i (angles wrapped) divided by the variance of that component's change over the
-held-out transitions (floored), so position, velocity, angle and rate errors count alike.
+held-out transitions (floored by ``_GATE_STD_FLOOR``²), so position, velocity, angle and rate
+errors count alike.
 
 No clock is read here: ticks are counted, times come from the caller (vehicle time ``t_s``).
 """
@@ -55,8 +56,10 @@ FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)
 
 _ANGLES: Final = np.array(ANGLE_INDICES)
-#: Floor of the per-component variance of the state change in the gate error (state units²).
-_GATE_VAR_FLOOR: Final = 1e-10
+#: Floor of the per-component standard deviation of the one-step state change in the gate error:
+#: position 0.1 mm, velocity 1 mm/s, angles 0.1 mrad, Euler rates 1 mrad/s (a component that
+#: barely changes, e.g. a constant climb rate, must not turn a tiny error into a huge ratio).
+_GATE_STD_FLOOR: Final = np.array([1e-4] * 3 + [1e-3] * 3 + [1e-4] * 3 + [1e-3] * 3)
 #: A tick farther than this fraction of dt_s from the expected time breaks the transition chain.
 _TICK_TOLERANCE: Final = 0.25
 
@@ -230,7 +233,7 @@ def gate_error(model: DiscreteModel, holdout: PoolSnapshot) -> float:
     change = holdout.s_next - holdout.s
     for a in (err, change):
         a[:, _ANGLES] = (a[:, _ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
-    var = np.maximum(change.var(axis=0), _GATE_VAR_FLOOR)
+    var = np.maximum(change.var(axis=0), _GATE_STD_FLOOR**2)
     value = float(np.sum(np.mean(err * err, axis=0) / var))
     return value if math.isfinite(value) else math.inf
 
@@ -325,7 +328,7 @@ class ParallelMPC:
         assert self.learner is not None
         cfg = self.config
         n = len(snap)
-        n_hold = max(cfg.gate.min_holdout, int(round(cfg.gate.holdout_fraction * n)))
+        n_hold = max(cfg.gate.min_holdout, round(cfg.gate.holdout_fraction * n))
         use_gate = cfg.model_selection is ModelSelection.GATE
         n_train = n - n_hold if use_gate else n
         if n_train < cfg.min_train_samples:

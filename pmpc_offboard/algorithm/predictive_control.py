@@ -50,6 +50,7 @@ from enum import StrEnum
 from typing import Any, Final
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 from qpsolvers import Problem, solve_problem
@@ -67,6 +68,9 @@ _LOG = logging.getLogger(__name__)
 _NSOFT: Final = 6
 _SOFT_INDICES: Final = np.r_[np.arange(NX)[VEL], np.arange(NX)[EULER_RATES]]
 _ANGLES: Final = np.array(ANGLE_INDICES)
+
+
+TERMINAL_COSTS: Final = ("lqr", "scaled")
 
 
 class MPCStatus(StrEnum):
@@ -124,7 +128,12 @@ class MPCConfig:
     horizon: int = 20
     #: Tracking weights R (12, diagonal) on e = S − S^d (eq. 20).
     state_weights: tuple[float, ...] = DEFAULT_STATE_WEIGHTS
-    #: Multiplier of R on the last stage e_N (terminal cost; 1 = none beyond (21)).
+    #: Terminal cost on e_N: 'lqr' = the infinite-horizon LQ cost-to-go (discrete Riccati
+    #: equation of the model linearised at hover, per model, rotated to the reference yaw);
+    #: 'scaled' = R × ``terminal_weight_scale`` (the horizon is short, 0.4 s at N = 20, for the
+    #: rate-limited rotational dynamics: without a cost-to-go the plan is myopic).
+    terminal_cost: str = "lqr"
+    #: Multiplier of R on the last stage e_N ('scaled', and the fallback of 'lqr').
     terminal_weight_scale: float = 5.0
     #: Input weights Q (4, diagonal) on (u − u_trim)/σ (eq. 20, deviation from trim).
     input_weights: tuple[float, ...] = DEFAULT_INPUT_WEIGHTS
@@ -156,6 +165,10 @@ class MPCConfig:
     solver_tol: float = 1.0e-6
     #: [s] Clarabel time limit; None = no limit (in-process runs stay machine-independent).
     solver_time_limit_s: float | None = None
+    #: QP backend through qpsolvers: "clarabel" (the product) or "osqp" (benchmark baseline,
+    #: the ``bench`` extra). For OSQP, ``solver_max_iter`` is raised to at least 4000 (ADMM needs
+    #: far more, cheaper, iterations) and ``solver_tol`` is its eps_abs/eps_rel.
+    solver: str = "clarabel"
 
     def __post_init__(self) -> None:
         try:
@@ -202,6 +215,10 @@ class MPCConfig:
             lo_v, hi_v = getattr(self, lo_name), getattr(self, hi_name)
             if any(a >= b for a, b in zip(lo_v, hi_v, strict=True)):
                 raise ConfigError(f"{lo_name} {lo_v} must be below {hi_name} {hi_v}")
+        if self.terminal_cost not in TERMINAL_COSTS:
+            raise ConfigError(
+                f"terminal_cost must be one of {TERMINAL_COSTS}, got {self.terminal_cost!r}"
+            )
         for name in ("terminal_weight_scale", "slack_l1_weight", "slack_l2_weight"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v >= 0.0):
@@ -214,6 +231,8 @@ class MPCConfig:
                 raise ConfigError(f"{name} must be an integer >= 1, got {v!r}")
         if not (math.isfinite(self.solver_tol) and 0.0 < self.solver_tol < 1.0):
             raise ConfigError(f"solver_tol must be in (0, 1), got {self.solver_tol!r}")
+        if self.solver not in ("clarabel", "osqp"):
+            raise ConfigError(f"solver must be 'clarabel' or 'osqp', got {self.solver!r}")
         lim = self.solver_time_limit_s
         if lim is not None and not (math.isfinite(lim) and lim > 0.0):
             raise ConfigError(f"solver_time_limit_s must be > 0 or None, got {lim!r}")
@@ -274,7 +293,8 @@ class _QPLayout:
         self.wq, self.wr = wq, wr
         r = np.asarray(cfg.state_weights)
         self.r_stage = np.tile(r, (n, 1))
-        self.r_stage[-1] *= cfg.terminal_weight_scale
+        #: diagonal terminal weight of 'scaled' (and the fallback of 'lqr')
+        self.p_scaled = np.diag(r * cfg.terminal_weight_scale)
 
         # --- Hessian P (constant), upper triangle, of ½ zᵀ P z -----------------------------
         rows: list[IntArray] = []
@@ -292,18 +312,27 @@ class _QPLayout:
             rows.append(a)
             cols.append(a + NU)
             vals.append(-2.0 * np.tile(wr, n - 1))
-        ix_all = self.ix + np.arange(NX * n)
+        ix_all = self.ix + np.arange(NX * (n - 1))
         rows.append(ix_all)
         cols.append(ix_all)
-        vals.append(2.0 * self.r_stage.ravel())
+        vals.append(2.0 * self.r_stage[:-1].ravel())
         is_all = self.is_ + np.arange(_NSOFT * n)
         rows.append(is_all)
         cols.append(is_all)
         vals.append(np.full(_NSOFT * n, 2.0 * cfg.slack_l2_weight))
-        self.P = sp.csc_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-            shape=(self.nz, self.nz),
-        )
+        # terminal block on x_N: dense upper triangle, refreshed per solve
+        self.tri_i, self.tri_j = np.triu_indices(NX)
+        ix_n = self.ix + NX * (n - 1)
+        rows.append(ix_n + self.tri_i)
+        cols.append(ix_n + self.tri_j)
+        self.p_const = np.concatenate(vals)
+        p_rows = np.concatenate(rows)
+        p_cols = np.concatenate(cols)
+        marker = np.arange(1, p_rows.size + 1, dtype=float)
+        p_mat = sp.csc_matrix((marker, (p_rows, p_cols)), shape=(self.nz, self.nz))
+        p_mat.sort_indices()
+        self.p_perm = np.rint(p_mat.data).astype(np.int64) - 1
+        self.P = p_mat
 
         # --- equality pattern: x_{k+1} − A_k x_k − B_k u_k = b_k ----------------------------
         er: list[IntArray] = []
@@ -369,6 +398,13 @@ class _QPLayout:
         self.q_slack = np.full(_NSOFT * n, cfg.slack_l1_weight)
         self.u_lo, self.u_hi = u_lo, u_hi
 
+    def hessian(self, p_terminal: FloatArray) -> sp.csc_matrix:
+        """Return the QP Hessian (upper triangle) with terminal weight p_terminal (12, 12)."""
+        p_mat = self.P.copy()
+        raw = np.concatenate([self.p_const, 2.0 * p_terminal[self.tri_i, self.tri_j]])
+        p_mat.data = raw[self.p_perm]
+        return p_mat
+
     def equality_data(self, a: FloatArray, b: FloatArray) -> FloatArray:
         """Return CSC data of the equality matrix for Jacobians A (N,12,12), B (N,12,4)."""
         raw = np.concatenate([np.ones(self.n_ones), -a[1:].ravel(), -b.ravel()])
@@ -392,6 +428,8 @@ class LinearTimeVaryingMPC:
         self._plan_x: FloatArray | None = None
         #: ticks since the stored plan was solved (0 = solved on the last call)
         self._plan_age = 0
+        #: (model, P0 at yaw 0) of the last 'lqr' terminal weight computed
+        self._terminal: tuple[DiscreteModel, FloatArray] | None = None
         settings: dict[str, Any] = {
             "max_iter": self.config.solver_max_iter,
             "tol_gap_abs": self.config.solver_tol,
@@ -405,6 +443,15 @@ class LinearTimeVaryingMPC:
         }
         if self.config.solver_time_limit_s is not None:
             settings["time_limit"] = self.config.solver_time_limit_s
+        if self.config.solver == "osqp":
+            settings = {
+                "max_iter": max(self.config.solver_max_iter, 4000),
+                "eps_abs": self.config.solver_tol,
+                "eps_rel": self.config.solver_tol,
+                "polish": True,
+            }
+            if self.config.solver_time_limit_s is not None:
+                settings["time_limit"] = self.config.solver_time_limit_s
         self._settings = settings
 
     @property
@@ -417,6 +464,42 @@ class LinearTimeVaryingMPC:
         self._plan_u = None
         self._plan_x = None
         self._plan_age = 0
+
+    def _lqr_terminal(self, model: DiscreteModel) -> FloatArray:
+        """Return the DARE cost-to-go P0 (12, 12) of the model linearised at hover, yaw 0."""
+        qp = self._qp
+        x_h = np.zeros(NX)
+        try:
+            u_h = np.asarray(model.trim_input(x_h), dtype=float).reshape(NU)
+            _, a, b = (np.asarray(v, dtype=float) for v in model.linearize(x_h[None], u_h[None]))
+            q_x = np.diag(np.asarray(self.config.state_weights)) + 1e-9 * np.eye(NX)
+            r_u = np.diag(qp.wq + qp.wr + 1e-9)
+            p0 = np.asarray(sla.solve_discrete_are(a.reshape(NX, NX), b.reshape(NX, NU), q_x, r_u))
+            p0 = 0.5 * (p0 + p0.T)
+            if not np.all(np.isfinite(p0)) or np.min(np.linalg.eigvalsh(p0)) < -1e-9:
+                raise np.linalg.LinAlgError("DARE solution not finite / not PSD")
+            return p0
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            _LOG.warning("LQR terminal cost unavailable (%s); using the scaled stage weight", exc)
+            return qp.p_scaled.copy()
+
+    def terminal_weight(self, model: DiscreteModel, yaw_rad: float) -> FloatArray:
+        """Return the terminal weight (12, 12) on e_N for a model at reference yaw (rad).
+
+        'lqr': P(ψ) = Tᵀ P0 T with T rotating the north/east position and velocity errors by
+        −ψ (the models are yaw-equivariant); P0 is cached per model object.
+        """
+        if self.config.terminal_cost == "scaled":
+            return self._qp.p_scaled
+        if self._terminal is None or self._terminal[0] is not model:
+            self._terminal = (model, self._lqr_terminal(model))
+        p0 = self._terminal[1]
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        t = np.eye(NX)
+        for i in (0, 3):  # rows: body-yaw frame components = Rz(−ψ) · NED components
+            t[i, i], t[i, i + 1] = c, s
+            t[i + 1, i], t[i + 1, i + 1] = -s, c
+        return np.asarray(t.T @ p0 @ t)
 
     # ------------------------------------------------------------------------------------
     def _validate(
@@ -499,6 +582,7 @@ class LinearTimeVaryingMPC:
         b: FloatArray,
         model: DiscreteModel,
         u_prev: FloatArray | None,
+        p_terminal: FloatArray,
     ) -> tuple[FloatArray | None, str, int, float]:
         qp = self._qp
         n = self.config.horizon
@@ -517,7 +601,9 @@ class LinearTimeVaryingMPC:
         u_first = u_prev if u_prev is not None else u_bar[0]
         q_u[0] += -2.0 * qp.wr * u_first
         q[: qp.ix] = q_u.ravel()
-        q[qp.ix : qp.is_] = (-2.0 * qp.r_stage * ref_adj).ravel()
+        q_x = -2.0 * qp.r_stage * ref_adj
+        q_x[-1] = -2.0 * (p_terminal @ ref_adj[-1])
+        q[qp.ix : qp.is_] = q_x.ravel()
         q[qp.is_ :] = qp.q_slack
         # b_k = f_k − A_k x̄_k − B_k ū_k (k ≥ 1); b_0 = f_0 − B_0 ū_0 (x_0 = x̄_0 fixed)
         beq = f - np.einsum("kij,kj->ki", b, u_bar)
@@ -525,11 +611,11 @@ class LinearTimeVaryingMPC:
         beq[0] += a[0] @ (x0 - x_bar[0])
         a_eq = qp.A_eq.copy()
         a_eq.data = qp.equality_data(a, b)
-        problem = Problem(qp.P, q, qp.G, qp.h, a_eq, beq.ravel())
+        problem = Problem(qp.hessian(p_terminal), q, qp.G, qp.h, a_eq, beq.ravel())
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
-                sol = solve_problem(problem, solver="clarabel", **self._settings)
+                sol = solve_problem(problem, solver=self.config.solver, **self._settings)
             except Exception as exc:  # solver build failures are an outcome, not a crash
                 _LOG.warning("QP solver raised %s: %s", type(exc).__name__, exc)
                 return None, f"error: {type(exc).__name__}", 0, math.nan
@@ -541,8 +627,12 @@ class LinearTimeVaryingMPC:
         if not ok or sol.x is None or not np.all(np.isfinite(sol.x)):
             return None, status or "failed", iters, math.nan
         z = np.asarray(sol.x, dtype=float)
-        const = float(np.sum(qp.r_stage * ref_adj**2) + np.sum(qp.wq * u_trim**2)
-                      + np.sum(qp.wr * u_first**2))
+        const = float(
+            np.sum(qp.r_stage[:-1] * ref_adj[:-1] ** 2)
+            + ref_adj[-1] @ p_terminal @ ref_adj[-1]
+            + np.sum(qp.wq * u_trim**2)
+            + np.sum(qp.wr * u_first**2)
+        )
         cost = float(sol.obj) + const if sol.obj is not None else math.nan
         return z, status, iters, cost
 
@@ -573,6 +663,7 @@ class LinearTimeVaryingMPC:
             _LOG.exception("initial guess failed (model.predict)")
             x_bar = np.tile(x, (n, 1))
             u_bar = np.tile(self.hover_input(x, model), (n, 1))
+        p_terminal = self.terminal_weight(model, float(ref[-1, YAW]))
         z: FloatArray | None = None
         solver_status = ""
         solver_iters = 0
@@ -594,7 +685,7 @@ class LinearTimeVaryingMPC:
                 z = None
                 break
             z_new, solver_status, solver_iters, cost = self._solve_qp(
-                x, ref, x_bar, u_bar, f, a, b, model, up
+                x, ref, x_bar, u_bar, f, a, b, model, up, p_terminal
             )
             qp_time += self._time_fn() - t1
             iterations += 1

@@ -1,4 +1,4 @@
-"""Closed-loop runs in process: a controller at 50 Hz on the simulator's plant and autopilot at 1 kHz.
+"""Closed-loop runs in process: a 50 Hz controller on the simulator's 1 kHz plant and autopilot.
 
 The vehicle starts hovering (AUTO.LOITER) at the start position; the harness streams hover
 setpoints for ``pre_roll_s`` (PX4 needs > 1 s of stream before OFFBOARD), switches to OFFBOARD at
@@ -135,21 +135,22 @@ def apply_command(sim: Simulation, t_sim_s: float, interface: Interface, cmd: Co
 def start_in_offboard(
     sim: Simulation, start_ned_m: tuple[float, float, float], pre_roll_s: float = 1.5
 ) -> None:
-    """Reset ``sim`` hovering at ``start_ned_m`` and engage OFFBOARD at simulation time 0.
+    """Reset ``sim`` hovering at ``start_ned_m`` and engage OFFBOARD after a pre-roll.
 
-    The pre-roll runs from t = −``pre_roll_s`` streaming hover attitude setpoints at 50 Hz, as
-    PX4 requires before it accepts OFFBOARD (PX4_MAVLINK.md).
+    The pre-roll streams hover attitude setpoints at 50 Hz for ``pre_roll_s`` (PX4 needs > 1 s of
+    stream before it accepts OFFBOARD, PX4_MAVLINK.md); the scenario's clock starts when
+    OFFBOARD engages, which is experiment time t = 0 (``experiment_time_s``).
     """
     x0 = np.zeros(physics.PLANT_NX)
     x0[layout.POS] = start_ned_m
     x0[12:] = physics.hover_omega_rad_s(sim.airframe, sim.scenario.params_at(0.0))
-    sim.reset(x0, in_air=True, t0_s=-pre_roll_s)
+    sim.reset(x0, in_air=True, scenario_start_s=pre_roll_s)
     hover = physics.hover_thrust_norm(sim.airframe, sim.scenario.params_at(0.0))
     q = frames.quat_from_euler(0.0, 0.0, 0.0)
     period = 0.02
-    while sim.t_s < -1e-9:
+    while sim.t_s < pre_roll_s - 1e-9:
         sim.autopilot.set_attitude_target(sim.t_s, q, None, hover, _ATTITUDE_MASK)
-        sim.advance(min(period, -sim.t_s))
+        sim.advance(min(period, pre_roll_s - sim.t_s))
     sim.autopilot.set_attitude_target(sim.t_s, q, None, hover, _ATTITUDE_MASK)
     result = sim.autopilot.set_mode(sim.t_s, FlightMode.OFFBOARD)
     if sim.autopilot.mode is not FlightMode.OFFBOARD:
@@ -166,13 +167,14 @@ def run_closed_loop(
     progress: Callable[[float], None] | None = None,
     clock: Callable[[], float] = time.perf_counter,
 ) -> RunRecord:
-    """Fly ``controller`` for ``duration_s`` from the current (OFFBOARD, t = 0) state; return the record.
+    """Fly ``controller`` for ``duration_s`` from OFFBOARD at t = 0; return the run's record.
 
     Each period: read the true 12-state, time the controller's step with ``clock``, send its
     command, advance the plant one period. The record is sampled at the control instants.
     """
     period = 1.0 / control_rate_hz
-    n = int(round(duration_s * control_rate_hz))
+    n = round(duration_s * control_rate_hz)
+    t_start = sim.t_s
     t_rec = np.empty(n)
     states = np.empty((n, layout.NX))
     u_rec = np.full((n, layout.NU), np.nan)
@@ -196,8 +198,7 @@ def run_closed_loop(
         ver[k] = cmd.model_version
         learned[k] = cmd.learned
         fallbacks += int(cmd.fallback)
-        target = (k + 1) * period
-        sim.advance(target - sim.t_s)
+        sim.advance(t_start + (k + 1) * period - sim.t_s)
         if progress is not None and k % 25 == 0:
             progress(t)
     ref = reference.target_states(t_rec)

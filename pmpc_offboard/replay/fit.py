@@ -46,23 +46,35 @@ class FitConfig:
 
     ``pool_capacity`` is 𝒩 of Alg. 3 step 1 (500 transitions = the latest 10 s at 50 Hz);
     ``horizon`` is N of Alg. 3 step 3 (the MPC's, ``MPCConfig.horizon``); ``fit_every`` ticks
-    between refits (Alg. 3 step 13); ``eval_every`` ticks between error evaluations;
-    ``calibrate_nominal`` scales the nominal thrust map to the log's median airborne thrust.
+    between refits (Alg. 3 step 13; 25 = every 0.5 s, what a learner worker achieves);
+    errors are counted once the pool has accepted ``warmup_transitions`` (before that the
+    controller flies the nominal model, DESIGN.md); ``calibrate_nominal`` scales the nominal
+    thrust map to the log's median airborne thrust. The learner's ridge is 1e-3 rather than the
+    learner's default 1e-6: measured on the real fixtures, 20-step open-loop rollouts of the
+    1e-6 model diverge from ~1 % of the states (p99 error 10 m on the brownout log), the 1e-3
+    model's do not (p99 0.06 m).
     """
 
     interface: str = "attitude"
     pool_capacity: int = 500
     horizon: int = 20
-    fit_every: int = 5
-    eval_every: int = 2
+    fit_every: int = 25
+    warmup_transitions: int = 250
     calibrate_nominal: bool = True
-    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    learner: LearnerConfig = field(default_factory=lambda: LearnerConfig(ridge=1e-3))
     nominal_params: QuadrotorParams = field(default_factory=QuadrotorParams)
 
     def __post_init__(self) -> None:
         if self.interface not in ("attitude", "rates"):
             raise ConfigError(f"FitConfig.interface must be attitude|rates, got {self.interface!r}")
-        for name in ("pool_capacity", "horizon", "fit_every", "eval_every"):
+        if isinstance(self.warmup_transitions, bool) or not (
+            isinstance(self.warmup_transitions, int) and self.warmup_transitions >= 0
+        ):
+            raise ConfigError(
+                f"FitConfig.warmup_transitions must be an integer >= 0, got"
+                f" {self.warmup_transitions!r}"
+            )
+        for name in ("pool_capacity", "horizon", "fit_every"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
                 raise ConfigError(f"FitConfig.{name} must be a positive integer, got {v!r}")
@@ -98,6 +110,11 @@ class FitResult:
     nominal_params: QuadrotorParams
 
 
+def _nanmean(v: np.ndarray) -> float:
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else math.nan
+
+
 def calibrated_params(series: FlightSeries, params: QuadrotorParams) -> QuadrotorParams:
     """Return ``params`` with T_max set so that the hover thrust_norm is the log's median.
 
@@ -114,8 +131,39 @@ def calibrated_params(series: FlightSeries, params: QuadrotorParams) -> Quadroto
     return replace(params, thrust_max_n=t_max)
 
 
-def _pos_err(pred: np.ndarray, true: np.ndarray) -> float:
-    return float(np.linalg.norm(pred[POS] - true[POS]))
+def _pos_err(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """Return the position error norms (n,) in m of batched states (n, 12)."""
+    return np.asarray(np.linalg.norm(pred[:, POS] - true[:, POS], axis=1))
+
+
+def _block_errors(
+    model: Any, s: np.ndarray, u: np.ndarray, ks: np.ndarray, n_h: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return (one-step, N-step) position errors (len(ks),) of ``model`` from the ticks ``ks``.
+
+    From S_k the model predicts S_{k+1} under U_k and S_{k+N} under U_k..U_{k+N-1} (open loop,
+    batched over ks); NaN where the segment ends first or an input is missing.
+    """
+    n = s.shape[0]
+    e1 = np.full(ks.size, np.nan)
+    en = np.full(ks.size, np.nan)
+    ok1 = (ks + 1 < n) & np.isfinite(u[ks]).all(axis=1)
+    if ok1.any():
+        k1 = ks[ok1]
+        e1[ok1] = _pos_err(model.predict(s[k1], u[k1]), s[k1 + 1])
+    okn = ks + n_h < n
+    if okn.any():
+        kn = ks[okn]
+        win = np.stack([u[kn + j] for j in range(n_h)], axis=1)  # (m, N, 4)
+        fin = np.isfinite(win).all(axis=(1, 2))
+        kn = kn[fin]
+        if kn.size:
+            x = s[kn].copy()
+            for j in range(n_h):
+                x = model.predict(x, u[kn + j])
+            idx = np.flatnonzero(okn)[fin]
+            en[idx] = _pos_err(x, s[kn + n_h])
+    return e1, en
 
 
 def replay_fit(series: FlightSeries, cfg: FitConfig | None = None) -> FitResult:
@@ -127,53 +175,38 @@ def replay_fit(series: FlightSeries, cfg: FitConfig | None = None) -> FitResult:
     series.require(MODE_FIT)
     iface = Interface(cfg.interface)
     dt = series.dt_s
-    params = calibrated_params(series, cfg.nominal_params) if cfg.calibrate_nominal else (
-        cfg.nominal_params
-    )
+    params = cfg.nominal_params
+    if cfg.calibrate_nominal:
+        params = calibrated_params(series, params)
     nominal = nominal_model(iface, params, dt)
     pool = ExperiencePool(cfg.pool_capacity, NX, NU)
-    learner = ArtificialSystem(cfg.learner, interface=iface, dt_s=dt)
+    residual = cfg.learner.target == "residual"
+    learner = ArtificialSystem(
+        cfg.learner, interface=iface, dt_s=dt, nominal=nominal if residual else None
+    )
     n_h = cfg.horizon
-    rows: list[list[float]] = []
+    rows: list[np.ndarray] = []
     seg_results: list[SegmentErrors] = []
-    tick = 0
     for seg in series.segments():
         s = series.state[seg.start : seg.stop]
         u = (series.u if iface is Interface.ATTITUDE else series.u_rates)[seg.start : seg.stop]
         t = series.t_s[seg.start : seg.stop]
-        ok_u = np.isfinite(u).all(axis=1)
-        seg_rows: list[list[float]] = []
+        seg_rows: list[np.ndarray] = []
         n_tr = 0
-        for k in range(1, s.shape[0]):
-            # Alg. 3 steps 8-11: store (S_{k-1}, U_{k-1}, S_k) (the pool rejects NaN input)
-            n_tr += int(pool.add(s[k - 1], u[k - 1], s[k]))
-            tick += 1
-            if tick % cfg.fit_every == 0 and len(pool) >= cfg.learner.min_samples:
+        for k0 in range(0, s.shape[0] - 1, cfg.fit_every):
+            ks = np.arange(k0, min(k0 + cfg.fit_every, s.shape[0] - 1))
+            # Predict first with the model trained on data up to S_k0 only (prequential) ...
+            if learner.fitted and pool.accepted >= cfg.warmup_transitions:
+                l1, ln = _block_errors(learner.model(), s, u, ks, n_h)
+                m1, mn = _block_errors(nominal, s, u, ks, n_h)
+                seg_rows.append(np.column_stack([t[ks], l1, m1, ln, mn]))
+            # ... then Alg. 3 steps 8-11: store (S_{k-1}, U_{k-1}, S_k) (NaN input is rejected)
+            for j in ks + 1:
+                n_tr += int(pool.add(s[j - 1], u[j - 1], s[j]))
+            if len(pool) >= cfg.learner.min_samples:
                 learner.fit(pool.snapshot())  # Alg. 3 step 13
-            if tick % cfg.eval_every or not learner.fitted or not ok_u[k]:
-                continue
-            model = learner.model()
-            row = [float(t[k]), math.nan, math.nan, math.nan, math.nan]
-            if k + 1 < s.shape[0]:
-                row[1] = _pos_err(model.predict(s[k], u[k]), s[k + 1])
-                row[2] = _pos_err(nominal.predict(s[k][None], u[k][None])[0], s[k + 1])
-            if k + n_h < s.shape[0] and ok_u[k : k + n_h].all():
-                xl = s[k][None].copy()
-                xn = s[k][None].copy()
-                for j in range(n_h):
-                    xl = model.predict(xl, u[k + j][None])
-                    xn = nominal.predict(xn, u[k + j][None])
-                row[3] = _pos_err(xl[0], s[k + n_h])
-                row[4] = _pos_err(xn[0], s[k + n_h])
-            seg_rows.append(row)
-        arr = np.asarray(seg_rows, dtype=float).reshape(-1, 5)
-        rows += seg_rows
-
-        def mean(col: int, a: np.ndarray = arr) -> float:
-            v = a[:, col]
-            v = v[np.isfinite(v)]
-            return float(v.mean()) if v.size else math.nan
-
+        arr = np.concatenate(seg_rows) if seg_rows else np.empty((0, 5))
+        rows.append(arr)
         seg_results.append(
             SegmentErrors(
                 segment=seg.id,
@@ -182,23 +215,18 @@ def replay_fit(series: FlightSeries, cfg: FitConfig | None = None) -> FitResult:
                 n_transitions=n_tr,
                 n_eval_onestep=int(np.isfinite(arr[:, 1]).sum()),
                 n_eval_nstep=int(np.isfinite(arr[:, 3]).sum()),
-                learned_onestep_error=mean(1),
-                nominal_onestep_error=mean(2),
-                learned_nstep_error=mean(3),
-                nominal_nstep_error=mean(4),
+                learned_onestep_error=_nanmean(arr[:, 1]),
+                nominal_onestep_error=_nanmean(arr[:, 2]),
+                learned_nstep_error=_nanmean(arr[:, 3]),
+                nominal_nstep_error=_nanmean(arr[:, 4]),
             )
         )
-    err = np.asarray(rows, dtype=float).reshape(-1, 5)
+    err = np.concatenate(rows) if rows else np.empty((0, 5))
     if not learner.fitted:
         raise LogFormatError(
             f"{series.source}: fit mode: only {len(pool)} usable transitions, fewer than the"
             f" learner's min_samples={cfg.learner.min_samples}"
         )
-
-    def overall(col: int) -> float:
-        v = err[:, col]
-        v = v[np.isfinite(v)]
-        return float(v.mean()) if v.size else math.nan
 
     summary: dict[str, Any] = {
         "mode": MODE_FIT,
@@ -208,11 +236,17 @@ def replay_fit(series: FlightSeries, cfg: FitConfig | None = None) -> FitResult:
         "rate_hz": series.rate_hz,
         "horizon": n_h,
         "pool_capacity": cfg.pool_capacity,
-        "learner": {"method": cfg.learner.method, "target": cfg.learner.target},
-        "learned_onestep_error": overall(1),
-        "nominal_onestep_error": overall(2),
-        "learned_nstep_error": overall(3),
-        "nominal_nstep_error": overall(4),
+        "fit_every": cfg.fit_every,
+        "warmup_transitions": cfg.warmup_transitions,
+        "learner": {
+            "method": cfg.learner.method,
+            "target": cfg.learner.target,
+            "ridge": cfg.learner.ridge,
+        },
+        "learned_onestep_error": _nanmean(err[:, 1]),
+        "nominal_onestep_error": _nanmean(err[:, 2]),
+        "learned_nstep_error": _nanmean(err[:, 3]),
+        "nominal_nstep_error": _nanmean(err[:, 4]),
         "error_unit": "m (mean position prediction error over the airborne segments)",
         "n_eval_onestep": int(np.isfinite(err[:, 1]).sum()),
         "n_eval_nstep": int(np.isfinite(err[:, 3]).sum()),

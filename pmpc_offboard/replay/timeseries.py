@@ -334,6 +334,31 @@ def _interp_linear(ch: Channel, t: FloatArray, angle_cols: tuple[int, ...] = ())
     return out
 
 
+def _interp_hermite(pos: Channel, vel: Channel, t: FloatArray) -> FloatArray:
+    """Return positions at ``t`` by cubic Hermite interpolation with the logged velocity.
+
+    Position and velocity logged together (one estimator output) define a C¹ trajectory; linear
+    interpolation of a 10 Hz position would make the position steps disagree with the velocity
+    (a velocity staircase in the differences the learner fits). NaN outside the span.
+    """
+    out = np.full((t.shape[0], 3), np.nan)
+    tp = pos.t_s
+    i = np.clip(np.searchsorted(tp, t, side="right") - 1, 0, tp.shape[0] - 2)
+    inside = (t >= tp[0]) & (t <= tp[-1])
+    h = tp[i + 1] - tp[i]
+    s = ((t - tp[i]) / h)[:, None]
+    h2 = h[:, None]
+    p0, p1 = pos.values[i], pos.values[i + 1]
+    v0, v1 = vel.values[i], vel.values[i + 1]
+    h00 = 2 * s**3 - 3 * s**2 + 1
+    h10 = s**3 - 2 * s**2 + s
+    h01 = -2 * s**3 + 3 * s**2
+    h11 = s**3 - s**2
+    out[:] = h00 * p0 + h10 * h2 * v0 + h01 * p1 + h11 * h2 * v1
+    out[~inside] = np.nan
+    return out
+
+
 def _interp_hold(ch: Channel, t: FloatArray) -> FloatArray:
     """Return the latest sample at or before each ``t`` (zero-order hold; NaN before the first)."""
     # 1 µs of slack: a sample stamped at the tick (up to float rounding) is in force at it.
@@ -491,7 +516,10 @@ def build_series(raw: RawLog, cfg: SeriesConfig | None = None) -> FlightSeries:
     t = t0 + np.arange(n) / cfg.rate_hz
 
     state = np.full((n, NX), np.nan)
-    state[:, POS] = _interp_linear(pos, t)
+    if vel is not raw.vel_ned_m_s or not np.array_equal(vel.t_s, pos.t_s):
+        state[:, POS] = _interp_linear(pos, t)
+    else:
+        state[:, POS] = _interp_hermite(pos, vel, t)
     state[:, 3:6] = _interp_linear(vel, t)
     if att is raw.q_wxyz:
         euler = euler_from_quat_array(_interp_quat(att, t))

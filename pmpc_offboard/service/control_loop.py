@@ -219,8 +219,10 @@ class ControlLoop:
         try:
             while True:
                 timeout = self.period_s / self.time_scale
+                # asyncio.timeout, not wait_for: 3.11's wait_for can swallow a cancellation.
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._wake.wait(), timeout)
+                    async with asyncio.timeout(timeout):
+                        await self._wake.wait()
                 self._wake.clear()
                 await self._service()
         finally:

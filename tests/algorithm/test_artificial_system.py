@@ -582,3 +582,105 @@ def test_learner_tracks_a_dynamics_change_through_the_pool(method: str) -> None:
     fresh = float(sys_.model().prediction_error(check).rms[3:6].max())
     assert stale > 0.02  # the change is visible: > 2 cm/s one-step velocity error
     assert fresh < 0.1 * stale
+
+
+def test_rls_absorbing_in_chunks_equals_absorbing_at_once(train: PoolSnapshot) -> None:
+    # GIVEN the same snapshot (so the same normalisation), absorbed at once or in 3 chunks
+    cfg = LearnerConfig(method="rls", forgetting_factor=0.995)
+    snap = PoolSnapshot(train.s[:600], train.u[:600], train.s_next[:600])
+    once, chunked = ArtificialSystem(cfg), ArtificialSystem(cfg)
+    assert once.fit(snap).iterations == 600
+    assert [chunked.fit(snap, budget=b).iterations for b in (200, 250, 1000)] == [200, 250, 150]
+    # THEN the discounted information, hence the model, is the same
+    x, u = train.s[-20:], train.u[-20:]
+    np.testing.assert_allclose(chunked.model().predict(x, u), once.model().predict(x, u), atol=1e-9)
+
+
+def test_rls_forgetting_discounts_old_rows() -> None:
+    # GIVEN data of y = +1·x then y = −1·x: with strong forgetting the estimate follows the
+    # latest data, without forgetting it averages
+    rng = np.random.default_rng(0)
+    x = rng.normal(0, 1, (400, 1))
+    s_next = np.where(np.arange(400)[:, None] < 200, x, -x)
+    snap = PoolSnapshot(x, np.zeros((400, 1)), s_next)
+    probe = np.array([[1.0]]), np.zeros((1, 1))
+    pred = {}
+    for lam in (1.0, 0.95):
+        cfg = LearnerConfig(
+            features="raw", target="state", method="rls", forgetting_factor=lam, hidden_units=2
+        )
+        sys_ = ArtificialSystem(cfg, interface=Interface.TORQUE, nx=1, nu=1)
+        sys_.fit(snap)
+        pred[lam] = float(sys_.model().predict(*probe)[0, 0])
+    assert abs(pred[1.0]) < 0.3  # the average of +1 and −1
+    assert pred[0.95] == pytest.approx(-1.0, abs=1e-2)
+
+
+# ------------------------------------------------------------------------------------------
+# Measured comparison of the variants on a flight (slow: run with -m slow, log shows the table)
+# ------------------------------------------------------------------------------------------
+
+
+def excitation_flight(duration_s: float, seed: int, plant: ToyAttitudePlant) -> tuple[np.ndarray, np.ndarray]:
+    """States (T+1, 12) and inputs (T, 4) of a flight between random targets (a PD law plus
+    coloured noise on the commanded acceleration), 50 Hz."""
+    rng = np.random.default_rng(seed)
+    n = int(round(duration_s / DT))
+    x = np.zeros((n + 1, 12))
+    x[0, 2] = -1.0
+    u = np.zeros((n, 4))
+    target, yaw_sp, noise = np.array([0.0, 0.0, -1.0]), 0.0, np.zeros(3)
+    for k in range(n):
+        if k % 100 == 0:
+            target = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-3, -1)])
+        noise += -0.1 * noise + 0.3 * rng.standard_normal(3)
+        yaw_sp += 0.01 * rng.standard_normal()
+        acc = np.clip(-2.0 * (x[k, 0:3] - target) - 2.0 * x[k, 3:6] + noise, -4, 4)
+        c, s = math.cos(x[k, 8]), math.sin(x[k, 8])
+        a_fwd, a_right = c * acc[0] + s * acc[1], -s * acc[0] + c * acc[1]
+        u[k] = [
+            np.clip((G - acc[2]) / plant.t_max, 0, 1),
+            np.clip(a_right / G, -0.5, 0.5),
+            np.clip(-a_fwd / G, -0.5, 0.5),
+            yaw_sp,
+        ]
+        x[k + 1] = plant.predict(x[k], u[k])[0]
+    return x, u
+
+
+@pytest.mark.slow
+def test_variant_comparison_on_a_flight(caplog: pytest.LogCaptureFixture) -> None:
+    # GIVEN 40 s of flight for training and the next 20 s for testing
+    caplog.set_level(logging.INFO)
+    log = logging.getLogger("variant-comparison")
+    x, u = excitation_flight(60.0, 1, ToyAttitudePlant())
+    n_train = 2000
+    train = PoolSnapshot.from_sequence(x[: n_train + 1], u[:n_train])
+    xs, us = x[n_train:], u[n_train:]
+    test = PoolSnapshot.from_sequence(xs, us)
+    variants = {
+        "paper (gd, state, pure sigmoid)": LearnerConfig.paper(max_iterations=500),
+        "paper_gd delta": LearnerConfig(method="paper_gd", learning_rate=0.002, max_iterations=500),
+        "lstsq state": LearnerConfig(target="state"),
+        "lstsq delta, no thrust features": LearnerConfig(thrust_features=False),
+        "lstsq delta": LearnerConfig(),
+        "rls delta": LearnerConfig(method="rls"),
+        "mlp_adam delta (1000 steps)": LearnerConfig(method="mlp_adam", max_iterations=1000),
+        "lstsq residual": LearnerConfig(target="residual"),
+    }
+    pos20: dict[str, float] = {}
+    for name, cfg in variants.items():
+        sys_ = ArtificialSystem(cfg, nominal=_WrongNominal() if cfg.target == "residual" else None)
+        sys_.fit(train)
+        m = sys_.model()
+        e1, e20 = m.prediction_error(test), m.rollout_error(xs, us, 20)
+        pos20[name] = float(e20.rms[0:3].max())
+        log.info(
+            "%-34s 1-step vel %.1e m/s, rate %.1e rad/s | 20-step pos %.1e m, vel %.1e m/s",
+            name, e1.rms[3:6].max(), e1.rms[9:12].max(), pos20[name], e20.rms[3:6].max(),
+        )
+    # THEN (measured ordering, with margins)
+    assert pos20["lstsq residual"] < pos20["lstsq delta"] < pos20["lstsq state"]
+    assert pos20["lstsq delta"] < 0.1 * pos20["lstsq delta, no thrust features"]
+    assert pos20["lstsq delta"] < 0.01 * pos20["paper (gd, state, pure sigmoid)"]
+    assert pos20["lstsq delta"] < 5e-3  # m after 0.4 s open loop

@@ -80,7 +80,8 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
                 assert system is not None, "MAVSDK did not find the autopilot"
                 assert await system.autopilot_type() == Autopilot.PX4
                 assert await system.vehicle_type() == Vehicle.MULTICOPTER
-                tel, action, offb = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+                tel, action = TelemetryAsync(system), ActionAsync(system)
+                offb = OffboardAsync(system)
 
                 # GIVEN a healthy, disarmed vehicle on the ground, seen by both clients
                 async def healthy() -> bool:

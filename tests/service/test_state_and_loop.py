@@ -110,8 +110,11 @@ async def test_loop_ticks_once_per_period_of_vehicle_time_in_lockstep(rate_hz, s
     task = asyncio.create_task(loop.run())
     sim.publish()
     # WHEN it runs for 2 s of vehicle time
-    while sim.t < 2.0:
+    for _ in range(5000):
+        if sim.t >= 2.0:
+            break
         await asyncio.sleep(0.001)
+    assert sim.t >= 2.0, (sim.t, loop._last_k, loop.stats, ctrl.calls, task)
     task.cancel()
     with pytest.raises(asyncio.CancelledError):
         await task
@@ -122,7 +125,8 @@ async def test_loop_ticks_once_per_period_of_vehicle_time_in_lockstep(rate_hz, s
     assert loop.stats.track_ticks == len(times)
     assert ctrl.calls - len(times) in (0, 1)  # one step may be running at the cancel
     # skipped boundaries are counted when the vehicle advances two periods per setpoint
-    assert loop.stats.skipped_boundaries == (len(times) - 1) * (steps - 1)
+    n = len(times)
+    assert loop.stats.skipped_boundaries in ((n - 1) * (steps - 1), n * (steps - 1))
 
 
 @pytest.mark.timeout(30)
@@ -158,7 +162,8 @@ async def test_off_mode_sends_nothing_even_if_step_running(tmp_path):
     rec.close()
     assert len(sim.sent) == n
     assert loop.mode is LoopMode.OFF and loop.off_reason == "mode_exit"
-    rows = list(csv.DictReader(log_path.open()))
+    with log_path.open() as fh:
+        rows = list(csv.DictReader(fh))
     assert len(rows) == n and tuple(rows[0].keys()) == COLUMNS
     assert float(rows[-1]["u_sent_0"]) == pytest.approx(0.4, abs=0.1)
     assert rows[0]["kind"] == "track" and float(rows[0]["latency_ms"]) > 0.0

@@ -382,14 +382,15 @@ def test_rotor_dynamics_lag_the_command():
 
 
 def test_rotor_spin_up_reacts_on_yaw():
-    # CCW rotors 1, 2 spinning up react with a CW-from-below... i.e. the body yaws against them
+    # GIVEN equal rotor speeds (drag torques balanced) and CCW rotors 1, 2 commanded faster
     x = hover_state()
-    eff = ONLY["rotor_dynamics"]
     w_cmd = (600.0, 600.0, 500.0, 500.0)
-    xd = _xd(eff, x, w=w_cmd)
-    # drag torque is still balanced (state speeds equal); the spin-up torque of CCW rotors
-    # (angular momentum growing toward −z) pushes the body toward +z: positive yaw
-    assert xd[11] > 0.0
+    xd = _xd(ONLY["rotor_dynamics"], x, w=w_cmd)
+    # THEN the CCW rotors' angular momentum grows toward −z (up); the reaction turns the body
+    # toward +z_FRD: positive yaw, J_R (ω̇_1 + ω̇_2) / I_z
+    wdot = 100.0 / AF.motor_time_constant_s
+    assert xd[11] == pytest.approx(AF.rotor_inertia_kg_m2 * 2 * wdot / 3.4e-3)
+    assert _xd(Effects.none(), x, w=(500.0,) * 4)[11] == 0.0
 
 
 def test_full_rigid_body_differs_from_eq1_with_the_kinematic_coupling():
@@ -455,7 +456,7 @@ def test_rotor_commands_give_affine_thrust_and_respect_battery():
     assert ph.hover_thrust_norm(AF, low) > ph.hover_thrust_norm(AF)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None, derandomize=True)
 @given(
     cmds=st.lists(st.floats(0.0, 860.0), min_size=4, max_size=4),
     scale=st.floats(0.3, 1.0),

@@ -248,3 +248,20 @@ def test_impairments_are_seeded_and_do_what_they_say() -> None:
         ImpairmentConfig(loss=1.5)
     with pytest.raises(ConfigError, match="outages_s"):
         ImpairmentConfig(outages_s=((2.0, 1.0),))
+
+
+# ---------------------------------------------------------------- bench (library of tools/)
+
+
+@pytest.mark.timeout(30)
+async def test_bench_measures_real_time_pacing_and_cpu() -> None:
+    from sim_bridge.bench import run_bench
+
+    r = await run_bench(duration_s=1.0, speed=1.0)
+    assert r.sim_speed == pytest.approx(1.0, rel=0.1)
+    assert 0.0 < r.cpu_fraction < 1.5
+    assert r.telemetry_msgs_per_s > 300  # two links with 50–100 Hz streams
+    ls = await run_bench(duration_s=0.5, lockstep=True)
+    assert ls.lockstep_steps_per_s > 5
+    # each lockstep round trip advances 20 physics steps (0.02 s at 1 kHz)
+    assert ls.physics_steps_per_s == pytest.approx(20 * ls.lockstep_steps_per_s, rel=0.2)

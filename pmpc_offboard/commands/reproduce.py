@@ -1,0 +1,90 @@
+"""``pmpc-offboard reproduce``: the paper's Sec. 4 experiment in process, PMPC against baselines."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from pmpc_offboard.algorithm.layout import Interface
+
+HELP = """\
+Reproduce the experiment of Qi et al. 2023, Sec. 4, in process (no MAVLink): the simulator's plant
+(1 kHz) and PX4-like autopilot with the controllers at 50 Hz on the same scenario and reference.
+Writes DIR/summary.json (schema in README.md), DIR/results.md and the figures fig3_tracks_3d.png,
+fig4_states.png, fig5_errors.png, model_error_and_step_time.png (cf. the paper's Figs. 3-5)."""
+
+
+def register(sub: Any) -> None:
+    """Add the ``reproduce`` subcommand."""
+    from pmpc_offboard.experiment.reproduce import CONTROLLERS
+
+    p = sub.add_parser("reproduce", help="run the paper's experiment in process",
+                       description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", default="paper",
+                   help="simulator scenario: paper, nominal, payload, wind, battery "
+                   "(default paper)")
+    p.add_argument("--trajectory", default="helix",
+                   help="reference: helix (eq. 27), circle, figure8, hover (default helix)")
+    p.add_argument("--interface", choices=[i.value for i in Interface], default="attitude",
+                   help="attitude (the product, default), rates, or torque (the paper's setting)")
+    p.add_argument("--controllers", default="all",
+                   help=f"comma-separated subset of {','.join(CONTROLLERS)} (default all)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds per run (default 40, 16 with --quick)")
+    p.add_argument("--horizon", type=int, default=20, metavar="N", help="MPC horizon (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="seed of model errors and scenario")
+    p.add_argument("--config", type=Path, default=None,
+                   help="TOML file with an [experiment] table (command-line flags win)")
+    p.add_argument("--out", type=Path, default=Path("out/reproduce"), metavar="DIR",
+                   help="output directory (default out/reproduce)")
+    p.add_argument("--quick", action="store_true",
+                   help="short run for CI: 16 s, pmpc and nominal_mpc unless --controllers given")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the experiment with a rich progress bar; return 0."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from pmpc_offboard.config import dataclass_from_dict, load_toml
+    from pmpc_offboard.experiment.reproduce import (
+        ExperimentConfig,
+        controllers_from_arg,
+        run_experiment,
+    )
+
+    table: dict[str, Any] = {}
+    if args.config is not None:
+        table = dict(load_toml(args.config).get("experiment", {}))
+    table.update(scenario=args.scenario, trajectory=args.trajectory, interface=args.interface,
+                 horizon=args.horizon, seed=args.seed)
+    if args.quick:
+        table.setdefault("frozen_training_s", 10.0)
+        table["duration_s"] = 16.0
+        table["controllers"] = (["pmpc", "nominal_mpc"] if args.controllers == "all"
+                                else list(controllers_from_arg(args.controllers)))
+    else:
+        table["controllers"] = list(controllers_from_arg(args.controllers))
+    if args.duration is not None:
+        table["duration_s"] = args.duration
+    cfg = dataclass_from_dict(ExperimentConfig, table, "experiment")
+    console = Console(stderr=True)
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+                  TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
+                  console=console, transient=False) as prog:
+        tasks: dict[str, Any] = {}
+
+        def progress(name: str, frac: float) -> None:
+            if name not in tasks:
+                tasks[name] = prog.add_task(name, total=1.0)
+            prog.update(tasks[name], completed=frac)
+
+        summary = run_experiment(cfg, args.out, progress)
+        for t in tasks.values():
+            prog.update(t, completed=1.0)
+    console.print((args.out / "results.md").read_text())
+    n_fig = len(summary["figures"])
+    console.print(f"wrote {args.out}/summary.json, results.md and {n_fig} figures")
+    return 0

@@ -1,0 +1,425 @@
+"""The paper's experiment (Sec. 4) reproduced in process: PMPC against its baselines.
+
+``pmpc-offboard reproduce`` drives this module. Scenario ``paper``: the paper airframe starts
+hovering 1 m above the origin; the reference is the helix of eq. (27) for 40 s; every model-based
+baseline's nominal parameters are 5 % off (seeded); at t = 10 s the mass grows 30 % and rotor 1
+loses 15 % thrust; at t = 20 s a 0.25 N push north acts for 0.5 s. Controllers:
+
+- ``pmpc``: Alg. 3 — the artificial system learns online from the experience pool, the MPC plans
+  with the gated model (nominal until the learned one validates better);
+- ``nominal_mpc``: the same MPC on the 5 %-off nominal model;
+- ``frozen_nn_mpc``: the network pre-trained offline on a flight of the unchanged vehicle, then
+  kept constant (the prior art the paper argues against);
+- ``oracle_mpc``: the same MPC on the plant's true parameters at every instant;
+- ``px4_cascade``: the reference as position/velocity/acceleration targets to the PX4-like
+  position controller.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import platform
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pmpc_offboard.algorithm import layout
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.algorithm.parallel_mpc import (
+    ModelSelection,
+    ModelSource,
+    ParallelMPC,
+    PMPCConfig,
+)
+from pmpc_offboard.algorithm.predictive_control import MPCConfig, MPCStatus
+from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, input_bounds, nominal_model
+from pmpc_offboard.algorithm.references import Reference, reference_from_name
+from pmpc_offboard.errors import ConfigError
+from pmpc_offboard.experiment.closed_loop import (
+    CascadeController,
+    Command,
+    Controller,
+    nominal_params_of,
+    oracle_params,
+    run_closed_loop,
+    start_in_offboard,
+)
+from pmpc_offboard.experiment.report import (
+    RunRecord,
+    plot_runs,
+    results_table,
+    write_summary,
+)
+from pmpc_offboard.metrics import (
+    PhaseSchedule,
+    constraint_violation,
+    percentiles_ms,
+    tracking_metrics,
+)
+from sim_bridge.scenario import Scenario, named_scenario
+from sim_bridge.sim import Simulation
+
+FloatArray = np.ndarray
+log = logging.getLogger(__name__)
+
+CONTROLLERS = ("pmpc", "nominal_mpc", "frozen_nn_mpc", "oracle_mpc", "px4_cascade")
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """What ``reproduce`` runs (defaults: the paper's Sec. 4 experiment)."""
+
+    #: scenario of ``sim_bridge.scenario.named_scenario`` ('paper': change at 10 s, push at 20 s)
+    scenario: str = "paper"
+    #: reference name of ``references.reference_from_name`` ('helix' is eq. 27)
+    trajectory: str = "helix"
+    #: control interface: 'attitude' (the product), 'rates', or 'torque' (the paper's own setting)
+    interface: Interface = Interface.ATTITUDE
+    controllers: tuple[str, ...] = CONTROLLERS
+    #: [s] length of each run
+    duration_s: float = 40.0
+    seed: int = 0
+    #: [Hz] controller rate (the plant runs at 1 kHz)
+    control_rate_hz: float = 50.0
+    #: [m] start altitude above the origin (paper: hovering 1 m up)
+    start_altitude_m: float = 1.0
+    #: relative error of every model-based baseline's nominal parameters (paper Sec. 4: 5 %)
+    model_error_fraction: float = 0.05
+    #: MPC horizon N
+    horizon: int = 20
+    #: [s] length of the offline flight that trains the frozen network
+    frozen_training_s: float = 30.0
+    #: the learner of ``pmpc`` (and of ``frozen_nn_mpc``)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "interface", Interface(self.interface))
+        unknown = [c for c in self.controllers if c not in CONTROLLERS]
+        if unknown or not self.controllers:
+            raise ConfigError(
+                f"controllers: unknown {unknown or 'empty list'}; "
+                f"choose from {', '.join(CONTROLLERS)}"
+            )
+        for name in ("duration_s", "control_rate_hz", "frozen_training_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"{name} must be > 0, got {v!r}")
+        if not 0.0 <= self.model_error_fraction < 0.5:
+            raise ConfigError(f"model_error_fraction must be in [0, 0.5), got "
+                              f"{self.model_error_fraction!r}")
+        if self.horizon < 1:
+            raise ConfigError(f"horizon must be >= 1, got {self.horizon!r}")
+
+
+def _reference(cfg: ExperimentConfig) -> Reference:
+    center = (0.0, 0.0, -cfg.start_altitude_m)
+    if cfg.trajectory == "hover":
+        return reference_from_name("hover", pos_ned_m=center)
+    return reference_from_name(cfg.trajectory, center_ned_m=center)
+
+
+def _mpc_config(cfg: ExperimentConfig) -> MPCConfig:
+    return MPCConfig(interface=cfg.interface, horizon=cfg.horizon)
+
+
+def _pmpc_config(cfg: ExperimentConfig, selection: ModelSelection, train: bool) -> PMPCConfig:
+    return PMPCConfig(
+        mpc=_mpc_config(cfg),
+        model_selection=selection,
+        train_every_ticks=PMPCConfig().train_every_ticks if train else 0,
+    )
+
+
+class MPCController:
+    """A ``ParallelMPC`` as an in-process controller (optionally re-modelled every step)."""
+
+    def __init__(
+        self,
+        name: str,
+        pmpc: ParallelMPC,
+        remodel: Callable[[Simulation], Any] | None = None,
+    ) -> None:
+        """Wrap ``pmpc``; ``remodel(sim)`` (oracle) returns the model to plan with this step."""
+        self.name = name
+        self.pmpc = pmpc
+        self._remodel = remodel
+
+    def step(self, t_s: float, state: FloatArray, sim: Simulation) -> Command:
+        """Return the MPC's first input for experiment time ``t_s``."""
+        if self._remodel is not None:
+            self.pmpc.nominal = self._remodel(sim)
+        cs = self.pmpc.step(state, t_s)
+        return Command(
+            u=cs.u,
+            onestep_error_m=cs.onestep_pred_error_m,
+            model_version=cs.model_version,
+            learned=cs.model_source is ModelSource.LEARNED,
+            fallback=cs.status is not MPCStatus.SOLVED,
+        )
+
+
+def _new_sim(cfg: ExperimentConfig, scenario: Scenario) -> Simulation:
+    sim = Simulation(scenario=scenario, seed=cfg.seed)
+    start_in_offboard(sim, (0.0, 0.0, -cfg.start_altitude_m))
+    return sim
+
+
+def _train_frozen_learner(
+    cfg: ExperimentConfig, model_params: QuadrotorParams, reference: Reference
+) -> ArtificialSystem:
+    """Fly the unchanged vehicle under the nominal MPC and fit the network on that flight."""
+    dt = 1.0 / cfg.control_rate_hz
+    nominal = nominal_model(cfg.interface, model_params, dt)
+    learner = ArtificialSystem(cfg.learner, interface=cfg.interface, dt_s=dt, nominal=nominal)
+    pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.NOMINAL, train=False), nominal, None,
+                     reference)
+    sim = _new_sim(cfg, named_scenario("nominal", seed=cfg.seed))
+    rec = run_closed_loop(sim, MPCController("training", pm), reference, cfg.interface,
+                          cfg.frozen_training_s, cfg.control_rate_hz)
+    ok = np.all(np.isfinite(rec.u), axis=1)
+    s, u = rec.state[:-1][ok[:-1]], rec.u[:-1][ok[:-1]]
+    s_next = rec.state[1:][ok[:-1]]
+    from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
+
+    learner.fit(PoolSnapshot.from_arrays(s, u, s_next))
+    return learner
+
+
+def build_controllers(
+    cfg: ExperimentConfig, reference: Reference, sim_for_params: Simulation
+) -> list[Controller]:
+    """Return the controllers of ``cfg.controllers`` (model errors seeded by ``cfg.seed``)."""
+    dt = 1.0 / cfg.control_rate_hz
+    rng = np.random.default_rng(cfg.seed)
+    true_nominal = nominal_params_of(sim_for_params)
+    wrong = (true_nominal.perturbed(rng, cfg.model_error_fraction)
+             if cfg.model_error_fraction > 0 else true_nominal)
+    out: list[Controller] = []
+    for name in cfg.controllers:
+        if name == "px4_cascade":
+            out.append(CascadeController(reference))
+            continue
+        nominal = nominal_model(cfg.interface, wrong, dt)
+        if name == "pmpc":
+            learner = ArtificialSystem(cfg.learner, interface=cfg.interface, dt_s=dt,
+                                       nominal=nominal)
+            pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.GATE, train=True), nominal,
+                             learner, reference)
+            out.append(MPCController(name, pm))
+        elif name == "nominal_mpc":
+            pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.NOMINAL, train=False), nominal,
+                             None, reference)
+            out.append(MPCController(name, pm))
+        elif name == "frozen_nn_mpc":
+            learner = _train_frozen_learner(cfg, wrong, reference)
+            pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.LEARNED, train=False), nominal,
+                             learner, reference)
+            out.append(MPCController(name, pm))
+        elif name == "oracle_mpc":
+            def remodel(sim: Simulation) -> Any:
+                return nominal_model(cfg.interface, oracle_params(sim), dt)
+
+            pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.NOMINAL, train=False),
+                             remodel(sim_for_params), None, reference)
+            out.append(MPCController(name, pm, remodel))
+    return out
+
+
+def _schedule(scenario: Scenario) -> PhaseSchedule:
+    change_times = list(getattr(scenario, "change_times_s", ()))
+    impulses = [e.t_s for e in scenario.events if type(e).__name__ == "Impulse"]
+    return PhaseSchedule(
+        change_t_s=min(change_times) if change_times else None,
+        disturbance_t_s=min(impulses) if impulses else None,
+    )
+
+
+def run_metrics(
+    rec: RunRecord, schedule: PhaseSchedule, cfg: ExperimentConfig
+) -> dict[str, Any]:
+    """Return the per-controller figures of ``summary.json`` (README: summary schema)."""
+    m = tracking_metrics(rec.t_s, rec.state[:, layout.POS], rec.reference[:, layout.POS],
+                         schedule)
+    mpc_cfg = _mpc_config(cfg)
+    lo, hi = input_bounds(cfg.interface)
+    u = np.where(np.isfinite(rec.u), rec.u, np.clip(0.0, lo, hi))
+    m["constraint_violation"] = constraint_violation(
+        rec.state, u, float(mpc_cfg.velocity_max_m_s[0]), float(mpc_cfg.euler_rate_max_rad_s[0]),
+        lo, hi,
+    )
+    m["step_time_ms"] = percentiles_ms(rec.step_time_s)
+    err = rec.onestep_error_m[np.isfinite(rec.onestep_error_m)]
+    m["onestep_pred_error_m"] = float(np.mean(err)) if err.size else None
+    m["fallbacks"] = rec.fallbacks
+    m["learned_fraction"] = float(np.mean(rec.learned_in_use))
+    m["model_versions"] = int(np.max(rec.model_version)) if rec.model_version.size else 0
+    return m
+
+
+def run_experiment(
+    cfg: ExperimentConfig,
+    out_dir: Path,
+    progress: Callable[[str, float], None] | None = None,
+) -> dict[str, Any]:
+    """Run every controller of ``cfg`` and write figures, ``results.md`` and ``summary.json``.
+
+    Returns the summary (also written to ``out_dir/summary.json``).
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    reference = _reference(cfg)
+    scenario_probe = named_scenario(cfg.scenario, seed=cfg.seed)
+    schedule = _schedule(scenario_probe)
+    controllers = build_controllers(cfg, reference, _new_sim(cfg, scenario_probe))
+    runs: list[RunRecord] = []
+    per: dict[str, dict[str, Any]] = {}
+    for ctl in controllers:
+        sim = _new_sim(cfg, named_scenario(cfg.scenario, seed=cfg.seed))
+
+        def tick(t: float, name: str = ctl.name) -> None:
+            if progress is not None:
+                progress(name, t / cfg.duration_s)
+
+        rec = run_closed_loop(sim, ctl, reference, cfg.interface, cfg.duration_s,
+                              cfg.control_rate_hz, progress=tick)
+        if isinstance(ctl, MPCController):
+            ctl.pmpc.close()
+        rec.metrics = run_metrics(rec, schedule, cfg)
+        runs.append(rec)
+        per[ctl.name] = rec.metrics
+        log.info("%s: rmse full %.3f m", ctl.name, rec.metrics["rmse_m"]["full"] or math.nan)
+    events = [e for e in (schedule.change_t_s, schedule.disturbance_t_s) if e is not None]
+    figures = plot_runs(out_dir, runs, events)
+    summary: dict[str, Any] = {
+        "config": _jsonable(asdict(cfg)),
+        "machine": machine_info(),
+        "controllers": per,
+        "targets": evaluate_targets(per),
+        "figures": [p.name for p in figures],
+    }
+    (out_dir / "results.md").write_text(_results_md(cfg, per, summary["targets"]))
+    write_summary(out_dir, summary)
+    np.savez_compressed(
+        out_dir / "runs.npz",
+        **{f"{r.controller}__{k}": getattr(r, k) for r in runs
+           for k in ("t_s", "state", "reference", "u", "step_time_s", "onestep_error_m")},
+    )
+    return summary
+
+
+def evaluate_targets(per: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Return the issue #3 targets with measured ratios and pass/fail (None: not measurable)."""
+
+    def get(c: str, *keys: str) -> float | None:
+        v: Any = per.get(c)
+        for k in keys:
+            if not isinstance(v, dict):
+                return None
+            v = v.get(k)
+        return float(v) if isinstance(v, int | float) and math.isfinite(v) else None
+
+    def ratio(a: float | None, b: float | None) -> float | None:
+        return a / b if a is not None and b not in (None, 0.0) else None
+
+    t: dict[str, Any] = {}
+    pc = get("pmpc", "rmse_m", "post_change")
+    r = ratio(pc, get("nominal_mpc", "rmse_m", "post_change"))
+    t["post_change_vs_nominal"] = {"ratio": r, "target": 0.5, "ok": None if r is None else r <= 0.5}
+    fz = get("frozen_nn_mpc", "rmse_m", "post_change")
+    t["post_change_below_frozen"] = {"pmpc": pc, "frozen": fz,
+                                     "ok": None if pc is None or fz is None else pc < fz}
+    r = ratio(get("pmpc", "rmse_m", "full"), get("oracle_mpc", "rmse_m", "full"))
+    t["full_vs_oracle"] = {"ratio": r, "target": 1.3, "ok": None if r is None else r <= 1.3}
+    r = ratio(get("pmpc", "rmse_m", "post_disturbance"),
+              get("oracle_mpc", "rmse_m", "post_disturbance"))
+    t["post_disturbance_vs_oracle"] = {"ratio": r, "target": 1.5,
+                                       "ok": None if r is None else r <= 1.5}
+    conv = get("pmpc", "convergence_time_s")
+    t["convergence_s"] = {"value": conv, "target": 15.0, "ok": None if conv is None else conv <= 15}
+    for ev in ("change", "disturbance"):
+        v = get("pmpc", "recovery_time_s", ev)
+        t[f"recovery_{ev}_s"] = {"value": v, "target": 3.0, "ok": None if v is None else v <= 3.0}
+    p99 = get("pmpc", "step_time_ms", "p99")
+    t["step_p99_ms"] = {"value": p99, "target": 10.0, "ok": None if p99 is None else p99 <= 10}
+    return t
+
+
+def _results_md(cfg: ExperimentConfig, per: dict[str, dict[str, Any]],
+                targets: dict[str, Any]) -> str:
+    lines = [
+        f"# Reproduction of Qi et al. 2023, Sec. 4 — interface `{cfg.interface.value}`",
+        "",
+        f"Scenario `{cfg.scenario}`, reference `{cfg.trajectory}`, {cfg.duration_s:g} s, "
+        f"seed {cfg.seed}, horizon N = {cfg.horizon}, controller {cfg.control_rate_hz:g} Hz, "
+        "physics 1 kHz. RMSE: true 3-D position error (m).",
+        "",
+        results_table(per),
+        "## Targets (issue #3)",
+        "",
+        "| target | measured | goal | met |",
+        "|---|---|---|---|",
+    ]
+    for name, t in targets.items():
+        measured = t.get("ratio", t.get("value", t.get("pmpc")))
+        goal = t.get("target", "< frozen")
+        ok = {True: "yes", False: "**no**", None: "—"}[t.get("ok")]
+        shown = "—" if measured is None else f"{measured:.3g}"
+        lines.append(f"| {name} | {shown} | {goal} | {ok} |")
+    return "\n".join(lines) + "\n"
+
+
+def machine_info() -> dict[str, Any]:
+    """Return the machine and versions every figure is measured on."""
+    import os
+
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    import clarabel
+    import qpsolvers
+    import torch
+
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        "qpsolvers": qpsolvers.__version__,
+        "clarabel": getattr(clarabel, "__version__", "?"),
+    }
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, dict):
+        return {k: _jsonable(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, Interface):
+        return o.value
+    return o
+
+
+def quick_config(**overrides: Any) -> ExperimentConfig:
+    """Return the short CI variant: 16 s, change at 10 s; PMPC, nominal MPC only by default."""
+    base: dict[str, Any] = {"duration_s": 16.0, "frozen_training_s": 10.0,
+                            "controllers": ("pmpc", "nominal_mpc")}
+    base.update(overrides)
+    return ExperimentConfig(**base)
+
+
+def controllers_from_arg(text: str) -> Sequence[str]:
+    """Return controller names from a comma-separated list ('all' for every one)."""
+    if text.strip() == "all":
+        return CONTROLLERS
+    return tuple(c.strip() for c in text.split(",") if c.strip())

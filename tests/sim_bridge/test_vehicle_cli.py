@@ -1,0 +1,78 @@
+"""``sim-bridge run``: argument handling, configuration building, a short real run."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from sim_bridge.cli import build_config, build_parser, build_scenario, main
+from sim_bridge.client import MavClient
+from sim_bridge.signing import SigningMode
+from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+
+
+def test_default_links_are_px4_sitl_ports() -> None:
+    cfg = build_config(build_parser().parse_args(["run"]))
+    assert [lc.uri for lc in cfg.links] == [
+        "udpout://127.0.0.1:14540?bind=14580",
+        "udpout://127.0.0.1:14550?bind=18570",
+    ]
+    assert [lc.profile for lc in cfg.links] == ["onboard", "normal"]
+    assert cfg.speed == 1.0 and not cfg.lockstep
+
+
+def test_flags_build_signing_impairments_lockstep_and_scenario(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setenv("SIMKEY", "a passphrase")
+    args = build_parser().parse_args([
+        "run", "--gcs-uri", "none", "--link", "tcpin://127.0.0.1:0,minimal",
+        "--signing-key-env", "SIMKEY", "--signing", "strict", "--signing-links", "offboard",
+        "--loss", "0.1", "--latency", "0.02", "--outage", "3:4", "--lockstep", "--speed", "4",
+        "--scenario", "paper", "--wind", "1,2,0", "--seed", "3", "--home", "10,20,30",
+    ])
+    cfg = build_config(args)
+    assert len(cfg.links) == 2
+    off, extra = cfg.links
+    assert off.signing is not None and off.signing.mode is SigningMode.STRICT
+    assert extra.signing is None and extra.profile == "minimal"
+    assert off.rx_impairment.loss == 0.1 and off.tx_impairment.outages_s == ((3.0, 4.0),)
+    assert cfg.lockstep and cfg.speed == 4.0 and cfg.home.alt_m == 30.0
+    sc = build_scenario(args)
+    assert sc.name == "paper" and sc.wind is not None and sc.seed == 3
+    assert "a passphrase" not in repr(cfg)
+
+
+def test_bad_arguments_exit_with_status_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--speed", "0"]) == 2
+    assert main(["run", "--offboard-uri", "serial:///dev/x"]) == 2
+    assert main(["run", "--scenario", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "vehicle.speed" in err and "link uri" in err and "nope" in err
+
+
+@pytest.mark.integration
+def test_run_for_a_moment_and_exit_cleanly() -> None:
+    argv = ["run", "--offboard-uri", "udpin://127.0.0.1:0", "--gcs-uri", "none",
+            "--duration", "0.5", "--no-status", "--speed", "2"]
+    assert main(argv) == 0
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(30)
+async def test_tcpin_link_serves_mavlink_over_tcp() -> None:
+    link = LinkConfig("tcpin://127.0.0.1:0", "tcp", "minimal")
+    async with SimVehicle(VehicleConfig(links=(link,))) as vehicle:
+        reader, writer = await asyncio.open_connection(*vehicle.addresses[0])
+        client = MavClient()  # used only as a codec here
+        writer.write(client.pack(client.mav.command_long_encode(1, 1, 400, 0, 1, *[0.0] * 6)))
+        await writer.drain()
+        got: list[str] = []
+        while "COMMAND_ACK" not in got:
+            data = await asyncio.wait_for(reader.read(4096), 5.0)
+            got += [m.get_type() for m in client.mav.parse_buffer(data) or []]
+        assert vehicle.simulation.autopilot.armed
+        assert "HEARTBEAT" in got  # the arming heartbeat, sent at once
+        writer.close()
+        await writer.wait_closed()

@@ -1,0 +1,383 @@
+"""The simulator's MAVLink front end over loopback UDP: ACKs, streams, params, bad input."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import AsyncIterator
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim_bridge import streams as sid
+from sim_bridge.client import MavClient
+from sim_bridge.params import ParamType, decode_wire, encode_wire
+from sim_bridge.signing import SigningConfig, SigningMode
+from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
+
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+NAN = math.nan
+KEY = bytes(range(32))
+
+
+@contextlib.asynccontextmanager
+async def vehicle_with_client(
+    client_key: bytes | None = None, **cfg: Any
+) -> AsyncIterator[tuple[SimVehicle, MavClient]]:
+    """A vehicle whose single link (udpout) sends to a fresh pymavlink client."""
+    link_kw = {k: cfg.pop(k) for k in ("signing", "rx_impairment", "tx_impairment") if k in cfg}
+    async with MavClient(key=client_key) as client:
+        link = LinkConfig(f"udpout://127.0.0.1:{client.port}", "offboard", "onboard", **link_kw)
+        async with SimVehicle(VehicleConfig(links=(link,), **cfg)) as vehicle:
+            await client.recv("HEARTBEAT", 5.0)
+            yield vehicle, client
+
+
+# ---------------------------------------------------------------- heartbeat and identity
+
+
+async def test_heartbeat_is_px4_quadrotor_from_the_receiving_socket() -> None:
+    async with vehicle_with_client() as (vehicle, client):
+        hb = await client.recv("HEARTBEAT")
+        assert (hb.type, hb.autopilot, hb.mavlink_version) == (2, 12, 3)
+        assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+        assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        assert hb.custom_mode == 3 << 16  # POSCTL
+        assert client.remote == vehicle.addresses[0]  # replies go to the socket that sent
+
+
+async def test_arm_sends_a_heartbeat_at_once() -> None:
+    async with vehicle_with_client() as (_, client):
+        await client.recv("HEARTBEAT")
+        client.drain()
+        assert await client.command(400, 1) == ACCEPTED
+        # the next HEARTBEAT shows the armed bit well before the 1 Hz one would be due
+        hb = await client.recv("HEARTBEAT", 0.3)
+        assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+# ---------------------------------------------------------------- COMMAND_ACK table
+
+# (name, commands sent before, command, params, expected result, message that must follow)
+ACK_TABLE: list[tuple[str, list[tuple[int, tuple[float, ...]]], int, tuple[float, ...], int,
+                      str | None]] = [
+    ("arm on the ground", [], 400, (1,), ACCEPTED, None),
+    ("arm with a bad action", [], 400, (2,), DENIED, None),
+    ("arm when already armed", [(400, (1,))], 400, (1,), ACCEPTED, None),
+    ("disarm on the ground", [(400, (1,))], 400, (0,), ACCEPTED, None),
+    ("disarm in the air", [(400, (1,)), (22, ())], 400, (0,), DENIED, None),
+    ("force disarm in the air", [(400, (1,)), (22, ())], 400, (0, 21196), ACCEPTED, None),
+    ("offboard without setpoints", [], 176, (1, 6, 0), TEMPORARILY_REJECTED, None),
+    ("mode POSCTL", [], 176, (1, 3, 0), ACCEPTED, None),
+    ("mode AUTO.LOITER (hold)", [], 176, (129, 4, 3), ACCEPTED, None),
+    ("mode MANUAL (no RC)", [], 176, (1, 1, 0), TEMPORARILY_REJECTED, None),
+    ("mode AUTO.MISSION (no mission)", [], 176, (1, 4, 4), TEMPORARILY_REJECTED, None),
+    ("mode without custom-mode bit", [], 176, (0, 3, 0), TEMPORARILY_REJECTED, None),
+    ("mode with NaN", [], 176, (1, NAN, 0), DENIED, None),
+    ("takeoff disarmed selects AUTO.TAKEOFF", [], 22, (), ACCEPTED, None),
+    ("takeoff to 10 m AMSL below home", [], 22, (NAN,) * 6 + (10.0,), DENIED, None),
+    ("land", [], 21, (), ACCEPTED, None),
+    ("RTL on the ground", [], 20, (), TEMPORARILY_REJECTED, None),
+    ("set message interval", [], 511, (32, 20000), ACCEPTED, None),
+    ("set interval of an unknown message", [], 511, (9999, 20000), FAILED, None),
+    ("request AUTOPILOT_VERSION", [], 512, (148,), ACCEPTED, "AUTOPILOT_VERSION"),
+    ("request HOME_POSITION", [], 512, (242,), ACCEPTED, "HOME_POSITION"),
+    ("request MESSAGE_INTERVAL", [], 512, (244, 32), ACCEPTED, "MESSAGE_INTERVAL"),
+    ("request an unknown message", [], 512, (9999,), DENIED, None),
+    ("request autopilot capabilities", [], 520, (1,), ACCEPTED, "AUTOPILOT_VERSION"),
+    ("unsupported: DO_SET_SERVO", [], 183, (1, 1500), UNSUPPORTED, None),
+    ("unsupported: preflight calibration", [], 241, (1,), UNSUPPORTED, None),
+]
+
+
+@pytest.mark.parametrize(
+    ("before", "command", "params", "expected", "follow"),
+    [row[1:] for row in ACK_TABLE],
+    ids=[row[0] for row in ACK_TABLE],
+)
+async def test_every_command_gets_the_ack_px4_gives(
+    before: list[tuple[int, tuple[float, ...]]],
+    command: int,
+    params: tuple[float, ...],
+    expected: int,
+    follow: str | None,
+) -> None:
+    async with vehicle_with_client(speed=4.0) as (vehicle, client):
+        for cmd, p in before:
+            assert await client.command(cmd, *p) == ACCEPTED
+            if cmd == 22:  # wait until it is flying
+                for _ in range(100):
+                    if vehicle.simulation.autopilot.in_air:
+                        break
+                    await asyncio.sleep(0.02)
+                await asyncio.sleep(0.3)
+        client.drain()
+        acks_before = vehicle.stats.acks.total()
+        assert await client.command(command, *params) == expected
+        if follow is not None:
+            await client.recv(follow, 2.0)
+        assert vehicle.stats.acks.total() == acks_before + 1  # exactly one ACK
+
+
+async def test_commands_for_another_system_or_component_are_dropped_without_ack() -> None:
+    async with vehicle_with_client() as (vehicle, client):
+        with pytest.raises(TimeoutError):
+            await client.command(400, 1, target_system=7, timeout_s=0.5)
+        with pytest.raises(TimeoutError):
+            await client.command(400, 1, target_component=100, timeout_s=0.5)
+        assert vehicle.stats.drops["wrong_target"] == 2
+        assert not vehicle.simulation.autopilot.armed
+        assert await client.command(400, 1, target_system=0, target_component=0) == ACCEPTED
+
+
+async def test_command_int_is_dispatched_like_command_long() -> None:
+    async with vehicle_with_client() as (_, client):
+        client.send(client.mav.command_int_encode(1, 1, 0, 176, 0, 0, 1, 3, 0, 0, 0, 0, 0.0))
+        ack = await client.recv("COMMAND_ACK", 2.0, command=176)
+        assert ack.result == ACCEPTED
+
+
+# ---------------------------------------------------------------- streams
+
+
+async def test_stream_rates_follow_set_message_interval_within_5_percent() -> None:
+    async with vehicle_with_client() as (_, client):
+        asked_hz = {sid.ATTITUDE: 100.0, sid.LOCAL_POSITION_NED: 50.0,
+                    sid.ATTITUDE_QUATERNION: 25.0, sid.HIGHRES_IMU: 0.0}
+        for msg_id, hz in asked_hz.items():
+            interval = 1e6 / hz if hz > 0 else -1
+            assert await client.command(511, msg_id, interval) == ACCEPTED
+        await asyncio.sleep(0.1)
+        client.received.clear()
+        await asyncio.sleep(2.0)
+        msgs = [m for _, m in client.received]
+        names = {sid.ATTITUDE: "ATTITUDE", sid.LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
+                 sid.ATTITUDE_QUATERNION: "ATTITUDE_QUATERNION", sid.HIGHRES_IMU: "HIGHRES_IMU"}
+        for msg_id, hz in asked_hz.items():
+            mine = [m for m in msgs if m.get_type() == names[msg_id]]
+            if hz == 0.0:
+                assert mine == []  # -1 disables
+                continue
+            # in simulation time (time_boot_ms), exact to 5 %
+            stamps = [m.time_boot_ms for m in mine] if hasattr(mine[0], "time_boot_ms") else None
+            if stamps is None:
+                stamps = [m.time_usec // 1000 for m in mine]
+            rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
+            assert rate == pytest.approx(hz, rel=0.05), names[msg_id]
+            # and real time (wall clock) keeps up, more loosely on a shared machine
+            assert len(mine) == pytest.approx(2.0 * hz, rel=0.25), names[msg_id]
+
+
+async def test_each_peer_of_a_udpin_link_has_its_own_rates() -> None:
+    link = LinkConfig("udpin://127.0.0.1:0", "api", "minimal")
+    async with SimVehicle(VehicleConfig(links=(link,))) as vehicle:
+        addr = vehicle.addresses[0]
+        async with MavClient(remote=addr) as a, MavClient(remote=addr) as b:
+            a.send(a.mav.heartbeat_encode(6, 8, 0, 0, 0))
+            b.send(b.mav.heartbeat_encode(6, 8, 0, 0, 0))
+            await a.recv("HEARTBEAT")
+            await b.recv("HEARTBEAT")
+            assert await a.command(511, sid.LOCAL_POSITION_NED, 20_000) == ACCEPTED
+            got_a, got_b = await asyncio.gather(a.collect(1.0), b.collect(1.0))
+            assert got_a["LOCAL_POSITION_NED"] >= 35
+            assert got_b["LOCAL_POSITION_NED"] == 0
+            assert len(vehicle.peer_rates_hz(0)) == 2
+
+
+# ---------------------------------------------------------------- parameters and timesync
+
+
+async def test_param_download_read_and_set_with_px4_encoding() -> None:
+    async with vehicle_with_client() as (vehicle, client):
+        client.send(client.mav.param_request_list_encode(1, 1))
+        got = {}
+        while len(got) < vehicle.params.count:
+            m = await client.recv("PARAM_VALUE", 2.0)
+            got[m.param_id] = m
+        assert {m.param_index for m in got.values()} == set(range(vehicle.params.count))
+        obl = got["COM_OBL_RC_ACT"]
+        assert obl.param_type == ParamType.INT32
+        assert decode_wire(obl.param_value, ParamType.INT32) == 0
+        # PARAM_SET of an INT32 (bytewise) and a REAL32; the autopilot takes them
+        client.send(client.mav.param_set_encode(1, 1, b"COM_OBL_RC_ACT",
+                                                encode_wire(4, ParamType.INT32), 6))
+        m = await client.recv("PARAM_VALUE", 2.0, param_id="COM_OBL_RC_ACT")
+        assert decode_wire(m.param_value, ParamType.INT32) == 4
+        assert vehicle.simulation.autopilot.params.COM_OBL_RC_ACT == 4
+        client.send(client.mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", 2.5, 9))
+        m = await client.recv("PARAM_VALUE", 2.0, param_id="COM_OF_LOSS_T")
+        assert m.param_value == pytest.approx(2.5)
+        assert pytest.approx(2.5) == vehicle.simulation.autopilot.params.COM_OF_LOSS_T
+        # an out-of-range value is refused: the answer carries the value still in force
+        client.send(client.mav.param_set_encode(1, 1, b"MPC_THR_HOVER", 5.0, 9))
+        m = await client.recv("PARAM_VALUE", 2.0, param_id="MPC_THR_HOVER")
+        assert m.param_value == pytest.approx(vehicle.simulation.autopilot.params.MPC_THR_HOVER)
+        assert m.param_value < 1.0
+        # read by name and by index
+        client.send(client.mav.param_request_read_encode(1, 1, b"MPC_XY_P", -1))
+        m = await client.recv("PARAM_VALUE", 2.0, param_id="MPC_XY_P")
+        client.send(client.mav.param_request_read_encode(1, 1, b"", m.param_index))
+        assert (await client.recv("PARAM_VALUE", 2.0)).param_id == "MPC_XY_P"
+
+
+async def test_timesync_and_ping_are_answered_with_the_simulation_clock() -> None:
+    async with vehicle_with_client() as (vehicle, client):
+        client.send(client.mav.timesync_encode(0, 123456789))
+        m = await client.recv("TIMESYNC", 2.0, ts1=123456789)
+        assert m.tc1 > 0
+        assert abs(m.tc1 / 1e9 - vehicle.simulation.t_s) < 0.5
+        client.send(client.mav.ping_encode(42, 7, 0, 0))
+        p = await client.recv("PING", 2.0, seq=7)
+        assert (p.time_usec, p.target_system, p.target_component) == (42, 255, 190)
+
+
+# ---------------------------------------------------------------- telemetry content
+
+
+async def test_telemetry_units_and_frames() -> None:
+    async with vehicle_with_client(speed=4.0) as (vehicle, client):
+        assert await client.command(400, 1) == ACCEPTED
+        assert await client.command(22) == ACCEPTED
+        for _ in range(200):
+            if vehicle.simulation.autopilot.mode == "AUTO.LOITER":
+                break
+            await asyncio.sleep(0.02)
+        await asyncio.sleep(0.1)
+        client.drain()
+        lp = await client.recv("LOCAL_POSITION_NED")
+        gp = await client.recv("GLOBAL_POSITION_INT")
+        ext = await client.recv("EXTENDED_SYS_STATE")
+        imu = await client.recv("HIGHRES_IMU")
+        sys_status = await client.recv("SYS_STATUS")
+        home = await client.recv("HOME_POSITION", 5.0)
+        # 2.5 m up is negative down (NED); GLOBAL_POSITION_INT altitudes are mm, up positive
+        assert lp.z == pytest.approx(-2.5, abs=0.2)
+        assert gp.relative_alt == pytest.approx(-lp.z * 1000.0, abs=150)
+        assert gp.alt == pytest.approx(488_000 - lp.z * 1000.0, abs=150)
+        assert gp.lat == pytest.approx(473_977_420, abs=20)
+        assert home.altitude == 488_000
+        assert ext.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+        # hovering: the accelerometer reads -g on body z (FRD)
+        assert imu.zacc == pytest.approx(-9.8, abs=0.3)
+        assert sys_status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        assert sys_status.voltage_battery == 4200
+
+
+# ---------------------------------------------------------------- bad input
+
+
+async def test_malformed_frames_are_dropped_and_counted_and_the_vehicle_flies_on() -> None:
+    async with vehicle_with_client() as (vehicle, client):
+        good = client.pack(client.mav.command_long_encode(1, 1, 400, 0, 1, *[NAN] * 6))
+        hb = client.pack(client.mav.heartbeat_encode(6, 8, 0, 0, 0))
+        bad_crc = bytearray(hb)
+        bad_crc[-1] ^= 0xFF
+        client.send_bytes(b"\x00\x01garbage\x02\x03")  # not MAVLink at all
+        client.send_bytes(hb[: len(hb) // 2])  # truncated
+        client.send_bytes(bytes(bad_crc))  # bad CRC
+        nan_att = client.mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, NAN)
+        client.send(nan_att)  # NaN thrust (not ignored by type_mask 7)
+        client.send(client.mav.set_position_target_local_ned_encode(
+            0, 1, 1, 1, 0x9F8, NAN, 0, -2, 0, 0, 0, 0, 0, 0, 0, 0))  # NaN north
+        client.send(client.mav.set_attitude_target_encode(0, 2, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5))
+        client.send(client.mav.set_attitude_target_encode(0, 1, 1, 7, [0, 0, 0, 0], 0, 0, 0, 0.5))
+        client.send_bytes(b"\x00\x11\x22" + good)  # garbage, then a good frame in one datagram
+        ack = await client.recv("COMMAND_ACK", 2.0, command=400)
+        assert ack.result == ACCEPTED
+        await asyncio.sleep(0.1)
+        d = vehicle.stats.drops
+        assert d["bad_data"] == 2
+        assert d["truncated"] == 1
+        assert d["bad_crc"] == 1
+        assert d["non_finite"] == 2
+        assert d["wrong_target"] == 1
+        assert d["rejected_setpoint"] == 1
+        assert vehicle.failure is None
+        client.drain()
+        assert (await client.recv("HEARTBEAT", 2.0)).base_mode & 128  # armed and alive
+        assert vehicle.simulation.autopilot.offboard_setpoint is None  # nothing bad got through
+
+
+async def test_rx_impairment_drops_are_counted() -> None:
+    from sim_bridge.impairments import ImpairmentConfig
+
+    async with vehicle_with_client(rx_impairment=ImpairmentConfig(loss=1.0)) as (v, client):
+        with pytest.raises(TimeoutError):
+            await client.command(400, 1, timeout_s=0.3)
+        assert v.stats.drops["rx_impairment"] == 1
+        assert not v.simulation.autopilot.armed
+
+
+# ---------------------------------------------------------------- signing
+
+
+@pytest.mark.parametrize(
+    ("mode", "client_key", "acked", "reason"),
+    [
+        (SigningMode.STRICT, KEY, True, None),
+        (SigningMode.STRICT, None, False, "unsigned"),
+        (SigningMode.STRICT, bytes(32), False, "bad_signature"),
+        (SigningMode.ALLOW_UNSIGNED, None, True, None),
+        (SigningMode.ALLOW_UNSIGNED, bytes(32), False, "bad_signature"),
+    ],
+    ids=["strict-right-key", "strict-unsigned", "strict-wrong-key", "allow-unsigned",
+         "allow-wrong-key"],
+)
+async def test_signing_per_link(
+    mode: SigningMode, client_key: bytes | None, acked: bool, reason: str | None
+) -> None:
+    signing = SigningConfig(KEY, mode)
+    async with vehicle_with_client(client_key=KEY if acked and client_key else client_key,
+                                   signing=signing) as (vehicle, client):
+        hb = await client.recv("HEARTBEAT")
+        if client_key == KEY:
+            assert hb._signed  # the vehicle signs what it sends
+        if acked:
+            assert await client.command(400, 1) == ACCEPTED
+        else:
+            for _ in range(3):
+                with pytest.raises(TimeoutError):
+                    await client.command(400, 1, timeout_s=0.2)
+            assert vehicle.stats.drops[reason] == 3
+            assert not vehicle.simulation.autopilot.armed
+
+
+# ---------------------------------------------------------------- lockstep
+
+
+async def test_lockstep_advances_one_period_per_setpoint() -> None:
+    async with vehicle_with_client(lockstep=True, lockstep_dt_s=0.02, lockstep_stall_s=0.3,
+                                   speed=2.0) as (vehicle, client):
+        # free run before any setpoint: arming and take-off work
+        assert await client.command(400, 1) == ACCEPTED
+        assert await client.command(22) == ACCEPTED
+        assert await client.command(511, sid.LOCAL_POSITION_NED, 20_000) == ACCEPTED
+        for _ in range(300):
+            if vehicle.simulation.autopilot.mode == "AUTO.LOITER":
+                break
+            await asyncio.sleep(0.02)
+        sp = client.mav.set_position_target_local_ned_encode(
+            0, 1, 1, 1, 0x9F8, 0.0, 0.0, -2.5, 0, 0, 0, 0, 0, 0, 0.0, 0)
+        client.send(sp)
+        await asyncio.sleep(0.05)
+        t0 = vehicle.simulation.t_s
+        # WHEN a controller answers each LOCAL_POSITION_NED with one setpoint, 100 times
+        for k in range(100):
+            client.drain()
+            client.send(sp)
+            lp = await client.recv("LOCAL_POSITION_NED", 2.0)
+            # the burst holds the telemetry that fell due in this period, stamped when it did
+            assert t0 + 0.02 * k < lp.time_boot_ms / 1000.0 <= t0 + 0.02 * (k + 1) + 1e-6
+            if k == 50:
+                await asyncio.sleep(0.1)  # a slow controller: time waits for it
+        # THEN simulated time advanced exactly 100 periods, whatever the wall clock did
+        assert vehicle.simulation.t_s == pytest.approx(t0 + 2.0, abs=1e-6)
+        assert vehicle.stats.lockstep_steps >= 101
+        # AND when setpoints stop for lockstep_stall_s the sim free runs again
+        await asyncio.sleep(0.8)
+        assert vehicle.simulation.t_s > t0 + 2.5
