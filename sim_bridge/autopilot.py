@@ -86,11 +86,6 @@ OFFBOARD_STREAM_TIMEOUT_S: Final = 0.5
 #: [s] the stream must already run for more than this before OFFBOARD is accepted.
 OFFBOARD_STREAM_MIN_DURATION_S: Final = 1.0
 
-# Quad-X mixer signs per motor (PX4 order 1 FR CCW, 2 RL CCW, 3 FL CW, 4 RR CW): the sign of each
-# motor's contribution to +roll (right side down), +pitch (nose up) and +yaw (nose right) torque.
-_MIX_ROLL: Final = (-1.0, 1.0, 1.0, -1.0)
-_MIX_PITCH: Final = (1.0, -1.0, 1.0, -1.0)
-_MIX_YAW: Final = (1.0, 1.0, -1.0, -1.0)
 #: Most the mixer may lower the collective to make room for yaw (PX4 mixYaw: 15 %).
 _MIX_YAW_THRUST_REDUCTION_MAX: Final = 0.15
 
@@ -262,7 +257,7 @@ class AutopilotParams:
     LNDMC_ROT_MAX: float = _f(20.0, "[deg/s] body rate below which it may be landed")
     LNDMC_TRIG_TIME: float = _f(1.0, "[s] time 'maybe landed' must hold before 'landed'")
     # simulator only (not PX4 parameters)
-    pos_loop_rate_hz: float = _f(250.0, "[Hz] rate of the position controller and commander")
+    pos_loop_rate_hz: float = _f(100.0, "[Hz] rate of the position controller and commander")
     att_loop_rate_hz: float = _f(250.0, "[Hz] rate of the attitude controller (rates: every step)")
 
     def __post_init__(self) -> None:
@@ -470,11 +465,6 @@ def _q_from_euler(roll: float, pitch: float, yaw: float) -> _Q:
     )
 
 
-def _q_yaw(q: _Q) -> float:
-    w, x, y, z = q
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def _q_between(src: _V, dst: _V) -> _Q:
     """Return the shortest rotation taking unit ``src`` to ``dst`` (PX4 Quaternion(v1, v2))."""
     cx = src[1] * dst[2] - src[2] * dst[1]
@@ -607,6 +597,9 @@ class Autopilot:
         )
         self._params = params if params is not None else AutopilotParams()
         self._esc_key: TrueParams | None = None
+        self._act_key: ActuatorTarget | None = None
+        self._act_esc: TrueParams | None = None
+        self._act_omega = np.zeros(4)
         self._esc_cache = (0.0, 0.0)
         self._apply_params()
         self.reset()
@@ -715,6 +708,7 @@ class Autopilot:
         self._acc_sp: _V = (math.nan, math.nan, math.nan)
         # attitude / rates setpoints (what the inner loops track)
         self._q_sp: _Q = (1.0, 0.0, 0.0, 0.0)
+        self._yaw_sp = 0.0
         self._yaw_rate_ff = 0.0
         self._thrust_sp = 0.0
         self._rates_sp: _V = (0.0, 0.0, 0.0)
@@ -746,8 +740,7 @@ class Autopilot:
             self._hold_yaw = s[8]
             self._thrust_sp = self._params.MPC_THR_HOVER
             self._q_sp = _q_from_euler(s[6], s[7], s[8])
-            # hover: preload the vertical integrator so the hold starts without a sag
-            self._vel_int = [0.0, 0.0, 0.0]
+            self._yaw_sp = s[8]
 
     @property
     def t_s(self) -> float:
@@ -812,7 +805,7 @@ class Autopilot:
             return None if all(math.isnan(c) for c in v) else v
 
         return PositionTarget(self._t_s, opt(self._pos_sp), opt(self._vel_sp), opt(self._acc_sp),
-                              _q_yaw(self._q_sp), self._yaw_rate_ff)
+                              self._yaw_sp, self._yaw_rate_ff)
 
     @property
     def offboard_setpoint(self) -> PositionTarget | AttitudeTarget | ActuatorTarget | None:
@@ -926,7 +919,7 @@ class Autopilot:
 
         Disarmed, it only selects AUTO.TAKEOFF and the take-off starts at arming (as PX4).
         """
-        t = self._touch(t_s)
+        self._touch(t_s)
         if alt_m is not None and not (isinstance(alt_m, float) and math.isnan(alt_m)):
             a = _finite_scalar("alt_m", alt_m)
             if not 0.1 <= a <= 500.0:
@@ -934,7 +927,6 @@ class Autopilot:
             self._takeoff_alt_m = a
         else:
             self._takeoff_alt_m = None
-        del t
         self._failsafe = None
         self._mode = FlightMode.AUTO_TAKEOFF
         if self._armed:
@@ -1239,17 +1231,23 @@ class Autopilot:
 
         offboard = self._mode is _OFFBOARD
         if offboard and self._kind is _Kind.ACTUATOR and self._act_target is not None:
-            u_t = np.asarray(self._act_target.u_torque)
-            self._omega = np.asarray(
-                self._physics.torque_inputs_to_rotor_speeds(u_t, self._airframe, None), dtype=float
-            )
-            np.minimum(self._omega, self._esc_omega_max(esc), out=self._omega)
+            act = self._act_target
+            if act is not self._act_key or esc is not self._act_esc:
+                # allocate once per setpoint (nominal vehicle, what a real controller knows);
+                # the battery caps the reachable speed
+                omega = np.asarray(self._physics.torque_inputs_to_rotor_speeds(
+                    np.asarray(act.u_torque), self._airframe, None), dtype=float)
+                np.minimum(omega, self._esc_omega_max(esc), out=omega)
+                self._act_omega = omega
+                self._act_key, self._act_esc = act, esc
+            self._omega = self._act_omega.copy()
             self._thrust_out = _clamp(
-                (self._act_target.u_torque[0] - self._u1_min_n) / self._u1_per_norm_n, 0.0, 1.0
+                (act.u_torque[0] - self._u1_min_n) / self._u1_per_norm_n, 0.0, 1.0
             )
             self._thrust_sp = self._thrust_out
             self._u = [self._thrust_out] * 4
-            self._reset_integrators()
+            if self._rates_prev is not None:
+                self._reset_integrators()
             return self._omega
 
         if self._landed_state is _ON_GROUND and not offboard:
@@ -1261,7 +1259,10 @@ class Autopilot:
             self._att_next_t = -math.inf
             return self._mix_and_map(0.0, 0.0, 0.0, 0.0, esc)
 
-        if pos_due:
+        if offboard and (self._kind is _Kind.ATTITUDE or self._kind is _Kind.RATES):
+            # attitude / rate setpoints act at once, not at the position-loop rate
+            self._apply_attitude_target()
+        elif pos_due:
             last = self._pos_last_t
             self._pos_last_t = t
             dt_pos = self._pos_period_s if last is None or not 0.0 < t - last < 1.0 else t - last
@@ -1399,18 +1400,7 @@ class Autopilot:
         yaw_rate_ff = 0.0
         thrust_limit = p.MPC_THR_MAX
         if mode is FlightMode.OFFBOARD and self._kind in (_Kind.ATTITUDE, _Kind.RATES):
-            tgt = self._att_target
-            assert tgt is not None
-            self._thrust_sp = tgt.thrust_norm
-            if self._kind is _Kind.ATTITUDE:
-                self._q_sp = tgt.q_wxyz
-                yr = tgt.body_rates_frd_rad_s[2]
-                self._yaw_rate_ff = 0.0 if math.isnan(yr) else yr
-            else:
-                self._rates_direct = True
-                r = tgt.body_rates_frd_rad_s
-                self._rates_sp = tuple(0.0 if math.isnan(c) else c for c in r)  # type: ignore[assignment]
-            self._vel_prev = None
+            self._apply_attitude_target()
             return
         if mode is FlightMode.OFFBOARD and self._kind is _Kind.POSITION:
             tgt_p = self._pos_target
@@ -1469,6 +1459,23 @@ class Autopilot:
                 self._hold_yaw
         self._pos_sp, self._vel_sp, self._acc_sp = pos_sp, vel_sp, acc_sp
         self._position_control(s, pos_sp, vel_sp, acc_sp, yaw_sp, yaw_rate_ff, dt, thrust_limit)
+
+    def _apply_attitude_target(self) -> None:
+        """Track the offboard attitude or body-rate target (SET_ATTITUDE_TARGET semantics)."""
+        tgt = self._att_target
+        if tgt is None:
+            return
+        self._thrust_sp = tgt.thrust_norm
+        self._vel_prev = None
+        if self._kind is _Kind.ATTITUDE:
+            self._rates_direct = False
+            self._q_sp = tgt.q_wxyz
+            yr = tgt.body_rates_frd_rad_s[2]
+            self._yaw_rate_ff = 0.0 if yr != yr else yr  # NaN: ignored
+        else:
+            self._rates_direct = True
+            p, q, r = tgt.body_rates_frd_rad_s
+            self._rates_sp = (0.0 if p != p else p, 0.0 if q != q else q, 0.0 if r != r else r)
 
     def _rtl_task(self, t: float, s: list[float], dt: float) -> tuple[_V, _V, float]:
         p = self._params
@@ -1605,6 +1612,7 @@ class Autopilot:
             bz = (-thr[0] / mag, -thr[1] / mag, -thr[2] / mag)
         self._thrust_sp = mag
         self._q_sp = _q_from_body_z_yaw(bz, yaw_sp)
+        self._yaw_sp = yaw_sp
         self._yaw_rate_ff = yaw_rate_ff
 
     # ------------------------------------------------------------------ attitude + rates

@@ -1,16 +1,24 @@
 """Benchmarks of the simulated vehicle (``tools/bench_vehicle.py``): CPU use and steps per second.
 
-Not part of the flight path. Each function starts a :class:`SimVehicle` with two UDP links, each
-feeding a cheap counting client in the same process, and measures the process CPU time over
-wall time (the clients' share is small: they only count datagrams).
+Not part of the flight path. :func:`run_bench` starts a :class:`SimVehicle` with two UDP links,
+each feeding a counting sink (a blocking socket read in a thread, so a busy event loop cannot
+make the sink lose datagrams), and measures the process CPU time over wall time (the sinks' share
+is small: they only count). In lockstep the offboard link is a pymavlink client that answers each
+LOCAL_POSITION_NED with one setpoint.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
+import socket
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
 
 from . import streams as sid
 from .client import MavClient
@@ -50,57 +58,105 @@ class BenchResult:
         return (
             f"{self.mode:<14} cpu {100 * self.cpu_fraction:5.1f} % of a core  "
             f"sim x{self.sim_speed:6.2f}  physics {self.physics_steps_per_s:8.0f} steps/s  "
-            f"({self.physics_steps_per_cpu_s:6.0f}/cpu-s)  lockstep {self.lockstep_steps_per_s:6.1f}"
-            f" /s  telemetry {self.telemetry_msgs_per_s:6.0f} msg/s"
+            f"({self.physics_steps_per_cpu_s:6.0f}/cpu-s)  "
+            f"lockstep {self.lockstep_steps_per_s:6.1f} /s  "
+            f"telemetry {self.telemetry_msgs_per_s:6.0f} msg/s"
         )
 
 
-def _raise_rates(client: MavClient) -> None:
+class _Sink:
+    """A UDP socket on 127.0.0.1 counting datagrams in a thread; it can also send."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.port = int(self.sock.getsockname()[1])
+        self.count = 0
+        self.remote: tuple[str, int] | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="bench-sink", daemon=True)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                _, addr = self.sock.recvfrom(65536)
+            except (TimeoutError, OSError):
+                continue
+            self.remote = (str(addr[0]), int(addr[1]))
+            self.count += 1
+
+    @contextlib.contextmanager
+    def running(self) -> Iterator[_Sink]:
+        self._thread.start()
+        try:
+            yield self
+        finally:
+            self._stop.set()
+            self._thread.join()
+            self.sock.close()
+
+
+def _rate_commands(mav: mavlink.MAVLink) -> list[bytes]:
+    out = []
     for msg_id, hz in BENCH_RATES_HZ.items():
-        client.send(
-            client.mav.command_long_encode(1, 1, 511, 0, msg_id, 1e6 / hz, *[math.nan] * 5)
-        )
+        msg = mav.command_long_encode(1, 1, 511, 0, msg_id, 1e6 / hz, *[math.nan] * 5)
+        out.append(bytes(msg.pack(mav)))
+        mav.seq = (mav.seq + 1) % 256
+    return out
 
 
 async def run_bench(
     duration_s: float = 5.0, speed: float = 1.0, lockstep: bool = False
 ) -> BenchResult:
     """Run the vehicle for ``duration_s`` of wall time and return what it cost."""
-    async with MavClient(parse=lockstep) as a, MavClient(parse=False) as b:
-        links = (
-            LinkConfig(f"udpout://127.0.0.1:{a.port}", "offboard", "onboard"),
-            LinkConfig(f"udpout://127.0.0.1:{b.port}", "gcs", "normal"),
-        )
-        cfg = VehicleConfig(links=links, speed=speed, lockstep=lockstep)
-        async with SimVehicle(cfg) as vehicle:
-            for _ in range(100):
-                if a.remote is not None and b.remote is not None:
-                    break
-                await asyncio.sleep(0.01)
-            _raise_rates(a)
-            _raise_rates(b)
-            await asyncio.sleep(0.2)
-            sim0, steps0, ls0 = vehicle.simulation.t_s, vehicle.stats.physics_steps, 0
-            rx0 = a.rx_datagrams + b.rx_datagrams
-            cpu0, wall0 = time.process_time(), time.perf_counter()
-            if lockstep:
-                ls0 = vehicle.stats.lockstep_steps
-                sp = a.mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.0)
-                end = wall0 + duration_s
-                while time.perf_counter() < end:
-                    a.drain()
-                    a.send(sp)
-                    await a.recv("LOCAL_POSITION_NED", 2.0)
-            else:
-                await asyncio.sleep(duration_s)
-            cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-            return BenchResult(
-                mode="lockstep" if lockstep else f"speed {speed:g}",
-                wall_s=wall,
-                cpu_fraction=cpu / wall,
-                sim_speed=(vehicle.simulation.t_s - sim0) / wall,
-                physics_steps_per_s=(vehicle.stats.physics_steps - steps0) / wall,
-                lockstep_steps_per_s=(vehicle.stats.lockstep_steps - ls0) / wall,
-                telemetry_msgs_per_s=(a.rx_datagrams + b.rx_datagrams - rx0) / wall,
-                physics_steps_per_cpu_s=(vehicle.stats.physics_steps - steps0) / max(cpu, 1e-9),
+    sink_a, sink_b = _Sink(), _Sink()
+    with sink_a.running(), sink_b.running():
+        async with MavClient() as client:
+            first = client if lockstep else sink_a
+            links = (
+                LinkConfig(f"udpout://127.0.0.1:{first.port}", "offboard", "onboard"),
+                LinkConfig(f"udpout://127.0.0.1:{sink_b.port}", "gcs", "normal"),
             )
+            cfg = VehicleConfig(links=links, speed=speed, lockstep=lockstep)
+            async with SimVehicle(cfg) as vehicle:
+                for _ in range(200):
+                    if first.remote is not None and sink_b.remote is not None:
+                        break
+                    await asyncio.sleep(0.01)
+                for sink in (sink_a, sink_b) if not lockstep else (sink_b,):
+                    assert sink.remote is not None
+                    for data in _rate_commands(client.mav):
+                        sink.sock.sendto(data, sink.remote)
+                if lockstep:
+                    for data in _rate_commands(client.mav):
+                        client.send_bytes(data)
+                await asyncio.sleep(0.2)
+                sim0, steps0 = vehicle.simulation.t_s, vehicle.stats.physics_steps
+                ls0 = vehicle.stats.lockstep_steps
+                rx0 = client.rx_datagrams + sink_a.count + sink_b.count
+                cpu0, wall0 = time.process_time(), time.perf_counter()
+                if lockstep:
+                    sp = client.mav.set_attitude_target_encode(
+                        0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.0
+                    )
+                    end = wall0 + duration_s
+                    while time.perf_counter() < end:
+                        client.drain()
+                        client.send(sp)
+                        await client.recv("LOCAL_POSITION_NED", 2.0)
+                else:
+                    await asyncio.sleep(duration_s)
+                cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+                steps = vehicle.stats.physics_steps - steps0
+                rx = client.rx_datagrams + sink_a.count + sink_b.count - rx0
+                return BenchResult(
+                    mode="lockstep" if lockstep else f"speed {speed:g}",
+                    wall_s=wall,
+                    cpu_fraction=cpu / wall,
+                    sim_speed=(vehicle.simulation.t_s - sim0) / wall,
+                    physics_steps_per_s=steps / wall,
+                    lockstep_steps_per_s=(vehicle.stats.lockstep_steps - ls0) / wall,
+                    telemetry_msgs_per_s=rx / wall,
+                    physics_steps_per_cpu_s=steps / max(cpu, 1e-9),
+                )

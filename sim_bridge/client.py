@@ -59,7 +59,10 @@ class MavClient:
             # sign what we send, but read anything (a test client must see a wrong-key vehicle)
             self.mav.signing.allow_unsigned_callback = lambda _mav, _msg_id: True
         self._transport: asyncio.DatagramTransport | None = None
-        self._queue: asyncio.Queue[Any] = asyncio.Queue()
+        # one bounded queue per message type: waiting for a rare COMMAND_ACK never wades
+        # through thousands of queued telemetry messages
+        self._queues: dict[str, deque[Any]] = {}
+        self._events: dict[str, asyncio.Event] = {}
         #: (wall time s, message) of the last ``history`` messages received.
         self.received: deque[tuple[float, Any]] = deque(maxlen=history)
         self.counts: Counter[str] = Counter()
@@ -96,9 +99,16 @@ class MavClient:
             return
         now = time.monotonic()
         for msg in self.mav.parse_buffer(data) or []:
-            self.counts[msg.get_type()] += 1
+            mtype = msg.get_type()
+            self.counts[mtype] += 1
             self.received.append((now, msg))
-            self._queue.put_nowait(msg)
+            q = self._queues.get(mtype)
+            if q is None:
+                q = self._queues[mtype] = deque(maxlen=1000)
+            q.append(msg)
+            ev = self._events.get(mtype)
+            if ev is not None:
+                ev.set()
 
     def send_bytes(self, data: bytes) -> None:
         """Send raw bytes (one datagram) to the vehicle."""
@@ -118,22 +128,26 @@ class MavClient:
 
     def drain(self) -> None:
         """Forget queued messages (the history in ``received`` is kept)."""
-        while not self._queue.empty():
-            self._queue.get_nowait()
+        for q in self._queues.values():
+            q.clear()
 
-    async def recv(self, mtype: str | None = None, timeout_s: float = 5.0, **match: Any) -> Any:
+    async def recv(self, mtype: str, timeout_s: float = 5.0, **match: Any) -> Any:
         """Return the next ``mtype`` message whose fields equal ``match``; TimeoutError if none."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
+        q = self._queues.setdefault(mtype, deque(maxlen=1000))
+        ev = self._events.setdefault(mtype, asyncio.Event())
         while True:
+            while q:
+                msg = q.popleft()
+                if all(getattr(msg, k, None) == v for k, v in match.items()):
+                    return msg
             left = deadline - loop.time()
             if left <= 0:
-                raise TimeoutError(f"no {mtype or 'message'} {match or ''} within {timeout_s} s")
-            msg = await asyncio.wait_for(self._queue.get(), left)
-            if mtype is not None and msg.get_type() != mtype:
-                continue
-            if all(getattr(msg, k, None) == v for k, v in match.items()):
-                return msg
+                raise TimeoutError(f"no {mtype} {match or ''} within {timeout_s} s")
+            ev.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(ev.wait(), left)
 
     async def command(
         self,
@@ -153,6 +167,5 @@ class MavClient:
         """Return the message counts by type received during the next ``duration_s`` seconds."""
         before = Counter(self.counts)
         await asyncio.sleep(duration_s)
-        with contextlib.suppress(Exception):
-            self.drain()
+        self.drain()
         return self.counts - before

@@ -59,7 +59,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Final
 
 import numpy as np
@@ -140,6 +140,9 @@ class Airframe:
     torque_thrust_ratio_m: float = 0.016
     #: [s] first-order motor time constant τ_m.
     motor_time_constant_s: float = 0.02
+    # Extra-effect coefficients (small, as on a ~70 g airframe): at 1 m/s air speed and hover
+    # rotor speeds, body drag ≈ 0.016 N, blade flapping ≈ 0.008 N and hub force ≈ 0.004 N, i.e.
+    # together ≈ 4 % of the weight.
     #: [N/(m/s)] linear body drag per FRD axis.
     drag_linear_n_s_m: Vec3 = (0.010, 0.010, 0.015)
     #: [N/(m/s)²] quadratic body drag per FRD axis (½ ρ C_d A).
@@ -229,6 +232,11 @@ class Effects:
     rotor_gyroscopic: bool = True
     full_rigid_body: bool = True
     ground_contact: bool = True
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            if not isinstance(getattr(self, f.name), bool):
+                raise ConfigError(f"Effects.{f.name} must be a bool, got {getattr(self, f.name)!r}")
 
     @classmethod
     def none(cls) -> Effects:
@@ -401,6 +409,7 @@ def _compile(airframe: Airframe, params: TrueParams, effects: Effects) -> _Model
         *model.arm_x, *model.arm_y, hz, model.kappa, 1.0 / model.tau_m, *model.dl, *model.dq,
         model.k_flap, model.k_hub, model.rotor_dynamics, model.aero_drag, model.blade_flapping,
         model.hub_force, model.gyro, model.full_rb,
+        *(x * x + y * y for x, y in zip(model.arm_x, model.arm_y, strict=True)),
     )
     object.__setattr__(model, "flat", flat)
     return model
@@ -421,7 +430,7 @@ def _rhs(
     """
     (inv_m, g, ix, iy, iz, jr, k0, k1, k2, k3, ax0, ax1, ax2, ax3, ay0, ay1, ay2, ay3, hz,
      kappa, inv_tau, dl0, dl1, dl2, dq0, dq1, dq2, k_flap, k_hub,
-     rotor_dyn, aero_drag, flapping, hub_force, gyro, full_rb) = f
+     rotor_dyn, aero_drag, flapping, hub_force, gyro, full_rb, rr0, rr1, rr2, rr3) = f
     (_, _, _, vn, ve, vd, phi, th, psi, dphi, dth, dpsi, w0, w1, w2, w3) = x
     if rotor_dyn:
         c0, c1, c2, c3 = wc
@@ -457,14 +466,20 @@ def _rhs(
     cy, sy = math.cos(psi), math.sin(psi)
     # R (FRD -> NED), ZYX; its third column is the body z axis in NED.
     crsp = cr * sp
+    srcp = sr * cp
     r02 = crsp * cy + sr * sy
     r12 = crsp * sy - sr * cy
     r22 = cr * cp
+    if hub_force or full_rb:
+        # body rates ω_b = W(Θ) Θ̇ (ZYX)
+        p = dphi - sp * dpsi
+        q = cr * dth + srcp * dpsi
+        r = r22 * dpsi - sr * dth
     if aero_drag or flapping or hub_force:
         srsp = sr * sp
         r00, r01 = cp * cy, srsp * cy - cr * sy
         r10, r11 = cp * sy, srsp * sy + cr * cy
-        r20, r21 = -sp, sr * cp
+        r20, r21 = -sp, srcp
         an, ae, ad = vn - wn, ve - we, vd - wdn
         vbx = r00 * an + r10 * ae + r20 * ad
         vby = r01 * an + r11 * ae + r21 * ad
@@ -485,14 +500,10 @@ def _rhs(
             ty += hz * ffx
         if hub_force:
             # Σ_i −k_hub ω_i (v_b + ω_b × r_i)_xy and Σ_i r_i × H_i, summed in closed form.
-            p = dphi - sp * dpsi
-            q = cr * dth + sr * cp * dpsi
-            r = r22 * dpsi - sr * dth
             wsum = w0 + w1 + w2 + w3
             sx = w0 * ax0 + w1 * ax1 + w2 * ax2 + w3 * ax3
             sy_ = w0 * ay0 + w1 * ay1 + w2 * ay2 + w3 * ay3
-            srr = (w0 * (ax0 * ax0 + ay0 * ay0) + w1 * (ax1 * ax1 + ay1 * ay1)
-                   + w2 * (ax2 * ax2 + ay2 * ay2) + w3 * (ax3 * ax3 + ay3 * ay3))
+            srr = w0 * rr0 + w1 * rr1 + w2 * rr2 + w3 * rr3
             vqx = vbx + q * hz
             vpy = vby - p * hz
             hx = -k_hub * (wsum * vqx - r * sy_)
@@ -512,10 +523,6 @@ def _rhs(
 
     jr_om = jr * (w2 + w3 - w0 - w1) if gyro else 0.0  # J_R Ω_R, Ω_R along FRD z
     if full_rb:
-        srcp = sr * cp
-        p = dphi - sp * dpsi
-        q = cr * dth + srcp * dpsi
-        r = r22 * dpsi - sr * dth
         # Euler's equations with the rotor gyroscopic torque −ω_b × (J_R Ω_R e_z).
         pd = (tx - jr_om * q - (iz - iy) * q * r) / ix
         qd = (ty + jr_om * p - (ix - iz) * r * p) / iy
@@ -809,13 +816,14 @@ class QuadrotorPlant:
                     raise InputError(
                         f"plant state x16[{i}] became {v!r}: inputs drove it to diverge"
                     )
-        if (
-            max(abs(x[0]), abs(x[1]), abs(x[2])) > _MAX_POS_M
-            or max(abs(x[3]), abs(x[4]), abs(x[5])) > _MAX_SPEED_M_S
-            or max(abs(x[9]), abs(x[10]), abs(x[11])) > _MAX_RATE_RAD_S
+        pm, vm, rm = _MAX_POS_M, _MAX_SPEED_M_S, _MAX_RATE_RAD_S
+        if not (
+            -pm < x[0] < pm and -pm < x[1] < pm and -pm < x[2] < pm
+            and -vm < x[3] < vm and -vm < x[4] < vm and -vm < x[5] < vm
+            and -rm < x[9] < rm and -rm < x[10] < rm and -rm < x[11] < rm
         ):
             raise InputError(f"plant state diverged beyond physical bounds: {list(x)!r}")
-        if self.effects.full_rigid_body and abs(math.cos(x[7])) < _MIN_COS_PITCH:
+        if self._full_rb and abs(math.cos(x[7])) < _MIN_COS_PITCH:
             raise InputError(f"pitch {x[7]!r} rad at ±90°: Euler-rate state is singular")
 
 

@@ -368,6 +368,8 @@ class Scenario:
         self.seed = int(seed)
         self.wind = wind
         self.battery = battery
+        if nominal is not None and not isinstance(nominal, TrueParams):
+            raise ConfigError(f"Scenario.nominal must be a TrueParams, got {nominal!r}")
         self.nominal = nominal if nominal is not None else TrueParams.nominal(Airframe())
         # stable sort by time: events at the same time apply in the order given
         self.events: tuple[Event, ...] = tuple(sorted(events, key=lambda e: e.t_s))
@@ -522,7 +524,8 @@ def named_scenario(name: str, seed: int = 0, airframe: Airframe | None = None) -
     - ``nominal``: nothing changes;
     - ``paper`` (Sec. 4): t = 10 s mass ×1.3 and rotor 1 efficiency 0.85; t = 20 s a 0.25 N north
       push for 0.5 s;
-    - ``wind``: 1.5 m/s from the south-west-ish (toward north-east) mean wind with 0.6 m/s gusts;
+    - ``wind``: a 1.5 m/s mean wind blowing toward north-east (1.2 N, 0.9 E) ramped in over 2 s,
+      with 0.6 m/s horizontal and 0.2 m/s vertical RMS gusts;
     - ``payload``: t = 10 s mass ×1.3 hung 5 mm forward and 10 mm below, inertia ×1.15;
     - ``rotor_loss``: t = 10 s rotor 1 efficiency 0.85;
     - ``battery``: a small 1S 150 mAh pack that sags and drains (hover thrust drifts up).

@@ -211,7 +211,7 @@ class Simulation:
         if self.scenario.battery is not None:
             self.scenario.step_battery(dt, plant.total_thrust_n)
         self._refresh_conditions(self.t_s)
-        return new
+        return new.copy()
 
     def advance(self, duration_s: float) -> FloatArray:
         """Step for ``duration_s`` [s] (rounded to whole physics steps); return the state."""

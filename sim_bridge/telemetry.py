@@ -129,6 +129,8 @@ class VehicleSnapshot:
     pos_target_acc_ned_m_s2: FloatArray
     pos_target_yaw_rad: float
     pos_target_yaw_rate_rad_s: float
+    #: [m] home in local NED (set at arming, as PX4; the origin before).
+    home_ned_m: FloatArray
 
 
 def _f(x: float) -> float:
@@ -159,6 +161,11 @@ class TelemetryEncoder:
         self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.home = home
         self.sysid = sysid
+
+    @property
+    def mav(self) -> Any:
+        """Return the pymavlink ``MAVLink`` object used as a message factory (``*_encode``)."""
+        return self._mav
 
     def heartbeat(self, s: VehicleSnapshot) -> Any:
         """Return HEARTBEAT: quadrotor, PX4, custom mode enabled (+ armed bit), system status."""
@@ -259,12 +266,18 @@ class TelemetryEncoder:
         )
 
     def home_position(self, s: VehicleSnapshot) -> Any:
-        """Return HOME_POSITION at the NED origin."""
+        """Return HOME_POSITION: where the vehicle was armed (local NED and geodetic)."""
+        h = s.home_ned_m
+        lat, lon, alt = self.home.geodetic(h)
         return self._mav.home_position_encode(
-            _i32(self.home.lat_deg * 1e7), _i32(self.home.lon_deg * 1e7),
-            _i32(self.home.alt_m * 1000.0), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+            _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0),
+            float(h[0]), float(h[1]), float(h[2]), [1.0, 0.0, 0.0, 0.0],
             0.0, 0.0, 0.0, time_usec(s.t_s),
         )
+
+    def statustext(self, severity: int, text: str) -> Any:
+        """Return STATUSTEXT (text cut to 50 characters), as PX4 reports failsafes and refusals."""
+        return self._mav.statustext_encode(severity, text.encode("ascii", "replace")[:50])
 
     def highres_imu(self, s: VehicleSnapshot) -> Any:
         """Return HIGHRES_IMU: specific force (m/s², FRD), gyro (rad/s), mag (gauss), baro."""

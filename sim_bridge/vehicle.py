@@ -18,7 +18,8 @@ Simulation time drives every time field and every stream rate. Three pacings:
   that interval, then waits for the next setpoint. A controller that answers each telemetry burst
   with one setpoint therefore drives time, deterministically and as fast as it computes. When the
   setpoints stop for ``lockstep_stall_s`` the sim free runs again (and PX4's offboard-loss
-  failsafe follows after COM_OF_LOSS_T of simulated time).
+  failsafe follows after COM_OF_LOSS_T of simulated time). With ``lockstep_free_run=False`` time
+  never moves without setpoints, from t = 0: runs are reproducible bit for bit.
 
 Physics runs in 1 ms steps (the Simulation's ``physics_dt_s``) batched between telemetry events, on
 the event loop.
@@ -47,10 +48,12 @@ from pymavlink.dialects.v20 import common as mavlink
 from pmpc_offboard.errors import ConfigError, InputError, LinkError
 from pmpc_offboard.frames import body_rates_from_euler_rates, quat_from_euler
 
+from .autopilot import Autopilot, FlightMode
 from .impairments import Impairment, ImpairmentConfig
 from .links import Link, LinkUri, PeerKey, make_link, parse_link_uri
 from .params import ParamStore, ParamType, decode_wire, encode_wire
 from .signing import SigningConfig, apply_signing, frame_is_signed, is_forged
+from .sim import Simulation
 from .streams import PROFILES, StreamScheduler
 from .telemetry import HomeConfig, TelemetryEncoder, VehicleSnapshot
 
@@ -131,6 +134,9 @@ class VehicleConfig:
     lockstep_stall_s: float = 0.5
     #: Index in ``links`` of the link whose setpoints drive lockstep.
     lockstep_link: int = 0
+    #: Lockstep only: free run at ``speed`` while no setpoints arrive. False: time moves only with
+    #: setpoints, from t = 0 (bit-for-bit reproducible runs; the client streams from the start).
+    lockstep_free_run: bool = True
     #: [s] wall period of the pacing loop.
     tick_s: float = 0.004
     #: [s] wall time after which a silent (non-fixed) UDP peer is forgotten.
@@ -251,18 +257,14 @@ def _param_id(raw: Any) -> str:
     return str(raw).rstrip("\x00")
 
 
-def _default_simulation() -> Any:
-    from .sim import Simulation  # imported lazily: the front end can be tested with a fake
-
-    return Simulation()
-
-
 class SimVehicle:
     """Asyncio MAVLink service around a pure ``Simulation``: ``async with SimVehicle(cfg) as v``."""
 
-    def __init__(self, config: VehicleConfig | None = None, simulation: Any | None = None) -> None:
+    def __init__(
+        self, config: VehicleConfig | None = None, simulation: Simulation | None = None
+    ) -> None:
         self.config = config or VehicleConfig()
-        self.simulation = simulation if simulation is not None else _default_simulation()
+        self.simulation = simulation if simulation is not None else Simulation()
         self.stats = VehicleStats()
         self._links = [
             _LinkState(i, lc, self.config.seed) for i, lc in enumerate(self.config.links)
@@ -274,6 +276,7 @@ class SimVehicle:
         self._runner: asyncio.Task[None] | None = None
         self._timers: set[asyncio.TimerHandle] = set()
         self._last_hb_key: tuple[bool, int] | None = None
+        self._last_failsafe: str | None = None
         self._snapshot_cache: VehicleSnapshot | None = None
         self._last_lockstep_wall_s = -math.inf
         self._held = False
@@ -349,7 +352,7 @@ class SimVehicle:
         ap = self.simulation.autopilot
         return VehicleStatus(
             snap.t_s,
-            str(ap.mode.name if hasattr(ap.mode, "name") else ap.mode),
+            ap.mode.value,
             bool(ap.armed),
             (float(snap.pos_ned_m[0]), float(snap.pos_ned_m[1]), float(snap.pos_ned_m[2])),
             tuple((ls.name, len(ls.peers), ls.tx_rate_hz) for ls in self._links),
@@ -378,7 +381,9 @@ class SimVehicle:
             await asyncio.sleep(0.0 if unpaced else self.config.tick_s)
             now = loop.time()
             stall_s = self.config.lockstep_stall_s
-            if self.config.lockstep and now - self._last_lockstep_wall_s < stall_s:
+            if self.config.lockstep and (
+                not self.config.lockstep_free_run or now - self._last_lockstep_wall_s < stall_s
+            ):
                 self._held = True
                 continue
             if self._held:  # leaving lockstep: resume free running from here, no jump
@@ -473,16 +478,28 @@ class SimVehicle:
             pos_target_acc_ned_m_s2=pos[3],
             pos_target_yaw_rad=pos[4],
             pos_target_yaw_rate_rad_s=pos[5],
+            home_ned_m=np.asarray(ap.home_ned_m or (0.0, 0.0, 0.0), dtype=float),
         )
 
     def _after_change(self) -> None:
-        """Send a HEARTBEAT at once when the armed state or the mode changed (MAVSDK needs it)."""
+        """Send a HEARTBEAT at once when the armed state or the mode changed (MAVSDK needs it).
+
+        A new failsafe is also announced with a STATUSTEXT, as PX4 does.
+        """
         ap = self.simulation.autopilot
         key = (bool(ap.armed), int(ap.mode.px4_custom_mode))
         if key != self._last_hb_key:
             self._last_hb_key = key
             self._snapshot_cache = None
             self._send_heartbeats()
+        failsafe = ap.failsafe
+        if failsafe != self._last_failsafe:
+            self._last_failsafe = failsafe
+            if failsafe is not None:
+                _LOG.warning("failsafe at t=%.3f s: %s -> %s", ap.t_s, failsafe, ap.mode.value)
+                self._broadcast(self._encoder.statustext(
+                    mavlink.MAV_SEVERITY_WARNING, f"Failsafe: {failsafe}, {ap.mode.value}"
+                ))
 
     def _send_heartbeats(self) -> None:
         msg = self._encoder.heartbeat(self.snapshot())
@@ -638,7 +655,7 @@ class SimVehicle:
 
     def _ack(self, ls: _LinkState, peer: _Peer, command: int, result: int) -> None:
         self.stats.acks[(command, result)] += 1
-        msg = self._encoder._mav.command_ack_encode(
+        msg = self._encoder.mav.command_ack_encode(
             command, result, 0, 0, peer.client_sysid, peer.client_compid
         )
         self._send(ls, peer, msg)
@@ -701,7 +718,7 @@ class SimVehicle:
             if msg_id == _MESSAGE_INTERVAL_ID and peer is not None and math.isfinite(p[1]):
                 rate = peer.streams.rate_hz(int(p[1]))
                 iv = int(1e6 / rate) if rate > 0 else -1
-                return ACCEPTED, [self._encoder._mav.message_interval_encode(int(p[1]), iv)]
+                return ACCEPTED, [self._encoder.mav.message_interval_encode(int(p[1]), iv)]
             m = self._encoder.encode(msg_id, self.snapshot(), int(time.time() * 1e6))
             return (ACCEPTED, [m]) if m is not None else (DENIED, [])
         if command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -709,14 +726,12 @@ class SimVehicle:
         return UNSUPPORTED, []
 
     def _set_mode(self, t: float, p: tuple[float, ...]) -> int:
-        from .autopilot import FlightMode
-
         if not _finite(p[0], p[1], p[2]):
             return DENIED
         base = round(p[0])
         if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return TEMPORARILY_REJECTED  # base-mode-only switching needs RC modes we do not have
-        mode = _mode_from_px4(FlightMode, round(p[1]), round(p[2]))
+        mode = _mode_from_px4(round(p[1]), round(p[2]))
         if mode is None:
             return TEMPORARILY_REJECTED  # PX4 rejects modes it cannot enter (no RC, no mission)
         return _transition(self.simulation.autopilot.set_mode(t, mode))
@@ -822,18 +837,18 @@ class SimVehicle:
     def _on_timesync(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
         if int(msg.tc1) == 0:  # a request: answer with our (simulation) clock in ns
             now_ns = max(1, int(self.simulation.t_s * 1e9))  # tc1 = 0 would read as a request
-            self._send(ls, peer, self._encoder._mav.timesync_encode(now_ns, int(msg.ts1)))
+            self._send(ls, peer, self._encoder.mav.timesync_encode(now_ns, int(msg.ts1)))
 
     def _on_ping(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
         if int(msg.target_system) == 0:
-            reply = self._encoder._mav.ping_encode(
+            reply = self._encoder.mav.ping_encode(
                 int(msg.time_usec), int(msg.seq), msg.get_srcSystem(), msg.get_srcComponent()
             )
             self._send(ls, peer, reply)
 
     def _param_value(self, name: str) -> Any:
         ptype = self.params.type_of(name)
-        return self._encoder._mav.param_value_encode(
+        return self._encoder.mav.param_value_encode(
             name.encode("ascii"), encode_wire(self.params.get(name), ptype), int(ptype),
             self.params.count, self.params.index(name),
         )
@@ -922,17 +937,15 @@ class SimVehicle:
 # The only place that knows the shape of ``sim_bridge.autopilot`` / ``sim_bridge.sim`` objects.
 
 
-def _mode_from_px4(flight_mode: Any, main: int, sub: int) -> Any | None:
+def _mode_from_px4(main: int, sub: int) -> FlightMode | None:
     try:
-        return flight_mode.from_px4(main, sub)
+        return FlightMode.from_px4(main, sub)
     except (ValueError, KeyError, InputError):
         return None
 
 
-def _prearm_ok(ap: Any, euler_rad: np.ndarray) -> bool:
+def _prearm_ok(ap: Autopilot, euler_rad: np.ndarray) -> bool:
     """Return True if ``Autopilot.arm`` would accept now (the PREARM_CHECK health bit)."""
-    from .autopilot import FlightMode
-
     if ap.armed:
         return True
     if ap.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL):
@@ -942,13 +955,13 @@ def _prearm_ok(ap: Any, euler_rad: np.ndarray) -> bool:
     return math.cos(float(euler_rad[0])) * math.cos(float(euler_rad[1])) >= 0.5
 
 
-def _hover_thrust(sim: Any) -> float | None:
+def _hover_thrust(sim: Simulation) -> float | None:
     """Return the nominal airframe's hover thrust (0..1) as the autopilot's allocation sees it."""
     alloc = getattr(sim.autopilot, "allocation", None)
     return None if alloc is None else float(alloc.hover_thrust_norm)
 
 
-def _battery_fields(sim: Any) -> tuple[float, float, float, float]:
+def _battery_fields(sim: Simulation) -> tuple[float, float, float, float]:
     """Return (voltage V, current A or NaN, remaining 0..1, consumed mAh) of the battery model."""
     b = sim.scenario.battery
     remaining = float(sim.battery_remaining)
@@ -956,7 +969,7 @@ def _battery_fields(sim: Any) -> tuple[float, float, float, float]:
     return (float(sim.battery_voltage_v), float(sim.battery_current_a), remaining, consumed)
 
 
-def _attitude_target_fields(ap: Any) -> tuple[int, np.ndarray, np.ndarray, float]:
+def _attitude_target_fields(ap: Autopilot) -> tuple[int, np.ndarray, np.ndarray, float]:
     a = ap.attitude_target
     return (
         int(a.type_mask),
@@ -971,7 +984,7 @@ _POS_IGNORE_ALL: Final = 0x0FFF & ~0x0200
 
 
 def _position_target_fields(
-    ap: Any,
+    ap: Autopilot,
 ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, float, float]:
     nan3 = np.full(3, math.nan)
     t = ap.position_target
@@ -994,7 +1007,7 @@ def _position_target_fields(
     return (mask, vecs[0], vecs[1], vecs[2], yaw, yaw_rate)
 
 
-def _apply_autopilot_param(ap: Any, name: str, value: float | int) -> None:
+def _apply_autopilot_param(ap: Autopilot, name: str, value: float | int) -> None:
     """Apply a PARAM_SET to the autopilot (ConfigError if out of range: the store rolls back)."""
     ap.set_param(name, value)
 

@@ -1,6 +1,9 @@
 """Benchmark the LTV-MPC step (linearise + QP) in closed loop on the nominal model.
 
-Usage: python tools/bench_mpc.py [--interface attitude] [--horizon 20] [--steps 500]
+Usage: python tools/bench_mpc.py [--interface attitude] [--horizon 20] [--steps 500] [--clock cpu]
+
+``--clock cpu`` times the control thread's CPU time (time.thread_time): on a shared machine wall
+time mostly measures the neighbours.
 """
 
 from __future__ import annotations
@@ -8,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import time
 
 from pmpc_offboard.algorithm.predictive_control import MPCConfig, benchmark_closed_loop
 
@@ -18,11 +22,17 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=20)
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--sqp-iterations", type=int, default=1)
+    ap.add_argument("--clock", default="wall", choices=["wall", "cpu"])
+    ap.add_argument("--qpsolvers", action="store_true", help="fresh solve through qpsolvers")
     args = ap.parse_args()
     cfg = MPCConfig(
-        interface=args.interface, horizon=args.horizon, sqp_iterations=args.sqp_iterations
+        interface=args.interface,
+        horizon=args.horizon,
+        sqp_iterations=args.sqp_iterations,
+        persistent_solver=not args.qpsolvers,
     )
-    report = benchmark_closed_loop(cfg, steps=args.steps)
+    clock = time.thread_time if args.clock == "cpu" else time.perf_counter
+    report = benchmark_closed_loop(cfg, steps=args.steps, time_fn=clock)
     print(json.dumps(dataclasses.asdict(report), indent=2))
 
 

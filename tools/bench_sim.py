@@ -9,6 +9,7 @@ faster than real time, i.e. 60 s simulated in under 6 s.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from sim_bridge.demo import run_benchmark
@@ -30,7 +31,11 @@ def main(argv: list[str] | None = None) -> int:
           f"({best.realtime_factor_cpu:.1f}x)")
     print(f"  per step (CPU): autopilot {best.autopilot_us:.1f} us, plant {best.plant_us:.1f} us")
     verdict = "met" if best.wall_s <= target else "NOT met"
-    print(f"  target <= {target:.1f} s wall (10x real time): {verdict}")
+    print(f"  target <= {target:.1f} s wall (10x real time): {verdict}; "
+          f"CPU-time target: {'met' if best.cpu_s <= target else 'NOT met'}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"  (1-min load average {load:.2f} on {os.cpu_count()} CPUs: wall time includes "
+          f"waiting for other processes; CPU time does not)")
     return 0
 
 

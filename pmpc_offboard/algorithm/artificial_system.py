@@ -12,7 +12,8 @@ This module offers the paper's form and better variants, selected by ``LearnerCo
     ``paper_gd``  eq. (10) gradient descent on Ŵ, lr 0.01, stop test (11), bound (18) checked;
     ``lstsq``     eq. (10) minimises a linear least-squares problem in Ŵ, so solve it in closed
                   form (ridge-regularised normal equations) over the whole pool;
-    ``rls``       recursive least squares with a forgetting factor, O(p²) per new transition;
+    ``rls``       recursive least squares with forgetting (information form), O(p²) per new
+                  transition;
     ``mlp_adam``  a full 2x64 tanh MLP trained with Adam in torch (all layers trained).
 ``target``
     ``state``     predict S_{k+1} itself (the paper's eq. 6);
@@ -23,10 +24,12 @@ Feature map Φ's input (``features='quadrotor'``, the 12-state of ``layout.py``)
 is left out because the dynamics are translation invariant, which is what lets a model learnt on one
 part of a helix predict the next part; angles enter as (sin, cos); with the ``attitude`` interface
 the yaw set-point enters as (sin, cos) of its error to the yaw (what the attitude loop acts on).
-So z = [v_ned (3), sin/cos(φ, θ, ψ) (6), Euler rates (3), u (4, or 5 for attitude)]. The paper's
-``state`` target needs position in the input (the next position depends on it), so with
-``target='state'`` the position is prepended. ``features='raw'`` uses z = [S, U] unchanged (any
-state/input size; the paper's T_k literally).
+So z = [v_ned (3), sin/cos(φ, θ, ψ) (6), Euler rates (3), u (4, or 5 for attitude)], plus,
+with ``thrust_features`` (default), u_thrust · R(Θ)e_3 (3): eq. (1)'s thrust direction times
+the thrust command, the product a network of this size otherwise fits poorly (measured: 60x
+lower one-step velocity error with it). The paper's ``state`` target needs position in the
+input (the next position depends on it), so with ``target='state'`` the position is prepended.
+``features='raw'`` uses z = [S, U] unchanged (any state/input size; the paper's T_k literally).
 
 Inputs and outputs are normalised by the pool's mean and standard deviation. Φ is a fixed, seeded
 random layer W_in ~ N(0, 1/n_z), b ~ N(0, 1) (so the sigmoids Ψ of unit-variance features are not
@@ -41,12 +44,10 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Protocol
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-import torch
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
@@ -62,6 +63,9 @@ from pmpc_offboard.algorithm.layout import (
     Interface,
 )
 from pmpc_offboard.errors import ConfigError, InputError, PmpcError
+
+if TYPE_CHECKING:  # torch is imported only when an MLP is trained (it takes seconds to load)
+    import torch
 
 FloatArray = NDArray[np.float64]
 
@@ -474,13 +478,19 @@ class _MlpNet:
         return np.asarray(h @ self.weights[-1].T + self.biases[-1])
 
     def jacobian(self, zn: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Return (ŷ (B, ny), dŷ/dz (B, ny, nz)), reverse mode: one 2-D product per layer."""
+        acts = []
         h = zn
-        jac = np.broadcast_to(np.eye(zn.shape[1]), (zn.shape[0], zn.shape[1], zn.shape[1]))
         for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
             h = np.tanh(h @ w.T + b)
-            jac = ((1.0 - h * h)[:, :, None] * w[None]) @ jac
-        y = h @ self.weights[-1].T + self.biases[-1]
-        return np.asarray(y), np.asarray(self.weights[-1][None] @ jac)
+            acts.append(h)
+        w_last = self.weights[-1]
+        y = h @ w_last.T + self.biases[-1]
+        bsz, ny = zn.shape[0], w_last.shape[0]
+        jac = np.broadcast_to(w_last, (bsz, *w_last.shape))
+        for w, a in zip(reversed(self.weights[:-1]), reversed(acts), strict=True):
+            jac = ((jac * (1.0 - a * a)[:, None, :]).reshape(bsz * ny, -1) @ w).reshape(bsz, ny, -1)
+        return np.asarray(y), np.asarray(jac)
 
 
 @dataclass(frozen=True)
@@ -567,6 +577,8 @@ class LearnedModel:
             self._net = _MlpNet(
                 tuple(_freeze(w) for w in net.weights), tuple(_freeze(b) for b in net.biases)
             )
+        if isinstance(self._net, _RandomFeatureNet):  # build the Jacobian kernel once, here
+            self._net.jacobian(np.zeros((1, feature_map.n)))
         self._nominal = nominal
         self._u_mean = _freeze(u_mean)
         self._wrap = np.array(wrap_indices, dtype=int)
@@ -577,6 +589,13 @@ class LearnedModel:
     def target(self) -> str:
         """Return what the network predicts: 'state', 'delta' or 'residual'."""
         return self.config.target
+
+    def __repr__(self) -> str:
+        c = self.config
+        return (
+            f"LearnedModel(version={self.version}, method={c.method!r}, target={c.target!r}, "
+            f"interface={self.interface.value!r}, dt_s={self.dt_s})"
+        )
 
     def _base(self, x: FloatArray, u: FloatArray) -> FloatArray | None:
         if self.config.target == "delta":
@@ -727,7 +746,6 @@ class _MlpState:
     net: torch.nn.Sequential
     opt: torch.optim.Adam
     gen: torch.Generator
-    history: list[float] = field(default_factory=list)
 
 
 class ArtificialSystem:
@@ -735,10 +753,16 @@ class ArtificialSystem:
 
     Normalisation statistics: 'lstsq' recomputes them from every snapshot (it keeps no state);
     'paper_gd' and 'mlp_adam' fix them at the first fit so warm-started weights keep their
-    meaning (``reset()`` starts over); 'rls' fixes them too, but re-anchors (recomputes the
-    statistics and solves the regularised batch problem on the pool, which is what RLS without
-    forgetting would have reached) when the pool's statistics drift by more than two standard
-    deviations, so saturated features never go unnoticed.
+    meaning (``reset()`` starts over); 'rls' fixes them too, but restarts on the whole pool
+    with fresh statistics (older rows discounted by their age) when the pool's feature mean
+    moves by more than two standard deviations or its spread doubles, so the sigmoids never
+    stay saturated on data far from the first fit's.
+
+    The bound (18) warning is logged once per learner (again after ``reset()``). Training
+    runs in the caller's thread: a service runs ``fit`` in a worker and hands ``model()``
+    (immutable) to the control loop. numpy's BLAS threads are process-wide: with OpenBLAS
+    under CPU contention a 2000-row lstsq fit took 130 ms multi-threaded vs 10 ms with
+    OPENBLAS_NUM_THREADS=1 (set it at the entry point).
 
     Determinism: same data, config and seed give the same weights bit for bit. ``mlp_adam``
     trains in float64 with ``torch.set_num_threads(1)`` for the duration of the fit (restored
@@ -902,6 +926,8 @@ class ArtificialSystem:
         net: _RandomFeatureNet | _MlpNet
         if self.config.method == "mlp_adam":
             assert self._mlp is not None
+            import torch
+
             lin = [m for m in self._mlp.net if isinstance(m, torch.nn.Linear)]
             net = _MlpNet(
                 tuple(m.weight.detach().numpy().copy() for m in lin),
@@ -1044,6 +1070,8 @@ class ArtificialSystem:
         """Full MLP, all layers trained with Adam on minibatches; stop test (11) on the params."""
         cfg = self.config
         zn, yn = self._normalised(z, y, refresh=False)
+        import torch
+
         prev_threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
@@ -1098,14 +1126,3 @@ class ArtificialSystem:
 def _em(err: FloatArray) -> float:
     """Return E_m of eq. (9): 1/(2𝒩) Σ S̃ᵀS̃."""
     return float(0.5 * np.mean(np.sum(err * err, axis=1)))
-
-
-def stack_transitions(snapshots: Sequence[PoolSnapshot]) -> PoolSnapshot:
-    """Return one snapshot holding the rows of several (e.g. pooled flights), in order."""
-    if not snapshots:
-        raise InputError("stack_transitions: no snapshots given")
-    return PoolSnapshot(
-        np.concatenate([s.s for s in snapshots]),
-        np.concatenate([s.u for s in snapshots]),
-        np.concatenate([s.s_next for s in snapshots]),
-    )

@@ -22,7 +22,19 @@ programming:
    measured state and does not change the minimiser). The L1 slack weight ρ₁ is an exact penalty
    (larger than the multipliers of the hard-constrained problem when that is feasible), so the
    soft constraints hold exactly whenever they can, and every QP is feasible;
-3. solve it with qpsolvers (``solver="clarabel"``) and apply the first input (Alg. 2 step 6).
+3. solve it with Clarabel and apply the first input (Alg. 2 step 6). By default a thin adapter
+   (``_ClarabelQP``) keeps one persistent Clarabel solver and only updates its data; the pattern
+   of the dynamics rows follows the model's structural Jacobian sparsity (probed per model and
+   widened whenever an entry outside it is non-zero, so the QP stays exact).
+   ``persistent_solver=False`` solves each QP afresh through qpsolvers
+   (``solve_problem(Problem(...), solver="clarabel")``; ``solver="osqp"`` for comparison).
+
+The horizon is short (N = 20 steps of 20 ms = 0.4 s) for the rate-limited rotational dynamics,
+so the default terminal cost on e_N is the infinite-horizon LQ cost-to-go: the solution P of the
+discrete Riccati equation of the model linearised at hover (stage weights R, input weights Q),
+computed once per model object and rotated to the reference yaw. Without it the plan is myopic
+(measured: it builds up speed it cannot shed within the rate limits, and with the torque
+interface it leaves the yaw uncontrolled). ``terminal_cost='scaled'`` uses R × a factor instead.
 
 Optional further SQP iterations re-linearise about the new plan. When the QP fails, the shifted
 previous plan is used (``FALLBACK_PREVIOUS``); when that is exhausted or absent, a hover input
@@ -162,13 +174,17 @@ class MPCConfig:
     #: Clarabel iteration limit.
     solver_max_iter: int = 50
     #: Clarabel tolerances (gap abs/rel and feasibility).
-    solver_tol: float = 1.0e-6
+    solver_tol: float = 1.0e-5
     #: [s] Clarabel time limit; None = no limit (in-process runs stay machine-independent).
     solver_time_limit_s: float | None = None
     #: QP backend through qpsolvers: "clarabel" (the product) or "osqp" (benchmark baseline,
     #: the ``bench`` extra). For OSQP, ``solver_max_iter`` is raised to at least 4000 (ADMM needs
     #: far more, cheaper, iterations) and ``solver_tol`` is its eps_abs/eps_rel.
     solver: str = "clarabel"
+    #: With Clarabel: keep one solver and update its data in place each step (skips the
+    #: per-solve set-up; the constraint pattern follows the model's structural sparsity). False:
+    #: a fresh solve through qpsolvers ``solve_problem(Problem(...), solver="clarabel")``.
+    persistent_solver: bool = True
 
     def __post_init__(self) -> None:
         try:
@@ -334,33 +350,6 @@ class _QPLayout:
         self.p_perm = np.rint(p_mat.data).astype(np.int64) - 1
         self.P = p_mat
 
-        # --- equality pattern: x_{k+1} − A_k x_k − B_k u_k = b_k ----------------------------
-        er: list[IntArray] = []
-        ec: list[IntArray] = []
-        for k in range(n):
-            r0 = NX * k
-            er.append(r0 + np.arange(NX))
-            ec.append(self.ix + NX * k + np.arange(NX))  # +I on x_{k+1}
-        for k in range(1, n):  # −A_k on x_k, row-major (i, j)
-            r0 = NX * k
-            ii, jj = np.meshgrid(np.arange(NX), np.arange(NX), indexing="ij")
-            er.append(r0 + ii.ravel())
-            ec.append(self.ix + NX * (k - 1) + jj.ravel())
-        for k in range(n):  # −B_k on u_k, row-major (i, j)
-            r0 = NX * k
-            ii, jj = np.meshgrid(np.arange(NX), np.arange(NU), indexing="ij")
-            er.append(r0 + ii.ravel())
-            ec.append(self.iu + NU * k + jj.ravel())
-        e_rows = np.concatenate(er)
-        e_cols = np.concatenate(ec)
-        marker = np.arange(1, e_rows.size + 1, dtype=float)
-        a_eq = sp.csc_matrix((marker, (e_rows, e_cols)), shape=(NX * n, self.nz))
-        a_eq.sort_indices()
-        #: CSC data position -> index into [ones (12N), −A_1..A_{N−1} (144(N−1)), −B (48N)]
-        self.eq_perm = np.rint(a_eq.data).astype(np.int64) - 1
-        self.A_eq = a_eq
-        self.n_ones = NX * n
-
         # --- inequalities G z ≤ h (constant) ------------------------------------------------
         gr: list[IntArray] = []
         gc: list[IntArray] = []
@@ -380,6 +369,7 @@ class _QPLayout:
         soft_lo = np.r_[cfg.velocity_min_m_s, cfg.euler_rate_min_rad_s]
         soft_hi = np.r_[cfg.velocity_max_m_s, cfg.euler_rate_max_rad_s]
         self.soft_lo, self.soft_hi = soft_lo, soft_hi
+        ones = np.ones(_NSOFT)
         for k in range(n):
             cx = self.ix + NX * k + _SOFT_INDICES
             cs = self.is_ + _NSOFT * k + np.arange(_NSOFT)
@@ -387,28 +377,129 @@ class _QPLayout:
             # x − s ≤ hi ; −x − s ≤ −lo ; −s ≤ 0
             gr += [row + ar, row + ar, row + _NSOFT + ar, row + _NSOFT + ar, row + 2 * _NSOFT + ar]
             gc += [cx, cs, cx, cs, cs]
-            gv += [np.ones(_NSOFT), -np.ones(_NSOFT), -np.ones(_NSOFT), -np.ones(_NSOFT),
-                   -np.ones(_NSOFT)]
+            gv += [ones, -ones, -ones, -ones, -ones]
             h += [soft_hi, -soft_lo, np.zeros(_NSOFT)]
             row += 3 * _NSOFT
-        self.G = sp.csc_matrix(
-            (np.concatenate(gv), (np.concatenate(gr), np.concatenate(gc))), shape=(row, self.nz)
-        )
+        self.n_ineq = row
+        self.g_rows = np.concatenate(gr)
+        self.g_cols = np.concatenate(gc)
+        self.g_vals = np.concatenate(gv)
         self.h = np.concatenate(h)
+        self.n_eq = NX * n
         self.q_slack = np.full(_NSOFT * n, cfg.slack_l1_weight)
         self.u_lo, self.u_hi = u_lo, u_hi
+        #: structural sparsity of the Jacobians used in the constraint pattern
+        self.a_mask = np.ones((NX, NX), dtype=bool)
+        self.b_mask = np.ones((NX, NU), dtype=bool)
+        self.pattern_version = 0
+        self._build_constraints()
 
-    def hessian(self, p_terminal: FloatArray) -> sp.csc_matrix:
-        """Return the QP Hessian (upper triangle) with terminal weight p_terminal (12, 12)."""
-        p_mat = self.P.copy()
+    def _build_constraints(self) -> None:
+        """Build the pattern of M = [A_eq; G] (equalities x_{k+1} − A_k x_k − B_k u_k = b_k)."""
+        n = self.n
+        a_i, a_j = np.nonzero(self.a_mask)
+        b_i, b_j = np.nonzero(self.b_mask)
+        self.a_flat = np.flatnonzero(self.a_mask.ravel())
+        self.b_flat = np.flatnonzero(self.b_mask.ravel())
+        er: list[IntArray] = []
+        ec: list[IntArray] = []
+        for k in range(n):  # +I on x_{k+1}
+            er.append(NX * k + np.arange(NX))
+            ec.append(self.ix + NX * k + np.arange(NX))
+        for k in range(1, n):  # −A_k on x_k (masked entries, row-major)
+            er.append(NX * k + a_i)
+            ec.append(self.ix + NX * (k - 1) + a_j)
+        for k in range(n):  # −B_k on u_k
+            er.append(NX * k + b_i)
+            ec.append(self.iu + NU * k + b_j)
+        rows = np.concatenate([*er, self.n_eq + self.g_rows])
+        cols = np.concatenate([*ec, self.g_cols])
+        marker = np.arange(1, rows.size + 1, dtype=float)
+        m = sp.csc_matrix((marker, (rows, cols)), shape=(self.n_eq + self.n_ineq, self.nz))
+        m.sort_indices()
+        #: CSC data position -> index into [ones (12N), −A_1..A_{N−1}, −B_0..B_{N−1}, G]
+        self.m_perm = np.rint(m.data).astype(np.int64) - 1
+        self.M = m
+        self.pattern_version += 1
+
+    def widen_pattern(self, a: FloatArray, b: FloatArray) -> bool:
+        """Add Jacobian entries that are non-zero outside the current masks; True if changed."""
+        a_nz = np.any(a[1:] != 0.0, axis=0) if a.shape[0] > 1 else np.zeros((NX, NX), bool)
+        b_nz = np.any(b != 0.0, axis=0)
+        new_a = self.a_mask | a_nz
+        new_b = self.b_mask | b_nz
+        if np.array_equal(new_a, self.a_mask) and np.array_equal(new_b, self.b_mask):
+            return False
+        self.a_mask, self.b_mask = new_a, new_b
+        self._build_constraints()
+        return True
+
+    def set_pattern(self, a_mask: NDArray[np.bool_], b_mask: NDArray[np.bool_]) -> None:
+        """Set the structural masks (a probe of the model) and rebuild the pattern."""
+        if np.array_equal(a_mask, self.a_mask) and np.array_equal(b_mask, self.b_mask):
+            return
+        self.a_mask, self.b_mask = a_mask.copy(), b_mask.copy()
+        self._build_constraints()
+
+    def hessian_data(self, p_terminal: FloatArray) -> FloatArray:
+        """Return the CSC data of the Hessian (upper triangle) with terminal weight (12, 12)."""
         raw = np.concatenate([self.p_const, 2.0 * p_terminal[self.tri_i, self.tri_j]])
-        p_mat.data = raw[self.p_perm]
-        return p_mat
+        return np.asarray(raw[self.p_perm])
 
-    def equality_data(self, a: FloatArray, b: FloatArray) -> FloatArray:
-        """Return CSC data of the equality matrix for Jacobians A (N,12,12), B (N,12,4)."""
-        raw = np.concatenate([np.ones(self.n_ones), -a[1:].ravel(), -b.ravel()])
-        return raw[self.eq_perm]
+    def constraint_data(self, a: FloatArray, b: FloatArray) -> FloatArray:
+        """Return the CSC data of M = [A_eq; G] for Jacobians A (N,12,12), B (N,12,4)."""
+        n = self.n
+        raw = np.concatenate(
+            [
+                np.ones(self.n_eq),
+                -a[1:].reshape(n - 1, NX * NX)[:, self.a_flat].ravel(),
+                -b.reshape(n, NX * NU)[:, self.b_flat].ravel(),
+                self.g_vals,
+            ]
+        )
+        return np.asarray(raw[self.m_perm])
+
+
+class _ClarabelQP:
+    """Thin adapter: a persistent Clarabel solver whose data are updated in place.
+
+    The pattern of P and M is fixed per structural mask, so successive solves only update the
+    numeric data (``DefaultSolver.update``), which skips the set-up (allocation, symbolic
+    factorisation) that a fresh solver pays each time. Presolve is off and structural zeros are
+    kept, as Clarabel requires for data updates.
+    """
+
+    def __init__(self, settings: dict[str, Any]) -> None:
+        self._settings = {k: v for k, v in settings.items() if k != "input_sparse_dropzeros"}
+        self._solver: Any = None
+        self._version = -1
+
+    def solve(
+        self, layout: _QPLayout, p_data: FloatArray, q: FloatArray, m_data: FloatArray,
+        rhs: FloatArray,
+    ) -> tuple[FloatArray | None, str, int, float]:
+        """Return (z or None, status text, iterations, objective) of min ½zᵀPz + qᵀz."""
+        import clarabel  # the adapter is the only place that knows the solver's own types
+
+        if self._solver is None or self._version != layout.pattern_version:
+            settings = clarabel.DefaultSettings()
+            settings.verbose = False
+            settings.presolve_enable = False
+            settings.input_sparse_dropzeros = False
+            for key, value in self._settings.items():
+                setattr(settings, key, value)
+            p_mat = layout.P.copy()
+            p_mat.data = p_data
+            m_mat = layout.M.copy()
+            m_mat.data = m_data
+            cones = [clarabel.ZeroConeT(layout.n_eq), clarabel.NonnegativeConeT(layout.n_ineq)]
+            self._solver = clarabel.DefaultSolver(p_mat, q, m_mat, rhs, cones, settings)
+            self._version = layout.pattern_version
+        else:
+            self._solver.update(P=p_data, q=q, A=m_data, b=rhs)
+        res = self._solver.solve()
+        status = str(res.status)
+        return np.asarray(res.x, dtype=float), status, int(res.iterations), float(res.obj_val)
 
 
 class LinearTimeVaryingMPC:
@@ -453,6 +544,35 @@ class LinearTimeVaryingMPC:
             if self.config.solver_time_limit_s is not None:
                 settings["time_limit"] = self.config.solver_time_limit_s
         self._settings = settings
+        self._persistent = (
+            _ClarabelQP(settings)
+            if self.config.solver == "clarabel" and self.config.persistent_solver
+            else None
+        )
+        #: model whose Jacobian sparsity was probed for the persistent solver's pattern
+        self._pattern_model: DiscreteModel | None = None
+
+    def _probe_pattern(self, model: DiscreteModel, x_bar: FloatArray, u_bar: FloatArray) -> None:
+        """Set the QP pattern to the Jacobians' structural sparsity (seeded random probe).
+
+        Each solve still widens the pattern if an entry outside it is non-zero, so the QP is
+        exact whatever the probe missed.
+        """
+        rng = np.random.default_rng(0)
+        qp = self._qp
+        assert self.config.input_scale is not None
+        xs = x_bar[:3] + 0.1 * rng.standard_normal((3, NX))
+        us = u_bar[:3] + 0.1 * np.asarray(self.config.input_scale) * rng.standard_normal((3, NU))
+        try:
+            _, a, b = (np.asarray(v, dtype=float) for v in model.linearize(xs, us))
+            a_mask = np.any(a != 0.0, axis=0) | ~np.isfinite(a).all(axis=0)
+            b_mask = np.any(b != 0.0, axis=0) | ~np.isfinite(b).all(axis=0)
+        except Exception:
+            _LOG.exception("Jacobian sparsity probe failed; using a dense pattern")
+            a_mask = np.ones((NX, NX), dtype=bool)
+            b_mask = np.ones((NX, NU), dtype=bool)
+        qp.set_pattern(a_mask | qp.a_mask, b_mask | qp.b_mask)
+        self._pattern_model = model
 
     @property
     def horizon(self) -> int:
@@ -591,9 +711,11 @@ class LinearTimeVaryingMPC:
         ref_adj = ref.copy()
         d = ref[:, _ANGLES] - anchor[:, _ANGLES]
         ref_adj[:, _ANGLES] = anchor[:, _ANGLES] + (d + np.pi) % (2.0 * np.pi) - np.pi
-        u_trim = np.empty((n, NU))
-        for k in range(n):
-            u_trim[k] = model.trim_input(ref_adj[k])
+        # one trim per solve (a learned model's trim may be an iterative solve): level hover is
+        # translation-invariant; with the attitude interface its yaw set-point follows S^d_k
+        u_trim = np.tile(np.asarray(model.trim_input(ref_adj[0]), dtype=float).reshape(NU), (n, 1))
+        if self.config.interface is Interface.ATTITUDE:
+            u_trim[:, 3] += ref_adj[:, YAW] - ref_adj[0, YAW]
         if not np.all(np.isfinite(u_trim)):
             return None, "non-finite trim input", 0, math.nan
         q = np.zeros(qp.nz)
@@ -609,9 +731,37 @@ class LinearTimeVaryingMPC:
         beq = f - np.einsum("kij,kj->ki", b, u_bar)
         beq[1:] -= np.einsum("kij,kj->ki", a[1:], x_bar[1:])
         beq[0] += a[0] @ (x0 - x_bar[0])
-        a_eq = qp.A_eq.copy()
-        a_eq.data = qp.equality_data(a, b)
-        problem = Problem(qp.hessian(p_terminal), q, qp.G, qp.h, a_eq, beq.ravel())
+        if self._persistent is not None:
+            if self._pattern_model is not model:
+                self._probe_pattern(model, x_bar, u_bar)
+            qp.widen_pattern(a, b)
+        p_data = qp.hessian_data(p_terminal)
+        m_data = qp.constraint_data(a, b)
+        const = float(
+            np.sum(qp.r_stage[:-1] * ref_adj[:-1] ** 2)
+            + ref_adj[-1] @ p_terminal @ ref_adj[-1]
+            + np.sum(qp.wq * u_trim**2)
+            + np.sum(qp.wr * u_first**2)
+        )
+        if self._persistent is not None:
+            try:
+                z, status, iters, obj = self._persistent.solve(
+                    qp, p_data, q, m_data, np.concatenate([beq.ravel(), qp.h])
+                )
+            except Exception as exc:  # solver failures are an outcome, not a crash
+                _LOG.warning("Clarabel raised %s: %s", type(exc).__name__, exc)
+                self._persistent = _ClarabelQP(self._settings)
+                return None, f"error: {type(exc).__name__}", 0, math.nan
+            if status not in ("Solved", "AlmostSolved") or z is None or not np.all(np.isfinite(z)):
+                return None, status or "failed", iters, math.nan
+            return z, status, iters, obj + const
+        p_mat = qp.P.copy()
+        p_mat.data = p_data
+        m_mat = qp.M.copy()
+        m_mat.data = m_data
+        a_eq = m_mat[: qp.n_eq]
+        g_mat = m_mat[qp.n_eq :]
+        problem = Problem(p_mat, q, g_mat, qp.h, a_eq, beq.ravel())
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
@@ -627,12 +777,6 @@ class LinearTimeVaryingMPC:
         if not ok or sol.x is None or not np.all(np.isfinite(sol.x)):
             return None, status or "failed", iters, math.nan
         z = np.asarray(sol.x, dtype=float)
-        const = float(
-            np.sum(qp.r_stage[:-1] * ref_adj[:-1] ** 2)
-            + ref_adj[-1] @ p_terminal @ ref_adj[-1]
-            + np.sum(qp.wq * u_trim**2)
-            + np.sum(qp.wr * u_first**2)
-        )
         cost = float(sol.obj) + const if sol.obj is not None else math.nan
         return z, status, iters, cost
 

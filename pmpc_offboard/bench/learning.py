@@ -180,8 +180,8 @@ def run_learning_benchmark(
     if not ok.all():
         raise ConfigError("the data flight produced non-finite samples")
     t_total = states.shape[0]
-    c = int(round(cfg.change_t_s / dt))
-    h0 = t_total - int(round(cfg.holdout_s / dt))
+    c = round(cfg.change_t_s / dt)
+    h0 = t_total - round(cfg.holdout_s / dt)
     hold_x, hold_u = states[h0:], inputs[h0:-1]
     err_nominal = rollout_position_rms_m(nominal, hold_x, hold_u, cfg.horizon)
     err_oracle = rollout_position_rms_m(oracle, hold_x, hold_u, cfg.horizon)
@@ -256,7 +256,8 @@ def markdown(result: dict[str, Any]) -> str:
     """Return item 3 as a markdown table."""
     lines = [
         f"Threshold: {result['threshold_m']:.3g} m N-step position RMS (oracle model "
-        f"{result['oracle_model_error_m']:.3g} m, wrong nominal {result['nominal_model_error_m']:.3g} m).",
+        f"{result['oracle_model_error_m']:.3g} m, wrong nominal "
+        f"{result['nominal_model_error_m']:.3g} m).",
         "",
         "| variant | method | target | time to threshold (s) | samples | final err (m) "
         "| best err (m) | fit p50 (ms) | fit max (ms) |",

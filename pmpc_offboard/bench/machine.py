@@ -45,6 +45,7 @@ def machine_info() -> dict[str, Any]:
         load = list(os.getloadavg())
     except OSError:
         load = None
+    usable: int | None
     try:
         usable = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):

@@ -91,6 +91,14 @@ class StepTimeConfig:
                 raise ConfigError(f"{name} must be > 0, got {v!r}")
 
 
+def available_solvers() -> tuple[str, ...]:
+    """Return the solver interfaces whose packages are installed (the product always is)."""
+    import importlib.util
+
+    needs = {"clarabel": "clarabel", "osqp": "osqp", "casadi_ipopt": "casadi"}
+    return tuple(s for s in SOLVERS if importlib.util.find_spec(needs[s]) is not None)
+
+
 def percentiles(samples_s: Sequence[float] | FloatArray) -> dict[str, float]:
     """Return p50 / p99 / max / mean in ms of time samples in s."""
     a = np.asarray(samples_s, dtype=float) * 1e3

@@ -121,7 +121,7 @@ def casadi_rhs(model: NominalModel) -> Any:
 
 
 def casadi_step(model: NominalModel) -> Any:
-    """Return a CasADi ``Function`` F(x, u) -> S_{k+1}: RK4 over ``dt_s`` in ``substeps`` (eq. 19)."""
+    """Return a CasADi ``Function`` F(x, u) -> S_{k+1}: RK4 over ``dt_s``, ``substeps`` (eq. 19)."""
     ca = import_casadi()
     rhs = casadi_rhs(model)
     x = ca.SX.sym("x", NX)
@@ -154,7 +154,7 @@ class CasadiNMPC:
         warm_start_multipliers: bool = True,
         time_fn: Callable[[], float] = time.perf_counter,
     ) -> None:
-        """Build the NLP for ``config`` (horizon, weights, bounds) on ``model`` (nominal default)."""
+        """Build the NLP of ``config`` (horizon, weights, bounds) on ``model`` (default nominal)."""
         ca = import_casadi()
         self.config = config if config is not None else MPCConfig()
         cfg = self.config

@@ -42,26 +42,33 @@ CHECKPOINT_FORMAT = "pmpc-offboard/pool-checkpoint/1"
 
 @dataclass(frozen=True)
 class FitConfig:
-    """Replay fit parameters.
+    """Replay fit parameters (defaults chosen by measurement on the real fixtures).
 
-    ``pool_capacity`` is 𝒩 of Alg. 3 step 1 (500 transitions = the latest 10 s at 50 Hz);
-    ``horizon`` is N of Alg. 3 step 3 (the MPC's, ``MPCConfig.horizon``); ``fit_every`` ticks
-    between refits (Alg. 3 step 13; 25 = every 0.5 s, what a learner worker achieves);
-    errors are counted once the pool has accepted ``warmup_transitions`` (before that the
-    controller flies the nominal model, DESIGN.md); ``calibrate_nominal`` scales the nominal
-    thrust map to the log's median airborne thrust. The learner's ridge is 1e-3 rather than the
-    learner's default 1e-6: measured on the real fixtures, 20-step open-loop rollouts of the
-    1e-6 model diverge from ~1 % of the states (p99 error 10 m on the brownout log), the 1e-3
-    model's do not (p99 0.06 m).
+    - ``pool_capacity``: 𝒩 of Alg. 3 step 1 (2000 transitions = the latest 40 s at 50 Hz);
+    - ``horizon``: N of Alg. 3 step 3 (the MPC's, ``MPCConfig.horizon``);
+    - ``fit_every``: ticks between refits (Alg. 3 step 13; 10 = every 0.2 s, what a learner
+      worker achieves beside the control loop);
+    - ``eval_every``: errors are evaluated from the ticks of every ``eval_every``-th refit block
+      (for speed; the nominal is evaluated from every tick of those blocks too);
+    - ``warmup_transitions``: errors count once the pool has accepted this many (before that the
+      controller flies the nominal model, DESIGN.md);
+    - ``calibrate_nominal``: the nominal thrust map is scaled to the log's median airborne thrust;
+    - ``learner``: residual target on that nominal, ridge 1e-2. Measured (20-step position error,
+      brownout / motor-failure / SITL sample): delta target with the learner's default ridge 1e-6
+      diverges from ~1 % of the states (p99 10 m); delta + ridge 1e-3, pool 500: 0.043 / 0.144 /
+      0.078 m; residual + 1e-2, pool 2000: 0.034 / 0.083 / 0.058 m; nominal 0.047 / 0.127 / 0.141.
     """
 
     interface: str = "attitude"
-    pool_capacity: int = 500
+    pool_capacity: int = 2000
     horizon: int = 20
-    fit_every: int = 25
+    fit_every: int = 10
+    eval_every: int = 2
     warmup_transitions: int = 250
     calibrate_nominal: bool = True
-    learner: LearnerConfig = field(default_factory=lambda: LearnerConfig(ridge=1e-3))
+    learner: LearnerConfig = field(
+        default_factory=lambda: LearnerConfig(target="residual", ridge=1e-2)
+    )
     nominal_params: QuadrotorParams = field(default_factory=QuadrotorParams)
 
     def __post_init__(self) -> None:
@@ -74,7 +81,7 @@ class FitConfig:
                 f"FitConfig.warmup_transitions must be an integer >= 0, got"
                 f" {self.warmup_transitions!r}"
             )
-        for name in ("pool_capacity", "horizon", "fit_every"):
+        for name in ("pool_capacity", "horizon", "fit_every", "eval_every"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
                 raise ConfigError(f"FitConfig.{name} must be a positive integer, got {v!r}")
@@ -193,13 +200,18 @@ def replay_fit(series: FlightSeries, cfg: FitConfig | None = None) -> FitResult:
         t = series.t_s[seg.start : seg.stop]
         seg_rows: list[np.ndarray] = []
         n_tr = 0
-        for k0 in range(0, s.shape[0] - 1, cfg.fit_every):
+        # The nominal model never changes: its errors from every tick in one batch.
+        nom1, nomn = _block_errors(nominal, s, u, np.arange(s.shape[0]), n_h)
+        for b, k0 in enumerate(range(0, s.shape[0] - 1, cfg.fit_every)):
             ks = np.arange(k0, min(k0 + cfg.fit_every, s.shape[0] - 1))
             # Predict first with the model trained on data up to S_k0 only (prequential) ...
-            if learner.fitted and pool.accepted >= cfg.warmup_transitions:
+            if (
+                learner.fitted
+                and pool.accepted >= cfg.warmup_transitions
+                and b % cfg.eval_every == 0
+            ):
                 l1, ln = _block_errors(learner.model(), s, u, ks, n_h)
-                m1, mn = _block_errors(nominal, s, u, ks, n_h)
-                seg_rows.append(np.column_stack([t[ks], l1, m1, ln, mn]))
+                seg_rows.append(np.column_stack([t[ks], l1, nom1[ks], ln, nomn[ks]]))
             # ... then Alg. 3 steps 8-11: store (S_{k-1}, U_{k-1}, S_k) (NaN input is rejected)
             for j in ks + 1:
                 n_tr += int(pool.add(s[j - 1], u[j - 1], s[j]))
@@ -283,6 +295,7 @@ def save_checkpoint(path: str | Path, result: FitResult, cfg: FitConfig, dt_s: f
         "interface": cfg.interface,
         "dt_s": dt_s,
         "learner": asdict(cfg.learner),
+        "nominal_params": asdict(result.nominal_params),
         "model_version": result.learner.version,
         "source": result.summary.get("log"),
     }
@@ -294,6 +307,8 @@ def save_checkpoint(path: str | Path, result: FitResult, cfg: FitConfig, dt_s: f
 
 def load_checkpoint(path: str | Path) -> tuple[ArtificialSystem, PoolSnapshot]:
     """Return a learner refitted on a checkpoint's pool (its model = the saved final model).
+
+    With the residual target the nominal model is rebuilt from the saved (calibrated) params.
 
     Raises ``LogFormatError`` if the file is not a pool checkpoint of this project.
     """
@@ -310,8 +325,16 @@ def load_checkpoint(path: str | Path) -> tuple[ArtificialSystem, PoolSnapshot]:
     lc = {k: v for k, v in meta["learner"].items() if k in known}
     if "mlp_hidden" in lc:
         lc["mlp_hidden"] = tuple(lc["mlp_hidden"])
-    learner = ArtificialSystem(
-        LearnerConfig(**lc), interface=Interface(meta["interface"]), dt_s=float(meta["dt_s"])
-    )
+    lcfg = LearnerConfig(**lc)
+    iface = Interface(meta["interface"])
+    dt_s = float(meta["dt_s"])
+    nominal = None
+    if lcfg.target == "residual":
+        pk = {f.name for f in fields(QuadrotorParams)}
+        pp = {k: v for k, v in meta.get("nominal_params", {}).items() if k in pk}
+        if "inertia_kg_m2" in pp:
+            pp["inertia_kg_m2"] = tuple(pp["inertia_kg_m2"])
+        nominal = nominal_model(iface, QuadrotorParams(**pp), dt_s)
+    learner = ArtificialSystem(lcfg, interface=iface, dt_s=dt_s, nominal=nominal)
     learner.fit(snap)
     return learner, snap

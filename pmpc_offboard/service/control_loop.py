@@ -178,6 +178,8 @@ class ControlLoop:
         #: set once when the stale limit is crossed (the supervisor waits on it).
         self.stale_limit_event = asyncio.Event()
         self.last_state: AssembledState | None = None
+        #: (trajectory time s, position m NED, reference position m NED) of every tracking tick.
+        self.track_log: list[tuple[float, FloatArray, FloatArray]] = []
 
     # -- mode -------------------------------------------------------------------------------
 
@@ -349,6 +351,9 @@ class ControlLoop:
         self.last_state = st
         ref = self.plan.ref_position(t)
         self.last_error_m = float(np.linalg.norm(x[POS] - ref))
+        t_traj = self.plan.trajectory_time_s(t)
+        if t_traj is not None:
+            self.track_log.append((t_traj, x[POS].copy(), ref))
         self._record(st, x, t, kind, u_raw, safe.u, int(safe.flags), res, step_s, latency, miss)
 
     def _send(self, u: FloatArray, t_s: float) -> None:

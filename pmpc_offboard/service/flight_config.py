@@ -17,8 +17,6 @@ from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.config import dataclass_from_dict
 from pmpc_offboard.errors import ConfigError
 
-#: Allowed values of :attr:`FlightConfig.reference_clock`.
-REFERENCE_CLOCKS = ("track_start", "vehicle")
 #: Allowed values of :attr:`FlightConfig.takeoff`.
 TAKEOFF_MODES = ("px4",)
 
@@ -70,9 +68,12 @@ class FlightConfig:
     takeoff: str = "px4"
     #: [m/s] speed of the approach from the take-off point to the reference start.
     approach_speed_m_s: float = 0.5
-    #: trajectory clock: ``track_start`` (t = 0 when tracking starts) or ``vehicle`` (t = vehicle
-    #: time since boot, so a simulator scenario and the metric phases line up with the paper run).
-    reference_clock: str = "track_start"
+    #: [s] vehicle time at which tracking starts (trajectory time 0). None: right after an
+    #: approach from the take-off point to the trajectory's start. When set, the vehicle holds
+    #: its take-off point until then and the built-in simulator starts its scenario clock at the
+    #: same instant, so t_traj, scenario events and metric phases line up with the in-process
+    #: reproduction (which starts hovering 1 m above the origin at t = 0).
+    track_start_s: float | None = None
     #: land and disarm at the end of the track (False: switch to hold and leave it to the pilot).
     land_at_end: bool = True
     #: must be True to arm anything that is not the built-in simulator.
@@ -147,10 +148,10 @@ class FlightConfig:
             raise ConfigError(f"takeoff must be one of {TAKEOFF_MODES}, got {self.takeoff!r}")
         if self.approach_speed_m_s <= 0.0:
             raise ConfigError("approach_speed_m_s must be > 0")
-        if self.reference_clock not in REFERENCE_CLOCKS:
-            raise ConfigError(
-                f"reference_clock must be one of {REFERENCE_CLOCKS}, got {self.reference_clock!r}"
-            )
+        if self.track_start_s is not None and not (
+            math.isfinite(self.track_start_s) and 0.0 <= self.track_start_s <= 600.0
+        ):
+            raise ConfigError(f"track_start_s must be in [0, 600] s, got {self.track_start_s!r}")
         if self.sim_time_mode not in ("lockstep", "realtime"):
             raise ConfigError(
                 f"sim_time_mode must be lockstep|realtime, got {self.sim_time_mode!r}"

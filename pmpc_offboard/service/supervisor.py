@@ -30,7 +30,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from pmpc_offboard.algorithm.layout import POS, YAW
+from pmpc_offboard.algorithm.layout import POS, VEL, YAW
 from pmpc_offboard.errors import VehicleError
 from pmpc_offboard.service.control_loop import ControlLoop, LoopMode
 from pmpc_offboard.service.flight_config import FlightConfig
@@ -54,6 +54,7 @@ class Phase(StrEnum):
     TAKEOFF = "takeoff"
     OFFBOARD = "offboard"
     APPROACH = "approach"
+    HOLD = "hold"
     TRACK = "track"
     LAND = "land"
     DISARM = "disarm"
@@ -314,13 +315,14 @@ class Supervisor:
         self._set_phase(Phase.TAKEOFF)
         await self._command("takeoff", self.vehicle.takeoff())
         alt = cfg.takeoff_alt_m
-        await self._until(
-            lambda: self.status.in_air and -self._state()[POS][2] >= 0.8 * alt,
-            cfg.phase_timeout_s,
-            f"take-off to {0.8 * alt:.2f} m",
-        )
+
+        def climbed() -> bool:
+            x = self._state()
+            return self.status.in_air and -x[POS][2] >= 0.8 * alt and abs(x[VEL][2]) < 0.15
+
+        await self._until(climbed, cfg.phase_timeout_s, f"take-off to {alt:.2f} m")
         # Let the take-off settle (PX4 reaches its height, then loiters).
-        await self._vehicle_sleep(1.0, "take-off settling")
+        await self._vehicle_sleep(0.5, "take-off settling")
 
         self._set_phase(Phase.OFFBOARD)
         x = self._state()
@@ -330,7 +332,7 @@ class Supervisor:
         await self._command("offboard", self.vehicle.set_mode_offboard())
         await self._until(lambda: self.status.mode == "OFFBOARD", cfg.phase_timeout_s, "OFFBOARD")
 
-        if cfg.reference_clock == "track_start":
+        if cfg.track_start_s is None:
             self._set_phase(Phase.APPROACH)
             x = self._state()
             t_now = self.assembler.vehicle_time_s
@@ -338,7 +340,15 @@ class Supervisor:
             await self._vehicle_sleep(dur + 1.0, "the approach")
             t0 = self.assembler.vehicle_time_s
         else:
-            t0 = 0.0
+            # Hold the take-off point until the scheduled start (the simulator's scenario clock
+            # starts then too), like the in-process reproduction's initial hover.
+            self._set_phase(Phase.HOLD)
+            t0 = cfg.track_start_s
+            wait_s = t0 - self.assembler.vehicle_time_s
+            if wait_s < 0.0:
+                log.warning("tracking starts %.2f s late (track_start_s %.2f s)", -wait_s, t0)
+            else:
+                await self._vehicle_sleep(wait_s, "the scheduled track start")
         self.plan.track(t0)
         self._set_phase(Phase.TRACK)
         self.report.track_start_s = self.assembler.vehicle_time_s

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from dataclasses import replace
@@ -78,11 +79,17 @@ def _fd_jacobians(f, x: np.ndarray, u: np.ndarray, eps: float = 1e-6) -> tuple[n
     u = np.atleast_2d(u)
     nx, nu = x.shape[1], u.shape[1]
     a = np.stack(
-        [(f(x + eps * np.eye(nx)[j], u) - f(x - eps * np.eye(nx)[j], u)) / (2 * eps) for j in range(nx)],
+        [
+            (f(x + eps * np.eye(nx)[j], u) - f(x - eps * np.eye(nx)[j], u)) / (2 * eps)
+            for j in range(nx)
+        ],
         axis=2,
     )
     b = np.stack(
-        [(f(x, u + eps * np.eye(nu)[j]) - f(x, u - eps * np.eye(nu)[j])) / (2 * eps) for j in range(nu)],
+        [
+            (f(x, u + eps * np.eye(nu)[j]) - f(x, u - eps * np.eye(nu)[j])) / (2 * eps)
+            for j in range(nu)
+        ],
         axis=2,
     )
     return a, b
@@ -158,7 +165,10 @@ def test_config_out_of_range_is_rejected_naming_the_field(field: str, value: obj
 def test_paper_config_is_the_paper_form() -> None:
     cfg = LearnerConfig.paper()
     assert (cfg.method, cfg.target, cfg.linear_skip, cfg.learning_rate) == (
-        "paper_gd", "state", False, 0.01,
+        "paper_gd",
+        "state",
+        False,
+        0.01,
     )
 
 
@@ -204,7 +214,7 @@ def test_non_finite_or_misshaped_input_raises_at_the_api(train: PoolSnapshot) ->
         m.predict(train.s[:3], train.u[:2])
     bad = PoolSnapshot(train.s[:20].copy(), train.u[:20], train.s_next[:20])
     bad.s[3, 3] = np.nan
-    with pytest.raises(InputError, match="snapshot.s "):
+    with pytest.raises(InputError, match=r"snapshot\.s "):
         sys_.fit(bad)
     with pytest.raises(InputError, match="budget"):
         sys_.fit(train, budget=0)
@@ -237,13 +247,19 @@ def _linear_data(n: int, seed: int) -> PoolSnapshot:
     [
         LearnerConfig(features="raw", method="lstsq", target="state", ridge=0.0),
         LearnerConfig(features="raw", method="lstsq", target="delta", ridge=0.0),
-        LearnerConfig(features="raw", method="rls", target="delta", forgetting_factor=1.0, rls_initial_variance=1e8),
+        LearnerConfig(
+            features="raw",
+            method="rls",
+            target="delta",
+            forgetting_factor=1.0,
+            rls_initial_variance=1e8,
+        ),
     ],
     ids=["lstsq-state", "lstsq-delta", "rls-delta"],
 )
 def test_known_linear_system_is_recovered_exactly(cfg: LearnerConfig) -> None:
     # GIVEN transitions of x+ = A x + B u + c and the raw feature map [S, U] with the linear skip
-    a, b, c = _linear_system()
+    a, b, _ = _linear_system()
     sys_ = ArtificialSystem(cfg, interface=Interface.TORQUE, nx=5, nu=2)
     sys_.fit(_linear_data(400, seed=4))
     m = sys_.model()
@@ -303,14 +319,19 @@ def test_translation_invariance_generalises_to_unseen_positions(train: PoolSnaps
     sys_ = ArtificialSystem()
     sys_.fit(train)
     far = _plant_data(300, seed=9)
-    shifted = PoolSnapshot(far.s + np.r_[100.0, -80.0, -30.0, np.zeros(9)], far.u,
-                           far.s_next + np.r_[100.0, -80.0, -30.0, np.zeros(9)])
+    shifted = PoolSnapshot(
+        far.s + np.r_[100.0, -80.0, -30.0, np.zeros(9)],
+        far.u,
+        far.s_next + np.r_[100.0, -80.0, -30.0, np.zeros(9)],
+    )
     e_near = sys_.model().prediction_error(far).rms
     e_far = sys_.model().prediction_error(shifted).rms
     np.testing.assert_allclose(e_far, e_near, rtol=1e-6, atol=1e-9)
 
 
-def test_delta_target_beats_the_papers_state_target(train: PoolSnapshot, test_set: PoolSnapshot) -> None:
+def test_delta_target_beats_the_papers_state_target(
+    train: PoolSnapshot, test_set: PoolSnapshot
+) -> None:
     # Same paper rule (eq. 10) and budget: predicting the change learns far faster (DESIGN.md)
     budget = 300
     paper = ArtificialSystem(LearnerConfig.paper(max_iterations=budget))
@@ -322,7 +343,9 @@ def test_delta_target_beats_the_papers_state_target(train: PoolSnapshot, test_se
     assert float(e_delta[3:6].max()) < 0.2 * float(e_paper[3:6].max())
 
 
-def test_closed_form_solve_beats_gradient_descent(train: PoolSnapshot, test_set: PoolSnapshot) -> None:
+def test_closed_form_solve_beats_gradient_descent(
+    train: PoolSnapshot, test_set: PoolSnapshot
+) -> None:
     gd = ArtificialSystem(LearnerConfig(method="paper_gd", learning_rate=0.002, max_iterations=300))
     ls = ArtificialSystem(LearnerConfig(method="lstsq"))
     r_gd, r_ls = gd.fit(train), ls.fit(train)
@@ -359,14 +382,18 @@ class _WrongNominal:
         return self._p.trim_input(x)
 
 
-def test_residual_on_a_wrong_nominal_beats_the_nominal(train: PoolSnapshot, test_set: PoolSnapshot) -> None:
+def test_residual_on_a_wrong_nominal_beats_the_nominal(
+    train: PoolSnapshot, test_set: PoolSnapshot
+) -> None:
     nominal = _WrongNominal()
     sys_ = ArtificialSystem(LearnerConfig(target="residual"), nominal=nominal)
     sys_.fit(train)
     e_nom = np.sqrt(np.mean((nominal.predict(test_set.s, test_set.u) - test_set.s_next) ** 2, 0))
     e_res = sys_.model().prediction_error(test_set).rms
     assert float(e_res[3:6].max()) < 0.1 * float(e_nom[3:6].max())
-    np.testing.assert_allclose(sys_.model().trim_input(test_set.s[0]), nominal.trim_input(test_set.s[0]))
+    np.testing.assert_allclose(
+        sys_.model().trim_input(test_set.s[0]), nominal.trim_input(test_set.s[0])
+    )
 
 
 def test_trim_input_of_a_learned_model_is_the_hover_input(train: PoolSnapshot) -> None:
@@ -508,7 +535,7 @@ def test_paper_gd_stops_when_the_stop_test_holds() -> None:
 def test_paper_gd_error_decreases_over_successive_fits(train: PoolSnapshot) -> None:
     sys_ = ArtificialSystem(LearnerConfig.paper(max_iterations=50, learning_rate=1e-3))
     errors = [sys_.fit(train).train_error for _ in range(4)]
-    assert all(b < a for a, b in zip(errors, errors[1:], strict=False))
+    assert all(b < a for a, b in itertools.pairwise(errors))
 
 
 # ------------------------------------------------------------------------------------------
@@ -530,11 +557,17 @@ def test_versions_increase_and_published_models_are_immutable(train: PoolSnapsho
 
 @pytest.mark.parametrize(
     "cfg",
-    [LearnerConfig(), LearnerConfig(method="rls"), LearnerConfig(method="mlp_adam", max_iterations=20),
-     LearnerConfig.paper(max_iterations=20)],
+    [
+        LearnerConfig(),
+        LearnerConfig(method="rls"),
+        LearnerConfig(method="mlp_adam", max_iterations=20),
+        LearnerConfig.paper(max_iterations=20),
+    ],
     ids=["lstsq", "rls", "mlp", "paper"],
 )
-def test_same_data_and_seed_give_the_same_weights_bit_for_bit(cfg: LearnerConfig, train: PoolSnapshot) -> None:
+def test_same_data_and_seed_give_the_same_weights_bit_for_bit(
+    cfg: LearnerConfig, train: PoolSnapshot
+) -> None:
     snap = PoolSnapshot(train.s[:300], train.u[:300], train.s_next[:300])
     preds = []
     for _ in range(2):
@@ -621,11 +654,13 @@ def test_rls_forgetting_discounts_old_rows() -> None:
 # ------------------------------------------------------------------------------------------
 
 
-def excitation_flight(duration_s: float, seed: int, plant: ToyAttitudePlant) -> tuple[np.ndarray, np.ndarray]:
+def excitation_flight(
+    duration_s: float, seed: int, plant: ToyAttitudePlant
+) -> tuple[np.ndarray, np.ndarray]:
     """States (T+1, 12) and inputs (T, 4) of a flight between random targets (a PD law plus
     coloured noise on the commanded acceleration), 50 Hz."""
     rng = np.random.default_rng(seed)
-    n = int(round(duration_s / DT))
+    n = round(duration_s / DT)
     x = np.zeros((n + 1, 12))
     x[0, 2] = -1.0
     u = np.zeros((n, 4))
@@ -677,7 +712,11 @@ def test_variant_comparison_on_a_flight(caplog: pytest.LogCaptureFixture) -> Non
         pos20[name] = float(e20.rms[0:3].max())
         log.info(
             "%-34s 1-step vel %.1e m/s, rate %.1e rad/s | 20-step pos %.1e m, vel %.1e m/s",
-            name, e1.rms[3:6].max(), e1.rms[9:12].max(), pos20[name], e20.rms[3:6].max(),
+            name,
+            e1.rms[3:6].max(),
+            e1.rms[9:12].max(),
+            pos20[name],
+            e20.rms[3:6].max(),
         )
     # THEN (measured ordering, with margins)
     assert pos20["lstsq residual"] < pos20["lstsq delta"] < pos20["lstsq state"]

@@ -197,6 +197,8 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
                 assert hb.custom_mode == 3 << 16  # POSCTL
                 assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
                 assert ap.failsafe is not None
+                text = await gcs.recv("STATUSTEXT", 2.0)
+                assert "Failsafe" in text.text
 
                 # WHEN MAVSDK comes back and lands
                 await m.add_any_connection(f"udpin://0.0.0.0:{port}")

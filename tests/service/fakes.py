@@ -174,7 +174,10 @@ class FakeVehicle:
             u = self._u
             acc = np.array([-9.8 * math.tan(u[2]), 9.8 * math.tan(u[1]), -(u[0] - 0.4) * 20.0])
             self.vel = 0.98 * self.vel + acc * dt
-            if self.last_setpoint_t is not None and self.t_s - self.last_setpoint_t > self.com_of_loss_t_s:
+            lost = self.last_setpoint_t is not None and (
+                self.t_s - self.last_setpoint_t > self.com_of_loss_t_s
+            )
+            if lost:
                 self.failsafe = "offboard_loss"
                 self.mode = "AUTO_LOITER"
                 self._hb()
@@ -190,7 +193,9 @@ class FakeVehicle:
             cut = self.telemetry_cut
             if cut is None or not (cut[0] <= self.t_s < cut[1]):
                 rx = time.monotonic()
-                self.assembler.on_position(PositionSample(self.t_s, self.pos.copy(), self.vel.copy(), rx))
+                self.assembler.on_position(
+                    PositionSample(self.t_s, self.pos.copy(), self.vel.copy(), rx)
+                )
                 self.assembler.on_attitude(
                     AttitudeSample(self.t_s, np.array([0.0, 0.0, self.yaw]), np.zeros(3), rx)
                 )
@@ -202,3 +207,9 @@ class FakeVehicle:
                     self.notify()
             n += 1
             await asyncio.sleep(self.dt_s / self.speed)
+
+
+async def until(pred, poll_s: float = 0.005) -> None:
+    """Wait until ``pred()`` is true (polling: the fakes have no events to wait on)."""
+    while not pred():  # noqa: ASYNC110
+        await asyncio.sleep(poll_s)

@@ -1,4 +1,4 @@
-"""Property tests of the safety filter: no setpoint crosses the tilt/thrust/rate limits or the fence."""
+"""Property tests of the safety filter: no setpoint crosses tilt/thrust/rate limits or the fence."""
 
 from __future__ import annotations
 

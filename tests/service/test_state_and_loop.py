@@ -18,7 +18,7 @@ from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import COLUMNS, ControllerLog
 from pmpc_offboard.service.safety import SafetyLimits
 from pmpc_offboard.service.state_assembly import AttitudeSample, PositionSample, StateAssembler
-from tests.service.fakes import FakeController
+from tests.service.fakes import FakeController, until
 from tests.service.test_supervisor import LineTrajectory
 
 
@@ -149,8 +149,7 @@ async def test_off_mode_sends_nothing_even_if_step_running(tmp_path):
     loop.set_mode(LoopMode.TRACK)
     task = asyncio.create_task(loop.run())
     sim.publish()
-    while len(sim.sent) < 3:
-        await asyncio.sleep(0.001)
+    await until(lambda: len(sim.sent) >= 3, 0.001)
     await asyncio.sleep(0.01)  # a step is running now
     n = len(sim.sent)
     loop.stop_commanding("mode_exit")
@@ -184,7 +183,7 @@ def test_flight_config_from_dict_and_validation():
         ({"thrust_min_norm": 0.9, "thrust_max_norm": 0.5}, "thrust"),
         ({"geofence_min_ned_m": [0, 0, 0], "geofence_max_ned_m": [0, 1, 1]}, "geofence"),
         ({"prestream_s": 0.5}, "prestream_s"),
-        ({"reference_clock": "wall"}, "reference_clock"),
+        ({"track_start_s": -1.0}, "track_start_s"),
         ({"nonsense": 1}, "nonsense"),
         ({"takeoff_alt_m": 20.0}, "takeoff_alt_m"),
     ]:

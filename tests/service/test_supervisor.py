@@ -15,7 +15,7 @@ from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.safety import SafetyLimits
 from pmpc_offboard.service.state_assembly import StateAssembler
 from pmpc_offboard.service.supervisor import Outcome, Phase, Supervisor, VehicleStatus
-from tests.service.fakes import FakeController, FakeVehicle
+from tests.service.fakes import FakeController, FakeVehicle, until
 
 SPEED = 4.0
 
@@ -137,8 +137,7 @@ async def test_operator_takeover_stops_setpoints_and_never_reenters():
     switched = {}
 
     async def gcs():
-        while sup.phase is not Phase.TRACK:
-            await asyncio.sleep(0.005)
+        await until(lambda: sup.phase is Phase.TRACK)
         await asyncio.sleep(0.5 / SPEED)
         switched["t"] = vehicle.t_s
         vehicle.gcs_set_mode("AUTO_LOITER")
@@ -162,8 +161,7 @@ async def test_short_telemetry_cut_holds_then_resumes():
     sup, loop, vehicle = build(duration_s=5.0)
 
     async def cut():
-        while sup.phase is not Phase.TRACK:
-            await asyncio.sleep(0.005)
+        await until(lambda: sup.phase is Phase.TRACK)
         t = vehicle.t_s + 0.5
         vehicle.telemetry_cut = (t, t + 0.5)
 
@@ -184,12 +182,10 @@ async def test_long_telemetry_cut_lets_px4_failsafe_act():
     sup, loop, vehicle = build(duration_s=8.0)
 
     async def cut():
-        while sup.phase is not Phase.TRACK:
-            await asyncio.sleep(0.005)
+        await until(lambda: sup.phase is Phase.TRACK)
         t = vehicle.t_s + 0.3
         vehicle.telemetry_cut = (t, t + 3.0)
-        while vehicle.mode == "OFFBOARD":
-            await asyncio.sleep(0.005)
+        await until(lambda: vehicle.mode != "OFFBOARD")
         await asyncio.sleep(2.5 / SPEED)
         await vehicle.land()  # PX4's hold, then the operator lands
 
@@ -209,8 +205,7 @@ async def test_stop_request_mid_track_lands_and_disarms():
     sup, loop, vehicle = build(duration_s=20.0)
 
     async def interrupt():
-        while sup.phase is not Phase.TRACK:
-            await asyncio.sleep(0.005)
+        await until(lambda: sup.phase is Phase.TRACK)
         await asyncio.sleep(0.5 / SPEED)
         sup.request_stop()
 

@@ -1,4 +1,4 @@
-"""Autopilot: commander rules, offboard failsafe, controller performance, mixer limits, bad input."""
+"""Autopilot: commander rules, offboard failsafe, controller performance, mixer limits, input."""
 
 from __future__ import annotations
 
@@ -18,7 +18,12 @@ from sim_bridge.autopilot import (
     FlightMode,
     LandedState,
 )
-from sim_bridge.physics import Airframe, TrueParams, rotor_commands_to_speeds
+from sim_bridge.physics import (
+    Airframe,
+    TrueParams,
+    rotor_commands_to_speeds,
+    torque_inputs_from_rotor_speeds,
+)
 from sim_bridge.scenario import Scenario, Wind
 from sim_bridge.sim import Simulation
 
@@ -111,6 +116,39 @@ def test_esc_map_equals_physics_helper() -> None:
     np.testing.assert_allclose(omega, ref, rtol=1e-12)
 
 
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_mixer_signs_match_the_plant(axis: int) -> None:
+    # GIVEN a positive differential command on one axis WHEN mixed (quad-X, PX4 motor order)
+    ap = Autopilot()
+    cmd = [0.0, 0.0, 0.0]
+    cmd[axis] = 0.1
+    omega = ap._mix_and_map(0.5, cmd[0], cmd[1], cmd[2], TrueParams())
+    # THEN the plant's own allocation sees a positive torque on that axis only (FRD)
+    u = torque_inputs_from_rotor_speeds(omega, Airframe())
+    torque = np.array([0.117 * u[1], 0.117 * u[2], u[3]])
+    assert torque[axis] > 0.0
+    others = np.delete(torque, axis)
+    np.testing.assert_allclose(others, 0.0, atol=1e-12)
+    assert u[0] == pytest.approx(4 * (ap.allocation.thrust_min_n + 0.5 * (
+        ap.allocation.thrust_max_n - ap.allocation.thrust_min_n)), rel=1e-9)
+    # and the torque per unit command is what the controllers assume
+    assert torque[axis] == pytest.approx(0.1 * ap.allocation.torque_per_command_n_m[axis])
+
+
+def test_mixer_keeps_attitude_authority_when_saturated() -> None:
+    # GIVEN a roll demand far beyond what the rotors give at a high collective
+    ap = Autopilot()
+    omega = ap._mix_and_map(0.9, 3.0, 0.0, 0.0, TrueParams())
+    u = ap.rotor_commands
+    # THEN the collective is lowered to keep roll torque (airmode off: never raised) ...
+    assert ap.thrust_norm < 0.9
+    assert u.min() == pytest.approx(0.0) and u.max() == pytest.approx(1.0)
+    assert torque_inputs_from_rotor_speeds(omega, Airframe())[1] > 0.0
+    # ... and a huge demand at hover keeps the hover collective (centred, not cut to zero)
+    ap._mix_and_map(0.33, 5.0, -5.0, 0.0, TrueParams())
+    assert ap.thrust_norm == pytest.approx(0.33)
+
+
 # ----------------------------------------------------------------------------- commander rules
 def test_offboard_denied_without_a_prior_stream() -> None:
     sim = _hover_sim()
@@ -144,7 +182,9 @@ def test_offboard_denied_without_a_prior_stream() -> None:
     [(0, FlightMode.POSCTL), (4, FlightMode.AUTO_LAND), (5, FlightMode.AUTO_LOITER),
      (3, FlightMode.AUTO_RTL)],
 )
-def test_stream_loss_triggers_failsafe_after_com_of_loss_t(action: int, expected: FlightMode) -> None:
+def test_stream_loss_triggers_failsafe_after_com_of_loss_t(
+    action: int, expected: FlightMode
+) -> None:
     params = AutopilotParams(COM_OBL_RC_ACT=action, COM_OF_LOSS_T=1.0)
     sim = _hover_sim(autopilot_params=params)
     ap = sim.autopilot
@@ -348,7 +388,7 @@ def test_torque_interface_bypasses_inner_loops() -> None:
     sim.advance(0.02)
     np.testing.assert_allclose(ap.omega_cmd_rad_s, 500.0, rtol=1e-6)  # hover speed by design
     # a roll torque U2 > 0 rolls right (FRD)
-    _stream(sim, lambda t: ap.set_actuator_target(t, u + [0.0, 0.02, 0.0, 0.0]), 0.3)
+    _stream(sim, lambda t: ap.set_actuator_target(t, u + np.array([0.0, 0.02, 0.0, 0.0])), 0.3)
     assert sim.state[9] > 0.0
 
 
@@ -374,7 +414,11 @@ def test_rotor_speeds_never_leave_limits() -> None:
     p0 = sim.state[:3].copy()
     for jump in ([8.0, 0.0, 0.0], [0.0, -8.0, -4.0], [-8.0, 8.0, 3.0]):
         target = p0 + np.array(jump)
-        fly(2.5, lambda t, tg=target: ap.set_position_target_ned(t, tg))
+
+        def send(t: float, tg: np.ndarray = target) -> None:
+            ap.set_position_target_ned(t, tg)
+
+        fly(2.5, send)
         if ap.mode is not FlightMode.OFFBOARD:
             assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is CommandResult.ACCEPTED
     fly(1.0, lambda t: ap.set_attitude_target(t, None, (20.0, -20.0, 10.0), 0.95, 128))

@@ -16,7 +16,7 @@ def test_demo_flies_takeoff_waypoints_land() -> None:
     assert len(report.waypoint_errors_m) == 4 and max(report.waypoint_errors_m) < 0.25
     assert report.landed and report.disarmed
     lo, hi = report.rotor_speed_range_rad_s
-    assert 110.0 <= lo and hi <= 860.0
+    assert lo >= 110.0 and hi <= 860.0
     assert abs(report.final_pos_ned_m[0]) < 0.3 and abs(report.final_pos_ned_m[1]) < 0.3
     assert len(report.trace_t_s) == len(report.trace_pos_ned_m) > 100
 

@@ -558,3 +558,53 @@ def test_physics_is_pure():
         "pmpc_offboard.algorithm.layout",
         "pmpc_offboard.errors",
     }
+
+
+def test_angles_stay_in_their_ranges_and_the_attitude_is_continuous():
+    # GIVEN the full rigid body pitching up through +90° (a loop)
+    x = hover_state(-100.0)
+    x[7] = 0.5 * math.pi - 0.002
+    x[10] = 3.0
+    plant = QuadrotorPlant(effects=Effects(ground_contact=False), x0=x)
+    r_before = rotation_from_euler(*x[6:9])
+    x1 = plant.step([W_HOVER] * 4)
+    # THEN pitch is folded back into [-π/2, π/2] (roll and yaw turn by π), same attitude
+    assert abs(x1[7]) <= 0.5 * math.pi
+    assert abs(abs(x1[6]) - math.pi) < 0.05 and abs(abs(x1[8]) - math.pi) < 0.05
+    assert np.max(np.abs(rotation_from_euler(*x1[6:9]) - r_before)) < 0.01
+    assert x1[10] < 0.0  # the folded pitch now decreases
+    # AND a fast yaw spin keeps yaw wrapped to [-π, π)
+    x = hover_state(-100.0)
+    x[11] = 20.0
+    plant = QuadrotorPlant(effects=Effects.none(), x0=x)
+    for _ in range(1000):
+        x = plant.step([W_HOVER] * 4)
+        assert -math.pi <= x[8] < math.pi
+    assert x[11] == pytest.approx(20.0)
+
+
+def test_effects_are_validated_and_default_to_all():
+    assert Effects() == Effects.all()
+    assert Effects.none().rotor_gyroscopic  # eq. (1) contains the J_R Ω_R term
+    with pytest.raises(ConfigError, match="aero_drag"):
+        Effects(aero_drag="yes")  # type: ignore[arg-type]
+
+
+@pytest.mark.slow
+def test_plant_with_scenario_runs_60_s_well_inside_the_10x_real_time_budget():
+    # The whole sim (physics + autopilot) must do 60 s in < 6 s; the plant's share (all effects,
+    # 1 kHz, battery scenario, airborne throughout) must stay below 4 s of CPU time.
+    import time
+
+    from sim_bridge.scenario import named_scenario
+
+    scen = named_scenario("battery")
+    plant = QuadrotorPlant(x0=hover_state())
+    c0 = time.process_time()
+    for k in range(60_000):
+        t = k * 1e-3
+        plant.step([W_HOVER] * 4, scen.params_at(t), scen.disturbance_at(t))
+        scen.step_battery(1e-3, plant.total_thrust_n)
+    cpu_s = time.process_time() - c0
+    assert not plant.landed and abs(plant.state[2] + 10.0) < 1e-3
+    assert cpu_s < 4.0, cpu_s

@@ -128,7 +128,7 @@ def test_bad_config_and_input() -> None:
         Simulation(physics_dt_s=0.5)
     with pytest.raises(ConfigError, match="seed"):
         Simulation(seed=-1)
-    with pytest.raises(ConfigError, match="SensorNoise.pos_m"):
+    with pytest.raises(ConfigError, match=r"SensorNoise\.pos_m"):
         SensorNoise(pos_m=math.inf)
     with pytest.raises(InputError, match="duration_s"):
         Simulation().advance(-1.0)

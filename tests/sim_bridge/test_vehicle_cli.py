@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from pathlib import Path
 
 import pytest
 
@@ -76,3 +77,15 @@ async def test_tcpin_link_serves_mavlink_over_tcp() -> None:
         assert "HEARTBEAT" in got  # the arming heartbeat, sent at once
         writer.close()
         await writer.wait_closed()
+
+
+def test_scenario_from_a_toml_file(tmp_path: Path) -> None:
+    f = tmp_path / "s.toml"
+    f.write_text(
+        '[scenario]\nname = "heavy"\nbase = "nominal"\n'
+        '[[scenario.events]]\ntype = "mass"\nt_s = 5.0\nfactor = 1.2\n'
+    )
+    sc = build_scenario(build_parser().parse_args(["run", "--scenario", str(f), "--seed", "4"]))
+    assert sc.name == "heavy" and sc.seed == 4 and len(sc.events) == 1
+    f.write_text('[scenario]\nevents = [{type = "warp"}]\n')
+    assert main(["run", "--scenario", str(f)]) == 2

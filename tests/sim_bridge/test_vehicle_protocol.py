@@ -107,7 +107,7 @@ async def test_every_command_gets_the_ack_px4_gives(
     expected: int,
     follow: str | None,
 ) -> None:
-    async with vehicle_with_client(speed=4.0) as (vehicle, client):
+    async with vehicle_with_client(speed=2.0) as (vehicle, client):
         for cmd, p in before:
             assert await client.command(cmd, *p) == ACCEPTED
             if cmd == 22:  # wait until it is flying
@@ -240,7 +240,7 @@ async def test_timesync_and_ping_are_answered_with_the_simulation_clock() -> Non
 
 
 async def test_telemetry_units_and_frames() -> None:
-    async with vehicle_with_client(speed=4.0) as (vehicle, client):
+    async with vehicle_with_client(speed=2.0) as (vehicle, client):
         assert await client.command(400, 1) == ACCEPTED
         assert await client.command(22) == ACCEPTED
         for _ in range(200):
@@ -381,3 +381,50 @@ async def test_lockstep_advances_one_period_per_setpoint() -> None:
         # AND when setpoints stop for lockstep_stall_s the sim free runs again
         await asyncio.sleep(0.8)
         assert vehicle.simulation.t_s > t0 + 2.5
+
+
+async def test_tx_impairments_delay_duplicate_and_black_out() -> None:
+    from sim_bridge.impairments import ImpairmentConfig
+
+    # GIVEN 150 ms latency and every datagram duplicated on the way out
+    slow = ImpairmentConfig(latency_s=0.15, duplicate=1.0)
+    async with vehicle_with_client(tx_impairment=slow) as (_, client):
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        assert await client.command(400, 1) == ACCEPTED
+        # THEN the ACK took at least the latency, and arrives twice
+        assert loop.time() - t0 >= 0.15
+        await client.recv("COMMAND_ACK", 1.0, command=400)
+    # GIVEN an outage from 0 to 0.6 s after the link opened: nothing gets out, then it recovers
+    async with MavClient() as client:
+        link = LinkConfig(f"udpout://127.0.0.1:{client.port}", "offboard", "onboard",
+                          tx_impairment=ImpairmentConfig(outages_s=((0.0, 0.6),)))
+        async with SimVehicle(VehicleConfig(links=(link,))):
+            await asyncio.sleep(0.4)
+            assert client.rx_datagrams == 0
+            await client.recv("HEARTBEAT", 2.0)
+
+
+async def _lockstep_flight() -> tuple[float, list[float]]:
+    """Fly 150 lockstep periods with commands at fixed steps; return (t_s, final state)."""
+    async with vehicle_with_client(lockstep=True, lockstep_free_run=False) as (vehicle, client):
+        assert await client.command(511, sid.LOCAL_POSITION_NED, 20_000) == ACCEPTED
+        sp = client.mav.set_position_target_local_ned_encode(
+            0, 1, 1, 1, 0x9F8, 1.0, 0.0, -2.0, 0, 0, 0, 0, 0, 0, 0.0, 0)
+        for k in range(150):
+            if k == 5:
+                assert await client.command(400, 1) == ACCEPTED
+            if k == 60:  # 1.2 s of setpoint stream: PX4 takes OFFBOARD now
+                assert await client.command(176, 129, 6, 0) == ACCEPTED
+            client.drain()
+            client.send(sp)
+            await client.recv("LOCAL_POSITION_NED", 2.0)
+        return vehicle.simulation.t_s, [float(v) for v in vehicle.simulation.state]
+
+
+async def test_lockstep_without_free_run_is_reproducible_bit_for_bit() -> None:
+    t1, x1 = await _lockstep_flight()
+    t2, x2 = await _lockstep_flight()
+    assert t1 == pytest.approx(3.0, abs=1e-9)
+    assert x1 == x2  # exactly the same flight
+    assert x1[2] < -0.5 and x1[0] > 0.1  # and it did fly: up (NED -z) and north

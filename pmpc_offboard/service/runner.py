@@ -1,0 +1,470 @@
+"""``fly()``: the offboard daemon's library entry point (``pmpc-offboard fly`` calls it).
+
+One ``asyncio.TaskGroup`` owns every task of a flight: the MAVLink client (receiver + companion
+heartbeat), telemetry dispatch into the state assembly, the control loop (ticks clocked by vehicle
+time, with its wall-clock watchdog), the learner monitor, the optional console and the
+supervisor's state machine. ``ParallelMPC`` trains in its own worker thread (``mode='worker'``)
+and its step runs in a dedicated single thread, so neither blocks the event loop. When the
+supervisor is done (or fails) the group is cancelled, the logs are flushed and
+``out_dir/summary.json`` is written.
+
+``vehicle_uri=None`` starts the built-in simulator (``sim_bridge.vehicle.SimVehicle``) on free
+loopback ports and flies it; its scenario clock starts at ``track_start_s`` so the flight and the
+in-process reproduction see the same events at the same trajectory times.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import signal
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig, TrainingMode
+from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
+from pmpc_offboard.algorithm.references import Reference, reference_from_name
+from pmpc_offboard.config import dataclass_from_dict
+from pmpc_offboard.errors import ConfigError
+from pmpc_offboard.link.px4 import Px4Client
+from pmpc_offboard.link.transport import MavlinkLink, SigningConfig, open_link
+from pmpc_offboard.metrics import PhaseSchedule, percentiles_ms, tracking_metrics
+from pmpc_offboard.service.control_loop import ControlLoop
+from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.plan import FlightPlan
+from pmpc_offboard.service.recorder import ControllerLog
+from pmpc_offboard.service.safety import SafetyLimits
+from pmpc_offboard.service.state_assembly import StateAssembler
+from pmpc_offboard.service.supervisor import (
+    Outcome,
+    Supervisor,
+    SupervisorReport,
+    VehicleStatus,
+)
+from pmpc_offboard.service.vehicle_adapter import Px4Vehicle
+
+log = logging.getLogger(__name__)
+
+#: [s] default vehicle time of the track start on the built-in simulator (take-off done by then).
+SIM_TRACK_START_S = 8.0
+#: Relative error of the nominal model's parameters (paper Sec. 4: 5 %), as in the reproduction.
+MODEL_ERROR_FRACTION = 0.05
+
+
+@dataclass
+class FlightSummary:
+    """What ``fly()`` returns; ``summary`` is what ``out_dir/summary.json`` holds."""
+
+    outcome: Outcome
+    reason: str
+    out_dir: Path
+    summary: dict[str, Any]
+
+    @property
+    def ok(self) -> bool:
+        """Return True for a completed or a cleanly interrupted (landed) flight: exit status 0."""
+        return self.outcome in (Outcome.COMPLETED, Outcome.INTERRUPTED)
+
+
+@dataclass
+class SimHooks:
+    """Test/benchmark hooks for the built-in simulator (ignored with ``vehicle_uri``)."""
+
+    #: UDP port of a ground-station client the simulator also sends to (its GCS link).
+    gcs_port: int | None = None
+    #: called with (SimVehicle, daemon link port) once the simulator runs; may return the port
+    #: the simulator should send the daemon's traffic to (a relay), or None.
+    relay: Callable[[int], Awaitable[int]] | None = None
+    #: called with the running SimVehicle.
+    on_start: Callable[[Any], None] | None = None
+    #: extra coroutine functions run in the flight's task group: f(flight) -> None.
+    tasks: list[Callable[[Flight], Awaitable[None]]] = field(default_factory=list)
+
+
+def safety_limits(cfg: FlightConfig) -> SafetyLimits:
+    """Return the safety filter's limits from a FlightConfig."""
+    return SafetyLimits(
+        tilt_max_rad=cfg.tilt_max_rad,
+        thrust_min_norm=cfg.thrust_min_norm,
+        thrust_max_norm=cfg.thrust_max_norm,
+        rate_max_rad_s=cfg.rate_max_rad_s,
+        geofence_min_ned_m=cfg.geofence_min_ned_m,
+        geofence_max_ned_m=cfg.geofence_max_ned_m,
+        brake_m_s2=cfg.geofence_brake_m_s2,
+    )
+
+
+def build_reference(cfg: FlightConfig) -> Reference:
+    """Return the trajectory of ``cfg`` (helix of eq. 27 by default, centred 1 m up)."""
+    params = dict(cfg.trajectory_params)
+    if cfg.trajectory == "helix":
+        params.setdefault("center_ned_m", (0.0, 0.0, -cfg.takeoff_alt_m))
+    return reference_from_name(cfg.trajectory, **params)
+
+
+def build_pmpc_config(cfg: FlightConfig) -> PMPCConfig:
+    """Return the PMPCConfig: ``cfg.pmpc`` table, the interface, worker-mode training."""
+    table = dict(cfg.pmpc)
+    table.pop("learner", None)
+    base = dataclass_from_dict(PMPCConfig, table, "pmpc") if table else PMPCConfig()
+    mpc = replace(base.mpc, interface=cfg.interface)
+    return replace(base, mpc=mpc, mode=TrainingMode.WORKER)
+
+
+def build_controller(
+    cfg: FlightConfig, reference: Reference, model_params: QuadrotorParams | None = None
+) -> tuple[ParallelMPC, Any]:
+    """Return (ParallelMPC, nominal model): nominal parameters 5 % off with ``cfg.seed``.
+
+    ``model_params``: the airframe's parameters (the built-in simulator's; default the paper's).
+    The same construction as the in-process reproduction's ``pmpc`` controller (same seed, same
+    perturbation), so the flight and the reproduction are comparable.
+    """
+    dt = 1.0 / cfg.rate_hz
+    rng = np.random.default_rng(cfg.seed)
+    params = (model_params or QuadrotorParams()).perturbed(rng, MODEL_ERROR_FRACTION)
+    nominal = nominal_model(cfg.interface, params, dt)
+    lcfg_table = cfg.pmpc.get("learner", {})
+    lcfg = dataclass_from_dict(LearnerConfig, lcfg_table, "pmpc.learner") if lcfg_table else None
+    learner = ArtificialSystem(lcfg, interface=cfg.interface, dt_s=dt, nominal=nominal)
+    pm = ParallelMPC(build_pmpc_config(cfg), nominal, learner, reference)
+    return pm, nominal
+
+
+class Flight:
+    """One flight's objects, wired (constructor injection all the way down)."""
+
+    def __init__(
+        self,
+        cfg: FlightConfig,
+        client: Px4Client,
+        *,
+        out_dir: Path,
+        is_simulator: bool,
+        time_scale: float = 1.0,
+        home_alt_amsl_m: float | None = None,
+        model_params: QuadrotorParams | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.client = client
+        self.out_dir = out_dir
+        self.is_simulator = is_simulator
+        self.assembler = StateAssembler()
+        self.status = VehicleStatus()
+        self.limits = safety_limits(cfg)
+        self.reference = build_reference(cfg)
+        self.plan = FlightPlan(self.reference, self.limits)
+        self.pmpc, self.nominal = build_controller(cfg, self.plan, model_params)
+        self.vehicle = Px4Vehicle(client, takeoff_alt_m=cfg.takeoff_alt_m,
+                                  home_alt_amsl_m=home_alt_amsl_m)
+        self.recorder = ControllerLog(out_dir / "controller.csv")
+        self.loop = ControlLoop(
+            controller=self.pmpc,
+            assembler=self.assembler,
+            plan=self.plan,
+            sink=self.vehicle,
+            limits=self.limits,
+            interface=cfg.interface,
+            period_s=cfg.period_s,
+            hover_thrust_fn=self._hover_thrust,
+            recorder=self.recorder,
+            status_fn=lambda: (str(self.supervisor.phase), self.status.mode),
+            step_in_thread=cfg.step_in_thread,
+            stale_hold_periods=cfg.stale_hold_periods,
+            stale_limit_s=cfg.stale_limit_s,
+            time_scale=time_scale,
+            watchdog_stall_s=cfg.watchdog_stall_s,
+        )
+        self.supervisor = Supervisor(
+            config=cfg,
+            vehicle=self.vehicle,
+            status=self.status,
+            assembler=self.assembler,
+            loop=self.loop,
+            plan=self.plan,
+            is_simulator=is_simulator,
+            time_scale=time_scale,
+        )
+        self.learner_updates = 0
+        self.t_wall_start = time.monotonic()
+
+    def _hover_thrust(self, x: np.ndarray) -> float:
+        # The nominal model's trim (pure); ParallelMPC.hover_setpoint would reset its chain.
+        return float(self.nominal.trim_input(x)[0])
+
+    async def monitor_learner(self) -> None:
+        """Log each model the learner publishes; surface a dead worker."""
+        seen = 0
+        while True:
+            await asyncio.sleep(0.5)
+            fits = int(getattr(self.pmpc, "fits", 0))
+            if fits != seen:
+                source, version, _ = self.pmpc.model_in_use
+                log.info("learner: %d fits, planning with %s model v%d", fits, source, version)
+                seen = fits
+            self.learner_updates = fits
+            err = getattr(self.pmpc, "worker_error", None)
+            if err is not None:
+                log.error("learner worker died: %r (the MPC keeps the last published model)", err)
+                return
+
+    async def run(self, extra: list[Callable[[Flight], Awaitable[None]]] | None = None,
+                  console: bool = False) -> SupervisorReport:
+        """Run every task in one TaskGroup until the supervisor finishes; return its report."""
+        self.recorder.open()
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tasks = [
+                    tg.create_task(self.client.run(), name="px4-client"),
+                    tg.create_task(
+                        self.vehicle.run_telemetry(self.assembler, self.status, self.loop.notify),
+                        name="telemetry",
+                    ),
+                    tg.create_task(self.loop.run(), name="control-loop"),
+                    tg.create_task(self.monitor_learner(), name="learner-monitor"),
+                ]
+                if console:
+                    from pmpc_offboard.service.console import run_console
+
+                    tasks.append(tg.create_task(run_console(self), name="console"))
+                for fn in extra or []:
+                    tasks.append(tg.create_task(fn(self)))  # type: ignore[arg-type]
+                await self.client.wait_heartbeat(self.cfg.connect_timeout_s)
+                await self.vehicle.request_streams(self.cfg.rate_hz)
+                report = await self.supervisor.run()
+                for t in tasks:
+                    t.cancel()
+        finally:
+            self.loop.close()
+            self.pmpc.close()
+            self.recorder.close()
+        return report
+
+
+def _schedule_for(cfg: FlightConfig, is_simulator: bool) -> PhaseSchedule:
+    if not is_simulator:
+        return PhaseSchedule(change_t_s=None, disturbance_t_s=None)
+    from sim_bridge.scenario import named_scenario
+
+    sc = named_scenario(cfg.scenario, seed=cfg.seed)
+    change = list(getattr(sc, "change_times_s", ()))
+    impulses = [e.t_s for e in sc.events if type(e).__name__ == "Impulse"]
+    return PhaseSchedule(
+        change_t_s=min(change) if change else None,
+        disturbance_t_s=min(impulses) if impulses else None,
+    )
+
+
+def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule) -> dict[str, Any]:
+    """Return summary.json's content (metric names as the reproduction's, ``metrics.py``)."""
+    st = flight.loop.stats
+    out: dict[str, Any] = {
+        "outcome": str(report.outcome),
+        "reason": report.reason,
+        "phases": [[t if math.isfinite(t) else None, p] for t, p in report.phases],
+        "mode_changes": [[t if math.isfinite(t) else None, m]
+                         for t, m in flight.status.mode_changes],
+        "config": _jsonable(flight.cfg.__dict__),
+        "rate_hz": flight.cfg.rate_hz,
+        "interface": str(flight.cfg.interface),
+        "ticks": st.ticks,
+        "track_ticks": st.track_ticks,
+        "tick_latency_ms": percentiles_ms(st.latencies_s),
+        "step_time_ms": percentiles_ms(st.step_s),
+        "deadline_misses": st.deadline_misses + st.skipped_boundaries,
+        "deadline_miss_fraction": (
+            (st.deadline_misses + st.skipped_boundaries) / st.ticks if st.ticks else None
+        ),
+        "late_ticks": st.deadline_misses,
+        "skipped_boundaries": st.skipped_boundaries,
+        "learner_updates": int(getattr(flight.pmpc, "fits", 0)),
+        "model_versions": sorted(st.model_versions),
+        "fallbacks": st.fallbacks,
+        "step_errors": st.step_errors,
+        "safety_limited": dict(st.safety_limited),
+        "stale_events": st.stale_events,
+        "stale_hold_ticks": st.stale_hold_ticks,
+        "stale_limit_hit": report.stale_limit_hit,
+        "telemetry_dropped": dict(flight.assembler.dropped),
+        "link": flight.client.link.stats.as_dict(),
+        "wall_time_s": time.monotonic() - flight.t_wall_start,
+    }
+    if flight.loop.track_log:
+        t = np.array([r[0] for r in flight.loop.track_log])
+        pos = np.array([r[1] for r in flight.loop.track_log])
+        ref = np.array([r[2] for r in flight.loop.track_log])
+        out.update(tracking_metrics(t, pos, ref, schedule))
+        out["figures"] = _figures(flight.out_dir, t, pos, ref, schedule)
+    else:
+        out["rmse_m"] = {}
+        out["figures"] = []
+    return out
+
+
+def _figures(out_dir: Path, t: np.ndarray, pos: np.ndarray, ref: np.ndarray,
+             schedule: PhaseSchedule) -> list[str]:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:  # pragma: no cover - matplotlib is a dependency
+        return []
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    axes[0].plot(ref[:, 1], ref[:, 0], "k--", label="reference")
+    axes[0].plot(pos[:, 1], pos[:, 0], "C0", label="vehicle")
+    axes[0].set_xlabel("east [m]")
+    axes[0].set_ylabel("north [m]")
+    axes[0].set_aspect("equal", adjustable="datalim")
+    axes[0].legend()
+    err = np.linalg.norm(pos - ref, axis=1)
+    axes[1].plot(t, err, "C0")
+    for ev in (schedule.change_t_s, schedule.disturbance_t_s):
+        if ev is not None:
+            axes[1].axvline(ev, color="r", ls=":")
+    axes[1].set_xlabel("trajectory time [s]")
+    axes[1].set_ylabel("position error [m]")
+    fig.tight_layout()
+    name = "tracking.png"
+    fig.savefig(out_dir / name, dpi=100)
+    plt.close(fig)
+    return [name]
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, int | float | str | bool) or v is None:
+        return v
+    return str(v)
+
+
+@contextlib.asynccontextmanager
+async def _builtin_simulator(
+    cfg: FlightConfig, daemon_port: int, hooks: SimHooks
+) -> AsyncIterator[Any]:
+    from sim_bridge.scenario import named_scenario
+    from sim_bridge.sim import Simulation
+    from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+
+    target = daemon_port
+    if hooks.relay is not None:
+        target = await hooks.relay(daemon_port)
+    links = [LinkConfig(f"udpout://127.0.0.1:{target}", "offboard", "onboard")]
+    if hooks.gcs_port is not None:
+        links.append(LinkConfig(f"udpout://127.0.0.1:{hooks.gcs_port}", "gcs", "normal"))
+    sim = Simulation(scenario=named_scenario(cfg.scenario, seed=cfg.seed), seed=cfg.seed)
+    track_start = cfg.track_start_s if cfg.track_start_s is not None else 0.0
+    sim.reset(None, scenario_start_s=track_start)
+    lockstep = cfg.sim_time_mode == "lockstep"
+    vcfg = VehicleConfig(
+        links=tuple(links),
+        speed=cfg.sim_speed,
+        lockstep=lockstep,
+        lockstep_dt_s=cfg.period_s,
+        seed=cfg.seed,
+    )
+    async with SimVehicle(vcfg, simulation=sim) as vehicle:
+        if hooks.on_start is not None:
+            hooks.on_start(vehicle)
+        yield vehicle
+
+
+async def fly(
+    config: FlightConfig,
+    *,
+    vehicle_uri: str | None,
+    out_dir: Path,
+    console: bool = False,
+    signing: SigningConfig | None = None,
+    install_signal_handlers: bool = False,
+    sim_hooks: SimHooks | None = None,
+) -> FlightSummary:
+    """Fly ``config`` and return the summary (also ``out_dir/summary.json``).
+
+    ``vehicle_uri`` None: start the built-in simulator on free loopback ports and fly it
+    (``track_start_s`` defaults to ``SIM_TRACK_START_S`` there). Otherwise connect to the URI
+    (e.g. ``udpin://0.0.0.0:14540`` for PX4 SITL); arming then needs ``confirm_real_vehicle``.
+    ``install_signal_handlers``: SIGINT/SIGTERM -> graceful landing (the CLI sets it).
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    hooks = sim_hooks or SimHooks()
+    is_sim = vehicle_uri is None
+    cfg = config
+    if is_sim and cfg.track_start_s is None:
+        cfg = replace(cfg, track_start_s=SIM_TRACK_START_S)
+    time_scale = cfg.sim_speed if is_sim and cfg.sim_time_mode == "realtime" else 1.0
+    link: MavlinkLink = await open_link(
+        "udpin://127.0.0.1:0" if is_sim else str(vehicle_uri), signing=signing
+    )
+    loop = asyncio.get_running_loop()
+    installed: list[signal.Signals] = []
+    try:
+        async with contextlib.AsyncExitStack() as stack:
+            home_alt: float | None = None
+            params: QuadrotorParams | None = None
+            if is_sim:
+                from pmpc_offboard.experiment.closed_loop import nominal_params_of
+
+                assert link.local_address is not None
+                vehicle = await stack.enter_async_context(
+                    _builtin_simulator(cfg, int(link.local_address[1]), hooks))
+                home_alt = float(vehicle.config.home.alt_m)
+                params = nominal_params_of(vehicle.simulation)
+            client = Px4Client(link)
+            flight = Flight(cfg, client, out_dir=out_dir, is_simulator=is_sim,
+                            time_scale=time_scale, home_alt_amsl_m=home_alt,
+                            model_params=params)
+            if install_signal_handlers:
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    loop.add_signal_handler(sig, flight.supervisor.request_stop)
+                    installed.append(sig)
+            report = await flight.run(hooks.tasks if is_sim else None, console=console)
+    finally:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+        link.close()
+    summary = summarize(flight, report, _schedule_for(cfg, is_sim))
+    (out_dir / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
+    log.info("flight %s: %s", report.outcome, report.reason)
+    return FlightSummary(report.outcome, report.reason, out_dir, summary)
+
+
+def flight_config_from_args(base: FlightConfig | None = None, **overrides: Any) -> FlightConfig:
+    """Return ``base`` (default FlightConfig) with the non-None ``overrides`` applied."""
+    cfg = base or FlightConfig()
+    changes = {k: v for k, v in overrides.items() if v is not None}
+    if "interface" in changes:
+        changes["interface"] = Interface(changes["interface"])
+    try:
+        return replace(cfg, **changes)
+    except TypeError as exc:
+        raise ConfigError(str(exc)) from exc
+
+
+__all__ = [
+    "SIM_TRACK_START_S",
+    "Flight",
+    "FlightSummary",
+    "SimHooks",
+    "build_controller",
+    "build_reference",
+    "fly",
+    "safety_limits",
+    "summarize",
+]

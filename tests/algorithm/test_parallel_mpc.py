@@ -1,0 +1,282 @@
+import dataclasses
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
+from pmpc_offboard.algorithm.layout import NX, YAW, Interface
+from pmpc_offboard.algorithm.parallel_mpc import (
+    GateConfig,
+    ModelSelection,
+    ModelSource,
+    ParallelMPC,
+    PMPCConfig,
+    TrainingMode,
+    gate_error,
+)
+from pmpc_offboard.algorithm.predictive_control import MPCConfig, MPCStatus
+from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
+from pmpc_offboard.algorithm.references import Helix, Hover
+from pmpc_offboard.errors import ConfigError, InputError
+
+FAST_MPC = MPCConfig(horizon=8)
+
+
+class VersionedModel:
+    """A fixed model presented as a learned snapshot with a version."""
+
+    def __init__(self, inner, version: int) -> None:
+        self._inner = inner
+        self.interface = inner.interface
+        self.dt_s = inner.dt_s
+        self.version = version
+
+    def predict(self, x, u):
+        return self._inner.predict(x, u)
+
+    def linearize(self, x, u):
+        return self._inner.linearize(x, u)
+
+    def trim_input(self, x):
+        return self._inner.trim_input(x)
+
+
+class OracleLearner:
+    """Learner stub whose every fit 'learns' a given model exactly (records its fits)."""
+
+    def __init__(self, learned) -> None:
+        self._learned = learned
+        self.version = 0
+        self.sizes: list[int] = []
+        self.threads: list[str] = []
+
+    @property
+    def fitted(self) -> bool:
+        return self.version > 0
+
+    def fit(self, snapshot: PoolSnapshot, budget: int | None = None) -> object:
+        self.sizes.append(len(snapshot))
+        self.threads.append(threading.current_thread().name)
+        self.version += 1
+        return None
+
+    def model(self) -> VersionedModel:
+        return VersionedModel(self._learned, self.version)
+
+
+def _fly(pmpc: ParallelMPC, plant, steps: int, x0: np.ndarray | None = None) -> list:
+    x = np.zeros(NX) if x0 is None else x0.copy()
+    x[2] = -1.0
+    out = []
+    for k in range(steps):
+        st = pmpc.step(x, k * plant.dt_s)
+        assert np.all(np.isfinite(st.u))
+        out.append(st)
+        x = plant.predict(x[None], st.u[None])[0]
+    return out
+
+
+def _heavy_plant():
+    truth = QuadrotorParams()
+    return nominal_model("attitude", dataclasses.replace(truth, mass_kg=truth.mass_kg * 1.3))
+
+
+def test_gate_hands_over_to_a_better_learned_model_in_sync_mode() -> None:
+    # GIVEN a plant 30 % heavier than the nominal model and a learner that learns it exactly
+    plant = _heavy_plant()
+    learner = OracleLearner(plant)
+    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=10, min_train_samples=40)
+    pmpc = ParallelMPC(cfg, nominal_model("attitude"), learner, Hover(pos_ned_m=(0, 0, -1)))
+    steps = _fly(pmpc, plant, 90)
+    # THEN the MPC starts on the nominal model and hands over after the first gated fit
+    assert steps[0].model_source is ModelSource.NOMINAL
+    assert steps[0].model_version == 0
+    assert steps[-1].model_source is ModelSource.LEARNED
+    gate = steps[-1].gate
+    assert gate is not None and gate.use_learned
+    assert gate.learned_error < 0.9 * gate.nominal_error
+    # fits at ticks 70, 80, 90 (pools of 69, 79, 89): the newest 20 are held out of each fit
+    assert learner.sizes == [49, 59, 69]
+    assert learner.threads == [threading.current_thread().name] * len(learner.threads)
+    # with the exact model the one-step position prediction error vanishes
+    assert steps[-1].onestep_pred_error_m < 1e-12
+    assert math.isnan(steps[0].onestep_pred_error_m)
+
+
+def test_gate_keeps_the_nominal_model_when_the_learned_one_is_worse() -> None:
+    # GIVEN a learner that "learns" a badly wrong model (thrust 40 % off)
+    truth = QuadrotorParams()
+    wrong = nominal_model(
+        "attitude",
+        dataclasses.replace(truth, thrust_max_n=truth.thrust_max_n * 1.4),
+    )
+    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=10, min_train_samples=40)
+    pmpc = ParallelMPC(cfg, nominal_model("attitude"), OracleLearner(wrong), Hover())
+    steps = _fly(pmpc, nominal_model("attitude"), 80)
+    # THEN every gate says no and the nominal model flies
+    assert all(s.model_source is ModelSource.NOMINAL for s in steps)
+    assert steps[-1].gate is not None and not steps[-1].gate.use_learned
+
+
+def test_real_learner_sync_is_reproducible_bit_for_bit() -> None:
+    # GIVEN the real artificial system (residual on a 5 % perturbed nominal) in sync mode
+    def run() -> list:
+        nominal = nominal_model("attitude", QuadrotorParams().perturbed(np.random.default_rng(3)))
+        learner = ArtificialSystem(
+            LearnerConfig(target="residual", hidden_units=32),
+            interface=Interface.ATTITUDE,
+            dt_s=0.02,
+            nominal=nominal,
+        )
+        cfg = PMPCConfig(
+            mpc=FAST_MPC, pool_capacity=150, train_every_ticks=15, min_train_samples=40
+        )
+        return _fly(ParallelMPC(cfg, nominal, learner, Helix()), _heavy_plant(), 100)
+
+    a, b = run(), run()
+    # THEN two runs give identical set-points, model versions and sources
+    for sa, sb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(sa.u, sb.u)
+        assert (sa.model_source, sa.model_version) == (sb.model_source, sb.model_version)
+    assert a[-1].gate is not None
+    assert a[-1].pool_size == 99
+
+
+def test_worker_mode_trains_in_a_thread_and_publishes() -> None:
+    plant = _heavy_plant()
+    learner = OracleLearner(plant)
+    cfg = PMPCConfig(
+        mpc=FAST_MPC,
+        pool_capacity=200,
+        train_every_ticks=10,
+        min_train_samples=40,
+        mode=TrainingMode.WORKER,
+    )
+    with ParallelMPC(cfg, nominal_model("attitude"), learner, Hover()) as pmpc:
+        x = np.zeros(NX)
+        source = ModelSource.NOMINAL
+        for k in range(400):
+            st = pmpc.step(x, k * 0.02)
+            x = plant.predict(x[None], st.u[None])[0]
+            source = st.model_source
+            if source is ModelSource.LEARNED:
+                break
+        thread = pmpc._thread
+        assert thread is not None and thread.is_alive()
+    # THEN a fit ran in the worker thread, its model was used, and close() joined the thread
+    assert source is ModelSource.LEARNED
+    assert learner.threads and set(learner.threads) == {"pmpc-learner"}
+    assert not thread.is_alive()
+    assert pmpc.worker_error is None
+
+
+def test_nominal_selection_trains_in_shadow_but_flies_nominal() -> None:
+    learner = OracleLearner(_heavy_plant())
+    cfg = PMPCConfig(
+        mpc=FAST_MPC,
+        pool_capacity=100,
+        train_every_ticks=10,
+        min_train_samples=30,
+        model_selection=ModelSelection.NOMINAL,
+    )
+    pmpc = ParallelMPC(cfg, nominal_model("attitude"), learner, Hover())
+    steps = _fly(pmpc, _heavy_plant(), 60)
+    assert learner.version > 0
+    assert all(s.model_source is ModelSource.NOMINAL for s in steps)
+
+
+def test_learned_selection_uses_a_pretrained_model_from_the_start() -> None:
+    # the 'frozen NN' baseline: a fitted learner, no training, learned model from tick 0
+    learner = OracleLearner(_heavy_plant())
+    learner.version = 7
+    cfg = PMPCConfig(
+        mpc=FAST_MPC, train_every_ticks=0, model_selection=ModelSelection.LEARNED
+    )
+    pmpc = ParallelMPC(cfg, nominal_model("attitude"), learner, Hover())
+    st = pmpc.step(np.zeros(NX), 0.0)
+    assert (st.model_source, st.model_version) == (ModelSource.LEARNED, 7)
+    assert learner.sizes == []
+
+
+def test_non_finite_state_raises_and_hover_setpoint_is_safe() -> None:
+    pmpc = ParallelMPC(PMPCConfig(mpc=FAST_MPC), nominal_model("attitude"), None, Hover())
+    x = np.zeros(NX)
+    x[YAW] = 0.4
+    pmpc.step(x, 0.0)
+    bad = x.copy()
+    bad[0] = np.nan
+    with pytest.raises(InputError, match="state12"):
+        pmpc.step(bad, 0.02)
+    with pytest.raises(InputError, match="t_s"):
+        pmpc.step(x, math.inf)
+    # the hover fallback never raises and never gives NaN; the yaw of the last good state holds
+    u = pmpc.hover_setpoint(np.full(NX, np.nan))
+    assert np.all(np.isfinite(u))
+    assert u[0] == pytest.approx(QuadrotorParams().hover_thrust_norm)
+    assert u[3] == pytest.approx(0.4)
+    np.testing.assert_array_equal(u[1:3], [0.0, 0.0])
+    # and the next step stores no transition across the gap
+    pmpc.step(x, 0.04)
+    assert len(pmpc.pool) == 0
+
+
+def test_tick_gaps_break_the_transition_chain() -> None:
+    pmpc = ParallelMPC(PMPCConfig(mpc=FAST_MPC), nominal_model("attitude"), None, Hover())
+    x = np.zeros(NX)
+    pmpc.step(x, 0.0)
+    pmpc.step(x, 0.02)
+    assert len(pmpc.pool) == 1
+    pmpc.step(x, 0.10)  # 4 ticks later: the input applied in between is unknown
+    assert len(pmpc.pool) == 1
+    assert pmpc.skipped_transitions == 1
+    st = pmpc.step(x, 0.12)
+    assert st.pool_size == 2
+    assert st.status is MPCStatus.SOLVED
+
+
+def test_gate_error_is_zero_for_the_true_model() -> None:
+    plant = _heavy_plant()
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=(30, NX)) * 0.1
+    u = np.tile(plant.trim_input(np.zeros(NX)), (30, 1)) + rng.normal(size=(30, 4)) * 0.01
+    snap = PoolSnapshot(s, u, plant.predict(s, u))
+    assert gate_error(plant, snap) == 0.0
+    assert gate_error(nominal_model("attitude"), snap) > 1.0
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"pool_capacity": 0}, "pool_capacity"),
+        ({"train_every_ticks": -1}, "train_every_ticks"),
+        ({"train_budget": 0}, "train_budget"),
+        ({"min_train_samples": 1000, "pool_capacity": 100}, "min_train_samples"),
+        ({"mode": "async"}, "mode"),
+        ({"model_selection": "best"}, "model_selection"),
+        ({"mpc": "fast"}, "mpc"),
+    ],
+)
+def test_config_rejects_bad_values_naming_the_field(kwargs: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        PMPCConfig(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"holdout_fraction": 1.0}, "holdout_fraction"),
+        ({"margin": -0.5}, "margin"),
+        ({"min_holdout": 0}, "min_holdout"),
+    ],
+)
+def test_gate_config_rejects_bad_values(kwargs: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        GateConfig(**kwargs)
+
+
+def test_interface_mismatch_is_rejected() -> None:
+    with pytest.raises(ConfigError, match="interface"):
+        ParallelMPC(PMPCConfig(), nominal_model("torque"), None, Hover())

@@ -1,0 +1,79 @@
+"""The daemon flies the built-in simulator over loopback UDP, take-off to disarm."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import pytest
+
+from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.runner import fly
+
+pytestmark = pytest.mark.integration
+
+
+def hover_config(**over) -> FlightConfig:
+    base = dict(
+        trajectory="hover",
+        trajectory_params={"pos_ned_m": (0.0, 0.0, -1.0)},
+        duration_s=3.0,
+        scenario="nominal",
+        sim_time_mode="lockstep",
+        track_start_s=None,
+    )
+    base.update(over)
+    return FlightConfig(**base)
+
+
+@pytest.mark.timeout(120)
+async def test_short_flight_take_off_to_disarm_writes_complete_logs(tmp_path):
+    # GIVEN the built-in simulator in lockstep and a 3 s hover track
+    res = await fly(hover_config(), vehicle_uri=None, out_dir=tmp_path)
+    # THEN the full sequence ran and ended landed and disarmed
+    assert res.ok, res.reason
+    phases = [p for _, p in res.summary["phases"]]
+    assert phases[:5] == ["wait_telemetry", "prestream", "arm", "takeoff", "offboard"]
+    assert phases[-3:] == ["land", "disarm", "done"]
+    modes = [m for _, m in res.summary["mode_changes"]]
+    assert "OFFBOARD" in modes and "AUTO_LAND" in modes
+    # summary.json and the per-tick log are complete and consistent
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["outcome"] == "completed"
+    for key in ("rmse_m", "tick_latency_ms", "deadline_misses", "learner_updates", "fallbacks"):
+        assert key in summary
+    assert set(summary["tick_latency_ms"]) == {"p50", "p99", "max"}
+    with (tmp_path / "controller.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == summary["ticks"] + summary["stale_hold_ticks"]
+    track = [r for r in rows if r["phase"] == "track"]
+    assert len(track) >= 0.9 * 3.0 * 50
+    # hovering 1 m up: the tracking error stays small and setpoints are finite and in limits
+    assert summary["rmse_m"]["full"] is None or summary["rmse_m"]["full"] < 0.3
+    assert summary["max_err_m"] is None or summary["max_err_m"] < 0.5
+    for r in rows:
+        thrust = float(r["u_sent_0"])
+        assert math.isfinite(thrust) and 0.05 <= thrust <= 0.9
+    assert (tmp_path / "tracking.png").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+async def test_helix_paper_scenario_matches_the_in_process_reproduction(tmp_path):
+    """Issue #5: post-change RMSE within 1.5x of the reproduction; misses <= 1 %; learner ran."""
+    from pmpc_offboard.experiment.reproduce import ExperimentConfig, run_experiment
+
+    cfg = FlightConfig(duration_s=40.0, scenario="paper", seed=0, sim_time_mode="lockstep")
+    res = await fly(cfg, vehicle_uri=None, out_dir=tmp_path / "fly")
+    assert res.ok, res.reason
+    s = res.summary
+    ref = run_experiment(
+        ExperimentConfig(controllers=("pmpc",), duration_s=40.0, seed=0), tmp_path / "repro"
+    )
+    repro_pc = ref["controllers"]["pmpc"]["rmse_m"]["post_change"]
+    fly_pc = s["rmse_m"]["post_change"]
+    assert fly_pc is not None and repro_pc is not None
+    assert fly_pc <= 1.5 * repro_pc, (fly_pc, repro_pc)
+    assert s["deadline_miss_fraction"] <= 0.01, s["deadline_miss_fraction"]
+    assert s["learner_updates"] > 0 and len(s["model_versions"]) > 1

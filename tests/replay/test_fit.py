@@ -1,0 +1,124 @@
+"""Replay fit mode: Alg. 3's pool + learner over real PX4 flights, against the nominal model."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pmpc_offboard.errors import ConfigError, LogFormatError
+from pmpc_offboard.replay import read_log
+from pmpc_offboard.replay.fit import (
+    FitConfig,
+    calibrated_params,
+    load_checkpoint,
+    replay_fit,
+    save_checkpoint,
+)
+from tests.replay.conftest import BROWNOUT_ULG, DRONEKIT_TLOG, MOTOR_FAILURE_ULG, SAMPLE_ULG
+
+SUMMARY_KEYS = (
+    "learned_onestep_error",
+    "nominal_onestep_error",
+    "learned_nstep_error",
+    "nominal_nstep_error",
+    "segments",
+    "frames_skipped",
+)
+
+
+def _check_learned_beats_nominal(path: Path, cfg: FitConfig, margin: float) -> None:
+    s = read_log(path)
+    r = replay_fit(s, cfg)
+    sm = r.summary
+    for key in SUMMARY_KEYS:
+        assert key in sm
+    assert sm["horizon"] == 20 and sm["n_eval_nstep"] > 70
+    # THEN the learned model's 20-step position error is clearly below the nominal's
+    assert sm["learned_nstep_error"] < margin * sm["nominal_nstep_error"], sm
+    # and its one-step error is no worse than the nominal's
+    assert sm["learned_onestep_error"] < 1.05 * sm["nominal_onestep_error"], sm
+    # per-segment figures add up to the evaluated ticks
+    assert sum(x.n_eval_nstep for x in r.segments) == sm["n_eval_nstep"]
+    assert sm["segments"] == len(s.segment_list)
+
+
+def test_fit_learns_a_better_model_than_the_nominal_sitl() -> None:
+    # measured: 0.056 m learned vs 0.147 m nominal
+    _check_learned_beats_nominal(SAMPLE_ULG, FitConfig(), margin=0.6)
+
+
+def test_fit_learns_a_better_model_than_the_nominal_old_px4_fast() -> None:
+    # a cheaper schedule (refit every 0.5 s, errors from every 4th block) to stay fast;
+    # measured: 0.092 m learned vs 0.117 m nominal
+    _check_learned_beats_nominal(MOTOR_FAILURE_ULG, FitConfig(fit_every=25, eval_every=4), 0.85)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("path", "margin"),
+    [(BROWNOUT_ULG, 0.8), (MOTOR_FAILURE_ULG, 0.75), (SAMPLE_ULG, 0.6)],
+    ids=["brownout", "old-px4", "sitl"],
+)
+def test_fit_default_config_beats_the_nominal_on_every_px4_fixture(
+    path: Path, margin: float
+) -> None:
+    # measured (learned / nominal, m): 0.034/0.046, 0.081/0.126, 0.056/0.147
+    _check_learned_beats_nominal(path, FitConfig(), margin)
+
+
+def test_nominal_is_calibrated_to_the_logs_hover_thrust() -> None:
+    s = read_log(MOTOR_FAILURE_ULG)
+    from pmpc_offboard.algorithm.quadrotor import QuadrotorParams
+
+    p = calibrated_params(s, QuadrotorParams())
+    inside = s.segment_id >= 0
+    assert p.hover_thrust_norm == pytest.approx(float(np.nanmedian(s.u[inside, 0])), abs=0.01)
+
+
+def test_errors_are_prequential_no_peeking(tmp_path: Path) -> None:
+    # GIVEN a fit; WHEN the log after some tick is replaced by garbage-free but different data,
+    # THEN the errors evaluated before that tick do not change (the model never saw the future)
+    s = read_log(SAMPLE_ULG)
+    cfg = FitConfig(fit_every=25, eval_every=1)
+    r1 = replay_fit(s, cfg)
+    seg = s.segment_list[-1]
+    cut = seg.start + seg.n // 2
+    state2 = s.state.copy()
+    state2[cut + 25 :, 0] += np.linspace(0.0, 1.0, state2.shape[0] - cut - 25)
+    s2 = replace(s, state=state2)
+    r2 = replay_fit(s2, cfg)
+    e1, e2 = r1.error_series, r2.error_series
+    before = e1[:, 0] < s.t_s[cut] - 0.5  # N-step windows end before the change
+    assert before.sum() > 50
+    assert np.allclose(e1[before, 1:], e2[before, 1:], equal_nan=True)
+
+
+def test_checkpoint_round_trip(tmp_path: Path) -> None:
+    s = read_log(SAMPLE_ULG)
+    cfg = FitConfig()
+    r = replay_fit(s, cfg)
+    ckpt = save_checkpoint(tmp_path / "model.npz", r, cfg, s.dt_s)
+    learner, snap = load_checkpoint(ckpt)
+    assert len(snap) == len(r.final_pool)
+    x, u = r.final_pool.s[:50], r.final_pool.u[:50]
+    assert np.allclose(learner.model().predict(x, u), r.learner.model().predict(x, u), atol=1e-9)
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(LogFormatError, match="not a pmpc-offboard model checkpoint"):
+        load_checkpoint(bad)
+
+
+def test_fit_on_a_log_without_input_names_the_problem() -> None:
+    s = read_log(DRONEKIT_TLOG)
+    with pytest.raises(LogFormatError, match=r"'fit' is not possible.*ATTITUDE_TARGET"):
+        replay_fit(s)
+
+
+def test_fit_config_is_validated() -> None:
+    with pytest.raises(ConfigError, match="pool_capacity"):
+        FitConfig(pool_capacity=0)
+    with pytest.raises(ConfigError, match="interface"):
+        FitConfig(interface="torque")
