@@ -12,6 +12,13 @@ Exit codes (documented in ``--help`` and the README):
 
 from __future__ import annotations
 
+import os
+
+# Before numpy loads: one BLAS thread per process. The learner's least-squares fits are small;
+# OpenBLAS's thread pool fighting the control loop for the cores made them 13x slower (measured).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import argparse
 import importlib
 import logging

@@ -227,9 +227,9 @@ class AutopilotParams:
     MPC_XY_VEL_P_ACC: float = _f(3.0, "[m/s² / (m/s)] horizontal velocity P")
     MPC_XY_VEL_I_ACC: float = _f(2.0, "[m/s² / m] horizontal velocity I")
     MPC_XY_VEL_D_ACC: float = _f(0.1, "[m/s² / (m/s²)] horizontal velocity D")
-    MPC_Z_P: float = _f(1.0, "[1/s] vertical position error -> velocity setpoint")
-    MPC_Z_VEL_P_ACC: float = _f(4.0, "[m/s² / (m/s)] vertical velocity P")
-    MPC_Z_VEL_I_ACC: float = _f(2.0, "[m/s² / m] vertical velocity I")
+    MPC_Z_P: float = _f(1.2, "[1/s] vertical position error -> velocity setpoint")
+    MPC_Z_VEL_P_ACC: float = _f(6.0, "[m/s² / (m/s)] vertical velocity P")
+    MPC_Z_VEL_I_ACC: float = _f(3.0, "[m/s² / m] vertical velocity I")
     MPC_Z_VEL_D_ACC: float = _f(0.0, "[m/s² / (m/s²)] vertical velocity D")
     MPC_THR_HOVER: float = _f(0.33, "[0..1] hover thrust (collective normalised thrust)")
     MPC_THR_MIN: float = _f(0.08, "[0..1] minimum collective thrust in the air")
@@ -241,7 +241,6 @@ class AutopilotParams:
     MPC_Z_VEL_MAX_DN: float = _f(1.5, "[m/s] maximum descent rate setpoint")
     MPC_TKO_SPEED: float = _f(1.5, "[m/s] take-off climb rate")
     MPC_LAND_SPEED: float = _f(0.7, "[m/s] landing descent rate")
-    MPC_YAWRAUTO_MAX: float = _f(45.0, "[deg/s] yaw rate of AUTO modes")
     MIS_TAKEOFF_ALT: float = _f(2.5, "[m] default take-off height above home")
     RTL_RETURN_ALT: float = _f(5.0, "[m] minimum height above home for the return leg of RTL")
     NAV_ACC_RAD: float = _f(0.5, "[m] horizontal acceptance radius (RTL home reached)")
@@ -308,12 +307,15 @@ class AutopilotParams:
         names = {f.name for f in dataclasses.fields(self)}
         if name not in names:
             raise ConfigError(f"{name}: no such autopilot parameter")
-        if name == "COM_OBL_RC_ACT":
+        try:
             fv = float(value)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{name}: {value!r} is not a number") from exc
+        if name == "COM_OBL_RC_ACT":
             if not math.isfinite(fv) or fv != int(fv):
                 raise ConfigError(f"COM_OBL_RC_ACT: {value!r} is not an integer")
             return dataclasses.replace(self, COM_OBL_RC_ACT=int(fv))
-        kwargs: dict[str, Any] = {name: float(value)}
+        kwargs: dict[str, Any] = {name: fv}
         return dataclasses.replace(self, **kwargs)
 
     @staticmethod
@@ -1186,7 +1188,7 @@ class Autopilot:
         if arr.shape != (16,):
             raise InputError(f"x16: expected shape (16,), got {arr.shape}")
         s: list[float] = arr.tolist()
-        if not math.isfinite(math.fsum(s)):
+        if not math.isfinite(sum(s)):
             raise InputError(f"x16: {s} is not finite")
         return s
 
@@ -1208,7 +1210,7 @@ class Autopilot:
             raise InputError(f"t_s, dt_s: {t_s!r}, {dt_s!r} must be finite with dt_s in (0, 1]")
         if type(x16) is np.ndarray and x16.shape == (16,):
             s: list[float] = x16.tolist()
-            if not math.isfinite(math.fsum(s)):
+            if not math.isfinite(sum(s)):
                 raise InputError(f"x16: {s} is not finite")
         else:
             s = self._check_state(x16)

@@ -70,6 +70,7 @@ class DemoReport:
     phases: tuple[DemoPhase, ...]
     waypoints_ned_m: tuple[tuple[float, float, float], ...]  #: [m] absolute NED waypoints
     waypoint_errors_m: tuple[float, ...]  #: [m] distance to each waypoint at the end of its leg
+    waypoint_closest_m: tuple[float, ...]  #: [m] closest approach to each waypoint in its leg
     max_tilt_deg: float  #: [deg] largest tilt while armed
     rotor_speed_range_rad_s: tuple[float, float]  #: [rad/s] min / max rotor speed while armed
     final_pos_ned_m: tuple[float, float, float]  #: [m] where the vehicle ended
@@ -98,6 +99,7 @@ class _Recorder:
         self.trace_t: list[float] = []
         self.trace_p: list[tuple[float, float, float]] = []
         self._trace_every = max(1, round(0.1 / sim.physics_dt_s))
+        self.closest_m = math.inf
 
     def step(self) -> np.ndarray:
         x = self.sim.step()
@@ -117,16 +119,25 @@ class _Recorder:
         seconds: float,
         send: Callable[[float], None] | None = None,
         until: Callable[[Simulation], bool] | None = None,
+        target: tuple[float, float, float] | None = None,
     ) -> bool:
-        """Fly for up to ``seconds``, calling ``send`` at 20 Hz; stop early when ``until``."""
+        """Fly for up to ``seconds``, calling ``send`` at 20 Hz; stop early when ``until``.
+
+        With ``target``, ``self.closest_m`` is the smallest distance to it (checked at 100 Hz).
+        """
         dt = self.sim.physics_dt_s
         per_sp = max(1, round(_SETPOINT_PERIOD_S / dt))
+        self.closest_m = math.inf
         for k in range(round(seconds / dt)):
             if send is not None and k % per_sp == 0:
                 send(self.sim.t_s)
-            self.step()
-            if until is not None and k % 10 == 0 and until(self.sim):
-                return True
+            x = self.step()
+            if k % 10 == 0:
+                if target is not None:
+                    d = math.dist((x[0], x[1], x[2]), target)
+                    self.closest_m = min(self.closest_m, d)
+                if until is not None and until(self.sim):
+                    return True
         return until is None or until(self.sim)
 
 
@@ -176,7 +187,9 @@ def run_demo(
     phase("hover", t0, drift < 0.2, f"AUTO.LOITER for 2 s, drift {drift:.3f} m")
     # 3. offboard: stream > 1 s, switch, fly the waypoints
     home = np.array(ap.home_ned_m if ap.home_ned_m is not None else (0.0, 0.0, 0.0))
-    targets = [tuple(float(v) for v in home + np.array(w)) for w in wps]
+    targets: list[tuple[float, float, float]] = [
+        (float(home[0] + w[0]), float(home[1] + w[1]), float(home[2] + w[2])) for w in wps
+    ]
     t0 = sim.t_s
     here = tuple(float(v) for v in sim.state[:3])
     rec.fly(1.2, lambda t: ap.set_position_target_ned(t, here))
@@ -185,14 +198,19 @@ def run_demo(
           f"20 Hz setpoint stream for 1.2 s, OFFBOARD {r_off.name}")
     leg_s = max(3.0, d / len(targets))
     errors: list[float] = []
+    closest: list[float] = []
     for i, tgt in enumerate(targets):
         t0 = sim.t_s
-        rec.fly(leg_s, lambda t, tg=tgt: ap.set_position_target_ned(t, tg))  # type: ignore[misc]
+        rec.fly(leg_s, lambda t, tg=tgt: ap.set_position_target_ned(t, tg),  # type: ignore[misc]
+                target=tgt)
         err = float(np.linalg.norm(sim.state[:3] - np.array(tgt)))
         errors.append(err)
-        reached = err < _WAYPOINT_TOLERANCE_M and ap.mode is FlightMode.OFFBOARD
+        closest.append(rec.closest_m)
+        # reached: within tolerance during the leg (a scenario change may push it off later)
+        reached = rec.closest_m < _WAYPOINT_TOLERANCE_M and ap.mode is FlightMode.OFFBOARD
         phase(f"waypoint {i + 1}", t0, reached,
-              f"NED ({tgt[0]:.1f}, {tgt[1]:.1f}, {tgt[2]:.1f}) m, error {err:.3f} m")
+              f"NED ({tgt[0]:.1f}, {tgt[1]:.1f}, {tgt[2]:.1f}) m, closest "
+              f"{rec.closest_m:.3f} m, error at the end {err:.3f} m")
     # 4. land and auto-disarm
     t0 = sim.t_s
     r_land = ap.land(sim.t_s)
@@ -205,8 +223,9 @@ def run_demo(
         scenario=scenario,
         seed=seed,
         phases=tuple(phases),
-        waypoints_ned_m=tuple(targets),  # type: ignore[arg-type]
+        waypoints_ned_m=tuple(targets),
         waypoint_errors_m=tuple(errors),
+        waypoint_closest_m=tuple(closest),
         max_tilt_deg=math.degrees(rec.tilt_max),
         rotor_speed_range_rad_s=(rec.w_min, rec.w_max),
         final_pos_ned_m=(float(x[0]), float(x[1]), float(x[2])),

@@ -57,6 +57,11 @@ from .sim import Simulation
 from .streams import PROFILES, StreamScheduler
 from .telemetry import HomeConfig, TelemetryEncoder, VehicleSnapshot
 
+#: Full scale of the torque interface on the wire: SET_ACTUATOR_CONTROL_TARGET group 0 carries
+#: [U2/10 N, U3/10 N, U4/1 N·m, U1/40 N] (PX4 order roll, pitch, yaw, thrust), the same fixed
+#: constants as ``pmpc_offboard.link.codec.TorqueScale`` (tests/integration check they agree).
+TORQUE_FULL_SCALE: tuple[float, float, float, float] = (40.0, 10.0, 10.0, 1.0)
+
 _LOG = logging.getLogger(__name__)
 
 # MAV_RESULT
@@ -185,6 +190,12 @@ class VehicleStats:
     lockstep_steps: int = 0
 
 
+_SHORT: Final = {
+    "ATTITUDE": "ATT", "ATTITUDE_QUATERNION": "ATTQ", "LOCAL_POSITION_NED": "LPOS",
+    "HIGHRES_IMU": "IMU", "ODOMETRY": "ODOM", "GLOBAL_POSITION_INT": "GPOS",
+}
+
+
 @dataclass(frozen=True)
 class VehicleStatus:
     """One-line summary for the console."""
@@ -195,6 +206,8 @@ class VehicleStatus:
     pos_ned_m: tuple[float, float, float]
     #: Per link: (name, number of peers, messages sent per second over the last second).
     links: tuple[tuple[str, int, float], ...]
+    #: Per link: (name, {message type: Hz over the last second}), all peers together.
+    stream_rates_hz: tuple[tuple[str, dict[str, float]], ...] = ()
 
     def line(self) -> str:
         """Return the status as one console line."""
@@ -205,7 +218,11 @@ class VehicleStatus:
             "ARMED   " if self.armed else "disarmed",
             f"ned=({n:+7.2f},{e:+7.2f},{d:+7.2f})m",
         ]
-        parts += [f"{name}:{peers}p {rate:5.0f}msg/s" for name, peers, rate in self.links]
+        rates = dict(self.stream_rates_hz)
+        for name, peers, rate in self.links:
+            top = sorted(rates.get(name, {}).items(), key=lambda kv: -kv[1])[:3]
+            streams = ",".join(f"{_SHORT.get(k, k[:6])}:{v:.0f}" for k, v in top)
+            parts.append(f"{name}:{peers}p {rate:4.0f}msg/s[{streams}]")
         return " ".join(parts)
 
 
@@ -235,13 +252,18 @@ class _LinkState:
         self.tx_msgs = 0
         self.tx_rate_hz = 0.0
         self._tx_msgs_prev = 0
+        #: Messages sent by type, and their measured rate over the last wall second (Hz).
+        self.tx_by_type: Counter[str] = Counter()
+        self.rates_hz: dict[str, float] = {}
+        self._tx_by_type_prev: Counter[str] = Counter()
 
 
 def _transition(result: Any) -> int:
     """Return the MAV_RESULT PX4's commander sends for a refused state transition.
 
-    PX4 answers a denied arming or mode transition (failed checks, no offboard stream, RTL on the
-    ground) with TEMPORARILY_REJECTED; the pure autopilot reports it as DENIED.
+    PX4's commander answers every refused arming, disarming or mode transition (failed checks,
+    disarm in the air, no offboard stream, RTL on the ground) with TEMPORARILY_REJECTED (DENIED
+    is kept for malformed parameters); the pure autopilot reports these as DENIED.
     """
     r = int(result)
     return TEMPORARILY_REJECTED if r == DENIED else r
@@ -356,6 +378,7 @@ class SimVehicle:
             bool(ap.armed),
             (float(snap.pos_ned_m[0]), float(snap.pos_ned_m[1]), float(snap.pos_ned_m[2])),
             tuple((ls.name, len(ls.peers), ls.tx_rate_hz) for ls in self._links),
+            tuple((ls.name, dict(ls.rates_hz)) for ls in self._links),
         )
 
     async def _run(self) -> None:
@@ -366,9 +389,11 @@ class SimVehicle:
         except Exception as exc:
             # A bug in the simulation must not pass in silence: log it and stop pacing (the
             # links stay open, heartbeats stop, so clients see the vehicle go away).
-            _LOG.exception("sim vehicle stopped: %s", exc)
-            self.failure = exc
-            raise
+            inner: BaseException = exc
+            while isinstance(inner, BaseExceptionGroup) and inner.exceptions:
+                inner = inner.exceptions[0]
+            _LOG.error("sim vehicle stopped: %r", inner, exc_info=inner)
+            self.failure = inner
 
     # ------------------------------------------------------------------ time
 
@@ -532,6 +557,7 @@ class SimVehicle:
         peer.mav.seq = (peer.mav.seq + 1) % 256
         self.stats.tx[msg.get_type()] += 1
         ls.tx_msgs += 1
+        ls.tx_by_type[msg.get_type()] += 1
         link = ls.link
         if link is None:
             return
@@ -693,7 +719,7 @@ class SimVehicle:
                 return DENIED, []
             force = math.isfinite(p[1]) and round(p[1]) == FORCE_MAGIC
             if round(p[0]) == 0:
-                return int(ap.disarm(t, force=force)), []  # in the air: DENIED, as PX4
+                return _transition(ap.disarm(t, force=force)), []
             return _transition(ap.arm(t, force=force)), []
         if command == CMD_DO_SET_MODE:
             return self._set_mode(t, p), []
@@ -821,10 +847,16 @@ class SimVehicle:
         if int(msg.group_mlx) != 0:
             self._drop("rejected_setpoint", f"SET_ACTUATOR_CONTROL_TARGET group {msg.group_mlx}")
             return
-        u = np.asarray(msg.controls[:4], dtype=float)
-        if not _finite(*u):
+        c = np.asarray(msg.controls[:4], dtype=float)
+        if not _finite(*c):
             self._drop("non_finite", "SET_ACTUATOR_CONTROL_TARGET")
             return
+        if np.any(np.abs(c[:3]) > 1.0) or not 0.0 <= c[3] <= 1.0:
+            self._drop("rejected_setpoint", "SET_ACTUATOR_CONTROL_TARGET controls out of range")
+            return
+        # PX4 group 0 order [roll, pitch, yaw, thrust], normalised: U = control x full scale
+        u = np.array([c[3] * TORQUE_FULL_SCALE[0], c[0] * TORQUE_FULL_SCALE[1],
+                      c[1] * TORQUE_FULL_SCALE[2], c[2] * TORQUE_FULL_SCALE[3]])
         try:
             self.simulation.autopilot.set_actuator_target(float(self.simulation.t_s), u)
         except (InputError, ValueError) as exc:
@@ -845,6 +877,16 @@ class SimVehicle:
                 int(msg.time_usec), int(msg.seq), msg.get_srcSystem(), msg.get_srcComponent()
             )
             self._send(ls, peer, reply)
+
+    def _on_mission_request_list(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        # No mission, fence or rally storage: answer "0 items" so a ground station's download
+        # at connect completes instead of retrying (QGroundControl does this).
+        if not self._targets_me(msg.target_system, msg.target_component):
+            self._drop("wrong_target", "MISSION_REQUEST_LIST")
+            return
+        self._send(ls, peer, self._encoder.mav.mission_count_encode(
+            peer.client_sysid, peer.client_compid, 0, int(msg.mission_type)
+        ))
 
     def _param_value(self, name: str) -> Any:
         ptype = self.params.type_of(name)
@@ -914,6 +956,9 @@ class SimVehicle:
             for ls in self._links:
                 ls.tx_rate_hz = float(ls.tx_msgs - ls._tx_msgs_prev)
                 ls._tx_msgs_prev = ls.tx_msgs
+                sent = ls.tx_by_type - ls._tx_by_type_prev
+                ls.rates_hz = {k: float(v) for k, v in sent.items()}
+                ls._tx_by_type_prev = Counter(ls.tx_by_type)
                 for key, peer in list(ls.peers.items()):
                     if not peer.fixed and now - peer.last_rx_wall_s > self.config.peer_timeout_s:
                         del ls.peers[key]
@@ -930,6 +975,7 @@ class SimVehicle:
         "PARAM_REQUEST_LIST": _on_param_request_list,
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,
+        "MISSION_REQUEST_LIST": _on_mission_request_list,
     }
 
 

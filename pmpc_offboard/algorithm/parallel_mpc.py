@@ -19,6 +19,15 @@ newest ``holdout_fraction`` of the pool, never trained on in that fit) is below 
 the nominal model's error on the same transitions. The gate is re-evaluated after every fit, so
 it stays in force in flight: a learned model that becomes worse than the nominal one is dropped.
 
+A second test guards the MPC against a model that predicts well but has input gains far from the
+physics prior (``max_input_gain_deviation``): the MPC acts through ∂F/∂U, which one-step errors on
+held-out data of narrow excitation barely check.
+
+Between fits an in-flight watchdog compares, tick by tick, the one-step errors of the learned model
+in use and of the nominal model on the newest transition (which no published model has seen) and
+sends the MPC back to the nominal model as soon as the learned one predicts worse (``revocations``
+counts it); the next fit that passes the gate hands over again.
+
 The gate error is Σ_i MSE_i / var_i over the 12 state components: the mean squared one-step error
 of component i (angles wrapped) divided by the variance of that component's change over the
 held-out transitions (floored by ``_GATE_STD_FLOOR``²), so position, velocity, angle and rate
@@ -60,6 +69,13 @@ _ANGLES: Final = np.array(ANGLE_INDICES)
 #: position 0.1 mm, velocity 1 mm/s, angles 0.1 mrad, Euler rates 1 mrad/s (a component that
 #: barely changes, e.g. a constant climb rate, must not turn a tiny error into a huge ratio).
 _GATE_STD_FLOOR: Final = np.array([1e-4] * 3 + [1e-3] * 3 + [1e-4] * 3 + [1e-3] * 3)
+#: In-flight watchdog: error scales per component (m, m/s, rad, rad/s: a 50 Hz one-step error
+#: of this size counts 1), EWMA weight, and ticks before it may revoke.
+_WATCH_SCALE: Final = np.array([1e-3] * 3 + [1e-2] * 3 + [1e-3] * 3 + [1e-2] * 3)
+_WATCH_ALPHA: Final = 0.1
+_WATCH_MIN_TICKS: Final = 5
+#: Newest held-out points on which the input Jacobians are compared.
+_GAIN_POINTS: Final = 10
 #: A tick farther than this fraction of dt_s from the expected time breaks the transition chain.
 _TICK_TOLERANCE: Final = 0.25
 
@@ -116,6 +132,11 @@ class GateConfig:
     margin: float = 0.9
     #: fewest held-out transitions for a gate decision (fewer: the decision stays as it was)
     min_holdout: int = 20
+    #: largest relative deviation ‖B_learned − B_nominal‖_F / ‖B_nominal‖_F of the input
+    #: Jacobian on the newest held-out points: a model whose input gains left the physics prior
+    #: this far (e.g. extrapolating to inputs it never saw) is not handed to the MPC, however
+    #: well it predicts one step ahead (measured: it makes the MPC command thrust 0.8 in hover)
+    max_input_gain_deviation: float = 2.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.holdout_fraction) and 0.0 < self.holdout_fraction < 1.0):
@@ -125,6 +146,9 @@ class GateConfig:
             raise ConfigError(f"gate.margin must be finite and > 0, got {self.margin!r}")
         if not (isinstance(self.min_holdout, int) and self.min_holdout >= 1):
             raise ConfigError(f"gate.min_holdout must be an integer >= 1, got {self.min_holdout!r}")
+        dev = self.max_input_gain_deviation
+        if not (math.isfinite(dev) and dev > 0.0):
+            raise ConfigError(f"gate.max_input_gain_deviation must be finite and > 0, got {dev!r}")
 
 
 @dataclass(frozen=True)
@@ -188,8 +212,10 @@ class GateReport:
     nominal_error: float
     #: number of held-out transitions
     n_holdout: int
-    #: whether the learned model passed (learned_error < margin × nominal_error)
+    #: whether the learned model passed (both tests below)
     use_learned: bool
+    #: median relative deviation of the learned input Jacobian from the nominal one
+    input_gain_deviation: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -238,6 +264,18 @@ def gate_error(model: DiscreteModel, holdout: PoolSnapshot) -> float:
     return value if math.isfinite(value) else math.inf
 
 
+def input_gain_deviation(
+    model: DiscreteModel, nominal: DiscreteModel, s: FloatArray, u: FloatArray
+) -> float:
+    """Return the median of ‖B_model − B_nominal‖_F / ‖B_nominal‖_F over the points (s, u)."""
+    _, _, b_m = model.linearize(s, u)
+    _, _, b_n = nominal.linearize(s, u)
+    num = np.linalg.norm(np.asarray(b_m) - np.asarray(b_n), axis=(1, 2))
+    den = np.maximum(np.linalg.norm(np.asarray(b_n), axis=(1, 2)), 1e-12)
+    value = float(np.median(num / den))
+    return value if math.isfinite(value) else math.inf
+
+
 def _slice(snap: PoolSnapshot, start: int, stop: int) -> PoolSnapshot:
     return PoolSnapshot(
         snap.s[start:stop], snap.u[start:stop], snap.s_next[start:stop], snap.first_seq + start
@@ -278,6 +316,11 @@ class ParallelMPC:
         self._ticks = 0
         self._prev: tuple[FloatArray, FloatArray, float] | None = None
         self._prev_model: DiscreteModel | None = None
+        #: in-flight watchdog: running mean squared scaled one-step errors (learned, nominal)
+        self._watch_err = np.zeros(2)
+        self._watch_n = 0
+        self._watch_model: DiscreteModel | None = None
+        self.revocations = 0
         self._last_yaw = 0.0
         self.skipped_transitions = 0
         self.fits = 0
@@ -297,7 +340,8 @@ class ParallelMPC:
         self._pending: PoolSnapshot | None = None
         self._stop = False
         self._thread: threading.Thread | None = None
-        self.worker_error: BaseException | None = None
+        #: the last exception a fit raised (the MPC keeps flying on the last published model)
+        self.training_error: BaseException | None = None
         if cfg.mode is TrainingMode.WORKER and learner is not None and cfg.train_every_ticks > 0:
             self._thread = threading.Thread(
                 target=self._worker_loop, name="pmpc-learner", daemon=True
@@ -315,6 +359,11 @@ class ParallelMPC:
             if self._thread.is_alive():
                 _LOG.warning("learner worker did not stop within %s s", timeout_s)
             self._thread = None
+
+    @property
+    def worker_error(self) -> BaseException | None:
+        """Return the last exception a fit raised (alias of ``training_error``)."""
+        return self.training_error
 
     def __enter__(self) -> ParallelMPC:
         return self
@@ -347,11 +396,21 @@ class ParallelMPC:
         hold = _slice(snap, n_train, n)
         e_learned = gate_error(model, hold)
         e_nominal = gate_error(self.nominal, hold)
-        use = e_learned < cfg.gate.margin * e_nominal
-        gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use))
+        newest = slice(max(0, len(hold) - _GAIN_POINTS), len(hold))
+        dev = input_gain_deviation(model, self.nominal, hold.s[newest], hold.u[newest])
+        use = e_learned < cfg.gate.margin * e_nominal and dev <= cfg.gate.max_input_gain_deviation
+        gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use), dev)
         _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
                    e_nominal, "learned" if use else "nominal")
         return _Published(model if use else None, version, gate)
+
+    def _guarded_fit(self, snap: PoolSnapshot) -> _Published | None:
+        try:
+            return self._fit_and_gate(snap)
+        except Exception as exc:  # the control loop keeps flying on the last published model
+            _LOG.exception("learner fit failed")
+            self.training_error = exc
+            return None
 
     def _worker_loop(self) -> None:
         while True:
@@ -361,12 +420,7 @@ class ParallelMPC:
                 if self._stop:
                     return
                 snap, self._pending = self._pending, None
-            try:
-                pub = self._fit_and_gate(snap) if snap is not None else None
-            except Exception as exc:  # the control loop keeps flying on the last model
-                _LOG.exception("learner worker: fit failed")
-                self.worker_error = exc
-                continue
+            pub = self._guarded_fit(snap) if snap is not None else None
             if pub is not None:
                 self._published = pub  # one reference assignment: atomic under the GIL
 
@@ -381,7 +435,7 @@ class ParallelMPC:
             return
         snap = self.pool.snapshot()
         if cfg.mode is TrainingMode.SYNC:
-            pub = self._fit_and_gate(snap)
+            pub = self._guarded_fit(snap)
             if pub is not None:
                 self._published = pub
         else:
@@ -397,6 +451,42 @@ class ParallelMPC:
         if pub.model is not None:
             return ModelSource.LEARNED, pub.version, pub.model
         return ModelSource.NOMINAL, 0, self.nominal
+
+    def _watch(
+        self, pred: FloatArray, s_prev: FloatArray, u_last: FloatArray, x: FloatArray
+    ) -> None:
+        """In-flight gate: revoke the learned model when it predicts worse than the nominal.
+
+        Each tick the newest transition, which no published model has trained on, is predicted
+        by the learned model in use and by the nominal one; the scaled squared errors are
+        averaged over the ticks since that model was published (exponentially, window ≈ 1/α).
+        After ``_WATCH_MIN_TICKS`` ticks, a learned mean above the nominal's / margin sends the
+        MPC back to the nominal model until the next fit passes the gate.
+        """
+        model = self._prev_model
+        if model is not self._watch_model:
+            self._watch_model = model
+            self._watch_err[:] = 0.0
+            self._watch_n = 0
+        nom = np.asarray(self.nominal.predict(s_prev[None], u_last[None]))[0]
+        errs = np.stack([pred - x, nom - x])
+        errs[:, _ANGLES] = (errs[:, _ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
+        e2 = np.sum((errs / _WATCH_SCALE) ** 2, axis=1)
+        self._watch_n += 1
+        a = max(_WATCH_ALPHA, 1.0 / self._watch_n)
+        self._watch_err = (1.0 - a) * self._watch_err + a * e2
+        pub = self._published
+        if (
+            self._watch_n >= _WATCH_MIN_TICKS
+            and pub.model is model
+            and self._watch_err[0] > self._watch_err[1] / self.config.gate.margin
+        ):
+            self.revocations += 1
+            _LOG.info(
+                "learned model v%d revoked in flight (one-step error %.3g vs nominal %.3g)",
+                pub.version, self._watch_err[0], self._watch_err[1],
+            )
+            self._published = _Published(None, pub.version, pub.gate)
 
     def hover_setpoint(self, state12: ArrayLike | None = None) -> FloatArray:
         """Return the nominal hover input (4,) at a state: what to send on a stale or bad state.
@@ -437,6 +527,8 @@ class ParallelMPC:
                 if self._prev_model is not None:
                     pred = np.asarray(self._prev_model.predict(s_prev[None], u_last[None]))[0]
                     pred_err = float(np.linalg.norm(pred[POS] - x[POS]))
+                    if self._prev_model is not self.nominal:
+                        self._watch(pred, s_prev, u_last, x)
             else:
                 self.skipped_transitions += 1
                 _LOG.debug("tick gap %.4f s (dt %.4f s): transition not stored", gap, self.dt_s)

@@ -5,8 +5,9 @@ programming:
 
 1. linearise the model (the artificial system, eq. 19) along the previous solution shifted by one
    step: one batched ``model.linearize`` call on the N points (x̄_k, ū_k), k = 0..N−1;
-2. build the sparse QP in z = [u_0..u_{N−1}, x_1..x_N, s_1..s_N] (scipy CSC built directly, the
-   sparsity pattern is fixed at construction and only the data arrays change per solve)::
+2. build the sparse QP in z = [u_0..u_{N−1}, x_1..x_N, s_1..s_N] (scipy CSC built directly: the
+   sparsity pattern and a permutation into its data array are built once, per structural
+   Jacobian sparsity, and only the data arrays are refreshed per solve)::
 
        min  Σ_{k=1..N} e_kᵀ R e_k  +  Σ_{k=0..N−1} ‖(u_k − ū_k^trim)/σ‖²_Q + ‖(u_k − u_{k−1})/σ‖²_Q̇
             + ρ₁ Σ s + ρ₂ Σ s²
@@ -68,7 +69,14 @@ from numpy.typing import ArrayLike, NDArray
 from qpsolvers import Problem, solve_problem
 
 from pmpc_offboard.algorithm.layout import ANGLE_INDICES, EULER_RATES, NU, NX, VEL, YAW, Interface
-from pmpc_offboard.algorithm.quadrotor import DiscreteModel, input_bounds, nominal_model
+from pmpc_offboard.algorithm.quadrotor import (
+    AttitudeLoopModel,
+    DiscreteModel,
+    RatesLoopModel,
+    TorqueModel,
+    input_bounds,
+    nominal_model,
+)
 from pmpc_offboard.errors import ConfigError, InputError
 
 FloatArray = NDArray[np.float64]
@@ -284,6 +292,32 @@ class MPCResult:
     solver_iterations: int = 0
     #: QP objective of the last solve (NaN on fallback).
     cost: float = math.nan
+
+
+def _model_key(model: DiscreteModel) -> object:
+    """Return a cache key: equal for nominal models of equal parameters, else the object itself.
+
+    (A caller may rebuild an equal nominal model every tick, e.g. the oracle baseline; the
+    per-model caches, terminal weight and sparsity pattern, must not be recomputed then.)
+    """
+    if isinstance(model, TorqueModel | AttitudeLoopModel | RatesLoopModel):
+        return (type(model), model.params, model.dt_s, model.substeps)
+    return _Identity(model)
+
+
+class _Identity:
+    """Wraps an object so that == compares identity (learned models are immutable snapshots)."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj: object) -> None:
+        self.obj = obj
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Identity) and other.obj is self.obj
+
+    def __hash__(self) -> int:
+        return id(self.obj)
 
 
 def _check_finite(name: str, a: FloatArray) -> None:
@@ -520,7 +554,7 @@ class LinearTimeVaryingMPC:
         #: ticks since the stored plan was solved (0 = solved on the last call)
         self._plan_age = 0
         #: (model, P0 at yaw 0) of the last 'lqr' terminal weight computed
-        self._terminal: tuple[DiscreteModel, FloatArray] | None = None
+        self._terminal: tuple[object, FloatArray] | None = None
         settings: dict[str, Any] = {
             "max_iter": self.config.solver_max_iter,
             "tol_gap_abs": self.config.solver_tol,
@@ -550,7 +584,7 @@ class LinearTimeVaryingMPC:
             else None
         )
         #: model whose Jacobian sparsity was probed for the persistent solver's pattern
-        self._pattern_model: DiscreteModel | None = None
+        self._pattern_model: object = None
 
     def _probe_pattern(self, model: DiscreteModel, x_bar: FloatArray, u_bar: FloatArray) -> None:
         """Set the QP pattern to the Jacobians' structural sparsity (seeded random probe).
@@ -571,8 +605,10 @@ class LinearTimeVaryingMPC:
             _LOG.exception("Jacobian sparsity probe failed; using a dense pattern")
             a_mask = np.ones((NX, NX), dtype=bool)
             b_mask = np.ones((NX, NU), dtype=bool)
-        qp.set_pattern(a_mask | qp.a_mask, b_mask | qp.b_mask)
-        self._pattern_model = model
+        if self._pattern_model is not None:  # later models: grow only (no pattern churn)
+            a_mask, b_mask = a_mask | qp.a_mask, b_mask | qp.b_mask
+        qp.set_pattern(a_mask, b_mask)
+        self._pattern_model = _model_key(model)
 
     @property
     def horizon(self) -> int:
@@ -599,7 +635,7 @@ class LinearTimeVaryingMPC:
             if not np.all(np.isfinite(p0)) or np.min(np.linalg.eigvalsh(p0)) < -1e-9:
                 raise np.linalg.LinAlgError("DARE solution not finite / not PSD")
             return p0
-        except (np.linalg.LinAlgError, ValueError) as exc:
+        except Exception as exc:  # a learned model may not be stabilisable: fall back, log
             _LOG.warning("LQR terminal cost unavailable (%s); using the scaled stage weight", exc)
             return qp.p_scaled.copy()
 
@@ -611,8 +647,9 @@ class LinearTimeVaryingMPC:
         """
         if self.config.terminal_cost == "scaled":
             return self._qp.p_scaled
-        if self._terminal is None or self._terminal[0] is not model:
-            self._terminal = (model, self._lqr_terminal(model))
+        key = _model_key(model)
+        if self._terminal is None or self._terminal[0] != key:
+            self._terminal = (key, self._lqr_terminal(model))
         p0 = self._terminal[1]
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
         t = np.eye(NX)
@@ -732,7 +769,7 @@ class LinearTimeVaryingMPC:
         beq[1:] -= np.einsum("kij,kj->ki", a[1:], x_bar[1:])
         beq[0] += a[0] @ (x0 - x_bar[0])
         if self._persistent is not None:
-            if self._pattern_model is not model:
+            if self._pattern_model != _model_key(model):
                 self._probe_pattern(model, x_bar, u_bar)
             qp.widen_pattern(a, b)
         p_data = qp.hessian_data(p_terminal)

@@ -96,6 +96,9 @@ class QuadrotorParams:
     gives in closed loop: roll/pitch (and, slower, yaw) angles follow their setpoints as a
     2nd-order system ``η̈ = ω_n² (η_sp − η) − 2 ζ ω_n η̇``; body rates follow rate setpoints as a
     1st-order lag with time constant τ. They are a prior, not a truth: the learner corrects them.
+    The defaults were identified (least squares on the one-step Euler-rate error, 50 Hz) from
+    set-point steps flown in offboard on ``sim_bridge``'s PX4-like autopilot with its default
+    MC_* gains (MC_ROLL_P 7, MC_ROLLRATE_P 28, MC_YAW_P 3, MC_YAWRATE_P 12).
     """
 
     #: [kg] vehicle mass m (paper Sec. 4).
@@ -118,17 +121,17 @@ class QuadrotorParams:
     #: [N·m] conservative box on the yaw torque U4 (torque interface).
     yaw_torque_max_n_m: float = 1.0e-3
     #: [rad/s] roll/pitch closed-loop natural frequency ω_n (attitude interface).
-    attitude_natural_freq_rad_s: float = 8.0
+    attitude_natural_freq_rad_s: float = 11.0
     #: [-] roll/pitch closed-loop damping ratio ζ (attitude interface).
-    attitude_damping: float = 0.9
+    attitude_damping: float = 0.7
     #: [rad/s] yaw closed-loop natural frequency (attitude interface).
-    yaw_natural_freq_rad_s: float = 4.0
-    #: [-] yaw closed-loop damping ratio (attitude interface).
-    yaw_damping: float = 1.0
+    yaw_natural_freq_rad_s: float = 9.5
+    #: [-] yaw closed-loop damping ratio (attitude interface; > 1: the yaw loop is overdamped).
+    yaw_damping: float = 1.75
     #: [s] roll/pitch body-rate first-order time constant τ (rates interface).
-    rate_time_constant_s: float = 0.05
+    rate_time_constant_s: float = 0.055
     #: [s] yaw body-rate first-order time constant (rates interface).
-    yaw_rate_time_constant_s: float = 0.1
+    yaw_rate_time_constant_s: float = 0.03
 
     def __post_init__(self) -> None:
         if len(self.inertia_kg_m2) != 3:

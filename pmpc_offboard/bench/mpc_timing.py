@@ -1,10 +1,13 @@
 """Issue #8 item 1: MPC step time per solver interface and horizon, over a real closed-loop flight.
 
-One flight per horizon N: the product (LTV-MPC, Clarabel through qpsolvers) flies the simulator
-(``sim_bridge``: plant at 1 kHz, PX4-like autopilot, the chosen scenario) along the reference
-through the lead's harness (``experiment.closed_loop.run_closed_loop``). At every control tick the
-*same* problem (measured state, targets, previous applied input) is also solved, in shadow, by
+One flight per horizon N: the product (LTV-MPC, one persistent Clarabel solver updated in place)
+flies the simulator (``sim_bridge``: plant at 1 kHz, PX4-like autopilot, the chosen scenario)
+along the reference through the lead's harness (``experiment.closed_loop.run_closed_loop``).
+At every control tick the *same* problem (measured state, targets, previous applied input) is
+also solved, in shadow, by
 
+- ``clarabel_qpsolvers``: the same LTV-MPC with a fresh Clarabel solve through qpsolvers per step
+  (``MPCConfig.persistent_solver=False``),
 - ``osqp``: the same LTV-MPC with OSQP through qpsolvers (``MPCConfig.solver='osqp'``), and
 - ``casadi_ipopt``: the CasADi + IPOPT multiple-shooting NMPC (``nmpc_casadi``) on the same
   nominal model equations, horizon, weights and constraints,
@@ -51,7 +54,7 @@ _LOG = logging.getLogger(__name__)
 
 #: The product's solver interface (the one every ratio is taken against).
 PRODUCT: Final = "clarabel"
-SOLVERS: Final = ("clarabel", "osqp", "casadi_ipopt")
+SOLVERS: Final = ("clarabel", "clarabel_qpsolvers", "osqp", "casadi_ipopt")
 
 
 @dataclass(frozen=True)
@@ -95,7 +98,8 @@ def available_solvers() -> tuple[str, ...]:
     """Return the solver interfaces whose packages are installed (the product always is)."""
     import importlib.util
 
-    needs = {"clarabel": "clarabel", "osqp": "osqp", "casadi_ipopt": "casadi"}
+    needs = {"clarabel": "clarabel", "clarabel_qpsolvers": "clarabel", "osqp": "osqp",
+             "casadi_ipopt": "casadi"}
     return tuple(s for s in SOLVERS if importlib.util.find_spec(needs[s]) is not None)
 
 
@@ -131,7 +135,10 @@ class _Solver:
                 except ImportError as exc:  # pragma: no cover - environment
                     raise ConfigError("the OSQP baseline needs osqp: pip install -e '.[bench]'"
                                       ) from exc
-            solver_cfg = MPCConfig(**{**_cfg_dict(cfg), "solver": name})
+            over: dict[str, Any] = (
+                {"solver": "clarabel", "persistent_solver": False} if name == "clarabel_qpsolvers"
+                else {"solver": name})
+            solver_cfg = MPCConfig(**{**_cfg_dict(cfg), **over})
             self._ltv = LinearTimeVaryingMPC(solver_cfg, time_fn=clock)
 
     def solve(self, x: FloatArray, targets: FloatArray, u_prev: FloatArray | None) -> MPCResult:

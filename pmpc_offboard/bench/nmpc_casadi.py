@@ -8,15 +8,18 @@ eq. 19–25, Alg. 2), but the model is not linearised: the nominal model's equat
 
 Decision variables (multiple shooting) w = [u_0..u_{N−1}, x_1..x_N, s_1..s_N]::
 
-    min  Σ_{k=1..N} e_kᵀ R_k e_k + Σ_{k=0..N−1} wq (u_k − u_k^trim)² + wr (u_k − u_{k−1})²
+    min  Σ_{k=1..N−1} e_kᵀ R e_k + e_Nᵀ P_N e_N
+         + Σ_{k=0..N−1} wq (u_k − u_k^trim)² + wr (u_k − u_{k−1})²
          + ρ₁ Σ s + ρ₂ Σ s²                                           (20)–(21), as the LTV-MPC
     s.t. x_{k+1} = F_RK4(x_k, u_k)                                     (19), nonlinear, x_0 fixed
          U_min ≤ u_k ≤ U_max                                           (23), hard
          v_min − s ≤ v_k ≤ v_max + s,  η̇_min − s ≤ η̇_k ≤ η̇_max + s    (24), (25), soft, s ≥ 0
 
-with exactly the weights, bounds and slack penalties of the ``MPCConfig`` (``R_N`` scaled by
-``terminal_weight_scale``; input weights divided by σ²). Each solve is warm-started with the
-previous solution shifted by one step (primal and, optionally, the multipliers).
+with exactly the weights, bounds and slack penalties of the ``MPCConfig`` (input weights divided
+by σ²), the LTV-MPC's trim inputs, and its terminal weight P_N (``terminal_cost``: the LQ
+cost-to-go or the scaled R, from ``LinearTimeVaryingMPC.terminal_weight``, passed in per solve).
+Each solve is warm-started with the previous solution shifted by one step (primal and,
+optionally, the multipliers).
 
 CasADi is an optional dependency (the ``bench`` extra); it is imported when an NMPC is built.
 The wall clock is read only through the injected ``time_fn`` (timings are data).
@@ -34,7 +37,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.layout import ANGLE_INDICES, EULER_RATES, NU, NX, VEL, YAW, Interface
-from pmpc_offboard.algorithm.predictive_control import MPCConfig, MPCResult, MPCStatus
+from pmpc_offboard.algorithm.predictive_control import (
+    LinearTimeVaryingMPC,
+    MPCConfig,
+    MPCResult,
+    MPCStatus,
+)
 from pmpc_offboard.algorithm.quadrotor import (
     AttitudeLoopModel,
     NominalModel,
@@ -181,7 +189,8 @@ class CasadiNMPC:
         wq = np.asarray(cfg.input_weights) / sigma2
         wr = np.asarray(cfg.input_rate_weights) / sigma2
         r_stage = np.tile(np.asarray(cfg.state_weights), (n, 1))
-        r_stage[-1] *= cfg.terminal_weight_scale
+        # the terminal weight is the LTV-MPC's own (same cost); only its method is used
+        self._terminal_src = LinearTimeVaryingMPC(cfg)
         self._u_lo = np.asarray(cfg.u_min, dtype=float)
         self._u_hi = np.asarray(cfg.u_max, dtype=float)
         self._soft_lo = np.r_[cfg.velocity_min_m_s, cfg.euler_rate_min_rad_s]
@@ -189,11 +198,14 @@ class CasadiNMPC:
 
         step = casadi_step(self.model)
         w = ca.SX.sym("w", self._nw)
-        par = ca.SX.sym("p", NX + NX * n + NU * n + NU)
+        o_ref, o_trim, o_first = NX, NX + NX * n, NX + NX * n + NU * n
+        o_term = o_first + NU
+        par = ca.SX.sym("p", o_term + NX * NX)
         x0 = par[:NX]
-        refs = ca.reshape(par[NX : NX + NX * n], NX, n)
-        u_trim = ca.reshape(par[NX + NX * n : NX + NX * n + NU * n], NU, n)
-        u_first = par[NX + NX * n + NU * n :]
+        refs = ca.reshape(par[o_ref:o_trim], NX, n)
+        u_trim = ca.reshape(par[o_trim:o_first], NU, n)
+        u_first = par[o_first:o_term]
+        p_term = ca.reshape(par[o_term:], NX, NX)
         us = ca.reshape(w[: self._ix], NU, n)
         xs = ca.reshape(w[self._ix : self._is], NX, n)
         ss = ca.reshape(w[self._is :], _NSOFT, n)
@@ -206,7 +218,10 @@ class CasadiNMPC:
             uk, xk, sk = us[:, k], xs[:, k], ss[:, k]
             g_dyn.append(xk - step(x_prev, uk))
             e = xk - refs[:, k]
-            cost += ca.dot(ca.DM(r_stage[k]), e * e)
+            if k < n - 1:
+                cost += ca.dot(ca.DM(r_stage[k]), e * e)
+            else:
+                cost += ca.dot(e, ca.mtimes(p_term, e))
             du = uk - u_trim[:, k]
             cost += ca.dot(ca.DM(wq), du * du)
             dr = uk - u_prev
@@ -338,9 +353,14 @@ class CasadiNMPC:
         ref_adj = ref.copy()
         d = ref[:, _ANGLES] - x_g[:, _ANGLES]
         ref_adj[:, _ANGLES] = x_g[:, _ANGLES] + (d + np.pi) % (2.0 * np.pi) - np.pi
-        u_trim = np.vstack([self.model.trim_input(ref_adj[k]) for k in range(n)])
+        # trim as the LTV-MPC: level hover at S^d_0, the attitude yaw set-point following S^d_k
+        u_trim = np.tile(np.asarray(self.model.trim_input(ref_adj[0]), dtype=float), (n, 1))
+        if self.config.interface is Interface.ATTITUDE:
+            u_trim[:, 3] += ref_adj[:, YAW] - ref_adj[0, YAW]
+        p_term = self._terminal_src.terminal_weight(self.model, float(ref[-1, YAW]))
         u_first = up if up is not None else u_g[0]
-        par = np.concatenate([x, ref_adj.ravel(), u_trim.ravel(), u_first])
+        par = np.concatenate([x, ref_adj.ravel(), u_trim.ravel(), u_first,
+                              np.asarray(p_term, dtype=float).ravel(order="F")])
         w0 = np.concatenate([u_g.ravel(), x_g.ravel(), s_g.ravel()])
         args: dict[str, Any] = {
             "x0": w0, "p": par, "lbx": self._lbw, "ubx": self._ubw,

@@ -71,7 +71,7 @@ def _tracking(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], s
         controllers = tuple(c for c in controllers if c != tracking.NMPC_NAME)
     cfg = (tracking.TrackingConfig(references=("helix",), duration_s=6.0, horizon=10,
                                    controllers=controllers)
-           if quick else tracking.TrackingConfig(duration_s=20.0, controllers=controllers))
+           if quick else tracking.TrackingConfig(duration_s=16.0, controllers=controllers))
     r = tracking.run_tracking_benchmark(cfg, progress=progress)
     text = tracking.markdown(r)
     if not has_casadi:
@@ -87,7 +87,7 @@ def _learning(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], s
             variants={k: variants[k] for k in ("lstsq_delta", "rls_delta")},
             duration_s=11.5, holdout_s=0.8, update_every=25, horizon=10, flight_horizon=5)
     else:
-        cfg = learning.LearningBenchConfig()
+        cfg = learning.LearningBenchConfig(duration_s=30.0)
     r = learning.run_learning_benchmark(cfg, progress=progress)
     return r, learning.markdown(r)
 

@@ -161,6 +161,9 @@ def run_tracking_benchmark(
             _LOG.info("item 2 %s/%s: rmse %.3f m", ref_name, ctl.name,
                       (m.get("rmse_m") or {}).get("full") or math.nan)
         out["references"][ref_name] = per
+        t_grid = np.arange(0.0, cfg.duration_s, dt)
+        speed = np.linalg.norm(np.asarray(reference.target_states(t_grid))[:, 3:6], axis=1)
+        out.setdefault("reference_peak_speed_m_s", {})[ref_name] = float(speed.max())
     out["findings"] = findings(out)
     return out
 
@@ -188,6 +191,13 @@ def findings(result: dict[str, Any]) -> dict[str, Any]:
                      and _post(m) is not None and _post(m) < p]  # type: ignore[operator]
         entry["baselines_better_than_pmpc"] = beaten_by
         entry["better_than_every_baseline_except_oracle"] = not beaten_by
+        peak = result.get("reference_peak_speed_m_s", {}).get(ref)
+        v_max = min(result["config"]["velocity_limit_m_s"])
+        if peak is not None and peak > v_max:
+            entry["why"] = (
+                f"the reference reaches {peak:.2f} m/s but every MPC (PMPC, nominal, oracle, NMPC) "
+                f"keeps the paper's soft velocity limit (24) of {v_max:g} m/s, so it lags the "
+                f"reference by design; px4_cascade has no such limit")
         out[ref] = entry
     return out
 
@@ -220,5 +230,7 @@ def markdown(result: dict[str, Any]) -> str:
             better = ", ".join(f["baselines_better_than_pmpc"]) or "none"
             lines += ["", f"PMPC post-change RMSE / oracle: {_f(f.get('ratio_to_oracle'), 2)}; "
                       f"baselines better than PMPC: {better}"]
+            if f.get("why"):
+                lines += ["", f"Why: {f['why']}."]
         lines.append("")
     return "\n".join(lines)

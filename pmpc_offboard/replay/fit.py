@@ -46,24 +46,25 @@ class FitConfig:
 
     - ``pool_capacity``: 𝒩 of Alg. 3 step 1 (2000 transitions = the latest 40 s at 50 Hz);
     - ``horizon``: N of Alg. 3 step 3 (the MPC's, ``MPCConfig.horizon``);
-    - ``fit_every``: ticks between refits (Alg. 3 step 13; 10 = every 0.2 s, what a learner
-      worker achieves beside the control loop);
+    - ``fit_every``: ticks between refits (Alg. 3 step 13; 25 = every 0.5 s, what a learner
+      worker achieves beside the control loop; 10 is ~10 % more accurate and ~1.5x slower);
     - ``eval_every``: errors are evaluated from the ticks of every ``eval_every``-th refit block
-      (for speed; the nominal is evaluated from every tick of those blocks too);
+      (1 = every tick; larger is faster but samples few stretches of the flight);
     - ``warmup_transitions``: errors count once the pool has accepted this many (before that the
       controller flies the nominal model, DESIGN.md);
     - ``calibrate_nominal``: the nominal thrust map is scaled to the log's median airborne thrust;
-    - ``learner``: residual target on that nominal, ridge 1e-2. Measured (20-step position error,
-      brownout / motor-failure / SITL sample): delta target with the learner's default ridge 1e-6
-      diverges from ~1 % of the states (p99 10 m); delta + ridge 1e-3, pool 500: 0.043 / 0.144 /
-      0.078 m; residual + 1e-2, pool 2000: 0.034 / 0.083 / 0.058 m; nominal 0.047 / 0.127 / 0.141.
+    - ``learner``: residual target on that nominal, ridge 1e-2. Measured (20-step position error
+      in m, brownout / motor-failure / SITL sample, prequential): nominal 0.046 / 0.128 / 0.146;
+      delta target with the learner's default ridge 1e-6 diverges from ~1 % of the states (p99
+      10 m); delta + ridge 1e-3, pool 500: 0.043 / 0.144 / 0.078; residual + 1e-2, pool 2000,
+      refit every 25 ticks: 0.036 / 0.097 / 0.063 (every 10 ticks: 0.034 / 0.081 / 0.056).
     """
 
     interface: str = "attitude"
     pool_capacity: int = 2000
     horizon: int = 20
-    fit_every: int = 10
-    eval_every: int = 2
+    fit_every: int = 25
+    eval_every: int = 1
     warmup_transitions: int = 250
     calibrate_nominal: bool = True
     learner: LearnerConfig = field(

@@ -58,22 +58,41 @@ _TOPICS = [
 _ARMING_STATE_ARMED = 2  # vehicle_status.arming_state (PX4 msg/VehicleStatus.msg)
 
 
-def ulog_truncated_at(data: bytes) -> int | None:
-    """Return the byte offset of a message cut off by the end of the file, or None if it is whole.
+_ULOG_TYPES = frozenset(b"BFIMPQARDLCSO")  # ULog message types (PX4 ULog file format spec)
+_ULOG_SYNC = bytes([0x2F, 0x73, 0x13, 0x20, 0x25, 0x0C, 0xBB, 0x12])  # payload of a sync message
+
+
+def ulog_scan(data: bytes) -> tuple[int | None, int]:
+    """Return (offset of a message cut off by the end of the file or None, corrupt regions).
 
     Walks the ULog message headers (uint16 size, uint8 type) from the end of the 16-byte file
-    header; a message whose payload runs past the end of the file means a truncated log.
+    header. An unknown type byte is a corrupt region: the walk resumes after the next sync
+    message (as pyulog does); a message whose payload runs past the end of the file means a
+    truncated log.
     """
     n = len(data)
     pos = 16
+    corrupt = 0
     unpack = struct.Struct("<H").unpack_from
     while pos + 3 <= n:
         (size,) = unpack(data, pos)
+        if data[pos + 2] not in _ULOG_TYPES:
+            corrupt += 1
+            nxt = data.find(_ULOG_SYNC, pos + 1)
+            if nxt < 0:
+                return None, corrupt  # no sync left: cannot tell where the file ends
+            pos = nxt + len(_ULOG_SYNC)
+            continue
         end = pos + 3 + size
         if end > n:
-            return pos
+            return pos, corrupt
         pos = end
-    return pos if pos != n else None
+    return (pos if pos != n else None), corrupt
+
+
+def ulog_truncated_at(data: bytes) -> int | None:
+    """Return the byte offset of a message cut off by the end of the file, or None."""
+    return ulog_scan(data)[0]
 
 
 class TopicSource(Protocol):
@@ -264,12 +283,14 @@ def read_ulog(path: str | Path, cfg: SeriesConfig | None = None) -> FlightSeries
         raise LogFormatError(f"{p}: not a ULog file (no 'ULog' magic)")
     if len(data) < 16:
         raise LogFormatError(f"{p}: truncated ULog ({len(data)} bytes, the header alone is 16)")
-    cut = ulog_truncated_at(data)
+    cut, corrupt = ulog_scan(data)
     out = io.StringIO()
     try:
         # pyulog reports corruption with print(); keep it out of our stdout, turn it into warnings.
         with contextlib.redirect_stdout(out):
-            ulog = ULog(str(p), message_name_filter_list=_TOPICS)
+            # From memory (the bytes are read already): pyulog leaves its own file handle open
+            # when it raises on a damaged file.
+            ulog = ULog(io.BytesIO(data), message_name_filter_list=_TOPICS)
     except Exception as exc:  # pyulog raises bare exceptions of several kinds on bad files
         raise LogFormatError(f"{p}: unreadable ULog ({type(exc).__name__}: {exc})") from exc
     raw = ulog_to_raw(ulog, str(p))
@@ -277,12 +298,13 @@ def read_ulog(path: str | Path, cfg: SeriesConfig | None = None) -> FlightSeries
         raw.warnings.append(
             f"file truncated: the message at byte {cut} of {len(data)} is cut off; read up to it"
         )
-    if getattr(ulog, "file_corruption", False) or out.getvalue().strip():
+    said = out.getvalue().strip()
+    if getattr(ulog, "file_corruption", False) or said or corrupt:
+        raw.frames_skipped += max(1, corrupt)
         raw.warnings.append(
-            "pyulog found corrupt data and skipped it"
-            + (f": {out.getvalue().strip()}" if out.getvalue().strip() else "")
+            f"{max(1, corrupt)} corrupt region(s) skipped (resynchronised on the next sync"
+            " message)" + (f"; pyulog: {said}" if said else "")
         )
-        raw.frames_skipped += max(1, out.getvalue().count("corruption"))
     if raw.pos_ned_m is None and cut is not None:
         raise LogFormatError(
             f"{p}: truncated ULog: it ends (byte {cut} of {len(data)}) before any"

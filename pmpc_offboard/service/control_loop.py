@@ -166,6 +166,7 @@ class ControlLoop:
         self._wake = asyncio.Event()
         self._last_k: int | None = None
         self._last_tick_wall = -math.inf
+        self._last_normal_tick_wall = -math.inf
         self._stale = False
         self._executor = (
             concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="pmpc-step")
@@ -232,7 +233,10 @@ class ControlLoop:
 
     async def _service(self) -> None:
         now = self.clock()
-        silence = now - self.assembler.last_rx_s
+        # Silence counts from the newest sample or the end of our own last tick, whichever is
+        # later: in lockstep the vehicle only answers after our setpoint, so a slow step is not
+        # stale telemetry. Stale-hold setpoints do not reset it, so the limit is reached.
+        silence = now - max(self.assembler.last_rx_s, self._last_normal_tick_wall)
         if (
             self._mode is not LoopMode.OFF
             and math.isfinite(silence)
@@ -249,7 +253,8 @@ class ControlLoop:
             self.stats.skipped_boundaries += k - self._last_k - 1
         self._last_k = k
         if self._stale:
-            log.warning("telemetry fresh again after %.2f s: resume", silence)
+            log.warning("telemetry fresh again: resume (%d stale holds so far)",
+                        self.stats.stale_hold_ticks)
             self._stale = False
         await self._tick(st, kind=str(self._mode))
 
@@ -338,6 +343,7 @@ class ControlLoop:
         self._send(safe.u, t)
         done = self.clock()
         self._last_tick_wall = done
+        self._last_normal_tick_wall = done
         latency = done - st.rx_s
         miss = latency > self.period_s / self.time_scale
         self.stats.ticks += 1

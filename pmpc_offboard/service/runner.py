@@ -468,3 +468,58 @@ __all__ = [
     "safety_limits",
     "summarize",
 ]
+
+
+def build_arg_parser() -> Any:
+    """Return the argument parser of ``python -m pmpc_offboard.service`` (= ``fly`` options)."""
+    import argparse
+
+    p = argparse.ArgumentParser(
+        prog="python -m pmpc_offboard.service",
+        description="Fly the Parallel MPC offboard (no --connect: the built-in simulator).",
+    )
+    p.add_argument("--connect", metavar="URI", help="vehicle link, e.g. udpin://0.0.0.0:14540")
+    p.add_argument("--config", metavar="FILE.toml", help="TOML file with a [fly] table")
+    p.add_argument("--trajectory", help="reference trajectory name (default helix, eq. 27)")
+    p.add_argument("--duration", type=float, help="tracking duration in s")
+    p.add_argument("--interface", choices=["attitude", "rates"])
+    p.add_argument("--rate", type=float, help="control rate in Hz (50 default)")
+    p.add_argument("--scenario", help="built-in simulator scenario (paper, nominal, ...)")
+    p.add_argument("--out", default="flight", help="output directory")
+    p.add_argument("--console", action="store_true", help="live console view")
+    p.add_argument("--confirm-real-vehicle", action="store_true",
+                   help="allow arming a vehicle that is not the built-in simulator")
+    p.add_argument("-q", "--quiet", action="store_true", help="warnings only")
+    return p
+
+
+def config_from_args(args: Any) -> FlightConfig:
+    """Return the FlightConfig of parsed ``fly`` arguments (TOML ``[fly]`` table, then flags)."""
+    base = FlightConfig()
+    if args.config:
+        from pmpc_offboard.config import load_toml
+
+        doc = load_toml(args.config)
+        base = FlightConfig.from_dict(doc.get("fly", doc))
+    return flight_config_from_args(
+        base,
+        trajectory=args.trajectory,
+        duration_s=args.duration,
+        interface=args.interface,
+        rate_hz=args.rate,
+        scenario=args.scenario,
+        confirm_real_vehicle=True if args.confirm_real_vehicle else None,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one flight from the command line; return 0 for a completed or landed flight."""
+    args = build_arg_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING if args.quiet else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    cfg = config_from_args(args)
+    res = asyncio.run(fly(cfg, vehicle_uri=args.connect, out_dir=Path(args.out),
+                          console=args.console, install_signal_handlers=True))
+    return 0 if res.ok else 1

@@ -723,3 +723,41 @@ def test_variant_comparison_on_a_flight(caplog: pytest.LogCaptureFixture) -> Non
     assert pos20["lstsq delta"] < 0.1 * pos20["lstsq delta, no thrust features"]
     assert pos20["lstsq delta"] < 0.01 * pos20["paper (gd, state, pure sigmoid)"]
     assert pos20["lstsq delta"] < 5e-3  # m after 0.4 s open loop
+
+
+@pytest.mark.slow
+def test_tracking_a_dynamics_change_windowed_lstsq_vs_rls(caplog: pytest.LogCaptureFixture) -> None:
+    # GIVEN 40 s of flight, then the plant loses 25 % thrust (t_max 20 -> 15 N) and flies 30 s
+    # more; pool 𝒩 = 1000 (20 s), a fit every 25 transitions (0.5 s)
+    caplog.set_level(logging.INFO)
+    log = logging.getLogger("tracking-comparison")
+    x1, u1 = excitation_flight(40.0, 3, ToyAttitudePlant())
+    x2, u2 = excitation_flight(30.0, 4, ToyAttitudePlant(t_max=15.0))
+    xc, uc = excitation_flight(20.0, 5, ToyAttitudePlant(t_max=15.0))
+    check = PoolSnapshot.from_sequence(xc, uc)
+    marks = (250, 500, 1000, 1500)  # transitions after the change: 5, 10, 20, 30 s
+    after: dict[str, list[float]] = {}
+    for name, cfg in {
+        "lstsq window": LearnerConfig(),
+        "rls 0.999": LearnerConfig(method="rls", forgetting_factor=0.999),
+        "rls 0.99": LearnerConfig(method="rls", forgetting_factor=0.99),
+    }.items():
+        pool, sys_ = ExperiencePool(1000), ArtificialSystem(cfg)
+        errors = []
+        for xs, us, record in ((x1, u1, False), (x2, u2, True)):
+            for k in range(us.shape[0]):
+                pool.add(xs[k], us[k], xs[k + 1])
+                if k % 25 == 24:
+                    sys_.fit(pool.snapshot())
+                    if record and k + 1 in marks:
+                        errors.append(float(sys_.model().prediction_error(check).rms[3:6].max()))
+        after[name] = errors
+        log.info(
+            "%-13s 1-step vel error 5/10/20/30 s after: %s m/s",
+            name,
+            " ".join(f"{e:.1e}" for e in errors),
+        )
+    # THEN the window has adapted once it holds only new data (20 s); RLS 0.999 not yet
+    assert after["lstsq window"][2] < 2e-3
+    assert after["lstsq window"][2] < after["rls 0.999"][2]
+    assert after["rls 0.999"][3] < 2e-3

@@ -121,6 +121,29 @@ def test_gate_keeps_the_nominal_model_when_the_learned_one_is_worse() -> None:
     assert steps[-1].gate is not None and not steps[-1].gate.use_learned
 
 
+def test_watchdog_revokes_a_learned_model_that_goes_wrong_in_flight() -> None:
+    # GIVEN a learner that learned the vehicle exactly, then the vehicle gets 30 % heavier
+    light, heavy = nominal_model("attitude"), _heavy_plant()
+    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=60, min_train_samples=30)
+    learned = OracleLearner(nominal_model("attitude", QuadrotorParams().perturbed(
+        np.random.default_rng(1), 0.0)))
+    pmpc = ParallelMPC(cfg, nominal_model("attitude", QuadrotorParams().perturbed(
+        np.random.default_rng(2))), learned, Hover())
+    x = np.zeros(NX)
+    x[2] = -1.0
+    sources = []
+    for k in range(110):
+        st = pmpc.step(x, k * 0.02)
+        sources.append(st.model_source)
+        x = (light if k < 70 else heavy).predict(x[None], st.u[None])[0]
+    # THEN the learned model flies after the fit at tick 60 and is revoked soon after the
+    # change, long before the next fit (tick 120)
+    assert sources[65] is ModelSource.LEARNED
+    assert pmpc.revocations >= 1
+    assert sources[-1] is ModelSource.NOMINAL
+    assert ModelSource.NOMINAL in sources[72:85]
+
+
 def test_real_learner_sync_is_reproducible_bit_for_bit() -> None:
     # GIVEN the real artificial system (residual on a 5 % perturbed nominal) in sync mode
     def run() -> list:
@@ -170,7 +193,7 @@ def test_worker_mode_trains_in_a_thread_and_publishes() -> None:
     assert source is ModelSource.LEARNED
     assert learner.threads and set(learner.threads) == {"pmpc-learner"}
     assert not thread.is_alive()
-    assert pmpc.worker_error is None
+    assert pmpc.training_error is None
 
 
 def test_nominal_selection_trains_in_shadow_but_flies_nominal() -> None:
@@ -275,6 +298,20 @@ def test_config_rejects_bad_values_naming_the_field(kwargs: dict, match: str) ->
 def test_gate_config_rejects_bad_values(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         GateConfig(**kwargs)
+
+
+class FailingLearner(OracleLearner):
+    def fit(self, snapshot: PoolSnapshot, budget: int | None = None) -> object:
+        raise RuntimeError("diverged")
+
+
+def test_a_failing_fit_is_logged_and_the_nominal_model_keeps_flying() -> None:
+    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=100, train_every_ticks=10, min_train_samples=30)
+    pmpc = ParallelMPC(cfg, nominal_model("attitude"), FailingLearner(None), Hover())
+    steps = _fly(pmpc, nominal_model("attitude"), 60)
+    assert isinstance(pmpc.training_error, RuntimeError)
+    assert all(s.model_source is ModelSource.NOMINAL for s in steps)
+    assert steps[-1].status is MPCStatus.SOLVED
 
 
 def test_interface_mismatch_is_rejected() -> None:

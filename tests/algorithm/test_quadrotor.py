@@ -33,6 +33,7 @@ INTERFACES = [Interface.TORQUE, Interface.ATTITUDE, Interface.RATES]
 
 def _random_point(rng: np.random.Generator, iface: Interface, b: int) -> tuple:
     lo, hi = input_bounds(iface)
+    lo, hi = np.where(np.isfinite(lo), lo, -1.0), np.where(np.isfinite(hi), hi, 1.0)
     x = rng.normal(size=(b, NX)) * 0.3
     u = lo + (hi - lo) * rng.uniform(size=(b, NU))
     if iface is Interface.ATTITUDE:
@@ -206,3 +207,4 @@ def test_input_bounds_torque_from_rotor_speeds() -> None:
     assert np.all(lo < hi)
     lo_a, hi_a = input_bounds("attitude", tilt_max_rad=0.2)
     assert (lo_a[0], hi_a[0], hi_a[1]) == (0.0, 1.0, 0.2)
+    assert (lo_a[3], hi_a[3]) == (-np.inf, np.inf)  # the yaw set-point is an angle: no bound

@@ -1,4 +1,4 @@
-"""CasADi NMPC: the symbolic model equals the nominal model; the NMPC solves the LTV-MPC's problem."""
+"""CasADi NMPC: the symbolic model is the nominal model; the NMPC solves the LTV-MPC's problem."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pmpc_offboard.errors import ConfigError, InputError
 
 pytest.importorskip("casadi")
 
-from pmpc_offboard.bench.nmpc_casadi import CasadiNMPC, casadi_step  # noqa: E402
+from pmpc_offboard.bench.nmpc_casadi import CasadiNMPC, casadi_step
 
 
 @pytest.mark.parametrize("iface", list(Interface))

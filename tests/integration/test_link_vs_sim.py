@@ -142,3 +142,13 @@ async def test_lossy_duplicating_reordering_link_still_commands_and_counts() -> 
         assert rates[LPN] >= 30.0
         lp: Any = client.get(LocalPosition)
         assert lp is not None
+
+
+def test_torque_full_scale_agrees_between_codec_and_simulator() -> None:
+    # GIVEN the daemon's encoder scale and the simulator's decoder scale
+    from pmpc_offboard.link.codec import TorqueScale
+    from sim_bridge.vehicle import TORQUE_FULL_SCALE
+
+    s = TorqueScale()
+    # THEN U1..U4 full scales are the same constants on both ends of the wire
+    assert (s.u1_max_n, s.u2_max_n, s.u3_max_n, s.u4_max_n_m) == TORQUE_FULL_SCALE

@@ -119,9 +119,9 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
                 assert (await tel.flight_mode()).name in ("TAKEOFF", "HOLD")
                 await _until(lambda: _mode_is(tel, "HOLD"), 10, "hold after take-off")
 
-                # AND flies offboard with a position setpoint 1.5 m north
+                # AND flies offboard with a position setpoint 3 m north
                 p0 = (await tel.position_velocity_ned()).position
-                await offb.set_position_ned(PositionNedYaw(p0.north_m + 1.5, p0.east_m,
+                await offb.set_position_ned(PositionNedYaw(p0.north_m + 3.0, p0.east_m,
                                                            p0.down_m, 0.0))
                 await asyncio.sleep(1.5 / SPEED + 0.2)  # PX4 wants > 1 s of stream first
                 await offb.start()
@@ -130,10 +130,10 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
                 async def reached_north() -> bool:
                     p = (await tel.position_velocity_ned()).position
                     assert abs(p.down_m - p0.down_m) < 0.3, "lost height in offboard"
-                    return abs(p.north_m - (p0.north_m + 1.5)) < 0.15
+                    return abs(p.north_m - (p0.north_m + 3.0)) < 0.15
 
-                # THEN it moves north by the commanded 1.5 m (and not east or down)
-                await _until(reached_north, 15, "1.5 m north")
+                # THEN it moves north by the commanded 3 m (and not east or down)
+                await _until(reached_north, 15, "3 m north")
                 p1 = (await tel.position_velocity_ned()).position
                 assert abs(p1.east_m - p0.east_m) < 0.3
                 assert abs(p1.down_m - p0.down_m) < 0.3
@@ -217,3 +217,24 @@ async def _mode_is(tel: TelemetryAsync, name: str) -> bool:
 
 async def _not(getter: Callable[[], Awaitable[bool]]) -> bool:
     return not await getter()
+
+
+async def test_mavsdk_works_on_a_signed_link_that_allows_unsigned_frames() -> None:
+    # MAVSDK 4.1 cannot sign: on an allow-unsigned link it still reads the vehicle's signed frames
+    # and its unsigned commands are accepted.
+    from sim_bridge.signing import SigningConfig, SigningMode
+
+    port = _free_udp_port()
+    signing = SigningConfig(bytes(range(32)), SigningMode.ALLOW_UNSIGNED)
+    link = LinkConfig(f"udpout://127.0.0.1:{port}", "offboard", "onboard", signing)
+    async with SimVehicle(VehicleConfig(links=(link,), speed=SPEED)) as vehicle:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as m:
+            await m.add_any_connection(f"udpin://0.0.0.0:{port}")
+            system = await m.first_autopilot(timeout_s=10)
+            assert system is not None
+            tel = TelemetryAsync(system)
+            await ActionAsync(system).arm()
+            await _until(tel.armed, 5, "armed")
+            assert vehicle.simulation.autopilot.armed
+            assert vehicle.stats.drops.total() == 0

@@ -162,3 +162,18 @@ def test_empty_file_is_a_clear_error(tmp_path: Path) -> None:
         read_log(empty)
     with pytest.raises(LogFormatError, match="empty"):
         read_ulog(empty)
+
+
+def test_corrupt_regions_are_skipped_and_counted(tmp_path: Path) -> None:
+    # GIVEN a real log with two 200-byte runs of garbage in the middle
+    data = bytearray(BROWNOUT_ULG.read_bytes())
+    rng = np.random.default_rng(0)
+    for off in (1_000_000, 2_000_000):
+        data[off : off + 200] = rng.integers(0, 255, 200, dtype=np.uint8).tobytes()
+    bad = tmp_path / "corrupt.ulg"
+    bad.write_bytes(bytes(data))
+    # WHEN read THEN no error, both regions counted, not mistaken for a truncation
+    s = read_log(bad)
+    assert s.frames_skipped == 2
+    assert not any("truncated" in w for w in s.warnings)
+    assert s.airborne_duration_s > 60.0

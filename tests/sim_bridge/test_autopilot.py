@@ -7,6 +7,8 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import quat_from_euler
@@ -88,6 +90,10 @@ def test_params_as_dict_and_with_param() -> None:
         p.with_param("COM_OBL_RC_ACT", 1.5)
     with pytest.raises(ConfigError, match="MC_ROLL_P"):
         AutopilotParams(MC_ROLL_P=math.nan)
+    with pytest.raises(ConfigError, match="MC_ROLL_P"):
+        p.with_param("MC_ROLL_P", "fast")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="MC_ROLL_P"):
+        p.with_param("MC_ROLL_P", -1.0)
     with pytest.raises(ConfigError, match="MPC_THR_HOVER"):
         AutopilotParams(MPC_THR_HOVER=1.5)
     with pytest.raises(ConfigError, match="MPC_XY_VEL_I_ACC"):
@@ -147,6 +153,36 @@ def test_mixer_keeps_attitude_authority_when_saturated() -> None:
     # ... and a huge demand at hover keeps the hover collective (centred, not cut to zero)
     ap._mix_and_map(0.33, 5.0, -5.0, 0.0, TrueParams())
     assert ap.thrust_norm == pytest.approx(0.33)
+
+
+_MIXER_AP = Autopilot()
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(
+    thrust=st.floats(0.0, 1.0),
+    m_r=st.floats(-5.0, 5.0),
+    m_p=st.floats(-5.0, 5.0),
+    m_y=st.floats(-5.0, 5.0),
+)
+def test_mixer_output_always_in_limits(thrust: float, m_r: float, m_p: float, m_y: float) -> None:
+    ap = _MIXER_AP
+    omega = ap._mix_and_map(thrust, m_r, m_p, m_y, TrueParams())
+    u = ap.rotor_commands
+    assert np.all(u >= 0.0) and np.all(u <= 1.0)
+    assert np.all(omega >= OMEGA_MIN - 1e-9) and np.all(omega <= OMEGA_MAX + 1e-9)
+    # the collective is never raised to make room (airmode off)
+    assert ap.thrust_norm <= thrust + 1e-12 or abs(m_y) > 0.0
+    # roll and pitch keep their sign (direction of the torque is kept)
+    tau = torque_inputs_from_rotor_speeds(omega, Airframe())
+    if abs(m_r) > 1e-3 and thrust > 1e-3:
+        assert np.sign(tau[1]) == np.sign(m_r) or abs(tau[1]) < 1e-9
+    # unsaturated demands are mixed exactly (desaturation is sequential, as PX4's: roll/pitch
+    # without yaw first, so both the roll/pitch mix and the full mix must fit)
+    rp = thrust + np.array([-m_r + m_p, m_r - m_p, m_r + m_p, -m_r - m_p])
+    ideal = rp + np.array([m_y, m_y, -m_y, -m_y])
+    if min(ideal.min(), rp.min()) >= 0.0 and max(ideal.max(), rp.max()) <= 1.0:
+        np.testing.assert_allclose(u, ideal, atol=1e-12)
 
 
 # ----------------------------------------------------------------------------- commander rules
@@ -441,6 +477,12 @@ def test_bad_input_raises_input_error() -> None:
         ap.update(0.0, bad_x, 1e-3)
     with pytest.raises(InputError, match="x16"):
         ap.update(0.0, np.zeros(12), 1e-3)
+    bad_x = x.copy()
+    bad_x[0], bad_x[1] = math.inf, -math.inf
+    with pytest.raises(InputError, match="x16"):
+        ap.update(0.0, bad_x, 1e-3)
+    with pytest.raises(InputError, match="x16"):
+        ap.update(0.0, list(bad_x), 1e-3)
     with pytest.raises(InputError, match="dt_s"):
         ap.update(0.0, x, 0.0)
     with pytest.raises(InputError, match="t_s"):

@@ -39,3 +39,10 @@ def test_benchmark_reports_speed() -> None:
     assert r.steps == 500 and r.wall_s > 0.0 and r.cpu_s > 0.0
     assert r.autopilot_us > 0.0 and r.plant_us > 0.0
     assert r.realtime_factor > 0.0
+
+
+@pytest.mark.slow
+def test_demo_survives_the_paper_scenario() -> None:
+    # t = 10 s: mass +30 % and rotor 1 at 85 %, t = 20 s a 0.25 N push (paper Sec. 4)
+    report = run_demo(duration_s=20.0, seed=0, scenario="paper")
+    assert report.ok, [p for p in report.phases if not p.ok]

@@ -70,7 +70,7 @@ ACK_TABLE: list[tuple[str, list[tuple[int, tuple[float, ...]]], int, tuple[float
     ("arm with a bad action", [], 400, (2,), DENIED, None),
     ("arm when already armed", [(400, (1,))], 400, (1,), ACCEPTED, None),
     ("disarm on the ground", [(400, (1,))], 400, (0,), ACCEPTED, None),
-    ("disarm in the air", [(400, (1,)), (22, ())], 400, (0,), DENIED, None),
+    ("disarm in the air", [(400, (1,)), (22, ())], 400, (0,), TEMPORARILY_REJECTED, None),
     ("force disarm in the air", [(400, (1,)), (22, ())], 400, (0, 21196), ACCEPTED, None),
     ("offboard without setpoints", [], 176, (1, 6, 0), TEMPORARILY_REJECTED, None),
     ("mode POSCTL", [], 176, (1, 3, 0), ACCEPTED, None),
@@ -223,6 +223,13 @@ async def test_param_download_read_and_set_with_px4_encoding() -> None:
         m = await client.recv("PARAM_VALUE", 2.0, param_id="MPC_XY_P")
         client.send(client.mav.param_request_read_encode(1, 1, b"", m.param_index))
         assert (await client.recv("PARAM_VALUE", 2.0)).param_id == "MPC_XY_P"
+
+
+async def test_mission_download_completes_with_zero_items() -> None:
+    async with vehicle_with_client() as (_, client):
+        client.send(client.mav.mission_request_list_encode(1, 1, 0))
+        m = await client.recv("MISSION_COUNT", 2.0)
+        assert (m.count, m.target_system, m.mission_type) == (0, 255, 0)
 
 
 async def test_timesync_and_ping_are_answered_with_the_simulation_clock() -> None:
@@ -425,6 +432,25 @@ async def _lockstep_flight() -> tuple[float, list[float]]:
 async def test_lockstep_without_free_run_is_reproducible_bit_for_bit() -> None:
     t1, x1 = await _lockstep_flight()
     t2, x2 = await _lockstep_flight()
-    assert t1 == pytest.approx(3.0, abs=1e-9)
+    assert t1 == t2 == pytest.approx(3.0, abs=1e-9)
     assert x1 == x2  # exactly the same flight
     assert x1[2] < -0.5 and x1[0] > 0.1  # and it did fly: up (NED -z) and north
+
+
+async def test_a_simulation_failure_is_recorded_and_stops_heartbeats() -> None:
+    async with vehicle_with_client() as (vehicle, client):
+        sim = vehicle.simulation
+        real_step = sim.step
+
+        def broken_step() -> Any:
+            if sim.t_s > 0.3:
+                raise FloatingPointError("plant diverged")
+            return real_step()
+
+        sim.step = broken_step  # type: ignore[method-assign]
+        await asyncio.sleep(0.6)
+        assert isinstance(vehicle.failure, FloatingPointError)
+        client.drain()
+        with pytest.raises(TimeoutError):
+            await client.recv("HEARTBEAT", 1.2)
+    # leaving the context closed the links cleanly despite the failure

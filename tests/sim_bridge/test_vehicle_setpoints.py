@@ -9,6 +9,7 @@ import pytest
 
 from pmpc_offboard.frames import quat_from_euler
 from sim_bridge.autopilot import ActuatorTarget, AttitudeTarget, PositionTarget
+from sim_bridge.vehicle import TORQUE_FULL_SCALE
 
 from .test_vehicle_protocol import ACCEPTED, vehicle_with_client
 
@@ -106,8 +107,9 @@ async def test_actuator_control_target_drives_the_torque_interface() -> None:
                 break
             await asyncio.sleep(0.02)
         u1 = sim.airframe.mass_kg * sim.airframe.gravity_m_s2
-        # GIVEN a stream of U = [m g, 0, 0, 0] (hover force, no torque)
-        controls = [u1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        # GIVEN a stream of U = [m g, 0, 0, 0] (hover force, no torque), normalised as on the
+        # wire: PX4 group 0 [roll, pitch, yaw, thrust] over the full scale (U1 over 40 N)
+        controls = [0.0, 0.0, 0.0, u1 / TORQUE_FULL_SCALE[0], 0.0, 0.0, 0.0, 0.0]
 
         async def stream() -> None:
             while True:
@@ -133,5 +135,10 @@ async def test_actuator_control_target_drives_the_torque_interface() -> None:
         # NaN in a control is dropped, not flown
         client.send(client.mav.set_actuator_control_target_encode(
             0, 0, 1, 1, [math.nan] + [0.0] * 7))
+        # and an out-of-range control (roll beyond ±1) is refused
+        rejected = vehicle.stats.drops["rejected_setpoint"]
+        client.send(client.mav.set_actuator_control_target_encode(
+            0, 0, 1, 1, [1.5, 0.0, 0.0, 0.5] + [0.0] * 4))
         await asyncio.sleep(0.1)
         assert vehicle.stats.drops["non_finite"] == 1
+        assert vehicle.stats.drops["rejected_setpoint"] == rejected + 1

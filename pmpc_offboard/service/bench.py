@@ -1,0 +1,97 @@
+"""Control-loop benchmark: tick latency and deadline misses in real-time loopback flight.
+
+The simulator runs in its own process (``python -m sim_bridge run``, real time, paper scenario),
+as PX4 SITL would, and the daemon flies it over loopback UDP with the learner training in its
+worker thread. Latency is telemetry received -> setpoint sent, per tick (``ControlLoop``).
+``tools/bench_loop.py`` is the thin command line over :func:`bench_loop`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import socket
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.runner import fly
+
+log = logging.getLogger(__name__)
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+async def bench_loop(
+    rate_hz: float = 50.0,
+    duration_s: float = 20.0,
+    *,
+    step_in_thread: bool = True,
+    out_dir: Path | None = None,
+    scenario: str = "paper",
+) -> dict[str, Any]:
+    """Fly ``duration_s`` of the helix at ``rate_hz`` against a real-time simulator process.
+
+    Returns the figures: tick latency p50/p99/max in ms, deadline misses (count and fraction),
+    step time, learner updates, outcome.
+    """
+    port = _free_udp_port()
+    gcs_sink = _free_udp_port()  # the simulator's GCS link sends here; nobody listens
+    cmd = [
+        sys.executable, "-m", "sim_bridge", "run",
+        "--offboard-uri", f"udpout://127.0.0.1:{port}",
+        "--gcs-uri", f"udpout://127.0.0.1:{gcs_sink}",
+        "--speed", "1", "--scenario", scenario, "--no-status",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    tmp = None
+    if out_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="bench_loop_")
+        out_dir = Path(tmp.name)
+    try:
+        cfg = FlightConfig(
+            rate_hz=rate_hz,
+            duration_s=duration_s,
+            confirm_real_vehicle=True,  # a separate process: the daemon cannot tell it is a sim
+            step_in_thread=step_in_thread,
+        )
+        res = await fly(cfg, vehicle_uri=f"udpin://127.0.0.1:{port}", out_dir=out_dir)
+        s = res.summary
+        return {
+            "rate_hz": rate_hz,
+            "step_in_thread": step_in_thread,
+            "outcome": str(res.outcome),
+            "ticks": s["ticks"],
+            "tick_latency_ms": s["tick_latency_ms"],
+            "step_time_ms": s["step_time_ms"],
+            "deadline_misses": s["deadline_misses"],
+            "deadline_miss_fraction": s["deadline_miss_fraction"],
+            "late_ticks": s["late_ticks"],
+            "skipped_boundaries": s["skipped_boundaries"],
+            "learner_updates": s["learner_updates"],
+            "rmse_m_full": s.get("rmse_m", {}).get("full"),
+        }
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                tmp.cleanup()
+
+
+def run(rates_hz: list[float], duration_s: float, step_in_thread: bool) -> list[dict[str, Any]]:
+    """Run :func:`bench_loop` for each rate, one after the other."""
+    return [asyncio.run(bench_loop(r, duration_s, step_in_thread=step_in_thread))
+            for r in rates_hz]

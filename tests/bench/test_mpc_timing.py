@@ -1,0 +1,61 @@
+"""Item 1: the interleaved step-time benchmark runs every solver on the same flight."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+
+from pmpc_offboard.bench.mpc_timing import (
+    PRODUCT,
+    StepTimeConfig,
+    available_solvers,
+    markdown,
+    percentiles,
+    run_step_time_benchmark,
+)
+from pmpc_offboard.errors import ConfigError
+
+
+def test_percentiles_in_ms() -> None:
+    p = percentiles([0.001] * 99 + [0.1])
+    assert p["p50_ms"] == pytest.approx(1.0)
+    assert p["max_ms"] == pytest.approx(100.0)
+    assert p["p50_ms"] <= p["p99_ms"] <= p["max_ms"]
+
+
+def test_config_rejects_bad_values() -> None:
+    with pytest.raises(ConfigError, match="solvers"):
+        StepTimeConfig(solvers=("osqp",))
+    with pytest.raises(ConfigError, match="solvers"):
+        StepTimeConfig(solvers=("clarabel", "gurobi"))
+    with pytest.raises(ConfigError, match="horizons"):
+        StepTimeConfig(horizons=(0,))
+    with pytest.raises(ConfigError, match="duration_s"):
+        StepTimeConfig(duration_s=-1.0)
+
+
+def test_short_flight_times_every_solver_on_the_same_ticks() -> None:
+    # GIVEN a fake clock that advances 1 ms per reading (deterministic timings)
+    ticks = itertools.count()
+
+    def clock() -> float:
+        return next(ticks) * 1e-3
+
+    solvers = available_solvers()
+    cfg = StepTimeConfig(horizons=(5,), duration_s=0.2, solvers=solvers)
+    # WHEN the benchmark flies 10 ticks
+    r = run_step_time_benchmark(cfg, clock=clock)
+    per = r["horizons"]["5"]
+    # THEN every solver was timed on every tick, solved it, and the product's ratio is 1
+    for name in solvers:
+        assert per[name]["steps"] == 10
+        assert per[name]["solved_fraction"] == 1.0
+        assert per[name]["p50_ms"] > 0.0
+    assert per[PRODUCT]["ratio_p50"] == 1.0
+    for name in solvers[1:]:
+        # shadows solve the same problem: their first inputs agree with the product's
+        assert per[name]["u0_diff_to_product_p50"] < 0.05
+    assert "product_p99_le_10ms" not in r["targets"] or r["targets"]  # N=20 absent here
+    table = markdown(r)
+    assert table.count("\n") == 2 + len(solvers)

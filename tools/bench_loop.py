@@ -1,0 +1,33 @@
+"""Tick latency (telemetry received -> setpoint sent) and deadline misses, real-time loopback.
+
+    python tools/bench_loop.py --rates 50 100 --duration 20
+
+The simulator runs as a separate real-time process (paper scenario), the learner trains in
+parallel. Targets (issue #5): p99 < 10 ms and misses < 0.5 % at 50 Hz on a 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+
+from pmpc_offboard.service.bench import run
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0])
+    p.add_argument("--duration", type=float, default=20.0, help="[s] tracking time per rate")
+    p.add_argument("--inline", action="store_true", help="run ParallelMPC.step on the event loop")
+    args = p.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    results = run(args.rates, args.duration, step_in_thread=not args.inline)
+    print(json.dumps({"cpus": os.cpu_count(), "load_avg": os.getloadavg(), "results": results},
+                     indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
