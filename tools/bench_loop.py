@@ -17,7 +17,9 @@ from pmpc_offboard.service.bench import run
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0])
     p.add_argument("--duration", type=float, default=20.0, help="[s] tracking time per rate")
     p.add_argument("--inline", action="store_true", help="run ParallelMPC.step on the event loop")

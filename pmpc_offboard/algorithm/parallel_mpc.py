@@ -28,6 +28,16 @@ in use and of the nominal model on the newest transition (which no published mod
 sends the MPC back to the nominal model as soon as the learned one predicts worse (``revocations``
 counts it); the next fit that passes the gate hands over again.
 
+Two further guards keep the learned model honest where Alg. 3 is silent (measured in the README):
+
+- the *transient filter* (``TransientFilterConfig``) holds back transitions whose one-step error
+  jumps far above the recent level; if the jump is over within ``persist_s`` (a push, a gust) they
+  never reach the pool, if it lasts the dynamics changed: they are admitted and the older
+  transitions forgotten, so the next fits learn the vehicle as it now is;
+- the *trust region*: a learned model is used only while the measured state (velocity, roll,
+  pitch, Euler rates) lies within the widened range of the states it was fitted on; outside it
+  the MPC plans with the nominal model for that tick (``out_of_domain_ticks``).
+
 The gate error is Σ_i MSE_i / var_i over the 12 state components: the mean squared one-step error
 of component i (angles wrapped) divided by the variance of that component's change over the
 held-out transitions (floored by ``_GATE_STD_FLOOR``²), so position, velocity, angle and rate
@@ -76,6 +86,12 @@ _WATCH_ALPHA: Final = 0.1
 _WATCH_MIN_TICKS: Final = 5
 #: Newest held-out points on which the input Jacobians are compared.
 _GAIN_POINTS: Final = 10
+#: Trust region of a learned model: the state components checked (velocity, roll, pitch, Euler
+#: rates; not position or yaw, which the features leave out), the fraction of the training range
+#: added on each side, and a floor per component (m/s, rad, rad/s) for narrow data.
+_DOMAIN_IDX: Final = np.array([3, 4, 5, 6, 7, 9, 10, 11])
+_DOMAIN_MARGIN: Final = 0.25
+_DOMAIN_FLOOR: Final = np.array([0.1, 0.1, 0.1, 0.03, 0.03, 0.05, 0.05, 0.05])
 #: A tick farther than this fraction of dt_s from the expected time breaks the transition chain.
 _TICK_TOLERANCE: Final = 0.25
 
@@ -152,6 +168,39 @@ class GateConfig:
 
 
 @dataclass(frozen=True)
+class TransientFilterConfig:
+    """Keeps transient disturbances (a push, a gust) out of the experience pool.
+
+    Alg. 3 stores every transition; a 0.5 s push then sits in the pool for 𝒩 ticks and the
+    learner fits it as if it were dynamics, which costs tracking long after the push (measured:
+    README). A transition whose scaled one-step error (the in-flight watchdog's scale) exceeds
+    ``threshold``² times the running mean of recent inliers is held in quarantine; if the
+    outliers stop within ``persist_s`` they were a transient and are dropped (counted); if they
+    last longer the dynamics changed and the quarantine is admitted, as is everything until the
+    errors are back to normal.
+    """
+
+    enabled: bool = True
+    #: outlier threshold, in multiples of the running RMS of inlier errors
+    threshold: float = 4.0
+    #: [s] outliers lasting longer than this are a dynamics change and are learned
+    persist_s: float = 0.8
+    #: EWMA weight of the inlier error level
+    alpha: float = 0.05
+    #: on a detected dynamics change, forget the pool's older transitions (they describe the
+    #: vehicle as it was) so the next fits learn the new dynamics alone
+    forget_on_change: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("threshold", "persist_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ConfigError(f"transient_filter.{name} must be finite and > 0, got {v!r}")
+        if not 0.0 < self.alpha <= 1.0:
+            raise ConfigError(f"transient_filter.alpha must be in (0, 1], got {self.alpha!r}")
+
+
+@dataclass(frozen=True)
 class PMPCConfig:
     """Configuration of the parallel MPC (paper Alg. 3)."""
 
@@ -171,8 +220,13 @@ class PMPCConfig:
     mode: TrainingMode = TrainingMode.SYNC
     #: 'gate' | 'nominal' | 'learned'
     model_selection: ModelSelection = ModelSelection.GATE
+    #: keeps transient disturbances out of the pool
+    transient_filter: TransientFilterConfig = field(default_factory=TransientFilterConfig)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.transient_filter, TransientFilterConfig):
+            raise ConfigError("transient_filter must be a TransientFilterConfig, got "
+                              f"{type(self.transient_filter).__name__}")
         if not isinstance(self.mpc, MPCConfig):
             raise ConfigError(f"mpc must be an MPCConfig, got {type(self.mpc).__name__}")
         if not isinstance(self.gate, GateConfig):
@@ -225,6 +279,17 @@ class _Published:
     model: DiscreteModel | None
     version: int
     gate: GateReport | None
+    #: trust region of ``model`` over ``_DOMAIN_IDX``: (low, high) of the states it was fitted on,
+    #: widened; None = no restriction (a model given from outside, e.g. a frozen one)
+    domain: tuple[FloatArray, FloatArray] | None = None
+
+
+def _training_domain(snap: PoolSnapshot) -> tuple[FloatArray, FloatArray]:
+    """Return the widened range of the trust-region components over a training snapshot."""
+    states = np.concatenate([snap.s[:, _DOMAIN_IDX], snap.s_next[:, _DOMAIN_IDX]])
+    lo, hi = states.min(axis=0), states.max(axis=0)
+    pad = _DOMAIN_MARGIN * (hi - lo) + _DOMAIN_FLOOR
+    return lo - pad, hi + pad
 
 
 @dataclass(frozen=True)
@@ -321,6 +386,15 @@ class ParallelMPC:
         self._watch_n = 0
         self._watch_model: DiscreteModel | None = None
         self.revocations = 0
+        #: transient filter: inlier error level, quarantined transitions, change mode
+        self._inlier_level = math.nan
+        self._quarantine: list[tuple[FloatArray, FloatArray, FloatArray]] = []
+        self._admitting_change = False
+        #: transitions dropped as transients / admitted as a dynamics change
+        self.transients_dropped = 0
+        self.changes_admitted = 0
+        #: ticks planned with the nominal model because the state left the learned model's domain
+        self.out_of_domain_ticks = 0
         self._last_yaw = 0.0
         self.skipped_transitions = 0
         self.fits = 0
@@ -393,6 +467,7 @@ class ParallelMPC:
             return _Published(model, version, None)
         if cfg.model_selection is ModelSelection.NOMINAL:
             return _Published(None, version, None)
+        domain = _training_domain(_slice(snap, 0, n_train))
         hold = _slice(snap, n_train, n)
         e_learned = gate_error(model, hold)
         e_nominal = gate_error(self.nominal, hold)
@@ -402,7 +477,7 @@ class ParallelMPC:
         gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use), dev)
         _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
                    e_nominal, "learned" if use else "nominal")
-        return _Published(model if use else None, version, gate)
+        return _Published(model if use else None, version, gate, domain)
 
     def _guarded_fit(self, snap: PoolSnapshot) -> _Published | None:
         try:
@@ -488,6 +563,49 @@ class ParallelMPC:
             )
             self._published = _Published(None, pub.version, pub.gate)
 
+    def _store(
+        self, s_prev: FloatArray, u_last: FloatArray, x: FloatArray, pred: FloatArray | None
+    ) -> None:
+        """Add a transition to the pool unless the transient filter holds it back."""
+        tf = self.config.transient_filter
+        if not tf.enabled or pred is None or self.learner is None:
+            self.pool.add(s_prev, u_last, x)
+            return
+        err = pred - x
+        err[_ANGLES] = (err[_ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
+        e2 = float(np.sum((err / _WATCH_SCALE) ** 2))
+        if not math.isfinite(e2):
+            self.pool.add(s_prev, u_last, x)  # the pool rejects and counts it
+            return
+        level = self._inlier_level
+        outlier = math.isfinite(level) and e2 > tf.threshold**2 * max(level, 1.0)
+        if not outlier:
+            if self._quarantine and not self._admitting_change:
+                self.transients_dropped += len(self._quarantine)
+                _LOG.info("transient of %d transitions kept out of the pool",
+                          len(self._quarantine))
+            self._quarantine.clear()
+            self._admitting_change = False
+            self._inlier_level = e2 if not math.isfinite(level) else (
+                (1.0 - tf.alpha) * level + tf.alpha * e2)
+            self.pool.add(s_prev, u_last, x)
+            return
+        if self._admitting_change:
+            self.pool.add(s_prev, u_last, x)
+            return
+        self._quarantine.append((s_prev, u_last, x))
+        if len(self._quarantine) * self.dt_s >= tf.persist_s:
+            _LOG.info("dynamics change: %d persistent outliers admitted to the pool%s",
+                      len(self._quarantine), ", older transitions forgotten"
+                      if tf.forget_on_change else "")
+            if tf.forget_on_change:
+                self.pool.clear()
+            for tr in self._quarantine:
+                self.pool.add(*tr)
+            self.changes_admitted += 1
+            self._quarantine.clear()
+            self._admitting_change = True
+
     def hover_setpoint(self, state12: ArrayLike | None = None) -> FloatArray:
         """Return the nominal hover input (4,) at a state: what to send on a stale or bad state.
 
@@ -522,19 +640,30 @@ class ParallelMPC:
             s_prev, u_last, t_prev = self._prev
             gap = t_s - t_prev
             if abs(gap - self.dt_s) <= _TICK_TOLERANCE * self.dt_s:
-                self.pool.add(s_prev, u_last, x)  # Alg. 3 steps 7–12
                 u_prev = u_last
+                pred = None
                 if self._prev_model is not None:
                     pred = np.asarray(self._prev_model.predict(s_prev[None], u_last[None]))[0]
                     pred_err = float(np.linalg.norm(pred[POS] - x[POS]))
-                    if self._prev_model is not self.nominal:
+                    if (
+                        self._prev_model is not self.nominal
+                        and self.config.model_selection is ModelSelection.GATE
+                    ):
                         self._watch(pred, s_prev, u_last, x)
+                self._store(s_prev, u_last, x, pred)  # Alg. 3 steps 7–12
             else:
                 self.skipped_transitions += 1
                 _LOG.debug("tick gap %.4f s (dt %.4f s): transition not stored", gap, self.dt_s)
         self._maybe_train()  # Alg. 3 step 13
         pub = self._published
         source, version, model = self.model_in_use
+        if source is ModelSource.LEARNED and pub.domain is not None:
+            lo, hi = pub.domain
+            xd = x[_DOMAIN_IDX]
+            if np.any(xd < lo) or np.any(xd > hi):
+                # outside the data the model was fitted on: plan with the physics prior
+                self.out_of_domain_ticks += 1
+                source, version, model = ModelSource.NOMINAL, 0, self.nominal
         n = self.config.mpc.horizon
         targets = np.asarray(
             self.reference.target_states(t_s + self.dt_s * np.arange(1, n + 1)), dtype=float

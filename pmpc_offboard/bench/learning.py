@@ -1,16 +1,17 @@
 """Issue #8 item 3: how fast each artificial-system variant re-learns the dynamics after a change.
 
-Data: one closed-loop flight of the nominal MPC (5 % wrong parameters, like the paper's baseline)
-in the simulator through the lead's harness, with a scenario that changes the dynamics at
-``change_t_s`` (``paper``: mass +30 % and rotor 1 −15 % at 10 s). The transitions (S_{k−1},
-U_{k−1}, S_k) of that flight are replayed in order into an experience pool of capacity 𝒩
-(eq. 7, Alg. 3 steps 7–12). After the change, every ``update_every`` new transitions each variant
-is fitted on the pool snapshot (Alg. 3 step 13, eq. 8–11 or their alternatives) with the same
-work budget, and its ``horizon``-step open-loop position error is measured on a held-out segment
-at the end of the flight (never in the pool while it is evaluated). Reported per variant: the
-error curve, the time and data after the change needed to reach the threshold, and the compute
-per update. The threshold is ``threshold_factor`` × the same error of the *oracle* nominal model
-(eq. 1 + inner loop with the plant's true post-change parameters) unless given in metres.
+Data: one closed-loop flight of the nominal MPC (5 % wrong parameters, like the paper's
+baseline) in the simulator through the lead's harness, with a scenario that changes the dynamics
+at ``change_t_s`` (default ``PAPER_CHANGE_ONLY``: mass +30 % and rotor 1 −15 % at 10 s). The
+transitions (S_{k−1}, U_{k−1}, S_k) of that flight are replayed in order into an experience pool
+of capacity 𝒩 (eq. 7, Alg. 3 steps 7–12). After the change, every ``update_every`` new
+transitions, each variant is fitted on the pool snapshot (Alg. 3 step 13: eq. 8–11 or the
+alternatives) with the same work budget, and its ``horizon``-step open-loop position error is
+measured on a held-out segment at the end of the flight (never in a pool). Reported per variant:
+the error curve, the time and data after the change needed to reach the threshold, and the
+compute per update. The threshold is ``threshold_factor`` × the same error of the *oracle*
+nominal model (eq. 1 + inner loop with the plant's true post-change parameters) unless given
+in metres.
 """
 
 from __future__ import annotations
@@ -39,12 +40,24 @@ from pmpc_offboard.experiment.closed_loop import (
     run_closed_loop,
     start_in_offboard,
 )
-from sim_bridge.scenario import named_scenario
+from sim_bridge.scenario import Scenario, named_scenario, scenario_from_dict
 from sim_bridge.sim import Simulation
 
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)
 _ANGLES: Final = np.array(ANGLE_INDICES)
+
+
+#: The paper's dynamics change (Sec. 4 as in ``named_scenario('paper')``: t = 10 s mass ×1.3,
+#: rotor 1 at 85 % efficiency) without its later push: item 3 isolates the change (an external
+#: force is not in the state, so it is no dynamics to learn and would corrupt the pool).
+PAPER_CHANGE_ONLY: Final[Mapping[str, Any]] = {
+    "name": "paper_change_only",
+    "events": [
+        {"type": "mass", "t_s": 10.0, "factor": 1.3},
+        {"type": "rotor_efficiency", "t_s": 10.0, "rotor": 1, "efficiency": 0.85},
+    ],
+}
 
 
 def default_variants() -> dict[str, LearnerConfig]:
@@ -65,7 +78,8 @@ class LearningBenchConfig:
 
     variants: Mapping[str, LearnerConfig] = field(default_factory=default_variants)
     interface: Interface = Interface.ATTITUDE
-    scenario: str = "paper"
+    #: a ``named_scenario`` name, or a ``scenario_from_dict`` table (e.g. an earlier change)
+    scenario: str | Mapping[str, Any] = field(default_factory=lambda: dict(PAPER_CHANGE_ONLY))
     trajectory: str = "helix"
     #: [s] flight length (the change is at ``change_t_s``, the held-out segment at the end)
     duration_s: float = 40.0
@@ -144,7 +158,15 @@ class _NominalMPCController:
         targets = self._ref.target_states(t_s + self._model.dt_s * np.arange(1, self._n + 1))
         res = self._mpc.solve(state, targets, self._model, self._u_prev)
         self._u_prev = res.u0
-        return Command(u=res.u0, fallback=res.status is not MPCStatus.SOLVED)
+        return Command(u=res.u0, fallback=res.status is not MPCStatus.SOLVED,
+                       mpc_time_s=res.total_time_s)
+
+
+def make_scenario(scenario: str | Mapping[str, Any], seed: int) -> Scenario:
+    """Return a scenario from a name (``named_scenario``) or a table (``scenario_from_dict``)."""
+    if isinstance(scenario, str):
+        return named_scenario(scenario, seed=seed)
+    return scenario_from_dict(scenario)
 
 
 def fly_data(cfg: LearningBenchConfig) -> tuple[FloatArray, FloatArray, DiscreteModel,
@@ -153,7 +175,7 @@ def fly_data(cfg: LearningBenchConfig) -> tuple[FloatArray, FloatArray, Discrete
     dt = 1.0 / cfg.control_rate_hz
     center = (0.0, 0.0, -1.0)
     reference = reference_from_name(cfg.trajectory, center_ned_m=center)
-    sim = Simulation(scenario=named_scenario(cfg.scenario, seed=cfg.seed), seed=cfg.seed)
+    sim = Simulation(scenario=make_scenario(cfg.scenario, cfg.seed), seed=cfg.seed)
     start_in_offboard(sim, center)
     rng = np.random.default_rng(cfg.seed)
     wrong = nominal_params_of(sim).perturbed(rng, cfg.model_error_fraction)
@@ -191,7 +213,8 @@ def run_learning_benchmark(
     s_all, u_all, s_next_all = states[:-1], inputs[:-1], states[1:]
     result: dict[str, Any] = {
         "config": {
-            "variants": list(cfg.variants), "scenario": cfg.scenario,
+            "variants": list(cfg.variants),
+            "scenario": cfg.scenario if isinstance(cfg.scenario, str) else dict(cfg.scenario),
             "trajectory": cfg.trajectory, "interface": cfg.interface.value,
             "duration_s": cfg.duration_s, "change_t_s": cfg.change_t_s,
             "holdout_s": cfg.holdout_s, "pool_capacity": cfg.pool_capacity,

@@ -196,7 +196,8 @@ class ShadowController:
             self.u0_diff[s.name].append(float(np.max(np.abs(results[s.name].u0 - product.u0))))
         self._u_prev = product.u0.copy()
         self._tick += 1
-        return Command(u=product.u0, fallback=product.status is not MPCStatus.SOLVED)
+        return Command(u=product.u0, fallback=product.status is not MPCStatus.SOLVED,
+                       mpc_time_s=product.total_time_s)
 
 
 def run_step_time_benchmark(

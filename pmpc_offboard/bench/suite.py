@@ -46,12 +46,21 @@ def parse_only(text: str | None) -> tuple[str, ...]:
     return names
 
 
+#: The quick (CI) scenario: the paper's dynamics change, but at 2 s instead of 10 s.
+QUICK_SCENARIO: Final = {
+    "name": "quick_change",
+    "events": [
+        {"type": "mass", "t_s": 2.0, "factor": 1.3},
+        {"type": "rotor_efficiency", "t_s": 2.0, "rotor": 1, "efficiency": 0.85},
+    ],
+}
+
 _MISSING_NOTE: Final = "not installed: pip install -e '.[bench]'"
 
 
 def _step_time(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], str]:
     solvers = mpc_timing.available_solvers()
-    cfg = (mpc_timing.StepTimeConfig(horizons=(10,), duration_s=1.0, solvers=solvers) if quick
+    cfg = (mpc_timing.StepTimeConfig(horizons=(10,), duration_s=0.6, solvers=solvers) if quick
            else mpc_timing.StepTimeConfig(solvers=solvers))
     r = mpc_timing.run_step_time_benchmark(cfg, progress=progress)
     missing = [s for s in mpc_timing.SOLVERS if s not in solvers]
@@ -63,13 +72,13 @@ def _step_time(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], 
 
 
 def _tracking(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], str]:
-    quick_set = ("pmpc", "nominal_mpc", "px4_cascade", tracking.NMPC_NAME)
+    quick_set = ("pmpc", "px4_cascade", tracking.NMPC_NAME)
     controllers: tuple[str, ...] = (
         quick_set if quick else (*tracking.HARNESS_CONTROLLERS, tracking.NMPC_NAME))
     has_casadi = "casadi_ipopt" in mpc_timing.available_solvers()
     if not has_casadi:
         controllers = tuple(c for c in controllers if c != tracking.NMPC_NAME)
-    cfg = (tracking.TrackingConfig(references=("helix",), duration_s=6.0, horizon=10,
+    cfg = (tracking.TrackingConfig(references=("helix",), duration_s=2.0, horizon=10,
                                    controllers=controllers)
            if quick else tracking.TrackingConfig(duration_s=16.0, controllers=controllers))
     r = tracking.run_tracking_benchmark(cfg, progress=progress)
@@ -85,7 +94,8 @@ def _learning(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], s
         variants = learning.default_variants()
         cfg = learning.LearningBenchConfig(
             variants={k: variants[k] for k in ("lstsq_delta", "rls_delta")},
-            duration_s=11.5, holdout_s=0.8, update_every=25, horizon=10, flight_horizon=5)
+            scenario=QUICK_SCENARIO, duration_s=4.0, change_t_s=2.0, holdout_s=0.6,
+            update_every=25, horizon=10, flight_horizon=5)
     else:
         cfg = learning.LearningBenchConfig(duration_s=30.0)
     r = learning.run_learning_benchmark(cfg, progress=progress)

@@ -77,7 +77,8 @@ class NMPCController:
         targets = self._ref.target_states(t_s + self._dt * np.arange(1, self._n + 1))
         res = self._nmpc.solve(state, targets, self._u_prev)
         self._u_prev = res.u0
-        return Command(u=res.u0, fallback=res.status is not MPCStatus.SOLVED)
+        return Command(u=res.u0, fallback=res.status is not MPCStatus.SOLVED,
+                       mpc_time_s=res.total_time_s)
 
 
 @dataclass(frozen=True)
@@ -214,16 +215,19 @@ def markdown(result: dict[str, Any]) -> str:
     for ref, per in result["references"].items():
         lines += [f"Reference `{ref}`:", "",
                   "| controller | RMSE full (m) | RMSE post-change (m) | mean err (m) "
-                  "| max err (m) | recovery after change (s) | step p50 / p99 (ms) | fallbacks |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "| max err (m) | recovery after change (s) | MPC step p50 / p99 (ms) "
+                  "| controller tick p50 / p99 (ms) | fallbacks |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for name, m in per.items():
-            st = m.get("step_time_ms", {})
+            st = m.get("step_time_ms") or {}
+            ct = m.get("controller_time_ms") or {}
             r = m.get("rmse_m", {})
             lines.append(
                 f"| {name} | {_f(r.get('full'))} | {_f(r.get('post_change'))} | "
                 f"{_f(m.get('mean_err_m'))} | {_f(m.get('max_err_m'))} | "
                 f"{_f((m.get('recovery_time_s') or {}).get('change'), 2)} | "
-                f"{_f(st.get('p50'), 2)} / {_f(st.get('p99'), 2)} | {m.get('fallbacks')} |"
+                f"{_f(st.get('p50'), 2)} / {_f(st.get('p99'), 2)} | "
+                f"{_f(ct.get('p50'), 2)} / {_f(ct.get('p99'), 2)} | {m.get('fallbacks')} |"
             )
         f = result.get("findings", {}).get(ref)
         if f:

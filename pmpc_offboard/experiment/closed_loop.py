@@ -52,6 +52,8 @@ class Command:
     learned: bool = False
     #: the MPC fell back (QP failed or over budget)
     fallback: bool = False
+    #: [s] the MPC step alone (linearise + build + solve), NaN for non-MPC controllers
+    mpc_time_s: float = math.nan
 
 
 class Controller(Protocol):
@@ -179,6 +181,7 @@ def run_closed_loop(
     states = np.empty((n, layout.NX))
     u_rec = np.full((n, layout.NU), np.nan)
     step_time = np.empty(n)
+    mpc_time = np.full(n, np.nan)
     err = np.full(n, np.nan)
     ver = np.zeros(n, dtype=np.int64)
     learned = np.zeros(n, dtype=bool)
@@ -198,6 +201,7 @@ def run_closed_loop(
         ver[k] = cmd.model_version
         learned[k] = cmd.learned
         fallbacks += int(cmd.fallback)
+        mpc_time[k] = cmd.mpc_time_s
         sim.advance(t_start + (k + 1) * period - sim.t_s)
         if progress is not None and k % 25 == 0:
             progress(t)
@@ -209,6 +213,7 @@ def run_closed_loop(
         reference=ref,
         u=u_rec,
         step_time_s=step_time,
+        mpc_time_s=mpc_time,
         onestep_error_m=err,
         model_version=ver,
         learned_in_use=learned,

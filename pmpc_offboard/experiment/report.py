@@ -28,7 +28,8 @@ class RunRecord:
     state: FloatArray  # (T, 12)
     reference: FloatArray  # (T, 12)
     u: FloatArray  # (T, 4)
-    step_time_s: FloatArray  # (T,) controller compute per tick
+    step_time_s: FloatArray  # (T,) controller compute per tick (MPC + training + bookkeeping)
+    mpc_time_s: FloatArray  # (T,) the MPC step alone: linearise + build + solve (NaN: no MPC)
     onestep_error_m: FloatArray  # (T,) position error of the model used, one step ahead (NaN: n/a)
     model_version: NDArray[np.int64]
     learned_in_use: NDArray[np.bool_]
@@ -67,7 +68,7 @@ def results_table(per_controller: Mapping[str, Mapping[str, Any]]) -> str:
     """Return a markdown table of the headline figures, one row per controller."""
     head = (
         "| controller | RMSE full (m) | pre-change | post-change | post-disturbance | max err (m) "
-        "| convergence (s) | recovery change (s) | recovery dist. (s) | step p50 / p99 (ms) |"
+        "| convergence (s) | recovery change (s) | recovery dist. (s) | MPC step p50 / p99 (ms) |"
     )
     rows = [head, "|" + "---|" * 10]
     for name, m in per_controller.items():
@@ -158,9 +159,10 @@ def plot_runs(out_dir: Path, runs: Sequence[RunRecord], events: Sequence[float] 
     for r in runs:
         if np.any(np.isfinite(r.onestep_error_m)):
             axes[0].semilogy(r.t_s, np.maximum(r.onestep_error_m, 1e-7), lw=0.8, label=r.controller)
-        axes[1].plot(r.t_s, 1e3 * r.step_time_s, lw=0.6, label=r.controller)
+        if np.any(np.isfinite(r.mpc_time_s)):
+            axes[1].plot(r.t_s, 1e3 * r.mpc_time_s, lw=0.6, label=r.controller)
     axes[0].set_ylabel("one-step position\nprediction error (m)")
-    axes[1].set_ylabel("controller step (ms)")
+    axes[1].set_ylabel("MPC step: linearise\n+ QP (ms)")
     axes[1].set_xlabel("t (s)")
     for a in axes:
         a.grid(alpha=0.3)

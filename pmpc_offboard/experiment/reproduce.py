@@ -94,8 +94,15 @@ class ExperimentConfig:
     horizon: int = 20
     #: [s] length of the offline flight that trains the frozen network
     frozen_training_s: float = 30.0
-    #: the learner of ``pmpc`` (and of ``frozen_nn_mpc``)
-    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    #: 𝒩, the experience-pool length of ``pmpc`` (Alg. 3 step 1): 5 s at 50 Hz
+    pool_capacity: int = 250
+    #: ``pmpc`` retrains every k control ticks (Alg. 3 step 13)
+    train_every_ticks: int = 10
+    #: the learner of ``pmpc`` (and of ``frozen_nn_mpc``): least squares on the output weights,
+    #: a residual on the nominal model, ridge 1e-2 (README: why, with the measured alternatives)
+    learner: LearnerConfig = field(
+        default_factory=lambda: LearnerConfig(target="residual", ridge=1e-2)
+    )
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "interface", Interface(self.interface))
@@ -131,7 +138,9 @@ def _pmpc_config(cfg: ExperimentConfig, selection: ModelSelection, train: bool) 
     return PMPCConfig(
         mpc=_mpc_config(cfg),
         model_selection=selection,
-        train_every_ticks=PMPCConfig().train_every_ticks if train else 0,
+        pool_capacity=cfg.pool_capacity,
+        min_train_samples=min(PMPCConfig().min_train_samples, cfg.pool_capacity // 2),
+        train_every_ticks=cfg.train_every_ticks if train else 0,
     )
 
 
@@ -160,6 +169,7 @@ class MPCController:
             model_version=cs.model_version,
             learned=cs.model_source is ModelSource.LEARNED,
             fallback=cs.status is not MPCStatus.SOLVED,
+            mpc_time_s=cs.mpc.total_time_s,
         )
 
 
@@ -252,7 +262,9 @@ def run_metrics(
         rec.state, u, float(mpc_cfg.velocity_max_m_s[0]), float(mpc_cfg.euler_rate_max_rad_s[0]),
         lo, hi,
     )
-    m["step_time_ms"] = percentiles_ms(rec.step_time_s)
+    mpc_t = rec.mpc_time_s[np.isfinite(rec.mpc_time_s)]
+    m["step_time_ms"] = percentiles_ms(mpc_t)
+    m["controller_time_ms"] = percentiles_ms(rec.step_time_s)
     err = rec.onestep_error_m[np.isfinite(rec.onestep_error_m)]
     m["onestep_pred_error_m"] = float(np.mean(err)) if err.size else None
     m["fallbacks"] = rec.fallbacks
@@ -306,7 +318,8 @@ def run_experiment(
     np.savez_compressed(
         out_dir / "runs.npz",
         **{f"{r.controller}__{k}": getattr(r, k) for r in runs
-           for k in ("t_s", "state", "reference", "u", "step_time_s", "onestep_error_m")},
+           for k in ("t_s", "state", "reference", "u", "step_time_s", "mpc_time_s",
+                     "onestep_error_m")},
     )
     return summary
 

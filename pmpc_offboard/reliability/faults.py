@@ -174,30 +174,30 @@ class FaultyModel:
             raise InjectedFault(f"injected model fault at t={self.clock.t_s:.3f} s")
         return np.full_like(a, math.nan if self.kind is ModelFault.NAN else math.inf)
 
-    def predict(self, x: ArrayLike, u: ArrayLike) -> FloatArray:
+    def predict(self, x: FloatArray, u: FloatArray) -> FloatArray:
         """Return S_{k+1} (B, 12) for S_k (B, 12), U_k (B, 4) (eq. 1 / eq. 6), faulty if active."""
-        xa = np.asarray(x, dtype=float)
-        out = np.asarray(self.inner.predict(x, u), dtype=float)
+        xa = np.asarray(x, dtype=np.float64)
+        out = np.asarray(self.inner.predict(x, u), dtype=np.float64)
         if not self._on():
             return out
         if self.kind is ModelFault.DIVERGE:
             return xa + self._gain() * (out - xa)
         return self._bad(out)
 
-    def linearize(self, x: ArrayLike, u: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def linearize(self, x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Return (f, A, B) of the Protocol, faulty if active."""
-        f, a, b = (np.asarray(v, dtype=float) for v in self.inner.linearize(x, u))
+        f, a, b = (np.asarray(v, dtype=np.float64) for v in self.inner.linearize(x, u))
         if not self._on():
             return f, a, b
         if self.kind is ModelFault.DIVERGE:
             g = self._gain()
-            xa = np.asarray(x, dtype=float).reshape(f.shape)
+            xa = np.asarray(x, dtype=np.float64).reshape(f.shape)
             return xa + g * (f - xa), g * a, g * b
         return self._bad(f), self._bad(a), self._bad(b)
 
-    def trim_input(self, x: ArrayLike) -> FloatArray:
+    def trim_input(self, x: FloatArray) -> FloatArray:
         """Return the hover input (4,) at x; NaN / raise while active if ``corrupt_trim``."""
-        u = np.asarray(self.inner.trim_input(x), dtype=float)
+        u = np.asarray(self.inner.trim_input(x), dtype=np.float64)
         if not self.corrupt_trim or self.kind is ModelFault.DIVERGE or not self._on():
             return u
         return self._bad(u)
@@ -274,9 +274,9 @@ class FaultyQP:
 
     def remove(self) -> None:
         """Restore the MPC's own solver."""
-        if self._inner is not None and self.mpc._persistent is self:  # type: ignore[comparison-overlap]
+        if self._inner is not None and self.mpc._persistent is self:
             self.mpc._persistent = self._inner
-        if predictive_control.solve_problem is self._solve_problem:  # type: ignore[comparison-overlap]
+        if predictive_control.solve_problem is self._solve_problem:
             predictive_control.solve_problem = self._orig_solve_problem
 
     def _budget_exceeded(self) -> bool:
@@ -529,7 +529,8 @@ class FaultInjectingController:
         before_step: Sequence[Callable[[], None]] = (),
     ) -> None:
         """``windows``: when the fault is active (the log's ``active`` column); ``before_step``:
-        callables run at the start of each tick (e.g. :meth:`FaultyQP.ensure_installed`)."""
+        callables run at the start of each tick (e.g. :meth:`FaultyQP.ensure_installed`).
+        """
         self.name = name
         self.pmpc = pmpc
         self.clock = clock
@@ -768,3 +769,60 @@ def run_inprocess_case(case: InProcessCase, clean_rmse_m: float = math.nan) -> I
     windows = case.windows or (FaultWindow(0.0, case.duration_s),)
     out = fault_outcome(case.name, rec, ctl.log, windows, injected(), clean_rmse_m)
     return InProcessResult(out, rec, ctl.log, ctl, dict(pm.pool.rejected), pm.pool.accepted)
+
+
+#: [s] solver budget of the 'slow solve' cases: above a real solve on a loaded 2-core machine
+#: (p99 ~ 75 ms measured in a daemon flight), so only the injected delay exceeds it
+SLOW_BUDGET_S = 0.1
+#: [s] injected extra solve time of the 'slow solve' cases
+SLOW_DELAY_S = 0.15
+
+
+def standard_cases(duration_s: float = 4.0) -> list[InProcessCase]:
+    """Return the in-process fault suite of tools/soak.py (issue #7 items 3 and 4).
+
+    Solver and model faults on the nominal MPC (fault on [1.0, 1.2) s or [1.0, 1.6) s); learner
+    and sensor faults with learning on (30 % payload unknown to the nominal model, permissive
+    gate so a learned model flies before the fault on [2.0, 2.6) s). The first two cases are
+    the clean references of the two groups.
+    """
+    short, long_ = (FaultWindow(1.0, 1.2),), (FaultWindow(1.0, 1.6),)
+    late = (FaultWindow(2.0, 2.6),)
+    learn: dict[str, Any] = dict(learning=True, mass_factor=1.3, gate_margin=3.0)
+    cases = [InProcessCase("clean_nominal", duration_s=duration_s),
+             InProcessCase("clean_learning", duration_s=duration_s, **learn)]
+    for qkind in QPFault:
+        if qkind is QPFault.SLOW:
+            cases.append(InProcessCase("qp_slow_over_budget", "qp", qkind, short,
+                                       duration_s=duration_s, solver_time_limit_s=SLOW_BUDGET_S,
+                                       delay_s=SLOW_DELAY_S))
+            continue
+        cases.append(InProcessCase(f"qp_{qkind.value}_0.2s", "qp", qkind, short,
+                                   duration_s=duration_s))
+    cases.append(InProcessCase("qp_infeasible_0.6s", "qp", QPFault.INFEASIBLE, long_,
+                               duration_s=duration_s))
+    cases.append(InProcessCase("qp_time_limit_1us", solver_time_limit_s=1e-6,
+                               duration_s=min(duration_s, 1.0)))
+    for kind in (ModelFault.NAN, ModelFault.INF):
+        cases.append(InProcessCase(f"model_{kind.value}", "model", kind, short,
+                                   duration_s=duration_s))
+    for kind in (ModelFault.DIVERGE, ModelFault.NAN):
+        cases.append(InProcessCase(f"learner_{kind.value}", "learner", kind, late,
+                                   duration_s=duration_s, **learn))
+    for sk in StateFault:
+        cases.append(InProcessCase(f"state_{sk.value}", "state", sk, late,
+                                   duration_s=duration_s, **learn))
+    return cases
+
+
+def format_fault_table(outcomes: Sequence[FaultOutcome]) -> list[str]:
+    """Return the in-process fault table: worst errors during / after each fault [m]."""
+    head = (f"{'case':24s} {'injected':>8s} {'worst during':>12s} {'worst after':>11s} "
+            f"{'rmse':>6s} {'clean':>6s} {'non-fin':>7s}  fallbacks")
+    lines = [head, "-" * len(head)]
+    for o in outcomes:
+        fb = ", ".join(f"{k}={v}" for k, v in sorted(o.fallbacks.items())) or "-"
+        lines.append(f"{o.name:24s} {o.faults_injected:8d} {o.worst_error_during_m:12.3f} "
+                     f"{o.worst_error_after_m:11.3f} {o.rmse_m:6.3f} {o.clean_rmse_m:6.3f} "
+                     f"{o.non_finite_setpoints:7d}  {fb}")
+    return lines

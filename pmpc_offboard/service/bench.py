@@ -51,7 +51,10 @@ async def bench_loop(
         "--gcs-uri", f"udpout://127.0.0.1:{gcs_sink}",
         "--speed", "1", "--scenario", scenario, "--no-status",
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # The simulator must outlive no flight: started here, terminated in ``finally``.
+    proc = subprocess.Popen(  # noqa: ASYNC220 - starting a process does not block
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     tmp = None
     if out_dir is None:
         tmp = tempfile.TemporaryDirectory(prefix="bench_loop_")
@@ -62,6 +65,7 @@ async def bench_loop(
             duration_s=duration_s,
             confirm_real_vehicle=True,  # a separate process: the daemon cannot tell it is a sim
             step_in_thread=step_in_thread,
+            overrun_abort_fraction=2.0,  # measure, do not abort
         )
         res = await fly(cfg, vehicle_uri=f"udpin://127.0.0.1:{port}", out_dir=out_dir)
         s = res.summary

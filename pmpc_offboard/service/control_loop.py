@@ -136,12 +136,14 @@ class ControlLoop:
         period_s: float,
         hover_thrust_fn: Callable[[FloatArray], float],
         recorder: ControllerLog | None = None,
-        status_fn: Callable[[], tuple[str, str]] = lambda: ("", ""),
+        status_fn: Callable[[], tuple[str, str, bool, bool]] = lambda: ("", "", False, False),
         step_in_thread: bool = True,
         stale_hold_periods: int = 3,
         stale_limit_s: float = 1.0,
         time_scale: float = 1.0,
         watchdog_stall_s: float = 0.5,
+        overrun_fraction: float = 0.5,
+        overrun_window: int = 50,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.controller = controller
@@ -159,6 +161,11 @@ class ControlLoop:
         self.time_scale = time_scale
         self.watchdog_stall_s = watchdog_stall_s
         self.clock = clock
+        self.overrun_fraction = overrun_fraction
+        self.overrun_window = overrun_window
+        self._window: list[int] = []
+        #: set once when too many tick boundaries were lost while tracking (see _note_boundaries).
+        self.overrun_event = asyncio.Event()
         self.stats = LoopStats()
         self._mode = LoopMode.OFF
         #: why commanding stopped for good (``operator``, ``stale_limit``, ``done``...), or None.
@@ -249,14 +256,35 @@ class ControlLoop:
         k = math.floor(st.t_s / self.period_s + 1e-6)
         if self._last_k is not None and k <= self._last_k:
             return
-        if self._last_k is not None and k - self._last_k > 1 and not self._stale:
-            self.stats.skipped_boundaries += k - self._last_k - 1
+        if self._last_k is not None and not self._stale:
+            lost = max(0, k - self._last_k - 1)
+            self.stats.skipped_boundaries += lost
+            if self._mode is LoopMode.TRACK:
+                self._note_boundaries(lost)
         self._last_k = k
         if self._stale:
             log.warning("telemetry fresh again: resume (%d stale holds so far)",
                         self.stats.stale_hold_ticks)
             self._stale = False
         await self._tick(st, kind=str(self._mode))
+
+    def _note_boundaries(self, lost: int) -> None:
+        """Track lost tick boundaries over the last ``overrun_window`` boundaries.
+
+        Inputs held over several periods break the MPC's one-period model (eq. 19): when more
+        than ``overrun_fraction`` of the window was lost, ``overrun_event`` is set once.
+        """
+        self._window.extend([1] * min(lost, self.overrun_window))
+        self._window.append(0)
+        excess = len(self._window) - self.overrun_window
+        if excess > 0:
+            del self._window[:excess]
+        if len(self._window) == self.overrun_window and not self.overrun_event.is_set():
+            frac = sum(self._window) / self.overrun_window
+            if frac > self.overrun_fraction:
+                log.error("control loop overrun: %.0f %% of the last %d tick boundaries lost",
+                          100 * frac, self.overrun_window)
+                self.overrun_event.set()
 
     def _check_stale(self, now: float, silence_wall_s: float) -> bool:
         """Handle missing telemetry; return True if this wake-up was a stale-hold tick."""
@@ -390,7 +418,7 @@ class ControlLoop:
     ) -> None:
         if self.recorder is None:
             return
-        phase, mode = self.status_fn()
+        phase, mode, armed, in_air = self.status_fn()
         t_traj = self.plan.trajectory_time_s(t) if math.isfinite(t) else None
         ref = self.plan.ref_position(t) if math.isfinite(t) else np.full(3, math.nan)
         self.recorder.write(
@@ -399,6 +427,8 @@ class ControlLoop:
                 t_traj_s=math.nan if t_traj is None else t_traj,
                 phase=phase,
                 mode=mode,
+                armed=armed,
+                in_air=in_air,
                 kind=kind,
                 state=tuple(float(v) for v in x),
                 ref_pos_ned_m=(float(ref[0]), float(ref[1]), float(ref[2])),

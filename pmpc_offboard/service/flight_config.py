@@ -82,6 +82,9 @@ class FlightConfig:
     step_in_thread: bool = True
     #: [s] wall-clock watchdog: a control tick taking longer than this is logged as a stall.
     watchdog_stall_s: float = 0.5
+    #: abort (land) when more than this fraction of the last 50 tick boundaries was lost while
+    #: tracking (the step cannot keep the rate; > 1 disables).
+    overrun_abort_fraction: float = 0.5
     #: [s] timeouts of the supervisor's phases (wall/vehicle time, see Supervisor).
     connect_timeout_s: float = 15.0
     phase_timeout_s: float = 30.0
@@ -97,7 +100,7 @@ class FlightConfig:
             "rate_hz", "duration_s", "tilt_max_rad", "thrust_min_norm", "thrust_max_norm",
             "rate_max_rad_s", "geofence_brake_m_s2", "stale_limit_s", "prestream_s",
             "takeoff_alt_m", "approach_speed_m_s", "watchdog_stall_s", "connect_timeout_s",
-            "phase_timeout_s", "sim_speed",
+            "phase_timeout_s", "sim_speed", "overrun_abort_fraction",
         ):
             _finite(name, float(getattr(self, name)))
         if not isinstance(self.interface, Interface):
@@ -158,6 +161,8 @@ class FlightConfig:
             )
         if not 0.1 <= self.sim_speed <= 100.0:
             raise ConfigError(f"sim_speed must be in [0.1, 100], got {self.sim_speed}")
+        if not self.overrun_abort_fraction > 0.0:
+            raise ConfigError("overrun_abort_fraction must be > 0 (> 1 disables the abort)")
         for name in ("watchdog_stall_s", "connect_timeout_s", "phase_timeout_s"):
             if float(getattr(self, name)) <= 0.0:
                 raise ConfigError(f"{name} must be > 0")

@@ -29,6 +29,9 @@ class TickRecord:
     #: supervisor phase and vehicle flight mode at the tick.
     phase: str
     mode: str
+    #: vehicle armed / in air (HEARTBEAT, EXTENDED_SYS_STATE) at the tick.
+    armed: bool
+    in_air: bool
     #: loop mode: ``track`` (MPC), ``hover`` (pre-stream / hold), ``stale_hold``.
     kind: str
     #: state S (12) used.

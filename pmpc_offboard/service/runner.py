@@ -35,7 +35,7 @@ from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig, Traini
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.config import dataclass_from_dict
-from pmpc_offboard.errors import ConfigError
+from pmpc_offboard.errors import ConfigError, LinkError, PmpcError, VehicleError
 from pmpc_offboard.link.px4 import Px4Client
 from pmpc_offboard.link.transport import MavlinkLink, SigningConfig, open_link
 from pmpc_offboard.metrics import PhaseSchedule, percentiles_ms, tracking_metrics
@@ -154,6 +154,7 @@ class Flight:
         time_scale: float = 1.0,
         home_alt_amsl_m: float | None = None,
         model_params: QuadrotorParams | None = None,
+        lockstep: bool = False,
     ) -> None:
         self.cfg = cfg
         self.client = client
@@ -178,12 +179,14 @@ class Flight:
             period_s=cfg.period_s,
             hover_thrust_fn=self._hover_thrust,
             recorder=self.recorder,
-            status_fn=lambda: (str(self.supervisor.phase), self.status.mode),
+            status_fn=lambda: (str(self.supervisor.phase), self.status.mode, self.status.armed,
+                               self.status.in_air),
             step_in_thread=cfg.step_in_thread,
             stale_hold_periods=cfg.stale_hold_periods,
             stale_limit_s=cfg.stale_limit_s,
             time_scale=time_scale,
             watchdog_stall_s=cfg.watchdog_stall_s,
+            overrun_fraction=cfg.overrun_abort_fraction,
         )
         self.supervisor = Supervisor(
             config=cfg,
@@ -194,9 +197,28 @@ class Flight:
             plan=self.plan,
             is_simulator=is_simulator,
             time_scale=time_scale,
+            on_prestream=self._rephase if lockstep else None,
         )
         self.learner_updates = 0
         self.t_wall_start = time.monotonic()
+        #: the first task failure (it ends the flight with a landing), or "".
+        self.task_failure = ""
+
+    async def _rephase(self) -> None:
+        await self.vehicle.rephase_streams(self.cfg.rate_hz)
+
+    async def _guard(self, name: str, coro: Awaitable[Any]) -> None:
+        """Run a task; if it fails, log it and ask the supervisor for a safe end (land)."""
+        try:
+            await coro
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:
+            log.exception("task %s failed: landing", name)
+            self.task_failure = self.task_failure or f"task {name} failed: {exc!r}"
+            if name == "control-loop":
+                self.loop.stop_commanding("task_failed")
+            self.supervisor.request_stop()
 
     def _hover_thrust(self, x: np.ndarray) -> float:
         # The nominal model's trim (pure); ParallelMPC.hover_setpoint would reset its chain.
@@ -225,30 +247,46 @@ class Flight:
         try:
             async with asyncio.TaskGroup() as tg:
                 tasks = [
-                    tg.create_task(self.client.run(), name="px4-client"),
-                    tg.create_task(
-                        self.vehicle.run_telemetry(self.assembler, self.status, self.loop.notify),
-                        name="telemetry",
-                    ),
-                    tg.create_task(self.loop.run(), name="control-loop"),
-                    tg.create_task(self.monitor_learner(), name="learner-monitor"),
+                    tg.create_task(self._guard("px4-client", self.client.run())),
+                    tg.create_task(self._guard("telemetry", self.vehicle.run_telemetry(
+                        self.assembler, self.status, self.loop.notify))),
+                    tg.create_task(self._guard("control-loop", self.loop.run())),
+                    tg.create_task(self._guard("learner-monitor", self.monitor_learner())),
                 ]
                 if console:
                     from pmpc_offboard.service.console import run_console
 
-                    tasks.append(tg.create_task(run_console(self), name="console"))
+                    tasks.append(tg.create_task(self._guard("console", run_console(self))))
                 for fn in extra or []:
-                    tasks.append(tg.create_task(fn(self)))  # type: ignore[arg-type]
-                await self.client.wait_heartbeat(self.cfg.connect_timeout_s)
+                    tasks.append(tg.create_task(self._guard("hook", fn(self))))
+                try:
+                    await self.client.wait_heartbeat(self.cfg.connect_timeout_s)
+                except VehicleError as exc:
+                    raise LinkError(f"no vehicle answered: {exc}") from exc
                 await self.vehicle.request_streams(self.cfg.rate_hz)
                 report = await self.supervisor.run()
+                if self.task_failure and not report.reason:
+                    report.reason = self.task_failure
                 for t in tasks:
                     t.cancel()
+        except BaseExceptionGroup as eg:
+            # Surface the project's own error (LinkError, VehicleError...) to the CLI, not a group.
+            leaf = _first_leaf(eg)
+            if isinstance(leaf, PmpcError):
+                raise leaf from eg
+            raise
         finally:
             self.loop.close()
             self.pmpc.close()
             self.recorder.close()
         return report
+
+
+def _first_leaf(eg: BaseExceptionGroup) -> BaseException:
+    exc: BaseException = eg
+    while isinstance(exc, BaseExceptionGroup) and exc.exceptions:
+        exc = exc.exceptions[0]
+    return exc
 
 
 def _schedule_for(cfg: FlightConfig, is_simulator: bool) -> PhaseSchedule:
@@ -282,8 +320,10 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "tick_latency_ms": percentiles_ms(st.latencies_s),
         "step_time_ms": percentiles_ms(st.step_s),
         "deadline_misses": st.deadline_misses + st.skipped_boundaries,
+        # over every tick boundary the loop should have served (ticks + those lost while busy)
         "deadline_miss_fraction": (
-            (st.deadline_misses + st.skipped_boundaries) / st.ticks if st.ticks else None
+            (st.deadline_misses + st.skipped_boundaries) / (st.ticks + st.skipped_boundaries)
+            if st.ticks else None
         ),
         "late_ticks": st.deadline_misses,
         "skipped_boundaries": st.skipped_boundaries,
@@ -429,7 +469,8 @@ async def fly(
             client = Px4Client(link)
             flight = Flight(cfg, client, out_dir=out_dir, is_simulator=is_sim,
                             time_scale=time_scale, home_alt_amsl_m=home_alt,
-                            model_params=params)
+                            model_params=params,
+                            lockstep=is_sim and cfg.sim_time_mode == "lockstep")
             if install_signal_handlers:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.add_signal_handler(sig, flight.supervisor.request_stop)

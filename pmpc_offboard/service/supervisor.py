@@ -144,6 +144,10 @@ class TakenOver(Exception):
     """Internal: the vehicle left OFFBOARD (operator or failsafe) while we were commanding."""
 
 
+class Overrun(Exception):
+    """Internal: the control loop cannot keep its rate (tick boundaries lost)."""
+
+
 @dataclass
 class SupervisorReport:
     """What happened, for the summary."""
@@ -176,6 +180,7 @@ class Supervisor:
         is_simulator: bool,
         time_scale: float = 1.0,
         poll_s: float = 0.005,
+        on_prestream: Callable[[], Awaitable[None]] | None = None,
     ) -> None:
         self.config = config
         self.vehicle = vehicle
@@ -186,11 +191,16 @@ class Supervisor:
         self.is_simulator = is_simulator
         self.time_scale = time_scale
         self.poll_s = poll_s
+        #: awaited once the pre-stream runs (the runner re-phases the simulator's streams).
+        self.on_prestream = on_prestream
         self.phase = Phase.CONNECT
         self.report = SupervisorReport()
         self._stop = asyncio.Event()
         self._taken_over = asyncio.Event()
         self._commanding_offboard = False
+        #: the takeover watch arms only once a heartbeat has shown OFFBOARD (no false alarm
+        #: from a heartbeat sent before the switch).
+        self._seen_offboard = False
         self._expect_mode_exit = False
         status.add_listener(self._on_status)
 
@@ -212,7 +222,10 @@ class Supervisor:
     def _on_status(self, st: VehicleStatus) -> None:
         if not self._commanding_offboard or self._expect_mode_exit:
             return
-        if st.heartbeats and st.mode != "OFFBOARD":
+        if st.mode == "OFFBOARD":
+            self._seen_offboard = True
+            return
+        if self._seen_offboard:
             # Operator or PX4 failsafe took the vehicle: stop at once, never switch back.
             stale = self.loop.off_reason == "stale_limit"
             self.loop.stop_commanding("stale_limit" if stale else "mode_exit")
@@ -240,6 +253,8 @@ class Supervisor:
                 self._taken_over.is_set() or self.loop.off_reason == "stale_limit"
             ):
                 raise TakenOver
+            if interruptible and self.loop.overrun_event.is_set():
+                raise Overrun
             if time.monotonic() > deadline:
                 raise VehicleError(f"timed out after {timeout_s:.1f} s waiting for {what}")
             await asyncio.sleep(self.poll_s)
@@ -276,6 +291,12 @@ class Supervisor:
             await self._graceful_land()
         except TakenOver:
             await self._after_takeover()
+        except Overrun:
+            self.report.outcome = Outcome.ABORTED
+            self.report.reason = "control loop overrun: the step cannot keep the control rate"
+            log.error("%s: landing", self.report.reason)
+            self._set_phase(Phase.ABORTED)
+            await self._abort_safely()
         except VehicleError as exc:
             log.error("flight aborted: %s", exc)
             self.report.outcome = Outcome.ABORTED
@@ -306,6 +327,9 @@ class Supervisor:
         x = self._state()
         self.plan.hold(x[POS], float(x[YAW]))
         self.loop.set_mode(LoopMode.HOVER)
+        if self.on_prestream is not None:
+            await self._vehicle_sleep(0.2, "the first pre-stream setpoints")
+            await self.on_prestream()
         await self._vehicle_sleep(cfg.prestream_s, "the setpoint pre-stream")
 
         self._set_phase(Phase.ARM)

@@ -15,6 +15,7 @@ from pmpc_offboard.algorithm.parallel_mpc import (
     ParallelMPC,
     PMPCConfig,
     TrainingMode,
+    TransientFilterConfig,
     gate_error,
 )
 from pmpc_offboard.algorithm.predictive_control import MPCConfig, MPCStatus
@@ -317,3 +318,75 @@ def test_a_failing_fit_is_logged_and_the_nominal_model_keeps_flying() -> None:
 def test_interface_mismatch_is_rejected() -> None:
     with pytest.raises(ConfigError, match="interface"):
         ParallelMPC(PMPCConfig(), nominal_model("torque"), None, Hover())
+
+
+def _pushed(plant, x, u, push_n_accel):
+    """One step of ``plant`` plus an external north acceleration (m/s²) over the period."""
+    nxt = plant.predict(x[None], u[None])[0]
+    dt = plant.dt_s
+    nxt[0] += 0.5 * push_n_accel * dt * dt
+    nxt[3] += push_n_accel * dt
+    return nxt
+
+
+def _fly_with_push(cfg, push_ticks: range, plant_after=None, n: int = 200):
+    plant = nominal_model("attitude")
+    pmpc = ParallelMPC(cfg, nominal_model("attitude"), OracleLearner(plant), Hover())
+    x = np.zeros(NX)
+    x[2] = -1.0
+    for k in range(n):
+        st = pmpc.step(x, k * 0.02)
+        p = plant if plant_after is None or k < push_ticks.start else plant_after
+        x = _pushed(p, x, st.u, 3.0 if k in push_ticks else 0.0)
+    return pmpc
+
+
+def test_transient_filter_keeps_a_short_push_out_of_the_pool() -> None:
+    # GIVEN a vehicle pushed for 0.3 s (15 ticks) while hovering
+    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=300, train_every_ticks=0, min_train_samples=30)
+    pmpc = _fly_with_push(cfg, range(100, 115))
+    # THEN the push's transitions were quarantined and dropped, not learned from
+    assert 10 <= pmpc.transients_dropped <= 16
+    assert pmpc.changes_admitted == 0
+    assert len(pmpc.pool) == 199 - pmpc.transients_dropped
+    # AND with the filter off every transition is stored (Alg. 3 as written)
+    off = dataclasses.replace(cfg, transient_filter=TransientFilterConfig(enabled=False))
+    assert len(_fly_with_push(off, range(100, 115)).pool) == 199
+
+
+def test_transient_filter_admits_a_lasting_change_and_forgets_the_old_dynamics() -> None:
+    # GIVEN a vehicle that becomes 30 % heavier at tick 100 and stays so
+    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=300, train_every_ticks=0, min_train_samples=30)
+    pmpc = _fly_with_push(cfg, range(100, 101), plant_after=_heavy_plant())
+    # THEN after persist_s the outliers count as a dynamics change: they and all later
+    # transitions are learned, and the transitions from before the change are forgotten
+    assert pmpc.changes_admitted == 1
+    assert pmpc.transients_dropped == 0
+    assert len(pmpc.pool) <= 100
+    keep = dataclasses.replace(
+        cfg, transient_filter=TransientFilterConfig(forget_on_change=False))
+    assert len(_fly_with_push(keep, range(100, 101), plant_after=_heavy_plant()).pool) == 199
+
+
+def test_learned_model_is_not_trusted_outside_the_states_it_was_fitted_on() -> None:
+    # GIVEN a learned model (better than the nominal one) fitted on hover data only
+    plant = _heavy_plant()
+    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=10, min_train_samples=40)
+    pmpc = ParallelMPC(cfg, nominal_model("attitude"), OracleLearner(plant), Hover())
+    steps = _fly(pmpc, plant, 90)
+    assert steps[-1].model_source is ModelSource.LEARNED
+    before = pmpc.out_of_domain_ticks
+    # WHEN the state leaves that domain (2 m/s north, never seen)
+    x = np.zeros(NX)
+    x[2], x[3] = -1.0, 2.0
+    st = pmpc.step(x, 90 * 0.02)
+    # THEN the MPC plans with the nominal model for that tick, and counts it
+    assert st.model_source is ModelSource.NOMINAL
+    assert pmpc.out_of_domain_ticks == before + 1
+
+
+def test_transient_filter_config_rejects_bad_values() -> None:
+    with pytest.raises(ConfigError, match=r"transient_filter\.persist_s"):
+        TransientFilterConfig(persist_s=0.0)
+    with pytest.raises(ConfigError, match=r"transient_filter\.alpha"):
+        TransientFilterConfig(alpha=1.5)

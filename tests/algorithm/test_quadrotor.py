@@ -77,8 +77,9 @@ def test_substeps_compose_jacobians(iface: Interface) -> None:
     d[ROLL] = eps
     col = (model.predict(x + d, u) - model.predict(x - d, u)) / (2 * eps)
     np.testing.assert_allclose(a[:, :, ROLL], col, atol=1e-7)
-    # 3 RK4 substeps of one 20 ms period ~ 1 RK4 step: the dynamics are slow
-    np.testing.assert_allclose(f, nominal_model(iface).predict(x, u), atol=2e-4)
+    # 3 RK4 substeps of one 20 ms period ~ 1 RK4 step (the fastest inner-loop pole, ~33 /s,
+    # gives λ·dt ≈ 0.7: one RK4 step is within a few 0.1 % even at these extreme inputs)
+    np.testing.assert_allclose(f, nominal_model(iface).predict(x, u), rtol=5e-3, atol=2e-4)
 
 
 @pytest.mark.parametrize("iface", INTERFACES)

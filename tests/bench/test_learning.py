@@ -50,9 +50,11 @@ def test_config_validation() -> None:
 
 def test_tiny_run_reports_every_variant() -> None:
     v = default_variants()
-    cfg = LearningBenchConfig(variants={"lstsq_delta": v["lstsq_delta"]}, duration_s=11.0,
-                              holdout_s=0.5, update_every=20, horizon=5, flight_horizon=5,
-                              threshold_m=10.0)
+    # GIVEN a mass change at 1.5 s and a 3.5 s flight
+    scenario = {"name": "t", "events": [{"type": "mass", "t_s": 1.5, "factor": 1.3}]}
+    cfg = LearningBenchConfig(variants={"lstsq_delta": v["lstsq_delta"]}, scenario=scenario,
+                              duration_s=3.5, change_t_s=1.5, holdout_s=0.5, update_every=20,
+                              horizon=5, flight_horizon=5, threshold_m=10.0)
     r = run_learning_benchmark(cfg)
     res = r["variants"]["lstsq_delta"]
     assert res["updates"] >= 1

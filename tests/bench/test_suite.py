@@ -52,7 +52,6 @@ def test_a_failing_item_is_recorded_and_gives_exit_1(tmp_path: Path,
     assert "broken item" in data["errors"]["loop"]
 
 
-@pytest.mark.slow
 def test_full_quick_suite_runs(tmp_path: Path) -> None:
     # the CI check of issue #8: every item's code runs (numbers are not checked)
     result = suite.run_suite(tmp_path, quick=True)

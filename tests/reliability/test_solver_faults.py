@@ -9,6 +9,8 @@ import pytest
 
 from pmpc_offboard.algorithm.predictive_control import MPCStatus
 from pmpc_offboard.reliability.faults import (
+    SLOW_BUDGET_S,
+    SLOW_DELAY_S,
     FaultWindow,
     InProcessCase,
     QPFault,
@@ -77,12 +79,16 @@ def test_genuine_time_limit_overrun_falls_back_within_the_budget():
 
 
 def test_slow_solve_reported_over_budget_falls_back():
-    # GIVEN a 5 ms budget and solves injected 30 ms slow for 0.2 s
+    # GIVEN a 100 ms budget and solves injected 150 ms slow for 0.2 s
     res = run_inprocess_case(InProcessCase("slow", "qp", QPFault.SLOW, SHORT, duration_s=1.5,
-                                           solver_time_limit_s=0.005, delay_s=0.03))
+                                           solver_time_limit_s=SLOW_BUDGET_S,
+                                           delay_s=SLOW_DELAY_S))
     _check_every_tick_has_a_finite_setpoint(res, 1.5)
     active = np.array(res.log.active)
-    assert set(np.array(res.log.status)[active]) <= FALLBACKS
+    st = np.array(res.log.status)
+    # THEN the over-budget ticks fall back, the others solve
+    assert set(st[active]) <= FALLBACKS
+    assert (st[~active] == MPCStatus.SOLVED.value).mean() > 0.9
     assert res.outcome.worst_error_during_m < 0.5
 
 
@@ -90,12 +96,13 @@ def test_slow_solve_reported_over_budget_falls_back():
                    "Clarabel's iterations: a tick whose total compute (linearisation + QP set-up "
                    "+ a stalled solve) exceeds solver_time_limit_s returns late, not a fallback")
 def test_total_step_time_is_bounded_by_the_budget_even_if_the_solver_stalls():
-    # GIVEN a 5 ms budget and a solver that stalls 30 ms before it starts iterating
+    # GIVEN a 100 ms budget and a solver that stalls 150 ms before it starts iterating
     res = run_inprocess_case(InProcessCase("stall", "qp", QPFault.SLOW, SHORT, duration_s=1.5,
-                                           solver_time_limit_s=0.005, delay_s=0.03))
-    # THEN no tick takes longer than one control period (a setpoint every period)
+                                           solver_time_limit_s=SLOW_BUDGET_S,
+                                           delay_s=SLOW_DELAY_S))
+    # THEN no tick takes longer than the budget (the fallback is decided in time)
     active = np.array(res.log.active)
-    assert float(np.max(res.record.step_time_s[active])) < PERIOD_S
+    assert float(np.max(res.record.step_time_s[active])) < SLOW_BUDGET_S
 
 
 _RAISING_MODEL_BUG = (

@@ -97,7 +97,7 @@ def _loop(assembler, sink, ctrl, rate_hz=50.0, recorder=None, step_in_thread=Fal
     )
 
 
-@pytest.mark.parametrize("rate_hz,steps", [(50.0, 1), (100.0, 1), (50.0, 2)])
+@pytest.mark.parametrize("rate_hz,steps", [(50.0, 1), (100.0, 1), (50.0, 2), (50.0, 3)])
 @pytest.mark.timeout(30)
 async def test_loop_ticks_once_per_period_of_vehicle_time_in_lockstep(rate_hz, steps):
     # GIVEN a lockstep simulator (time advances only when a setpoint arrives)
@@ -127,6 +127,8 @@ async def test_loop_ticks_once_per_period_of_vehicle_time_in_lockstep(rate_hz, s
     # skipped boundaries are counted when the vehicle advances two periods per setpoint
     n = len(times)
     assert loop.stats.skipped_boundaries in ((n - 1) * (steps - 1), n * (steps - 1))
+    # losing 2 of every 3 boundaries is an overrun (inputs held 3 periods); 1 of 2 is not (> 50 %)
+    assert loop.overrun_event.is_set() == (steps >= 3)
 
 
 @pytest.mark.timeout(30)

@@ -43,7 +43,7 @@ class LineTrajectory:
         return out
 
 
-def build(is_simulator=True, **over):
+def build(is_simulator=True, step_in_thread=False, **over):
     cfg = FlightConfig(duration_s=over.pop("duration_s", 3.0), phase_timeout_s=10.0, **over)
     assembler = StateAssembler()
     status = VehicleStatus()
@@ -66,7 +66,7 @@ def build(is_simulator=True, **over):
         interface=Interface.ATTITUDE,
         period_s=cfg.period_s,
         hover_thrust_fn=lambda x: 0.4,
-        step_in_thread=False,
+        step_in_thread=step_in_thread,
         stale_hold_periods=cfg.stale_hold_periods,
         stale_limit_s=cfg.stale_limit_s,
         time_scale=SPEED,
@@ -238,3 +238,23 @@ async def test_step_exception_falls_back_to_hover_and_flight_goes_on():
     assert loop.stats.fallbacks == loop.stats.step_errors
     offboard = [s for s in vehicle.sent if s.mode == "OFFBOARD"]
     assert all(abs(s.u[0] - 0.4) < 1e-12 and s.u[1] == 0.0 and s.u[2] == 0.0 for s in offboard)
+
+
+@pytest.mark.timeout(60)
+async def test_overrun_lands_instead_of_flying_on_held_inputs():
+    # GIVEN a step that takes 4 control periods (in its worker thread)
+    import time as _time
+
+    sup, loop, vehicle = build(duration_s=20.0, step_in_thread=True)
+
+    class Slow(FakeController):
+        def step(self, x, t_s):
+            _time.sleep(4 * 0.02 / SPEED)
+            return super().step(x, t_s)
+
+    loop.controller = Slow(loop.plan)
+    report = await fly(sup, loop, vehicle)
+    # THEN the supervisor aborts the track and lets PX4 land the vehicle
+    assert report.outcome is Outcome.ABORTED and "overrun" in report.reason
+    assert "land" in vehicle.commands and not vehicle.armed
+    assert loop.stats.skipped_boundaries > 25

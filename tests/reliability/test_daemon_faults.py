@@ -1,0 +1,181 @@
+"""Issue #7 items 3 and 5 at the daemon: a stalled step and a full disk in the control loop.
+
+The control loop runs against a 50 Hz wall-clocked telemetry source (as PX4 streams it).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import errno
+import logging
+import time
+
+import numpy as np
+import pytest
+
+from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.algorithm.references import Hover
+from pmpc_offboard.service.control_loop import ControlLoop, LoopMode
+from pmpc_offboard.service.plan import FlightPlan
+from pmpc_offboard.service.recorder import ControllerLog
+from pmpc_offboard.service.safety import SafetyLimits
+from pmpc_offboard.service.state_assembly import AttitudeSample, PositionSample, StateAssembler
+
+PERIOD_S = 0.02
+
+
+class _Step:
+    def __init__(self, u: np.ndarray) -> None:
+        self.u = u
+        self.status = "solved"
+        self.model_source = "nominal"
+        self.model_version = 0
+        self.onestep_pred_error_m = 0.0
+        self.pool_size = 0
+
+
+class StallingController:
+    """Hover steps; every step in [stall_from, stall_to) s of vehicle time sleeps ``stall_s``."""
+
+    def __init__(self, stall_from: float = 1e9, stall_to: float = 1e9, stall_s: float = 0.1):
+        self.stall = (stall_from, stall_to, stall_s)
+        self.calls = 0
+
+    def step(self, x, t_s):
+        self.calls += 1
+        if self.stall[0] <= t_s < self.stall[1]:
+            time.sleep(self.stall[2])
+        return _Step(np.array([0.4, 0.0, 0.0, 0.0]))
+
+
+class Sink:
+    def __init__(self) -> None:
+        self.wall: list[float] = []
+        self.u: list[np.ndarray] = []
+
+    def send_setpoint(self, u, interface, t_vehicle_s):
+        assert np.all(np.isfinite(u))
+        self.wall.append(time.monotonic())
+        self.u.append(np.array(u))
+
+
+async def _telemetry(a: StateAssembler, loop: ControlLoop, until_s: float) -> None:
+    t = 0.0
+    t0 = time.monotonic()
+    while t < until_s:
+        t = round(t + PERIOD_S, 9)
+        rx = time.monotonic()
+        a.on_position(PositionSample(t, np.array([0.0, 0.0, -1.0]), np.zeros(3), rx))
+        a.on_attitude(AttitudeSample(t, np.zeros(3), np.zeros(3), rx))
+        loop.notify()
+        await asyncio.sleep(max(0.0, t0 + t - time.monotonic()))
+
+
+def _control_loop(ctrl, sink, recorder=None) -> tuple[ControlLoop, StateAssembler]:
+    limits = SafetyLimits()
+    plan = FlightPlan(Hover((0.0, 0.0, -1.0)), limits)
+    plan.hold([0.0, 0.0, -1.0], 0.0)
+    a = StateAssembler()
+    loop = ControlLoop(controller=ctrl, assembler=a, plan=plan, sink=sink, limits=limits,
+                       interface=Interface.ATTITUDE, period_s=PERIOD_S,
+                       hover_thrust_fn=lambda x: 0.4, recorder=recorder, step_in_thread=True,
+                       stale_limit_s=5.0)
+    return loop, a
+
+
+async def _fly(loop: ControlLoop, a: StateAssembler, seconds: float) -> BaseException | None:
+    loop.set_mode(LoopMode.TRACK)
+    task = asyncio.create_task(loop.run())
+    await _telemetry(a, loop, seconds)
+    err: BaseException | None = None
+    if task.done():
+        err = task.exception()
+    else:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+    return err
+
+
+@pytest.mark.timeout(30)
+async def test_setpoint_stream_has_no_gap_when_steps_are_fast():
+    sink = Sink()
+    loop, a = _control_loop(StallingController(), sink)
+    assert await _fly(loop, a, 1.0) is None
+    gaps = np.diff(sink.wall)
+    assert len(sink.wall) > 35 and float(gaps.max()) < 3 * PERIOD_S
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.xfail(strict=True, reason=(
+    "service.control_loop.ControlLoop._tick awaits ParallelMPC.step with no deadline: while a "
+    "step stalls (100 ms here) nothing is sent (the stale-hold path only reacts to telemetry "
+    "silence), so the setpoint stream has a 100 ms gap. Proposed: await the step with "
+    "asyncio.wait(timeout=period_s/time_scale); on timeout send the hold/previous setpoint in "
+    "that tick, count a deadline fallback, and drop the late result"))
+async def test_a_stalled_step_leaves_no_gap_longer_than_one_period():
+    # GIVEN steps that stall 100 ms (5 periods) between t = 0.4 s and 0.6 s
+    sink = Sink()
+    loop, a = _control_loop(StallingController(0.4, 0.6, 0.1), sink)
+    assert await _fly(loop, a, 1.0) is None
+    # THEN a setpoint still leaves at least every period (+50 % scheduling slack)
+    assert float(np.diff(sink.wall).max()) < 1.5 * PERIOD_S
+
+
+class _FillingFile:
+    """A text file that raises ENOSPC once ``capacity`` characters have been written."""
+
+    def __init__(self, inner, capacity: int) -> None:
+        self.inner = inner
+        self.left = capacity
+
+    def write(self, s: str) -> int:
+        if len(s) > self.left:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self.left -= len(s)
+        return self.inner.write(s)
+
+    def flush(self) -> None:
+        self.inner.flush()
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def _full_disk_recorder(path, capacity: int) -> ControllerLog:
+    import csv
+
+    rec = ControllerLog(path)
+    rec.open()
+    rec._fh = _FillingFile(rec._fh, capacity)
+    rec._writer = csv.writer(rec._fh)
+    return rec
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.xfail(strict=True, reason=(
+    "service.recorder.ControllerLog.write lets OSError (ENOSPC) propagate into "
+    "ControlLoop._record/_tick, which ends ControlLoop.run: the flight's control task dies "
+    "when the disk fills. Proposed: ControllerLog.write catches OSError, logs one warning "
+    "('recording stopped: <error>'), closes the file and ignores later rows (rows stay "
+    "readable up to the failure); the loop keeps sending setpoints"))
+async def test_disk_full_while_recording_keeps_flying_and_warns(tmp_path, caplog):
+    # GIVEN a recorder whose disk is full after a few rows
+    sink = Sink()
+    path = tmp_path / "controller.csv"
+    rec = _full_disk_recorder(path, capacity=3000)
+    loop, a = _control_loop(StallingController(), sink, recorder=rec)
+    with caplog.at_level(logging.WARNING):
+        err = await _fly(loop, a, 1.0)
+    # THEN the loop kept running and sending for the whole second
+    assert err is None
+    assert len(sink.wall) > 35
+    # AND a clear warning says recording stopped
+    assert any("record" in r.getMessage().lower() for r in caplog.records
+               if r.levelno >= logging.WARNING)
+    # AND the disk did fill (fewer rows than ticks), the rows before it are readable
+    assert rec.rows < len(sink.wall)
+    rec.close()
+    lines = path.read_text().splitlines()
+    assert len(lines) >= 2

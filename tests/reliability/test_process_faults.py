@@ -1,0 +1,136 @@
+"""Issue #7 item 5: SIGKILL of the daemon mid-flight (a separate process), then a restart.
+
+The vehicle is a ``SimVehicle`` in this process; the daemon is ``python -m
+pmpc_offboard.service --connect udpin://127.0.0.1:P --confirm-real-vehicle``. After the kill
+the simulator's offboard-loss failsafe (COM_OBL_RC_ACT = 4: LAND) must land the vehicle, and
+the flight log must be readable up to the kill.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import math
+import os
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pmpc_offboard.service.recorder import COLUMNS
+from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+async def _start_daemon(port: int, out: Path) -> asyncio.subprocess.Process:
+    return await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "pmpc_offboard.service", "--connect", f"udpin://127.0.0.1:{port}",
+        "--confirm-real-vehicle", "--trajectory", "hover", "--duration", "60",
+        "--scenario", "nominal", "--out", str(out), "-q",
+        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)
+
+
+async def _until(pred, timeout_s: float, what: str) -> None:
+    t_end = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > t_end:
+            raise AssertionError(f"timed out waiting for {what}")
+        await asyncio.sleep(0.05)
+
+
+def _read_rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    # a kill may cut the very last line short; every line before it is complete
+    if (rows and any(v is None for v in rows[-1].values())) or (rows and None in rows[-1]):
+        rows = rows[:-1]
+    return rows
+
+
+async def test_sigkill_mid_flight_lands_by_failsafe_and_logs_stay_readable(tmp_path):
+    port = _free_udp_port()
+    lc = LinkConfig(f"udpout://127.0.0.1:{port}", "offboard", "onboard")
+    out = tmp_path / "flight"
+    async with SimVehicle(VehicleConfig(links=(lc,), seed=9)) as veh:
+        ap = veh.simulation.autopilot
+        ap.set_param("COM_OBL_RC_ACT", 4)
+        proc = await _start_daemon(port, out)
+        try:
+            # GIVEN the daemon flying the vehicle in OFFBOARD for 1.5 s
+            await _until(lambda: str(ap.mode) == "OFFBOARD", 60.0, "OFFBOARD")
+            await asyncio.sleep(1.5)
+            assert proc.returncode is None
+            # WHEN it is killed with SIGKILL (no clean-up at all)
+            os.kill(proc.pid, signal.SIGKILL)
+            await asyncio.wait_for(proc.wait(), 10.0)
+        finally:
+            if proc.returncode is None:
+                proc.kill()
+                await proc.wait()
+        # THEN PX4's offboard-loss failsafe lands the vehicle and it disarms
+        await _until(lambda: ap.failsafe == "offboard_loss", 5.0, "the offboard-loss failsafe")
+        assert str(ap.mode) in ("AUTO.LAND", "AUTO.LOITER")
+        await _until(lambda: not ap.armed and veh.simulation.on_ground, 40.0, "landed+disarmed")
+    assert proc.returncode == -signal.SIGKILL
+    # AND the flight log is readable up to the kill: header + complete rows of finite setpoints
+    rows = _read_rows(out / "controller.csv")
+    assert len(rows) > 50
+    assert tuple(rows[0].keys()) == COLUMNS
+    assert {"approach", "hold", "track"} & {r["phase"] for r in rows}  # commanding OFFBOARD
+    for r in rows:
+        assert math.isfinite(float(r["u_sent_0"]))
+
+
+async def test_daemon_restart_mid_flight_does_not_arm_twice(tmp_path):
+    port = _free_udp_port()
+    lc = LinkConfig(f"udpout://127.0.0.1:{port}", "offboard", "onboard")
+    async with SimVehicle(VehicleConfig(links=(lc,), seed=10)) as veh:
+        ap = veh.simulation.autopilot
+        ap.set_param("COM_OBL_RC_ACT", 5)  # offboard loss -> hold (LOITER): stays in the air
+        arms = {"n": 0, "prev": False}
+
+        async def count_arms() -> None:
+            while True:
+                if ap.armed and not arms["prev"]:
+                    arms["n"] += 1
+                arms["prev"] = bool(ap.armed)
+                await asyncio.sleep(0.02)
+
+        counter = asyncio.create_task(count_arms())
+        first = await _start_daemon(port, tmp_path / "first")
+        try:
+            await _until(lambda: str(ap.mode) == "OFFBOARD", 60.0, "OFFBOARD")
+            await asyncio.sleep(1.0)
+            os.kill(first.pid, signal.SIGKILL)
+            await first.wait()
+            await _until(lambda: ap.failsafe == "offboard_loss", 5.0, "the failsafe")
+            assert ap.armed and veh.simulation.autopilot.in_air
+            # WHEN a new daemon is started against the hovering vehicle
+            second = await _start_daemon(port, tmp_path / "second")
+            try:
+                await asyncio.sleep(12.0)
+            finally:
+                if second.returncode is None:
+                    second.send_signal(signal.SIGINT)
+                    try:
+                        await asyncio.wait_for(second.wait(), 30.0)
+                    except TimeoutError:
+                        second.kill()
+                        await second.wait()
+        finally:
+            counter.cancel()
+            if first.returncode is None:
+                first.kill()
+                await first.wait()
+    # THEN the vehicle was armed exactly once (the restart did not disarm / re-arm it)
+    assert arms["n"] == 1
