@@ -1,1 +1,1 @@
-"""sim_bridge: a loopback multicopter that speaks MAVLink like PX4 (physics, autopilot, front end)."""
+"""sim_bridge: a loopback multicopter speaking MAVLink like PX4 (physics, autopilot, front end)."""

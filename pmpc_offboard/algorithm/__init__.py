@@ -1,1 +1,1 @@
-"""The paper's algorithm, pure: numpy / torch / qpsolvers only; no asyncio, sockets, files or clocks."""
+"""The paper's algorithm, pure: numpy / torch / qpsolvers; no asyncio, sockets, files or clocks."""

@@ -184,6 +184,17 @@ class LearnerConfig:
             raise bad("mlp_hidden", "must be a non-empty tuple of positive integers")
 
     @classmethod
+    def product(cls, **overrides: object) -> LearnerConfig:
+        """Return the configuration the product flies (lstsq, residual target, ridge 1e-2).
+
+        Measured best on the paper scenario (README, "Choosing the learner"); a residual needs
+        the nominal model passed to ``ArtificialSystem``.
+        """
+        kw: dict[str, object] = {"target": "residual", "ridge": 1e-2}
+        kw.update(overrides)
+        return cls(**kw)  # type: ignore[arg-type]
+
+    @classmethod
     def paper(cls, **overrides: object) -> LearnerConfig:
         """Return the paper-faithful config: eq. (6) state target, pure sigmoid Ψ, eq. (10) GD."""
         kw: dict[str, object] = {

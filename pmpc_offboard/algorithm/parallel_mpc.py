@@ -206,10 +206,11 @@ class PMPCConfig:
 
     #: the predictive control (Alg. 2)
     mpc: MPCConfig = field(default_factory=MPCConfig)
-    #: 𝒩, the experience-pool length (Alg. 3 step 1): 10 s at 50 Hz
-    pool_capacity: int = 500
+    #: 𝒩, the experience-pool length (Alg. 3 step 1): 5 s at 50 Hz (measured against 10 s on the
+    #: paper scenario: the shorter pool follows a dynamics change faster, README)
+    pool_capacity: int = 250
     #: train every k control ticks (Alg. 3 step 13); 0 = never train (frozen model)
-    train_every_ticks: int = 25
+    train_every_ticks: int = 10
     #: work budget per fit, passed to ``ArtificialSystem.fit(budget=...)``
     train_budget: int = 200
     #: fewest pool transitions before the first fit

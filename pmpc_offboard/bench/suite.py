@@ -26,11 +26,8 @@ from pmpc_offboard.errors import ConfigError
 _LOG = logging.getLogger(__name__)
 
 ITEMS: Final = ("step_time", "tracking", "learning", "loop", "scaling")
-#: Candidate library functions of the daemon's loop benchmark (item 4), tried in order.
-_LOOP_BENCH: Final = (
-    ("pmpc_offboard.service.loop_bench", "run_loop_benchmark"),
-    ("pmpc_offboard.service.bench", "run_loop_benchmark"),
-)
+#: The daemon's loop benchmark (item 4): ``run(rates_hz, duration_s, step_in_thread)``.
+_LOOP_BENCH: Final = ("pmpc_offboard.service.bench", "run")
 
 Progress = Callable[[str, float], None]
 
@@ -111,21 +108,45 @@ def _scaling(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], st
     return r, scaling.markdown(r)
 
 
+def loop_markdown(rows: Sequence[dict[str, Any]]) -> str:
+    """Return item 4 (``service.bench`` results, one per rate) as a markdown table."""
+    lines = ["| rate (Hz) | ticks | tick latency p50 / p99 / max (ms) | MPC step p50 / p99 (ms) "
+             "| deadline misses | learner updates | outcome |",
+             "|---|---|---|---|---|---|---|"]
+
+    def f(v: Any) -> str:
+        return "—" if v is None else f"{v:.2f}"
+
+    for r in rows:
+        lat = r.get("tick_latency_ms") or {}
+        st = r.get("step_time_ms") or {}
+        frac = r.get("deadline_miss_fraction")
+        lines.append(
+            f"| {r.get('rate_hz'):g} | {r.get('ticks')} | {f(lat.get('p50'))} / "
+            f"{f(lat.get('p99'))} / {f(lat.get('max'))} | {f(st.get('p50'))} / "
+            f"{f(st.get('p99'))} | {r.get('deadline_misses')} "
+            f"({'—' if frac is None else f'{100 * frac:.1f} %'}) | {r.get('learner_updates')} "
+            f"| {r.get('outcome')} |")
+    return "\n".join(lines) + "\n"
+
+
 def _loop(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], str]:
-    for module, func in _LOOP_BENCH:
-        try:
-            mod = importlib.import_module(module)
-        except ImportError:
-            continue
-        fn = getattr(mod, func, None)
-        if fn is None:
-            continue
-        r = fn(quick=quick)
-        text = r.get("markdown") if isinstance(r, dict) else None
-        return dict(r), str(text or "```\n" + json.dumps(r, indent=2, default=str) + "\n```\n")
-    note = ("not run: the daemon's loop benchmark library function is not available "
-            f"(looked for {', '.join(m + '.' + f for m, f in _LOOP_BENCH)})")
-    return {"skipped": note}, note + "\n"
+    try:
+        mod = importlib.import_module(_LOOP_BENCH[0])
+    except ImportError:
+        note = f"not run: the daemon's loop benchmark ({_LOOP_BENCH[0]}) is not available"
+        return {"skipped": note}, note + "\n"
+    rates = [50.0] if quick else [50.0, 100.0]
+    duration_s = 1.0 if quick else 15.0
+    if progress is not None:
+        progress("loop (real time)", 0.0)
+    rows = list(getattr(mod, _LOOP_BENCH[1])(rates, duration_s, True))
+    if progress is not None:
+        progress("loop (real time)", 1.0)
+    text = ("Real-time loopback: the simulator in its own process, the daemon over UDP with the "
+            f"learner in its worker thread; {duration_s:g} s tracking per rate.\n\n"
+            + loop_markdown(rows))
+    return {"rates_hz": rates, "duration_s": duration_s, "results": rows}, text
 
 
 _RUNNERS: Final[dict[str, Callable[[bool, Progress | None], tuple[dict[str, Any], str]]]] = {

@@ -94,15 +94,12 @@ class ExperimentConfig:
     horizon: int = 20
     #: [s] length of the offline flight that trains the frozen network
     frozen_training_s: float = 30.0
-    #: 𝒩, the experience-pool length of ``pmpc`` (Alg. 3 step 1): 5 s at 50 Hz
-    pool_capacity: int = 250
+    #: 𝒩, the experience-pool length of ``pmpc`` (Alg. 3 step 1)
+    pool_capacity: int = PMPCConfig.pool_capacity
     #: ``pmpc`` retrains every k control ticks (Alg. 3 step 13)
-    train_every_ticks: int = 10
-    #: the learner of ``pmpc`` (and of ``frozen_nn_mpc``): least squares on the output weights,
-    #: a residual on the nominal model, ridge 1e-2 (README: why, with the measured alternatives)
-    learner: LearnerConfig = field(
-        default_factory=lambda: LearnerConfig(target="residual", ridge=1e-2)
-    )
+    train_every_ticks: int = PMPCConfig.train_every_ticks
+    #: the learner of ``pmpc`` (and of ``frozen_nn_mpc``): ``LearnerConfig.product()``
+    learner: LearnerConfig = field(default_factory=LearnerConfig.product)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "interface", Interface(self.interface))

@@ -37,7 +37,7 @@ from enum import StrEnum
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from pmpc_offboard.algorithm import predictive_control
 from pmpc_offboard.algorithm.layout import NU, NX, POS
@@ -528,8 +528,10 @@ class FaultInjectingController:
         windows: Sequence[FaultWindow] = (),
         before_step: Sequence[Callable[[], None]] = (),
     ) -> None:
-        """``windows``: when the fault is active (the log's ``active`` column); ``before_step``:
-        callables run at the start of each tick (e.g. :meth:`FaultyQP.ensure_installed`).
+        """Wrap ``pmpc``; ``windows`` mark the log's ``active`` column.
+
+        ``before_step``: callables run at the start of each tick (e.g.
+        :meth:`FaultyQP.ensure_installed`).
         """
         self.name = name
         self.pmpc = pmpc

@@ -154,7 +154,6 @@ class Flight:
         time_scale: float = 1.0,
         home_alt_amsl_m: float | None = None,
         model_params: QuadrotorParams | None = None,
-        lockstep: bool = False,
     ) -> None:
         self.cfg = cfg
         self.client = client
@@ -197,15 +196,14 @@ class Flight:
             plan=self.plan,
             is_simulator=is_simulator,
             time_scale=time_scale,
-            on_prestream=self._rephase if lockstep else None,
+            # Re-phasing the simulator's streams at a lockstep boundary was tried and made the
+            # sample times irregular (sim_bridge's lockstep/stream scheduling): not used.
+            on_prestream=None,
         )
         self.learner_updates = 0
         self.t_wall_start = time.monotonic()
         #: the first task failure (it ends the flight with a landing), or "".
         self.task_failure = ""
-
-    async def _rephase(self) -> None:
-        await self.vehicle.rephase_streams(self.cfg.rate_hz)
 
     async def _guard(self, name: str, coro: Awaitable[Any]) -> None:
         """Run a task; if it fails, log it and ask the supervisor for a safe end (land)."""
@@ -469,8 +467,7 @@ async def fly(
             client = Px4Client(link)
             flight = Flight(cfg, client, out_dir=out_dir, is_simulator=is_sim,
                             time_scale=time_scale, home_alt_amsl_m=home_alt,
-                            model_params=params,
-                            lockstep=is_sim and cfg.sim_time_mode == "lockstep")
+                            model_params=params)
             if install_signal_handlers:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.add_signal_handler(sig, flight.supervisor.request_stop)

@@ -122,16 +122,6 @@ class Px4Vehicle:
             log.warning("%s", exc)
             return exc.measured_hz
 
-    async def rephase_streams(self, rate_hz: float) -> None:
-        """Ask again for the control-rate streams (no rate check).
-
-        With the built-in simulator in lockstep the vehicle handles the request between two
-        steps, so the streams restart at a step boundary: each sample is then taken at the
-        instant the next setpoint takes effect (no half-period dead time).
-        """
-        for msg_id in (LOCAL_POSITION_NED, ATTITUDE_QUATERNION):
-            await self.client.request_message_interval(msg_id, rate_hz)
-
     def dispatch(
         self, value: Any, assembler: StateAssembler, status: VehicleStatus,
         notify: Callable[[], None],

@@ -26,14 +26,14 @@ def test_parse_only() -> None:
 
 
 def test_cli_quick_subset_writes_json_and_markdown(tmp_path: Path) -> None:
-    # GIVEN `bench --quick --only scaling,loop --out DIR`
-    args = _parser().parse_args(["bench", "--quick", "--only", "scaling,loop",
+    # GIVEN `bench --quick --only scaling --out DIR`
+    args = _parser().parse_args(["bench", "--quick", "--only", "scaling",
                                  "--out", str(tmp_path)])
     # WHEN the handler runs THEN it succeeds and writes both files naming the machine
     assert args.func(args) == cli.EXIT_OK
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["quick"] is True
-    assert set(data["items"]) == {"scaling", "loop"}
+    assert set(data["items"]) == {"scaling"}
     assert data["machine"]["cpu"] and data["machine"]["cores"] >= 1
     assert data["machine"]["versions"]["numpy"]
     md = (tmp_path / "bench.md").read_text()
@@ -52,8 +52,20 @@ def test_a_failing_item_is_recorded_and_gives_exit_1(tmp_path: Path,
     assert "broken item" in data["errors"]["loop"]
 
 
+def test_quick_suite_runs_every_in_process_item(tmp_path: Path) -> None:
+    # the CI check of issue #8: the benchmark code runs (numbers are not checked); the loop item
+    # flies in real time (> 20 s) and is covered by the slow test below
+    only = tuple(i for i in suite.ITEMS if i != "loop")
+    result = suite.run_suite(tmp_path, quick=True, only=only)
+    assert not result["errors"], result["errors"]
+    assert set(result["items"]) == set(only)
+    md = (tmp_path / "bench.md").read_text()
+    for title in ("1. MPC step time", "2. Tracking", "3. Learning", "5. Scaling"):
+        assert title in md
+
+
+@pytest.mark.slow
 def test_full_quick_suite_runs(tmp_path: Path) -> None:
-    # the CI check of issue #8: every item's code runs (numbers are not checked)
     result = suite.run_suite(tmp_path, quick=True)
     assert not result["errors"], result["errors"]
     assert set(result["items"]) == set(suite.ITEMS)

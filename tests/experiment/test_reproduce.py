@@ -1,0 +1,79 @@
+"""The paper's experiment in process (issue #3): a --quick run in CI, through the real CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from pmpc_offboard.cli import main
+from pmpc_offboard.errors import ConfigError
+from pmpc_offboard.experiment.reproduce import ExperimentConfig, evaluate_targets
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    # GIVEN the paper scenario (mass +30 % and rotor 1 -15 % at 10 s), seed 0, 16 s
+    code = main(["reproduce", "--quick", "--seed", "0", "--out", str(out)])
+    assert code == 0
+    return out, json.loads((out / "summary.json").read_text())
+
+
+def test_quick_reproduction_writes_summary_table_and_figures(quick_run):
+    out, summary = quick_run
+    assert set(summary["controllers"]) == {"pmpc", "nominal_mpc"}
+    for name in ("fig3_tracks_3d.png", "fig4_states.png", "fig5_errors.png",
+                 "model_error_and_step_time.png", "results.md"):
+        assert (out / name).stat().st_size > 1000, name
+    pm = summary["controllers"]["pmpc"]
+    for key in ("rmse_m", "mean_err_m", "max_err_m", "convergence_time_s", "recovery_time_s",
+                "constraint_violation", "step_time_ms", "onestep_pred_error_m"):
+        assert key in pm, key
+    assert set(pm["rmse_m"]) >= {"full", "pre_change", "post_change"}
+    assert summary["machine"]["cores"] >= 1
+
+
+def test_pmpc_beats_nominal_mpc_after_the_mass_change(quick_run):
+    _, summary = quick_run
+    c = summary["controllers"]
+    pmpc, nominal = c["pmpc"]["rmse_m"]["post_change"], c["nominal_mpc"]["rmse_m"]["post_change"]
+    # THEN the learner has taken over and PMPC tracks clearly better than the 5 %-off nominal
+    # MPC after the change (measured at seed 0: ~0.4x; the margin leaves room for BLAS noise)
+    assert c["pmpc"]["learned_fraction"] > 0.3
+    assert pmpc < 0.7 * nominal, (pmpc, nominal)
+    assert c["pmpc"]["convergence_time_s"] is not None
+    assert c["pmpc"]["convergence_time_s"] < 8.0
+    assert c["pmpc"]["fallbacks"] == 0
+
+
+def test_runs_are_saved_for_later_analysis(quick_run):
+    out, _ = quick_run
+    runs = np.load(out / "runs.npz")
+    assert runs["pmpc__state"].shape[1] == 12
+    assert np.all(np.isfinite(runs["pmpc__u"]))
+
+
+def test_targets_report_ratios_and_unknowns():
+    per = {"pmpc": {"rmse_m": {"post_change": 0.02, "full": 0.1}},
+           "nominal_mpc": {"rmse_m": {"post_change": 0.05}},
+           "oracle_mpc": {"rmse_m": {"full": 0.1}}}
+    t = evaluate_targets(per)
+    assert t["post_change_vs_nominal"]["ratio"] == pytest.approx(0.4)
+    assert t["post_change_vs_nominal"]["ok"] is True
+    assert t["full_vs_oracle"]["ok"] is True
+    assert t["post_change_below_frozen"]["ok"] is None
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"controllers": ("pmpc", "magic")}, "controllers: unknown"),
+    ({"duration_s": -1.0}, "duration_s must be > 0"),
+    ({"horizon": 0}, "horizon must be >= 1"),
+])
+def test_bad_experiment_config_names_the_field(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        ExperimentConfig(**kw)
+
+
+def test_cli_reports_bad_usage_with_exit_code_2(tmp_path, capsys):
+    assert main(["reproduce", "--controllers", "nope", "--out", str(tmp_path)]) == 2
+    assert "controllers" in capsys.readouterr().err
