@@ -98,8 +98,12 @@ class StreamScheduler:
             self._set_rate(msg_id, 1e6 / interval_us, t_s)
         return True
 
-    def due(self, t_s: float) -> list[int]:
-        """Return the ids due at ``t_s`` and schedule their next send (one per call at most)."""
+    def due(self, t_s: float, lead_s: float = 0.0) -> list[int]:
+        """Return the ids due at ``t_s`` and schedule their next send (one per call at most).
+
+        ``lead_s`` > 0 also returns the ids due within ``lead_s`` after ``t_s`` and re-phases
+        them to ``t_s`` (lockstep: samples taken at the step's end, when the next setpoint acts).
+        """
         out = []
         for msg_id, nxt in self._next.items():
             if t_s + 1e-9 >= nxt:
@@ -107,6 +111,9 @@ class StreamScheduler:
                 nxt += self._interval[msg_id]
                 # A stall (slow loop) skips the missed sends instead of bursting them.
                 self._next[msg_id] = nxt if nxt > t_s else t_s + self._interval[msg_id]
+            elif t_s + lead_s >= nxt:
+                out.append(msg_id)
+                self._next[msg_id] = t_s + self._interval[msg_id]
         return out
 
     def next_due_s(self) -> float:

@@ -454,7 +454,12 @@ class SimVehicle:
             return
         self._last_lockstep_wall_s = asyncio.get_running_loop().time()
         self.stats.lockstep_steps += 1
-        self.advance_to(self.simulation.t_s + self.config.lockstep_dt_s)
+        dt = self.config.lockstep_dt_s
+        self.advance_to(self.simulation.t_s + dt)
+        # the state the controller answers must be the one at the instant its setpoint will act
+        # (the end of this step): streams of the lockstep link falling due during the next step
+        # are sent now and re-phased to the step boundary (no dead time in the loop)
+        self._emit_due(lead_s=dt - 1e-6, only_link=ls.index)
 
     # ------------------------------------------------------------------ state -> telemetry
 
@@ -532,13 +537,15 @@ class SimVehicle:
             for peer in ls.peers.values():
                 self._send(ls, peer, msg)
 
-    def _emit_due(self) -> None:
+    def _emit_due(self, lead_s: float = 0.0, only_link: int | None = None) -> None:
         t = float(self.simulation.t_s)
         cache: dict[int, Any] = {}
         unix_usec = int(time.time() * 1e6)
         for ls in self._links:
+            if only_link is not None and ls.index != only_link:
+                continue
             for peer in ls.peers.values():
-                for msg_id in peer.streams.due(t):
+                for msg_id in peer.streams.due(t, lead_s):
                     msg = cache.get(msg_id)
                     if msg is None:
                         msg = self._encoder.encode(msg_id, self.snapshot(), unix_usec)

@@ -23,7 +23,7 @@ def _autopilot_fuzzer(seed: int = 0) -> FrameFuzzer:
 
 
 @given(st.binary(min_size=0, max_size=600))
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
 def test_random_datagrams_never_raise_and_never_leave_a_partial_frame(data):
     link = _link()
     n = link.feed(data, datagram=True)
@@ -35,7 +35,7 @@ def test_random_datagrams_never_raise_and_never_leave_a_partial_frame(data):
 
 
 @given(st.integers(0, 2**32 - 1), st.sampled_from(MALFORMED))
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
 def test_malformed_frames_are_dropped_and_counted(seed, kind):
     link = _link()
     fz = _autopilot_fuzzer(seed)

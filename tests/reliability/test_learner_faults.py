@@ -85,13 +85,31 @@ def test_outliers_and_frozen_sensor_keep_setpoints_finite_and_bounded(clean):
         assert res.outcome.worst_error_during_m < bound_m, (kind, res.outcome)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "ExperiencePool.add / ParallelMPC.step reject only non-finite transitions: a position "
-    "outlier (a 5 m jump in one 20 ms tick, i.e. 250 m/s) is stored and trained on. Proposed: "
-    "ParallelMPC.step skips a transition whose |Δpos| exceeds (|v| + a_max·dt)·dt + margin and "
-    "counts it in pool.rejected['implausible']"))
-def test_outlier_transitions_are_rejected_from_the_pool(clean):
+def test_outlier_transitions_are_kept_out_of_the_pool(clean):
+    # GIVEN position outliers of 5 m (250 m/s in one tick) on 20 % of the ticks for 0.6 s
     res = run_inprocess_case(InProcessCase("state_outlier", "state", "outlier", WINDOW, **COMMON))
-    snap = res.controller.pmpc.pool.snapshot()
+    pm = res.controller.pmpc
+    snap = pm.pool.snapshot()
     jump = np.linalg.norm(snap.s_next[:, POS] - snap.s[:, POS], axis=1)
+    # THEN none reaches the pool (the transient filter drops them) ...
     assert float(jump.max()) < 1.0  # 1 m in 20 ms = 50 m/s: impossible for this airframe
+    assert pm.transients_dropped > 0
+    assert res.outcome.worst_error_during_m < 0.5
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "A frozen state estimate passes ParallelMPC's transient filter as inliers (near hover the "
+    "model predicts almost no change, so S_k == S_{k-1} has a small one-step error): measured "
+    "57 of 75 frozen transitions of a 1.5 s freeze stored in the pool (changes_admitted 0). "
+    "Proposed: ParallelMPC._store refuses transitions whose state is bit-for-bit unchanged "
+    "(or |dpos| < 1e-9 m while |v| > 0.05 m/s) and counts them in pool.rejected['frozen'];"
+    " the daemon's state assembly should also flag a frozen estimator"))
+def test_a_long_frozen_sensor_does_not_poison_the_pool(clean):
+    # GIVEN the state estimate frozen for 1.5 s (longer than the filter's persist_s)
+    win = (FaultWindow(1.2, 2.7),)
+    res = run_inprocess_case(InProcessCase("state_frozen_long", "state", "frozen", win,
+                                           **{**COMMON, "duration_s": 3.0}))
+    snap = res.controller.pmpc.pool.snapshot()
+    frozen = np.all(snap.s_next == snap.s, axis=1)
+    # THEN no transition with a bit-for-bit unchanged state is in the pool
+    assert int(frozen.sum()) == 0

@@ -380,6 +380,10 @@ async def test_lockstep_advances_one_period_per_setpoint() -> None:
             lp = await client.recv("LOCAL_POSITION_NED", 2.0)
             # the burst holds the telemetry that fell due in this period, stamped when it did
             assert t0 + 0.02 * k < lp.time_boot_ms / 1000.0 <= t0 + 0.02 * (k + 1) + 1e-6
+            if k >= 1:
+                # once re-phased, the sample is the state at the end of the step: the instant the
+                # setpoint answering it takes effect (no dead time in the loop)
+                assert lp.time_boot_ms / 1000.0 == pytest.approx(t0 + 0.02 * (k + 1), abs=1.1e-3)
             if k == 50:
                 await asyncio.sleep(0.1)  # a slow controller: time waits for it
         # THEN simulated time advanced exactly 100 periods, whatever the wall clock did
