@@ -36,7 +36,10 @@ EXIT_VEHICLE = 4
 EXIT_LOG = 5
 
 #: Modules that provide ``register(subparsers)``; only subcommands that really work are listed.
-COMMAND_MODULES: tuple[str, ...] = ("pmpc_offboard.commands.reproduce",)
+COMMAND_MODULES: tuple[str, ...] = (
+    "pmpc_offboard.commands.fly",
+    "pmpc_offboard.commands.reproduce",
+)
 
 EPILOG = """\
 exit codes: 0 success, 1 run failed, 2 bad usage/config, 3 link error or no vehicle,

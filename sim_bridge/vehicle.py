@@ -256,6 +256,9 @@ class _LinkState:
         self.tx_by_type: Counter[str] = Counter()
         self.rates_hz: dict[str, float] = {}
         self._tx_by_type_prev: Counter[str] = Counter()
+        #: one signing state (keys, replay timestamps per stream) for the whole link, as PX4 has
+        #: per MAVLink channel: a frame replayed from another address is still a replay
+        self.signing_state: Any = None
 
 
 def _transition(result: Any) -> int:
@@ -600,7 +603,11 @@ class SimVehicle:
     def _add_peer(self, ls: _LinkState, key: PeerKey, fixed: bool = False) -> _Peer:
         mav = mavlink.MAVLink(None, srcSystem=self.config.sysid, srcComponent=self.config.compid)
         mav.robust_parsing = True
-        apply_signing(mav, ls.config.signing)
+        if ls.signing_state is None:
+            apply_signing(mav, ls.config.signing)
+            ls.signing_state = mav.signing
+        else:
+            mav.signing = ls.signing_state
         sched = StreamScheduler(PROFILES[ls.config.profile], float(self.simulation.t_s))
         peer = _Peer(key, mav, sched, fixed)
         ls.peers[key] = peer

@@ -396,6 +396,10 @@ class ParallelMPC:
         self.changes_admitted = 0
         #: ticks planned with the nominal model because the state left the learned model's domain
         self.out_of_domain_ticks = 0
+        #: one-step predictions that raised (the step went on without the error figure)
+        self.prediction_failures = 0
+        #: transitions refused because the state did not change at all (a frozen estimator)
+        self.frozen_rejected = 0
         self._last_yaw = 0.0
         self.skipped_transitions = 0
         self.fits = 0
@@ -568,6 +572,11 @@ class ParallelMPC:
         self, s_prev: FloatArray, u_last: FloatArray, x: FloatArray, pred: FloatArray | None
     ) -> None:
         """Add a transition to the pool unless the transient filter holds it back."""
+        if np.array_equal(s_prev, x):
+            # A real vehicle's estimate never repeats bit for bit over a control period (there is
+            # always noise, and gravity): a frozen estimator, not dynamics. Never learn from it.
+            self.frozen_rejected += 1
+            return
         tf = self.config.transient_filter
         if not tf.enabled or pred is None or self.learner is None:
             self.pool.add(s_prev, u_last, x)
@@ -644,7 +653,15 @@ class ParallelMPC:
                 u_prev = u_last
                 pred = None
                 if self._prev_model is not None:
-                    pred = np.asarray(self._prev_model.predict(s_prev[None], u_last[None]))[0]
+                    try:
+                        pred = np.asarray(
+                            self._prev_model.predict(s_prev[None], u_last[None]), dtype=float
+                        ).reshape(NX)
+                    except Exception:  # a broken model must not take the step down with it
+                        _LOG.exception("one-step prediction failed; no error recorded this tick")
+                        self.prediction_failures += 1
+                        pred = None
+                if pred is not None:
                     pred_err = float(np.linalg.norm(pred[POS] - x[POS]))
                     if (
                         self._prev_model is not self.nominal

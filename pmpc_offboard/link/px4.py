@@ -244,6 +244,8 @@ class Px4Client:
             raise InputError(f"heartbeat_period_s must be > 0, got {heartbeat_period_s}")
         self.link = link
         self.target_sysid = target_sysid
+        if hasattr(link, "peer_system"):
+            link.peer_system = target_sysid  # udpin answers only the vehicle we fly
         self.target_compid = target_compid
         self.heartbeat_period_s = heartbeat_period_s
         self._clock = clock if clock is not None else time.monotonic

@@ -300,8 +300,13 @@ class _Datagram(asyncio.DatagramProtocol):
         self._link = link
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
-        if self._link.feed(data, datagram=True):
-            self._link._peer = addr
+        link = self._link
+        if link.feed(data, datagram=True) and (
+            link.peer_system is None or link.peer_system in link._fed_systems
+        ):
+            # udpin replies to the sender; with ``peer_system`` only to one that speaks for
+            # that system, so a stray (or hostile) frame from elsewhere cannot redirect setpoints
+            link._peer = addr
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable etc.: the peer is not (yet) listening. Count, never raise.
@@ -377,6 +382,10 @@ class MavlinkLink:
         self._closed = False
         self._opened = False
         self._peer: Any = None
+        #: udpin: only a datagram carrying a valid frame from this MAVLink system id may become
+        #: the peer (None: any sender). ``Px4Client`` sets it to its target system.
+        self.peer_system: int | None = None
+        self._fed_systems: set[int] = set()
         self._udp: asyncio.DatagramTransport | None = None
         self._stream: _Stream | None = None
         self._server: asyncio.Server | None = None
@@ -561,6 +570,7 @@ class MavlinkLink:
             self._reset_parser()
             return 0
         valid = 0
+        self._fed_systems.clear()
         for msg in msgs:
             msg_id = msg.get_msgId()
             if msg_id == mavlink.MAVLINK_MSG_ID_BAD_DATA:
@@ -573,6 +583,7 @@ class MavlinkLink:
                 self.stats.count_drop(DropReason.BAD_SIGNATURE)
                 continue
             valid += 1
+            self._fed_systems.add(int(msg.get_srcSystem()))
             self.stats.frames_in += 1
             if self.frame_hook is not None:
                 self._call_hook("in", bytes(msg.get_msgbuf()))

@@ -176,7 +176,7 @@ class FrameFuzzer:
             v = [0.0, 0.0, -1.0]
             v[self.rng.randrange(3)] = bad
             msg = mavlink.MAVLink_set_position_target_local_ned_message(
-                self._ms(), ts, tc, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
+                self._ms(), ts, tc, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1101_1111_1000,
                 v[0], v[1], v[2], 0, 0, 0, 0, 0, 0, 0, 0)
         return self.pack(msg)
 
@@ -190,7 +190,7 @@ class FrameFuzzer:
         else:
             # per-axis position mask (x only): rejected (docs/INTERFACES.md)
             msg = mavlink.MAVLink_set_position_target_local_ned_message(
-                self._ms(), ts, tc, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1110,
+                self._ms(), ts, tc, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1101_1111_1110,
                 50.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         return self.pack(msg)
 

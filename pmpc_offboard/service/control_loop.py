@@ -45,6 +45,10 @@ FloatArray = NDArray[np.float64]
 log = logging.getLogger(__name__)
 
 
+
+class _StepLate(Exception):
+    """The control step missed its wall-clock budget (an expected outcome: a fallback follows)."""
+
 class LoopMode(StrEnum):
     """What the loop sends each tick."""
 
@@ -89,6 +93,9 @@ class LoopStats:
     #: ticks whose setpoint was not the MPC's solution (status not solved, step error).
     fallbacks: int = 0
     step_errors: int = 0
+    #: track ticks whose step missed its budget (or a late step still ran): the previous
+    #: setpoint was sent in that same tick instead, and the late result dropped
+    step_overruns: int = 0
     #: setpoints the safety filter changed, by flag name.
     safety_limited: dict[str, int] = field(default_factory=dict)
     stale_hold_ticks: int = 0
@@ -144,6 +151,7 @@ class ControlLoop:
         watchdog_stall_s: float = 0.5,
         overrun_fraction: float = 0.5,
         overrun_window: int = 50,
+        step_budget_fraction: float | None = 0.8,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.controller = controller
@@ -163,6 +171,14 @@ class ControlLoop:
         self.clock = clock
         self.overrun_fraction = overrun_fraction
         self.overrun_window = overrun_window
+        #: [s] wall-clock budget of a step run in the worker thread: ``step_budget_fraction`` of
+        #: the period (issue #7 item 3: a late step is replaced within its tick, so the stream
+        #: never has a gap longer than one period). None: wait for it (the simulator's
+        #: lockstep, where vehicle time waits for the setpoint).
+        self.step_budget_s = (None if step_budget_fraction is None
+                              else step_budget_fraction * period_s / time_scale)
+        self._inflight: asyncio.Future[Any] | None = None
+        self._last_sent_u: FloatArray | None = None
         self._window: list[int] = []
         #: set once when too many tick boundaries were lost while tracking (see _note_boundaries).
         self.overrun_event = asyncio.Event()
@@ -329,10 +345,20 @@ class ControlLoop:
             return 0.5 * (self.limits.thrust_min_norm + self.limits.thrust_max_norm)
 
     async def _run_step(self, x: FloatArray, t_s: float) -> Any:
+        """Run the step; raise ``_StepLate`` if it misses its budget or one is still running."""
         if self._executor is None:
             return self.controller.step(x, t_s)
+        if self._inflight is not None and not self._inflight.done():
+            raise _StepLate("the previous step is still running")
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._executor, self.controller.step, x, t_s)
+        fut = loop.run_in_executor(self._executor, self.controller.step, x, t_s)
+        self._inflight = fut
+        if self.step_budget_s is None:
+            return await fut
+        done, _ = await asyncio.wait({fut}, timeout=self.step_budget_s)
+        if not done:
+            raise _StepLate(f"step over its {1e3 * self.step_budget_s:.1f} ms budget")
+        return fut.result()
 
     async def _tick(self, st: AssembledState, kind: str) -> None:
         x = st.x
@@ -345,6 +371,15 @@ class ControlLoop:
             try:
                 res = await self._run_step(x.copy(), t)
                 u_raw = np.asarray(res.u, dtype=float)
+            except _StepLate as late:
+                # Solver over budget: fall back within this tick (issue #7 item 3) to the last
+                # setpoint sent (hover if none); the late result is dropped when it comes.
+                self.stats.step_overruns += 1
+                self.stats.fallbacks += 1
+                log.debug("tick at t=%.3f s: %s; previous setpoint resent", t, late)
+                u_raw = (self._last_sent_u.copy() if self._last_sent_u is not None
+                         else hover_setpoint(self.interface, float(x[YAW]), hover, self.limits))
+                res = None
             except Exception:
                 # A failing step is a bug or bad data: hover, count it, keep flying.
                 log.exception("ParallelMPC.step failed at t=%.3f s: hover setpoint", t)
@@ -394,6 +429,7 @@ class ControlLoop:
         try:
             self.sink.send_setpoint(u, self.interface, t_s)
             self.stats.sent += 1
+            self._last_sent_u = np.array(u, dtype=float)
         except Exception:
             log.exception("sending a setpoint failed")
 

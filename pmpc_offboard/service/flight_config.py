@@ -93,6 +93,14 @@ class FlightConfig:
     sim_speed: float = 1.0
     #: ``PMPCConfig`` fields as a plain table (passed to the algorithm's config by the runner).
     pmpc: dict[str, Any] = field(default_factory=dict)
+    #: the nominal model's airframe: ``QuadrotorParams`` fields (``mass_kg``, ``thrust_min_n``,
+    #: ``thrust_max_n``, inertia, inner-loop constants). A real vehicle must describe itself
+    #: here (default: the paper's airframe); the built-in simulator fills it from its airframe.
+    vehicle: dict[str, Any] = field(default_factory=dict)
+    #: relative error applied to the nominal parameters when flying the built-in simulator
+    #: (paper Sec. 4: 5 %, seeded), so that the learner has something to learn; never applied
+    #: to a real vehicle, whose nominal model is ``vehicle`` as given.
+    sim_model_error_fraction: float = 0.05
 
     def __post_init__(self) -> None:
         """Validate every field; ConfigError names the first bad one."""
@@ -161,6 +169,11 @@ class FlightConfig:
             )
         if not 0.1 <= self.sim_speed <= 100.0:
             raise ConfigError(f"sim_speed must be in [0.1, 100], got {self.sim_speed}")
+        if not 0.0 <= self.sim_model_error_fraction < 0.5:
+            raise ConfigError("sim_model_error_fraction must be in [0, 0.5), got "
+                              f"{self.sim_model_error_fraction}")
+        if not isinstance(self.vehicle, dict):
+            raise ConfigError("vehicle must be a table of QuadrotorParams fields")
         if not self.overrun_abort_fraction > 0.0:
             raise ConfigError("overrun_abort_fraction must be > 0 (> 1 disables the abort)")
         for name in ("watchdog_stall_s", "connect_timeout_s", "phase_timeout_s"):

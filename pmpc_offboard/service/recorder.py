@@ -7,7 +7,9 @@ value.
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import logging
 import math
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -17,6 +19,7 @@ import numpy as np
 
 from pmpc_offboard.algorithm.layout import STATE_NAMES
 
+log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class TickRecord:
@@ -97,6 +100,8 @@ class ControllerLog:
         self._writer: Any = None
         #: rows written.
         self.rows = 0
+        #: why recording stopped early (e.g. the disk is full), or None while it records.
+        self.failed: str | None = None
 
     def open(self) -> None:
         """Create the file (and its directory) and write the header."""
@@ -117,15 +122,34 @@ class ControllerLog:
                 row += [_fmt(x) for x in v]
             else:
                 row.append(_fmt(v))
-        self._writer.writerow(row)
-        self._fh.flush()
+        try:
+            self._writer.writerow(row)
+            self._fh.flush()
+        except OSError as exc:
+            # Disk full or gone: the flight matters more than its log. Stop recording, say so
+            # once, keep what was written (every row up to here was flushed).
+            self.failed = f"{type(exc).__name__}: {exc}"
+            log.warning("controller log %s: recording stopped (%s); the flight goes on",
+                        self.path, self.failed)
+            self._abandon()
+            return
         self.rows += 1
 
+    def _abandon(self) -> None:
+        fh, self._fh = self._fh, None
+        if fh is not None:
+            with contextlib.suppress(OSError):
+                fh.close()
+
     def close(self) -> None:
-        """Flush and close (idempotent)."""
+        """Flush and close (idempotent; a full disk is logged, not raised)."""
         if self._fh is not None:
-            self._fh.flush()
-            self._fh.close()
+            try:
+                self._fh.flush()
+                self._fh.close()
+            except OSError as exc:
+                self.failed = self.failed or f"{type(exc).__name__}: {exc}"
+                log.warning("controller log %s: final flush failed (%s)", self.path, exc)
             self._fh = None
 
     def __enter__(self) -> ControllerLog:

@@ -15,12 +15,14 @@ in-process reproduction see the same events at the same trajectory times.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import contextlib
 import json
 import logging
 import math
 import signal
+import sys
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field, replace
@@ -57,8 +59,9 @@ log = logging.getLogger(__name__)
 
 #: [s] default vehicle time of the track start on the built-in simulator (take-off done by then).
 SIM_TRACK_START_S = 8.0
-#: Relative error of the nominal model's parameters (paper Sec. 4: 5 %), as in the reproduction.
-MODEL_ERROR_FRACTION = 0.05
+#: Fraction of the control period a step may take before the previous setpoint is resent in its
+#: place (issue #7 item 3: no gap in the stream longer than one period).
+STEP_BUDGET_FRACTION = 0.8
 
 
 @dataclass
@@ -122,20 +125,30 @@ def build_pmpc_config(cfg: FlightConfig) -> PMPCConfig:
 
 
 def build_controller(
-    cfg: FlightConfig, reference: Reference, model_params: QuadrotorParams | None = None
+    cfg: FlightConfig,
+    reference: Reference,
+    model_params: QuadrotorParams | None = None,
+    *,
+    is_simulator: bool = True,
 ) -> tuple[ParallelMPC, Any]:
-    """Return (ParallelMPC, nominal model): nominal parameters 5 % off with ``cfg.seed``.
+    """Return (ParallelMPC, nominal model) for a flight.
 
-    ``model_params``: the airframe's parameters (the built-in simulator's; default the paper's).
-    The same construction as the in-process reproduction's ``pmpc`` controller (same seed, same
-    perturbation), so the flight and the reproduction are comparable.
+    ``model_params``: the built-in simulator's airframe; for a real vehicle the nominal
+    parameters are ``cfg.vehicle`` (``QuadrotorParams`` fields; default the paper's airframe).
+    On the simulator they are made ``cfg.sim_model_error_fraction`` off with ``cfg.seed``: the
+    same construction as the in-process reproduction's ``pmpc`` controller, so the two compare.
+    The learner is ``LearnerConfig.product()`` unless ``cfg.pmpc["learner"]`` overrides fields.
     """
     dt = 1.0 / cfg.rate_hz
-    rng = np.random.default_rng(cfg.seed)
-    params = (model_params or QuadrotorParams()).perturbed(rng, MODEL_ERROR_FRACTION)
+    base = model_params or dataclass_from_dict(QuadrotorParams, cfg.vehicle, "vehicle")
+    if is_simulator and cfg.sim_model_error_fraction > 0:
+        rng = np.random.default_rng(cfg.seed)
+        params = base.perturbed(rng, cfg.sim_model_error_fraction)
+    else:
+        params = base
     nominal = nominal_model(cfg.interface, params, dt)
-    lcfg_table = cfg.pmpc.get("learner", {})
-    lcfg = dataclass_from_dict(LearnerConfig, lcfg_table, "pmpc.learner") if lcfg_table else None
+    lcfg_table = {**vars(LearnerConfig.product()), **cfg.pmpc.get("learner", {})}
+    lcfg = dataclass_from_dict(LearnerConfig, lcfg_table, "pmpc.learner")
     learner = ArtificialSystem(lcfg, interface=cfg.interface, dt_s=dt, nominal=nominal)
     pm = ParallelMPC(build_pmpc_config(cfg), nominal, learner, reference)
     return pm, nominal
@@ -164,10 +177,12 @@ class Flight:
         self.limits = safety_limits(cfg)
         self.reference = build_reference(cfg)
         self.plan = FlightPlan(self.reference, self.limits)
-        self.pmpc, self.nominal = build_controller(cfg, self.plan, model_params)
+        self.pmpc, self.nominal = build_controller(cfg, self.plan, model_params,
+                                                   is_simulator=is_simulator)
         self.vehicle = Px4Vehicle(client, takeoff_alt_m=cfg.takeoff_alt_m,
                                   home_alt_amsl_m=home_alt_amsl_m)
         self.recorder = ControllerLog(out_dir / "controller.csv")
+        lockstep = is_simulator and cfg.sim_time_mode == "lockstep"
         self.loop = ControlLoop(
             controller=self.pmpc,
             assembler=self.assembler,
@@ -186,6 +201,8 @@ class Flight:
             time_scale=time_scale,
             watchdog_stall_s=cfg.watchdog_stall_s,
             overrun_fraction=cfg.overrun_abort_fraction,
+            # lockstep: vehicle time waits for each setpoint, so a step has no wall deadline
+            step_budget_fraction=None if lockstep else STEP_BUDGET_FRACTION,
         )
         self.supervisor = Supervisor(
             config=cfg,
@@ -508,27 +525,47 @@ __all__ = [
 ]
 
 
+def add_fly_arguments(p: Any) -> None:
+    """Add the ``fly`` options to an argparse parser (the CLI subcommand and ``-m service``)."""
+    p.add_argument("--connect", metavar="URI",
+                   help="vehicle link: udpin://0.0.0.0:14540 (PX4 SITL), udpout://H:P, "
+                        "tcpout://H:P, serial:///dev/ttyACM0:921600; absent: the built-in "
+                        "simulator is started on loopback and flown")
+    p.add_argument("--config", metavar="FILE.toml",
+                   help="TOML file with a [fly] table (FlightConfig fields; flags win)")
+    p.add_argument("--trajectory",
+                   help="reference: helix (eq. 27, default), circle, figure8, hover")
+    p.add_argument("--duration", type=float, metavar="S", help="tracking duration (default 40 s)")
+    p.add_argument("--interface", choices=["attitude", "rates"],
+                   help="SET_ATTITUDE_TARGET with attitude + thrust (default) or rates + thrust")
+    p.add_argument("--rate", type=float, metavar="HZ", help="control rate (default 50 Hz)")
+    p.add_argument("--scenario", help="built-in simulator scenario: paper (default), nominal, "
+                                      "payload, rotor_loss, wind, battery")
+    p.add_argument("--out", default="flight", metavar="DIR",
+                   help="output directory: summary.json, controller.csv, figures")
+    p.add_argument("--console", action=argparse.BooleanOptionalAction, default=None,
+                   help="live console view (default: on when stderr is a terminal)")
+    p.add_argument("--confirm-real-vehicle", action="store_true",
+                   help="required to arm anything that is not the built-in simulator")
+
+
 def build_arg_parser() -> Any:
     """Return the argument parser of ``python -m pmpc_offboard.service`` (= ``fly`` options)."""
-    import argparse
-
     p = argparse.ArgumentParser(
         prog="python -m pmpc_offboard.service",
         description="Fly the Parallel MPC offboard (no --connect: the built-in simulator).",
     )
-    p.add_argument("--connect", metavar="URI", help="vehicle link, e.g. udpin://0.0.0.0:14540")
-    p.add_argument("--config", metavar="FILE.toml", help="TOML file with a [fly] table")
-    p.add_argument("--trajectory", help="reference trajectory name (default helix, eq. 27)")
-    p.add_argument("--duration", type=float, help="tracking duration in s")
-    p.add_argument("--interface", choices=["attitude", "rates"])
-    p.add_argument("--rate", type=float, help="control rate in Hz (50 default)")
-    p.add_argument("--scenario", help="built-in simulator scenario (paper, nominal, ...)")
-    p.add_argument("--out", default="flight", help="output directory")
-    p.add_argument("--console", action="store_true", help="live console view")
-    p.add_argument("--confirm-real-vehicle", action="store_true",
-                   help="allow arming a vehicle that is not the built-in simulator")
+    add_fly_arguments(p)
     p.add_argument("-q", "--quiet", action="store_true", help="warnings only")
     return p
+
+
+def run_from_args(args: Any) -> FlightSummary:
+    """Fly what parsed ``fly`` arguments describe (SIGINT/SIGTERM land); return the summary."""
+    cfg = config_from_args(args)
+    console = args.console if args.console is not None else sys.stderr.isatty()
+    return asyncio.run(fly(cfg, vehicle_uri=args.connect, out_dir=Path(args.out),
+                           console=console, install_signal_handlers=True))
 
 
 def config_from_args(args: Any) -> FlightConfig:
@@ -557,7 +594,4 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.WARNING if args.quiet else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    cfg = config_from_args(args)
-    res = asyncio.run(fly(cfg, vehicle_uri=args.connect, out_dir=Path(args.out),
-                          console=args.console, install_signal_handlers=True))
-    return 0 if res.ok else 1
+    return 0 if run_from_args(args).ok else 1

@@ -249,16 +249,54 @@ def test_non_finite_state_raises_and_hover_setpoint_is_safe() -> None:
 
 def test_tick_gaps_break_the_transition_chain() -> None:
     pmpc = ParallelMPC(PMPCConfig(mpc=FAST_MPC), nominal_model("attitude"), None, Hover())
-    x = np.zeros(NX)
-    pmpc.step(x, 0.0)
-    pmpc.step(x, 0.02)
+
+    def x(k: int) -> np.ndarray:  # a slowly sinking vehicle (a state that really changes)
+        s = np.zeros(NX)
+        s[2], s[5] = 1e-3 * k, 0.05
+        return s
+
+    pmpc.step(x(0), 0.0)
+    pmpc.step(x(1), 0.02)
     assert len(pmpc.pool) == 1
-    pmpc.step(x, 0.10)  # 4 ticks later: the input applied in between is unknown
+    pmpc.step(x(5), 0.10)  # 4 ticks later: the input applied in between is unknown
     assert len(pmpc.pool) == 1
     assert pmpc.skipped_transitions == 1
-    st = pmpc.step(x, 0.12)
+    st = pmpc.step(x(6), 0.12)
     assert st.pool_size == 2
     assert st.status is MPCStatus.SOLVED
+
+
+def test_a_frozen_state_estimate_is_never_learned_from() -> None:
+    # GIVEN an estimator that repeats the same state bit for bit (frozen sensor)
+    pmpc = ParallelMPC(PMPCConfig(mpc=FAST_MPC), nominal_model("attitude"), None, Hover())
+    x = np.zeros(NX)
+    x[2] = -1.0
+    for k in range(5):
+        pmpc.step(x, 0.02 * k)
+    # THEN no transition reaches the pool, and each refusal is counted
+    assert len(pmpc.pool) == 0
+    assert pmpc.frozen_rejected == 4
+
+
+def test_a_model_whose_prediction_raises_does_not_stop_the_step() -> None:
+    class Broken(VersionedModel):
+        def predict(self, x, u):
+            raise RuntimeError("broken learned model")
+
+    # GIVEN the model that planned the last step raises when asked to predict
+    pmpc = ParallelMPC(PMPCConfig(mpc=FAST_MPC), nominal_model("attitude"), None, Hover())
+    x = np.zeros(NX)
+    x[2] = -1.0
+    pmpc.step(x, 0.0)
+    pmpc._prev_model = Broken(nominal_model("attitude"), 1)
+    x2 = x.copy()
+    x2[5] = 0.01
+    # WHEN the next step measures the one-step error
+    st = pmpc.step(x2, 0.02)
+    # THEN the step still returns a finite setpoint; the failure is counted, the error unknown
+    assert np.all(np.isfinite(st.u))
+    assert math.isnan(st.onestep_pred_error_m)
+    assert pmpc.prediction_failures == 1
 
 
 def test_gate_error_is_zero_for_the_true_model() -> None:

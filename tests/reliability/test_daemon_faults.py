@@ -108,19 +108,18 @@ async def test_setpoint_stream_has_no_gap_when_steps_are_fast():
 
 
 @pytest.mark.timeout(30)
-@pytest.mark.xfail(strict=True, reason=(
-    "service.control_loop.ControlLoop._tick awaits ParallelMPC.step with no deadline: while a "
-    "step stalls (100 ms here) nothing is sent (the stale-hold path only reacts to telemetry "
-    "silence), so the setpoint stream has a 100 ms gap. Proposed: await the step with "
-    "asyncio.wait(timeout=period_s/time_scale); on timeout send the hold/previous setpoint in "
-    "that tick, count a deadline fallback, and drop the late result"))
 async def test_a_stalled_step_leaves_no_gap_longer_than_one_period():
     # GIVEN steps that stall 100 ms (5 periods) between t = 0.4 s and 0.6 s
     sink = Sink()
     loop, a = _control_loop(StallingController(0.4, 0.6, 0.1), sink)
     assert await _fly(loop, a, 1.0) is None
-    # THEN a setpoint still leaves at least every period (+50 % scheduling slack)
-    assert float(np.diff(sink.wall).max()) < 1.5 * PERIOD_S
+    # THEN every tick still sends a setpoint: a late step is replaced by the previous setpoint
+    # once its budget (0.8 of the period) is spent, so two setpoints are never more than
+    # period + budget apart (+0.3 period of scheduling slack), instead of the 100 ms stall
+    from pmpc_offboard.service.runner import STEP_BUDGET_FRACTION
+
+    assert float(np.diff(sink.wall).max()) < (1.3 + STEP_BUDGET_FRACTION) * PERIOD_S
+    assert loop.stats.step_overruns >= 1
 
 
 class _FillingFile:
@@ -154,28 +153,26 @@ def _full_disk_recorder(path, capacity: int) -> ControllerLog:
 
 
 @pytest.mark.timeout(30)
-@pytest.mark.xfail(strict=True, reason=(
-    "service.recorder.ControllerLog.write lets OSError (ENOSPC) propagate into "
-    "ControlLoop._record/_tick, which ends ControlLoop.run: the flight's control task dies "
-    "when the disk fills. Proposed: ControllerLog.write catches OSError, logs one warning "
-    "('recording stopped: <error>'), closes the file and ignores later rows (rows stay "
-    "readable up to the failure); the loop keeps sending setpoints"))
 async def test_disk_full_while_recording_keeps_flying_and_warns(tmp_path, caplog):
     # GIVEN a recorder whose disk is full after a few rows
     sink = Sink()
     path = tmp_path / "controller.csv"
     rec = _full_disk_recorder(path, capacity=3000)
-    loop, a = _control_loop(StallingController(), sink, recorder=rec)
-    with caplog.at_level(logging.WARNING):
-        err = await _fly(loop, a, 1.0)
-    # THEN the loop kept running and sending for the whole second
-    assert err is None
-    assert len(sink.wall) > 35
-    # AND a clear warning says recording stopped
-    assert any("record" in r.getMessage().lower() for r in caplog.records
-               if r.levelno >= logging.WARNING)
-    # AND the disk did fill (fewer rows than ticks), the rows before it are readable
-    assert rec.rows < len(sink.wall)
-    rec.close()
+    inner = rec._fh.inner  # noqa: SLF001 - closed whatever the outcome (no ResourceWarning)
+    try:
+        loop, a = _control_loop(StallingController(), sink, recorder=rec)
+        with caplog.at_level(logging.WARNING):
+            err = await _fly(loop, a, 1.0)
+        # THEN the loop kept running and sending for the whole second
+        assert err is None
+        assert len(sink.wall) > 35
+        # AND a clear warning says recording stopped
+        assert any("record" in r.getMessage().lower() for r in caplog.records
+                   if r.levelno >= logging.WARNING)
+        # AND the disk did fill (fewer rows than ticks), the rows before it are readable
+        assert rec.rows < len(sink.wall)
+    finally:
+        rec.close()
+        inner.close()
     lines = path.read_text().splitlines()
     assert len(lines) >= 2

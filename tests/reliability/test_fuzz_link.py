@@ -93,14 +93,10 @@ async def test_duplicated_and_reordered_telemetry_is_dropped():
 
 
 @pytest.mark.integration
-@pytest.mark.xfail(strict=True, reason=(
-    "transport._Datagram.datagram_received sets link._peer = addr for any datagram with a valid "
-    "frame: on udpin one unsigned frame from an intruder (any sysid) redirects every setpoint "
-    "the daemon sends to the intruder. Proposed: on udpin keep the first peer whose frames pass "
-    "Px4Client's source filter (or lock the peer after the first HEARTBEAT of target_sysid); "
-    "with signing the intruder's unsigned frame is already dropped"))
 async def test_an_intruder_frame_does_not_steal_the_udpin_peer():
+    # GIVEN a udpin link that answers only system 1 (what Px4Client sets for its target)
     link = MavlinkLink(parse_uri("udpin://127.0.0.1:0"))
+    link.peer_system = 1
     await link.open()
     loop = asyncio.get_running_loop()
     try:

@@ -97,13 +97,6 @@ def test_outlier_transitions_are_kept_out_of_the_pool(clean):
     assert res.outcome.worst_error_during_m < 0.5
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "A frozen state estimate passes ParallelMPC's transient filter as inliers (near hover the "
-    "model predicts almost no change, so S_k == S_{k-1} has a small one-step error): measured "
-    "57 of 75 frozen transitions of a 1.5 s freeze stored in the pool (changes_admitted 0). "
-    "Proposed: ParallelMPC._store refuses transitions whose state is bit-for-bit unchanged "
-    "(or |dpos| < 1e-9 m while |v| > 0.05 m/s) and counts them in pool.rejected['frozen'];"
-    " the daemon's state assembly should also flag a frozen estimator"))
 def test_a_long_frozen_sensor_does_not_poison_the_pool(clean):
     # GIVEN the state estimate frozen for 1.5 s (longer than the filter's persist_s)
     win = (FaultWindow(1.2, 2.7),)

@@ -40,6 +40,10 @@ async def test_short_soak_unsigned_flies_through_and_counts_every_drop():
                    "unknown_message"):
         assert d[reason] > 0, (reason, d)
     _accounting(r)
+    # AND each well-formed bad setpoint is counted exactly once under its own reason
+    assert d["non_finite"] == r.fuzzed_vehicle[FrameKind.NON_FINITE.value], d
+    assert d["wrong_target"] == r.fuzzed_vehicle[FrameKind.WRONG_TARGET.value], d
+    assert d["rejected_setpoint"] == r.fuzzed_vehicle[FrameKind.OUT_OF_RANGE.value], d
 
 
 async def test_short_soak_signed_drops_every_unsigned_frame():
@@ -59,13 +63,6 @@ async def test_short_soak_signed_drops_every_unsigned_frame():
     _accounting(r)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "sim_bridge.vehicle._add_peer gives every peer address its own pymavlink parser, so the "
-    "signing replay state (MAVLinkSigning.stream_timestamps) is per address: a signed setpoint "
-    "replayed from another address is accepted (pymavlink admits a new stream within 60 s of "
-    "its clock). PX4 keeps one signing state per MAVLink channel. Proposed: share one "
-    "MAVLinkSigning object per _LinkState (peer.mav.signing = ls.signing) so replays from any "
-    "address are dropped as bad_signature"))
 async def test_signed_vehicle_accepts_no_replayed_setpoint():
     r = await run_soak(SoakConfig(frames=2000, rate_hz=1000.0, settle_s=0.3, signed=True,
                                   seed=3))

@@ -111,8 +111,7 @@ _RAISING_MODEL_BUG = (
 )
 
 
-@pytest.mark.parametrize("kind", ["nan", "inf", pytest.param(
-    "raise", marks=pytest.mark.xfail(strict=True, reason=_RAISING_MODEL_BUG))])
+@pytest.mark.parametrize("kind", ["nan", "inf", "raise"])
 def test_broken_nominal_model_falls_back_to_a_finite_hover(kind):
     # GIVEN the MPC's own model returns NaN / inf or raises for 0.2 s (trim input included)
     res = run_inprocess_case(InProcessCase(f"model_{kind}", "model", kind, SHORT, duration_s=1.6))
