@@ -11,6 +11,7 @@ import contextlib
 import csv
 import logging
 import math
+import struct
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import IO, Any
@@ -20,6 +21,9 @@ import numpy as np
 from pmpc_offboard.algorithm.layout import STATE_NAMES
 
 log = logging.getLogger(__name__)
+
+#: .tlog frame prefix: 8-byte big-endian µs since the Unix epoch.
+_TLOG_STAMP = struct.Struct(">Q")
 
 @dataclass(frozen=True)
 class TickRecord:
@@ -158,3 +162,62 @@ class ControllerLog:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class TlogRecorder:
+    """The raw MAVLink link, both directions, as a standard ``.tlog`` (issue #6 item 1).
+
+    Each frame is written as an 8-byte big-endian timestamp (µs since the Unix epoch) followed
+    by the frame's bytes, the format pymavlink's ``mavlogfile``, MAVExplorer and QGroundControl
+    read. Frames are buffered and flushed to the OS at least every ``flush_interval_s`` (and on
+    close), so a flight killed with SIGKILL leaves a file readable up to its last flush. A full
+    disk stops the recording with one warning; the flight goes on. Plug :meth:`hook` into the
+    link's ``frame_hook``.
+    """
+
+    def __init__(self, path: Path, flush_interval_s: float = 0.5) -> None:
+        self.path = Path(path)
+        self.flush_interval_s = flush_interval_s
+        self._fh: IO[bytes] | None = None
+        self._last_flush_us = 0
+        #: frames written, by direction.
+        self.frames = {"in": 0, "out": 0}
+        #: why recording stopped early, or None.
+        self.failed: str | None = None
+
+    def open(self) -> None:
+        """Create the file (and its directory)."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = self.path.open("wb")
+
+    def hook(self, direction: str, frame: bytes, t_unix_us: int) -> None:
+        """Append one frame (the link's ``frame_hook`` signature)."""
+        fh = self._fh
+        if fh is None:
+            return
+        try:
+            fh.write(_TLOG_STAMP.pack(int(t_unix_us)) + frame)
+            if t_unix_us - self._last_flush_us >= self.flush_interval_s * 1e6:
+                fh.flush()
+                self._last_flush_us = int(t_unix_us)
+        except OSError as exc:
+            self.failed = f"{type(exc).__name__}: {exc}"
+            log.warning("tlog %s: recording stopped (%s); the flight goes on", self.path,
+                        self.failed)
+            self._fh = None
+            with contextlib.suppress(OSError):
+                fh.close()
+            return
+        self.frames[direction] = self.frames.get(direction, 0) + 1
+
+    def close(self) -> None:
+        """Flush and close (idempotent; a full disk is logged, not raised)."""
+        fh, self._fh = self._fh, None
+        if fh is None:
+            return
+        try:
+            fh.flush()
+            fh.close()
+        except OSError as exc:
+            self.failed = self.failed or f"{type(exc).__name__}: {exc}"
+            log.warning("tlog %s: final flush failed (%s)", self.path, exc)

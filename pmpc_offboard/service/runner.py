@@ -25,7 +25,7 @@ import signal
 import sys
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +44,7 @@ from pmpc_offboard.metrics import PhaseSchedule, percentiles_ms, tracking_metric
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.plan import FlightPlan
-from pmpc_offboard.service.recorder import ControllerLog
+from pmpc_offboard.service.recorder import ControllerLog, TlogRecorder
 from pmpc_offboard.service.safety import SafetyLimits
 from pmpc_offboard.service.state_assembly import StateAssembler
 from pmpc_offboard.service.supervisor import (
@@ -464,9 +464,18 @@ async def fly(
     if is_sim and cfg.track_start_s is None:
         cfg = replace(cfg, track_start_s=SIM_TRACK_START_S)
     time_scale = cfg.sim_speed if is_sim and cfg.sim_time_mode == "realtime" else 1.0
-    link: MavlinkLink = await open_link(
-        "udpin://127.0.0.1:0" if is_sim else str(vehicle_uri), signing=signing
-    )
+    # what was flown, next to its logs (the TOML it came from may change later)
+    (out_dir / "config.json").write_text(json.dumps(_jsonable(asdict(cfg)), indent=2))
+    tlog = TlogRecorder(out_dir / "flight.tlog")
+    tlog.open()
+    try:
+        link: MavlinkLink = await open_link(
+            "udpin://127.0.0.1:0" if is_sim else str(vehicle_uri), signing=signing,
+            frame_hook=tlog.hook,
+        )
+    except BaseException:
+        tlog.close()
+        raise
     loop = asyncio.get_running_loop()
     installed: list[signal.Signals] = []
     try:
@@ -494,6 +503,7 @@ async def fly(
         for sig in installed:
             loop.remove_signal_handler(sig)
         link.close()
+        tlog.close()
     summary = summarize(flight, report, _schedule_for(cfg, is_sim))
     (out_dir / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
     log.info("flight %s: %s", report.outcome, report.reason)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 
@@ -56,6 +57,22 @@ async def test_short_flight_take_off_to_disarm_writes_complete_logs(tmp_path):
         thrust = float(r["u_sent_0"])
         assert math.isfinite(thrust) and 0.05 <= thrust <= 0.9
     assert (tmp_path / "tracking.png").exists()
+    # the raw link is a standard .tlog both ways (8-byte BE µs stamp + frame) that pymavlink
+    # reads back intact: the vehicle's telemetry in, our setpoints out
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
+    seen: dict[str, int] = {}
+    stamps = []
+    while (m := mlog.recv_match()) is not None:
+        seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
+        stamps.append(m._timestamp)
+    assert seen.get("BAD_DATA", 0) == 0
+    assert seen["HEARTBEAT"] > 2 and seen["LOCAL_POSITION_NED"] > 100
+    assert seen["SET_ATTITUDE_TARGET"] >= len(track)
+    assert all(b >= a for a, b in itertools.pairwise(stamps))
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert cfg["trajectory"] == "hover" and cfg["rate_hz"] == 50.0
 
 
 @pytest.mark.slow
