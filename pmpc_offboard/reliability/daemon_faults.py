@@ -39,6 +39,9 @@ class LinkFaultCase:
     #: [s] track length
     duration_s: float = 4.0
     trajectory: str = "hover"
+    #: learn online (the product default); False flies the nominal MPC, so the learner's
+    #: flight-to-flight variance does not mask the link's effect on tracking
+    learning: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -87,6 +90,7 @@ def _flight_config(case: LinkFaultCase) -> Any:
         seed=case.seed,
         sim_time_mode="realtime",
         track_start_s=None,
+        pmpc={} if case.learning else {"model_selection": "nominal", "train_every_ticks": 0},
     )
 
 
