@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="also fly the daemon through each link impairment (~20 s each)")
     p.add_argument("-v", "--verbose", action="store_true")
     a = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if a.verbose else logging.ERROR,
+    logging.basicConfig(level=logging.INFO if a.verbose else logging.CRITICAL,
                         format="%(levelname)s %(name)s: %(message)s")
     ok = True
     if not a.skip_faults:

@@ -805,7 +805,7 @@ def standard_cases(duration_s: float = 4.0) -> list[InProcessCase]:
                                duration_s=duration_s))
     cases.append(InProcessCase("qp_time_limit_1us", solver_time_limit_s=1e-6,
                                duration_s=min(duration_s, 1.0)))
-    for kind in (ModelFault.NAN, ModelFault.INF):
+    for kind in (ModelFault.NAN, ModelFault.INF, ModelFault.RAISE):
         cases.append(InProcessCase(f"model_{kind.value}", "model", kind, short,
                                    duration_s=duration_s))
     for kind in (ModelFault.DIVERGE, ModelFault.NAN):

@@ -21,6 +21,7 @@ import contextlib
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import time
@@ -59,6 +60,8 @@ log = logging.getLogger(__name__)
 
 #: [s] default vehicle time of the track start on the built-in simulator (take-off done by then).
 SIM_TRACK_START_S = 8.0
+#: Environment variable holding the MAVLink 2 signing key (hex or passphrase).
+SIGNING_KEY_ENV = "PMPC_MAVLINK_KEY"
 #: Fraction of the control period a step may take before the previous setpoint is resent in its
 #: place (issue #7 item 3: no gap in the stream longer than one period).
 STEP_BUDGET_FRACTION = 0.8
@@ -557,6 +560,10 @@ def add_fly_arguments(p: Any) -> None:
                    help="live console view (default: on when stderr is a terminal)")
     p.add_argument("--confirm-real-vehicle", action="store_true",
                    help="required to arm anything that is not the built-in simulator")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="sign every frame with MAVLink 2 signing, key from FILE (mode 0600: raw "
+                        "32 bytes, 64 hex digits or a passphrase); or set PMPC_MAVLINK_KEY. The "
+                        "key is never logged")
 
 
 def build_arg_parser() -> Any:
@@ -574,8 +581,14 @@ def run_from_args(args: Any) -> FlightSummary:
     """Fly what parsed ``fly`` arguments describe (SIGINT/SIGTERM land); return the summary."""
     cfg = config_from_args(args)
     console = args.console if args.console is not None else sys.stderr.isatty()
+    signing: SigningConfig | None = None
+    key_file = getattr(args, "signing_key", None)
+    if key_file:
+        signing = SigningConfig.from_file(key_file)
+    elif os.environ.get(SIGNING_KEY_ENV):
+        signing = SigningConfig.from_env(SIGNING_KEY_ENV)
     return asyncio.run(fly(cfg, vehicle_uri=args.connect, out_dir=Path(args.out),
-                           console=console, install_signal_handlers=True))
+                           console=console, signing=signing, install_signal_handlers=True))
 
 
 def config_from_args(args: Any) -> FlightConfig:

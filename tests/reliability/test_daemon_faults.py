@@ -158,7 +158,7 @@ async def test_disk_full_while_recording_keeps_flying_and_warns(tmp_path, caplog
     sink = Sink()
     path = tmp_path / "controller.csv"
     rec = _full_disk_recorder(path, capacity=3000)
-    inner = rec._fh.inner  # noqa: SLF001 - closed whatever the outcome (no ResourceWarning)
+    inner = rec._fh.inner
     try:
         loop, a = _control_loop(StallingController(), sink, recorder=rec)
         with caplog.at_level(logging.WARNING):
