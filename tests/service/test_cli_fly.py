@@ -7,7 +7,7 @@ from pmpc_offboard.cli import build_parser, main
 
 def test_fly_help_lists_the_options_a_px4_user_needs(capsys):
     parser = build_parser()
-    text = parser._subparsers._group_actions[0].choices["fly"].format_help()  # noqa: SLF001
+    text = parser._subparsers._group_actions[0].choices["fly"].format_help()
     for opt in ("--connect", "--config", "--trajectory", "--duration", "--interface", "--rate",
                 "--scenario", "--out", "--confirm-real-vehicle", "--signing-key"):
         assert opt in text, opt
