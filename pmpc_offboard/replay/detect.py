@@ -17,7 +17,7 @@ from pathlib import Path
 from pmpc_offboard.errors import LogFormatError
 from pmpc_offboard.replay.csvlog import _topic_csvs, read_csv, read_topic_csv_dir
 from pmpc_offboard.replay.timeseries import FlightSeries, SeriesConfig
-from pmpc_offboard.replay.tlog import MAGIC_V1, MAGIC_V2, _frame_length, read_tlog
+from pmpc_offboard.replay.tlog import read_tlog, record_pair_at
 from pmpc_offboard.replay.ulog import ULOG_MAGIC, read_ulog
 
 _LOG = logging.getLogger(__name__)
@@ -33,15 +33,14 @@ CONTROLLER_LOG_NAMES = ("controller.csv", "controller_log.csv", "control.csv", "
 
 
 def _looks_like_tlog(head: bytes) -> bool:
-    if len(head) < 9 or head[8] not in (MAGIC_V1, MAGIC_V2):
+    """Return True if two consecutive tlog records start within the first bytes.
+
+    A record is an 8-byte time stamp and a MAVLink frame; a capture may start mid-record, so
+    the first few hundred offsets are tried.
+    """
+    if len(head) < 9:
         return False
-    if len(head) < 8 + 3:
-        return True  # too short to tell more; read_tlog gives the precise message
-    flen = _frame_length(head, 8)
-    nxt = 8 + flen
-    if nxt + 9 <= len(head):
-        return head[nxt + 8] in (MAGIC_V1, MAGIC_V2)
-    return True
+    return any(record_pair_at(head, j) for j in range(min(len(head) - 9, 512)))
 
 
 def _looks_like_csv(head: bytes) -> bool:

@@ -84,6 +84,21 @@ def _frame_length(data: bytes, i: int) -> int:
     return 0
 
 
+def record_pair_at(data: bytes, j: int) -> bool:
+    """Return True if a tlog record starts at ``j`` and another right after it (or EOF)."""
+    n = len(data)
+    if j + 8 + 3 > n or data[j + 8] not in (MAGIC_V1, MAGIC_V2):
+        return False
+    nxt = j + 8 + _frame_length(data, j + 8)
+    if nxt + 9 > n:
+        return True  # the file ends with this record or inside it (a truncated tlog)
+    if data[nxt + 8] not in (MAGIC_V1, MAGIC_V2):
+        return False
+    (t0,) = struct.unpack_from(">Q", data, j)
+    (t1,) = struct.unpack_from(">Q", data, nxt)
+    return abs(t1 - t0) < _PLAUSIBLE_TS_JUMP_US
+
+
 def _msg_id(data: bytes, i: int) -> int:
     """Return the message id of the frame at ``i``."""
     if data[i] == MAGIC_V1:
@@ -125,10 +140,12 @@ def scan_tlog(data: bytes) -> TlogScan:
     def plausible(j: int) -> bool:
         if j + 8 + 3 > n or data[j + 8] not in (MAGIC_V1, MAGIC_V2):
             return False
-        if last_ts is None:
-            return True
         (ts,) = unpack_ts(data, j)
-        return abs(ts - last_ts) < _PLAUSIBLE_TS_JUMP_US
+        if last_ts is not None:
+            return abs(ts - last_ts) < _PLAUSIBLE_TS_JUMP_US
+        # No time reference yet (start of file, or a file that starts mid-record): confirm by
+        # the next record, which must also start with a magic and a close time stamp.
+        return record_pair_at(data, j)
 
     while i + 8 < n:
         flen = _frame_length(data, i + 8) if i + 8 + 3 <= n else 0

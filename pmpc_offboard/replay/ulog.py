@@ -90,6 +90,28 @@ def ulog_scan(data: bytes) -> tuple[int | None, int]:
     return (pos if pos != n else None), corrupt
 
 
+def ulog_definitions_corrupt_at(data: bytes) -> int | None:
+    """Return the offset of a corrupt message in the definitions section, or None.
+
+    The definitions section (from byte 16 to the first A/L/C message) holds the formats every
+    later message needs. pyulog 1.x recovers from corruption there by seeking back byte by byte,
+    which loops forever when the corrupt header sits near the end of the file; such a file is
+    refused instead (measured: a hypothesis test found such a hang in a damaged copy).
+    """
+    n = len(data)
+    pos = 16
+    unpack = struct.Struct("<H").unpack_from
+    while pos + 3 <= n:
+        (size,) = unpack(data, pos)
+        kind = data[pos + 2]
+        if kind in b"ALC":
+            return None
+        if kind not in b"IMFPQB" and (kind == 0 or size == 0 or size > 10000):
+            return pos
+        pos += 3 + size
+    return None
+
+
 def ulog_truncated_at(data: bytes) -> int | None:
     """Return the byte offset of a message cut off by the end of the file, or None."""
     return ulog_scan(data)[0]
@@ -125,10 +147,11 @@ class _Topics:
     def get(self, topic: str, *fields: str) -> tuple[np.ndarray, np.ndarray]:
         """Return (t_s (n,), values (n, len(fields))) of a topic; time stamps 0 are dropped."""
         d = self._ds[topic].data
-        ts = d["timestamp"].astype(np.int64)
+        ts = np.asarray(d["timestamp"], dtype=np.float64)  # µs; float64 is exact to 2^53 µs
         keep = ts > 0  # PX4 publishes some topics before its clock runs (timestamp 0)
-        t = ts[keep].astype(float) * 1e-6
-        vals = np.stack([np.asarray(d[f], dtype=float)[keep] for f in fields], axis=1)
+        t = ts[keep] * 1e-6
+        with np.errstate(invalid="ignore", over="ignore"):  # damaged data: NaN, not a warning
+            vals = np.stack([np.asarray(d[f], dtype=np.float64)[keep] for f in fields], axis=1)
         return t, vals
 
 
@@ -283,6 +306,12 @@ def read_ulog(path: str | Path, cfg: SeriesConfig | None = None) -> FlightSeries
         raise LogFormatError(f"{p}: not a ULog file (no 'ULog' magic)")
     if len(data) < 16:
         raise LogFormatError(f"{p}: truncated ULog ({len(data)} bytes, the header alone is 16)")
+    bad_def = ulog_definitions_corrupt_at(data)
+    if bad_def is not None:
+        raise LogFormatError(
+            f"{p}: corrupt ULog definitions section (message header at byte {bad_def}): the"
+            " message formats cannot be read, so no data can be; no replay mode is possible"
+        )
     cut, corrupt = ulog_scan(data)
     out = io.StringIO()
     try:

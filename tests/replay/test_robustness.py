@@ -14,7 +14,8 @@ from pmpc_offboard.replay import FlightSeries, read_log
 from tests.replay.conftest import DRONEKIT_TLOG, MOTOR_FAILURE_ULG
 
 _ULG = MOTOR_FAILURE_ULG.read_bytes()
-_TLOG = DRONEKIT_TLOG.read_bytes()[:400_000]  # the first minutes: keeps each example fast
+# 400 kB from the middle of the flight log, starting mid-record (as a capture may)
+_TLOG = DRONEKIT_TLOG.read_bytes()[1_000_000:1_400_000]
 
 
 def _read_bytes(data: bytes, suffix: str) -> FlightSeries | LogFormatError:
@@ -55,3 +56,11 @@ def test_cut_or_damaged_tlog(cut: int, seed: int) -> None:
     assert isinstance(out, FlightSeries | LogFormatError)
     if isinstance(out, LogFormatError):
         assert str(out)
+
+
+def test_a_tlog_that_starts_mid_record_is_read(tmp_path: Path) -> None:
+    p = tmp_path / "capture.bin"
+    p.write_bytes(_TLOG)
+    s = read_log(p)
+    assert s.format == "tlog" and s.segment_list
+    assert s.frames_skipped >= 1  # the leading partial record

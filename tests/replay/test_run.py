@@ -21,7 +21,9 @@ FAST_FIT = FitConfig(fit_every=25, eval_every=4)
 @pytest.fixture
 def replay_cli(monkeypatch: pytest.MonkeyPatch) -> None:
     """The top-level CLI with the replay subcommand registered (as the lead will register it)."""
-    monkeypatch.setattr(cli, "COMMAND_MODULES", (*cli.COMMAND_MODULES, "pmpc_offboard.replay.cli"))
+    if "pmpc_offboard.replay.cli" not in cli.COMMAND_MODULES:
+        mods = (*cli.COMMAND_MODULES, "pmpc_offboard.replay.cli")
+        monkeypatch.setattr(cli, "COMMAND_MODULES", mods)
 
 
 def test_fit_mode_writes_summary_and_a_loadable_checkpoint(tmp_path: Path) -> None:
