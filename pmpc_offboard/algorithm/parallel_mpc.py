@@ -616,6 +616,24 @@ class ParallelMPC:
             self._quarantine.clear()
             self._admitting_change = True
 
+    def warm_start(self, snapshot: PoolSnapshot) -> GateReport | None:
+        """Seed the experience pool with earlier experience and fit on it at once.
+
+        ``snapshot``: transitions of an earlier flight of this vehicle (e.g. the pool of a
+        ``replay --mode fit`` checkpoint), oldest first. The learner is fitted on all of it
+        (a whole flight covers more states than 𝒩 ticks), gated like any other fit, so a
+        checkpoint that does not predict this vehicle better than the nominal model is not
+        used; the pool then keeps its newest 𝒩 transitions. Returns the gate's report (None:
+        no learner, too little data, or the fit failed).
+        """
+        pub = self._guarded_fit(snapshot) if self.learner is not None else None
+        for s, u, s_next in zip(snapshot.s, snapshot.u, snapshot.s_next, strict=True):
+            self.pool.add(s, u, s_next)
+        if pub is None:
+            return None
+        self._published = pub
+        return pub.gate
+
     def hover_setpoint(self, state12: ArrayLike | None = None) -> FloatArray:
         """Return the nominal hover input (4,) at a state: what to send on a stale or bad state.
 

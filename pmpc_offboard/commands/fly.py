@@ -65,7 +65,7 @@ def run_demo(args: argparse.Namespace) -> int:
     ns = argparse.Namespace(connect=None, config=None, trajectory="helix",
                             duration=args.duration, interface="attitude", rate=50.0,
                             scenario="paper", out=args.out, console=args.console,
-                            confirm_real_vehicle=False, signing_key=None)
+                            confirm_real_vehicle=False, signing_key=None, model=None)
     return run_fly(ns)
 
 

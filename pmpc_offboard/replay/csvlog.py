@@ -74,6 +74,7 @@ _GROUPS: dict[str, tuple[tuple[str, ...], ...]] = {
     "airborne": (("airborne",), ("in_air",)),
     "landed": (("landed",),),
     "armed": (("armed",),),
+    "offboard": (("offboard",),),
 }
 _TOPIC_CSV = re.compile(r"^.+_\d+\.csv$")
 _PX4_TOPIC_HINT = "vehicle_local_position"
@@ -194,6 +195,13 @@ def table_to_raw(
     raw.att_sp_euler_rad = ch("att_sp")
     raw.rates_sp_frd_rad_s = ch("rates_sp")
     u_sent = ch("u_sent")
+    offb = _group(cols, "offboard")
+    if u_sent is not None and offb is not None:
+        # our controller log: outside OFFBOARD the autopilot ignored what was sent (take-off,
+        # landing, a pilot's takeover), so those rows carry no input that flew the vehicle
+        flew = vals[:, offb[0][0]] == 1.0
+        u_sent = Channel(u_sent.t_s, np.where(flew[:, None], u_sent.values, np.nan),
+                         u_sent.source)
     if u_sent is not None and raw.thrust_norm is None:
         raw.thrust_norm = Channel(u_sent.t_s, u_sent.values[:, :1], u_sent.source + "[0]")
         sp = Channel(u_sent.t_s, u_sent.values[:, 1:], u_sent.source + "[1:4]")

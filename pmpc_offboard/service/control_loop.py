@@ -295,6 +295,9 @@ class ControlLoop:
         excess = len(self._window) - self.overrun_window
         if excess > 0:
             del self._window[:excess]
+        self._check_overrun()
+
+    def _check_overrun(self) -> None:
         if len(self._window) == self.overrun_window and not self.overrun_event.is_set():
             frac = sum(self._window) / self.overrun_window
             if frac > self.overrun_fraction:
@@ -376,6 +379,9 @@ class ControlLoop:
                 # setpoint sent (hover if none); the late result is dropped when it comes.
                 self.stats.step_overruns += 1
                 self.stats.fallbacks += 1
+                if self._window:  # a tick flown on a held input counts as a lost boundary
+                    self._window[-1] = 1
+                    self._check_overrun()
                 log.debug("tick at t=%.3f s: %s; previous setpoint resent", t, late)
                 u_raw = (self._last_sent_u.copy() if self._last_sent_u is not None
                          else hover_setpoint(self.interface, float(x[YAW]), hover, self.limits))
@@ -465,6 +471,7 @@ class ControlLoop:
                 mode=mode,
                 armed=armed,
                 in_air=in_air,
+                offboard=mode.upper() == "OFFBOARD",
                 kind=kind,
                 state=tuple(float(v) for v in x),
                 ref_pos_ned_m=(float(ref[0]), float(ref[1]), float(ref[2])),

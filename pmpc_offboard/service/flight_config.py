@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from pmpc_offboard.algorithm.layout import Interface
@@ -101,6 +102,9 @@ class FlightConfig:
     #: (paper Sec. 4: 5 %, seeded), so that the learner has something to learn; never applied
     #: to a real vehicle, whose nominal model is ``vehicle`` as given.
     sim_model_error_fraction: float = 0.05
+    #: a ``replay --mode fit`` checkpoint (model.npz) whose experience warm-starts the learner
+    #: (its pool seeds the experience pool and is fitted before take-off; gated as usual)
+    model_path: str | None = None
 
     def __post_init__(self) -> None:
         """Validate every field; ConfigError names the first bad one."""
@@ -172,6 +176,8 @@ class FlightConfig:
         if not 0.0 <= self.sim_model_error_fraction < 0.5:
             raise ConfigError("sim_model_error_fraction must be in [0, 0.5), got "
                               f"{self.sim_model_error_fraction}")
+        if self.model_path is not None and not Path(self.model_path).is_file():
+            raise ConfigError(f"model_path: checkpoint {self.model_path!r} does not exist")
         if not isinstance(self.vehicle, dict):
             raise ConfigError("vehicle must be a table of QuadrotorParams fields")
         if not self.overrun_abort_fraction > 0.0:

@@ -39,6 +39,8 @@ class TickRecord:
     #: vehicle armed / in air (HEARTBEAT, EXTENDED_SYS_STATE) at the tick.
     armed: bool
     in_air: bool
+    #: the vehicle was in OFFBOARD, so ``u_sent`` is what flew it (else PX4 ignored it)
+    offboard: bool
     #: loop mode: ``track`` (MPC), ``hover`` (pre-stream / hold), ``stale_hold``.
     kind: str
     #: state S (12) used.

@@ -154,6 +154,13 @@ def build_controller(
     lcfg = dataclass_from_dict(LearnerConfig, lcfg_table, "pmpc.learner")
     learner = ArtificialSystem(lcfg, interface=cfg.interface, dt_s=dt, nominal=nominal)
     pm = ParallelMPC(build_pmpc_config(cfg), nominal, learner, reference)
+    if cfg.model_path:
+        from pmpc_offboard.replay.fit import load_checkpoint
+
+        _, snap = load_checkpoint(cfg.model_path)
+        gate = pm.warm_start(snap)
+        log.info("warm start from %s: %d transitions, gate %s", cfg.model_path, len(snap),
+                 "passed" if gate is not None and gate.use_learned else "kept the nominal model")
     return pm, nominal
 
 
@@ -560,6 +567,8 @@ def add_fly_arguments(p: Any) -> None:
                    help="live console view (default: on when stderr is a terminal)")
     p.add_argument("--confirm-real-vehicle", action="store_true",
                    help="required to arm anything that is not the built-in simulator")
+    p.add_argument("--model", metavar="CKPT",
+                   help="warm-start the learner from a `replay --mode fit` checkpoint (model.npz)")
     p.add_argument("--signing-key", metavar="FILE",
                    help="sign every frame with MAVLink 2 signing, key from FILE (mode 0600: raw "
                         "32 bytes, 64 hex digits or a passphrase); or set PMPC_MAVLINK_KEY. The "
@@ -607,6 +616,7 @@ def config_from_args(args: Any) -> FlightConfig:
         rate_hz=args.rate,
         scenario=args.scenario,
         confirm_real_vehicle=True if args.confirm_real_vehicle else None,
+        model_path=getattr(args, "model", None),
     )
 
 

@@ -64,9 +64,12 @@ async def test_short_flight_take_off_to_disarm_writes_complete_logs(tmp_path):
     mlog = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
     seen: dict[str, int] = {}
     stamps = []
-    while (m := mlog.recv_match()) is not None:
-        seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
-        stamps.append(m._timestamp)
+    try:
+        while (m := mlog.recv_match()) is not None:
+            seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
+            stamps.append(m._timestamp)
+    finally:
+        mlog.close()
     assert seen.get("BAD_DATA", 0) == 0
     assert seen["HEARTBEAT"] > 2 and seen["LOCAL_POSITION_NED"] > 100
     assert seen["SET_ATTITUDE_TARGET"] >= len(track)

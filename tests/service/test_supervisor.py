@@ -257,4 +257,5 @@ async def test_overrun_lands_instead_of_flying_on_held_inputs():
     # THEN the supervisor aborts the track and lets PX4 land the vehicle
     assert report.outcome is Outcome.ABORTED and "overrun" in report.reason
     assert "land" in vehicle.commands and not vehicle.armed
-    assert loop.stats.skipped_boundaries > 25
+    # every tick over budget flew on the previous (held) setpoint: counted as overruns
+    assert loop.stats.skipped_boundaries + loop.stats.step_overruns > 25
