@@ -8,6 +8,7 @@ experiment time t = 0 and then calls the controller every control period with th
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -79,8 +80,8 @@ def oracle_params(sim: Simulation, base: QuadrotorParams | None = None) -> Quadr
     w_max = af.omega_max_rad_s * true.battery_scale
     t_min = 4.0 * af.k_thrust * af.omega_min_rad_s**2 * eff
     t_max = 4.0 * af.k_thrust * w_max**2 * eff
-    b = base or QuadrotorParams()
-    return QuadrotorParams(
+    return dataclasses.replace(
+        base or QuadrotorParams(),
         mass_kg=true.mass_kg,
         inertia_kg_m2=true.inertia_kg_m2,
         rotor_inertia_kg_m2=af.rotor_inertia_kg_m2,
@@ -88,14 +89,6 @@ def oracle_params(sim: Simulation, base: QuadrotorParams | None = None) -> Quadr
         gravity_m_s2=af.gravity_m_s2,
         thrust_min_n=t_min,
         thrust_max_n=t_max,
-        diff_force_max_n=b.diff_force_max_n,
-        yaw_torque_max_n_m=b.yaw_torque_max_n_m,
-        attitude_natural_freq_rad_s=b.attitude_natural_freq_rad_s,
-        attitude_damping=b.attitude_damping,
-        yaw_natural_freq_rad_s=b.yaw_natural_freq_rad_s,
-        yaw_damping=b.yaw_damping,
-        rate_time_constant_s=b.rate_time_constant_s,
-        yaw_rate_time_constant_s=b.yaw_rate_time_constant_s,
     )
 
 
@@ -168,12 +161,17 @@ def run_closed_loop(
     control_rate_hz: float = 50.0,
     progress: Callable[[float], None] | None = None,
     clock: Callable[[], float] = time.perf_counter,
+    input_delay_s: float = 0.0,
 ) -> RunRecord:
     """Fly ``controller`` for ``duration_s`` from OFFBOARD at t = 0; return the run's record.
 
     Each period: read the true 12-state, time the controller's step with ``clock``, send its
     command, advance the plant one period. The record is sampled at the control instants.
+    ``input_delay_s`` (< one period) makes each command act that long after the state it
+    answered, as over a real link (telemetry + compute + setpoint transport).
     """
+    if not 0.0 <= input_delay_s < 1.0 / control_rate_hz:
+        raise PmpcError(f"input_delay_s must be in [0, one period), got {input_delay_s!r}")
     period = 1.0 / control_rate_hz
     n = round(duration_s * control_rate_hz)
     t_start = sim.t_s
@@ -192,6 +190,8 @@ def run_closed_loop(
         t0 = clock()
         cmd = controller.step(t, x, sim)
         step_time[k] = clock() - t0
+        if input_delay_s > 0.0:
+            sim.advance(input_delay_s)
         apply_command(sim, sim.t_s, interface, cmd)
         t_rec[k] = t
         states[k] = x
