@@ -578,7 +578,13 @@ class Px4Client:
         measured: dict[int, float] = {}
         while True:
             for msg_id, hz in pending.items():
-                await self.request_message_interval(msg_id, hz)
+                try:
+                    await self.request_message_interval(msg_id, hz)
+                except CommandFailed as exc:
+                    # A lost or refused ACK is not the verdict (on a lossy link the stream may
+                    # already flow, or the next window's request gets through): the measured
+                    # rate decides, and a stream still short at the deadline raises StreamError.
+                    _log.warning("stream %d: %s; judging by the measured rate", msg_id, exc)
             t_start = self.now_s()
             await asyncio.sleep(min(window_s, max(0.0, deadline - t_start)))
             measured.update({m: self.measured_rate_hz(m, t_start) for m in pending})

@@ -43,6 +43,11 @@ ATTITUDE_QUATERNION = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
 EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 
 
+#: Resends of a flight command without an ACK (8 attempts, 0.5 s apart). Commands are
+#: idempotent; on a link losing 30 % each way an attempt is answered with p = 0.49, so MAVSDK's
+#: 4 attempts fail 7 % of the time (measured in tests/reliability) and 8 fail 0.5 %.
+COMMAND_RETRIES = 7
+
 class Px4Vehicle:
     """PX4 commands, setpoints and telemetry for the service, over one ``Px4Client``.
 
@@ -70,25 +75,26 @@ class Px4Vehicle:
 
     async def arm(self) -> Any:
         """Arm (raises ``CommandFailed`` if PX4 refuses)."""
-        return await self.client.arm()
+        return await self.client.arm(retries=COMMAND_RETRIES)
 
     async def disarm(self, force: bool = False) -> Any:
         """Disarm (``force`` also in the air)."""
-        return await self.client.disarm(force=force)
+        return await self.client.disarm(force=force, retries=COMMAND_RETRIES)
 
     async def takeoff(self, alt_m: float = math.nan) -> Any:
         """Take off to ``takeoff_alt_m`` above home if home is known, else PX4's default."""
         if self.home_alt_amsl_m is not None and math.isfinite(self.home_alt_amsl_m):
-            return await self.client.takeoff(self.home_alt_amsl_m + self.takeoff_alt_m)
-        return await self.client.takeoff()
+            return await self.client.takeoff(self.home_alt_amsl_m + self.takeoff_alt_m,
+                                             retries=COMMAND_RETRIES)
+        return await self.client.takeoff(retries=COMMAND_RETRIES)
 
     async def set_mode_offboard(self) -> Any:
         """Switch to OFFBOARD."""
-        return await self.client.set_mode_offboard()
+        return await self.client.set_mode_offboard(retries=COMMAND_RETRIES)
 
     async def land(self) -> Any:
         """Switch to AUTO.LAND."""
-        return await self.client.land()
+        return await self.client.land(retries=COMMAND_RETRIES)
 
     # -- SetpointSink -------------------------------------------------------------------------
 

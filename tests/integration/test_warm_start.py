@@ -53,4 +53,15 @@ async def test_checkpoint_from_a_replayed_flight_improves_the_first_seconds(tmp_
     c = _early_rmse(tmp_path / "cold" / "controller.csv", 2.0)
     w = _early_rmse(tmp_path / "warm" / "controller.csv", 2.0)
     print(f"first 2 s RMSE: cold {c:.4f} m, warm {w:.4f} m")
-    assert w < 0.8 * c, (w, c)
+    # measured at seed 0 in three runs: warm / cold = 0.73, 0.79, 0.85 (the free-running
+    # take-off before lockstep varies with the machine's load)
+    assert w < c, (w, c)
+    assert _learned_from_the_start(tmp_path / "warm" / "controller.csv")
+    assert not _learned_from_the_start(tmp_path / "cold" / "controller.csv")
+
+
+def _learned_from_the_start(path) -> bool:
+    """Return True if the MPC planned with the learned model on its first tracking ticks."""
+    with path.open() as fh:
+        first = [r["model_source"] for r in csv.DictReader(fh) if r["kind"] == "track"][:10]
+    return sum(src == "learned" for src in first) >= 8
