@@ -170,4 +170,5 @@ def test_sigint_mid_flight_lands_and_exits_zero_with_a_complete_log(tmp_path):
     with (out / "controller.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == summary["ticks"] + summary["stale_hold_ticks"]
-    assert rows[-1]["phase"] in ("track", "land")
+    # (SIGINT may land between the switch to track and its first logged tick)
+    assert rows[-1]["phase"] in ("hold", "track", "land")
