@@ -304,7 +304,7 @@ def run_experiment(
     events = [e for e in (schedule.change_t_s, schedule.disturbance_t_s) if e is not None]
     figures = plot_runs(out_dir, runs, events)
     summary: dict[str, Any] = {
-        "config": _jsonable(asdict(cfg)),
+        "config": asdict(cfg),  # Interface is a StrEnum: JSON writes its value
         "machine": machine_info(),
         "controllers": per,
         "targets": evaluate_targets(per),
@@ -408,16 +408,6 @@ def machine_info() -> dict[str, Any]:
         "qpsolvers": qpsolvers.__version__,
         "clarabel": getattr(clarabel, "__version__", "?"),
     }
-
-
-def _jsonable(o: Any) -> Any:
-    if isinstance(o, dict):
-        return {k: _jsonable(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, Interface):
-        return o.value
-    return o
 
 
 def quick_config(**overrides: Any) -> ExperimentConfig:
