@@ -1,10 +1,19 @@
 #!/usr/bin/env python3
-"""Long reliability runs of issue #7: in-process fault suite + >= 100,000-frame loopback soak.
+"""Long reliability runs of issue #7: in-process fault suite, >= 100,000-frame loopback soak,
+repeated daemon restarts against one flying vehicle.
 
-    python tools/soak.py                       # everything (about 2-4 min on a laptop)
+    python tools/soak.py                       # everything (about 10-12 min on a laptop)
     python tools/soak.py --frames 100000 --rate 2000 --signed
     python tools/soak.py --skip-soak           # only the solver / learner fault table
     python tools/soak.py --link-faults         # + daemon flights through an impaired link
+    python tools/soak.py --skip-faults --skip-soak --restarts 20 --restart-kinds sigkill
+                                               # only the SIGKILL restart soak (~1 min)
+    python tools/soak.py --restarts 0          # no restart soak
+
+The restart soak (``pmpc_offboard.reliability.restarts``): K daemons started one after the
+other against the same simulated vehicle; ``sigkill`` kills each (the vehicle stays in PX4's
+offboard-loss hold, restarted daemons must refuse to arm it again), ``graceful`` sends SIGTERM
+while tracking (the daemon lands; the next one flies a new flight, ~18 s per daemon).
 
 Exit status 0 only if every run survived (no crash, no non-finite setpoint, no data lost).
 """
@@ -37,6 +46,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--skip-faults", action="store_true")
     p.add_argument("--link-faults", action="store_true",
                    help="also fly the daemon through each link impairment (~20 s each)")
+    p.add_argument("--restarts", type=int, default=20, metavar="K",
+                   help="daemon restarts per kind against one vehicle (0: skip; default 20)")
+    p.add_argument("--restart-kinds", default="sigkill,graceful",
+                   help="comma-separated: sigkill, graceful (default both)")
+    p.add_argument("--restart-scenario", default="nominal",
+                   help="simulator scenario of the restart soak (e.g. wind)")
+    p.add_argument("--restart-out", metavar="DIR",
+                   help="keep every daemon's flight directory under DIR (default: temporary)")
     p.add_argument("-v", "--verbose", action="store_true")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO if a.verbose else logging.CRITICAL,
@@ -74,6 +91,35 @@ def main(argv: list[str] | None = None) -> int:
         print()
         ok &= all(o.arm_events == 1 and o.offboard_entries == 1 and o.landed_disarmed
                   for o in link_out)
+    if a.restarts > 0:
+        from pathlib import Path
+
+        from pmpc_offboard.errors import ConfigError
+        from pmpc_offboard.reliability.restarts import (
+            RestartSoakConfig,
+            format_restart_row,
+            format_restart_table,
+            run_restart_soak,
+        )
+
+        try:
+            rcfgs = [RestartSoakConfig(restarts=a.restarts, kind=kind.strip(), seed=a.seed,
+                                       scenario=a.restart_scenario)
+                     for kind in a.restart_kinds.split(",") if kind.strip()]
+        except ConfigError as exc:
+            p.error(str(exc))
+        rows = []
+        for rcfg in rcfgs:
+            kind = str(rcfg.kind)
+            rdir = Path(a.restart_out) / kind if a.restart_out else None
+            rrep = asyncio.run(run_restart_soak(rcfg, rdir))
+            print("\n".join(format_restart_table(rrep)))
+            print()
+            rows.append(format_restart_row(rrep))
+            ok &= rrep.ok
+        print("daemon restart soak:")
+        print("\n".join(rows))
+        print()
     if not a.skip_soak:
         rep = asyncio.run(run_soak(SoakConfig(frames=a.frames, rate_hz=a.rate, signed=a.signed,
                                               seed=a.seed)))

@@ -65,6 +65,7 @@ from pmpc_offboard.algorithm.predictive_control import (
     MPCConfig,
     MPCResult,
     MPCStatus,
+    PreparedModel,
 )
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, nominal_model
 from pmpc_offboard.algorithm.references import Reference
@@ -94,6 +95,15 @@ _DOMAIN_MARGIN: Final = 0.25
 _DOMAIN_FLOOR: Final = np.array([0.1, 0.1, 0.1, 0.03, 0.03, 0.05, 0.05, 0.05])
 #: A tick farther than this fraction of dt_s from the expected time breaks the transition chain.
 _TICK_TOLERANCE: Final = 0.25
+#: largest input delay handled, in control periods (beyond: clipped)
+_MAX_DELAY_FRACTION: Final = 0.95
+
+
+def _interpolate(a: FloatArray, b: FloatArray, alpha: float) -> FloatArray:
+    """Return the state alpha of the way from a to b (12,); Euler angles along the short arc."""
+    d = b - a
+    d[_ANGLES] = (d[_ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
+    return np.asarray(a + alpha * d)
 
 
 class ModelSource(StrEnum):
@@ -283,6 +293,8 @@ class _Published:
     #: trust region of ``model`` over ``_DOMAIN_IDX``: (low, high) of the states it was fitted on,
     #: widened; None = no restriction (a model given from outside, e.g. a frozen one)
     domain: tuple[FloatArray, FloatArray] | None = None
+    #: the MPC's per-model data for ``model``, computed by the learner (None: on first use)
+    prepared: PreparedModel | None = None
 
 
 def _training_domain(snap: PoolSnapshot) -> tuple[FloatArray, FloatArray]:
@@ -382,6 +394,10 @@ class ParallelMPC:
         self._ticks = 0
         self._prev: tuple[FloatArray, FloatArray, float] | None = None
         self._prev_model: DiscreteModel | None = None
+        #: input delay of the previous tick, in periods
+        self._prev_alpha = 0.0
+        #: the tick before the previous one (state, applied input, delay, model), if regular
+        self._prev2: tuple[FloatArray, FloatArray, float, DiscreteModel | None] | None = None
         #: in-flight watchdog: running mean squared scaled one-step errors (learned, nominal)
         self._watch_err = np.zeros(2)
         self._watch_n = 0
@@ -413,6 +429,7 @@ class ParallelMPC:
             initial = learner.model()
             version = int(getattr(initial, "version", 0))
         self._published = _Published(initial, version, None)
+        self._adopted: PreparedModel | None = None
         # worker machinery
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
@@ -482,7 +499,9 @@ class ParallelMPC:
         gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use), dev)
         _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
                    e_nominal, "learned" if use else "nominal")
-        return _Published(model if use else None, version, gate, domain)
+        # the terminal DARE and sparsity probe of a new model, here and not on the control tick
+        prepared = self.mpc.prepare(model) if use else None
+        return _Published(model if use else None, version, gate, domain, prepared)
 
     def _guarded_fit(self, snap: PoolSnapshot) -> _Published | None:
         try:
@@ -533,7 +552,12 @@ class ParallelMPC:
         return ModelSource.NOMINAL, 0, self.nominal
 
     def _watch(
-        self, pred: FloatArray, s_prev: FloatArray, u_last: FloatArray, x: FloatArray
+        self,
+        pred: FloatArray,
+        s_prev: FloatArray,
+        u_last: FloatArray,
+        x: FloatArray,
+        model: DiscreteModel | None,
     ) -> None:
         """In-flight gate: revoke the learned model when it predicts worse than the nominal.
 
@@ -543,7 +567,6 @@ class ParallelMPC:
         After ``_WATCH_MIN_TICKS`` ticks, a learned mean above the nominal's / margin sends the
         MPC back to the nominal model until the next fit passes the gate.
         """
-        model = self._prev_model
         if model is not self._watch_model:
             self._watch_model = model
             self._watch_err[:] = 0.0
@@ -616,6 +639,36 @@ class ParallelMPC:
             self._quarantine.clear()
             self._admitting_change = True
 
+    def _delay_fraction(self, input_delay_s: float) -> float:
+        d = float(input_delay_s)
+        if not math.isfinite(d) or d < 0.0:
+            raise InputError(f"input_delay_s must be finite and >= 0, got {input_delay_s!r}")
+        return min(d / self.dt_s, _MAX_DELAY_FRACTION)
+
+    def _learn_transition(
+        self, s_prev: FloatArray, u_last: FloatArray, x: FloatArray, model: DiscreteModel | None
+    ) -> float:
+        """Check a transition against the model that planned it, then store it (Alg. 3 7–12).
+
+        Returns the position error [m] of that model's one-step prediction (NaN if none).
+        """
+        pred = None
+        pred_err = math.nan
+        if model is not None:
+            try:
+                pred = np.asarray(model.predict(s_prev[None], u_last[None]), dtype=float)
+                pred = pred.reshape(NX)
+            except Exception:  # a broken model must not take the step down with it
+                _LOG.exception("one-step prediction failed; no error recorded this tick")
+                self.prediction_failures += 1
+                pred = None
+        if pred is not None:
+            pred_err = float(np.linalg.norm(pred[POS] - x[POS]))
+            if model is not self.nominal and self.config.model_selection is ModelSelection.GATE:
+                self._watch(pred, s_prev, u_last, x, model)
+        self._store(s_prev, u_last, x, pred)
+        return pred_err
+
     def warm_start(self, snapshot: PoolSnapshot) -> GateReport | None:
         """Seed the experience pool with earlier experience and fit on it at once.
 
@@ -650,8 +703,36 @@ class ParallelMPC:
         self.mpc.reset()
         return self.mpc.hover_input(x, self.nominal)
 
-    def step(self, state12: ArrayLike, t_s: float) -> ControlStep:
-        """Return the setpoint for measured state S_k (12,) at vehicle time t_s (s) (Alg. 3)."""
+    def step(
+        self,
+        state12: ArrayLike,
+        t_s: float,
+        u_applied: ArrayLike | None = None,
+        input_delay_s: float = 0.0,
+        applied_delay_s: float | None = None,
+    ) -> ControlStep:
+        """Return the setpoint for measured state S_k (12,) at vehicle time t_s (s) (Alg. 3).
+
+        ``u_applied`` (4,): the input the vehicle actually received since the previous step,
+        when that differs from what the previous step returned: the setpoint after the
+        safety filter, or the held setpoint a late step was replaced with. The transition
+        (S_{k-1}, U_{k-1}, S_k) of Alg. 3 steps 7–12 and the MPC's input-rate cost use it,
+        so the pool never learns from an input that was not flown. None (or non-finite): the
+        previous step's own u.
+
+        ``input_delay_s`` [s], in [0, dt): how long after the sample S_k the returned input
+        takes effect (telemetry transport + this step + setpoint transport; the daemon
+        measures it, 0 in lockstep and in the in-process experiment). With a delay d the
+        inputs do not act over [t_k, t_k+1] but over [t_k + d, t_k+1 + d]: the pool stores the
+        transitions between states interpolated to those instants (Alg. 3 steps 7–12, one
+        tick later), and the MPC plans from the state predicted for t_k + d under the input
+        still applied, against targets shifted by d (eq. 19 from the right initial state).
+        A delay the model ignores biases the learned input gains (measured: a 5–12 ms delay
+        made the learned model lose the helix after a hover; README). Larger values are
+        clipped to 0.95 dt. ``applied_delay_s`` [s]: the delay with which ``u_applied``
+        actually took effect after the previous sample, when it differs from that step's
+        ``input_delay_s`` (a setpoint sent late, at the step's budget); None: as expected.
+        """
         x = np.asarray(state12, dtype=float)
         if x.shape != (NX,):
             raise InputError(f"state12 must have shape ({NX},), got {x.shape}")
@@ -664,34 +745,43 @@ class ParallelMPC:
         self._ticks += 1
         pred_err = math.nan
         u_prev: FloatArray | None = None
-        if self._prev is not None:
-            s_prev, u_last, t_prev = self._prev
+        alpha = self._delay_fraction(input_delay_s)
+        if applied_delay_s is not None and self._prev is not None:
+            self._prev_alpha = self._delay_fraction(applied_delay_s)
+        prev, prev2 = self._prev, self._prev2
+        self._prev2 = None
+        if prev is not None:
+            s_prev, u_last, t_prev = prev
+            if u_applied is not None:
+                ua = np.asarray(u_applied, dtype=float).reshape(-1)
+                if ua.shape == (NU,) and np.all(np.isfinite(ua)):
+                    u_last = ua.copy()
             gap = t_s - t_prev
             if abs(gap - self.dt_s) <= _TICK_TOLERANCE * self.dt_s:
                 u_prev = u_last
-                pred = None
-                if self._prev_model is not None:
-                    try:
-                        pred = np.asarray(
-                            self._prev_model.predict(s_prev[None], u_last[None]), dtype=float
-                        ).reshape(NX)
-                    except Exception:  # a broken model must not take the step down with it
-                        _LOG.exception("one-step prediction failed; no error recorded this tick")
-                        self.prediction_failures += 1
-                        pred = None
-                if pred is not None:
-                    pred_err = float(np.linalg.norm(pred[POS] - x[POS]))
-                    if (
-                        self._prev_model is not self.nominal
-                        and self.config.model_selection is ModelSelection.GATE
-                    ):
-                        self._watch(pred, s_prev, u_last, x)
-                self._store(s_prev, u_last, x, pred)  # Alg. 3 steps 7–12
+                # the tick before, for the delayed transition: (S, U applied, alpha, model)
+                self._prev2 = (s_prev, u_last, self._prev_alpha, self._prev_model)
+                if self._prev_alpha == 0.0 and (prev2 is None or prev2[2] == 0.0):
+                    # inputs act at the sample instants: (S_{k-1}, U_{k-1}) -> S_k
+                    tr = (s_prev, u_last, x, self._prev_model)
+                elif prev2 is not None:
+                    # inputs act alpha periods after each sample: the transition between the
+                    # (interpolated) states at the instants U_{k-2} and U_{k-1} took effect
+                    s_a = _interpolate(prev2[0], s_prev, prev2[2])
+                    s_b = _interpolate(s_prev, x, self._prev_alpha)
+                    tr = (s_a, prev2[1], s_b, prev2[3])
+                else:
+                    tr = None
+                if tr is not None:
+                    pred_err = self._learn_transition(*tr)
             else:
                 self.skipped_transitions += 1
                 _LOG.debug("tick gap %.4f s (dt %.4f s): transition not stored", gap, self.dt_s)
         self._maybe_train()  # Alg. 3 step 13
         pub = self._published
+        if pub.prepared is not None and pub.prepared is not self._adopted:
+            self.mpc.adopt(pub.prepared)
+            self._adopted = pub.prepared
         source, version, model = self.model_in_use
         if source is ModelSource.LEARNED and pub.domain is not None:
             lo, hi = pub.domain
@@ -701,12 +791,26 @@ class ParallelMPC:
                 self.out_of_domain_ticks += 1
                 source, version, model = ModelSource.NOMINAL, 0, self.nominal
         n = self.config.mpc.horizon
+        delay = alpha * self.dt_s
+        x0 = x
+        if alpha > 0.0 and u_prev is not None:
+            # delay compensation: plan from the state at which u_0 will take effect, reached
+            # under the input still applied (the model's one-step prediction, interpolated)
+            try:
+                ahead = np.asarray(model.predict(x[None], u_prev[None]), dtype=float).reshape(NX)
+                if np.all(np.isfinite(ahead)):
+                    x0 = _interpolate(x, ahead, alpha)
+            except Exception:
+                _LOG.exception("delay compensation: prediction failed; planning from S_k")
+                self.prediction_failures += 1
         targets = np.asarray(
-            self.reference.target_states(t_s + self.dt_s * np.arange(1, n + 1)), dtype=float
+            self.reference.target_states(t_s + delay + self.dt_s * np.arange(1, n + 1)),
+            dtype=float,
         )
-        res = self.mpc.solve(x, targets, model, u_prev)  # Alg. 3 steps 14–16
+        res = self.mpc.solve(x0, targets, model, u_prev)  # Alg. 3 steps 14–16
         self._prev = (x, res.u0.copy(), float(t_s))
         self._prev_model = model
+        self._prev_alpha = alpha
         return ControlStep(
             u=res.u0,
             status=res.status,

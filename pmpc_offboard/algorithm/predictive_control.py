@@ -494,6 +494,23 @@ class _QPLayout:
         return np.asarray(raw[self.m_perm])
 
 
+#: models whose per-model caches (terminal weight, sparsity) a LinearTimeVaryingMPC keeps
+_MODEL_CACHE_SIZE: Final = 4
+
+
+@dataclass(frozen=True)
+class PreparedModel:
+    """Per-model solve data computed off the control tick (:meth:`LinearTimeVaryingMPC.prepare`)."""
+
+    #: cache key of the model (``_model_key``)
+    key: object
+    #: 'lqr' terminal cost-to-go P0 (12, 12) at hover, yaw 0; None with the 'scaled' terminal
+    terminal_p0: FloatArray | None
+    #: structural sparsity of ∂f/∂x (12, 12) and ∂f/∂u (12, 4)
+    a_mask: NDArray[np.bool_]
+    b_mask: NDArray[np.bool_]
+
+
 class _ClarabelQP:
     """Thin adapter: a persistent Clarabel solver whose data are updated in place.
 
@@ -554,7 +571,9 @@ class LinearTimeVaryingMPC:
         #: ticks since the stored plan was solved (0 = solved on the last call)
         self._plan_age = 0
         #: (model, P0 at yaw 0) of the last 'lqr' terminal weight computed
-        self._terminal: tuple[object, FloatArray] | None = None
+        #: 'lqr' terminal P0 (at yaw 0) per model key, newest last (a few: the nominal model and
+        #: the learned versions the gate alternates with must not each cost a DARE per switch)
+        self._terminal: dict[object, FloatArray] = {}
         settings: dict[str, Any] = {
             "max_iter": self.config.solver_max_iter,
             "tol_gap_abs": self.config.solver_tol,
@@ -583,8 +602,8 @@ class LinearTimeVaryingMPC:
             if self.config.solver == "clarabel" and self.config.persistent_solver
             else None
         )
-        #: model whose Jacobian sparsity was probed for the persistent solver's pattern
-        self._pattern_model: object = None
+        #: keys of the models whose Jacobian sparsity is in the persistent solver's pattern
+        self._probed: dict[object, None] = {}
 
     def _probe_pattern(self, model: DiscreteModel, x_bar: FloatArray, u_bar: FloatArray) -> None:
         """Set the QP pattern to the Jacobians' structural sparsity (seeded random probe).
@@ -592,11 +611,17 @@ class LinearTimeVaryingMPC:
         Each solve still widens the pattern if an entry outside it is non-zero, so the QP is
         exact whatever the probe missed.
         """
+        a_mask, b_mask = self._sparsity(model, x_bar[:3], u_bar[:3])
+        self._add_pattern(_model_key(model), a_mask, b_mask)
+
+    def _sparsity(
+        self, model: DiscreteModel, x_pts: FloatArray, u_pts: FloatArray
+    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """Return the structural masks of A and B probed about 3 points (reads config only)."""
         rng = np.random.default_rng(0)
-        qp = self._qp
         assert self.config.input_scale is not None
-        xs = x_bar[:3] + 0.1 * rng.standard_normal((3, NX))
-        us = u_bar[:3] + 0.1 * np.asarray(self.config.input_scale) * rng.standard_normal((3, NU))
+        xs = x_pts + 0.1 * rng.standard_normal((3, NX))
+        us = u_pts + 0.1 * np.asarray(self.config.input_scale) * rng.standard_normal((3, NU))
         try:
             _, a, b = (np.asarray(v, dtype=float) for v in model.linearize(xs, us))
             a_mask = np.any(a != 0.0, axis=0) | ~np.isfinite(a).all(axis=0)
@@ -605,10 +630,48 @@ class LinearTimeVaryingMPC:
             _LOG.exception("Jacobian sparsity probe failed; using a dense pattern")
             a_mask = np.ones((NX, NX), dtype=bool)
             b_mask = np.ones((NX, NU), dtype=bool)
-        if self._pattern_model is not None:  # later models: grow only (no pattern churn)
+        return a_mask, b_mask
+
+    def _add_pattern(
+        self, key: object, a_mask: NDArray[np.bool_], b_mask: NDArray[np.bool_]
+    ) -> None:
+        qp = self._qp
+        if self._probed:  # later models: grow only (no pattern churn)
             a_mask, b_mask = a_mask | qp.a_mask, b_mask | qp.b_mask
         qp.set_pattern(a_mask, b_mask)
-        self._pattern_model = _model_key(model)
+        self._probed[key] = None
+        while len(self._probed) > _MODEL_CACHE_SIZE:
+            del self._probed[next(iter(self._probed))]
+
+    def prepare(self, model: DiscreteModel) -> PreparedModel:
+        """Compute what a solve needs per model, away from the control tick.
+
+        The 'lqr' terminal weight (a DARE) and the Jacobian sparsity probe cost a few ms each
+        time the MPC meets a model it has not planned with; a learner publishing a new version
+        every few ticks would put that on the tick. This reads only the configuration (safe to
+        call from the learner's thread); hand the result to :meth:`adopt` on the control thread.
+        """
+        x_h = np.zeros((3, NX))
+        try:
+            u_h = np.tile(np.asarray(model.trim_input(x_h[0]), dtype=float).reshape(NU), (3, 1))
+        except Exception:
+            u_h = np.zeros((3, NU))
+        a_mask, b_mask = self._sparsity(model, x_h, u_h)
+        p0 = self._lqr_terminal(model) if self.config.terminal_cost == "lqr" else None
+        return PreparedModel(_model_key(model), p0, a_mask, b_mask)
+
+    def adopt(self, prepared: PreparedModel) -> None:
+        """Install a :meth:`prepare` result (control thread; cheap: caches and a mask union)."""
+        if prepared.terminal_p0 is not None:
+            self._remember_terminal(prepared.key, prepared.terminal_p0)
+        if prepared.key not in self._probed:
+            self._add_pattern(prepared.key, prepared.a_mask, prepared.b_mask)
+
+    def _remember_terminal(self, key: object, p0: FloatArray) -> None:
+        self._terminal.pop(key, None)
+        self._terminal[key] = p0
+        while len(self._terminal) > _MODEL_CACHE_SIZE:
+            del self._terminal[next(iter(self._terminal))]
 
     @property
     def horizon(self) -> int:
@@ -648,9 +711,10 @@ class LinearTimeVaryingMPC:
         if self.config.terminal_cost == "scaled":
             return self._qp.p_scaled
         key = _model_key(model)
-        if self._terminal is None or self._terminal[0] != key:
-            self._terminal = (key, self._lqr_terminal(model))
-        p0 = self._terminal[1]
+        p0 = self._terminal.get(key)
+        if p0 is None:
+            p0 = self._lqr_terminal(model)
+            self._remember_terminal(key, p0)
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
         t = np.eye(NX)
         for i in (0, 3):  # rows: body-yaw frame components = Rz(−ψ) · NED components
@@ -769,7 +833,7 @@ class LinearTimeVaryingMPC:
         beq[1:] -= np.einsum("kij,kj->ki", a[1:], x_bar[1:])
         beq[0] += a[0] @ (x0 - x_bar[0])
         if self._persistent is not None:
-            if self._pattern_model != _model_key(model):
+            if _model_key(model) not in self._probed:
                 self._probe_pattern(model, x_bar, u_bar)
             qp.widen_pattern(a, b)
         p_data = qp.hessian_data(p_terminal)

@@ -18,6 +18,10 @@ Two CSV shapes are read:
    - flags ``airborne`` / ``in_air`` (1 = in the air) or ``landed``, and ``armed``.
 
    Rows that do not parse (a line cut by a crash, wrong number of fields) are skipped and counted.
+   The project's controller log (``u_sent_0..3`` columns) is not resampled when its ticks are
+   one control period apart: its recorded tick times are the time base and its rows the
+   state as recorded (``timeseries.tick_grid``), so a replay sees exactly the transitions the
+   live experience pool stored.
 
 2. **PX4 per-topic CSVs** as written by ``ulog2csv`` (pyulog) and Flight Review:
    ``<log>_<topic>_<instance>.csv`` with ``timestamp`` [µs] and the topic's field names; they go
@@ -195,6 +199,11 @@ def table_to_raw(
     raw.att_sp_euler_rad = ch("att_sp")
     raw.rates_sp_frd_rad_s = ch("rates_sp")
     u_sent = ch("u_sent")
+    if u_sent is not None:
+        # our controller log: one row per control tick; on the control grid its tick times
+        # are the time base as recorded (timeseries.tick_grid), so replayed transitions are
+        # the rows the live experience pool stored, bit for bit
+        raw.tick_t_s = t
     offb = _group(cols, "offboard")
     if u_sent is not None and offb is not None:
         # our controller log: outside OFFBOARD the autopilot ignored what was sent (take-off,
@@ -218,6 +227,7 @@ def table_to_raw(
     elif landed is not None:
         raw.airborne = Channel(landed.t_s, 1.0 - landed.values, landed.source)
     raw.armed = ch("armed")
+    raw.offboard = ch("offboard")
     for name in ("pos", "q", "euler"):
         c = getattr(raw, {"pos": "pos_ned_m", "q": "q_wxyz", "euler": "euler_rad"}[name])
         if c is not None and not np.isfinite(c.values).any():

@@ -288,22 +288,98 @@ def replay_fit(series: FlightSeries, cfg: FitConfig | None = None) -> FitResult:
 # Checkpoint: the final pool + the learner configuration (JSON metadata in an .npz)
 
 
-def save_checkpoint(path: str | Path, result: FitResult, cfg: FitConfig, dt_s: float) -> Path:
-    """Write the final pool and learner configuration to ``path`` (.npz); return the path."""
+def write_checkpoint(
+    path: str | Path,
+    snapshot: PoolSnapshot,
+    *,
+    interface: str,
+    dt_s: float,
+    learner_config: LearnerConfig,
+    nominal_params: QuadrotorParams | None,
+    model_version: int,
+    source: str | None,
+) -> Path:
+    """Write a pool checkpoint (.npz: the pool of eq. (7) + the learner's config); return its path.
+
+    The file is written next to ``path`` and renamed into place, so a reader never sees half a
+    checkpoint. ``nominal_params``: the nominal model of eq. (1) a residual learner corrects
+    (None: the paper's defaults).
+    """
     p = Path(path)
     meta = {
         "format": CHECKPOINT_FORMAT,
-        "interface": cfg.interface,
-        "dt_s": dt_s,
-        "learner": asdict(cfg.learner),
-        "nominal_params": asdict(result.nominal_params),
-        "model_version": result.learner.version,
-        "source": result.summary.get("log"),
+        "interface": str(Interface(interface).value),
+        "dt_s": float(dt_s),
+        "learner": asdict(learner_config),
+        "nominal_params": asdict(nominal_params or QuadrotorParams()),
+        "model_version": int(model_version),
+        "pool_first_seq": int(snapshot.first_seq),
+        "source": source,
     }
-    snap = result.final_pool
-    with p.open("wb") as f:
-        np.savez(f, s=snap.s, u=snap.u, s_next=snap.s_next, meta=np.array(json.dumps(meta)))
+    tmp = p.with_name(p.name + ".tmp")
+    with tmp.open("wb") as f:
+        np.savez(
+            f, s=snapshot.s, u=snapshot.u, s_next=snapshot.s_next,
+            meta=np.array(json.dumps(meta)),
+        )  # fmt: skip
+    tmp.replace(p)
     return p
+
+
+def save_checkpoint(path: str | Path, result: FitResult, cfg: FitConfig, dt_s: float) -> Path:
+    """Write the final pool and learner configuration of a replay fit to ``path``; return it."""
+    return write_checkpoint(
+        path,
+        result.final_pool,
+        interface=cfg.interface,
+        dt_s=dt_s,
+        learner_config=cfg.learner,
+        nominal_params=result.nominal_params,
+        model_version=result.learner.version,
+        source=result.summary.get("log"),
+    )
+
+
+#: File name of the checkpoint every flight leaves in its directory
+#: (``fly --model DIR/model.ckpt`` starts from it).
+FLIGHT_CHECKPOINT = "model.ckpt"
+
+
+def save_flight_checkpoint(path: str | Path, pmpc: Any, source: str | None = None) -> str | None:
+    """Write a flight's experience pool as a checkpoint; return the file name, or None.
+
+    ``pmpc``: the flight's ``ParallelMPC`` after its learner worker stopped. The checkpoint has
+    the format of ``replay --mode fit`` (:func:`write_checkpoint`): the live pool's snapshot (its
+    latest ≤ 𝒩 transitions, Alg. 3 steps 7–12), the learner's configuration and the nominal
+    parameters its residual corrects — no refit here; ``load_checkpoint`` refits on the pool.
+    None (nothing written) when the flight had no learner or fewer transitions than the
+    learner's ``min_samples``; a failure to write is logged as a warning, never raised (the
+    flight's exit matters more than its checkpoint).
+    """
+    try:
+        learner = getattr(pmpc, "learner", None)
+        if learner is None:
+            return None
+        snap = pmpc.pool.snapshot()
+        if len(snap) < learner.config.min_samples:
+            _LOG.info("no checkpoint: %d transitions in the pool (min_samples %d)",
+                      len(snap), learner.config.min_samples)  # fmt: skip
+            return None
+        _, version, _ = pmpc.model_in_use
+        p = write_checkpoint(
+            path,
+            snap,
+            interface=str(Interface(pmpc.config.mpc.interface).value),
+            dt_s=float(pmpc.dt_s),
+            learner_config=learner.config,
+            nominal_params=getattr(pmpc.nominal, "params", None),
+            model_version=int(version),
+            source=source,
+        )
+        return p.name
+    except Exception as exc:  # never break the flight's exit (docstring)
+        _LOG.warning("could not write the flight checkpoint %s: %r", path, exc)
+        return None
 
 
 def load_checkpoint(path: str | Path) -> tuple[ArtificialSystem, PoolSnapshot]:
@@ -317,8 +393,8 @@ def load_checkpoint(path: str | Path) -> tuple[ArtificialSystem, PoolSnapshot]:
     try:
         with np.load(p, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
-            snap = PoolSnapshot(z["s"], z["u"], z["s_next"])
-    except (OSError, KeyError, ValueError) as exc:
+            snap = PoolSnapshot(z["s"], z["u"], z["s_next"], int(meta.get("pool_first_seq", 0)))
+    except (OSError, KeyError, ValueError, TypeError) as exc:
         raise LogFormatError(f"{p}: not a pmpc-offboard model checkpoint ({exc})") from exc
     if meta.get("format") != CHECKPOINT_FORMAT:
         raise LogFormatError(f"{p}: unknown checkpoint format {meta.get('format')!r}")

@@ -7,9 +7,12 @@ support a fit), ``segments`` and ``frames_skipped``, plus what the reader found 
 
 - ``fit``: ``replay.fit`` (Alg. 3 pool + learner, prequential errors), ``DIR/model.npz`` (the
   checkpoint ``fly --model`` starts from), ``DIR/fit_errors.csv``;
-- ``shadow``: ``replay.shadow`` (the MPC on the logged states against the log's setpoints),
-  ``DIR/shadow_commands.csv``; the MPC's model is a checkpoint's (``model_path``), else the
-  replay fit's final model when the log allows a fit, else the nominal;
+- ``shadow``: ``replay.shadow`` (the MPC on the logged states against the log's setpoints, or
+  against a named trajectory laid over the log, ``trajectory``: see ``shadow.align_trajectory``;
+  ``summary["reference"]`` is ``"log_setpoints"`` or ``"trajectory:<name>"``, and
+  ``summary["alignment"]`` says how it was laid), ``DIR/shadow_commands.csv``; the MPC's model
+  is a checkpoint's (``model_path``), else the replay fit's final model when the log allows a
+  fit, else the nominal;
 - ``report``: figures (``flight.png``, and ``fit_errors.png``) and ``DIR/summary.md``.
 
 ``shadow`` and ``report`` run the fit too when the log allows it (so the error keys are filled).
@@ -35,7 +38,13 @@ from pmpc_offboard.replay.fit import (
     replay_fit,
     save_checkpoint,
 )
-from pmpc_offboard.replay.shadow import ShadowConfig, replay_shadow
+from pmpc_offboard.replay.shadow import (
+    LOG_SETPOINTS,
+    ShadowConfig,
+    TrajectorySpec,
+    align_trajectory,
+    replay_shadow,
+)
 from pmpc_offboard.replay.timeseries import MODE_FIT, MODE_REPORT, MODE_SHADOW, MODES, FlightSeries
 
 _LOG = logging.getLogger(__name__)
@@ -76,6 +85,7 @@ def log_summary(series: FlightSeries) -> dict[str, Any]:
         "unavailable": dict(series.unavailable),
         "sources": dict(series.channel_sources),
         "frames_skipped": series.frames_skipped,
+        "time_base": series.time_base,
         "warnings": list(series.warnings),
     }
 
@@ -171,6 +181,32 @@ def _markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def trajectory_spec(
+    name: str,
+    config_path: str | Path | None = None,
+    t0_s: float | None = None,
+    anchor: str = "start",
+) -> TrajectorySpec:
+    """Return the trajectory ``fly --trajectory NAME [--config F.toml]`` would fly, for shadow.
+
+    Built exactly as ``fly`` builds it (``service.runner.build_reference``: the ``[fly]`` table's
+    ``trajectory_params`` and ``takeoff_alt_m`` apply, the helix is centred at the take-off
+    altitude). Raises ``ConfigError`` for an unknown name or bad parameters.
+    """
+    from pmpc_offboard.service.flight_config import FlightConfig
+    from pmpc_offboard.service.runner import build_reference, flight_config_from_args
+
+    base = FlightConfig()
+    if config_path is not None:
+        from pmpc_offboard.config import load_toml
+
+        doc = load_toml(config_path)
+        base = FlightConfig.from_dict(doc.get("fly", doc))
+    cfg = flight_config_from_args(base, trajectory=name)
+    return TrajectorySpec(name=cfg.trajectory, reference=build_reference(cfg), t0_s=t0_s,
+                          anchor=anchor)  # fmt: skip
+
+
 def run_replay(
     log: str | Path,
     mode: str,
@@ -180,14 +216,21 @@ def run_replay(
     model_path: str | Path | None = None,
     fit_cfg: FitConfig | None = None,
     shadow_cfg: ShadowConfig | None = None,
+    trajectory: str | TrajectorySpec | None = None,
 ) -> dict[str, Any]:
     """Run one replay mode on a log, write DIR/summary.json (and the mode's files); return it.
 
-    Raises ``LogFormatError`` (unreadable log, or a mode the log cannot support: the message
-    names what is missing and the modes still possible) and ``InputError`` (unknown mode).
+    ``trajectory`` (shadow only): a trajectory name (:func:`trajectory_spec`) or spec to shadow
+    against instead of the log's setpoints. Raises ``LogFormatError`` (unreadable log, or a
+    mode the log cannot support: the message names what is missing and the modes still
+    possible) and ``InputError`` (unknown mode, a trajectory outside shadow mode).
     """
     if mode not in MODES:
         raise InputError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if trajectory is not None and mode != MODE_SHADOW:
+        raise InputError(f"trajectory is for shadow mode only, not mode {mode!r}")
+    if isinstance(trajectory, str):
+        trajectory = trajectory_spec(trajectory)
     out = Path(out_dir)
     series = read_log(log, rate_hz=rate_hz, include_ground=include_ground)
     series.require(mode)
@@ -221,7 +264,17 @@ def run_replay(
         elif fit is not None:
             model = fit.learner.model()
             model_name = "learned (final model of the replay fit)"
-        sh = replay_shadow(series, shadow_cfg, model=model)
+        if trajectory is None:
+            sh = replay_shadow(series, shadow_cfg, model=model)
+            summary["reference"] = LOG_SETPOINTS
+        else:
+            ref, alignment = align_trajectory(series, trajectory)
+            sh = replay_shadow(
+                series, shadow_cfg, model=model, reference=ref,
+                reference_name=alignment["reference"], t_start_s=ref.t0_s,
+            )  # fmt: skip
+            summary["reference"] = alignment["reference"]
+            summary["alignment"] = alignment
         summary["shadow"] = {**sh.summary, "model": model_name}
         rows = np.column_stack([sh.t_s, sh.u_mpc, sh.u_logged])
         _write_csv(

@@ -10,6 +10,15 @@ The reference S^d: position = the logged position setpoint, velocity = its time 
 yaw = the logged yaw setpoint (else the logged yaw), roll/pitch and rates 0. The paper's velocity
 box (±1 m/s, eq. (24)) is widened to the fastest logged speed + 1 m/s so the comparison is about
 tracking, not about a constraint the pilot never flew under.
+
+With a given trajectory (``TrajectorySpec``, e.g. the helix of eq. (27)) instead of the log's
+setpoints, the trajectory is laid over the log by :func:`align_trajectory`: trajectory time 0 is
+the first instant the vehicle is in OFFBOARD inside an airborne segment (logs that record the
+flight mode: PX4 ULog ``vehicle_status.nav_state``, a PX4 tlog's HEARTBEAT, our controller
+log), else the start of the first airborne segment, unless ``t0_s`` is given; ``anchor="start"``
+translates the trajectory so that its start is the logged position at that instant,
+``"origin"`` keeps it where ``fly`` flies it (in the log's NED frame). Only ticks at or after
+trajectory time 0 are solved.
 """
 
 from __future__ import annotations
@@ -20,11 +29,12 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.layout import NX, POS, VEL, YAW, Interface
 from pmpc_offboard.algorithm.predictive_control import LinearTimeVaryingMPC, MPCConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
-from pmpc_offboard.algorithm.references import Reference
+from pmpc_offboard.algorithm.references import Reference, ReferenceSample
 from pmpc_offboard.errors import ConfigError, LogFormatError
 from pmpc_offboard.replay.fit import calibrated_params
 from pmpc_offboard.replay.timeseries import MODE_SHADOW, FlightSeries
@@ -59,6 +69,103 @@ class ShadowResult:
     status: tuple[str, ...]
 
 
+#: ``TrajectorySpec.anchor`` values (see the module docstring).
+ANCHORS = ("start", "origin")
+#: ``summary["reference"]`` when the reference is built from the log's own setpoints.
+LOG_SETPOINTS = "log_setpoints"
+
+
+@dataclass(frozen=True)
+class TrajectorySpec:
+    """A named trajectory to shadow against, and how it is laid over the log.
+
+    ``name``: what the summary reports (``"trajectory:<name>"``); ``reference``: the trajectory
+    over its own time (``references.Reference``, trajectory time 0 = its start); ``t0_s``: [s]
+    the log's vehicle time of trajectory time 0 (None: aligned, :func:`align_trajectory`);
+    ``anchor``: ``start`` (translated to the logged position at t0) or ``origin`` (as is).
+    """
+
+    name: str
+    reference: Reference
+    t0_s: float | None = None
+    anchor: str = "start"
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            raise ConfigError("TrajectorySpec.name must not be empty")
+        if self.anchor not in ANCHORS:
+            raise ConfigError(
+                f"TrajectorySpec.anchor must be one of {', '.join(ANCHORS)}, got {self.anchor!r}"
+            )
+        if self.t0_s is not None and not math.isfinite(self.t0_s):
+            raise ConfigError(f"TrajectorySpec.t0_s must be finite, got {self.t0_s!r}")
+
+
+@dataclass(frozen=True)
+class AlignedReference:
+    """A trajectory over a log's vehicle time: ``inner`` at t - ``t0_s``, shifted by an offset."""
+
+    inner: Reference
+    #: [s] vehicle time of trajectory time 0
+    t0_s: float
+    #: [m] NED translation added to every position
+    offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def target_states(self, t_s: ArrayLike) -> NDArray[np.float64]:
+        """Return the 12-state targets S^d (N, 12) at vehicle times ``t_s`` (N,) in s."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        x = np.array(self.inner.target_states(t - self.t0_s), dtype=float)
+        x[:, POS] += np.asarray(self.offset_ned_m)
+        return x
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """Return the reference at vehicle time ``t_s`` (s)."""
+        r = self.inner.sample(t_s - self.t0_s)
+        return replace(r, pos_ned_m=np.asarray(r.pos_ned_m, float) + self.offset_ned_m)
+
+
+def align_trajectory(
+    series: FlightSeries, spec: TrajectorySpec
+) -> tuple[AlignedReference, dict[str, Any]]:
+    """Return the trajectory over the log's vehicle time and a description of the alignment.
+
+    See the module docstring for the rule. Raises ``LogFormatError`` if the log has no airborne
+    segment (nothing to align to).
+    """
+    segs = series.segment_list
+    if not segs:
+        raise LogFormatError(f"{series.source}: shadow mode: no airborne segment to align to")
+    if spec.t0_s is not None:
+        t0, how = float(spec.t0_s), "given"
+    else:
+        t0, how = segs[0].t_start_s, "start of the first airborne segment"
+        if series.offboard is not None:
+            inside = np.flatnonzero(series.offboard & (series.segment_id >= 0))
+            if inside.size:
+                t0 = float(series.t_s[inside[0]])
+                how = "first OFFBOARD sample in an airborne segment"
+    offset = (0.0, 0.0, 0.0)
+    if spec.anchor == "start":
+        k = int(np.clip(np.searchsorted(series.t_s, t0 - 1e-9), 0, series.t_s.size - 1))
+        p_log = series.state[k, POS]
+        if not np.isfinite(p_log).all():
+            fin = np.flatnonzero(np.isfinite(series.state[:, POS]).all(axis=1) & (series.t_s >= t0))
+            if fin.size == 0:
+                raise LogFormatError(f"{series.source}: no logged position after t0 = {t0:.3f} s")
+            p_log = series.state[fin[0], POS]
+        p_traj = np.asarray(spec.reference.target_states(np.array([0.0]))[0, POS], dtype=float)
+        d = p_log - p_traj
+        offset = (float(d[0]), float(d[1]), float(d[2]))
+    info = {
+        "reference": f"trajectory:{spec.name}",
+        "t0_s": t0,
+        "t0_rule": how,
+        "anchor": spec.anchor,
+        "offset_ned_m": list(offset),
+    }
+    return AlignedReference(spec.reference, t0, offset), info
+
+
 def log_reference(series: FlightSeries, idx: np.ndarray) -> np.ndarray:
     """Return S^d (len(idx), 12) from the log's setpoints at grid indices ``idx``."""
     ref = np.zeros((idx.size, NX))
@@ -76,11 +183,16 @@ def replay_shadow(
     cfg: ShadowConfig | None = None,
     model: Any | None = None,
     reference: Reference | None = None,
+    *,
+    reference_name: str | None = None,
+    t_start_s: float | None = None,
 ) -> ShadowResult:
     """Return the shadow comparison of a flight (see the module docstring).
 
-    Raises ``LogFormatError`` if the log has no airborne state, or neither position setpoints
-    nor a given ``reference``.
+    ``reference``: a reference over the log's vehicle time (e.g. ``align_trajectory``'s)
+    instead of the log's setpoints, reported as ``reference_name``; ``t_start_s``: [s] solve
+    only at ticks at or after this vehicle time (trajectory time 0). Raises ``LogFormatError``
+    if the log has no airborne state, or neither position setpoints nor a given ``reference``.
     """
     cfg = cfg or ShadowConfig()
     series.require(MODE_SHADOW)
@@ -114,6 +226,8 @@ def replay_shadow(
         mpc.reset()
         u_prev: np.ndarray | None = None
         for k in range(seg.start, seg.stop - n_h, cfg.stride):
+            if t_start_s is not None and series.t_s[k] < t_start_s - 1e-9:
+                continue
             idx = np.arange(k + 1, k + n_h + 1)
             if reference is not None:
                 x_ref = np.asarray(reference.target_states(series.t_s[idx]), dtype=float)
@@ -148,7 +262,8 @@ def replay_shadow(
         "mode": MODE_SHADOW,
         "log": series.source,
         "interface": iface.value,
-        "reference": "log setpoints" if reference is None else type(reference).__name__,
+        "reference": LOG_SETPOINTS if reference is None else (
+            reference_name or f"reference:{type(reference).__name__}"),
         "solves": len(ts),
         "compared": int(ok.sum()),
         "command_rmse": rmse,

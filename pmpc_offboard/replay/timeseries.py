@@ -9,6 +9,17 @@ quantity, each on its own time stamps (topics come at 2-250 Hz). :func:`build_se
    force at that instant, which is what the vehicle was flying);
 2. converts FRD body rates to ZYX Euler-angle rates, the paper's V_a (state layout of eq. (1),
    ``pmpc_offboard.algorithm.layout``);
+   Exception — a log already on the grid: the project's own controller log records one row per
+   control tick at vehicle times that, in lockstep (and whenever the ticks are regular), are
+   already multiples of the control period apart. Resampling them would change every value by
+   rounding (and the angle unwrap/wrap), so the replayed transitions would no longer be the ones
+   the live pool stored. When a reader gives ``RawLog.tick_t_s`` and at least
+   ``TICK_GRID_MIN_FRACTION`` of the gaps between those times are one period of ``rate_hz``
+   (within ``TICK_JITTER`` of a period, as ``ParallelMPC`` chains ticks), the time base *is* the
+   recorded tick times (missing ticks become invalid points, see :func:`tick_grid`) and the
+   state is taken from the rows at those times as is, with no interpolation
+   (``FlightSeries.time_base == "recorded_ticks"``); otherwise the log is resampled like any
+   other (``"resampled"``);
 3. marks where the data are valid (no channel gap larger than a few of its own periods), where the
    vehicle was airborne, and splits segments at estimator resets and position jumps, so that the
    transitions (S_{k-1}, U_{k-1}, S_k) handed to the experience pool (eq. (7), Alg. 3 steps 7-12)
@@ -26,7 +37,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.layout import NU, NX, POS
 from pmpc_offboard.errors import InputError, LogFormatError
@@ -42,6 +53,17 @@ MODE_FIT = "fit"  # state + commanded input in airborne segments
 MODE_SHADOW = "shadow"  # state in airborne segments (+ setpoints, or a given trajectory)
 MODE_REPORT = "report"  # state
 MODES = (MODE_FIT, MODE_SHADOW, MODE_REPORT)
+
+#: Time bases of a ``FlightSeries``: interpolated onto a uniform grid, or the recorded ticks.
+TIME_BASE_RESAMPLED = "resampled"
+TIME_BASE_TICKS = "recorded_ticks"
+#: [s] time-stamp match of a recorded row and a time-base point (float rounding of a CSV).
+TICK_GRID_TOL_S = 1e-6
+#: a recorded tick gap within this fraction of a period of m periods counts as m periods
+#: (``parallel_mpc._TICK_TOLERANCE``: the pool chains such ticks into transitions).
+TICK_JITTER = 0.25
+#: fraction of the tick gaps that must be one period for the tick time base to be used.
+TICK_GRID_MIN_FRACTION = 0.9
 
 
 @dataclass(frozen=True)
@@ -107,12 +129,15 @@ class RawLog:
     yaw_sp_rad: Channel | None = None  #: [rad] yaw setpoint of the position controller
     airborne: Channel | None = None  #: 1 = in the air, 0 = landed (held between samples)
     armed: Channel | None = None  #: 1 = armed, 0 = disarmed (held between samples)
+    offboard: Channel | None = None  #: 1 = in OFFBOARD mode, 0 = another mode (held)
     reset_t_s: list[float] = field(default_factory=list)  #: estimator reset / time jump instants
     #: (t0, t1) stretches across a reset or jump: interpolation there mixes before and after.
     blank_intervals: list[tuple[float, float]] = field(default_factory=list)
     frames_skipped: int = 0  #: corrupt or undecodable frames the reader skipped
     warnings: list[str] = field(default_factory=list)
     missing_hint: dict[str, str] = field(default_factory=dict)  #: quantity -> what was looked for
+    #: [s] a controller log's tick times (one per row): used as the time base if on the grid
+    tick_t_s: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -174,7 +199,8 @@ class FlightSeries:
 
     Arrays (T = number of samples):
 
-    - ``t_s`` (T,): [s] vehicle time, uniform at ``rate_hz``;
+    - ``t_s`` (T,): [s] vehicle time, uniform at ``rate_hz`` (recorded ticks: one period apart
+      up to the ticks' jitter);
     - ``state`` (T, 12): the paper's S of eq. (1) in ``layout`` order (NED position, NED velocity,
       ZYX Euler angles, Euler-angle rates); NaN where invalid;
     - ``u`` (T, 4): commanded input of the ``attitude`` interface [thrust_norm, roll_sp, pitch_sp,
@@ -183,7 +209,12 @@ class FlightSeries:
       (0..1, rad/s FRD); NaN where the log has none;
     - ``pos_sp_ned_m`` (T, 3), ``yaw_sp_rad`` (T,): position-controller setpoints (NaN if absent);
     - ``airborne`` (T,) bool; ``valid`` (T,) bool (all state channels fresh);
-    - ``segment_id`` (T,) int: segment index, -1 outside every used segment.
+    - ``segment_id`` (T,) int: segment index, -1 outside every used segment;
+    - ``offboard`` (T,) bool or None: in OFFBOARD mode (None: the log has no flight mode).
+
+    ``time_base``: ``"resampled"`` (interpolated onto the uniform grid) or ``"recorded_ticks"``
+    (a controller log already on the grid: ``t_s`` are the recorded tick times and ``state`` the
+    recorded rows, bit for bit; see the module docstring).
     """
 
     t_s: FloatArray
@@ -204,6 +235,9 @@ class FlightSeries:
     unavailable: dict[str, str]  #: mode -> why it is unavailable
     channel_sources: dict[str, str]  #: quantity -> topic/field it came from
     segment_list: tuple[Segment, ...]
+    time_base: str = TIME_BASE_RESAMPLED
+    #: (T,) bool: the vehicle was in OFFBOARD mode; None if the log does not record the mode
+    offboard: BoolArray | None = None
 
     @property
     def dt_s(self) -> float:
@@ -448,6 +482,58 @@ def _airborne_from_height(
     return air
 
 
+def tick_grid(tick_t_s: ArrayLike, rate_hz: float) -> FloatArray | None:
+    """Return the time base of recorded control ticks at ``rate_hz``, or None if they are not.
+
+    Consecutive ticks one period apart (within ``TICK_JITTER`` of a period: the tolerance with
+    which ``ParallelMPC`` chains two steps into a transition) follow each other on the time
+    base at their recorded times. A gap of m periods gets the m - 1 missing grid points; a gap
+    that is no whole number of periods gets one point in between, so no transition spans it
+    (missing points become invalid rows). Rows less than a period after the previous tick
+    (a stale-hold row at an old time) are not ticks. None when fewer than
+    ``TICK_GRID_MIN_FRACTION`` of the row-to-row gaps are one period: jittery or other-rate
+    ticks are resampled instead.
+    """
+    tt = np.asarray(tick_t_s, dtype=float).reshape(-1)
+    ticks = np.unique(tt[np.isfinite(tt)])
+    if ticks.size < 2:
+        return None
+    dt = 1.0 / rate_hz
+    tol = TICK_JITTER * dt
+    out: list[float] = [float(ticks[0])]
+    n_one = 0
+    n_gaps = 0
+    for tk in ticks[1:].tolist():
+        gap = tk - out[-1]
+        if gap < dt - tol:
+            continue  # not a tick of this grid (e.g. a stale-hold row)
+        n_gaps += 1
+        m = round(gap / dt)
+        if abs(gap - m * dt) <= tol:
+            if m == 1:
+                n_one += 1
+            out.extend(out[-1] + j * dt for j in range(1, m))
+        else:
+            out.append(out[-1] + 0.5 * gap)
+        out.append(tk)
+    # every row counts: many rows between ticks (e.g. a 100 Hz log read at 50 Hz) would make
+    # the held input change inside a period
+    if n_gaps == 0 or n_one < TICK_GRID_MIN_FRACTION * (ticks.size - 1):
+        return None
+    return np.asarray(out)
+
+
+def _sample_exact(ch: Channel, t: FloatArray) -> FloatArray:
+    """Return the channel's samples at exactly the times ``t`` (NaN where it has none)."""
+    out = np.full((t.shape[0], ch.values.shape[1]), np.nan)
+    if ch.n == 0:
+        return out
+    idx = np.clip(np.searchsorted(ch.t_s, t - TICK_GRID_TOL_S, side="left"), 0, ch.n - 1)
+    hit = np.abs(ch.t_s[idx] - t) <= TICK_GRID_TOL_S
+    out[hit] = ch.values[idx[hit]]
+    return out
+
+
 def _runs(mask: BoolArray) -> list[tuple[int, int]]:
     """Return [start, stop) index pairs of the True runs of ``mask``."""
     edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(np.int8), [0]))))
@@ -512,25 +598,41 @@ def build_series(raw: RawLog, cfg: SeriesConfig | None = None) -> FlightSeries:
             f" (position {pos.t_s[0]:.1f}-{pos.t_s[-1]:.1f} s, attitude"
             f" {att.t_s[0]:.1f}-{att.t_s[-1]:.1f} s); no replay mode is possible"
         )
-    n = math.floor((t1 - t0) * cfg.rate_hz + 1e-9) + 1
-    t = t0 + np.arange(n) / cfg.rate_hz
+    grid = tick_grid(raw.tick_t_s, cfg.rate_hz) if raw.tick_t_s is not None else None
+    exact = grid is not None
+    if grid is not None:
+        t = grid[(grid >= t0 - TICK_GRID_TOL_S) & (grid <= t1 + TICK_GRID_TOL_S)]
+        n = t.shape[0]
+        if n < 2:
+            raise LogFormatError(f"{raw.source}: fewer than 2 control ticks with a state")
+    else:
+        n = math.floor((t1 - t0) * cfg.rate_hz + 1e-9) + 1
+        t = t0 + np.arange(n) / cfg.rate_hz
+        if raw.tick_t_s is not None:
+            warnings.append(
+                f"controller-log ticks are not on the {cfg.rate_hz:g} Hz grid: resampled"
+            )
 
     state = np.full((n, NX), np.nan)
-    if vel is not raw.vel_ned_m_s or not np.array_equal(vel.t_s, pos.t_s):
+    if exact:
+        # the recorded rows as they are (module docstring): no interpolation, no re-wrapping
+        state[:, POS] = _sample_exact(pos, t)
+    elif vel is not raw.vel_ned_m_s or not np.array_equal(vel.t_s, pos.t_s):
         state[:, POS] = _interp_linear(pos, t)
     else:
         state[:, POS] = _interp_hermite(pos, vel, t)
-    state[:, 3:6] = _interp_linear(vel, t)
+    state[:, 3:6] = _sample_exact(vel, t) if exact else _interp_linear(vel, t)
     if att is raw.q_wxyz:
-        euler = euler_from_quat_array(_interp_quat(att, t))
+        q_t = _sample_exact(att, t) if exact else _interp_quat(att, t)
+        euler = euler_from_quat_array(q_t)
     else:
-        euler = _interp_linear(att, t, angle_cols=(0, 1, 2))
+        euler = _sample_exact(att, t) if exact else _interp_linear(att, t, angle_cols=(0, 1, 2))
     state[:, 6:9] = euler
     if rates is not None:
-        pqr = _interp_linear(rates, t)
+        pqr = _sample_exact(rates, t) if exact else _interp_linear(rates, t)
         state[:, 9:12] = euler_rates_from_body_rates_array(euler, pqr)
     elif eul_rates is not None:
-        state[:, 9:12] = _interp_linear(eul_rates, t)
+        state[:, 9:12] = _sample_exact(eul_rates, t) if exact else _interp_linear(eul_rates, t)
     else:
         warnings.append("no body rates logged: Euler-angle rates differentiated from attitude")
         un = np.unwrap(np.nan_to_num(euler), axis=0)
@@ -538,8 +640,9 @@ def build_series(raw: RawLog, cfg: SeriesConfig | None = None) -> FlightSeries:
         sources["body_rates"] = att.source + " (differentiated)"
 
     valid = np.ones(n, dtype=bool)
-    for ch in state_channels:
-        valid &= _fresh(ch, t, cfg)
+    if not exact:  # on recorded ticks a missing tick is a NaN row: the isfinite test below
+        for ch in state_channels:
+            valid &= _fresh(ch, t, cfg)
     valid &= np.isfinite(state).all(axis=1)
 
     # Commanded input, held (the setpoint in force at t).
@@ -567,6 +670,11 @@ def build_series(raw: RawLog, cfg: SeriesConfig | None = None) -> FlightSeries:
         sources["position_setpoint"] = raw.pos_sp_ned_m.source
     if raw.yaw_sp_rad is not None and raw.yaw_sp_rad.n > 0:
         yaw_sp = _interp_hold(raw.yaw_sp_rad, t)[:, 0]
+
+    offboard = None
+    if raw.offboard is not None and raw.offboard.n > 0:
+        offboard = np.nan_to_num(_interp_hold(raw.offboard, t)[:, 0], nan=0.0) > 0.5
+        sources["offboard"] = raw.offboard.source
 
     # Airborne.
     armed = None
@@ -668,4 +776,6 @@ def build_series(raw: RawLog, cfg: SeriesConfig | None = None) -> FlightSeries:
         unavailable=unavailable,
         channel_sources=sources,
         segment_list=tuple(segs),
+        time_base=TIME_BASE_TICKS if exact else TIME_BASE_RESAMPLED,
+        offboard=offboard,
     )

@@ -66,6 +66,8 @@ _WANTED = frozenset(
 )
 _MAV_TYPE_GCS = 6
 _MAV_AUTOPILOT_INVALID = 8
+_MAV_AUTOPILOT_PX4 = 12
+_PX4_MAIN_MODE_OFFBOARD = 6  # PX4 custom_mode bits 16-23 (px4_custom_mode.h)
 _MAV_MODE_FLAG_SAFETY_ARMED = 128
 _LANDED_IN_AIR = {2, 4}  # MAV_LANDED_STATE IN_AIR, LANDING
 _ATT_TYPEMASK_ATTITUDE_IGNORE = 128
@@ -223,7 +225,7 @@ def tlog_to_raw(scan: TlogScan, source: str) -> RawLog:
 
     keys = (
         "pos", "vel", "euler", "rates", "q", "thr", "attsp", "ratesp", "s_thr", "s_attsp",
-        "s_ratesp", "possp", "yawsp", "armed", "air",
+        "s_ratesp", "possp", "yawsp", "armed", "air", "offb",
     )  # fmt: skip
     rows: dict[str, list[list[float]]] = {k: [] for k in keys}
     t_vehicle: float | None = None  # latest vehicle time in s (stitched across reboots)
@@ -264,6 +266,9 @@ def tlog_to_raw(scan: TlogScan, source: str) -> RawLog:
             rows["armed"].append(
                 [t_vehicle, float(bool(m.base_mode & _MAV_MODE_FLAG_SAFETY_ARMED))]
             )
+            if m.autopilot == _MAV_AUTOPILOT_PX4:
+                main_mode = (int(m.custom_mode) >> 16) & 0xFF
+                rows["offb"].append([t_vehicle, float(main_mode == _PX4_MAIN_MODE_OFFBOARD)])
             continue
         if mid == _MSG_EXTENDED_SYS_STATE:
             if t_vehicle is not None:
@@ -326,6 +331,7 @@ def tlog_to_raw(scan: TlogScan, source: str) -> RawLog:
     raw.yaw_sp_rad = ch("yawsp", "POSITION_TARGET_LOCAL_NED.yaw")
     raw.armed = ch("armed", "HEARTBEAT.base_mode")
     raw.airborne = ch("air", "EXTENDED_SYS_STATE.landed_state")
+    raw.offboard = ch("offb", "HEARTBEAT.custom_mode")
     if raw.pos_ned_m is not None and raw.pos_ned_m.n >= 2:
         rate = 1.0 / raw.pos_ned_m.median_period_s()
         if rate < 5.0:

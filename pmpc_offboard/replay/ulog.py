@@ -56,6 +56,7 @@ _TOPICS = [
 ]
 
 _ARMING_STATE_ARMED = 2  # vehicle_status.arming_state (PX4 msg/VehicleStatus.msg)
+_NAV_STATE_OFFBOARD = 14  # vehicle_status.nav_state NAVIGATION_STATE_OFFBOARD
 
 
 _ULOG_TYPES = frozenset(b"BFIMPQARDLCSO")  # ULog message types (PX4 ULog file format spec)
@@ -286,6 +287,11 @@ def topics_to_raw(tp: TopicSource, source: str, fmt: str) -> RawLog:
         t, v = tp.get("vehicle_status", "arming_state")
         raw.armed = Channel(
             t, (v == _ARMING_STATE_ARMED).astype(float), "vehicle_status.arming_state"
+        )
+    if tp.has("vehicle_status", "nav_state"):
+        t, v = tp.get("vehicle_status", "nav_state")
+        raw.offboard = Channel(
+            t, (v == _NAV_STATE_OFFBOARD).astype(float), "vehicle_status.nav_state"
         )
     return raw
 

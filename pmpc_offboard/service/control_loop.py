@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
+import functools
 import logging
 import math
 import time
@@ -46,6 +47,10 @@ log = logging.getLogger(__name__)
 
 
 
+#: weight of the newest tick in the expected-delay average (≈ the last 5 ticks)
+_DELAY_EWMA_ALPHA = 0.2
+
+
 class _StepLate(Exception):
     """The control step missed its wall-clock budget (an expected outcome: a fallback follows)."""
 
@@ -71,8 +76,20 @@ class SetpointSink(Protocol):
 class StepController(Protocol):
     """What the loop needs of ``ParallelMPC`` (Alg. 3)."""
 
-    def step(self, state12: FloatArray, t_s: float) -> Any:
-        """Return a ControlStep (``u``, ``status``, ``model_source``, ``model_version``...)."""
+    def step(
+        self,
+        state12: FloatArray,
+        t_s: float,
+        u_applied: FloatArray | None = None,
+        input_delay_s: float = 0.0,
+        applied_delay_s: float | None = None,
+    ) -> Any:
+        """Return a ControlStep (``u``, ``status``, ``model_source``, ``model_version``...).
+
+        ``u_applied``: the setpoint last sent (what the vehicle flew since the previous step);
+        ``input_delay_s``: the expected sample -> setpoint-in-effect delay of this step [s];
+        ``applied_delay_s``: the delay with which ``u_applied`` took effect [s].
+        """
         ...
 
 
@@ -93,9 +110,15 @@ class LoopStats:
     #: ticks whose setpoint was not the MPC's solution (status not solved, step error).
     fallbacks: int = 0
     step_errors: int = 0
-    #: track ticks whose step missed its budget (or a late step still ran): the previous
-    #: setpoint was sent in that same tick instead, and the late result dropped
+    #: track ticks whose step missed its budget (or a late step still ran): the last plan's
+    #: input for this tick (else the previous setpoint) was sent in that same tick instead,
+    #: and the late result dropped
     step_overruns: int = 0
+    #: the last setpoint re-sent unchanged because a step was still running one period after
+    #: the previous send (keeps every gap in the setpoint stream within one period)
+    keepalives: int = 0
+    #: ticks whose step finished after the loop was switched off (logged, nothing sent)
+    not_sent_ticks: int = 0
     #: setpoints the safety filter changed, by flag name.
     safety_limited: dict[str, int] = field(default_factory=dict)
     stale_hold_ticks: int = 0
@@ -152,6 +175,7 @@ class ControlLoop:
         overrun_fraction: float = 0.5,
         overrun_window: int = 50,
         step_budget_fraction: float | None = 0.8,
+        transport_delay_s: float | None = 0.002,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.controller = controller
@@ -179,6 +203,17 @@ class ControlLoop:
                               else step_budget_fraction * period_s / time_scale)
         self._inflight: asyncio.Future[Any] | None = None
         self._last_sent_u: FloatArray | None = None
+        #: [s] vehicle time the unmeasured legs add to the measured receive -> send latency
+        #: (telemetry and setpoint transport, the autopilot picking the setpoint up); None: no
+        #: delay compensation (the simulator's lockstep, where vehicle time waits for it)
+        self.transport_delay_s = transport_delay_s
+        #: [s] sample -> in-effect delay of the last setpoint sent on a track tick, and its EWMA
+        self._applied_delay_s: float | None = None
+        self._delay_ewma_s: float | None = None
+        self._last_send_wall = -math.inf
+        #: the last fresh step's input plan (N, 4) and the ticks flown since it was solved
+        self._plan_u: FloatArray | None = None
+        self._plan_age = 0
         self._window: list[int] = []
         #: set once when too many tick boundaries were lost while tracking (see _note_boundaries).
         self.overrun_event = asyncio.Event()
@@ -334,6 +369,7 @@ class ControlLoop:
         hover = self._hover_thrust(x)
         u = hover_setpoint(self.interface, float(x[YAW]), hover, self.limits)
         safe = filter_setpoint(u, self.interface, x, self.limits, hover)
+        self._plan_u = None  # the plan is for a state before the gap
         self._send(safe.u, t)
         self._last_tick_wall = now
         self.stats.stale_hold_ticks += 1
@@ -349,19 +385,79 @@ class ControlLoop:
 
     async def _run_step(self, x: FloatArray, t_s: float) -> Any:
         """Run the step; raise ``_StepLate`` if it misses its budget or one is still running."""
+        # what the vehicle flew since the previous step: the safety filter's output, or the
+        # held setpoint that replaced a late step (the pool must learn from what was flown)
+        applied = None if self._last_sent_u is None else self._last_sent_u.copy()
+        expected = self._delay_ewma_s if self._delay_ewma_s is not None else 0.0
+        call = functools.partial(self.controller.step, x, t_s, applied,
+                                 input_delay_s=expected, applied_delay_s=self._applied_delay_s)
         if self._executor is None:
-            return self.controller.step(x, t_s)
+            return call()
         if self._inflight is not None and not self._inflight.done():
             raise _StepLate("the previous step is still running")
         loop = asyncio.get_running_loop()
-        fut = loop.run_in_executor(self._executor, self.controller.step, x, t_s)
+        fut = loop.run_in_executor(self._executor, call)
         self._inflight = fut
         if self.step_budget_s is None:
             return await fut
-        done, _ = await asyncio.wait({fut}, timeout=self.step_budget_s)
-        if not done:
-            raise _StepLate(f"step over its {1e3 * self.step_budget_s:.1f} ms budget")
-        return fut.result()
+        deadline = self.clock() + self.step_budget_s
+        period_wall = self.period_s / self.time_scale
+        while True:
+            now = self.clock()
+            if now >= deadline:
+                raise _StepLate(f"step over its {1e3 * self.step_budget_s:.1f} ms budget")
+            # wake one period after the last send to keep the stream alive, or at the deadline
+            keep_at = self._last_send_wall + period_wall
+            wake = keep_at if self._last_sent_u is not None and keep_at < deadline else deadline
+            done, _ = await asyncio.wait({fut}, timeout=max(0.0, wake - now))
+            if done:
+                return fut.result()
+            if wake < deadline and self._mode is not LoopMode.OFF:
+                self._keepalive()
+
+    def _note_delay(self, latency_wall_s: float) -> None:
+        """Record the sample -> in-effect delay of the setpoint just sent (vehicle time, s)."""
+        if self.transport_delay_s is None or not math.isfinite(latency_wall_s):
+            return
+        d = max(0.0, latency_wall_s) * self.time_scale + self.transport_delay_s
+        self._applied_delay_s = d
+        prev = self._delay_ewma_s
+        self._delay_ewma_s = d if prev is None else prev + _DELAY_EWMA_ALPHA * (d - prev)
+
+    def _keepalive(self) -> None:
+        """Re-send the last setpoint unchanged (a step is still running a period after it).
+
+        The vehicle already flies this setpoint, so nothing changes physically (and the pool's
+        record of the applied input stays true); the stream just never goes silent for longer
+        than one period (issue #7 item 3).
+        """
+        assert self._last_sent_u is not None
+        self.stats.keepalives += 1
+        self._send(self._last_sent_u.copy(), math.nan)
+
+    def _fallback_input(self, x: FloatArray, hover: float) -> FloatArray:
+        """Return the input for a tick without a fresh step (over budget).
+
+        The last fresh step's plan (eq. 19) as of this tick, i.e. what the MPC meant to apply
+        now; once the plan is used up (N ticks), the last setpoint; before any, hover.
+        """
+        self._plan_age += 1
+        plan = self._plan_u
+        if plan is not None and self._plan_age < len(plan):
+            return np.asarray(plan[self._plan_age], dtype=float).copy()
+        if self._last_sent_u is not None:
+            return self._last_sent_u.copy()
+        return hover_setpoint(self.interface, float(x[YAW]), hover, self.limits)
+
+    def _remember_plan(self, res: Any) -> None:
+        plan = _field(_field(res, "mpc", None), "u_plan", None)
+        try:
+            arr = None if plan is None else np.asarray(plan, dtype=float)
+        except (TypeError, ValueError):
+            arr = None
+        ok = arr is not None and arr.ndim == 2 and arr.shape[1] == 4
+        self._plan_u = arr if ok and arr is not None and np.isfinite(arr).all() else None
+        self._plan_age = 0
 
     async def _tick(self, st: AssembledState, kind: str) -> None:
         x = st.x
@@ -376,15 +472,15 @@ class ControlLoop:
                 u_raw = np.asarray(res.u, dtype=float)
             except _StepLate as late:
                 # Solver over budget: fall back within this tick (issue #7 item 3) to the last
-                # setpoint sent (hover if none); the late result is dropped when it comes.
+                # plan's input for now (the setpoint sent if none, hover before any); the late
+                # result is dropped when it comes.
                 self.stats.step_overruns += 1
                 self.stats.fallbacks += 1
                 if self._window:  # a tick flown on a held input counts as a lost boundary
                     self._window[-1] = 1
                     self._check_overrun()
                 log.debug("tick at t=%.3f s: %s; previous setpoint resent", t, late)
-                u_raw = (self._last_sent_u.copy() if self._last_sent_u is not None
-                         else hover_setpoint(self.interface, float(x[YAW]), hover, self.limits))
+                u_raw = self._fallback_input(x, hover)
                 res = None
             except Exception:
                 # A failing step is a bug or bad data: hover, count it, keep flying.
@@ -404,13 +500,21 @@ class ControlLoop:
                 if version is not None:
                     self.stats.model_versions.add(int(version))
                 self.last_step = res
+                self._remember_plan(res)
         else:
             u_raw = hover_setpoint(self.interface, float(x[YAW]), hover, self.limits)
+            self._plan_u = None
         if self._mode is LoopMode.OFF:
-            return  # switched off while the step ran: send nothing
+            # switched off while the step ran: send nothing, but record the tick (its state is
+            # S_k of the transition the step stored in the pool); u_sent NaN = not sent
+            self.stats.not_sent_ticks += 1
+            self._record(st, x, t, "not_sent", u_raw, np.full(4, math.nan), 0, res, step_s,
+                         math.nan, False)
+            return
         safe = filter_setpoint(u_raw, self.interface, x, self.limits, hover)
         self._send(safe.u, t)
         done = self.clock()
+        self._note_delay(done - st.rx_s)
         self._last_tick_wall = done
         self._last_normal_tick_wall = done
         latency = done - st.rx_s
@@ -436,6 +540,7 @@ class ControlLoop:
             self.sink.send_setpoint(u, self.interface, t_s)
             self.stats.sent += 1
             self._last_sent_u = np.array(u, dtype=float)
+            self._last_send_wall = self.clock()
         except Exception:
             log.exception("sending a setpoint failed")
 

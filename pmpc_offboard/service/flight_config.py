@@ -81,6 +81,13 @@ class FlightConfig:
     confirm_real_vehicle: bool = False
     #: run ``ParallelMPC.step`` in a dedicated worker thread (True) or inline on the event loop.
     step_in_thread: bool = True
+    #: delay compensation (``ParallelMPC.step(input_delay_s=...)``): the setpoint acts the
+    #: measured receive -> send latency plus this much [s] after its telemetry sample
+    #: (telemetry and setpoint transport, the autopilot picking it up). ``delay_compensation``
+    #: False: plan and learn as if setpoints acted at the sample instants (measured: a 5–12 ms
+    #: delay then biases the learned input gains; README). Never used in lockstep.
+    transport_delay_s: float = 0.002
+    delay_compensation: bool = True
     #: [s] wall-clock watchdog: a control tick taking longer than this is logged as a stall.
     watchdog_stall_s: float = 0.5
     #: abort (land) when more than this fraction of the last 50 tick boundaries was lost while
@@ -122,6 +129,9 @@ class FlightConfig:
                 raise ConfigError(f"interface: {self.interface!r} is not attitude|rates") from exc
         if self.interface is Interface.TORQUE:
             raise ConfigError("interface: torque is for the in-process reproduction only")
+        if not (math.isfinite(self.transport_delay_s) and 0.0 <= self.transport_delay_s < 0.1):
+            raise ConfigError(f"transport_delay_s must be in [0, 0.1) s, got "
+                              f"{self.transport_delay_s!r}")
         if not 1.0 <= self.rate_hz <= 250.0:
             raise ConfigError(f"rate_hz must be in [1, 250], got {self.rate_hz}")
         if self.duration_s <= 0.0:

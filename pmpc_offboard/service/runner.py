@@ -42,6 +42,7 @@ from pmpc_offboard.errors import ConfigError, LinkError, PmpcError, VehicleError
 from pmpc_offboard.link.px4 import Px4Client
 from pmpc_offboard.link.transport import MavlinkLink, SigningConfig, open_link
 from pmpc_offboard.metrics import PhaseSchedule, percentiles_ms, tracking_metrics
+from pmpc_offboard.replay.fit import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.plan import FlightPlan
@@ -213,6 +214,8 @@ class Flight:
             overrun_fraction=cfg.overrun_abort_fraction,
             # lockstep: vehicle time waits for each setpoint, so a step has no wall deadline
             step_budget_fraction=None if lockstep else STEP_BUDGET_FRACTION,
+            transport_delay_s=(cfg.transport_delay_s
+                               if cfg.delay_compensation and not lockstep else None),
         )
         self.supervisor = Supervisor(
             config=cfg,
@@ -231,6 +234,8 @@ class Flight:
         self.t_wall_start = time.monotonic()
         #: the first task failure (it ends the flight with a landing), or "".
         self.task_failure = ""
+        #: file name of the checkpoint left in out_dir at teardown (None: not written).
+        self.checkpoint: str | None = None
 
     async def _guard(self, name: str, coro: Awaitable[Any]) -> None:
         """Run a task; if it fails, log it and ask the supervisor for a safe end (land)."""
@@ -304,6 +309,9 @@ class Flight:
             self.loop.close()
             self.pmpc.close()
             self.recorder.close()
+            # the live pool, in `replay --mode fit`'s checkpoint format (never raises)
+            self.checkpoint = save_flight_checkpoint(
+                self.out_dir / FLIGHT_CHECKPOINT, self.pmpc, source=str(self.out_dir))
         return report
 
 
@@ -353,8 +361,14 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "late_ticks": st.deadline_misses,
         "skipped_boundaries": st.skipped_boundaries,
         "learner_updates": int(getattr(flight.pmpc, "fits", 0)),
+        "checkpoint": flight.checkpoint,
         "model_versions": sorted(st.model_versions),
         "fallbacks": st.fallbacks,
+        # steps over their budget (the plan's input flown instead) and unchanged re-sends that
+        # kept the setpoint stream within one period while a step ran
+        "step_overruns": st.step_overruns,
+        "keepalives": st.keepalives,
+        "not_sent_ticks": st.not_sent_ticks,
         "step_errors": st.step_errors,
         "safety_limited": dict(st.safety_limited),
         "stale_events": st.stale_events,

@@ -47,13 +47,16 @@ async def test_short_flight_take_off_to_disarm_writes_complete_logs(tmp_path):
     assert set(summary["tick_latency_ms"]) == {"p50", "p99", "max"}
     with (tmp_path / "controller.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == summary["ticks"] + summary["stale_hold_ticks"]
+    assert len(rows) == (summary["ticks"] + summary["stale_hold_ticks"]
+                         + summary["not_sent_ticks"])
     track = [r for r in rows if r["phase"] == "track"]
     assert len(track) >= 0.9 * 3.0 * 50
     # hovering 1 m up: the tracking error stays small and setpoints are finite and in limits
     assert summary["rmse_m"]["full"] is None or summary["rmse_m"]["full"] < 0.3
     assert summary["max_err_m"] is None or summary["max_err_m"] < 0.5
     for r in rows:
+        if r["kind"] == "not_sent":  # the step that ended after the switch off: nothing sent
+            continue
         thrust = float(r["u_sent_0"])
         assert math.isfinite(thrust) and 0.05 <= thrust <= 0.9
     assert (tmp_path / "tracking.png").exists()

@@ -169,6 +169,7 @@ def test_sigint_mid_flight_lands_and_exits_zero_with_a_complete_log(tmp_path):
     assert "track" in phases and phases[-3:] == ["land", "disarm", "done"]
     with (out / "controller.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == summary["ticks"] + summary["stale_hold_ticks"]
+    assert len(rows) == (summary["ticks"] + summary["stale_hold_ticks"]
+                         + summary["not_sent_ticks"])
     # (SIGINT may land between the switch to track and its first logged tick)
     assert rows[-1]["phase"] in ("hold", "track", "land")

@@ -42,7 +42,7 @@ class StallingController:
         self.stall = (stall_from, stall_to, stall_s)
         self.calls = 0
 
-    def step(self, x, t_s):
+    def step(self, x, t_s, u_applied=None, **_):
         self.calls += 1
         if self.stall[0] <= t_s < self.stall[1]:
             time.sleep(self.stall[2])
@@ -113,12 +113,12 @@ async def test_a_stalled_step_leaves_no_gap_longer_than_one_period():
     sink = Sink()
     loop, a = _control_loop(StallingController(0.4, 0.6, 0.1), sink)
     assert await _fly(loop, a, 1.0) is None
-    # THEN every tick still sends a setpoint: a late step is replaced by the previous setpoint
-    # once its budget (0.8 of the period) is spent, so two setpoints are never more than
-    # period + budget apart (+0.3 period of scheduling slack), instead of the 100 ms stall
-    from pmpc_offboard.service.runner import STEP_BUDGET_FRACTION
-
-    assert float(np.diff(sink.wall).max()) < (1.3 + STEP_BUDGET_FRACTION) * PERIOD_S
+    # THEN the stream never goes silent for more than one period: one period after the last
+    # send the unchanged setpoint is re-sent while the step runs (a keepalive), and once the
+    # budget (0.8 of the period) is spent the last plan's input replaces the late step.
+    # 0.3 of a period is scheduling slack on a loaded 2-core machine.
+    assert float(np.diff(sink.wall).max()) < 1.3 * PERIOD_S
+    assert loop.stats.keepalives >= 1
     assert loop.stats.step_overruns >= 1
 
 

@@ -88,7 +88,8 @@ async def test_sigkill_mid_flight_lands_by_failsafe_and_logs_stay_readable(tmp_p
     assert tuple(rows[0].keys()) == COLUMNS
     assert {"approach", "hold", "track"} & {r["phase"] for r in rows}  # commanding OFFBOARD
     for r in rows:
-        assert math.isfinite(float(r["u_sent_0"]))
+        if r["kind"] != "not_sent":  # a step that ended after the switch off sent nothing
+            assert math.isfinite(float(r["u_sent_0"]))
 
 
 async def test_daemon_restart_mid_flight_does_not_arm_twice(tmp_path):

@@ -34,7 +34,7 @@ class FakeController:
         self.calls = 0
         self.fail_at = fail_at
 
-    def step(self, x, t_s):
+    def step(self, x, t_s, u_applied=None, **_):
         self.calls += 1
         if self.fail_at is not None and t_s >= self.fail_at:
             raise RuntimeError("boom")

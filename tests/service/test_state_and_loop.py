@@ -140,7 +140,7 @@ async def test_off_mode_sends_nothing_even_if_step_running(tmp_path):
     rec.open()
 
     class SlowCtrl(FakeController):
-        def step(self, x, t_s):
+        def step(self, x, t_s, u_applied=None, **_):
             import time
 
             time.sleep(0.05)

@@ -248,7 +248,7 @@ async def test_overrun_lands_instead_of_flying_on_held_inputs():
     sup, loop, vehicle = build(duration_s=20.0, step_in_thread=True)
 
     class Slow(FakeController):
-        def step(self, x, t_s):
+        def step(self, x, t_s, u_applied=None, **_):
             _time.sleep(4 * 0.02 / SPEED)
             return super().step(x, t_s)
 
