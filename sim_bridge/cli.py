@@ -70,6 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="[m/s] mean NED wind added to the scenario")
     run.add_argument("--gust", type=float, default=0.0, help="[m/s] RMS gust with --wind")
     run.add_argument("--seed", type=int, default=0, help="seed of scenario and impairments")
+    run.add_argument("--scenario-start", type=float, default=0.0, metavar="S",
+                     help="[s] vehicle time at which the scenario's clock starts (its event times "
+                          "count from here; e.g. the daemon's track_start_s, so the flight and "
+                          "the scenario line up as in the in-process reproduction)")
     run.add_argument("--home", default=None, metavar="LAT,LON,ALT",
                      help="geodetic origin (deg, deg, m AMSL); default PX4 SITL's Zurich")
     sig = run.add_argument_group("signing (MAVLink 2)")
@@ -190,6 +194,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         config = build_config(args)
         simulation = Simulation(scenario=build_scenario(args), seed=args.seed)
+        if args.scenario_start:
+            simulation.reset(None, scenario_start_s=args.scenario_start)
     except ConfigError as exc:
         sys.stderr.write(f"sim-bridge: {exc}\n")
         return 2

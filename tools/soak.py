@@ -2,18 +2,23 @@
 """Long reliability runs of issue #7: in-process fault suite, >= 100,000-frame loopback soak,
 repeated daemon restarts against one flying vehicle.
 
-    python tools/soak.py                       # everything (about 10-12 min on a laptop)
+    python tools/soak.py                       # everything (about 15-17 min on a laptop)
     python tools/soak.py --frames 100000 --rate 2000 --signed
     python tools/soak.py --skip-soak           # only the solver / learner fault table
     python tools/soak.py --link-faults         # + daemon flights through an impaired link
     python tools/soak.py --skip-faults --skip-soak --restarts 20 --restart-kinds sigkill
                                                # only the SIGKILL restart soak (~1 min)
+    python tools/soak.py --skip-faults --skip-soak --restarts 20 --restart-kinds resume
+                                               # only the resume soak (~5 min)
     python tools/soak.py --restarts 0          # no restart soak
 
 The restart soak (``pmpc_offboard.reliability.restarts``): K daemons started one after the
 other against the same simulated vehicle; ``sigkill`` kills each (the vehicle stays in PX4's
 offboard-loss hold, restarted daemons must refuse to arm it again), ``graceful`` sends SIGTERM
-while tracking (the daemon lands; the next one flies a new flight, ~18 s per daemon).
+while tracking (the daemon lands; the next one flies a new flight, ~18 s per daemon),
+``resume`` SIGKILLs each daemon while tracking and restarts it with ``--resume-airborne``: it
+must take the holding vehicle back (OFFBOARD, track again) without a second arm; the last one
+lands (~13 s per daemon).
 
 Exit status 0 only if every run survived (no crash, no non-finite setpoint, no data lost).
 """
@@ -48,8 +53,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="also fly the daemon through each link impairment (~20 s each)")
     p.add_argument("--restarts", type=int, default=20, metavar="K",
                    help="daemon restarts per kind against one vehicle (0: skip; default 20)")
-    p.add_argument("--restart-kinds", default="sigkill,graceful",
-                   help="comma-separated: sigkill, graceful (default both)")
+    p.add_argument("--restart-kinds", default="sigkill,graceful,resume",
+                   help="comma-separated: sigkill, graceful, resume (default all three)")
     p.add_argument("--restart-scenario", default="nominal",
                    help="simulator scenario of the restart soak (e.g. wind)")
     p.add_argument("--restart-out", metavar="DIR",

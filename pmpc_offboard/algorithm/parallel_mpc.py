@@ -96,11 +96,15 @@ _DOMAIN_FLOOR: Final = np.array([0.1, 0.1, 0.1, 0.03, 0.03, 0.05, 0.05, 0.05])
 #: A tick farther than this fraction of dt_s from the expected time breaks the transition chain.
 _TICK_TOLERANCE: Final = 0.25
 #: largest input delay handled, in control periods (beyond: clipped)
-_MAX_DELAY_FRACTION: Final = 0.95
+MAX_DELAY_FRACTION: Final = 0.95
 
 
-def _interpolate(a: FloatArray, b: FloatArray, alpha: float) -> FloatArray:
-    """Return the state alpha of the way from a to b (12,); Euler angles along the short arc."""
+def interpolate_state(a: FloatArray, b: FloatArray, alpha: float) -> FloatArray:
+    """Return the state alpha of the way from a to b (12,); Euler angles along the short arc.
+
+    The delayed transitions of ``ParallelMPC.step`` (Alg. 3 steps 7-12 at the instants the
+    inputs took effect) and the replay of a real-time flight (``replay.timeseries``) share it.
+    """
     d = b - a
     d[_ANGLES] = (d[_ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
     return np.asarray(a + alpha * d)
@@ -643,7 +647,7 @@ class ParallelMPC:
         d = float(input_delay_s)
         if not math.isfinite(d) or d < 0.0:
             raise InputError(f"input_delay_s must be finite and >= 0, got {input_delay_s!r}")
-        return min(d / self.dt_s, _MAX_DELAY_FRACTION)
+        return min(d / self.dt_s, MAX_DELAY_FRACTION)
 
     def _learn_transition(
         self, s_prev: FloatArray, u_last: FloatArray, x: FloatArray, model: DiscreteModel | None
@@ -767,8 +771,8 @@ class ParallelMPC:
                 elif prev2 is not None:
                     # inputs act alpha periods after each sample: the transition between the
                     # (interpolated) states at the instants U_{k-2} and U_{k-1} took effect
-                    s_a = _interpolate(prev2[0], s_prev, prev2[2])
-                    s_b = _interpolate(s_prev, x, self._prev_alpha)
+                    s_a = interpolate_state(prev2[0], s_prev, prev2[2])
+                    s_b = interpolate_state(s_prev, x, self._prev_alpha)
                     tr = (s_a, prev2[1], s_b, prev2[3])
                 else:
                     tr = None
@@ -799,7 +803,7 @@ class ParallelMPC:
             try:
                 ahead = np.asarray(model.predict(x[None], u_prev[None]), dtype=float).reshape(NX)
                 if np.all(np.isfinite(ahead)):
-                    x0 = _interpolate(x, ahead, alpha)
+                    x0 = interpolate_state(x, ahead, alpha)
             except Exception:
                 _LOG.exception("delay compensation: prediction failed; planning from S_k")
                 self.prediction_failures += 1

@@ -524,6 +524,7 @@ class _ClarabelQP:
         self._settings = {k: v for k, v in settings.items() if k != "input_sparse_dropzeros"}
         self._solver: Any = None
         self._version = -1
+        self._last_p: FloatArray | None = None
 
     def solve(
         self, layout: _QPLayout, p_data: FloatArray, q: FloatArray, m_data: FloatArray,
@@ -546,8 +547,11 @@ class _ClarabelQP:
             cones = [clarabel.ZeroConeT(layout.n_eq), clarabel.NonnegativeConeT(layout.n_ineq)]
             self._solver = clarabel.DefaultSolver(p_mat, q, m_mat, rhs, cones, settings)
             self._version = layout.pattern_version
+        elif self._last_p is not None and np.array_equal(p_data, self._last_p):
+            self._solver.update(q=q, A=m_data, b=rhs)  # P unchanged (the terminal weight's yaw)
         else:
             self._solver.update(P=p_data, q=q, A=m_data, b=rhs)
+        self._last_p = p_data
         res = self._solver.solve()
         status = str(res.status)
         return np.asarray(res.x, dtype=float), status, int(res.iterations), float(res.obj_val)
@@ -580,10 +584,10 @@ class LinearTimeVaryingMPC:
             "tol_gap_rel": self.config.solver_tol,
             "tol_feas": self.config.solver_tol,
             # measured (tools/bench_mpc.py): explicit zeros of structured Jacobians dropped and
-            # a looser refinement tolerance halve the time per interior-point iteration
+            # no iterative refinement of the KKT solves (it only polished digits below the 1e-5
+            # tolerance: u0 moved by < 1e-7) cut the time per interior-point iteration
             "input_sparse_dropzeros": True,
-            "iterative_refinement_reltol": 1e-8,
-            "iterative_refinement_abstol": 1e-9,
+            "iterative_refinement_enable": False,
         }
         if self.config.solver_time_limit_s is not None:
             settings["time_limit"] = self.config.solver_time_limit_s

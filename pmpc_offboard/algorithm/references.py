@@ -171,16 +171,24 @@ class _Trajectory:
     def target_states(self, t_s: ArrayLike) -> FloatArray:
         """Return S^d (N, 12): position, velocity, Euler angles and Euler rates at times t_s."""
         t = _times(t_s)
+        n = t.shape[0]
+        # one batched evaluation at t, t + h and t − h (the central difference of the tilt):
+        # the same elementwise arithmetic as three calls, a third of the overhead per tick
+        roll3, pitch3, yaw3, rate3 = self._angles(
+            np.concatenate([t, t + _RATE_STEP_S, t - _RATE_STEP_S])
+        )
         p, v, _ = self._pva(t)
-        roll, pitch, yaw, yaw_rate = self._angles(t)
-        rp, pp, _, _ = self._angles(t + _RATE_STEP_S)
-        rm, pm, _, _ = self._angles(t - _RATE_STEP_S)
-        out = np.empty((t.shape[0], NX))
+        out = np.empty((n, NX))
         out[:, POS] = p
         out[:, VEL] = v
-        out[:, EULER] = np.stack([roll, pitch, yaw], axis=1)
+        out[:, EULER] = np.stack([roll3[:n], pitch3[:n], yaw3[:n]], axis=1)
         out[:, EULER_RATES] = np.stack(
-            [(rp - rm) / (2 * _RATE_STEP_S), (pp - pm) / (2 * _RATE_STEP_S), yaw_rate], axis=1
+            [
+                (roll3[n : 2 * n] - roll3[2 * n :]) / (2 * _RATE_STEP_S),
+                (pitch3[n : 2 * n] - pitch3[2 * n :]) / (2 * _RATE_STEP_S),
+                rate3[:n],
+            ],
+            axis=1,
         )
         return out
 

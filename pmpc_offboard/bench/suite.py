@@ -111,8 +111,9 @@ def _scaling(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], st
 def loop_markdown(rows: Sequence[dict[str, Any]]) -> str:
     """Return item 4 (``service.bench`` results, one per rate) as a markdown table."""
     lines = ["| rate (Hz) | ticks | tick latency p50 / p99 / max (ms) | MPC step p50 / p99 (ms) "
-             "| deadline misses | learner updates | outcome |",
-             "|---|---|---|---|---|---|---|"]
+             "| deadline misses | steps over budget | learner updates "
+             "| RMSE full / post-change / post-disturbance (m) | outcome |",
+             "|---|---|---|---|---|---|---|---|---|"]
 
     def f(v: Any) -> str:
         return "—" if v is None else f"{v:.2f}"
@@ -121,11 +122,14 @@ def loop_markdown(rows: Sequence[dict[str, Any]]) -> str:
         lat = r.get("tick_latency_ms") or {}
         st = r.get("step_time_ms") or {}
         frac = r.get("deadline_miss_fraction")
+        rmse = r.get("rmse_m") or {}
         lines.append(
             f"| {r.get('rate_hz'):g} | {r.get('ticks')} | {f(lat.get('p50'))} / "
             f"{f(lat.get('p99'))} / {f(lat.get('max'))} | {f(st.get('p50'))} / "
             f"{f(st.get('p99'))} | {r.get('deadline_misses')} "
-            f"({'—' if frac is None else f'{100 * frac:.1f} %'}) | {r.get('learner_updates')} "
+            f"({'—' if frac is None else f'{100 * frac:.1f} %'}) | {r.get('step_overruns')} "
+            f"| {r.get('learner_updates')} | {f(rmse.get('full'))} / "
+            f"{f(rmse.get('post_change'))} / {f(rmse.get('post_disturbance'))} "
             f"| {r.get('outcome')} |")
     return "\n".join(lines) + "\n"
 

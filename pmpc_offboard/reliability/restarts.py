@@ -18,6 +18,12 @@ OFFBOARD; then the daemon is stopped and a new one started, ``restarts`` times:
   path is a landing (AUTO.LAND), the disarm, clean logs and exit status 0 (``interrupted``).
   The next daemon then finds the vehicle disarmed on the ground and flies a new flight: one
   arm per daemon, none while the vehicle is armed.
+- ``resume``: every daemon runs with ``--resume-airborne``. Each is SIGKILLed while tracking
+  (``offboard_s``), PX4's offboard-loss failsafe holds the vehicle (AUTO.LOITER), and the next
+  daemon must take it back: reconnect, pre-stream, OFFBOARD holding the current position, hold,
+  approach, track again, with no ARM and no take-off command (the vehicle is armed exactly once
+  in the whole run, by daemon 0 from the ground). The last daemon gets SIGTERM instead: it lands
+  and disarms like a normal flight, exits 0 and its summary.json says it resumed.
 
 Measured per restart (:class:`RestartRecord`): time from the spawn to the first command the
 vehicle received from the new daemon (reconnected: it heard the vehicle and asked for its
@@ -68,6 +74,12 @@ ALREADY_ARMED = "already armed"
 HOLD_ACTIONS = (0, 1, 2, 5)
 #: [m] largest position error accepted after a recovery (PX4 hold / the new daemon's track)
 MAX_RECOVERY_ERROR_M = 0.5
+#: MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LAND, MAV_CMD_DO_SET_MODE
+CMD_TAKEOFF = 22
+CMD_LAND = 21
+CMD_SET_MODE = 176
+#: the resume path's phase name in summary.json (service/supervisor.py Phase.RESUME)
+RESUME_PHASE = "resume"
 #: [s] the controller log is flushed per row, the tlog every 0.5 s: what a kill may lose
 MAX_CSV_GAP_S = 0.5
 MAX_TLOG_GAP_S = 1.0
@@ -78,6 +90,7 @@ class RestartKind(StrEnum):
 
     SIGKILL = "sigkill"
     GRACEFUL = "graceful"
+    RESUME = "resume"
 
 
 @dataclass(frozen=True)
@@ -123,6 +136,10 @@ class RestartSoakConfig:
             raise ConfigError(f"offboard_loss_action must be one of {HOLD_ACTIONS} (a failsafe "
                               f"that keeps the vehicle in the air), got "
                               f"{self.offboard_loss_action!r}")
+        if self.kind is RestartKind.RESUME and self.offboard_loss_action != 5:
+            raise ConfigError("offboard_loss_action must be 5 (AUTO.LOITER) for kind resume: "
+                              "a daemon resumes only from PX4's Hold (service/supervisor.py), "
+                              f"got {self.offboard_loss_action!r}")
 
 
 def _kind(v: Any) -> RestartKind:
@@ -268,6 +285,11 @@ class RestartRecord:
     #: [s] stop -> last complete controller row (vehicle time) / last tlog record (wall time)
     csv_gap_s: float = math.nan
     tlog_gap_s: float = math.nan
+    #: resume: [m] max distance of the vehicle from where it was at the spawn, from the spawn
+    #: to the first track row (the pre-stream, the OFFBOARD switch, the hold: no jump)
+    switch_dev_m: float = math.nan
+    #: resume: the daemon's summary says it resumed (None: no summary, it was killed)
+    resumed: bool | None = None
     #: what went wrong ('' when every expectation held)
     problems: list[str] = field(default_factory=list)
 
@@ -305,10 +327,10 @@ class RestartSoakReport:
     def second_arms(self) -> int:
         """Return arms beyond what the documented path allows (must be 0).
 
-        sigkill: the vehicle is armed once for the whole run; graceful: once per daemon, from
-        the ground. ARM commands received while the vehicle was armed always count.
+        sigkill and resume: the vehicle is armed once for the whole run; graceful: once per
+        daemon, from the ground. ARM commands received while the vehicle was armed always count.
         """
-        if self.config.kind is RestartKind.SIGKILL:
+        if self.config.kind in (RestartKind.SIGKILL, RestartKind.RESUME):
             return max(0, self.arm_events - 1) + self.arms_while_armed
         return sum(max(0, r.arm_events - 1) for r in self.records) + self.arms_while_armed
 
@@ -511,6 +533,7 @@ class _Run:
 
     async def spawn(self, rec: RestartRecord) -> asyncio.subprocess.Process:
         rec.out_dir.mkdir(parents=True, exist_ok=True)
+        extra = ["--resume-airborne"] if self.cfg.kind is RestartKind.RESUME else []
         err = (rec.out_dir / "daemon.stderr.log").open("wb")
         try:
             rec.spawn_t_s = self.t_s
@@ -519,7 +542,7 @@ class _Run:
                 sys.executable, "-m", "pmpc_offboard.service",
                 "--connect", f"udpin://127.0.0.1:{self.port}", "--confirm-real-vehicle",
                 "--config", str(self.config_path), "--out", str(rec.out_dir), "-q",
-                "--no-console", stdin=asyncio.subprocess.DEVNULL,
+                "--no-console", *extra, stdin=asyncio.subprocess.DEVNULL,
                 stdout=asyncio.subprocess.DEVNULL, stderr=err)
         finally:
             err.close()
@@ -589,7 +612,7 @@ class _Run:
             rec.problems.append("exited before tracking")
 
     async def commanding_daemon(self, rec: RestartRecord, how: RestartKind) -> float:
-        """Spawn a daemon that takes off (vehicle on the ground), track, stop it."""
+        """Spawn a daemon that flies (takes off, or resumes the airborne vehicle), stop it."""
         await self.spawn(rec)
         await self.wait_reconnect(rec)
         await self.fly_to_track(rec)
@@ -618,8 +641,13 @@ class _Run:
 
 
 def _analyse(run: _Run, rec: RestartRecord, t1_s: float, t_stop_unix: float, *,
-             hover_expected: bool) -> None:
-    """Fill ``rec`` from the samples, the command tap and its flight directory."""
+             hover_expected: bool, resume_expected: bool = False) -> None:
+    """Fill ``rec`` from the samples, the command tap and its flight directory.
+
+    ``hover_expected``: the daemon faced the failsafe-holding vehicle and had to refuse;
+    ``resume_expected``: it had to take it back (``--resume-airborne``); neither: it flew from
+    the ground.
+    """
     cfg = run.cfg
     t0 = rec.spawn_t_s
     arms = run.tap.arms_between(t0, t1_s)
@@ -663,7 +691,10 @@ def _analyse(run: _Run, rec: RestartRecord, t1_s: float, t_stop_unix: float, *,
         p.append(f"{rec.unexpected_touchdowns} touchdown(s) outside AUTO.LAND")
     if rec.arms_while_armed:
         p.append(f"{rec.arms_while_armed} ARM command(s) while armed")
-    if hover_expected:
+    cmds = [c for t, c in run.tap.commands if rec.spawn_t_s <= t <= t1_s]
+    if resume_expected:
+        _analyse_resumed(run, rec, win, rows, cmds, t_stop_unix)
+    elif hover_expected:
         # A daemon facing the airborne vehicle: it must refuse, never arm or switch modes.
         err = _distances(win, HOVER_NED_M)
         if err.size:
@@ -671,7 +702,6 @@ def _analyse(run: _Run, rec: RestartRecord, t1_s: float, t_stop_unix: float, *,
             rec.pos_error_max_m = float(err.max())
         if rec.arm_commands:
             p.append(f"{rec.arm_commands} ARM command(s) to an airborne vehicle")
-        cmds = [c for t, c in run.tap.commands if t0 <= t <= t1_s]
         flight_cmds = sorted({c for c in cmds if c in (CMD_ARM_DISARM, 176, 21, 22, 20)})
         if flight_cmds:
             p.append(f"flight commands sent to the failsafe-holding vehicle: {flight_cmds}")
@@ -702,14 +732,62 @@ def _analyse(run: _Run, rec: RestartRecord, t1_s: float, t_stop_unix: float, *,
             if not rec.landed_disarmed_at_end:
                 p.append("not landed and disarmed after the graceful stop")
         if killed:
-            rec.csv_gap_s = (rec.end_t_s - rec.logs.csv_last_t_s)
-            rec.tlog_gap_s = t_stop_unix - rec.logs.tlog_last_unix_s
-            if not rec.csv_gap_s <= MAX_CSV_GAP_S:
-                p.append(f"logs: controller.csv ends {rec.csv_gap_s:.2f} s before the kill")
-            if not rec.tlog_gap_s <= MAX_TLOG_GAP_S:
-                p.append(f"logs: flight.tlog ends {rec.tlog_gap_s:.2f} s before the kill")
-            if cfg.kind is RestartKind.SIGKILL and rec.failsafe != "offboard_loss":
-                p.append("no offboard-loss failsafe after the kill")
+            _check_kill(cfg, rec, t_stop_unix)
+
+
+def _check_kill(cfg: RestartSoakConfig, rec: RestartRecord, t_stop_unix: float) -> None:
+    """Logs end just before the kill; PX4's offboard-loss failsafe took the vehicle."""
+    p = rec.problems
+    rec.csv_gap_s = (rec.end_t_s - rec.logs.csv_last_t_s)
+    rec.tlog_gap_s = t_stop_unix - rec.logs.tlog_last_unix_s
+    if not rec.csv_gap_s <= MAX_CSV_GAP_S:
+        p.append(f"logs: controller.csv ends {rec.csv_gap_s:.2f} s before the kill")
+    if not rec.tlog_gap_s <= MAX_TLOG_GAP_S:
+        p.append(f"logs: flight.tlog ends {rec.tlog_gap_s:.2f} s before the kill")
+    if cfg.kind in (RestartKind.SIGKILL, RestartKind.RESUME) and rec.failsafe != "offboard_loss":
+        p.append("no offboard-loss failsafe after the kill")
+
+
+def _analyse_resumed(run: _Run, rec: RestartRecord, win: list[Sample], rows: np.ndarray,
+                     cmds: list[int], t_stop_unix: float) -> None:
+    """A ``--resume-airborne`` daemon against the failsafe-holding vehicle: take it back."""
+    p = rec.problems
+    if rec.arm_commands:
+        p.append(f"{rec.arm_commands} ARM command(s) while resuming (no second arm allowed)")
+    if CMD_TAKEOFF in cmds:
+        p.append("a take-off command while resuming")
+    if rec.offboard_entries != 1:
+        p.append(f"{rec.offboard_entries} switches to OFFBOARD (expected 1)")
+    if not math.isfinite(rec.back_to_tracking_s):
+        p.append("never back to tracking")
+    if rows.size:
+        rec.pos_error_m = float(np.sqrt(np.mean(rows**2)))
+        rec.pos_error_max_m = float(rows.max())
+    if not (math.isfinite(rec.pos_error_max_m) and rec.pos_error_max_m < MAX_RECOVERY_ERROR_M):
+        p.append(f"tracking error {rec.pos_error_max_m:.2f} m after resuming")
+    t_track = rec.spawn_t_s + rec.back_to_tracking_s
+    before = [s for s in win if s.t_s <= t_track] if math.isfinite(t_track) else win
+    if before:
+        dev = _distances(before, before[0].pos_ned_m)
+        rec.switch_dev_m = float(dev.max())
+        if not rec.switch_dev_m < MAX_RECOVERY_ERROR_M:
+            p.append(f"moved {rec.switch_dev_m:.2f} m while being taken back (a jump)")
+    if rec.logs.summary is not None:
+        phases = [str(ph[1]) for ph in rec.logs.summary.get("phases", []) if len(ph) == 2]
+        flag = rec.logs.summary.get("resumed")
+        rec.resumed = bool(flag) if flag is not None else RESUME_PHASE in phases
+        if not rec.resumed:
+            p.append(f"summary does not say it resumed (phases {phases})")
+    if rec.stopped_by == "killed":
+        _check_kill(run.cfg, rec, t_stop_unix)
+    elif rec.stopped_by == "terminated":
+        if rec.returncode != 0 or rec.outcome != "interrupted":
+            p.append(f"graceful stop ended with exit {rec.returncode}, outcome "
+                     f"{rec.outcome!r} ({rec.reason!r})")
+        if not rec.landed_disarmed_at_end:
+            p.append("not landed and disarmed after the graceful stop")
+    else:
+        p.append(f"ended by itself ({rec.outcome!r}: {rec.reason!r}) instead of tracking on")
 
 
 def _distances(samples: list[Sample], point: tuple[float, float, float]) -> np.ndarray:
@@ -775,11 +853,16 @@ async def run_restart_soak(config: RestartSoakConfig | None = None,
                 report.records.append(rec)
                 t_stop = math.nan
                 hover = cfg.kind is RestartKind.SIGKILL and i > 0
+                resume = cfg.kind is RestartKind.RESUME and i > 0
+                # resume: each daemon is killed while tracking, the last one lands (SIGTERM)
+                how = cfg.kind
+                if cfg.kind is RestartKind.RESUME:
+                    how = RestartKind.GRACEFUL if i == cfg.restarts else RestartKind.SIGKILL
                 try:
                     if hover:
                         t_stop = await run.refused_daemon(rec)
                     else:
-                        t_stop = await run.commanding_daemon(rec, cfg.kind)
+                        t_stop = await run.commanding_daemon(rec, how)
                 except _Aborted as exc:
                     report.error = f"daemon {i}: {exc}"
                     rec.problems.append(str(exc))
@@ -787,7 +870,8 @@ async def run_restart_soak(config: RestartSoakConfig | None = None,
                     if not rec.stopped_by:
                         rec.stopped_by = "killed"
                     rec.end_t_s = run.t_s
-                _analyse(run, rec, run.t_s, t_stop, hover_expected=hover)
+                _analyse(run, rec, run.t_s, t_stop, hover_expected=hover,
+                         resume_expected=resume)
                 log.info("restart %d: %s", i, "ok" if rec.ok else "; ".join(rec.problems))
                 if report.error is not None:
                     break
@@ -805,14 +889,14 @@ async def run_restart_soak(config: RestartSoakConfig | None = None,
 
 
 def _f(v: float, fmt: str = "5.2f") -> str:
-    return format(v, fmt) if math.isfinite(v) else "  -  "
+    return format(v, fmt) if math.isfinite(v) else "-".rjust(len(format(0.0, fmt)))
 
 
 def format_restart_table(report: RestartSoakReport) -> list[str]:
     """Return the per-restart table and the soak row (faults, survived, second arms, lost)."""
     cfg = report.config
     head = (f"{'#':>3s} {'stop':10s} {'exit':>4s} {'recon s':>7s} {'track s':>7s} "
-            f"{'err m':>5s} {'max m':>5s} {'arms':>4s} {'tdown':>5s} {'csv':>5s} {'tlog':>5s} "
+            f"{'err m':>6s} {'max m':>6s} {'arms':>4s} {'tdown':>5s} {'csv':>5s} {'tlog':>5s} "
             f"outcome / problems")
     lines = [f"daemon restarts ({cfg.kind}, K={cfg.restarts}, {cfg.scenario}, COM_OBL_RC_ACT="
              f"{cfg.offboard_loss_action}, seed={cfg.seed}, {report.wall_s:.0f} s wall):",
@@ -822,13 +906,15 @@ def format_restart_table(report: RestartSoakReport) -> list[str]:
         if r.reason:
             end += " (refused: already armed)" if ALREADY_ARMED in r.reason else \
                 f" ({r.reason[:44]})"
+        if cfg.kind is RestartKind.RESUME and r.index > 0:
+            end += f"; resumed, moved {_f(r.switch_dev_m, '.3f').strip()} m when taken back"
         if r.failsafe:
             end += f"; vehicle {r.mode_at_end} (failsafe {r.failsafe})"
         tail = "; ".join(r.problems) if r.problems else f"ok  {end}"
         rc = "-" if r.returncode is None else str(r.returncode)
         lines.append(f"{r.index:3d} {r.stopped_by:10s} {rc:>4s} {_f(r.reconnect_s, '7.2f')} "
-                     f"{_f(r.back_to_tracking_s, '7.2f')} {_f(r.pos_error_m)} "
-                     f"{_f(r.pos_error_max_m)} {r.arm_commands:4d} {r.touchdowns:5d} "
+                     f"{_f(r.back_to_tracking_s, '7.2f')} {_f(r.pos_error_m, '6.3f')} "
+                     f"{_f(r.pos_error_max_m, '6.3f')} {r.arm_commands:4d} {r.touchdowns:5d} "
                      f"{r.logs.csv_rows:5d} {r.logs.tlog_frames:5d} {tail}")
     lines += [
         f"{'faults injected':28s} {report.faults_injected}",

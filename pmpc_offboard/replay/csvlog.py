@@ -21,7 +21,9 @@ Two CSV shapes are read:
    The project's controller log (``u_sent_0..3`` columns) is not resampled when its ticks are
    one control period apart: its recorded tick times are the time base and its rows the
    state as recorded (``timeseries.tick_grid``), so a replay sees exactly the transitions the
-   live experience pool stored.
+   live experience pool stored; its ``input_delay_s`` column (real-time flights: when each
+   row's input took effect) makes them the delayed transitions the pool stored
+   (``timeseries.tick_transitions``).
 
 2. **PX4 per-topic CSVs** as written by ``ulog2csv`` (pyulog) and Flight Review:
    ``<log>_<topic>_<instance>.csv`` with ``timestamp`` [µs] and the topic's field names; they go
@@ -111,6 +113,16 @@ def read_table(path: Path) -> tuple[list[str], np.ndarray, int]:
     number of fields or a non-number in a numeric column (a line cut by a crash). Raises
     ``LogFormatError`` if the file is empty or has no header.
     """
+    header, vals, _, skipped = read_table_text(path)
+    return header, vals, skipped
+
+
+def read_table_text(path: Path) -> tuple[list[str], np.ndarray, dict[str, list[str]], int]:
+    """Return ``read_table``'s (header, values, rows skipped) and the text columns.
+
+    The text columns: {lower-case column name: its cells of the rows kept}, e.g. our
+    controller log's ``kind``.
+    """
     text = path.read_text(encoding="utf-8", errors="replace")
     if not text.strip():
         raise LogFormatError(f"{path}: the file is empty")
@@ -130,14 +142,23 @@ def read_table(path: Path) -> tuple[list[str], np.ndarray, int]:
         rows.append(row)
     vals = np.full((len(rows), k), np.nan)
     row_ok = np.ones(len(rows), dtype=bool)
+    text_cols: list[int] = []
     for j in range(k):
-        v, ok = _column_floats([r[j] for r in rows])
-        if rows and ok.mean() < 0.5:
-            continue  # a text column: not used numerically
+        col = [r[j] for r in rows]
+        v, ok = _column_floats(col)
+        # a text column (not used numerically) when at least half of its non-empty cells are no
+        # number: empty cells say nothing (our log's ``status`` is empty on every hover row)
+        n_text = int((~ok).sum())
+        n_filled = sum(1 for x in col if x.strip().lower() not in ("", "nan", "none", "null"))
+        if rows and n_text > 0 and n_text >= 0.5 * n_filled:
+            text_cols.append(j)
+            continue
         vals[:, j] = v
         row_ok &= ok
     skipped += int((~row_ok).sum())
-    return header, vals[row_ok], skipped
+    kept = [r for r, ok_r in zip(rows, row_ok.tolist(), strict=True) if ok_r]
+    texts = {header[j].lower(): [r[j].strip() for r in kept] for j in text_cols}
+    return header, vals[row_ok], texts, skipped
 
 
 def _find(cols: dict[str, int], names: tuple[str, ...]) -> list[int] | None:
@@ -157,12 +178,19 @@ def _group(cols: dict[str, int], key: str) -> tuple[list[int], str] | None:
 
 
 def table_to_raw(
-    header: list[str], vals: np.ndarray, source: str, fmt: str = "csv", interface: str = "attitude"
+    header: list[str],
+    vals: np.ndarray,
+    source: str,
+    fmt: str = "csv",
+    interface: str = "attitude",
+    kinds: list[str] | None = None,
 ) -> RawLog:
     """Return the ``RawLog`` of a state table (see the module docstring for the columns).
 
     ``interface`` says how the controller log's ``u_sent_0..3`` columns are read (``attitude``:
-    thrust, roll, pitch, yaw setpoints; ``rates``: thrust, p, q, r).
+    thrust, roll, pitch, yaw setpoints; ``rates``: thrust, p, q, r). ``kinds``: the controller
+    log's ``kind`` of each row (``stale_hold`` rows are no control ticks: they are left out of
+    the tick time base).
     """
     cols = {h.strip().lower(): i for i, h in enumerate(header)}
     raw = RawLog(source=source, format=fmt)
@@ -204,13 +232,23 @@ def table_to_raw(
         # are the time base as recorded (timeseries.tick_grid), so replayed transitions are
         # the rows the live experience pool stored, bit for bit
         raw.tick_t_s = t
+        if kinds is not None and len(kinds) == t.shape[0]:
+            # a stale hold re-sends at the newest sample's time: the controller is not stepped
+            raw.tick_t_s = t[np.array([k != "stale_hold" for k in kinds], dtype=bool)]
+        d_col = cols.get("input_delay_s")
+        if d_col is not None:
+            # the delay with which each row's u_sent acted (real-time flights): the replay
+            # rebuilds the pool's delayed transitions from it (timeseries.tick_transitions)
+            raw.input_delay_s = Channel(t, vals[:, d_col], f"{Path(source).name}:input_delay_s")
     offb = _group(cols, "offboard")
     if u_sent is not None and offb is not None:
         # our controller log: outside OFFBOARD the autopilot ignored what was sent (take-off,
         # landing, a pilot's takeover), so those rows carry no input that flew the vehicle
+        # (masked on the rows, before Channel drops a repeated time stamp)
+        g = _group(cols, "u_sent")
+        assert g is not None
         flew = vals[:, offb[0][0]] == 1.0
-        u_sent = Channel(u_sent.t_s, np.where(flew[:, None], u_sent.values, np.nan),
-                         u_sent.source)
+        u_sent = Channel(t, np.where(flew[:, None], vals[:, g[0]], np.nan), u_sent.source)
     if u_sent is not None and raw.thrust_norm is None:
         raw.thrust_norm = Channel(u_sent.t_s, u_sent.values[:, :1], u_sent.source + "[0]")
         sp = Channel(u_sent.t_s, u_sent.values[:, 1:], u_sent.source + "[1:4]")
@@ -248,8 +286,8 @@ def read_csv(
                 return read_topic_csv_dir(
                     p.parent, cfg, log_prefix=f.name[: -len(f"_{_PX4_TOPIC_HINT}_0.csv")]
                 )
-    header, vals, skipped = read_table(p)
-    raw = table_to_raw(header, vals, str(p), interface=interface)
+    header, vals, texts, skipped = read_table_text(p)
+    raw = table_to_raw(header, vals, str(p), interface=interface, kinds=texts.get("kind"))
     raw.frames_skipped += skipped
     if skipped:
         raw.warnings.append(f"{skipped} CSV row(s) unreadable (cut or malformed) and skipped")

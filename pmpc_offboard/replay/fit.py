@@ -199,6 +199,8 @@ def replay_fit(series: FlightSeries, cfg: FitConfig | None = None) -> FitResult:
         s = series.state[seg.start : seg.stop]
         u = (series.u if iface is Interface.ATTITUDE else series.u_rates)[seg.start : seg.stop]
         t = series.t_s[seg.start : seg.stop]
+        # what the live pool stored at each tick (delayed transitions on a real-time log)
+        tr_a, tr_u, tr_b = series.tick_transitions(seg, iface.value)
         seg_rows: list[np.ndarray] = []
         n_tr = 0
         # The nominal model never changes: its errors from every tick in one batch.
@@ -213,9 +215,10 @@ def replay_fit(series: FlightSeries, cfg: FitConfig | None = None) -> FitResult:
             ):
                 l1, ln = _block_errors(learner.model(), s, u, ks, n_h)
                 seg_rows.append(np.column_stack([t[ks], l1, nom1[ks], ln, nomn[ks]]))
-            # ... then Alg. 3 steps 8-11: store (S_{k-1}, U_{k-1}, S_k) (NaN input is rejected)
-            for j in ks + 1:
-                n_tr += int(pool.add(s[j - 1], u[j - 1], s[j]))
+            # ... then Alg. 3 steps 8-11: store (S_{k-1}, U_{k-1}, S_k), or its delayed form
+            # (NaN rows: nothing stored at that tick; the pool rejects them)
+            for j in ks:
+                n_tr += int(pool.add(tr_a[j], tr_u[j], tr_b[j]))
             if len(pool) >= cfg.learner.min_samples:
                 learner.fit(pool.snapshot())  # Alg. 3 step 13
         arr = np.concatenate(seg_rows) if seg_rows else np.empty((0, 5))

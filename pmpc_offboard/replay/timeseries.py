@@ -19,7 +19,10 @@ quantity, each on its own time stamps (topics come at 2-250 Hz). :func:`build_se
    recorded tick times (missing ticks become invalid points, see :func:`tick_grid`) and the
    state is taken from the rows at those times as is, with no interpolation
    (``FlightSeries.time_base == "recorded_ticks"``); otherwise the log is resampled like any
-   other (``"resampled"``);
+   other (``"resampled"``). On recorded ticks the log's ``input_delay_s`` column (the
+   sample -> in-effect delay d_k of each row's input, real-time flights) is kept, so the
+   transitions are rebuilt as ``ParallelMPC.step`` stored them with its delay compensation
+   (:func:`tick_transitions`);
 3. marks where the data are valid (no channel gap larger than a few of its own periods), where the
    vehicle was airborne, and splits segments at estimator resets and position jumps, so that the
    transitions (S_{k-1}, U_{k-1}, S_k) handed to the experience pool (eq. (7), Alg. 3 steps 7-12)
@@ -40,6 +43,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.layout import NU, NX, POS
+from pmpc_offboard.algorithm.parallel_mpc import MAX_DELAY_FRACTION, interpolate_state
 from pmpc_offboard.errors import InputError, LogFormatError
 
 _LOG = logging.getLogger(__name__)
@@ -138,6 +142,8 @@ class RawLog:
     missing_hint: dict[str, str] = field(default_factory=dict)  #: quantity -> what was looked for
     #: [s] a controller log's tick times (one per row): used as the time base if on the grid
     tick_t_s: FloatArray | None = None
+    #: [s] a controller log's sample -> in-effect delay of each row's input (vehicle time)
+    input_delay_s: Channel | None = None
 
 
 @dataclass(frozen=True)
@@ -146,7 +152,9 @@ class SeriesConfig:
 
     ``rate_hz``: uniform output rate (default 50 Hz, the control rate of DESIGN.md);
     ``include_ground``: keep segments on the ground / on the bench too;
-    ``min_segment_s``: shorter airborne stretches are dropped (too short to learn or predict from);
+    ``min_segment_s``: shorter airborne stretches are dropped (too short to learn or predict from;
+    not on a controller log's recorded ticks, where every stretch the live pool learned from is
+    kept);
     ``gap_periods`` / ``min_gap_s``: a channel is invalid where two consecutive samples are further
     apart than max(gap_periods * its median period, min_gap_s);
     ``jump_m``: a position step this much larger than the velocity explains is an estimator
@@ -210,7 +218,10 @@ class FlightSeries:
     - ``pos_sp_ned_m`` (T, 3), ``yaw_sp_rad`` (T,): position-controller setpoints (NaN if absent);
     - ``airborne`` (T,) bool; ``valid`` (T,) bool (all state channels fresh);
     - ``segment_id`` (T,) int: segment index, -1 outside every used segment;
-    - ``offboard`` (T,) bool or None: in OFFBOARD mode (None: the log has no flight mode).
+    - ``offboard`` (T,) bool or None: in OFFBOARD mode (None: the log has no flight mode);
+    - ``input_delay_s`` (T,) or None: [s] how long after the sample t_k the input ``u[k]`` took
+      effect (the controller log's ``input_delay_s``, recorded ticks only; NaN: unknown).
+      None: the inputs act at the sample instants (lockstep, or no such column).
 
     ``time_base``: ``"resampled"`` (interpolated onto the uniform grid) or ``"recorded_ticks"``
     (a controller log already on the grid: ``t_s`` are the recorded tick times and ``state`` the
@@ -238,6 +249,8 @@ class FlightSeries:
     time_base: str = TIME_BASE_RESAMPLED
     #: (T,) bool: the vehicle was in OFFBOARD mode; None if the log does not record the mode
     offboard: BoolArray | None = None
+    #: (T,) [s] sample -> in-effect delay of ``u`` per row; None: no delay (see above)
+    input_delay_s: FloatArray | None = None
 
     @property
     def dt_s(self) -> float:
@@ -272,8 +285,26 @@ class FlightSeries:
 
         These are the data pairs Alg. 3 steps 8-11 store in the experience pool (eq. (7)): at tick
         k the controller sees S_k and stores (S_{k-1}, U_{k-1}, S_k), U_{k-1} being the input in
-        force from t_{k-1} to t_k. Pairs whose input is not logged (NaN) are left out, as the
-        pool would reject them. ``interface`` is ``attitude`` (``u``) or ``rates`` (``u_rates``).
+        force from t_{k-1} to t_k; with recorded input delays (a real-time flight) the delayed
+        transitions ``ParallelMPC.step`` stored instead (:func:`tick_transitions`). Pairs whose
+        input is not logged (NaN) are left out, as the pool would reject them. ``interface`` is
+        ``attitude`` (``u``) or ``rates`` (``u_rates``).
+        """
+        s_prev, u_prev, s_next = self.tick_transitions(segment, interface)
+        ok = (
+            np.isfinite(s_prev).all(axis=1)
+            & np.isfinite(u_prev).all(axis=1)
+            & np.isfinite(s_next).all(axis=1)
+        )
+        return s_prev[ok].copy(), u_prev[ok].copy(), s_next[ok].copy()
+
+    def tick_transitions(
+        self, segment: Segment | int, interface: str = "attitude"
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Return the transition stored at each tick of a segment: (S_a, U, S_b), each (n-1, ·).
+
+        Row i is what the pool stores at the segment's tick i + 1 (NaN rows: none), see
+        :func:`tick_transitions`.
         """
         seg = self.segment_list[segment] if isinstance(segment, int) else segment
         if interface == "attitude":
@@ -282,15 +313,10 @@ class FlightSeries:
             u = self.u_rates
         else:
             raise InputError(f"interface must be 'attitude' or 'rates', got {interface!r}")
-        s = self.state[seg.start : seg.stop]
-        uu = u[seg.start : seg.stop]
-        s_prev, u_prev, s_next = s[:-1], uu[:-1], s[1:]
-        ok = (
-            np.isfinite(s_prev).all(axis=1)
-            & np.isfinite(u_prev).all(axis=1)
-            & np.isfinite(s_next).all(axis=1)
+        delay = None if self.input_delay_s is None else self.input_delay_s[seg.start : seg.stop]
+        return tick_transitions(
+            self.state[seg.start : seg.stop], u[seg.start : seg.stop], delay, self.dt_s
         )
-        return s_prev[ok].copy(), u_prev[ok].copy(), s_next[ok].copy()
 
     def require(self, mode: str) -> None:
         """Raise ``LogFormatError`` naming what is missing if ``mode`` cannot run on this log."""
@@ -488,9 +514,10 @@ def tick_grid(tick_t_s: ArrayLike, rate_hz: float) -> FloatArray | None:
     Consecutive ticks one period apart (within ``TICK_JITTER`` of a period: the tolerance with
     which ``ParallelMPC`` chains two steps into a transition) follow each other on the time
     base at their recorded times. A gap of m periods gets the m - 1 missing grid points; a gap
-    that is no whole number of periods gets one point in between, so no transition spans it
-    (missing points become invalid rows). Rows less than a period after the previous tick
-    (a stale-hold row at an old time) are not ticks. None when fewer than
+    that is no whole number of periods, or less than one (a real-time tick after a late sample,
+    which ``ParallelMPC`` does not chain either but starts a new chain from), gets one point in
+    between, so no transition spans it (missing points become invalid rows). The caller leaves
+    out rows that are no control steps (a controller log's stale holds). None when fewer than
     ``TICK_GRID_MIN_FRACTION`` of the row-to-row gaps are one period: jittery or other-rate
     ticks are resampled instead.
     """
@@ -505,11 +532,9 @@ def tick_grid(tick_t_s: ArrayLike, rate_hz: float) -> FloatArray | None:
     n_gaps = 0
     for tk in ticks[1:].tolist():
         gap = tk - out[-1]
-        if gap < dt - tol:
-            continue  # not a tick of this grid (e.g. a stale-hold row)
         n_gaps += 1
         m = round(gap / dt)
-        if abs(gap - m * dt) <= tol:
+        if m >= 1 and abs(gap - m * dt) <= tol:
             if m == 1:
                 n_one += 1
             out.extend(out[-1] + j * dt for j in range(1, m))
@@ -521,6 +546,58 @@ def tick_grid(tick_t_s: ArrayLike, rate_hz: float) -> FloatArray | None:
     if n_gaps == 0 or n_one < TICK_GRID_MIN_FRACTION * (ticks.size - 1):
         return None
     return np.asarray(out)
+
+
+def tick_transitions(
+    state: ArrayLike, u: ArrayLike, input_delay_s: ArrayLike | None, dt_s: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Return the transitions a pool stores along consecutive ticks: (S_a, U, S_b), (n-1, ·).
+
+    ``state`` (n, 12) and ``u`` (n, 4): S_k and the input sent at tick k, on consecutive
+    control ticks ``dt_s`` apart; ``input_delay_s`` (n,) [s]: d_k, how long after t_k the input
+    took effect (None: 0, the inputs act at the sample instants). Row k - 1 is what
+    ``ParallelMPC.step`` stores at tick k (Alg. 3 steps 7-12, eq. (7)), by the same rule:
+
+    - alpha_j = min(d_j / dt_s, ``MAX_DELAY_FRACTION``); when alpha_{k-1} = 0 and (k = 1 or
+      alpha_{k-2} = 0): (S_{k-1}, U_{k-1}, S_k);
+    - else, for k >= 2: the transition between the instants U_{k-2} and U_{k-1} took effect,
+      (interp(S_{k-2}, S_{k-1}, alpha_{k-2}), U_{k-2}, interp(S_{k-1}, S_k, alpha_{k-1}))
+      (``parallel_mpc.interpolate_state``: Euler angles along the short arc);
+    - else (k = 1 with a delay, or an unknown NaN delay): a NaN row (nothing stored).
+
+    Rows with a NaN state or input come out NaN where used (the pool rejects them).
+    """
+    s = np.asarray(state, dtype=float)
+    uu = np.asarray(u, dtype=float)
+    n = s.shape[0] if s.ndim == 2 else -1
+    if s.ndim != 2 or s.shape[1] != NX or uu.shape != (n, NU):
+        raise InputError(f"state must be (n, {NX}) and u (n, {NU}), got {s.shape}, {uu.shape}")
+    if not (math.isfinite(dt_s) and dt_s > 0.0):
+        raise InputError(f"dt_s must be finite and > 0, got {dt_s!r}")
+    m = max(n - 1, 0)
+    s_a, u_a, s_b = np.full((m, NX), np.nan), np.full((m, NU), np.nan), np.full((m, NX), np.nan)
+    if n < 2:
+        return s_a, u_a, s_b
+    if input_delay_s is None:
+        return s[:-1].copy(), uu[:-1].copy(), s[1:].copy()
+    d = np.asarray(input_delay_s, dtype=float).reshape(-1)
+    if d.shape != (n,):
+        raise InputError(f"input_delay_s must have shape ({n},), got {d.shape}")
+    if np.any(d[np.isfinite(d)] < 0.0):
+        raise InputError("input_delay_s must be >= 0 where finite")
+    # the same float operations as ParallelMPC._delay_fraction: bit-equal alphas
+    alpha = [min(v / dt_s, MAX_DELAY_FRACTION) if math.isfinite(v) else math.nan
+             for v in d.tolist()]
+    for k in range(1, n):
+        a1 = alpha[k - 1]
+        a2 = alpha[k - 2] if k >= 2 else None
+        if a1 == 0.0 and (a2 is None or a2 == 0.0):
+            s_a[k - 1], u_a[k - 1], s_b[k - 1] = s[k - 1], uu[k - 1], s[k]
+        elif a2 is not None and math.isfinite(a1) and math.isfinite(a2):
+            s_a[k - 1] = interpolate_state(s[k - 2], s[k - 1], a2)
+            u_a[k - 1] = uu[k - 2]
+            s_b[k - 1] = interpolate_state(s[k - 1], s[k], a1)
+    return s_a, u_a, s_b
 
 
 def _sample_exact(ch: Channel, t: FloatArray) -> FloatArray:
@@ -671,6 +748,17 @@ def build_series(raw: RawLog, cfg: SeriesConfig | None = None) -> FlightSeries:
     if raw.yaw_sp_rad is not None and raw.yaw_sp_rad.n > 0:
         yaw_sp = _interp_hold(raw.yaw_sp_rad, t)[:, 0]
 
+    input_delay = None
+    # a column of NaN only records no delay at all (e.g. ticks written without one): as absent
+    if raw.input_delay_s is not None and np.isfinite(raw.input_delay_s.values).any():
+        if exact:
+            # held like the input it belongs to (the same row, the same rule)
+            input_delay = _interp_hold(raw.input_delay_s, t)[:, 0]
+            sources["input_delay"] = raw.input_delay_s.source
+        elif np.nan_to_num(raw.input_delay_s.values).any():
+            warnings.append("input delays are used on recorded ticks only: resampled log,"
+                            " transitions taken at the sample instants")
+
     offboard = None
     if raw.offboard is not None and raw.offboard.n > 0:
         offboard = np.nan_to_num(_interp_hold(raw.offboard, t)[:, 0], nan=0.0) > 0.5
@@ -710,7 +798,9 @@ def build_series(raw: RawLog, cfg: SeriesConfig | None = None) -> FlightSeries:
     )
     breaks = np.zeros(n, dtype=bool)  # True at index i: a discontinuity between i-1 and i
     breaks[cut_idx[(cut_idx > 0) & (cut_idx < n)]] = True
-    n_min = max(2, math.ceil(cfg.min_segment_s * cfg.rate_hz))
+    # on recorded ticks every chained stretch counts, however short: the live pool learned
+    # from it (a real-time flight's late samples cut many short ones)
+    n_min = 2 if exact else max(2, math.ceil(cfg.min_segment_s * cfg.rate_hz))
     segs: list[Segment] = []
     segment_id = np.full(n, -1, dtype=np.int64)
     dropped = 0
@@ -731,7 +821,8 @@ def build_series(raw: RawLog, cfg: SeriesConfig | None = None) -> FlightSeries:
             f"{len(cuts)} estimator reset(s)/jump(s) found; {n_splits} split a used stretch"
         )
     if dropped:
-        warnings.append(f"{dropped} stretch(es) shorter than {cfg.min_segment_s} s dropped")
+        short = "of a single tick" if exact else f"shorter than {cfg.min_segment_s} s"
+        warnings.append(f"{dropped} stretch(es) {short} dropped")
     if not segs:
         warnings.append(
             "no airborne segment found"
@@ -778,4 +869,5 @@ def build_series(raw: RawLog, cfg: SeriesConfig | None = None) -> FlightSeries:
         segment_list=tuple(segs),
         time_base=TIME_BASE_TICKS if exact else TIME_BASE_RESAMPLED,
         offboard=offboard,
+        input_delay_s=input_delay,
     )

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import csv
 import logging
+import math
 import socket
 import subprocess
 import sys
@@ -18,10 +20,17 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from pmpc_offboard.metrics import tracking_metrics
 from pmpc_offboard.service.flight_config import FlightConfig
-from pmpc_offboard.service.runner import fly
+from pmpc_offboard.service.runner import fly, schedule_for
 
 log = logging.getLogger(__name__)
+
+#: [s] simulator time at which tracking (and the scenario's clock) starts: enough for the
+#: daemon to start (imports), connect, take off and reach the helix start on this machine
+BENCH_TRACK_START_S = 16.0
 
 
 def _free_udp_port() -> int:
@@ -37,6 +46,7 @@ async def bench_loop(
     step_in_thread: bool = True,
     out_dir: Path | None = None,
     scenario: str = "paper",
+    track_start_s: float = BENCH_TRACK_START_S,
 ) -> dict[str, Any]:
     """Fly ``duration_s`` of the helix at ``rate_hz`` against a real-time simulator process.
 
@@ -50,6 +60,9 @@ async def bench_loop(
         "--offboard-uri", f"udpout://127.0.0.1:{port}",
         "--gcs-uri", f"udpout://127.0.0.1:{gcs_sink}",
         "--speed", "1", "--scenario", scenario, "--no-status",
+        # the scenario clock starts when tracking does (the daemon holds until then), so its
+        # events fall at the same trajectory times as in the in-process reproduction
+        "--scenario-start", f"{track_start_s:g}",
     ]
     # The simulator must outlive no flight: started here, terminated in ``finally``.
     proc = subprocess.Popen(  # noqa: ASYNC220 - starting a process does not block
@@ -64,11 +77,15 @@ async def bench_loop(
             rate_hz=rate_hz,
             duration_s=duration_s,
             confirm_real_vehicle=True,  # a separate process: the daemon cannot tell it is a sim
+            track_start_s=track_start_s,
+            scenario=scenario,  # not used on the link: names the phases of the metrics
             step_in_thread=step_in_thread,
             overrun_abort_fraction=2.0,  # measure, do not abort
         )
         res = await fly(cfg, vehicle_uri=f"udpin://127.0.0.1:{port}", out_dir=out_dir)
         s = res.summary
+        # the daemon cannot know a separate simulator's scenario: phase the metrics here
+        scenario_metrics = _scenario_metrics(out_dir / "controller.csv", cfg)
         return {
             "rate_hz": rate_hz,
             "step_in_thread": step_in_thread,
@@ -81,7 +98,10 @@ async def bench_loop(
             "late_ticks": s["late_ticks"],
             "skipped_boundaries": s["skipped_boundaries"],
             "learner_updates": s["learner_updates"],
-            "rmse_m_full": s.get("rmse_m", {}).get("full"),
+            "rmse_m": scenario_metrics.get("rmse_m", s.get("rmse_m")),
+            "max_err_m": scenario_metrics.get("max_err_m"),
+            "step_overruns": s.get("step_overruns"),
+            "keepalives": s.get("keepalives"),
         }
     finally:
         proc.terminate()
@@ -93,6 +113,27 @@ async def bench_loop(
         if tmp is not None:
             with contextlib.suppress(OSError):
                 tmp.cleanup()
+
+
+def _scenario_metrics(controller_csv: Path, cfg: FlightConfig) -> dict[str, Any]:
+    """Return the tracking metrics of a flight log, phased by the simulator's scenario."""
+    t, pos, ref = [], [], []
+    try:
+        with controller_csv.open(newline="") as fh:
+            for row in csv.DictReader(fh):
+                tt = float(row["t_traj_s"])
+                if row["phase"] != "track" or not math.isfinite(tt):
+                    continue
+                t.append(tt)
+                pos.append([float(row[k]) for k in ("x_n_m", "y_e_m", "z_d_m")])
+                ref.append([float(row[k]) for k in ("ref_x_n_m", "ref_y_e_m", "ref_z_d_m")])
+    except (OSError, KeyError, ValueError) as exc:
+        log.warning("bench: cannot read %s for the tracking metrics (%s)", controller_csv, exc)
+        return {}
+    if not t:
+        return {}
+    schedule = schedule_for(cfg, is_simulator=True)
+    return tracking_metrics(np.array(t), np.array(pos), np.array(ref), schedule)
 
 
 def run(rates_hz: list[float], duration_s: float, step_in_thread: bool) -> list[dict[str, Any]]:

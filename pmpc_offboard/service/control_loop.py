@@ -415,14 +415,20 @@ class ControlLoop:
             if wake < deadline and self._mode is not LoopMode.OFF:
                 self._keepalive()
 
-    def _note_delay(self, latency_wall_s: float) -> None:
-        """Record the sample -> in-effect delay of the setpoint just sent (vehicle time, s)."""
+    def _note_delay(self, latency_wall_s: float) -> float:
+        """Record the sample -> in-effect delay of the setpoint just sent (vehicle time, s).
+
+        Returns the delay the pool will use for it (the next step's ``applied_delay_s``; 0.0
+        without delay compensation): ``controller.csv``'s ``input_delay_s``, from which a
+        replay rebuilds the pool's delayed transitions.
+        """
         if self.transport_delay_s is None or not math.isfinite(latency_wall_s):
-            return
+            return 0.0 if self._applied_delay_s is None else self._applied_delay_s
         d = max(0.0, latency_wall_s) * self.time_scale + self.transport_delay_s
         self._applied_delay_s = d
         prev = self._delay_ewma_s
         self._delay_ewma_s = d if prev is None else prev + _DELAY_EWMA_ALPHA * (d - prev)
+        return d
 
     def _keepalive(self) -> None:
         """Re-send the last setpoint unchanged (a step is still running a period after it).
@@ -514,7 +520,7 @@ class ControlLoop:
         safe = filter_setpoint(u_raw, self.interface, x, self.limits, hover)
         self._send(safe.u, t)
         done = self.clock()
-        self._note_delay(done - st.rx_s)
+        delay_s = self._note_delay(done - st.rx_s)
         self._last_tick_wall = done
         self._last_normal_tick_wall = done
         latency = done - st.rx_s
@@ -533,7 +539,8 @@ class ControlLoop:
         t_traj = self.plan.trajectory_time_s(t)
         if t_traj is not None:
             self.track_log.append((t_traj, x[POS].copy(), ref))
-        self._record(st, x, t, kind, u_raw, safe.u, int(safe.flags), res, step_s, latency, miss)
+        self._record(st, x, t, kind, u_raw, safe.u, int(safe.flags), res, step_s, latency, miss,
+                     delay_s)
 
     def _send(self, u: FloatArray, t_s: float) -> None:
         try:
@@ -562,6 +569,7 @@ class ControlLoop:
         step_s: float,
         latency_s: float,
         miss: bool,
+        input_delay_s: float = math.nan,
     ) -> None:
         if self.recorder is None:
             return
@@ -593,6 +601,7 @@ class ControlLoop:
                 pos_age_s=st.pos_age_s if st is not None else math.nan,
                 att_age_s=st.att_age_s if st is not None else math.nan,
                 deadline_miss=miss,
+                input_delay_s=input_delay_s,
             )
         )
 

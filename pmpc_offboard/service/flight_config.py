@@ -79,6 +79,13 @@ class FlightConfig:
     land_at_end: bool = True
     #: must be True to arm anything that is not the built-in simulator.
     confirm_real_vehicle: bool = False
+    #: opt-in resume path (issue #7 item 2, a daemon restarted mid-flight): a vehicle found
+    #: armed and in the air in PX4's Hold (AUTO_LOITER) is taken back without an ARM or a
+    #: take-off (pre-stream holding the current position, OFFBOARD, hold, approach, track,
+    #: land); refused in AUTO_LAND/AUTO_RTL, while landing or descending, in a pilot's mode.
+    #: False: an armed vehicle is always refused (``supervisor.py``). A vehicle found disarmed
+    #: on the ground is flown normally either way.
+    resume_airborne: bool = False
     #: run ``ParallelMPC.step`` in a dedicated worker thread (True) or inline on the event loop.
     step_in_thread: bool = True
     #: delay compensation (``ParallelMPC.step(input_delay_s=...)``): the setpoint acts the
@@ -197,6 +204,9 @@ class FlightConfig:
                 raise ConfigError(f"{name} must be > 0")
         if not isinstance(self.trajectory, str) or not self.trajectory:
             raise ConfigError("trajectory must be a non-empty name")
+        if not isinstance(self.resume_airborne, bool):
+            raise ConfigError(f"resume_airborne must be true or false, got "
+                              f"{self.resume_airborne!r}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed must be an int >= 0, got {self.seed!r}")
 

@@ -322,7 +322,8 @@ def _first_leaf(eg: BaseExceptionGroup) -> BaseException:
     return exc
 
 
-def _schedule_for(cfg: FlightConfig, is_simulator: bool) -> PhaseSchedule:
+def schedule_for(cfg: FlightConfig, is_simulator: bool) -> PhaseSchedule:
+    """Return the metric phases of a flight: the scenario's events on the built-in simulator."""
     if not is_simulator:
         return PhaseSchedule(change_t_s=None, disturbance_t_s=None)
     from sim_bridge.scenario import named_scenario
@@ -528,7 +529,7 @@ async def fly(
             loop.remove_signal_handler(sig)
         link.close()
         tlog.close()
-    summary = summarize(flight, report, _schedule_for(cfg, is_sim))
+    summary = summarize(flight, report, schedule_for(cfg, is_sim))
     (out_dir / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
     log.info("flight %s: %s", report.outcome, report.reason)
     return FlightSummary(report.outcome, report.reason, out_dir, summary)
@@ -581,6 +582,10 @@ def add_fly_arguments(p: Any) -> None:
                    help="live console view (default: on when stderr is a terminal)")
     p.add_argument("--confirm-real-vehicle", action="store_true",
                    help="required to arm anything that is not the built-in simulator")
+    p.add_argument("--resume-airborne", action="store_true", default=None,
+                   help="take back a vehicle found armed and in the air in PX4's Hold "
+                        "(AUTO_LOITER), e.g. after a daemon restart: no ARM, no take-off; "
+                        "refused while PX4 lands or returns (AUTO_LAND, AUTO_RTL)")
     p.add_argument("--model", metavar="CKPT",
                    help="warm-start the learner from a `replay --mode fit` checkpoint (model.npz)")
     p.add_argument("--signing-key", metavar="FILE",
@@ -631,6 +636,7 @@ def config_from_args(args: Any) -> FlightConfig:
         scenario=args.scenario,
         confirm_real_vehicle=True if args.confirm_real_vehicle else None,
         model_path=getattr(args, "model", None),
+        resume_airborne=True if getattr(args, "resume_airborne", None) else None,
     )
 
 

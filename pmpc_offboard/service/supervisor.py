@@ -15,6 +15,43 @@ Safety (issue #5 item 3):
 - a stop request (Ctrl-C / SIGTERM): land (AUTO.LAND), wait for the landing and the disarm,
   finish the logs; the outcome is ``interrupted`` and the exit status 0;
 - arming anything but the built-in simulator needs ``confirm_real_vehicle``.
+
+A vehicle found **armed** is refused ("already armed: land and disarm it first", outcome
+``aborted``, exit 1) unless ``resume_airborne`` (``fly --resume-airborne``) is set. Then the
+**resume path** (issue #7 item 2, a daemon restarted mid-flight) takes back a vehicle that is
+armed, in the air (MAV_LANDED_STATE 2) and in PX4's Hold:
+
+connect -> wait for telemetry and the landed state -> resume checks -> pre-stream level hover
+setpoints (> 1 s; PX4 ignores them outside OFFBOARD) -> checks again -> OFFBOARD holding the
+position the vehicle is at *now* (no jump) -> hold ``RESUME_HOLD_S`` -> approach the reference
+start -> track for the configured duration -> land -> disarm -> summary (``resumed``).
+No ARM and no take-off command is ever sent on this path; ``track_start_s`` is ignored (the
+vehicle's clock has moved on: tracking starts after the approach).
+
+What it resumes from, and why (a PX4 user's expectations):
+
+- ``AUTO_LOITER`` (Hold): resumed. It is where PX4's offboard-loss failsafe leaves a vehicle
+  whose controller died (``COM_OBL_RC_ACT`` 5) and where an operator parks one; no human is
+  flying it and PX4 holds a valid position.
+- ``OFFBOARD``: another controller may still be streaming, or PX4 has not yet noticed that
+  ours died. The daemon sends nothing and waits up to ``RESUME_OFFBOARD_WAIT_S`` of vehicle time
+  for PX4's offboard-loss failsafe to leave OFFBOARD, then decides on the mode it went to; still
+  OFFBOARD: refused (two controllers must not fight).
+- ``AUTO_LAND``, ``AUTO_RTL``, ``AUTO_PRECLAND`` (a failsafe or an operator ends the flight),
+  MAV_LANDED_STATE 3/4 (taking off, landing), or sinking faster than ``RESUME_MAX_SINK_M_S``:
+  refused: PX4's decision to end the flight is never fought.
+- ``POSCTL``, ``ALTCTL``, ``MANUAL``, ``STABILIZED``, ``ACRO``, ``RATTITUDE``: a pilot has the
+  sticks (PX4's RC failsafe modes with RC present; ALTCTL is also PX4's fallback without a valid
+  position estimate): refused; switch to Hold to let the daemon resume.
+- ``AUTO_MISSION``, ``AUTO_TAKEOFF`` and anything else: refused (the vehicle is busy).
+- armed on the ground, outside the geofence, no landed state within ``phase_timeout_s``:
+  refused.
+
+A refusal sends no command at all: outcome ``aborted``, reason ``resume refused: ...``, exit
+status 1, logged at ERROR. Once the vehicle has shown OFFBOARD, the flight is like any other
+(takeover watch, stale failsafe, stop request = land). Before that, the daemon has not flown the
+vehicle and leaves it where PX4 holds it: a denied OFFBOARD is an ``aborted`` flight without a
+landing, a stop request an ``interrupted`` one without a landing.
 """
 
 from __future__ import annotations
@@ -35,13 +72,32 @@ from pmpc_offboard.errors import VehicleError
 from pmpc_offboard.service.control_loop import ControlLoop, LoopMode
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.plan import FlightPlan
+from pmpc_offboard.service.safety import clamp_to_geofence
 from pmpc_offboard.service.state_assembly import StateAssembler
 
 log = logging.getLogger(__name__)
 
 #: MAV_LANDED_STATE values.
+LANDED_UNDEFINED = 0
 LANDED_ON_GROUND = 1
 LANDED_IN_AIR = 2
+LANDED_TAKEOFF = 3
+LANDED_LANDING = 4
+
+#: PX4 modes (``codec.px4_mode_name``) the resume path takes a vehicle back from.
+RESUMABLE_MODES = ("AUTO_LOITER",)
+#: modes in which PX4 ends the flight (failsafe or operator): never resumed.
+LANDING_MODES = ("AUTO_LAND", "AUTO_RTL", "AUTO_PRECLAND")
+#: modes in which a pilot flies the vehicle with RC sticks: never resumed.
+PILOT_MODES = ("POSCTL", "ALTCTL", "MANUAL", "STABILIZED", "ACRO", "RATTITUDE")
+#: [s] vehicle time the resume path waits for PX4 to leave OFFBOARD (COM_OF_LOSS_T 1 s + margin).
+RESUME_OFFBOARD_WAIT_S = 3.0
+#: [m/s] a vehicle sinking faster than this (NED down velocity) is not resumed.
+RESUME_MAX_SINK_M_S = 0.3
+#: [s] vehicle time the resumed vehicle holds its position in OFFBOARD before the approach.
+RESUME_HOLD_S = 1.0
+#: reason prefix of every refusal of the resume path.
+RESUME_REFUSED = "resume refused"
 
 
 class Phase(StrEnum):
@@ -49,6 +105,8 @@ class Phase(StrEnum):
 
     CONNECT = "connect"
     WAIT_TELEMETRY = "wait_telemetry"
+    #: resume path: the vehicle was found armed in the air and is being taken back.
+    RESUME = "resume"
     PRESTREAM = "prestream"
     ARM = "arm"
     TAKEOFF = "takeoff"
@@ -159,6 +217,8 @@ class SupervisorReport:
     track_start_s: float | None = None
     track_end_s: float | None = None
     stale_limit_hit: bool = False
+    #: the flight took back a vehicle found armed in the air (resume path; no ARM, no take-off)
+    resumed: bool = False
 
 
 class Supervisor:
@@ -202,6 +262,8 @@ class Supervisor:
         #: from a heartbeat sent before the switch).
         self._seen_offboard = False
         self._expect_mode_exit = False
+        #: the resume path runs (set before its checks; see _graceful_land / _abort_safely)
+        self._resuming = False
         status.add_listener(self._on_status)
 
     # -- external requests ------------------------------------------------------------------
@@ -321,6 +383,9 @@ class Supervisor:
                 "refusing to arm a vehicle that is not the built-in simulator: set "
                 "confirm_real_vehicle (--confirm-real-vehicle) to fly it"
             )
+        if self.status.armed and cfg.resume_airborne:
+            await self._resume()
+            return
         if self.status.armed:
             raise VehicleError("the vehicle is already armed: land and disarm it first")
         self._set_phase(Phase.PRESTREAM)
@@ -348,21 +413,10 @@ class Supervisor:
         # Let the take-off settle (PX4 reaches its height, then loiters).
         await self._vehicle_sleep(0.5, "take-off settling")
 
-        self._set_phase(Phase.OFFBOARD)
-        x = self._state()
-        self.plan.hold(x[POS], float(x[YAW]))
-        self.loop.set_mode(LoopMode.TRACK)
-        self._commanding_offboard = True
-        await self._command("offboard", self.vehicle.set_mode_offboard())
-        await self._until(lambda: self.status.mode == "OFFBOARD", cfg.phase_timeout_s, "OFFBOARD")
+        await self._switch_offboard()
 
         if cfg.track_start_s is None:
-            self._set_phase(Phase.APPROACH)
-            x = self._state()
-            t_now = self.assembler.vehicle_time_s
-            dur = self.plan.approach(t_now, x[POS], float(x[YAW]), cfg.approach_speed_m_s)
-            await self._vehicle_sleep(dur + 1.0, "the approach")
-            t0 = self.assembler.vehicle_time_s
+            t0 = await self._approach()
         else:
             # Hold the take-off point until the scheduled start (the simulator's scenario clock
             # starts then too), like the in-process reproduction's initial hover.
@@ -373,6 +427,31 @@ class Supervisor:
                 log.warning("tracking starts %.2f s late (track_start_s %.2f s)", -wait_s, t0)
             else:
                 await self._vehicle_sleep(wait_s, "the scheduled track start")
+        await self._track_and_land(t0)
+
+    async def _switch_offboard(self) -> None:
+        """Hold the current position in TRACK mode, switch to OFFBOARD, wait for it."""
+        self._set_phase(Phase.OFFBOARD)
+        x = self._state()
+        self.plan.hold(x[POS], float(x[YAW]))
+        self.loop.set_mode(LoopMode.TRACK)
+        self._commanding_offboard = True
+        await self._command("offboard", self.vehicle.set_mode_offboard())
+        await self._until(lambda: self.status.mode == "OFFBOARD", self.config.phase_timeout_s,
+                          "OFFBOARD")
+
+    async def _approach(self) -> float:
+        """Fly straight to the reference start; return the vehicle time tracking starts [s]."""
+        self._set_phase(Phase.APPROACH)
+        x = self._state()
+        t_now = self.assembler.vehicle_time_s
+        dur = self.plan.approach(t_now, x[POS], float(x[YAW]), self.config.approach_speed_m_s)
+        await self._vehicle_sleep(dur + 1.0, "the approach")
+        return self.assembler.vehicle_time_s
+
+    async def _track_and_land(self, t0: float) -> None:
+        """Track from vehicle time ``t0`` for ``duration_s``, then land (or hold)."""
+        cfg = self.config
         self.plan.track(t0)
         self._set_phase(Phase.TRACK)
         self.report.track_start_s = self.assembler.vehicle_time_s
@@ -386,6 +465,88 @@ class Supervisor:
             self.plan.hold(x[POS], float(x[YAW]))
             return
         await self._land()
+
+    # -- the resume path (module docstring) ---------------------------------------------
+
+    def _resume_refusal(self) -> str | None:
+        """Return why the armed vehicle may not be resumed now, or None if it may."""
+        st = self.status
+        mode = st.mode
+        if not st.armed:
+            return "the vehicle disarmed"
+        if st.landed_state == LANDED_ON_GROUND:
+            return "the vehicle is armed on the ground: disarm it first"
+        if st.landed_state in (LANDED_TAKEOFF, LANDED_LANDING):
+            what = "taking off" if st.landed_state == LANDED_TAKEOFF else "landing"
+            return f"the vehicle is {what} (MAV_LANDED_STATE {st.landed_state}) in {mode}"
+        if st.landed_state != LANDED_IN_AIR:
+            return f"landed state {st.landed_state} unknown"
+        if mode in LANDING_MODES:
+            return (f"PX4 is in {mode} (a failsafe or an operator ends the flight): "
+                    "not fought")
+        if mode in PILOT_MODES:
+            return (f"{mode} is a pilot's mode (RC sticks): switch to Hold (AUTO_LOITER) "
+                    "to let the daemon resume")
+        if mode == "OFFBOARD":
+            return "another controller is still streaming setpoints in OFFBOARD"
+        if mode not in RESUMABLE_MODES:
+            return f"{mode} is not a hold the daemon resumes from (only {RESUMABLE_MODES})"
+        x = self._state()
+        sink = float(x[VEL][2])
+        if sink > RESUME_MAX_SINK_M_S:
+            return f"the vehicle is descending at {sink:.2f} m/s"
+        pos = np.asarray(x[POS], dtype=float)
+        inside = clamp_to_geofence(pos, self.plan.limits, self.plan.margin_m)
+        if float(np.linalg.norm(inside - pos)) > 1e-6:
+            return (f"the vehicle at {np.round(pos, 2).tolist()} m NED is outside the geofence "
+                    "(minus its margin): holding it there would be a jump")
+        return None
+
+    def _refuse_resume(self, why: str) -> VehicleError:
+        return VehicleError(f"{RESUME_REFUSED}: {why}")
+
+    async def _resume(self) -> None:
+        """Take back the vehicle found armed in the air (no ARM, no take-off), fly, land."""
+        cfg = self.config
+        self._resuming = True
+        self._set_phase(Phase.RESUME)
+        try:
+            await self._until(lambda: self.status.landed_state != LANDED_UNDEFINED,
+                              cfg.phase_timeout_s, "the landed state (EXTENDED_SYS_STATE)")
+        except VehicleError as exc:
+            raise self._refuse_resume(str(exc)) from exc
+        if self.status.mode == "OFFBOARD":
+            # PX4 leaves OFFBOARD COM_OF_LOSS_T after the dead daemon's last setpoint; wait for
+            # it (sending nothing) unless another controller keeps it there.
+            log.warning("vehicle found in OFFBOARD: waiting up to %.1f s for PX4's "
+                        "offboard-loss failsafe", RESUME_OFFBOARD_WAIT_S)
+            t_end = self.assembler.vehicle_time_s + RESUME_OFFBOARD_WAIT_S
+            wall = RESUME_OFFBOARD_WAIT_S / self.time_scale * 3.0 + cfg.phase_timeout_s
+            await self._until(lambda: self.status.mode != "OFFBOARD"
+                              or self.assembler.vehicle_time_s >= t_end, wall,
+                              "the vehicle to leave OFFBOARD")
+        why = self._resume_refusal()
+        if why is not None:
+            raise self._refuse_resume(why)
+        x = self._state()
+        self.report.resumed = True
+        log.warning("resuming the airborne vehicle in %s at %s m NED (no arm, no take-off)",
+                    self.status.mode, np.round(x[POS], 2).tolist())
+
+        self._set_phase(Phase.PRESTREAM)
+        self.plan.hold(x[POS], float(x[YAW]))
+        self.loop.set_mode(LoopMode.HOVER)
+        await self._vehicle_sleep(cfg.prestream_s, "the setpoint pre-stream")
+        why = self._resume_refusal()
+        if why is not None:
+            self.loop.set_mode(LoopMode.OFF)
+            raise self._refuse_resume(f"{why} (during the pre-stream)")
+
+        await self._switch_offboard()
+        self._set_phase(Phase.HOLD)
+        await self._vehicle_sleep(RESUME_HOLD_S, "the hold after resuming")
+        t0 = await self._approach()
+        await self._track_and_land(t0)
 
     async def _land(self) -> None:
         cfg = self.config
@@ -413,6 +574,14 @@ class Supervisor:
     async def _graceful_land(self) -> None:
         self.report.outcome = Outcome.INTERRUPTED
         self.report.reason = self.report.reason or f"stop requested in phase {self.phase}"
+        if self._resuming and not self._seen_offboard:
+            # Not taken back yet: PX4 keeps holding it; the daemon has nothing to land.
+            self.loop.stop_commanding("stop")
+            self._commanding_offboard = False
+            self.report.reason += f" before the vehicle was taken back: left in {self.status.mode}"
+            log.warning("%s", self.report.reason)
+            self._set_phase(Phase.DONE)
+            return
         try:
             if self.status.armed and self.status.in_air:
                 await self._land()
@@ -442,7 +611,14 @@ class Supervisor:
             log.warning("%s; leaving the vehicle to its operator", exc)
 
     async def _abort_safely(self) -> None:
-        """After an error: if we were commanding it in the air, hand it to PX4's land mode."""
+        """After an error: if we were commanding it in the air, hand it to PX4's land mode.
+
+        A resumed vehicle that never showed OFFBOARD is left in its Hold (we never flew it).
+        """
+        never_taken = self._resuming and not self._seen_offboard
+        if never_taken and self._commanding_offboard:
+            log.error("OFFBOARD not reached on resume: the vehicle stays in %s", self.status.mode)
+            self._commanding_offboard = False
         if self._commanding_offboard and self.status.armed and self.status.in_air:
             try:
                 await self._land()

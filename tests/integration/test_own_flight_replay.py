@@ -3,7 +3,9 @@
 One short lockstep flight of the built-in simulator (module fixture, ~15 s) is shared by:
 the checkpoint it leaves (``DIR/model.ckpt``, the live experience pool), the replay reader's
 transitions (the code path of ``replay --mode fit``), the ``.tlog`` read back by pymavlink, the
-warm start of ``fly --model DIR/model.ckpt`` and ``replay --mode shadow --trajectory``.
+warm start of ``fly --model DIR/model.ckpt`` and ``replay --mode shadow --trajectory``. One short
+real-time flight (~15 s wall) checks the same for the delayed transitions the pool stores when
+setpoints act d_k after their sample (``controller.csv``'s ``input_delay_s``).
 """
 
 from __future__ import annotations
@@ -96,6 +98,53 @@ def test_replayed_transitions_equal_the_live_pools(
         assert pool.s_next[i].tobytes() not in logged_states
         assert pool.s[i].tobytes() in logged_states
     assert len(pool) - len(missing) >= len(pool) - 1
+
+
+@pytest.fixture(scope="module")
+def realtime_flight(tmp_path_factory: pytest.TempPathFactory) -> FlightSummary:
+    out = tmp_path_factory.mktemp("own_flight_rt")
+    # a loaded machine may make steps late: that is part of what is replayed (held inputs,
+    # broken chains), so the overrun abort is off and the flight need not end "ok"
+    res = asyncio.run(fly(_cfg(sim_time_mode="realtime", overrun_abort_fraction=2.0),
+                          vehicle_uri=None, out_dir=out))
+    assert (out / FLIGHT_CHECKPOINT).exists(), res.reason
+    return res
+
+
+@pytest.mark.timeout(120)
+def test_realtime_flights_replay_the_pools_delayed_transitions(
+    realtime_flight: FlightSummary, tmp_path: Path
+) -> None:
+    d = realtime_flight.out_dir
+    # GIVEN the live pool of a real-time flight (setpoints act d_k after their sample)
+    _, pool = load_checkpoint(d / FLIGHT_CHECKPOINT)
+    assert len(pool) >= 100, "too short a flight to compare anything"
+    with (d / "controller.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    track = [float(r["input_delay_s"]) for r in rows if r["kind"] == "track"]
+    assert track and min(track) > 0.0, "real time: every track setpoint acts after its sample"
+    logged_states = {np.array([float(r[k]) for k in STATE_NAMES]).tobytes() for r in rows}
+    # its transitions are the delayed ones, between interpolated states, not logged rows
+    interpolated = sum(s.tobytes() not in logged_states for s in pool.s)
+    assert interpolated >= 0.9 * len(pool), (interpolated, len(pool))
+    # WHEN the flight directory is read as `replay --mode fit` reads it
+    series = read_log(d)
+    assert series.time_base == TIME_BASE_TICKS
+    assert series.input_delay_s is not None
+    parts = [series.transitions(seg, "attitude") for seg in series.segments()]
+    s_r, u_r, n_r = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    replayed = {_key(a, b, c) for a, b, c in zip(s_r, u_r, n_r, strict=True)}
+    run_replay(d, "fit", tmp_path / "fit")
+    _, fit_pool = load_checkpoint(tmp_path / "fit" / "model.npz")
+    assert {_key(a, b, c) for a, b, c in zip(fit_pool.s, fit_pool.u, fit_pool.s_next,
+                                             strict=True)} == replayed  # fmt: skip
+    # THEN every pool transition is among the replayed ones, bit for bit
+    missing = [
+        i
+        for i, (a, b, c) in enumerate(zip(pool.s, pool.u, pool.s_next, strict=True))
+        if _key(a, b, c) not in replayed
+    ]
+    assert not missing, f"{len(missing)} of {len(pool)} pool transitions not replayed: {missing}"
 
 
 @pytest.mark.timeout(60)

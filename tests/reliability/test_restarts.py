@@ -2,7 +2,9 @@
 
 Short CI versions of ``tools/soak.py --restarts K``: the SIGKILL soak with K = 3 runs by
 default (about 25 s wall), the graceful one (a whole take-off and landing per daemon, about
-18 s each) is marked slow. The unit tests check the counters and the log checks themselves
+18 s each) is marked slow. The resume soak (``--resume-airborne`` daemons take the vehicle
+back after each SIGKILL, about 13 s per daemon) runs with K = 1 by default (~30 s) and with
+K = 3 marked slow. The unit tests check the counters and the log checks themselves
 on synthetic input, so a second arm or a damaged log cannot go unnoticed.
 """
 
@@ -20,11 +22,14 @@ from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.reliability.restarts import (
     ALREADY_ARMED,
     CMD_ARM_DISARM,
+    CMD_TAKEOFF,
     CommandTap,
     RestartKind,
     RestartRecord,
     RestartSoakConfig,
     RestartSoakReport,
+    Sample,
+    _analyse,
     check_flight_dir,
     daemon_config_toml,
     format_restart_row,
@@ -44,6 +49,8 @@ from pmpc_offboard.service.recorder import COLUMNS
     ({"offboard_s": math.nan}, "offboard_s"),
     ({"kill_window_s": -1.0}, "kill_window_s"),
     ({"phase_timeout_s": 1.0}, "phase_timeout_s"),
+    # a failsafe into POSCTL leaves the vehicle to a pilot: the daemon would refuse to resume
+    ({"kind": "resume", "offboard_loss_action": 0}, "offboard_loss_action"),
 ])
 def test_config_rejects_bad_values_naming_the_field(kw, field):
     with pytest.raises(ConfigError, match=field):
@@ -57,6 +64,7 @@ def test_config_accepts_the_kind_as_text_and_the_daemon_toml_is_valid():
 
     cfg = RestartSoakConfig(kind="graceful", restarts=2)  # type: ignore[arg-type]
     assert cfg.kind is RestartKind.GRACEFUL
+    assert RestartSoakConfig(kind="resume").kind is RestartKind.RESUME  # type: ignore[arg-type]
     fc = FlightConfig.from_dict(tomllib.loads(daemon_config_toml(cfg))["fly"])
     assert fc.trajectory == "hover" and fc.confirm_real_vehicle
     assert fc.pmpc["train_every_ticks"] == 0
@@ -114,6 +122,59 @@ def test_second_arms_count_what_the_documented_path_does_not_allow():
     assert rep_g.data_lost == 1
     assert "second arms" in "\n".join(format_restart_table(rep_g))
     assert "FAILED" in format_restart_row(rep_g)
+
+
+def test_resume_soak_counts_any_arm_after_the_first_as_a_second_arm():
+    rec = [RestartRecord(i, "resume", Path(".")) for i in range(3)]
+    rep = RestartSoakReport(RestartSoakConfig(restarts=2, kind=RestartKind.RESUME),
+                            records=rec, arm_events=1)
+    assert rep.second_arms == 0
+    rep.arm_events = 2  # a resumed daemon re-armed after a disarm
+    assert rep.second_arms == 1 and not rep.ok
+
+
+# -- unit: the resume record's checks on synthetic input ------------------------------------
+
+
+def _resume_run(tmp: Path, commands: list[tuple[float, int, float]]):
+    """A stand-in for the soak's run: tapped fake vehicle, watcher samples, one flight dir."""
+    veh = _FakeVehicle()
+    veh.simulation.autopilot.armed = True
+    tap = CommandTap(veh)
+    nan = math.nan
+    for t, cmd, p1 in commands:
+        veh.simulation.t_s = t
+        veh.command_result(cmd, (p1, nan, nan, nan, nan, nan, nan))
+    # the vehicle holds (failsafe), is taken back into OFFBOARD at 1 s, tracks, is killed at 3 s
+    samples = [Sample(0.02 * i, "AUTO.LOITER" if i < 50 else "OFFBOARD", True, False,
+                      "offboard_loss" if i < 50 else None, (0.0, 0.0, -1.0 - 0.0001 * i))
+               for i in range(150)]
+    samples.insert(0, Sample(-0.02, "AUTO.LOITER", True, False, "offboard_loss",
+                             (0.0, 0.0, -1.0)))
+    run = SimpleNamespace(cfg=RestartSoakConfig(restarts=1, kind=RestartKind.RESUME), tap=tap,
+                          samples=samples)
+    out = _flight_dir(tmp, 150, cut=True)
+    rec = RestartRecord(1, "resume", out, spawn_t_s=0.0, end_t_s=2.99, reconnect_s=1.0,
+                        back_to_tracking_s=2.0, stopped_by="killed")
+    return run, rec
+
+
+def test_a_clean_resumed_daemon_passes_and_an_arm_or_takeoff_is_flagged(tmp_path):
+    # GIVEN a resumed daemon that only asked for streams and OFFBOARD (176)
+    run, rec = _resume_run(tmp_path / "a", [(0.1, 511, 32.0), (1.0, 176, 129.0)])
+    _analyse(run, rec, 3.0, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
+             resume_expected=True)
+    # THEN every expectation held; the switch moved the vehicle by 10 mm only
+    assert rec.ok, rec.problems
+    assert rec.offboard_entries == 1 and rec.arm_commands == 0
+    assert rec.switch_dev_m == pytest.approx(0.01, abs=0.006)
+    # GIVEN one that re-armed the airborne vehicle and sent a take-off
+    run, rec = _resume_run(tmp_path / "b", [(0.5, CMD_ARM_DISARM, 1.0), (0.6, CMD_TAKEOFF, 0.0)])
+    _analyse(run, rec, 3.0, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
+             resume_expected=True)
+    # THEN both are problems and the arm counts as an arm while armed
+    text = "; ".join(rec.problems)
+    assert "ARM command" in text and "take-off" in text and rec.arms_while_armed == 1
 
 
 # -- unit: flight directory checks ----------------------------------------------------------
@@ -229,3 +290,44 @@ async def test_graceful_restarts_land_then_each_daemon_arms_once(tmp_path):
         assert r.touchdowns == 1 and r.landed_disarmed_at_end
         assert r.pos_error_max_m < 0.5
     assert rep.arm_events == 4 and rep.arms_while_armed == 0
+
+
+def _assert_resumed(rep: RestartSoakReport) -> None:
+    table = "\n".join(format_restart_table(rep))
+    _assert_soak(rep)
+    first, restarted = rep.records[0], rep.records[1:]
+    # the only arm of the whole run: daemon 0, from the ground
+    assert first.arm_events == 1 and rep.arm_events == 1 and rep.arms_while_armed == 0, table
+    for r in restarted:
+        # every restarted daemon took the holding vehicle back: no ARM, one OFFBOARD switch,
+        # tracking again, no jump at the switch, a small error after the recovery
+        assert r.arm_commands == 0 and r.offboard_entries == 1, table
+        assert math.isfinite(r.back_to_tracking_s) and r.back_to_tracking_s < 15.0, table
+        assert r.switch_dev_m < 0.1 and r.pos_error_max_m < 0.5, table
+    for r in restarted[:-1]:
+        assert r.stopped_by == "killed" and r.failsafe == "offboard_loss", table
+    last = restarted[-1]
+    # the last one lands and disarms like a normal flight and its summary says it resumed
+    assert last.stopped_by == "terminated" and last.returncode == 0, table
+    assert last.outcome == "interrupted" and last.resumed is True, table
+    assert last.landed_disarmed_at_end and last.touchdowns == 1, table
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(120)
+async def test_a_resumed_daemon_takes_the_flying_vehicle_back_without_a_second_arm(tmp_path):
+    # GIVEN a daemon (with --resume-airborne) flying the vehicle in OFFBOARD
+    cfg = RestartSoakConfig(restarts=1, kind=RestartKind.RESUME, offboard_s=1.0, seed=3)
+    # WHEN it is SIGKILLed (PX4's failsafe holds) and a new one started with the flag
+    rep = await run_restart_soak(cfg, tmp_path)
+    # THEN the new one flies the vehicle again without arming it, and lands it at the end
+    _assert_resumed(rep)
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+async def test_resume_restarts_k3(tmp_path):
+    cfg = RestartSoakConfig(restarts=3, kind=RestartKind.RESUME, offboard_s=1.0, seed=4)
+    rep = await run_restart_soak(cfg, tmp_path)
+    _assert_resumed(rep)

@@ -8,6 +8,7 @@ apart the reader uses them as the time base as recorded, so the transitions it d
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -61,21 +62,42 @@ def _write(path: Path, times: np.ndarray, x: np.ndarray, u: np.ndarray,
 
 def test_tick_grid_keeps_recorded_times_and_marks_missing_ticks() -> None:
     # GIVEN lockstep-like ticks with the 1 ms jitter seen at phase changes, one lost tick,
-    # a stale-hold row at an old time and a gap that is no whole number of periods
+    # a real-time tick 0.3 periods after the previous one (after a late sample) and a gap that
+    # is no whole number of periods
     ticks = [8.119 + DT * i for i in range(50)]
     ticks[4] += 0.001  # within a quarter period: still the next tick
     del ticks[6]  # lost
-    stale = ticks[-1] + 0.3 * DT
-    odd = ticks[-1] + 1.5 * DT
-    grid = tick_grid(np.asarray([*ticks, stale, odd]), 50.0)
-    # THEN every tick is on the time base at its recorded time, the stale row is not
+    early = ticks[-1] + 0.3 * DT
+    odd = early + 1.5 * DT
+    grid = tick_grid(np.asarray([*ticks, early, odd]), 50.0)
+    # THEN every tick is on the time base at its recorded time
     assert grid is not None
-    for v in [*ticks, odd]:
+    for v in [*ticks, early, odd]:
         assert v in grid
-    assert stale not in grid
-    # and there is one point for the lost tick and one inside the 1.5-period gap
-    assert grid.size == len(ticks) + 1 + 1 + 1
+    # and there is one point for the lost tick, one before the early tick and one inside the
+    # 1.5-period gap (ParallelMPC chains neither)
+    assert grid.size == len(ticks) + 2 + 1 + 1 + 1
     assert np.all(np.diff(grid) > 0)
+    i = int(np.flatnonzero(grid == early)[0])
+    assert grid[i - 1] < early and grid[i - 2] == ticks[-1]
+
+
+def test_stale_hold_rows_are_no_ticks(tmp_path: Path) -> None:
+    # GIVEN a log with a stale-hold row between two ticks (it re-sends at the newest sample's
+    # time, here 0.3 periods after the last tick; the controller is not stepped)
+    n = 200
+    x, u = _flight(n, seed=7)
+    times = 8.119 + DT * np.arange(n)
+    with ControllerLog(tmp_path / "controller.csv") as rec:
+        for i in range(n):
+            rec.write(_record(float(times[i]), x[i], u[i]))
+            if i == 100:
+                stale = _record(float(times[i]) + 0.3 * DT, x[i] + 1.0, u[i])
+                rec.write(replace(stale, kind="stale_hold"))
+    s = read_log(tmp_path)
+    # THEN it is not on the time base, and the ticks around it chain as recorded
+    assert s.time_base == TIME_BASE_TICKS
+    assert np.array_equal(s.t_s, times) and np.array_equal(s.state, x)
 
 
 def test_tick_grid_refuses_jittery_ticks() -> None:
@@ -148,3 +170,24 @@ def test_a_lost_tick_breaks_the_chain(tmp_path: Path) -> None:
     assert sp.shape[0] == n - 1 - 2
     before, after = x[lost - 1], x[lost + 1]
     assert not any((a == before).all() and (b == after).all() for a, b in zip(sp, sn, strict=True))
+
+
+def test_a_log_of_mostly_hover_rows_keeps_every_row(tmp_path: Path) -> None:
+    # GIVEN a short flight's log: most rows hover (empty status and model source), a stale
+    # hold at the same time stamp as the tick before it (a repeated time)
+    n = 200
+    x, u = _flight(n, seed=8)
+    times = 8.119 + DT * np.arange(n)
+    with ControllerLog(tmp_path / "controller.csv") as rec:
+        for i in range(n):
+            r = _record(float(times[i]), x[i], u[i])
+            rec.write(r if i >= 150 else replace(r, kind="hover", status="", model_source=""))
+            if i == 160:
+                rec.write(replace(r, kind="stale_hold", status="", model_source=""))
+    s = read_log(tmp_path)
+    # THEN no row is taken for a cut line, and the ticks replay as recorded
+    assert s.frames_skipped == 0, s.warnings
+    assert s.time_base == TIME_BASE_TICKS
+    assert np.array_equal(s.state, x)
+    sp, up, sn = s.transitions(s.segment_list[0])
+    assert np.array_equal(sp, x[:-1]) and np.array_equal(up, u[:-1]) and np.array_equal(sn, x[1:])

@@ -259,3 +259,159 @@ async def test_overrun_lands_instead_of_flying_on_held_inputs():
     assert "land" in vehicle.commands and not vehicle.armed
     # every tick over budget flew on the previous (held) setpoint: counted as overruns
     assert loop.stats.skipped_boundaries + loop.stats.step_overruns > 25
+
+
+# -- the resume path (issue #7 item 2: a daemon restarted mid-flight) ------------------------
+
+HOLD_NED_M = (0.9, 0.1, -1.2)
+
+
+def airborne(vehicle, mode="AUTO_LOITER", landed_state=2, vel=(0.0, 0.0, 0.0)):
+    """Put the fake vehicle where a dead daemon left it: armed, in the air, in ``mode``."""
+    vehicle.armed = True
+    vehicle.mode = mode
+    vehicle.landed_state = landed_state
+    vehicle.pos = np.array(HOLD_NED_M)
+    vehicle.vel = np.array(vel, dtype=float)
+
+
+@pytest.mark.timeout(60)
+async def test_resume_takes_back_a_holding_vehicle_without_arming():
+    # GIVEN a vehicle armed and holding (AUTO_LOITER) in the air, and a daemon with the flag
+    sup, loop, vehicle = build(resume_airborne=True)
+    airborne(vehicle)
+    positions = []
+
+    async def watch():
+        while True:
+            positions.append((str(sup.phase), vehicle.mode, vehicle.pos.copy()))
+            await asyncio.sleep(0.01 / SPEED)
+
+    # WHEN it flies
+    report = await fly(sup, loop, vehicle, during=watch)
+    # THEN it resumed: no ARM, no take-off, one OFFBOARD switch, the track, a landing
+    assert report.outcome is Outcome.COMPLETED and report.resumed, report.reason
+    phases = [p for _, p in report.phases]
+    assert phases == ["wait_telemetry", "resume", "prestream", "offboard", "hold", "approach",
+                      "track", "land", "disarm", "done"]
+    assert "arm" not in vehicle.commands and "takeoff" not in vehicle.commands
+    assert vehicle.commands.count("offboard") == 1 and "land" in vehicle.commands
+    assert not vehicle.armed and vehicle.landed_state == 1
+    # setpoints were streamed > 1 s (vehicle time) before the switch, as level hover setpoints
+    pre = [s for s in vehicle.sent if s.mode == "AUTO_LOITER"]
+    assert pre and pre[-1].t_vehicle_s - pre[0].t_vehicle_s > 1.0
+    assert all(s.u[0] == pytest.approx(0.4) and s.u[1] == 0.0 and s.u[2] == 0.0 for s in pre)
+    # the vehicle held where it was when it was taken (no jump at the switch)
+    held = [p for ph, m, p in positions if m == "OFFBOARD" and ph in ("offboard", "hold")]
+    assert held
+    dev = max(float(np.linalg.norm(p - np.array(HOLD_NED_M))) for p in held)
+    assert dev < 0.05
+    assert report.track_end_s - report.track_start_s == pytest.approx(3.0, abs=0.1)
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("mode, landed_state, vel, why", [
+    ("AUTO_LAND", 2, (0.0, 0.0, 0.0), "AUTO_LAND"),
+    ("AUTO_RTL", 2, (0.0, 0.0, 0.0), "AUTO_RTL"),
+    ("AUTO_LOITER", 4, (0.0, 0.0, 0.0), "landing"),
+    ("AUTO_LOITER", 2, (0.0, 0.0, 0.6), "descending"),
+    ("POSCTL", 2, (0.0, 0.0, 0.0), "pilot"),
+    ("ALTCTL", 2, (0.0, 0.0, 0.0), "pilot"),
+    ("AUTO_MISSION", 2, (0.0, 0.0, 0.0), "not a hold"),
+    ("AUTO_LOITER", 1, (0.0, 0.0, 0.0), "on the ground"),
+])
+async def test_resume_refuses_a_vehicle_px4_lands_returns_or_a_pilot_flies(
+    mode, landed_state, vel, why
+):
+    # GIVEN an armed vehicle in a mode (or state) the daemon must not take
+    sup, loop, vehicle = build(resume_airborne=True)
+    airborne(vehicle, mode, landed_state, vel)
+    # freeze the fake's physics for modes it does not simulate (AUTO_LAND would land it)
+    vehicle._physics = lambda dt: None
+    # WHEN the daemon starts with --resume-airborne
+    report = await fly(sup, loop, vehicle)
+    # THEN it refuses with a clear reason, sends no command and no setpoint
+    assert report.outcome is Outcome.ABORTED and not report.resumed
+    assert report.reason.startswith("resume refused") and why in report.reason
+    assert vehicle.commands == [] and vehicle.sent == []
+    assert vehicle.armed and vehicle.mode == mode
+
+
+@pytest.mark.timeout(30)
+async def test_without_the_flag_an_airborne_vehicle_is_still_refused():
+    sup, loop, vehicle = build()
+    airborne(vehicle)
+    report = await fly(sup, loop, vehicle)
+    assert report.outcome is Outcome.ABORTED and "already armed" in report.reason
+    assert vehicle.commands == [] and vehicle.sent == [] and not report.resumed
+    assert [p for _, p in report.phases] == ["wait_telemetry", "aborted"]
+
+
+@pytest.mark.timeout(60)
+async def test_resume_waits_for_px4_to_leave_offboard_after_the_old_daemon_died():
+    # GIVEN a vehicle still in OFFBOARD: the dead daemon's last setpoint was just now
+    sup, loop, vehicle = build(resume_airborne=True, duration_s=1.0)
+    airborne(vehicle, "OFFBOARD")
+    vehicle._u = np.array([0.4, 0.0, 0.0, 0.0])
+    vehicle.last_setpoint_t = 0.0
+    # WHEN the daemon starts: PX4's offboard-loss failsafe takes it to AUTO_LOITER after 1 s
+    report = await fly(sup, loop, vehicle)
+    # THEN the daemon sent nothing until then, and resumed from the hold
+    assert vehicle.failsafe == "offboard_loss"
+    assert report.outcome is Outcome.COMPLETED and report.resumed, report.reason
+    assert "arm" not in vehicle.commands and vehicle.commands.count("offboard") == 1
+    assert vehicle.sent[0].t_vehicle_s > 1.0 and vehicle.sent[0].mode == "AUTO_LOITER"
+
+
+@pytest.mark.timeout(30)
+async def test_resume_refuses_while_another_controller_streams_in_offboard():
+    sup, loop, vehicle = build(resume_airborne=True)
+    airborne(vehicle, "OFFBOARD")
+    vehicle._u = np.array([0.4, 0.0, 0.0, 0.0])
+
+    async def other_controller():
+        while True:
+            vehicle.last_setpoint_t = vehicle.t_s
+            await asyncio.sleep(0.02 / SPEED)
+
+    report = await fly(sup, loop, vehicle, during=other_controller)
+    assert report.outcome is Outcome.ABORTED and "another controller" in report.reason
+    assert vehicle.commands == [] and vehicle.sent == []
+    assert vehicle.mode == "OFFBOARD"
+
+
+@pytest.mark.timeout(30)
+async def test_stop_before_the_vehicle_was_taken_back_leaves_it_in_hold():
+    # GIVEN a resuming daemon WHEN a stop request comes during the pre-stream
+    sup, loop, vehicle = build(resume_airborne=True)
+    airborne(vehicle)
+
+    async def interrupt():
+        await until(lambda: sup.phase is Phase.PRESTREAM)
+        sup.request_stop()
+
+    report = await fly(sup, loop, vehicle, during=interrupt)
+    # THEN nothing is commanded: PX4 keeps holding the vehicle it never left
+    assert report.outcome is Outcome.INTERRUPTED and "left in AUTO_LOITER" in report.reason
+    assert vehicle.commands == [] and vehicle.armed and vehicle.mode == "AUTO_LOITER"
+
+
+@pytest.mark.timeout(60)
+async def test_with_the_flag_a_vehicle_on_the_ground_flies_a_normal_flight():
+    sup, loop, vehicle = build(resume_airborne=True, duration_s=1.0)
+    report = await fly(sup, loop, vehicle)
+    assert report.outcome is Outcome.COMPLETED and not report.resumed
+    assert vehicle.commands[:3] == ["arm", "takeoff", "offboard"]
+
+
+def test_resume_airborne_config_and_flag():
+    from pmpc_offboard.errors import ConfigError
+    from pmpc_offboard.service.runner import build_arg_parser, config_from_args
+
+    assert FlightConfig().resume_airborne is False
+    assert FlightConfig.from_dict({"resume_airborne": True}).resume_airborne is True
+    with pytest.raises(ConfigError, match="resume_airborne"):
+        FlightConfig(resume_airborne="yes")  # type: ignore[arg-type]
+    args = build_arg_parser().parse_args(["--resume-airborne"])
+    assert config_from_args(args).resume_airborne is True
+    assert config_from_args(build_arg_parser().parse_args([])).resume_airborne is False
