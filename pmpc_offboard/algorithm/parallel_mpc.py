@@ -107,7 +107,10 @@ def interpolate_state(a: FloatArray, b: FloatArray, alpha: float) -> FloatArray:
     """
     d = b - a
     d[_ANGLES] = (d[_ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
-    return np.asarray(a + alpha * d)
+    out = np.asarray(a + alpha * d)
+    # wrapped to [−π, π) like a measured state (the short arc may cross ±π)
+    out[_ANGLES] = (out[_ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
+    return out
 
 
 class ModelSource(StrEnum):
