@@ -367,6 +367,50 @@ def _slice(snap: PoolSnapshot, start: int, stop: int) -> PoolSnapshot:
     )
 
 
+def _fit_and_gate(
+    learner: Learner,
+    nominal: DiscreteModel,
+    cfg: PMPCConfig,
+    mpc: LinearTimeVaryingMPC,
+    snap: PoolSnapshot,
+    fits: int,
+) -> tuple[_Published | None, bool]:
+    """Fit on all but the newest held-out transitions and gate (Alg. 3 step 13, DESIGN.md).
+
+    Returns (what to publish or None, whether a fit happened). ``mpc`` only prepares the
+    per-model solve data of a model that passes (:meth:`LinearTimeVaryingMPC.prepare`).
+    """
+    n = len(snap)
+    n_hold = max(cfg.gate.min_holdout, round(cfg.gate.holdout_fraction * n))
+    use_gate = cfg.model_selection is ModelSelection.GATE
+    n_train = n - n_hold if use_gate else n
+    if n_train < cfg.min_train_samples:
+        return None, False
+    report = learner.fit(_slice(snap, 0, n_train), cfg.train_budget)
+    if getattr(report, "skipped", None):
+        _LOG.debug("fit skipped: %s", getattr(report, "skipped", ""))
+        return None, False
+    model = learner.model()
+    version = int(getattr(model, "version", fits + 1))
+    if cfg.model_selection is ModelSelection.LEARNED:
+        return _Published(model, version, None), True
+    if cfg.model_selection is ModelSelection.NOMINAL:
+        return _Published(None, version, None), True
+    domain = _training_domain(_slice(snap, 0, n_train))
+    hold = _slice(snap, n_train, n)
+    e_learned = gate_error(model, hold)
+    e_nominal = gate_error(nominal, hold)
+    newest = slice(max(0, len(hold) - _GAIN_POINTS), len(hold))
+    dev = input_gain_deviation(model, nominal, hold.s[newest], hold.u[newest])
+    use = e_learned < cfg.gate.margin * e_nominal and dev <= cfg.gate.max_input_gain_deviation
+    gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use), dev)
+    _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
+               e_nominal, "learned" if use else "nominal")
+    # the terminal DARE and sparsity probe of a new model, here and not on the control tick
+    prepared = mpc.prepare(model) if use else None
+    return _Published(model if use else None, version, gate, domain, prepared), True
+
+
 class ParallelMPC:
     """Alg. 3: owns the experience pool, the learner (in a worker or in line) and the MPC.
 
@@ -463,6 +507,21 @@ class ParallelMPC:
                 _LOG.warning("learner worker did not stop within %s s", timeout_s)
             self._thread = None
 
+    def counters(self) -> dict[str, int]:
+        """Return what happened to the transitions and models so far (summary.json)."""
+        return {
+            "fits": self.fits,
+            "pool_size": len(self.pool),
+            "skipped_transitions": self.skipped_transitions,
+            "transients_dropped": self.transients_dropped,
+            "changes_admitted": self.changes_admitted,
+            "frozen_rejected": self.frozen_rejected,
+            "out_of_domain_ticks": self.out_of_domain_ticks,
+            "revocations": self.revocations,
+            "prediction_failures": self.prediction_failures,
+            **{f"pool_rejected_{k}": int(v) for k, v in self.pool.rejected.items()},
+        }
+
     @property
     def worker_error(self) -> BaseException | None:
         """Return the last exception a fit raised (alias of ``training_error``)."""
@@ -478,37 +537,10 @@ class ParallelMPC:
     def _fit_and_gate(self, snap: PoolSnapshot) -> _Published | None:
         """Fit on all but the newest held-out transitions, gate, and return what to publish."""
         assert self.learner is not None
-        cfg = self.config
-        n = len(snap)
-        n_hold = max(cfg.gate.min_holdout, round(cfg.gate.holdout_fraction * n))
-        use_gate = cfg.model_selection is ModelSelection.GATE
-        n_train = n - n_hold if use_gate else n
-        if n_train < cfg.min_train_samples:
-            return None
-        report = self.learner.fit(_slice(snap, 0, n_train), cfg.train_budget)
-        if getattr(report, "skipped", None):
-            _LOG.debug("fit skipped: %s", getattr(report, "skipped", ""))
-            return None
-        self.fits += 1
-        model = self.learner.model()
-        version = int(getattr(model, "version", self.fits))
-        if cfg.model_selection is ModelSelection.LEARNED:
-            return _Published(model, version, None)
-        if cfg.model_selection is ModelSelection.NOMINAL:
-            return _Published(None, version, None)
-        domain = _training_domain(_slice(snap, 0, n_train))
-        hold = _slice(snap, n_train, n)
-        e_learned = gate_error(model, hold)
-        e_nominal = gate_error(self.nominal, hold)
-        newest = slice(max(0, len(hold) - _GAIN_POINTS), len(hold))
-        dev = input_gain_deviation(model, self.nominal, hold.s[newest], hold.u[newest])
-        use = e_learned < cfg.gate.margin * e_nominal and dev <= cfg.gate.max_input_gain_deviation
-        gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use), dev)
-        _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
-                   e_nominal, "learned" if use else "nominal")
-        # the terminal DARE and sparsity probe of a new model, here and not on the control tick
-        prepared = self.mpc.prepare(model) if use else None
-        return _Published(model if use else None, version, gate, domain, prepared)
+        pub, fitted = _fit_and_gate(self.learner, self.nominal, self.config, self.mpc, snap,
+                                    self.fits)
+        self.fits += int(fitted)
+        return pub
 
     def _guarded_fit(self, snap: PoolSnapshot) -> _Published | None:
         try:

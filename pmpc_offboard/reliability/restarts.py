@@ -286,7 +286,7 @@ class RestartRecord:
     csv_gap_s: float = math.nan
     tlog_gap_s: float = math.nan
     #: resume: [m] max distance of the vehicle from where it was at the spawn, from the spawn
-    #: to the first track row (the pre-stream, the OFFBOARD switch, the hold: no jump)
+    #: to the first approach row (the pre-stream, the OFFBOARD switch, the hold: no jump)
     switch_dev_m: float = math.nan
     #: resume: the daemon's summary says it resumed (None: no summary, it was killed)
     resumed: bool | None = None
@@ -765,8 +765,10 @@ def _analyse_resumed(run: _Run, rec: RestartRecord, win: list[Sample], rows: np.
         rec.pos_error_max_m = float(rows.max())
     if not (math.isfinite(rec.pos_error_max_m) and rec.pos_error_max_m < MAX_RECOVERY_ERROR_M):
         p.append(f"tracking error {rec.pos_error_max_m:.2f} m after resuming")
-    t_track = rec.spawn_t_s + rec.back_to_tracking_s
-    before = [s for s in win if s.t_s <= t_track] if math.isfinite(t_track) else win
+    # until the approach leg starts: pre-stream, OFFBOARD switch, hold (the approach itself
+    # moves it from the failsafe's hold point to the reference start)
+    t_end = _first_phase_t_s(rec.out_dir / "controller.csv", ("approach", "track"))
+    before = [s for s in win if s.t_s <= t_end] if math.isfinite(t_end) else win
     if before:
         dev = _distances(before, before[0].pos_ned_m)
         rec.switch_dev_m = float(dev.max())
@@ -778,6 +780,8 @@ def _analyse_resumed(run: _Run, rec: RestartRecord, win: list[Sample], rows: np.
         rec.resumed = bool(flag) if flag is not None else RESUME_PHASE in phases
         if not rec.resumed:
             p.append(f"summary does not say it resumed (phases {phases})")
+    # the failsafe found at the spawn is the previous daemon's: count only one after the stop
+    rec.failsafe = next((s.failsafe for s in win if s.t_s >= rec.end_t_s and s.failsafe), None)
     if rec.stopped_by == "killed":
         _check_kill(run.cfg, rec, t_stop_unix)
     elif rec.stopped_by == "terminated":
@@ -795,6 +799,22 @@ def _distances(samples: list[Sample], point: tuple[float, float, float]) -> np.n
         return np.zeros(0)
     pos = np.array([s.pos_ned_m for s in samples])
     return np.asarray(np.linalg.norm(pos - np.asarray(point), axis=1))
+
+
+def _first_phase_t_s(path: Path, phases: tuple[str, ...]) -> float:
+    """Return the vehicle time [s] of a controller log's first row in ``phases`` (NaN: none)."""
+    try:
+        lines = path.read_text(encoding="utf-8").split("\n")[:-1]
+    except OSError:
+        return math.nan
+    rows = list(csv.reader(lines))
+    if not rows or "phase" not in rows[0] or "t_vehicle_s" not in rows[0]:
+        return math.nan
+    i_ph, i_t = rows[0].index("phase"), rows[0].index("t_vehicle_s")
+    for r in rows[1:]:
+        if len(r) == len(rows[0]) and r[i_ph] in phases:
+            return float(r[i_t])
+    return math.nan
 
 
 def _track_errors(path: Path) -> np.ndarray:
@@ -907,7 +927,7 @@ def format_restart_table(report: RestartSoakReport) -> list[str]:
             end += " (refused: already armed)" if ALREADY_ARMED in r.reason else \
                 f" ({r.reason[:44]})"
         if cfg.kind is RestartKind.RESUME and r.index > 0:
-            end += f"; resumed, moved {_f(r.switch_dev_m, '.3f').strip()} m when taken back"
+            end += f"; resumed, moved {_f(r.switch_dev_m, '.3f').strip()} m until the approach"
         if r.failsafe:
             end += f"; vehicle {r.mode_at_end} (failsafe {r.failsafe})"
         tail = "; ".join(r.problems) if r.problems else f"ok  {end}"

@@ -1,7 +1,9 @@
 """Replay ``fit`` mode: run a logged flight through the experience pool and the learner offline.
 
 The transitions of every airborne segment, in time order, go into an ``ExperiencePool`` of
-capacity 𝒩 exactly as Alg. 3 steps 7–12 would have stored them online (eq. (7)); the artificial
+capacity 𝒩 exactly as Alg. 3 steps 7–12 would have stored them online (eq. (7); with a
+real-time flight's recorded input delays, the delayed transitions ``ParallelMPC.step`` stores,
+``FlightSeries.tick_transitions``); the artificial
 system (eq. (4)–(6)) is retrained on the pool every ``fit_every`` ticks (Alg. 3 step 13; online
 it trains continuously in a worker, so every few ticks is what it achieves in practice).
 

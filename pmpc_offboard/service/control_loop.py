@@ -488,7 +488,9 @@ class ControlLoop:
                 log.debug("tick at t=%.3f s: %s; previous setpoint resent", t, late)
                 u_raw = self._fallback_input(x, hover)
                 res = None
-            except Exception:
+            except Exception as exc:
+                if getattr(exc, "fatal", False):
+                    raise  # no later step can succeed (the controller process died): land
                 # A failing step is a bug or bad data: hover, count it, keep flying.
                 log.exception("ParallelMPC.step failed at t=%.3f s: hover setpoint", t)
                 self.stats.step_errors += 1

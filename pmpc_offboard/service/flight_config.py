@@ -95,6 +95,10 @@ class FlightConfig:
     #: delay then biases the learned input gains; README). Never used in lockstep.
     transport_delay_s: float = 0.002
     delay_compensation: bool = True
+    #: run the parallel MPC (pool and learner included) in a child process in real time, so the
+    #: step does not share an interpreter lock with the event loop (``controller_process.py``;
+    #: measured in README "Performance"). Lockstep flights keep it in a thread.
+    controller_process: bool = True
     #: [s] wall-clock watchdog: a control tick taking longer than this is logged as a stall.
     watchdog_stall_s: float = 0.5
     #: abort (land) when more than this fraction of the last 50 tick boundaries was lost while

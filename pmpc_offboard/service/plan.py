@@ -90,6 +90,10 @@ class FlightPlan:
         """Return the current segment."""
         return self._segment
 
+    def set_segment(self, segment: Segment) -> None:
+        """Adopt a segment decided elsewhere (the controller process mirrors the daemon's plan)."""
+        self._segment = segment
+
     def hold(self, pos_ned_m: ArrayLike, yaw_rad: float) -> None:
         """Switch to holding ``pos_ned_m`` (clamped into the fence) at ``yaw_rad``."""
         p = clamp_to_geofence(pos_ned_m, self.limits, self.margin_m)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import functools
 import json
 import logging
 import math
@@ -44,6 +45,7 @@ from pmpc_offboard.link.transport import MavlinkLink, SigningConfig, open_link
 from pmpc_offboard.metrics import PhaseSchedule, percentiles_ms, tracking_metrics
 from pmpc_offboard.replay.fit import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.service.control_loop import ControlLoop
+from pmpc_offboard.service.controller_process import ControllerProcess
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import ControllerLog, TlogRecorder
@@ -128,6 +130,19 @@ def build_pmpc_config(cfg: FlightConfig) -> PMPCConfig:
     return replace(base, mpc=mpc, mode=TrainingMode.WORKER)
 
 
+def build_nominal(
+    cfg: FlightConfig, model_params: QuadrotorParams | None = None, *, is_simulator: bool = True
+) -> Any:
+    """Return the flight's nominal model (see :func:`build_controller`)."""
+    base = model_params or dataclass_from_dict(QuadrotorParams, cfg.vehicle, "vehicle")
+    if is_simulator and cfg.sim_model_error_fraction > 0:
+        rng = np.random.default_rng(cfg.seed)
+        params = base.perturbed(rng, cfg.sim_model_error_fraction)
+    else:
+        params = base
+    return nominal_model(cfg.interface, params, 1.0 / cfg.rate_hz)
+
+
 def build_controller(
     cfg: FlightConfig,
     reference: Reference,
@@ -144,13 +159,7 @@ def build_controller(
     The learner is ``LearnerConfig.product()`` unless ``cfg.pmpc["learner"]`` overrides fields.
     """
     dt = 1.0 / cfg.rate_hz
-    base = model_params or dataclass_from_dict(QuadrotorParams, cfg.vehicle, "vehicle")
-    if is_simulator and cfg.sim_model_error_fraction > 0:
-        rng = np.random.default_rng(cfg.seed)
-        params = base.perturbed(rng, cfg.sim_model_error_fraction)
-    else:
-        params = base
-    nominal = nominal_model(cfg.interface, params, dt)
+    nominal = build_nominal(cfg, model_params, is_simulator=is_simulator)
     lcfg_table = {**vars(LearnerConfig.product()), **cfg.pmpc.get("learner", {})}
     lcfg = dataclass_from_dict(LearnerConfig, lcfg_table, "pmpc.learner")
     learner = ArtificialSystem(lcfg, interface=cfg.interface, dt_s=dt, nominal=nominal)
@@ -188,12 +197,22 @@ class Flight:
         self.limits = safety_limits(cfg)
         self.reference = build_reference(cfg)
         self.plan = FlightPlan(self.reference, self.limits)
-        self.pmpc, self.nominal = build_controller(cfg, self.plan, model_params,
-                                                   is_simulator=is_simulator)
+        lockstep = is_simulator and cfg.sim_time_mode == "lockstep"
+        self.pmpc: ParallelMPC | ControllerProcess
+        if cfg.controller_process and not lockstep:
+            # the step gets its own interpreter lock (controller_process.py)
+            self.pmpc = ControllerProcess(
+                functools.partial(build_controller, cfg, self.plan, model_params,
+                                  is_simulator=is_simulator),
+                self.plan,
+            )
+            self.nominal = build_nominal(cfg, model_params, is_simulator=is_simulator)
+        else:
+            self.pmpc, self.nominal = build_controller(cfg, self.plan, model_params,
+                                                       is_simulator=is_simulator)
         self.vehicle = Px4Vehicle(client, takeoff_alt_m=cfg.takeoff_alt_m,
                                   home_alt_amsl_m=home_alt_amsl_m)
         self.recorder = ControllerLog(out_dir / "controller.csv")
-        lockstep = is_simulator and cfg.sim_time_mode == "lockstep"
         self.loop = ControlLoop(
             controller=self.pmpc,
             assembler=self.assembler,
@@ -307,11 +326,16 @@ class Flight:
             raise
         finally:
             self.loop.close()
-            self.pmpc.close()
-            self.recorder.close()
-            # the live pool, in `replay --mode fit`'s checkpoint format (never raises)
-            self.checkpoint = save_flight_checkpoint(
-                self.out_dir / FLIGHT_CHECKPOINT, self.pmpc, source=str(self.out_dir))
+            if isinstance(self.pmpc, ControllerProcess):
+                # the child writes the live pool (it holds it) as it stops
+                self.checkpoint = self.pmpc.close(self.out_dir / FLIGHT_CHECKPOINT)
+                self.recorder.close()
+            else:
+                self.pmpc.close()
+                self.recorder.close()
+                # the live pool, in `replay --mode fit`'s checkpoint format (never raises)
+                self.checkpoint = save_flight_checkpoint(
+                    self.out_dir / FLIGHT_CHECKPOINT, self.pmpc, source=str(self.out_dir))
         return report
 
 
@@ -362,6 +386,8 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "late_ticks": st.deadline_misses,
         "skipped_boundaries": st.skipped_boundaries,
         "learner_updates": int(getattr(flight.pmpc, "fits", 0)),
+        # the experience pool's and gate's counters (transitions skipped, transients dropped...)
+        "learner": flight.pmpc.counters(),
         "checkpoint": flight.checkpoint,
         "model_versions": sorted(st.model_versions),
         "fallbacks": st.fallbacks,
@@ -374,6 +400,7 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "safety_limited": dict(st.safety_limited),
         "stale_events": st.stale_events,
         "stale_hold_ticks": st.stale_hold_ticks,
+        "resumed": bool(getattr(report, "resumed", False)),
         "stale_limit_hit": report.stale_limit_hit,
         "telemetry_dropped": dict(flight.assembler.dropped),
         "link": flight.client.link.stats.as_dict(),

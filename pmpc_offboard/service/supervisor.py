@@ -217,7 +217,8 @@ class SupervisorReport:
     track_start_s: float | None = None
     track_end_s: float | None = None
     stale_limit_hit: bool = False
-    #: the flight took back a vehicle found armed in the air (resume path; no ARM, no take-off)
+    #: the flight took back a vehicle found armed in the air (resume path; no ARM, no take-off):
+    #: set once the vehicle has shown OFFBOARD
     resumed: bool = False
 
 
@@ -529,20 +530,24 @@ class Supervisor:
         if why is not None:
             raise self._refuse_resume(why)
         x = self._state()
-        self.report.resumed = True
         log.warning("resuming the airborne vehicle in %s at %s m NED (no arm, no take-off)",
                     self.status.mode, np.round(x[POS], 2).tolist())
 
         self._set_phase(Phase.PRESTREAM)
         self.plan.hold(x[POS], float(x[YAW]))
         self.loop.set_mode(LoopMode.HOVER)
-        await self._vehicle_sleep(cfg.prestream_s, "the setpoint pre-stream")
+        # checked all along: a failsafe or an operator acting now stops the stream at once
+        t_end = self.assembler.vehicle_time_s + cfg.prestream_s
+        wall = cfg.prestream_s / self.time_scale * 3.0 + cfg.phase_timeout_s
+        await self._until(lambda: self.assembler.vehicle_time_s >= t_end
+                          or self._resume_refusal() is not None, wall, "the setpoint pre-stream")
         why = self._resume_refusal()
         if why is not None:
-            self.loop.set_mode(LoopMode.OFF)
+            self.loop.stop_commanding("resume_refused")
             raise self._refuse_resume(f"{why} (during the pre-stream)")
 
         await self._switch_offboard()
+        self.report.resumed = True
         self._set_phase(Phase.HOLD)
         await self._vehicle_sleep(RESUME_HOLD_S, "the hold after resuming")
         t0 = await self._approach()

@@ -70,6 +70,7 @@ class Px4Vehicle:
         self.clock = clock
         self.setpoints_sent = 0
         self._have_quaternion = False
+        self._have_local_position = False
 
     # -- VehicleCommands ----------------------------------------------------------------------
 
@@ -135,6 +136,7 @@ class Px4Vehicle:
         """Feed one typed telemetry value into the assembler / status (no I/O)."""
         rx = self.clock()
         if isinstance(value, LocalPosition):
+            self._have_local_position = True
             assembler.on_position(PositionSample(
                 value.t_s, np.asarray(value.pos_ned_m), np.asarray(value.vel_ned_m_s), rx))
             notify()
@@ -147,7 +149,11 @@ class Px4Vehicle:
             assembler.on_attitude(AttitudeSample(
                 value.t_s, np.asarray(value.euler_rad), np.asarray(value.rates_frd_rad_s), rx))
             notify()
-        elif isinstance(value, Odometry):
+        elif isinstance(value, Odometry) and not (self._have_local_position
+                                                  and self._have_quaternion):
+            # ODOMETRY only stands in for the streams we asked for: PX4 sends it at its own
+            # rate and phase, and mixing it in made the state's sample times jitter (ticks 9-34
+            # ms apart where the streams were 20 ms; transitions then fell outside the period)
             assembler.on_position(PositionSample(
                 value.t_s, np.asarray(value.pos_ned_m), np.asarray(value.vel_ned_m_s), rx))
             assembler.on_attitude(AttitudeSample.from_quaternion(

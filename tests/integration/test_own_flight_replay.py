@@ -82,9 +82,10 @@ def test_replayed_transitions_equal_the_live_pools(
                                              strict=True)} == replayed  # fmt: skip
     # THEN every pool transition is among the replayed ones, bit for bit (repr in the CSV)
     with (d / "controller.csv").open() as fh:
-        logged_states = {
-            np.array([float(r[k]) for k in STATE_NAMES]).tobytes() for r in csv.DictReader(fh)
-        }
+        rows = list(csv.DictReader(fh))
+    logged_states = {np.array([float(r[k]) for k in STATE_NAMES]).tobytes() for r in rows}
+    # (lockstep: no delay compensation, every setpoint acts at its sample instant)
+    assert {r["input_delay_s"] for r in rows if r["kind"] in ("track", "hover")} == {"0.0"}
     missing = [
         i
         for i, (a, b, c) in enumerate(zip(pool.s, pool.u, pool.s_next, strict=True))

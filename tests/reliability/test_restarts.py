@@ -136,7 +136,8 @@ def test_resume_soak_counts_any_arm_after_the_first_as_a_second_arm():
 # -- unit: the resume record's checks on synthetic input ------------------------------------
 
 
-def _resume_run(tmp: Path, commands: list[tuple[float, int, float]]):
+def _resume_run(tmp: Path, commands: list[tuple[float, int, float]], *,
+                failsafe_after_kill: bool = True):
     """A stand-in for the soak's run: tapped fake vehicle, watcher samples, one flight dir."""
     veh = _FakeVehicle()
     veh.simulation.autopilot.armed = True
@@ -145,15 +146,30 @@ def _resume_run(tmp: Path, commands: list[tuple[float, int, float]]):
     for t, cmd, p1 in commands:
         veh.simulation.t_s = t
         veh.command_result(cmd, (p1, nan, nan, nan, nan, nan, nan))
-    # the vehicle holds (failsafe), is taken back into OFFBOARD at 1 s, tracks, is killed at 3 s
-    samples = [Sample(0.02 * i, "AUTO.LOITER" if i < 50 else "OFFBOARD", True, False,
-                      "offboard_loss" if i < 50 else None, (0.0, 0.0, -1.0 - 0.0001 * i))
-               for i in range(150)]
+    # the vehicle holds (the previous daemon's failsafe), is taken back into OFFBOARD at 1 s,
+    # tracks, is killed at 2.99 s, and PX4's failsafe holds it again from 3 s
+    def mode(i: int) -> str:
+        return "OFFBOARD" if 50 <= i < 150 else "AUTO.LOITER"
+
+    def fs(i: int) -> str | None:
+        return "offboard_loss" if i < 50 or (i >= 150 and failsafe_after_kill) else None
+
+    samples = [Sample(0.02 * i, mode(i), True, False, fs(i), (0.0, 0.0, -1.0 - 0.0001 * i))
+               for i in range(160)]
     samples.insert(0, Sample(-0.02, "AUTO.LOITER", True, False, "offboard_loss",
                              (0.0, 0.0, -1.0)))
     run = SimpleNamespace(cfg=RestartSoakConfig(restarts=1, kind=RestartKind.RESUME), tap=tap,
                           samples=samples)
     out = _flight_dir(tmp, 150, cut=True)
+    # the daemon's own phases: held until 2 s (pre-stream, OFFBOARD switch, hold), then tracked
+    csv_path = out / "controller.csv"
+    lines = csv_path.read_text().split("\n")
+    i_ph = list(COLUMNS).index("phase")
+    for k in range(1, 101):
+        cells = lines[k].split(",")
+        cells[i_ph] = "hold"
+        lines[k] = ",".join(cells)
+    csv_path.write_text("\n".join(lines))
     rec = RestartRecord(1, "resume", out, spawn_t_s=0.0, end_t_s=2.99, reconnect_s=1.0,
                         back_to_tracking_s=2.0, stopped_by="killed")
     return run, rec
@@ -162,15 +178,21 @@ def _resume_run(tmp: Path, commands: list[tuple[float, int, float]]):
 def test_a_clean_resumed_daemon_passes_and_an_arm_or_takeoff_is_flagged(tmp_path):
     # GIVEN a resumed daemon that only asked for streams and OFFBOARD (176)
     run, rec = _resume_run(tmp_path / "a", [(0.1, 511, 32.0), (1.0, 176, 129.0)])
-    _analyse(run, rec, 3.0, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
+    _analyse(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
              resume_expected=True)
     # THEN every expectation held; the switch moved the vehicle by 10 mm only
     assert rec.ok, rec.problems
     assert rec.offboard_entries == 1 and rec.arm_commands == 0
     assert rec.switch_dev_m == pytest.approx(0.01, abs=0.006)
+    assert rec.failsafe == "offboard_loss"
+    # GIVEN the same, but no failsafe after the kill (only the previous daemon's at the spawn)
+    run, rec = _resume_run(tmp_path / "c", [(1.0, 176, 129.0)], failsafe_after_kill=False)
+    _analyse(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
+             resume_expected=True)
+    assert "no offboard-loss failsafe after the kill" in rec.problems
     # GIVEN one that re-armed the airborne vehicle and sent a take-off
     run, rec = _resume_run(tmp_path / "b", [(0.5, CMD_ARM_DISARM, 1.0), (0.6, CMD_TAKEOFF, 0.0)])
-    _analyse(run, rec, 3.0, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
+    _analyse(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
              resume_expected=True)
     # THEN both are problems and the arm counts as an arm while armed
     text = "; ".join(rec.problems)

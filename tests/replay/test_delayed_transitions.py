@@ -136,8 +136,10 @@ def test_tick_transitions_follow_the_controllers_rule() -> None:
     for k in (1, 2):
         assert np.array_equal(sa[k - 1], s[k - 1]) and np.array_equal(ua[k - 1], u[k - 1])
         assert np.array_equal(sb[k - 1], s[k])
-    # tick 3: U_1 from its instant (alpha 0) to U_2's (alpha 0.25)
-    assert np.array_equal(sa[2], s[1]) and np.array_equal(ua[2], u[1])
+    # tick 3: U_1 from its instant (alpha 0: S_1, angles wrapped) to U_2's (alpha 0.25)
+    assert np.allclose(sa[2], s[1], rtol=0.0, atol=1e-15)
+    assert np.array_equal(sa[2], interpolate_state(s[1], s[2], 0.0))
+    assert np.array_equal(ua[2], u[1])
     assert np.array_equal(sb[2], interpolate_state(s[2], s[3], 0.005 / DT))
     # tick 4: clipped alpha of the 40 ms delay; yaw interpolated the short way
     assert np.array_equal(sa[3], interpolate_state(s[2], s[3], 0.005 / DT))

@@ -381,6 +381,26 @@ async def test_resume_refuses_while_another_controller_streams_in_offboard():
 
 
 @pytest.mark.timeout(30)
+async def test_resume_checks_again_before_the_switch_and_leaves_an_rtl_alone():
+    # GIVEN a resuming daemon WHEN PX4 starts a return (RTL) during the pre-stream
+    sup, loop, vehicle = build(resume_airborne=True)
+    airborne(vehicle)
+
+    async def rtl():
+        await until(lambda: sup.phase is Phase.PRESTREAM)
+        await asyncio.sleep(0.5 / SPEED)
+        vehicle.gcs_set_mode("AUTO_RTL")
+
+    report = await fly(sup, loop, vehicle, during=rtl)
+    # THEN it refuses at once: no command, no landing, setpoints stop, the RTL goes on
+    assert report.outcome is Outcome.ABORTED and "AUTO_RTL" in report.reason, report.reason
+    assert "pre-stream" in report.reason and not report.resumed
+    assert vehicle.commands == [] and vehicle.mode == "AUTO_RTL"
+    t_switch = next(t for t, m in sup.status.mode_changes if m == "AUTO_RTL")
+    assert not [s for s in vehicle.sent if s.t_vehicle_s > t_switch + 0.1]
+
+
+@pytest.mark.timeout(30)
 async def test_stop_before_the_vehicle_was_taken_back_leaves_it_in_hold():
     # GIVEN a resuming daemon WHEN a stop request comes during the pre-stream
     sup, loop, vehicle = build(resume_airborne=True)
