@@ -1,6 +1,6 @@
 """Tick latency (telemetry received -> setpoint sent) and deadline misses, real-time loopback.
 
-    python tools/bench_loop.py --rates 50 100 --duration 20
+    python tools/bench_loop.py --rates 50 100 --duration 40 --controller both
 
 The simulator runs as a separate real-time process (paper scenario), the learner trains in
 parallel. Targets (issue #5): p99 < 10 ms and misses < 0.5 % at 50 Hz on a 2-core machine.
@@ -22,10 +22,16 @@ def main() -> int:
     )
     p.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0])
     p.add_argument("--duration", type=float, default=20.0, help="[s] tracking time per rate")
-    p.add_argument("--inline", action="store_true", help="run ParallelMPC.step on the event loop")
+    p.add_argument("--inline", action="store_true",
+                   help="run ParallelMPC.step on the event loop (no controller process)")
+    p.add_argument("--controller", choices=("process", "thread", "both"), default="process",
+                   help="the parallel MPC in a child process (the default in real time), in the "
+                        "daemon's step thread, or both one after the other per rate")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    results = run(args.rates, args.duration, step_in_thread=not args.inline)
+    mode = {"process": True, "thread": False, "both": None}[args.controller]
+    results = run(args.rates, args.duration, step_in_thread=not args.inline,
+                  controller_process=False if args.inline else mode)
     print(json.dumps({"cpus": os.cpu_count(), "load_avg": os.getloadavg(), "results": results},
                      indent=2))
     return 0

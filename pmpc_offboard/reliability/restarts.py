@@ -720,11 +720,7 @@ def _analyse(run: _Run, rec: RestartRecord, t1_s: float, t_stop_unix: float, *,
             p.append(f"{rec.arm_events} arming transitions (expected 1)")
         if not math.isfinite(rec.back_to_tracking_s):
             p.append("never tracked")
-        if rows.size:
-            rec.pos_error_m = float(np.sqrt(np.mean(rows**2)))
-            rec.pos_error_max_m = float(rows.max())
-        if not (math.isfinite(rec.pos_error_max_m) and rec.pos_error_max_m < MAX_RECOVERY_ERROR_M):
-            p.append(f"tracking error {rec.pos_error_max_m:.2f} m")
+        _note_tracking_error(rec, rows, "")
         if rec.stopped_by == "terminated":
             if rec.returncode != 0 or rec.outcome != "interrupted":
                 p.append(f"graceful stop ended with exit {rec.returncode}, outcome "
@@ -733,6 +729,15 @@ def _analyse(run: _Run, rec: RestartRecord, t1_s: float, t_stop_unix: float, *,
                 p.append("not landed and disarmed after the graceful stop")
         if killed:
             _check_kill(cfg, rec, t_stop_unix)
+
+
+def _note_tracking_error(rec: RestartRecord, rows: np.ndarray, when: str) -> None:
+    """Record the RMS and worst tracking error of ``rows`` [m]; a problem if over the limit."""
+    if rows.size:
+        rec.pos_error_m = float(np.sqrt(np.mean(rows**2)))
+        rec.pos_error_max_m = float(rows.max())
+    if not (math.isfinite(rec.pos_error_max_m) and rec.pos_error_max_m < MAX_RECOVERY_ERROR_M):
+        rec.problems.append(f"tracking error {rec.pos_error_max_m:.2f} m{when}")
 
 
 def _check_kill(cfg: RestartSoakConfig, rec: RestartRecord, t_stop_unix: float) -> None:
@@ -760,11 +765,7 @@ def _analyse_resumed(run: _Run, rec: RestartRecord, win: list[Sample], rows: np.
         p.append(f"{rec.offboard_entries} switches to OFFBOARD (expected 1)")
     if not math.isfinite(rec.back_to_tracking_s):
         p.append("never back to tracking")
-    if rows.size:
-        rec.pos_error_m = float(np.sqrt(np.mean(rows**2)))
-        rec.pos_error_max_m = float(rows.max())
-    if not (math.isfinite(rec.pos_error_max_m) and rec.pos_error_max_m < MAX_RECOVERY_ERROR_M):
-        p.append(f"tracking error {rec.pos_error_max_m:.2f} m after resuming")
+    _note_tracking_error(rec, rows, " after resuming")
     # until the approach leg starts: pre-stream, OFFBOARD switch, hold (the approach itself
     # moves it from the failsafe's hold point to the reference start)
     t_end = _first_phase_t_s(rec.out_dir / "controller.csv", ("approach", "track"))

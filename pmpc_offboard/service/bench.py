@@ -47,6 +47,7 @@ async def bench_loop(
     out_dir: Path | None = None,
     scenario: str = "paper",
     track_start_s: float = BENCH_TRACK_START_S,
+    controller_process: bool = True,
 ) -> dict[str, Any]:
     """Fly ``duration_s`` of the helix at ``rate_hz`` against a real-time simulator process.
 
@@ -80,6 +81,7 @@ async def bench_loop(
             track_start_s=track_start_s,
             scenario=scenario,  # not used on the link: names the phases of the metrics
             step_in_thread=step_in_thread,
+            controller_process=controller_process,
             overrun_abort_fraction=2.0,  # measure, do not abort
         )
         res = await fly(cfg, vehicle_uri=f"udpin://127.0.0.1:{port}", out_dir=out_dir)
@@ -89,6 +91,7 @@ async def bench_loop(
         return {
             "rate_hz": rate_hz,
             "step_in_thread": step_in_thread,
+            "controller_process": controller_process,
             "outcome": str(res.outcome),
             "ticks": s["ticks"],
             "tick_latency_ms": s["tick_latency_ms"],
@@ -136,7 +139,16 @@ def _scenario_metrics(controller_csv: Path, cfg: FlightConfig) -> dict[str, Any]
     return tracking_metrics(np.array(t), np.array(pos), np.array(ref), schedule)
 
 
-def run(rates_hz: list[float], duration_s: float, step_in_thread: bool) -> list[dict[str, Any]]:
-    """Run :func:`bench_loop` for each rate, one after the other."""
-    return [asyncio.run(bench_loop(r, duration_s, step_in_thread=step_in_thread))
-            for r in rates_hz]
+def run(
+    rates_hz: list[float], duration_s: float, step_in_thread: bool,
+    controller_process: bool | None = True,
+) -> list[dict[str, Any]]:
+    """Run :func:`bench_loop` for each rate, one after the other.
+
+    ``controller_process`` None: each rate twice, the controller in a child process and in the
+    daemon's own step thread (the ratio of one run on one machine).
+    """
+    modes = [True, False] if controller_process is None else [controller_process]
+    return [asyncio.run(bench_loop(r, duration_s, step_in_thread=step_in_thread,
+                                   controller_process=m))
+            for r in rates_hz for m in modes]

@@ -172,7 +172,7 @@ class ControlLoop:
         stale_limit_s: float = 1.0,
         time_scale: float = 1.0,
         watchdog_stall_s: float = 0.5,
-        overrun_fraction: float = 0.5,
+        overrun_fraction: float = 0.25,
         overrun_window: int = 50,
         step_budget_fraction: float | None = 0.8,
         transport_delay_s: float | None = 0.002,

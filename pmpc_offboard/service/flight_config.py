@@ -97,13 +97,15 @@ class FlightConfig:
     delay_compensation: bool = True
     #: run the parallel MPC (pool and learner included) in a child process in real time, so the
     #: step does not share an interpreter lock with the event loop (``controller_process.py``;
-    #: measured in README "Performance"). Lockstep flights keep it in a thread.
+    #: README "Performance" has both placements measured). Lockstep flights keep it in a thread.
     controller_process: bool = True
     #: [s] wall-clock watchdog: a control tick taking longer than this is logged as a stall.
     watchdog_stall_s: float = 0.5
     #: abort (land) when more than this fraction of the last 50 tick boundaries was lost while
-    #: tracking (the step cannot keep the rate; > 1 disables).
-    overrun_abort_fraction: float = 0.5
+    #: tracking (the step cannot keep the rate; > 1 disables). Measured with the abort off: at
+    #: 100 Hz on a 2-core machine 40 % of PMPC's steps ran over budget and the vehicle diverged
+    #: after the push; at 50 Hz about 1 % do (README "Performance").
+    overrun_abort_fraction: float = 0.25
     #: [s] timeouts of the supervisor's phases (wall/vehicle time, see Supervisor).
     connect_timeout_s: float = 15.0
     phase_timeout_s: float = 30.0
