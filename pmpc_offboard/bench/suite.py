@@ -147,8 +147,10 @@ def _loop(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], str]:
     rows = list(getattr(mod, _LOOP_BENCH[1])(rates, duration_s, True))
     if progress is not None:
         progress("loop (real time)", 1.0)
-    text = ("Real-time loopback: the simulator in its own process, the daemon over UDP with the "
-            f"learner in its worker thread; {duration_s:g} s tracking per rate.\n\n"
+    text = ("Real-time loopback: the simulator in its own process (paper scenario, its clock "
+            "started with the tracking), the daemon over UDP with the parallel MPC in its "
+            "controller process and the learner training in its worker thread; "
+            f"{duration_s:g} s tracking per rate.\n\n"
             + loop_markdown(rows))
     return {"rates_hz": rates, "duration_s": duration_s, "results": rows}, text
 

@@ -614,7 +614,8 @@ def add_fly_arguments(p: Any) -> None:
                         "(AUTO_LOITER), e.g. after a daemon restart: no ARM, no take-off; "
                         "refused while PX4 lands or returns (AUTO_LAND, AUTO_RTL)")
     p.add_argument("--model", metavar="CKPT",
-                   help="warm-start the learner from a `replay --mode fit` checkpoint (model.npz)")
+                   help="warm-start the learner from a checkpoint: a flight's DIR/model.ckpt or "
+                        "`replay --mode fit`'s model.npz")
     p.add_argument("--signing-key", metavar="FILE",
                    help="sign every frame with MAVLink 2 signing, key from FILE (mode 0600: raw "
                         "32 bytes, 64 hex digits or a passphrase); or set PMPC_MAVLINK_KEY. The "
