@@ -211,6 +211,9 @@ class ControlLoop:
         self._applied_delay_s: float | None = None
         self._delay_ewma_s: float | None = None
         self._last_send_wall = -math.inf
+        #: [s] wall time the last track tick spent on its step (lost boundaries count as an
+        #: overrun only when it exceeded a period)
+        self._last_tick_busy_s = 0.0
         #: the last fresh step's input plan (N, 4) and the ticks flown since it was solved
         self._plan_u: FloatArray | None = None
         self._plan_age = 0
@@ -311,7 +314,10 @@ class ControlLoop:
             lost = max(0, k - self._last_k - 1)
             self.stats.skipped_boundaries += lost
             if self._mode is LoopMode.TRACK:
-                self._note_boundaries(lost)
+                # only boundaries that passed while the previous tick was still busy mean the
+                # step cannot keep the rate; samples lost on the link (packet loss) do not
+                busy = self._last_tick_busy_s > self.period_s / self.time_scale
+                self._note_boundaries(lost if busy else 0)
         self._last_k = k
         if self._stale:
             log.warning("telemetry fresh again: resume (%d stale holds so far)",
@@ -498,6 +504,7 @@ class ControlLoop:
                 u_raw = hover_setpoint(self.interface, float(x[YAW]), hover, self.limits)
                 res = None
             step_s = self.clock() - t0
+            self._last_tick_busy_s = step_s
             self.stats.step_s.append(step_s)
             self.stats.track_ticks += 1
             if res is not None:

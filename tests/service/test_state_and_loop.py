@@ -127,8 +127,9 @@ async def test_loop_ticks_once_per_period_of_vehicle_time_in_lockstep(rate_hz, s
     # skipped boundaries are counted when the vehicle advances two periods per setpoint
     n = len(times)
     assert loop.stats.skipped_boundaries in ((n - 1) * (steps - 1), n * (steps - 1))
-    # losing 2 of every 3 boundaries is an overrun (inputs held 3 periods); 1 of 2 is not (> 50 %)
-    assert loop.overrun_event.is_set() == (steps >= 3)
+    # boundaries lost while the step was quick are not an overrun (the vehicle skipped them, as
+    # packet loss does); only those lost while a step was busy are (test_supervisor)
+    assert not loop.overrun_event.is_set()
 
 
 @pytest.mark.timeout(30)
