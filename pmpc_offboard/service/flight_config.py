@@ -101,8 +101,8 @@ class FlightConfig:
     controller_process: bool = True
     #: [s] wall-clock watchdog: a control tick taking longer than this is logged as a stall.
     watchdog_stall_s: float = 0.5
-    #: abort (land) when more than this fraction of the last 50 tick boundaries was lost while
-    #: tracking (the step cannot keep the rate; > 1 disables). Measured with the abort off: at
+    #: abort (land) when more than this fraction of the last 50 tick boundaries was lost to steps
+    #: over budget while tracking (the step cannot keep the rate; > 1 disables). Measured with the abort off: at
     #: 100 Hz on a 2-core machine 40 % of PMPC's steps ran over budget and the vehicle diverged
     #: after the push; at 50 Hz about 1 % do (README "Performance").
     overrun_abort_fraction: float = 0.25
