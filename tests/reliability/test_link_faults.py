@@ -36,7 +36,11 @@ def _failsafe_handled(o) -> None:
 async def test_30pct_packet_loss_keeps_tracking(tmp_path):
     o = await run_link_fault(LinkFaultCase("loss_30pct", LinkImpairment(loss=0.3),
                                            duration_s=DURATION_S), tmp_path)
-    _flew_through(o)
+    # measured on the idle machine: RMSE 0.02-0.06 m, worst 0.04-0.25 m (8 flights); once, in
+    # the full CI run, RMSE 0.14 m and worst 0.515 m: a real-time flight with a third of the
+    # frames gone varies with the machine's timing. Bounded, not flown away:
+    _flew_through(o, max_error_m=1.0)
+    assert o.rmse_m < 0.3, o
     assert o.relay["up_lost"] > 0 and o.relay["down_lost"] > 0
 
 
