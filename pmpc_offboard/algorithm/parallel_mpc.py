@@ -70,6 +70,7 @@ from pmpc_offboard.algorithm.predictive_control import (
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, nominal_model
 from pmpc_offboard.algorithm.references import Reference
 from pmpc_offboard.errors import ConfigError, InputError
+from pmpc_offboard.frames import wrap_angle
 
 FloatArray = NDArray[np.float64]
 
@@ -106,10 +107,9 @@ def interpolate_state(a: FloatArray, b: FloatArray, alpha: float) -> FloatArray:
     inputs took effect) and the replay of a real-time flight (``replay.timeseries``) share it.
     """
     d = b - a
-    d[_ANGLES] = (d[_ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
+    d[_ANGLES] = wrap_angle(d[_ANGLES])
     out = np.asarray(a + alpha * d)
-    # wrapped to [−π, π) like a measured state (the short arc may cross ±π)
-    out[_ANGLES] = (out[_ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
+    out[_ANGLES] = wrap_angle(out[_ANGLES])  # like a measured state (the arc may cross ±π)
     return out
 
 
@@ -367,50 +367,6 @@ def _slice(snap: PoolSnapshot, start: int, stop: int) -> PoolSnapshot:
     )
 
 
-def _fit_and_gate(
-    learner: Learner,
-    nominal: DiscreteModel,
-    cfg: PMPCConfig,
-    mpc: LinearTimeVaryingMPC,
-    snap: PoolSnapshot,
-    fits: int,
-) -> tuple[_Published | None, bool]:
-    """Fit on all but the newest held-out transitions and gate (Alg. 3 step 13, DESIGN.md).
-
-    Returns (what to publish or None, whether a fit happened). ``mpc`` only prepares the
-    per-model solve data of a model that passes (:meth:`LinearTimeVaryingMPC.prepare`).
-    """
-    n = len(snap)
-    n_hold = max(cfg.gate.min_holdout, round(cfg.gate.holdout_fraction * n))
-    use_gate = cfg.model_selection is ModelSelection.GATE
-    n_train = n - n_hold if use_gate else n
-    if n_train < cfg.min_train_samples:
-        return None, False
-    report = learner.fit(_slice(snap, 0, n_train), cfg.train_budget)
-    if getattr(report, "skipped", None):
-        _LOG.debug("fit skipped: %s", getattr(report, "skipped", ""))
-        return None, False
-    model = learner.model()
-    version = int(getattr(model, "version", fits + 1))
-    if cfg.model_selection is ModelSelection.LEARNED:
-        return _Published(model, version, None), True
-    if cfg.model_selection is ModelSelection.NOMINAL:
-        return _Published(None, version, None), True
-    domain = _training_domain(_slice(snap, 0, n_train))
-    hold = _slice(snap, n_train, n)
-    e_learned = gate_error(model, hold)
-    e_nominal = gate_error(nominal, hold)
-    newest = slice(max(0, len(hold) - _GAIN_POINTS), len(hold))
-    dev = input_gain_deviation(model, nominal, hold.s[newest], hold.u[newest])
-    use = e_learned < cfg.gate.margin * e_nominal and dev <= cfg.gate.max_input_gain_deviation
-    gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use), dev)
-    _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
-               e_nominal, "learned" if use else "nominal")
-    # the terminal DARE and sparsity probe of a new model, here and not on the control tick
-    prepared = mpc.prepare(model) if use else None
-    return _Published(model if use else None, version, gate, domain, prepared), True
-
-
 class ParallelMPC:
     """Alg. 3: owns the experience pool, the learner (in a worker or in line) and the MPC.
 
@@ -537,10 +493,38 @@ class ParallelMPC:
     def _fit_and_gate(self, snap: PoolSnapshot) -> _Published | None:
         """Fit on all but the newest held-out transitions, gate, and return what to publish."""
         assert self.learner is not None
-        pub, fitted = _fit_and_gate(self.learner, self.nominal, self.config, self.mpc, snap,
-                                    self.fits)
-        self.fits += int(fitted)
-        return pub
+        cfg = self.config
+        n = len(snap)
+        n_hold = max(cfg.gate.min_holdout, round(cfg.gate.holdout_fraction * n))
+        use_gate = cfg.model_selection is ModelSelection.GATE
+        n_train = n - n_hold if use_gate else n
+        if n_train < cfg.min_train_samples:
+            return None
+        report = self.learner.fit(_slice(snap, 0, n_train), cfg.train_budget)
+        if getattr(report, "skipped", None):
+            _LOG.debug("fit skipped: %s", getattr(report, "skipped", ""))
+            return None
+        self.fits += 1
+        model = self.learner.model()
+        version = int(getattr(model, "version", self.fits))
+        if cfg.model_selection is ModelSelection.LEARNED:
+            return _Published(model, version, None)
+        if cfg.model_selection is ModelSelection.NOMINAL:
+            return _Published(None, version, None)
+        domain = _training_domain(_slice(snap, 0, n_train))
+        hold = _slice(snap, n_train, n)
+        e_learned = gate_error(model, hold)
+        e_nominal = gate_error(self.nominal, hold)
+        newest = slice(max(0, len(hold) - _GAIN_POINTS), len(hold))
+        dev = input_gain_deviation(model, self.nominal, hold.s[newest], hold.u[newest])
+        use = e_learned < cfg.gate.margin * e_nominal and dev <= cfg.gate.max_input_gain_deviation
+        gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use), dev)
+        _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
+                   e_nominal, "learned" if use else "nominal")
+        # the terminal DARE and sparsity probe of a new model, here (the learner's thread) and
+        # not on the control tick; the step adopts it
+        prepared = self.mpc.prepare(model) if use else None
+        return _Published(model if use else None, version, gate, domain, prepared)
 
     def _guarded_fit(self, snap: PoolSnapshot) -> _Published | None:
         try:
@@ -754,7 +738,7 @@ class ParallelMPC:
 
         ``u_applied`` (4,): the input the vehicle actually received since the previous step,
         when that differs from what the previous step returned: the setpoint after the
-        safety filter, or the held setpoint a late step was replaced with. The transition
+        safety filter, or the plan's input that replaced a late step. The transition
         (S_{k-1}, U_{k-1}, S_k) of Alg. 3 steps 7–12 and the MPC's input-rate cost use it,
         so the pool never learns from an input that was not flown. None (or non-finite): the
         previous step's own u.

@@ -498,6 +498,14 @@ class _QPLayout:
 _MODEL_CACHE_SIZE: Final = 4
 
 
+def _remember(cache: dict[Any, Any], key: object, value: Any) -> None:
+    """Put key -> value as the newest entry of a small per-model cache (oldest evicted)."""
+    cache.pop(key, None)
+    cache[key] = value
+    while len(cache) > _MODEL_CACHE_SIZE:
+        del cache[next(iter(cache))]
+
+
 @dataclass(frozen=True)
 class PreparedModel:
     """Per-model solve data computed off the control tick (:meth:`LinearTimeVaryingMPC.prepare`)."""
@@ -574,7 +582,6 @@ class LinearTimeVaryingMPC:
         self._plan_x: FloatArray | None = None
         #: ticks since the stored plan was solved (0 = solved on the last call)
         self._plan_age = 0
-        #: (model, P0 at yaw 0) of the last 'lqr' terminal weight computed
         #: 'lqr' terminal P0 (at yaw 0) per model key, newest last (a few: the nominal model and
         #: the learned versions the gate alternates with must not each cost a DARE per switch)
         self._terminal: dict[object, FloatArray] = {}
@@ -643,9 +650,7 @@ class LinearTimeVaryingMPC:
         if self._probed:  # later models: grow only (no pattern churn)
             a_mask, b_mask = a_mask | qp.a_mask, b_mask | qp.b_mask
         qp.set_pattern(a_mask, b_mask)
-        self._probed[key] = None
-        while len(self._probed) > _MODEL_CACHE_SIZE:
-            del self._probed[next(iter(self._probed))]
+        _remember(self._probed, key, None)
 
     def prepare(self, model: DiscreteModel) -> PreparedModel:
         """Compute what a solve needs per model, away from the control tick.
@@ -667,15 +672,9 @@ class LinearTimeVaryingMPC:
     def adopt(self, prepared: PreparedModel) -> None:
         """Install a :meth:`prepare` result (control thread; cheap: caches and a mask union)."""
         if prepared.terminal_p0 is not None:
-            self._remember_terminal(prepared.key, prepared.terminal_p0)
+            _remember(self._terminal, prepared.key, prepared.terminal_p0)
         if prepared.key not in self._probed:
             self._add_pattern(prepared.key, prepared.a_mask, prepared.b_mask)
-
-    def _remember_terminal(self, key: object, p0: FloatArray) -> None:
-        self._terminal.pop(key, None)
-        self._terminal[key] = p0
-        while len(self._terminal) > _MODEL_CACHE_SIZE:
-            del self._terminal[next(iter(self._terminal))]
 
     @property
     def horizon(self) -> int:
@@ -718,7 +717,7 @@ class LinearTimeVaryingMPC:
         p0 = self._terminal.get(key)
         if p0 is None:
             p0 = self._lqr_terminal(model)
-            self._remember_terminal(key, p0)
+            _remember(self._terminal, key, p0)
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
         t = np.eye(NX)
         for i in (0, 3):  # rows: body-yaw frame components = Rz(−ψ) · NED components

@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import csv
 import logging
-import math
 import socket
 import subprocess
 import sys
@@ -20,9 +18,6 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from pmpc_offboard.metrics import tracking_metrics
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.runner import fly, schedule_for
 
@@ -84,10 +79,10 @@ async def bench_loop(
             controller_process=controller_process,
             overrun_abort_fraction=2.0,  # measure, do not abort
         )
-        res = await fly(cfg, vehicle_uri=f"udpin://127.0.0.1:{port}", out_dir=out_dir)
+        # the daemon cannot know a separate simulator's scenario: the bench names its phases
+        res = await fly(cfg, vehicle_uri=f"udpin://127.0.0.1:{port}", out_dir=out_dir,
+                        metric_schedule=schedule_for(cfg, is_simulator=True))
         s = res.summary
-        # the daemon cannot know a separate simulator's scenario: phase the metrics here
-        scenario_metrics = _scenario_metrics(out_dir / "controller.csv", cfg)
         return {
             "rate_hz": rate_hz,
             "step_in_thread": step_in_thread,
@@ -101,8 +96,8 @@ async def bench_loop(
             "late_ticks": s["late_ticks"],
             "skipped_boundaries": s["skipped_boundaries"],
             "learner_updates": s["learner_updates"],
-            "rmse_m": scenario_metrics.get("rmse_m", s.get("rmse_m")),
-            "max_err_m": scenario_metrics.get("max_err_m"),
+            "rmse_m": s.get("rmse_m"),
+            "max_err_m": s.get("max_err_m"),
             "step_overruns": s.get("step_overruns"),
             "keepalives": s.get("keepalives"),
         }
@@ -116,27 +111,6 @@ async def bench_loop(
         if tmp is not None:
             with contextlib.suppress(OSError):
                 tmp.cleanup()
-
-
-def _scenario_metrics(controller_csv: Path, cfg: FlightConfig) -> dict[str, Any]:
-    """Return the tracking metrics of a flight log, phased by the simulator's scenario."""
-    t, pos, ref = [], [], []
-    try:
-        with controller_csv.open(newline="") as fh:
-            for row in csv.DictReader(fh):
-                tt = float(row["t_traj_s"])
-                if row["phase"] != "track" or not math.isfinite(tt):
-                    continue
-                t.append(tt)
-                pos.append([float(row[k]) for k in ("x_n_m", "y_e_m", "z_d_m")])
-                ref.append([float(row[k]) for k in ("ref_x_n_m", "ref_y_e_m", "ref_z_d_m")])
-    except (OSError, KeyError, ValueError) as exc:
-        log.warning("bench: cannot read %s for the tracking metrics (%s)", controller_csv, exc)
-        return {}
-    if not t:
-        return {}
-    schedule = schedule_for(cfg, is_simulator=True)
-    return tracking_metrics(np.array(t), np.array(pos), np.array(ref), schedule)
 
 
 def run(

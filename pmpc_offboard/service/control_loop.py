@@ -392,7 +392,7 @@ class ControlLoop:
     async def _run_step(self, x: FloatArray, t_s: float) -> Any:
         """Run the step; raise ``_StepLate`` if it misses its budget or one is still running."""
         # what the vehicle flew since the previous step: the safety filter's output, or the
-        # held setpoint that replaced a late step (the pool must learn from what was flown)
+        # plan's input that replaced a late step (the pool must learn from what was flown)
         applied = None if self._last_sent_u is None else self._last_sent_u.copy()
         expected = self._delay_ewma_s if self._delay_ewma_s is not None else 0.0
         call = functools.partial(self.controller.step, x, t_s, applied,
@@ -462,13 +462,14 @@ class ControlLoop:
         return hover_setpoint(self.interface, float(x[YAW]), hover, self.limits)
 
     def _remember_plan(self, res: Any) -> None:
+        """Keep a fresh step's input plan (N, 4) for the fallback of later late ticks."""
         plan = _field(_field(res, "mpc", None), "u_plan", None)
         try:
-            arr = None if plan is None else np.asarray(plan, dtype=float)
+            arr = np.asarray(plan, dtype=float)
         except (TypeError, ValueError):
-            arr = None
-        ok = arr is not None and arr.ndim == 2 and arr.shape[1] == 4
-        self._plan_u = arr if ok and arr is not None and np.isfinite(arr).all() else None
+            arr = np.empty(0)
+        ok = arr.ndim == 2 and arr.shape[1] == 4 and bool(np.isfinite(arr).all())
+        self._plan_u = arr if ok else None
         self._plan_age = 0
 
     async def _tick(self, st: AssembledState, kind: str) -> None:
@@ -491,7 +492,7 @@ class ControlLoop:
                 if self._window:  # a tick flown on a held input counts as a lost boundary
                     self._window[-1] = 1
                     self._check_overrun()
-                log.debug("tick at t=%.3f s: %s; previous setpoint resent", t, late)
+                log.debug("tick at t=%.3f s: %s; the plan's input flown instead", t, late)
                 u_raw = self._fallback_input(x, hover)
                 res = None
             except Exception as exc:

@@ -102,9 +102,9 @@ class FlightConfig:
     #: [s] wall-clock watchdog: a control tick taking longer than this is logged as a stall.
     watchdog_stall_s: float = 0.5
     #: abort (land) when more than this fraction of the last 50 tick boundaries was lost to steps
-    #: over budget while tracking (the step cannot keep the rate; > 1 disables). Measured with the abort off: at
-    #: 100 Hz on a 2-core machine 40 % of PMPC's steps ran over budget and the vehicle diverged
-    #: after the push; at 50 Hz about 1 % do (README "Performance").
+    #: over budget while tracking (the step cannot keep the rate; > 1 disables). Measured with
+    #: the abort off: at 100 Hz on a 2-core machine 36 % of PMPC's steps ran over budget and the
+    #: vehicle diverged after the push; at 50 Hz about 1 % do (README "Performance").
     overrun_abort_fraction: float = 0.25
     #: [s] timeouts of the supervisor's phases (wall/vehicle time, see Supervisor).
     connect_timeout_s: float = 15.0

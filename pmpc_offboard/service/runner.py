@@ -326,16 +326,15 @@ class Flight:
             raise
         finally:
             self.loop.close()
+            self.recorder.close()
+            # the live pool, in `replay --mode fit`'s checkpoint format (never raises); a
+            # controller process holds the pool and writes it itself as it stops
+            ckpt = self.out_dir / FLIGHT_CHECKPOINT
             if isinstance(self.pmpc, ControllerProcess):
-                # the child writes the live pool (it holds it) as it stops
-                self.checkpoint = self.pmpc.close(self.out_dir / FLIGHT_CHECKPOINT)
-                self.recorder.close()
+                self.checkpoint = self.pmpc.close(ckpt)
             else:
                 self.pmpc.close()
-                self.recorder.close()
-                # the live pool, in `replay --mode fit`'s checkpoint format (never raises)
-                self.checkpoint = save_flight_checkpoint(
-                    self.out_dir / FLIGHT_CHECKPOINT, self.pmpc, source=str(self.out_dir))
+                self.checkpoint = save_flight_checkpoint(ckpt, self.pmpc, source=str(self.out_dir))
         return report
 
 
@@ -400,7 +399,7 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "safety_limited": dict(st.safety_limited),
         "stale_events": st.stale_events,
         "stale_hold_ticks": st.stale_hold_ticks,
-        "resumed": bool(getattr(report, "resumed", False)),
+        "resumed": report.resumed,
         "stale_limit_hit": report.stale_limit_hit,
         "telemetry_dropped": dict(flight.assembler.dropped),
         "link": flight.client.link.stats.as_dict(),
@@ -500,6 +499,7 @@ async def fly(
     signing: SigningConfig | None = None,
     install_signal_handlers: bool = False,
     sim_hooks: SimHooks | None = None,
+    metric_schedule: PhaseSchedule | None = None,
 ) -> FlightSummary:
     """Fly ``config`` and return the summary (also ``out_dir/summary.json``).
 
@@ -507,6 +507,9 @@ async def fly(
     (``track_start_s`` defaults to ``SIM_TRACK_START_S`` there). Otherwise connect to the URI
     (e.g. ``udpin://0.0.0.0:14540`` for PX4 SITL); arming then needs ``confirm_real_vehicle``.
     ``install_signal_handlers``: SIGINT/SIGTERM -> graceful landing (the CLI sets it).
+    ``metric_schedule``: the phases of the tracking metrics (default: the built-in simulator's
+    scenario events, none for another vehicle; a benchmark that knows a separate simulator's
+    scenario passes them).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -556,7 +559,8 @@ async def fly(
             loop.remove_signal_handler(sig)
         link.close()
         tlog.close()
-    summary = summarize(flight, report, schedule_for(cfg, is_sim))
+    schedule = metric_schedule if metric_schedule is not None else schedule_for(cfg, is_sim)
+    summary = summarize(flight, report, schedule)
     (out_dir / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
     log.info("flight %s: %s", report.outcome, report.reason)
     return FlightSummary(report.outcome, report.reason, out_dir, summary)

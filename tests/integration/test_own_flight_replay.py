@@ -58,6 +58,22 @@ def _key(s: np.ndarray, u: np.ndarray, s_next: np.ndarray) -> bytes:
     return np.concatenate([s, u, s_next]).tobytes()
 
 
+def _replayed_transitions(series, d, tmp_path) -> set:
+    """Return the reader's transitions of flight directory ``d`` as keys.
+
+    Also checks that `replay --mode fit`'s own pool (𝒩 = 2000 > these flights) holds exactly them.
+    """
+    parts = [series.transitions(seg, "attitude") for seg in series.segments()]
+    s_r, u_r, n_r = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    replayed = {_key(a, b, c) for a, b, c in zip(s_r, u_r, n_r, strict=True)}
+    run_replay(d, "fit", tmp_path / "fit")
+    _, fit_pool = load_checkpoint(tmp_path / "fit" / "model.npz")
+    assert {_key(a, b, c) for a, b, c in zip(fit_pool.s, fit_pool.u, fit_pool.s_next,
+                                             strict=True)} == replayed  # fmt: skip
+    return replayed
+
+
+
 @pytest.mark.timeout(120)
 def test_replayed_transitions_equal_the_live_pools(
     flight: FlightSummary, tmp_path: Path
@@ -72,14 +88,7 @@ def test_replayed_transitions_equal_the_live_pools(
     # WHEN the flight directory is read as `replay --mode fit` reads it
     series = read_log(d)
     assert series.time_base == TIME_BASE_TICKS  # lockstep ticks: no resampling
-    parts = [series.transitions(seg, "attitude") for seg in series.segments()]
-    s_r, u_r, n_r = (np.concatenate([p[i] for p in parts]) for i in range(3))
-    replayed = {_key(a, b, c) for a, b, c in zip(s_r, u_r, n_r, strict=True)}
-    # ... and `replay --mode fit` itself: its pool (𝒩 = 2000 > this flight) holds all of them
-    run_replay(d, "fit", tmp_path / "fit")
-    _, fit_pool = load_checkpoint(tmp_path / "fit" / "model.npz")
-    assert {_key(a, b, c) for a, b, c in zip(fit_pool.s, fit_pool.u, fit_pool.s_next,
-                                             strict=True)} == replayed  # fmt: skip
+    replayed = _replayed_transitions(series, d, tmp_path)
     # THEN every pool transition is among the replayed ones, bit for bit (repr in the CSV)
     with (d / "controller.csv").open() as fh:
         rows = list(csv.DictReader(fh))
@@ -132,13 +141,7 @@ def test_realtime_flights_replay_the_pools_delayed_transitions(
     series = read_log(d)
     assert series.time_base == TIME_BASE_TICKS
     assert series.input_delay_s is not None
-    parts = [series.transitions(seg, "attitude") for seg in series.segments()]
-    s_r, u_r, n_r = (np.concatenate([p[i] for p in parts]) for i in range(3))
-    replayed = {_key(a, b, c) for a, b, c in zip(s_r, u_r, n_r, strict=True)}
-    run_replay(d, "fit", tmp_path / "fit")
-    _, fit_pool = load_checkpoint(tmp_path / "fit" / "model.npz")
-    assert {_key(a, b, c) for a, b, c in zip(fit_pool.s, fit_pool.u, fit_pool.s_next,
-                                             strict=True)} == replayed  # fmt: skip
+    replayed = _replayed_transitions(series, d, tmp_path)
     # THEN every pool transition is among the replayed ones, bit for bit
     missing = [
         i
