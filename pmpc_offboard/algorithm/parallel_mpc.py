@@ -51,7 +51,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Final, Protocol
 
@@ -304,6 +304,33 @@ class _Published:
     prepared: PreparedModel | None = None
 
 
+@dataclass(frozen=True)
+class _NextTick:
+    """What the preparation phase chose and linearised for the next tick (``prepare_next``)."""
+
+    source: ModelSource
+    version: int
+    model: DiscreteModel
+    #: the publication the model came from (its gate report, domain, prepared data)
+    published: _Published
+    #: the nominal model was chosen because the predicted state left the learned one's domain
+    out_of_domain: bool
+    #: [s] vehicle time the next sample is expected at (the delay linearisation's validity)
+    t_expected_s: float
+    #: delay compensation linearised about the predicted sample: (x̂ (12,), u held (4,),
+    #: f (12,), ∂f/∂x (12, 12), ∂f/∂u (12, 4)) of the one-step model; None without a delay
+    delay: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None
+
+
+def _in_domain(pub: _Published, x: FloatArray) -> bool:
+    """Return True if state x (12,) lies in the trust region of the published model."""
+    if pub.domain is None:
+        return True
+    lo, hi = pub.domain
+    xd = x[_DOMAIN_IDX]
+    return bool(np.all(xd >= lo) and np.all(xd <= hi))
+
+
 def _training_domain(snap: PoolSnapshot) -> tuple[FloatArray, FloatArray]:
     """Return the widened range of the trust-region components over a training snapshot."""
     states = np.concatenate([snap.s[:, _DOMAIN_IDX], snap.s_next[:, _DOMAIN_IDX]])
@@ -437,6 +464,17 @@ class ParallelMPC:
             version = int(getattr(initial, "version", 0))
         self._published = _Published(initial, version, None)
         self._adopted: PreparedModel | None = None
+        #: True: :meth:`step` returns after the feedback phase and the owner calls
+        #: :meth:`prepare_next` once the setpoint is out (the daemon); False: step runs both
+        self.defer_preparation = False
+        #: the transition the last step completed, learned by the next preparation
+        self._pending_tr: tuple[FloatArray, FloatArray, FloatArray, DiscreteModel | None] | None
+        self._pending_tr = None
+        #: a step ran since the last preparation
+        self._owed = False
+        self._next: _NextTick | None = None
+        #: [m] one-step position error of the transition learned last (NaN: none since reported)
+        self._last_pred_err = math.nan
         # worker machinery
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
@@ -763,16 +801,40 @@ class ParallelMPC:
             raise InputError(f"state12 must be finite, got {x.tolist()}")
         if not math.isfinite(t_s):
             raise InputError(f"t_s must be finite, got {t_s!r}")
-        x = x.copy()
+        alpha = self._delay_fraction(input_delay_s)
+        if self._owed:
+            # the owner did not run the deferred preparation: nothing may be skipped
+            self.prepare_next()
+        cs = self._feedback(x.copy(), float(t_s), u_applied, alpha, applied_delay_s)
+        self._owed = True
+        if self.defer_preparation:
+            return cs
+        self.prepare_next()
+        err, self._last_pred_err = self._last_pred_err, math.nan
+        return replace(cs, onestep_pred_error_m=err, pool_size=len(self.pool))
+
+    def _feedback(
+        self,
+        x: FloatArray,
+        t_s: float,
+        u_applied: ArrayLike | None,
+        alpha: float,
+        applied_delay_s: float | None,
+    ) -> ControlStep:
+        """Feedback phase of :meth:`step`: from the measured state to the setpoint.
+
+        Only what needs S_k: the transition it completes is noted (learned by the next
+        preparation), the delay compensation, the targets and the QP (prepared, if the
+        preparation ran, about the predicted state: ``LinearTimeVaryingMPC.prepare_next``).
+        """
         self._last_yaw = float(x[8])
         self._ticks += 1
-        pred_err = math.nan
         u_prev: FloatArray | None = None
-        alpha = self._delay_fraction(input_delay_s)
         if applied_delay_s is not None and self._prev is not None:
             self._prev_alpha = self._delay_fraction(applied_delay_s)
         prev, prev2 = self._prev, self._prev2
         self._prev2 = None
+        self._pending_tr = None
         if prev is not None:
             s_prev, u_last, t_prev = prev
             if u_applied is not None:
@@ -786,65 +848,137 @@ class ParallelMPC:
                 self._prev2 = (s_prev, u_last, self._prev_alpha, self._prev_model)
                 if self._prev_alpha == 0.0 and (prev2 is None or prev2[2] == 0.0):
                     # inputs act at the sample instants: (S_{k-1}, U_{k-1}) -> S_k
-                    tr = (s_prev, u_last, x, self._prev_model)
+                    self._pending_tr = (s_prev, u_last, x, self._prev_model)
                 elif prev2 is not None:
                     # inputs act alpha periods after each sample: the transition between the
                     # (interpolated) states at the instants U_{k-2} and U_{k-1} took effect
                     s_a = interpolate_state(prev2[0], s_prev, prev2[2])
                     s_b = interpolate_state(s_prev, x, self._prev_alpha)
-                    tr = (s_a, prev2[1], s_b, prev2[3])
-                else:
-                    tr = None
-                if tr is not None:
-                    pred_err = self._learn_transition(*tr)
+                    self._pending_tr = (s_a, prev2[1], s_b, prev2[3])
             else:
                 self.skipped_transitions += 1
                 _LOG.debug("tick gap %.4f s (dt %.4f s): transition not stored", gap, self.dt_s)
-        self._maybe_train()  # Alg. 3 step 13
-        pub = self._published
-        if pub.prepared is not None and pub.prepared is not self._adopted:
-            self.mpc.adopt(pub.prepared)
-            self._adopted = pub.prepared
-        source, version, model = self.model_in_use
-        if source is ModelSource.LEARNED and pub.domain is not None:
-            lo, hi = pub.domain
-            xd = x[_DOMAIN_IDX]
-            if np.any(xd < lo) or np.any(xd > hi):
-                # outside the data the model was fitted on: plan with the physics prior
-                self.out_of_domain_ticks += 1
-                source, version, model = ModelSource.NOMINAL, 0, self.nominal
+        nxt, self._next = self._next, None
+        if nxt is None:
+            nxt = self._select(None, x)
+        source, version, model, pub = nxt.source, nxt.version, nxt.model, nxt.published
+        if source is ModelSource.LEARNED and not _in_domain(pub, x):
+            source, version, model = ModelSource.NOMINAL, 0, self.nominal
+        if nxt.out_of_domain or source is not nxt.source:
+            self.out_of_domain_ticks += 1
         n = self.config.mpc.horizon
         delay = alpha * self.dt_s
         x0 = x
         if alpha > 0.0 and u_prev is not None:
             # delay compensation: plan from the state at which u_0 will take effect, reached
             # under the input still applied (the model's one-step prediction, interpolated)
-            try:
-                ahead = np.asarray(model.predict(x[None], u_prev[None]), dtype=float).reshape(NX)
-                if np.all(np.isfinite(ahead)):
-                    x0 = interpolate_state(x, ahead, alpha)
-            except Exception:
-                _LOG.exception("delay compensation: prediction failed; planning from S_k")
-                self.prediction_failures += 1
+            ahead = self._delay_prediction(x, u_prev, model, nxt, t_s)
+            if ahead is not None and np.all(np.isfinite(ahead)):
+                x0 = interpolate_state(x, ahead, alpha)
         targets = np.asarray(
             self.reference.target_states(t_s + delay + self.dt_s * np.arange(1, n + 1)),
             dtype=float,
         )
         res = self.mpc.solve(x0, targets, model, u_prev)  # Alg. 3 steps 14–16
-        self._prev = (x, res.u0.copy(), float(t_s))
+        self._prev = (x, res.u0.copy(), t_s)
         self._prev_model = model
         self._prev_alpha = alpha
+        err, self._last_pred_err = self._last_pred_err, math.nan
         return ControlStep(
             u=res.u0,
             status=res.status,
             model_source=source,
             model_version=version,
             mpc=res,
-            onestep_pred_error_m=pred_err,
+            onestep_pred_error_m=err,
             pool_size=len(self.pool),
-            t_s=float(t_s),
+            t_s=t_s,
             gate=pub.gate,
         )
+
+    def _delay_prediction(
+        self, x: FloatArray, u_held: FloatArray, model: DiscreteModel, nxt: _NextTick,
+        t_s: float,
+    ) -> FloatArray | None:
+        """Return the one-step prediction F(S_k, U held) (12,) for the delay compensation.
+
+        From the preparation's linearisation about the predicted sample when it was made for
+        this model and tick (first order: f + A (S_k − x̂) + B (U − û)), else evaluated.
+        """
+        lin = nxt.delay
+        if (lin is not None and nxt.model is model
+                and abs(t_s - nxt.t_expected_s) <= _TICK_TOLERANCE * self.dt_s):
+            x_hat, u_hat, f, a, b = lin
+            dx = x - x_hat
+            dx[_ANGLES] = wrap_angle(dx[_ANGLES])
+            return np.asarray(f + a @ dx + b @ (u_held - u_hat))
+        try:
+            return np.asarray(model.predict(x[None], u_held[None]), dtype=float).reshape(NX)
+        except Exception:
+            _LOG.exception("delay compensation: prediction failed; planning from S_k")
+            self.prediction_failures += 1
+            return None
+
+    def _select(
+        self, prev: tuple[FloatArray, FloatArray, float] | None, x_expected: FloatArray | None
+    ) -> _NextTick:
+        """Adopt the newest publication and return the model the next tick plans with.
+
+        ``x_expected``: the state the tick is expected to start from, for the trust region
+        (the feedback checks the measured state again); None: not checked here.
+        """
+        pub = self._published
+        if pub.prepared is not None and pub.prepared is not self._adopted:
+            self.mpc.adopt(pub.prepared)
+            self._adopted = pub.prepared
+        outside = False
+        if pub.model is not None and (x_expected is None or _in_domain(pub, x_expected)):
+            source, version, model = ModelSource.LEARNED, pub.version, pub.model
+        else:
+            # outside the data the learned model was fitted on: plan with the physics prior
+            outside = pub.model is not None
+            source, version, model = ModelSource.NOMINAL, 0, self.nominal
+        delay = None
+        t_next = math.nan
+        plan = self.mpc.last_plan()
+        if prev is not None:
+            t_next = prev[2] + self.dt_s
+            if self._prev_alpha > 0.0 and plan is not None:
+                # the next sample falls (1 − alpha) of the way along the plan's first step
+                x_hat = interpolate_state(plan[0], plan[1], 1.0 - self._prev_alpha)
+                u_hat = prev[1]
+                try:
+                    f, a, b = (np.asarray(v, dtype=float)
+                               for v in model.linearize(x_hat[None], u_hat[None]))
+                    if all(bool(np.isfinite(v).all()) for v in (f, a, b)):
+                        delay = (x_hat, u_hat.copy(), f.reshape(NX), a.reshape(NX, NX),
+                                 b.reshape(NX, NU))
+                except Exception:
+                    _LOG.exception("preparation: delay linearisation failed")
+        return _NextTick(source, version, model, pub, outside, t_next, delay)
+
+    def prepare_next(self) -> None:
+        """Preparation phase (after the setpoint went out): all the next tick can do ahead.
+
+        Learns the transition the last step completed (one-step check, in-flight watchdog,
+        transient filter, pool: Alg. 3 steps 7–12), trains (step 13; in ``worker`` mode only
+        hands the worker a snapshot), adopts the newest published model, and linearises it
+        about the plan shifted by one step from the predicted state (the real-time iteration's
+        preparation, ``LinearTimeVaryingMPC.prepare_next``) and about the predicted next sample
+        for the delay compensation. The next :meth:`step` then only completes and solves the
+        QP (measured: README "Performance"). Called by :meth:`step` itself unless
+        ``defer_preparation``; a preparation the owner skipped is run at the next step's start.
+        """
+        self._owed = False
+        tr, self._pending_tr = self._pending_tr, None
+        if tr is not None:
+            self._last_pred_err = self._learn_transition(*tr)
+        self._maybe_train()  # Alg. 3 step 13
+        x_pred = self.mpc.predicted_state()
+        nxt = self._select(self._prev, x_pred)
+        self._next = nxt
+        if x_pred is not None:
+            self.mpc.prepare_next(x_pred, nxt.model)
 
 
 def nominal_parallel_mpc(

@@ -292,6 +292,12 @@ class MPCResult:
     solver_iterations: int = 0
     #: QP objective of the last solve (NaN on fallback).
     cost: float = math.nan
+    #: The first QP was linearised in the preparation phase (:meth:`LinearTimeVaryingMPC.
+    #: prepare_next`, about the predicted state) and only completed and solved here.
+    prepared: bool = False
+    #: [s] time the preparation phase of this step took (0 if not prepared): linearisation and
+    #: constraint data, spent before the state was measured, not in ``total_time_s``.
+    preparation_time_s: float = 0.0
 
 
 def _model_key(model: DiscreteModel) -> object:
@@ -519,6 +525,36 @@ class PreparedModel:
     b_mask: NDArray[np.bool_]
 
 
+@dataclass(frozen=True)
+class _Preparation:
+    """The preparation phase of one real-time iteration: the next QP up to its initial state.
+
+    Linearised about the previous plan shifted by one step, its first point the *predicted*
+    state x̂_0 (the plan's x_1): f_k, A_k, B_k of eq. (19) at (x̄_k, ū_k), the constraint data
+    and b_eq without the initial-state term. The feedback phase (:meth:`LinearTimeVaryingMPC.
+    solve`) adds A_0 (x_0 − x̂_0) for the measured x_0 (initial-value embedding: exact to first
+    order in the prediction error, as the cold linearisation about x_0 is to first order in the
+    plan's), builds q from the targets and solves.
+    """
+
+    #: ``_model_key`` of the model linearised
+    key: object
+    #: ``_plan_serial`` of the plan it was shifted from (a newer plan makes it stale)
+    plan_serial: int
+    #: ``_QPLayout.pattern_version`` the constraint data were built for
+    pattern_version: int
+    x_bar: FloatArray
+    u_bar: FloatArray
+    f: FloatArray
+    a: FloatArray
+    b: FloatArray
+    m_data: FloatArray
+    #: the Jacobian terms of b_eq (``_structure``)
+    beq_jac: FloatArray
+    #: [s] time the preparation took
+    time_s: float
+
+
 class _ClarabelQP:
     """Thin adapter: a persistent Clarabel solver whose data are updated in place.
 
@@ -533,6 +569,17 @@ class _ClarabelQP:
         self._solver: Any = None
         self._version = -1
         self._last_p: FloatArray | None = None
+        #: the constraint data the solver holds (loaded ahead by ``load_constraints``)
+        self._last_m: FloatArray | None = None
+
+    def load_constraints(self, layout: _QPLayout, m_data: FloatArray) -> None:
+        """Give the solver the next QP's constraint matrix data now (the preparation phase).
+
+        The next :meth:`solve` with this same array then updates only q, b (and P if changed).
+        """
+        if self._solver is not None and self._version == layout.pattern_version:
+            self._solver.update(A=m_data)
+            self._last_m = m_data
 
     def solve(
         self, layout: _QPLayout, p_data: FloatArray, q: FloatArray, m_data: FloatArray,
@@ -555,11 +602,15 @@ class _ClarabelQP:
             cones = [clarabel.ZeroConeT(layout.n_eq), clarabel.NonnegativeConeT(layout.n_ineq)]
             self._solver = clarabel.DefaultSolver(p_mat, q, m_mat, rhs, cones, settings)
             self._version = layout.pattern_version
-        elif self._last_p is not None and np.array_equal(p_data, self._last_p):
-            self._solver.update(q=q, A=m_data, b=rhs)  # P unchanged (the terminal weight's yaw)
         else:
-            self._solver.update(P=p_data, q=q, A=m_data, b=rhs)
+            data: dict[str, FloatArray] = {"q": q, "b": rhs}
+            if self._last_p is None or not np.array_equal(p_data, self._last_p):
+                data["P"] = p_data  # (unchanged unless the terminal weight's yaw moved)
+            if m_data is not self._last_m:
+                data["A"] = m_data
+            self._solver.update(**data)
         self._last_p = p_data
+        self._last_m = m_data
         res = self._solver.solve()
         status = str(res.status)
         return np.asarray(res.x, dtype=float), status, int(res.iterations), float(res.obj_val)
@@ -615,6 +666,10 @@ class LinearTimeVaryingMPC:
         )
         #: keys of the models whose Jacobian sparsity is in the persistent solver's pattern
         self._probed: dict[object, None] = {}
+        #: bumped whenever the stored plan changes (a preparation shifted from it goes stale)
+        self._plan_serial = 0
+        #: the next step's preparation phase (:meth:`prepare_next`), if any
+        self._prepared: _Preparation | None = None
 
     def _probe_pattern(self, model: DiscreteModel, x_bar: FloatArray, u_bar: FloatArray) -> None:
         """Set the QP pattern to the Jacobians' structural sparsity (seeded random probe).
@@ -686,6 +741,71 @@ class LinearTimeVaryingMPC:
         self._plan_u = None
         self._plan_x = None
         self._plan_age = 0
+        self._plan_serial += 1
+        self._prepared = None
+
+    def last_plan(self) -> FloatArray | None:
+        """Return the states x_0..x_N (N+1, 12) of the plan the last solve made, or None.
+
+        None when there is none or the last step fell back (the plan is then a shifted one).
+        """
+        if self._plan_x is None or self._plan_age != 0:
+            return None
+        return self._plan_x
+
+    def predicted_state(self) -> FloatArray | None:
+        """Return the state (12,) the last plan predicts one step on (x_1), or None."""
+        plan = self.last_plan()
+        return None if plan is None else np.asarray(plan[1]).copy()
+
+    def prepare_next(self, x0_pred: ArrayLike, model: DiscreteModel) -> bool:
+        """Run the preparation phase of the next step (real-time iteration, Alg. 2 steps 3–4).
+
+        Linearise ``model`` (eq. 19) about the stored plan shifted by one step, starting from
+        the predicted initial state ``x0_pred`` (12,) (usually :meth:`predicted_state`), and
+        build the constraint data, so the next :meth:`solve` with this model only completes
+        and solves the QP once the state is measured. Call it after the setpoint went out;
+        returns False (nothing prepared: the next solve linearises itself) without a plan to
+        shift or when the model fails. A preparation is used only by the next solve, with the
+        same model and plan.
+        """
+        self._prepared = None
+        if self._plan_u is None or self._plan_x is None:
+            return False
+        x = np.asarray(x0_pred, dtype=float)
+        if x.shape != (NX,) or not np.all(np.isfinite(x)):
+            return False
+        t0 = self._time_fn()
+        n = self.config.horizon
+        try:
+            x_bar, u_bar = self._initial_guess(x, model)
+            f, a, b = (np.asarray(v, dtype=float) for v in model.linearize(x_bar, u_bar))
+        except Exception:
+            _LOG.exception("preparation: model.linearize failed (the next step linearises)")
+            return False
+        if not (f.shape == (n, NX) and a.shape == (n, NX, NX) and b.shape == (n, NX, NU)
+                and all(bool(np.isfinite(v).all()) for v in (f, a, b))):
+            return False
+        m_data, beq = self._structure(model, x_bar, u_bar, a, b)
+        if self._persistent is not None and hasattr(self._persistent, "load_constraints"):
+            self._persistent.load_constraints(self._qp, m_data)
+        self._prepared = _Preparation(
+            _model_key(model), self._plan_serial, self._qp.pattern_version, x_bar, u_bar,
+            f, a, b, m_data, beq, self._time_fn() - t0,
+        )
+        return True
+
+    def _take_preparation(self, model: DiscreteModel) -> _Preparation | None:
+        """Return the preparation if it was made for this solve (model, plan, pattern)."""
+        prep, self._prepared = self._prepared, None
+        if (
+            prep is None
+            or prep.plan_serial != self._plan_serial
+            or prep.pattern_version != self._qp.pattern_version
+            or prep.key != _model_key(model)
+        ):
+            return None
+        return prep
 
     def _lqr_terminal(self, model: DiscreteModel) -> FloatArray:
         """Return the DARE cost-to-go P0 (12, 12) of the model linearised at hover, yaw 0."""
@@ -795,6 +915,24 @@ class LinearTimeVaryingMPC:
             x_bar[k] = xk[0]
         return x_bar, u_bar
 
+    def _structure(
+        self, model: DiscreteModel, x_bar: FloatArray, u_bar: FloatArray, a: FloatArray,
+        b: FloatArray,
+    ) -> tuple[FloatArray, FloatArray]:
+        """Return (M data, the Jacobian terms of b_eq (N, 12)) of the QP linearised at (x̄, ū).
+
+        The terms are −A_k x̄_k − B_k ū_k (k ≥ 1) and −B_0 ū_0; ``_solve_qp`` adds f_k and the
+        initial-state term A_0 (x_0 − x̄_0).
+        """
+        qp = self._qp
+        beq = -np.einsum("kij,kj->ki", b, u_bar)
+        beq[1:] -= np.einsum("kij,kj->ki", a[1:], x_bar[1:])
+        if self._persistent is not None:
+            if _model_key(model) not in self._probed:
+                self._probe_pattern(model, x_bar, u_bar)
+            qp.widen_pattern(a, b)
+        return qp.constraint_data(a, b), beq
+
     def _solve_qp(
         self,
         x0: FloatArray,
@@ -803,10 +941,11 @@ class LinearTimeVaryingMPC:
         u_bar: FloatArray,
         f: FloatArray,
         a: FloatArray,
-        b: FloatArray,
         model: DiscreteModel,
         u_prev: FloatArray | None,
         p_terminal: FloatArray,
+        m_data: FloatArray,
+        beq_jac: FloatArray,
     ) -> tuple[FloatArray | None, str, int, float]:
         qp = self._qp
         n = self.config.horizon
@@ -831,16 +970,13 @@ class LinearTimeVaryingMPC:
         q_x[-1] = -2.0 * (p_terminal @ ref_adj[-1])
         q[qp.ix : qp.is_] = q_x.ravel()
         q[qp.is_ :] = qp.q_slack
-        # b_k = f_k − A_k x̄_k − B_k ū_k (k ≥ 1); b_0 = f_0 − B_0 ū_0 (x_0 = x̄_0 fixed)
-        beq = f - np.einsum("kij,kj->ki", b, u_bar)
-        beq[1:] -= np.einsum("kij,kj->ki", a[1:], x_bar[1:])
-        beq[0] += a[0] @ (x0 - x_bar[0])
-        if self._persistent is not None:
-            if _model_key(model) not in self._probed:
-                self._probe_pattern(model, x_bar, u_bar)
-            qp.widen_pattern(a, b)
+        # b_k = f_k − A_k x̄_k − B_k ū_k (k ≥ 1); b_0 = f_0 − B_0 ū_0 + A_0 (x_0 − x̄_0): the
+        # measured x_0 enters linearly (x̄_0 = x_0 unless the QP was prepared about a prediction)
+        beq = f + beq_jac
+        d0 = x0 - x_bar[0]
+        d0[_ANGLES] = (d0[_ANGLES] + np.pi) % (2.0 * np.pi) - np.pi
+        beq[0] += a[0] @ d0
         p_data = qp.hessian_data(p_terminal)
-        m_data = qp.constraint_data(a, b)
         const = float(
             np.sum(qp.r_stage[:-1] * ref_adj[:-1] ** 2)
             + ref_adj[-1] @ p_terminal @ ref_adj[-1]
@@ -905,12 +1041,16 @@ class LinearTimeVaryingMPC:
         qp = self._qp
         lin_time = 0.0
         qp_time = 0.0
-        try:
-            x_bar, u_bar = self._initial_guess(x, model)
-        except Exception:
-            _LOG.exception("initial guess failed (model.predict)")
-            x_bar = np.tile(x, (n, 1))
-            u_bar = np.tile(self.hover_input(x, model), (n, 1))
+        prep = self._take_preparation(model)
+        if prep is not None:
+            x_bar, u_bar = prep.x_bar, prep.u_bar
+        else:
+            try:
+                x_bar, u_bar = self._initial_guess(x, model)
+            except Exception:
+                _LOG.exception("initial guess failed (model.predict)")
+                x_bar = np.tile(x, (n, 1))
+                u_bar = np.tile(self.hover_input(x, model), (n, 1))
         p_terminal = self.terminal_weight(model, float(ref[-1, YAW]))
         z: FloatArray | None = None
         solver_status = ""
@@ -918,22 +1058,28 @@ class LinearTimeVaryingMPC:
         cost = math.nan
         iterations = 0
         for _ in range(cfg.sqp_iterations):
-            t0 = self._time_fn()
-            try:
-                f, a, b = (np.asarray(v, dtype=float) for v in model.linearize(x_bar, u_bar))
-                shapes_ok = f.shape == (n, NX) and a.shape == (n, NX, NX) and b.shape == (n, NX, NU)
-                finite = shapes_ok and all(bool(np.isfinite(v).all()) for v in (f, a, b))
-            except Exception:
-                _LOG.exception("model.linearize failed")
-                finite, shapes_ok = False, False
-            t1 = self._time_fn()
-            lin_time += t1 - t0
-            if not (finite and shapes_ok):
-                solver_status = "model returned non-finite or mis-shaped linearisation"
-                z = None
-                break
+            t0 = t1 = self._time_fn()
+            if prep is not None and iterations == 0:
+                f, a, b = prep.f, prep.a, prep.b
+                m_data, beq_jac = prep.m_data, prep.beq_jac
+            else:
+                try:
+                    f, a, b = (np.asarray(v, dtype=float) for v in model.linearize(x_bar, u_bar))
+                    ok = (f.shape == (n, NX) and a.shape == (n, NX, NX)
+                          and b.shape == (n, NX, NU)
+                          and all(bool(np.isfinite(v).all()) for v in (f, a, b)))
+                except Exception:
+                    _LOG.exception("model.linearize failed")
+                    ok = False
+                t1 = self._time_fn()
+                lin_time += t1 - t0
+                if not ok:
+                    solver_status = "model returned non-finite or mis-shaped linearisation"
+                    z = None
+                    break
+                m_data, beq_jac = self._structure(model, x_bar, u_bar, a, b)
             z_new, solver_status, solver_iters, cost = self._solve_qp(
-                x, ref, x_bar, u_bar, f, a, b, model, up, p_terminal
+                x, ref, x_bar, u_bar, f, a, model, up, p_terminal, m_data, beq_jac
             )
             qp_time += self._time_fn() - t1
             iterations += 1
@@ -959,6 +1105,7 @@ class LinearTimeVaryingMPC:
                 "input_bound": max(excess, 0.0),
             }
             self._plan_u, self._plan_x, self._plan_age = u_plan, x_plan, 0
+            self._plan_serial += 1
             return MPCResult(
                 u0=u_plan[0].copy(),
                 status=MPCStatus.SOLVED,
@@ -972,6 +1119,8 @@ class LinearTimeVaryingMPC:
                 solver_status=solver_status,
                 solver_iterations=solver_iters,
                 cost=cost,
+                prepared=prep is not None,
+                preparation_time_s=prep.time_s if prep is not None else 0.0,
             )
         return self._fallback(x, model, t_start, lin_time, qp_time, iterations, solver_status)
 
@@ -988,6 +1137,7 @@ class LinearTimeVaryingMPC:
         n = self.config.horizon
         if self._plan_u is not None and self._plan_x is not None and self._plan_age < n - 1:
             self._plan_age += 1
+            self._plan_serial += 1
             s = self._plan_age
             u_plan = np.vstack([self._plan_u[s:], np.repeat(self._plan_u[-1:], s, axis=0)])
             x_plan = np.vstack([x[None], self._plan_x[s + 1 :],

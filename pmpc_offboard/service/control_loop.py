@@ -128,6 +128,14 @@ class LoopStats:
     stalls: int = 0
 
 
+def _run_preparation(prepare: Callable[[], None]) -> None:
+    """Run a controller's preparation phase; a failure is logged (the next step runs cold)."""
+    try:
+        prepare()
+    except Exception:
+        log.exception("preparation of the next tick failed; the next step prepares itself")
+
+
 def _field(obj: Any, name: str, default: Any) -> Any:
     return getattr(obj, name, default) if obj is not None else default
 
@@ -530,6 +538,8 @@ class ControlLoop:
         safe = filter_setpoint(u_raw, self.interface, x, self.limits, hover)
         self._send(safe.u, t)
         done = self.clock()
+        if res is not None:
+            self._prepare_next()
         delay_s = self._note_delay(done - st.rx_s)
         self._last_tick_wall = done
         self._last_normal_tick_wall = done
@@ -551,6 +561,21 @@ class ControlLoop:
             self.track_log.append((t_traj, x[POS].copy(), ref))
         self._record(st, x, t, kind, u_raw, safe.u, int(safe.flags), res, step_s, latency, miss,
                      delay_s)
+
+    def _prepare_next(self) -> None:
+        """Start the next tick's preparation phase now that the setpoint is out.
+
+        Only for a controller that defers it (``ParallelMPC.defer_preparation``; the
+        controller process runs its own): on the step thread, queued before the next step, so
+        the linearisation and the learning of the transition happen between ticks.
+        """
+        prepare = getattr(self.controller, "prepare_next", None)
+        if prepare is None or not getattr(self.controller, "defer_preparation", False):
+            return
+        if self._executor is None:
+            _run_preparation(prepare)
+            return
+        self._executor.submit(_run_preparation, prepare)
 
     def _send(self, u: FloatArray, t_s: float) -> None:
         try:

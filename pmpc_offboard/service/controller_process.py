@@ -8,7 +8,9 @@ machine with the simulator in its own process the two placements measured alike 
 "Performance"). Here ``ParallelMPC`` (its
 pool and learner thread included) lives in a child interpreter (``python -m`` this module,
 connected by a socket pair); the daemon calls :meth:`ControllerProcess.step` from its step
-thread, which blocks on the socket (the lock is released while it waits). The flight plan's
+thread, which blocks on the socket (the lock is released while it waits). The child replies
+after the step's feedback phase and then runs the preparation phase of the next tick
+(``ParallelMPC.prepare_next``) while the daemon sends the setpoint. The flight plan's
 current segment travels with every step request, so the child's copy of the reference is
 always the supervisor's.
 
@@ -66,6 +68,8 @@ def _child_main(conn: Connection, build: Callable[[], tuple[ParallelMPC, Any]]) 
     try:
         pmpc, _ = build()
         plan = pmpc.reference
+        # the preparation phase runs after each reply, while the daemon sends the setpoint
+        pmpc.defer_preparation = True
     except BaseException as exc:  # reported to the parent, which fails the flight's start
         conn.send(("error", exc))
         return
@@ -96,6 +100,7 @@ def _serve(conn: Connection, pmpc: ParallelMPC, plan: Any) -> None:
             source, version, _ = pmpc.model_in_use
             conn.send(("ok", _Reply(cs, pmpc.fits, source, version, pmpc.worker_error,
                                     pmpc.counters())))
+            _prepare(pmpc)
         elif kind == "close":
             _, checkpoint_path = msg
             pmpc.close()
@@ -107,6 +112,14 @@ def _serve(conn: Connection, pmpc: ParallelMPC, plan: Any) -> None:
                                               source=str(Path(checkpoint_path).parent))
             conn.send(("closed", name))
             return
+
+
+def _prepare(pmpc: ParallelMPC) -> None:
+    """Run the next tick's preparation phase; a failure leaves the next step to do it all."""
+    try:
+        pmpc.prepare_next()
+    except Exception:  # the next step runs cold (and learns what this one could not)
+        log.exception("preparation of the next tick failed")
 
 
 class ControllerProcess:

@@ -210,6 +210,8 @@ class Flight:
         else:
             self.pmpc, self.nominal = build_controller(cfg, self.plan, model_params,
                                                        is_simulator=is_simulator)
+            # the control loop runs the next tick's preparation after each send
+            self.pmpc.defer_preparation = True
         self.vehicle = Px4Vehicle(client, takeoff_alt_m=cfg.takeoff_alt_m,
                                   home_alt_amsl_m=home_alt_amsl_m)
         self.recorder = ControllerLog(out_dir / "controller.csv")

@@ -12,6 +12,7 @@ import pytest
 
 from pmpc_offboard.algorithm.layout import NX
 from pmpc_offboard.errors import InputError
+from pmpc_offboard.replay.fit import load_checkpoint
 from pmpc_offboard.service.controller_process import ControllerProcess, ControllerProcessError
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.plan import FlightPlan
@@ -40,6 +41,7 @@ def test_the_child_steps_exactly_like_the_controller_in_process(tmp_path):
     cfg = FlightConfig(pmpc={"train_every_ticks": 0})
     plan_here, plan_child = _plan(cfg), _plan(cfg)
     here, _ = build_controller(cfg, plan_here, None, is_simulator=True)
+    here.defer_preparation = True  # as the daemon's thread path runs it (the child does too)
     child = ControllerProcess(
         functools.partial(build_controller, cfg, plan_child, None, is_simulator=True), plan_child)
     try:
@@ -53,15 +55,23 @@ def test_the_child_steps_exactly_like_the_controller_in_process(tmp_path):
             # THEN every setpoint is bit for bit the same (the plan's segment travelled along)
             np.testing.assert_array_equal(a.u, b.u)
             assert a.status == b.status and a.pool_size == b.pool_size
+            assert a.mpc.prepared == b.mpc.prepared == (k > 0)
+            np.testing.assert_array_equal(a.onestep_pred_error_m, b.onestep_pred_error_m)
+            here.prepare_next()  # (the child prepares after its reply)
             u = a.u
         # (with a delay the transitions are stored one tick late: 30 ticks, 28 transitions)
-        assert child.counters()["pool_size"] == len(here.pool) == 28
+        assert len(here.pool) == 28
+        # (the child's counters are as of its last reply: that tick's transition is learned in
+        # the preparation after it)
+        assert child.counters()["pool_size"] == 27
         assert child.model_in_use[0] == here.model_in_use[0]
     finally:
         here.close()
         # AND closing writes the live pool as a checkpoint from the child
         name = child.close(tmp_path / "model.ckpt")
     assert name is not None and (tmp_path / name).exists()
+    _, snap = load_checkpoint(tmp_path / name)
+    assert len(snap) == 28  # nothing the child learned after its last reply is lost
     assert child.close() is None  # a second close is a no-op
 
 

@@ -1,0 +1,192 @@
+"""The real-time iteration split: preparation after the send, feedback on the measured state.
+
+``LinearTimeVaryingMPC.prepare_next`` linearises the next QP about the predicted state;
+``solve`` then only adds the measured state's term and solves. ``ParallelMPC`` runs its
+learning and model selection in the same preparation (``prepare_next``), inline or deferred.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.layout import NX
+from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig
+from pmpc_offboard.algorithm.predictive_control import (
+    LinearTimeVaryingMPC,
+    MPCConfig,
+    MPCStatus,
+)
+from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
+from pmpc_offboard.algorithm.references import Helix
+
+DT = 0.02
+HELIX = Helix(center_ned_m=(0.0, 0.0, -1.0))
+
+
+def _targets(t_s: float, n: int) -> np.ndarray:
+    return np.asarray(HELIX.target_states(t_s + DT * np.arange(1, n + 1)))
+
+
+def _start() -> np.ndarray:
+    x = np.zeros(NX)
+    x[:3] = np.asarray(HELIX.target_states(np.array([0.0])))[0, :3]
+    return x
+
+
+def _warm_mpc(ticks: int = 30) -> tuple[LinearTimeVaryingMPC, object, np.ndarray, float]:
+    """Return an MPC that tracked the helix for a while, its model, the state and time."""
+    model = nominal_model("attitude")
+    mpc = LinearTimeVaryingMPC(MPCConfig(horizon=12))
+    x = _start()
+    for k in range(ticks):
+        res = mpc.solve(x, _targets(k * DT, 12), model)
+        x = model.predict(x[None], res.u0[None])[0]
+    return mpc, model, x, ticks * DT
+
+
+def test_a_step_prepared_about_the_exact_state_equals_the_cold_step():
+    # GIVEN two identical MPCs mid-flight, and the state the plan predicts for the next tick
+    mpc_a, model, x, t = _warm_mpc()
+    mpc_b, _, _, _ = _warm_mpc()
+    u_prev = model.trim_input(x)
+    x_pred = mpc_a.predicted_state()
+    assert x_pred is not None
+    # WHEN one prepares the next step and the measured state is exactly the predicted one
+    assert mpc_a.prepare_next(x_pred, model)
+    a = mpc_a.solve(x_pred, _targets(t, 12), model, u_prev)
+    b = mpc_b.solve(x_pred, _targets(t, 12), model, u_prev)
+    # THEN it solves the same QP (linearised at the same points) as a cold step: same input
+    assert a.prepared and not b.prepared
+    assert a.status is b.status is MPCStatus.SOLVED
+    np.testing.assert_allclose(a.u0, b.u0, atol=1e-8)
+    assert a.linearize_time_s == 0.0 and a.preparation_time_s > 0.0
+
+
+def test_the_measured_state_enters_the_prepared_step_to_first_order():
+    # GIVEN a prepared step and a measured state off the prediction (2 cm, 0.02 rad, 0.05 m/s)
+    mpc_a, model, _, t = _warm_mpc()
+    mpc_b, _, _, _ = _warm_mpc()
+    x_pred = mpc_a.predicted_state()
+    assert x_pred is not None
+    dx = np.zeros(NX)
+    dx[0], dx[4], dx[7], dx[8] = 0.02, 0.05, 0.02, 0.02
+    x_meas = x_pred + dx
+    assert mpc_a.prepare_next(x_pred, model)
+    a = mpc_a.solve(x_meas, _targets(t, 12), model)
+    b = mpc_b.solve(x_meas, _targets(t, 12), model)
+    # (and a third that is handed the prediction instead: what ignoring the deviation gives)
+    mpc_c, _, _, _ = _warm_mpc()
+    assert mpc_c.prepare_next(x_pred, model)
+    c = mpc_c.solve(x_pred, _targets(t, 12), model)
+    # THEN the prepared input follows the cold one closely (the dynamics are nearly linear
+    # over such a deviation), far closer than ignoring the deviation would
+    err = float(np.max(np.abs(a.u0 - b.u0)))
+    assert a.prepared and not b.prepared
+    assert err < 2e-3
+    assert float(np.max(np.abs(c.u0 - b.u0))) > 10 * err
+
+
+def test_a_preparation_is_used_only_for_its_model_and_plan():
+    mpc, model, _, t = _warm_mpc()
+    x_pred = mpc.predicted_state()
+    other = nominal_model("attitude", dataclasses.replace(QuadrotorParams(),
+                                                        mass_kg=QuadrotorParams().mass_kg * 1.1))
+    # another model: the step linearises itself
+    assert mpc.prepare_next(x_pred, model)
+    assert not mpc.solve(x_pred, _targets(t, 12), other).prepared
+    # a preparation is consumed by one solve: the next one (no new preparation) is cold
+    assert mpc.prepare_next(mpc.predicted_state(), model)
+    assert mpc.solve(x_pred, _targets(t, 12), model).prepared
+    assert not mpc.solve(x_pred, _targets(t + DT, 12), model).prepared
+    # after a reset there is no plan to prepare from
+    mpc.reset()
+    assert mpc.predicted_state() is None
+    assert not mpc.prepare_next(x_pred, model)
+    # a non-finite prediction prepares nothing (and raises nothing)
+    mpc.solve(x_pred, _targets(t, 12), model)
+    assert not mpc.prepare_next(np.full(NX, np.nan), model)
+
+
+def _pmpc(seed: int = 0) -> ParallelMPC:
+    truth = QuadrotorParams()
+    nominal = nominal_model("attitude", dataclasses.replace(truth, mass_kg=truth.mass_kg * 0.8),
+                            DT)
+    learner = ArtificialSystem(LearnerConfig.product(seed=seed), interface="attitude", dt_s=DT,
+                               nominal=nominal)
+    cfg = PMPCConfig(mpc=MPCConfig(horizon=12), min_train_samples=60)
+    return ParallelMPC(cfg, nominal, learner, HELIX)
+
+
+def _fly(pmpc: ParallelMPC, ticks: int, *, prepare_after: bool, delay_s: float = 0.0):
+    plant = nominal_model("attitude", QuadrotorParams(), DT)
+    x = _start()
+    out = []
+    for k in range(ticks):
+        cs = pmpc.step(x, k * DT, input_delay_s=delay_s)
+        if prepare_after:
+            pmpc.prepare_next()
+        out.append(cs)
+        x = plant.predict(x[None], cs.u[None])[0]
+    return out
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.008])
+def test_deferred_preparation_flies_bit_for_bit_like_the_inline_one(delay_s):
+    # GIVEN the same learning controller with the preparation inline (in-process runs) and
+    # deferred to after the step (the daemon), and one whose owner never runs it
+    inline, deferred, skipped = _pmpc(), _pmpc(), _pmpc()
+    deferred.defer_preparation = True
+    skipped.defer_preparation = True
+    try:
+        a = _fly(inline, 150, prepare_after=False, delay_s=delay_s)
+        b = _fly(deferred, 150, prepare_after=True, delay_s=delay_s)
+        c = _fly(skipped, 150, prepare_after=False, delay_s=delay_s)
+        # THEN the setpoints are identical, the learner published models, and nearly every
+        # step was prepared
+        for sa, sb, sc in zip(a, b, c, strict=True):
+            np.testing.assert_array_equal(sa.u, sb.u)
+            np.testing.assert_array_equal(sa.u, sc.u)
+        assert sum(s.mpc.prepared for s in a) >= 140
+        # AND nothing is learned less: a skipped preparation runs at the next step's start
+        # (only the last step's still waits: the next step would run it)
+        assert len(skipped.pool) == len(inline.pool) - 1
+        skipped.prepare_next()
+        assert inline.fits > 0 and inline.fits == deferred.fits == skipped.fits
+        assert len(deferred.pool) == len(inline.pool) == len(skipped.pool)
+        np.testing.assert_array_equal(skipped.pool.snapshot().s_next, inline.pool.snapshot().s_next)
+        # AND each one-step error is reported, by the deferred one step later
+        ea = [s.onestep_pred_error_m for s in a]
+        eb = [s.onestep_pred_error_m for s in b]
+        np.testing.assert_array_equal(ea[:-1], eb[1:])
+    finally:
+        for p in (inline, deferred, skipped):
+            p.close()
+
+
+def test_the_delay_prediction_from_the_preparation_matches_the_model():
+    # GIVEN a controller flying with a 9 ms input delay (its preparation linearises the
+    # one-step prediction about the predicted next sample)
+    pmpc = _pmpc()
+    pmpc.defer_preparation = True
+    try:
+        _fly(pmpc, 40, prepare_after=True, delay_s=0.009)
+        nxt = pmpc._next
+        assert nxt is not None and nxt.delay is not None
+        x_hat, u_hat, _, _, _ = nxt.delay
+        # WHEN the measured sample and the held input differ a little from the prediction
+        x = x_hat + np.r_[0.01, -0.01, 0.005, 0.02, 0.0, -0.02, 0.01, 0.0, 0.01, 0.0, 0.02, 0.0]
+        u = u_hat + np.array([0.01, 0.005, 0.0, 0.0])
+        approx = pmpc._delay_prediction(x, u, nxt.model, nxt, nxt.t_expected_s)
+        exact = nxt.model.predict(x[None], u[None])[0]
+        # THEN the first-order prediction is within 1 mm, 1 mm/s and 1 mrad of the model's
+        assert approx is not None
+        np.testing.assert_allclose(approx, exact, atol=1e-3)
+        # AND off its tick it is evaluated, not extrapolated
+        late = pmpc._delay_prediction(x, u, nxt.model, nxt, nxt.t_expected_s + 0.5)
+        np.testing.assert_array_equal(late, exact)
+    finally:
+        pmpc.close()
