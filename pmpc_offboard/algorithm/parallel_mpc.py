@@ -467,14 +467,9 @@ class ParallelMPC:
         #: True: :meth:`step` returns after the feedback phase and the owner calls
         #: :meth:`prepare_next` once the setpoint is out (the daemon); False: step runs both
         self.defer_preparation = False
-        #: the transition the last step completed, learned by the next preparation
-        self._pending_tr: tuple[FloatArray, FloatArray, FloatArray, DiscreteModel | None] | None
-        self._pending_tr = None
         #: a step ran since the last preparation
         self._owed = False
         self._next: _NextTick | None = None
-        #: [m] one-step position error of the transition learned last (NaN: none since reported)
-        self._last_pred_err = math.nan
         # worker machinery
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
@@ -810,8 +805,7 @@ class ParallelMPC:
         if self.defer_preparation:
             return cs
         self.prepare_next()
-        err, self._last_pred_err = self._last_pred_err, math.nan
-        return replace(cs, onestep_pred_error_m=err, pool_size=len(self.pool))
+        return replace(cs, gate=self._published.gate)  # a fit in the preparation: its gate
 
     def _feedback(
         self,
@@ -823,8 +817,9 @@ class ParallelMPC:
     ) -> ControlStep:
         """Feedback phase of :meth:`step`: from the measured state to the setpoint.
 
-        Only what needs S_k: the transition it completes is noted (learned by the next
-        preparation), the delay compensation, the targets and the QP (prepared, if the
+        What needs S_k: the transition it completes is learned first (Alg. 3 steps 7–12: the
+        in-flight watchdog checks the model in use before it plans again, and revokes it in
+        this tick), then the delay compensation, the targets and the QP (prepared, if the
         preparation ran, about the predicted state: ``LinearTimeVaryingMPC.prepare_next``).
         """
         self._last_yaw = float(x[8])
@@ -834,7 +829,7 @@ class ParallelMPC:
             self._prev_alpha = self._delay_fraction(applied_delay_s)
         prev, prev2 = self._prev, self._prev2
         self._prev2 = None
-        self._pending_tr = None
+        pred_err = math.nan
         if prev is not None:
             s_prev, u_last, t_prev = prev
             if u_applied is not None:
@@ -848,13 +843,17 @@ class ParallelMPC:
                 self._prev2 = (s_prev, u_last, self._prev_alpha, self._prev_model)
                 if self._prev_alpha == 0.0 and (prev2 is None or prev2[2] == 0.0):
                     # inputs act at the sample instants: (S_{k-1}, U_{k-1}) -> S_k
-                    self._pending_tr = (s_prev, u_last, x, self._prev_model)
+                    tr = (s_prev, u_last, x, self._prev_model)
                 elif prev2 is not None:
                     # inputs act alpha periods after each sample: the transition between the
                     # (interpolated) states at the instants U_{k-2} and U_{k-1} took effect
                     s_a = interpolate_state(prev2[0], s_prev, prev2[2])
                     s_b = interpolate_state(s_prev, x, self._prev_alpha)
-                    self._pending_tr = (s_a, prev2[1], s_b, prev2[3])
+                    tr = (s_a, prev2[1], s_b, prev2[3])
+                else:
+                    tr = None
+                if tr is not None:
+                    pred_err = self._learn_transition(*tr)
             else:
                 self.skipped_transitions += 1
                 _LOG.debug("tick gap %.4f s (dt %.4f s): transition not stored", gap, self.dt_s)
@@ -862,6 +861,10 @@ class ParallelMPC:
         if nxt is None:
             nxt = self._select(None, x)
         source, version, model, pub = nxt.source, nxt.version, nxt.model, nxt.published
+        if source is ModelSource.LEARNED and self._published.model is None:
+            # revoked by the watchdog just now (or a fit since the preparation failed the gate)
+            pub = self._published
+            source, version, model = ModelSource.NOMINAL, 0, self.nominal
         if source is ModelSource.LEARNED and not _in_domain(pub, x):
             source, version, model = ModelSource.NOMINAL, 0, self.nominal
         if nxt.out_of_domain or source is not nxt.source:
@@ -883,14 +886,13 @@ class ParallelMPC:
         self._prev = (x, res.u0.copy(), t_s)
         self._prev_model = model
         self._prev_alpha = alpha
-        err, self._last_pred_err = self._last_pred_err, math.nan
         return ControlStep(
             u=res.u0,
             status=res.status,
             model_source=source,
             model_version=version,
             mpc=res,
-            onestep_pred_error_m=err,
+            onestep_pred_error_m=pred_err,
             pool_size=len(self.pool),
             t_s=t_s,
             gate=pub.gate,
@@ -960,19 +962,17 @@ class ParallelMPC:
     def prepare_next(self) -> None:
         """Preparation phase (after the setpoint went out): all the next tick can do ahead.
 
-        Learns the transition the last step completed (one-step check, in-flight watchdog,
-        transient filter, pool: Alg. 3 steps 7–12), trains (step 13; in ``worker`` mode only
-        hands the worker a snapshot), adopts the newest published model, and linearises it
-        about the plan shifted by one step from the predicted state (the real-time iteration's
-        preparation, ``LinearTimeVaryingMPC.prepare_next``) and about the predicted next sample
-        for the delay compensation. The next :meth:`step` then only completes and solves the
-        QP (measured: README "Performance"). Called by :meth:`step` itself unless
-        ``defer_preparation``; a preparation the owner skipped is run at the next step's start.
+        Trains (Alg. 3 step 13; in ``worker`` mode only hands the worker a snapshot), adopts
+        the newest published model (trust region checked on the predicted state), and
+        linearises it about the plan shifted by one step from the predicted state (the
+        real-time iteration's preparation, ``LinearTimeVaryingMPC.prepare_next``) and about the
+        predicted next sample for the delay compensation. The next :meth:`step` then learns
+        its transition, which the watchdog needs before the model plans again, and only
+        completes and solves the QP (measured: README "Performance"). Called by :meth:`step`
+        itself unless ``defer_preparation``; a preparation the owner skipped is run at the
+        next step's start.
         """
         self._owed = False
-        tr, self._pending_tr = self._pending_tr, None
-        if tr is not None:
-            self._last_pred_err = self._learn_transition(*tr)
         self._maybe_train()  # Alg. 3 step 13
         x_pred = self.mpc.predicted_state()
         nxt = self._select(self._prev, x_pred)

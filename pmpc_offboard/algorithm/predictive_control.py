@@ -956,7 +956,12 @@ class LinearTimeVaryingMPC:
         ref_adj[:, _ANGLES] = anchor[:, _ANGLES] + (d + np.pi) % (2.0 * np.pi) - np.pi
         # one trim per solve (a learned model's trim may be an iterative solve): level hover is
         # translation-invariant; with the attitude interface its yaw set-point follows S^d_k
-        u_trim = np.tile(np.asarray(model.trim_input(ref_adj[0]), dtype=float).reshape(NU), (n, 1))
+        try:
+            trim = np.asarray(model.trim_input(ref_adj[0]), dtype=float).reshape(NU)
+        except Exception:  # a broken model's trim is a fallback, like its linearisation
+            _LOG.exception("model.trim_input failed")
+            return None, "model.trim_input failed", 0, math.nan
+        u_trim = np.tile(trim, (n, 1))
         if self.config.interface is Interface.ATTITUDE:
             u_trim[:, 3] += ref_adj[:, YAW] - ref_adj[0, YAW]
         if not np.all(np.isfinite(u_trim)):

@@ -1,8 +1,8 @@
 """The real-time iteration split: preparation after the send, feedback on the measured state.
 
 ``LinearTimeVaryingMPC.prepare_next`` linearises the next QP about the predicted state;
-``solve`` then only adds the measured state's term and solves. ``ParallelMPC`` runs its
-learning and model selection in the same preparation (``prepare_next``), inline or deferred.
+``solve`` then only adds the measured state's term and solves. ``ParallelMPC`` trains and
+selects the next model in the same preparation (``prepare_next``), inline or deferred.
 """
 
 from __future__ import annotations
@@ -151,17 +151,14 @@ def test_deferred_preparation_flies_bit_for_bit_like_the_inline_one(delay_s):
             np.testing.assert_array_equal(sa.u, sb.u)
             np.testing.assert_array_equal(sa.u, sc.u)
         assert sum(s.mpc.prepared for s in a) >= 140
-        # AND nothing is learned less: a skipped preparation runs at the next step's start
-        # (only the last step's still waits: the next step would run it)
-        assert len(skipped.pool) == len(inline.pool) - 1
-        skipped.prepare_next()
-        assert inline.fits > 0 and inline.fits == deferred.fits == skipped.fits
+        # AND nothing is learned less, and the one-step errors are the same
         assert len(deferred.pool) == len(inline.pool) == len(skipped.pool)
         np.testing.assert_array_equal(skipped.pool.snapshot().s_next, inline.pool.snapshot().s_next)
-        # AND each one-step error is reported, by the deferred one step later
-        ea = [s.onestep_pred_error_m for s in a]
-        eb = [s.onestep_pred_error_m for s in b]
-        np.testing.assert_array_equal(ea[:-1], eb[1:])
+        np.testing.assert_array_equal([s.onestep_pred_error_m for s in a],
+                                      [s.onestep_pred_error_m for s in b])
+        # AND a skipped preparation runs at the next step's start (the last one still waits)
+        skipped.prepare_next()
+        assert inline.fits > 0 and inline.fits == deferred.fits == skipped.fits
     finally:
         for p in (inline, deferred, skipped):
             p.close()

@@ -51,7 +51,9 @@ def test_diverging_or_nan_network_is_dropped_by_the_gate(clean, kind):
     assert res.outcome.non_finite_setpoints == 0
     assert np.all(np.isfinite(res.log.u_array()))
     if kind == "nan":
-        bad = (t >= 2.0) & (src == "learned") & (t < 2.6)
+        # (the tick at t = 2.0 s may solve the QP its preparation linearised at 1.98 s, before
+        # the fault: the real-time iteration; from the next tick on the NaN model is met at once)
+        bad = (t > 2.0 + 0.5 * 0.02) & (src == "learned") & (t < 2.6)
         assert set(st[bad]) <= {MPCStatus.FALLBACK_PREVIOUS.value, MPCStatus.FALLBACK_HOVER.value}
     # AND within one training period the gate is back on the nominal model until the fault ends
     late = (t >= 2.0 + GATE_LAG_S) & (t < 2.6)

@@ -60,10 +60,7 @@ def test_the_child_steps_exactly_like_the_controller_in_process(tmp_path):
             here.prepare_next()  # (the child prepares after its reply)
             u = a.u
         # (with a delay the transitions are stored one tick late: 30 ticks, 28 transitions)
-        assert len(here.pool) == 28
-        # (the child's counters are as of its last reply: that tick's transition is learned in
-        # the preparation after it)
-        assert child.counters()["pool_size"] == 27
+        assert child.counters()["pool_size"] == len(here.pool) == 28
         assert child.model_in_use[0] == here.model_in_use[0]
     finally:
         here.close()
@@ -71,7 +68,7 @@ def test_the_child_steps_exactly_like_the_controller_in_process(tmp_path):
         name = child.close(tmp_path / "model.ckpt")
     assert name is not None and (tmp_path / name).exists()
     _, snap = load_checkpoint(tmp_path / name)
-    assert len(snap) == 28  # nothing the child learned after its last reply is lost
+    assert len(snap) == 28  # the child's checkpoint holds the whole live pool
     assert child.close() is None  # a second close is a no-op
 
 
