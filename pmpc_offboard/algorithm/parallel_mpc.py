@@ -469,6 +469,10 @@ class ParallelMPC:
         self.defer_preparation = False
         #: a step ran since the last preparation
         self._owed = False
+        #: predictions of the next transition made by the preparation (``_foresee_transition``):
+        #: (start state, input, model, nominal model, prediction, nominal prediction)
+        self._pred_cache: tuple[FloatArray, FloatArray, DiscreteModel | None, DiscreteModel,
+                                FloatArray | None, FloatArray | None] | None = None
         self._next: _NextTick | None = None
         # worker machinery
         self._lock = threading.Lock()
@@ -608,26 +612,21 @@ class ParallelMPC:
         return ModelSource.NOMINAL, 0, self.nominal
 
     def _watch(
-        self,
-        pred: FloatArray,
-        s_prev: FloatArray,
-        u_last: FloatArray,
-        x: FloatArray,
-        model: DiscreteModel | None,
+        self, pred: FloatArray, nom: FloatArray, x: FloatArray, model: DiscreteModel | None
     ) -> None:
         """In-flight gate: revoke the learned model when it predicts worse than the nominal.
 
         Each tick the newest transition, which no published model has trained on, is predicted
-        by the learned model in use and by the nominal one; the scaled squared errors are
-        averaged over the ticks since that model was published (exponentially, window ≈ 1/α).
-        After ``_WATCH_MIN_TICKS`` ticks, a learned mean above the nominal's / margin sends the
-        MPC back to the nominal model until the next fit passes the gate.
+        by the learned model in use (``pred``) and by the nominal one (``nom``) from its start;
+        the scaled squared errors are averaged over the ticks since that model was published
+        (exponentially, window ≈ 1/α). After ``_WATCH_MIN_TICKS`` ticks, a learned mean above
+        the nominal's / margin sends the MPC back to the nominal model until the next fit
+        passes the gate.
         """
         if model is not self._watch_model:
             self._watch_model = model
             self._watch_err[:] = 0.0
             self._watch_n = 0
-        nom = np.asarray(self.nominal.predict(s_prev[None], u_last[None]))[0]
         errs = np.stack([pred - x, nom - x])
         errs[:, _ANGLES] = (errs[:, _ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
         e2 = np.sum((errs / _WATCH_SCALE) ** 2, axis=1)
@@ -706,24 +705,69 @@ class ParallelMPC:
     ) -> float:
         """Check a transition against the model that planned it, then store it (Alg. 3 7–12).
 
-        Returns the position error [m] of that model's one-step prediction (NaN if none).
+        Returns the position error [m] of that model's one-step prediction (NaN if none). The
+        predictions come from the preparation when it foresaw this transition's start, input
+        and models exactly (``_foresee_transition``), else they are evaluated here.
         """
-        pred = None
-        pred_err = math.nan
-        if model is not None:
+        cache, self._pred_cache = self._pred_cache, None
+        if (cache is not None and cache[2] is model and cache[3] is self.nominal
+                and np.array_equal(cache[0], s_prev) and np.array_equal(cache[1], u_last)):
+            pred, nom = cache[4], cache[5]
+        else:
             try:
-                pred = np.asarray(model.predict(s_prev[None], u_last[None]), dtype=float)
-                pred = pred.reshape(NX)
+                pred, nom = self._transition_predictions(s_prev, u_last, model)
             except Exception:  # a broken model must not take the step down with it
                 _LOG.exception("one-step prediction failed; no error recorded this tick")
                 self.prediction_failures += 1
-                pred = None
+                pred = nom = None
+        pred_err = math.nan
         if pred is not None:
             pred_err = float(np.linalg.norm(pred[POS] - x[POS]))
-            if model is not self.nominal and self.config.model_selection is ModelSelection.GATE:
-                self._watch(pred, s_prev, u_last, x, model)
+            if nom is not None:
+                self._watch(pred, nom, x, model)
         self._store(s_prev, u_last, x, pred)
         return pred_err
+
+    def _transition_predictions(
+        self, s: FloatArray, u: FloatArray, model: DiscreteModel | None
+    ) -> tuple[FloatArray | None, FloatArray | None]:
+        """Return the predictions (12,) of a transition's end from (s, u).
+
+        By the model that planned it (None without one) and, for the watchdog, by the nominal
+        model (None unless that model is a learned one under the gate). Raises what a model
+        raises.
+        """
+        if model is None:
+            return None, None
+        pred = np.asarray(model.predict(s[None], u[None]), dtype=float).reshape(NX)
+        nom = None
+        if model is not self.nominal and self.config.model_selection is ModelSelection.GATE:
+            nom = np.asarray(self.nominal.predict(s[None], u[None]), dtype=float).reshape(NX)
+        return pred, nom
+
+    def _foresee_transition(self) -> None:
+        """Evaluate the predictions the next step's transition will need, ahead (preparation).
+
+        The transition the next sample completes starts from a state and an input already
+        known: (S_k, U_k) without delay (U_k as returned: if the owner sends another, the step
+        evaluates again), else the interpolated state at which U_{k-1} took effect. The step
+        uses the result only if start, input and models are exactly these.
+        """
+        self._pred_cache = None
+        prev, prev2 = self._prev, self._prev2
+        if prev is None:
+            return
+        if self._prev_alpha == 0.0 and (prev2 is None or prev2[2] == 0.0):
+            s, u, model = prev[0], prev[1], self._prev_model
+        elif prev2 is not None:
+            s, u, model = interpolate_state(prev2[0], prev[0], prev2[2]), prev2[1], prev2[3]
+        else:
+            return
+        try:
+            pred, nom = self._transition_predictions(s, u, model)
+        except Exception:  # the step evaluates it again, and counts the failure
+            return
+        self._pred_cache = (s, u, model, self.nominal, pred, nom)
 
     def warm_start(self, snapshot: PoolSnapshot) -> GateReport | None:
         """Seed the experience pool with earlier experience and fit on it at once.
@@ -974,6 +1018,7 @@ class ParallelMPC:
         """
         self._owed = False
         self._maybe_train()  # Alg. 3 step 13
+        self._foresee_transition()
         x_pred = self.mpc.predicted_state()
         nxt = self._select(self._prev, x_pred)
         self._next = nxt

@@ -187,3 +187,58 @@ def test_the_delay_prediction_from_the_preparation_matches_the_model():
         np.testing.assert_array_equal(late, exact)
     finally:
         pmpc.close()
+
+
+class _CountingModel:
+    """The nominal model, counting its one-step predictions."""
+
+    def __init__(self) -> None:
+        self._inner = nominal_model("attitude", QuadrotorParams(), DT)
+        self.interface = self._inner.interface
+        self.dt_s = self._inner.dt_s
+        self.params = self._inner.params
+        self.predictions = 0
+
+    def predict(self, x, u):
+        self.predictions += 1
+        return self._inner.predict(x, u)
+
+    def linearize(self, x, u):
+        return self._inner.linearize(x, u)
+
+    def trim_input(self, x):
+        return self._inner.trim_input(x)
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.008])
+def test_the_transition_check_is_evaluated_in_the_preparation_unless_its_input_changed(delay_s):
+    # GIVEN a controller whose preparation is deferred, flying a few ticks
+    model = _CountingModel()
+    pmpc = ParallelMPC(PMPCConfig(mpc=MPCConfig(horizon=12)), model, None, HELIX)
+    pmpc.defer_preparation = True
+    x = _start()
+    u = None
+    for k in range(5):
+        cs = pmpc.step(x, k * DT, u, input_delay_s=delay_s, applied_delay_s=delay_s or None)
+        pmpc.prepare_next()
+        u = cs.u
+        x = model._inner.predict(x[None], u[None])[0]
+    # WHEN the next step's transition starts from what the preparation foresaw
+    before = model.predictions
+    cs = pmpc.step(x, 5 * DT, u, input_delay_s=delay_s, applied_delay_s=delay_s or None)
+    # THEN the step itself predicts nothing (the check's prediction was made ahead), yet the
+    # transition was checked and stored
+    assert model.predictions == before
+    assert np.isfinite(cs.onestep_pred_error_m)
+    pmpc.prepare_next()
+    # AND when the owner sent another input than the step returned (a safety filter), the
+    # step evaluates the check on the input flown, which the pool stores
+    flown = cs.u + np.array([0.02, 0.0, 0.0, 0.0])
+    x = model._inner.predict(x[None], flown[None])[0]
+    before = model.predictions
+    pmpc.step(x, 6 * DT, flown, input_delay_s=delay_s, applied_delay_s=delay_s or None)
+    if delay_s == 0.0:
+        assert model.predictions == before + 1
+        np.testing.assert_array_equal(pmpc.pool.snapshot().u[-1], flown)
+    else:  # the delayed transition completing now started one tick earlier: foreseen
+        assert model.predictions == before
