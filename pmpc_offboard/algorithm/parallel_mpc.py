@@ -512,6 +512,7 @@ class ParallelMPC:
             "out_of_domain_ticks": self.out_of_domain_ticks,
             "revocations": self.revocations,
             "prediction_failures": self.prediction_failures,
+            "preparations_unused": self.mpc.preparations_unused,
             **{f"pool_rejected_{k}": int(v) for k, v in self.pool.rejected.items()},
         }
 

@@ -91,6 +91,12 @@ _ANGLES: Final = np.array(ANGLE_INDICES)
 
 
 TERMINAL_COSTS: Final = ("lqr", "scaled")
+#: A step uses its preparation only if the measured state is this close to the predicted one in
+#: every component (m, m/s, rad, rad/s): farther, the first-order initial-state term no longer
+#: stands for relinearising (measured on the paper helix: p99 of the deviation 0.6 mm, 0.06 m/s,
+#: 0.4 mrad, 0.03 rad/s; on a 2 m/s figure-8 beyond the velocity limit, p50 0.09–0.27 m/s and
+#: 0.1–0.2 rad/s, where the prepared steps tracked worse: README "Design decisions").
+RTI_TOLERANCE: Final = np.array([0.01] * 3 + [0.1] * 3 + [0.01] * 3 + [0.1] * 3)
 
 
 class MPCStatus(StrEnum):
@@ -670,6 +676,9 @@ class LinearTimeVaryingMPC:
         self._plan_serial = 0
         #: the next step's preparation phase (:meth:`prepare_next`), if any
         self._prepared: _Preparation | None = None
+        #: preparations made but not used (model, plan or pattern changed, or the measured
+        #: state farther than ``RTI_TOLERANCE`` from the prediction): those steps linearised
+        self.preparations_unused = 0
 
     def _probe_pattern(self, model: DiscreteModel, x_bar: FloatArray, u_bar: FloatArray) -> None:
         """Set the QP pattern to the Jacobians' structural sparsity (seeded random probe).
@@ -795,15 +804,20 @@ class LinearTimeVaryingMPC:
         )
         return True
 
-    def _take_preparation(self, model: DiscreteModel) -> _Preparation | None:
-        """Return the preparation if it was made for this solve (model, plan, pattern)."""
+    def _take_preparation(self, model: DiscreteModel, x0: FloatArray) -> _Preparation | None:
+        """Return the preparation if it was made for this solve (model, plan, pattern, x0)."""
         prep, self._prepared = self._prepared, None
+        if prep is None:
+            return None
+        d = x0 - prep.x_bar[0]
+        d[_ANGLES] = (d[_ANGLES] + np.pi) % (2.0 * np.pi) - np.pi
         if (
-            prep is None
-            or prep.plan_serial != self._plan_serial
+            prep.plan_serial != self._plan_serial
             or prep.pattern_version != self._qp.pattern_version
             or prep.key != _model_key(model)
+            or bool(np.any(np.abs(d) > RTI_TOLERANCE))
         ):
+            self.preparations_unused += 1
             return None
         return prep
 
@@ -1046,7 +1060,7 @@ class LinearTimeVaryingMPC:
         qp = self._qp
         lin_time = 0.0
         qp_time = 0.0
-        prep = self._take_preparation(model)
+        prep = self._take_preparation(model, x)
         if prep is not None:
             x_bar, u_bar = prep.x_bar, prep.u_bar
         else:

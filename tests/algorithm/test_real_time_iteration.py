@@ -16,6 +16,7 @@ from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerC
 from pmpc_offboard.algorithm.layout import NX
 from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig
 from pmpc_offboard.algorithm.predictive_control import (
+    RTI_TOLERANCE,
     LinearTimeVaryingMPC,
     MPCConfig,
     MPCStatus,
@@ -67,13 +68,14 @@ def test_a_step_prepared_about_the_exact_state_equals_the_cold_step():
 
 
 def test_the_measured_state_enters_the_prepared_step_to_first_order():
-    # GIVEN a prepared step and a measured state off the prediction (2 cm, 0.02 rad, 0.05 m/s)
+    # GIVEN a prepared step and a measured state off the prediction, within RTI_TOLERANCE
+    # (8 mm, 0.05 m/s, 8 mrad of roll and of yaw)
     mpc_a, model, _, t = _warm_mpc()
     mpc_b, _, _, _ = _warm_mpc()
     x_pred = mpc_a.predicted_state()
     assert x_pred is not None
     dx = np.zeros(NX)
-    dx[0], dx[4], dx[7], dx[8] = 0.02, 0.05, 0.02, 0.02
+    dx[0], dx[4], dx[6], dx[8] = 0.008, 0.05, 0.008, 0.008
     x_meas = x_pred + dx
     assert mpc_a.prepare_next(x_pred, model)
     a = mpc_a.solve(x_meas, _targets(t, 12), model)
@@ -83,11 +85,11 @@ def test_the_measured_state_enters_the_prepared_step_to_first_order():
     assert mpc_c.prepare_next(x_pred, model)
     c = mpc_c.solve(x_pred, _targets(t, 12), model)
     # THEN the prepared input follows the cold one closely (the dynamics are nearly linear
-    # over such a deviation), far closer than ignoring the deviation would
+    # over such a deviation), several times closer than ignoring the deviation
     err = float(np.max(np.abs(a.u0 - b.u0)))
     assert a.prepared and not b.prepared
     assert err < 2e-3
-    assert float(np.max(np.abs(c.u0 - b.u0))) > 10 * err
+    assert float(np.max(np.abs(c.u0 - b.u0))) > 4 * err  # (measured: 5x)
 
 
 def test_a_preparation_is_used_only_for_its_model_and_plan():
@@ -102,6 +104,18 @@ def test_a_preparation_is_used_only_for_its_model_and_plan():
     assert mpc.prepare_next(mpc.predicted_state(), model)
     assert mpc.solve(x_pred, _targets(t, 12), model).prepared
     assert not mpc.solve(x_pred, _targets(t + DT, 12), model).prepared
+    # a measured state farther from the prediction than RTI_TOLERANCE: linearised afresh
+    x_pred = mpc.predicted_state()
+    assert mpc.prepare_next(x_pred, model)
+    unused = mpc.preparations_unused
+    far = x_pred.copy()
+    far[3] += 2.0 * RTI_TOLERANCE[3]  # (0.2 m/s off in north velocity)
+    assert not mpc.solve(far, _targets(t, 12), model).prepared
+    assert mpc.preparations_unused == unused + 1
+    x_pred = mpc.predicted_state()
+    assert mpc.prepare_next(x_pred, model)
+    near = x_pred + 0.5 * RTI_TOLERANCE
+    assert mpc.solve(near, _targets(t, 12), model).prepared
     # after a reset there is no plan to prepare from
     mpc.reset()
     assert mpc.predicted_state() is None
