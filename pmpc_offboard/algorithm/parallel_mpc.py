@@ -61,6 +61,7 @@ from numpy.typing import ArrayLike, NDArray
 from pmpc_offboard.algorithm.experience_pool import ExperiencePool, PoolSnapshot
 from pmpc_offboard.algorithm.layout import ANGLE_INDICES, NU, NX, POS, Interface
 from pmpc_offboard.algorithm.predictive_control import (
+    RTI_TOLERANCE,
     LinearTimeVaryingMPC,
     MPCConfig,
     MPCResult,
@@ -950,7 +951,8 @@ class ParallelMPC:
         """Return the one-step prediction F(S_k, U held) (12,) for the delay compensation.
 
         From the preparation's linearisation about the predicted sample when it was made for
-        this model and tick (first order: f + A (S_k − x̂) + B (U − û)), else evaluated.
+        this model and tick and S_k lies within ``RTI_TOLERANCE`` of that prediction (first
+        order: f + A (S_k − x̂) + B (U − û)), else evaluated.
         """
         lin = nxt.delay
         if (lin is not None and nxt.model is model
@@ -958,7 +960,8 @@ class ParallelMPC:
             x_hat, u_hat, f, a, b = lin
             dx = x - x_hat
             dx[_ANGLES] = wrap_angle(dx[_ANGLES])
-            return np.asarray(f + a @ dx + b @ (u_held - u_hat))
+            if np.all(np.abs(dx) <= RTI_TOLERANCE):
+                return np.asarray(f + a @ dx + b @ (u_held - u_hat))
         try:
             return np.asarray(model.predict(x[None], u_held[None]), dtype=float).reshape(NX)
         except Exception:

@@ -189,16 +189,20 @@ def test_the_delay_prediction_from_the_preparation_matches_the_model():
         assert nxt is not None and nxt.delay is not None
         x_hat, u_hat, _, _, _ = nxt.delay
         # WHEN the measured sample and the held input differ a little from the prediction
-        x = x_hat + np.r_[0.01, -0.01, 0.005, 0.02, 0.0, -0.02, 0.01, 0.0, 0.01, 0.0, 0.02, 0.0]
+        x = x_hat + np.r_[0.008, -0.008, 0.005, 0.02, 0.0, -0.02, 0.008, 0.0, 0.008, 0.0, 0.02, 0.0]
         u = u_hat + np.array([0.01, 0.005, 0.0, 0.0])
         approx = pmpc._delay_prediction(x, u, nxt.model, nxt, nxt.t_expected_s)
         exact = nxt.model.predict(x[None], u[None])[0]
         # THEN the first-order prediction is within 1 mm, 1 mm/s and 1 mrad of the model's
         assert approx is not None
         np.testing.assert_allclose(approx, exact, atol=1e-3)
-        # AND off its tick it is evaluated, not extrapolated
+        # AND off its tick, or beyond RTI_TOLERANCE of the predicted sample, it is evaluated
         late = pmpc._delay_prediction(x, u, nxt.model, nxt, nxt.t_expected_s + 0.5)
         np.testing.assert_array_equal(late, exact)
+        far = x_hat + 2.0 * RTI_TOLERANCE
+        np.testing.assert_array_equal(
+            pmpc._delay_prediction(far, u, nxt.model, nxt, nxt.t_expected_s),
+            nxt.model.predict(far[None], u[None])[0])
     finally:
         pmpc.close()
 
