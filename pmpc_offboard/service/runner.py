@@ -210,8 +210,10 @@ class Flight:
         else:
             self.pmpc, self.nominal = build_controller(cfg, self.plan, model_params,
                                                        is_simulator=is_simulator)
-            # the control loop runs the next tick's preparation after each send
-            self.pmpc.defer_preparation = True
+            # in real time the control loop runs the next tick's preparation after each send;
+            # in lockstep the simulator waits for the setpoint and answers at once, so a
+            # deferred preparation would only delay the next step: it runs inside the step
+            self.pmpc.defer_preparation = not lockstep
         self.vehicle = Px4Vehicle(client, takeoff_alt_m=cfg.takeoff_alt_m,
                                   home_alt_amsl_m=home_alt_amsl_m)
         self.recorder = ControllerLog(out_dir / "controller.csv")
