@@ -61,12 +61,13 @@ from numpy.typing import ArrayLike, NDArray
 from pmpc_offboard.algorithm.experience_pool import ExperiencePool, PoolSnapshot
 from pmpc_offboard.algorithm.layout import ANGLE_INDICES, NU, NX, POS, Interface
 from pmpc_offboard.algorithm.predictive_control import (
-    RTI_TOLERANCE,
     LinearTimeVaryingMPC,
     MPCConfig,
     MPCResult,
     MPCStatus,
     PreparedModel,
+    state_deviation,
+    within_rti_tolerance,
 )
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, nominal_model
 from pmpc_offboard.algorithm.references import Reference
@@ -905,15 +906,17 @@ class ParallelMPC:
                 _LOG.debug("tick gap %.4f s (dt %.4f s): transition not stored", gap, self.dt_s)
         nxt, self._next = self._next, None
         if nxt is None:
-            nxt = self._select(None, x)
+            nxt = self._select(x, for_next_tick=False)
         source, version, model, pub = nxt.source, nxt.version, nxt.model, nxt.published
+        out_of_domain = nxt.out_of_domain
         if source is ModelSource.LEARNED and self._published.model is None:
             # revoked by the watchdog just now (or a fit since the preparation failed the gate)
             pub = self._published
             source, version, model = ModelSource.NOMINAL, 0, self.nominal
         if source is ModelSource.LEARNED and not _in_domain(pub, x):
+            out_of_domain = True
             source, version, model = ModelSource.NOMINAL, 0, self.nominal
-        if nxt.out_of_domain or source is not nxt.source:
+        if out_of_domain:
             self.out_of_domain_ticks += 1
         n = self.config.mpc.horizon
         delay = alpha * self.dt_s
@@ -958,9 +961,8 @@ class ParallelMPC:
         if (lin is not None and nxt.model is model
                 and abs(t_s - nxt.t_expected_s) <= _TICK_TOLERANCE * self.dt_s):
             x_hat, u_hat, f, a, b = lin
-            dx = x - x_hat
-            dx[_ANGLES] = wrap_angle(dx[_ANGLES])
-            if np.all(np.abs(dx) <= RTI_TOLERANCE):
+            dx = state_deviation(x, x_hat)
+            if within_rti_tolerance(dx):
                 return np.asarray(f + a @ dx + b @ (u_held - u_hat))
         try:
             return np.asarray(model.predict(x[None], u_held[None]), dtype=float).reshape(NX)
@@ -969,13 +971,13 @@ class ParallelMPC:
             self.prediction_failures += 1
             return None
 
-    def _select(
-        self, prev: tuple[FloatArray, FloatArray, float] | None, x_expected: FloatArray | None
-    ) -> _NextTick:
+    def _select(self, x_expected: FloatArray | None, for_next_tick: bool) -> _NextTick:
         """Adopt the newest publication and return the model the next tick plans with.
 
         ``x_expected``: the state the tick is expected to start from, for the trust region
         (the feedback checks the measured state again); None: not checked here.
+        ``for_next_tick``: chosen in the preparation, with the delay compensation linearised
+        for the next sample (else for the tick at hand, nothing prepared).
         """
         pub = self._published
         if pub.prepared is not None and pub.prepared is not self._adopted:
@@ -988,24 +990,33 @@ class ParallelMPC:
             # outside the data the learned model was fitted on: plan with the physics prior
             outside = pub.model is not None
             source, version, model = ModelSource.NOMINAL, 0, self.nominal
-        delay = None
-        t_next = math.nan
+        prev = self._prev if for_next_tick else None
+        if prev is None:
+            return _NextTick(source, version, model, pub, outside, math.nan, None)
+        return _NextTick(source, version, model, pub, outside, prev[2] + self.dt_s,
+                         self._delay_linearisation(model, prev[1]))
+
+    def _delay_linearisation(
+        self, model: DiscreteModel, u_hat: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None:
+        """Linearise the one-step prediction about the predicted next sample (``_NextTick``).
+
+        The next sample falls (1 − alpha) of the way along the last plan's first step; ``u_hat``
+        is the input returned for it. None without a delay, a plan, or a finite linearisation.
+        """
         plan = self.mpc.last_plan()
-        if prev is not None:
-            t_next = prev[2] + self.dt_s
-            if self._prev_alpha > 0.0 and plan is not None:
-                # the next sample falls (1 − alpha) of the way along the plan's first step
-                x_hat = interpolate_state(plan[0], plan[1], 1.0 - self._prev_alpha)
-                u_hat = prev[1]
-                try:
-                    f, a, b = (np.asarray(v, dtype=float)
-                               for v in model.linearize(x_hat[None], u_hat[None]))
-                    if all(bool(np.isfinite(v).all()) for v in (f, a, b)):
-                        delay = (x_hat, u_hat.copy(), f.reshape(NX), a.reshape(NX, NX),
-                                 b.reshape(NX, NU))
-                except Exception:
-                    _LOG.exception("preparation: delay linearisation failed")
-        return _NextTick(source, version, model, pub, outside, t_next, delay)
+        if self._prev_alpha == 0.0 or plan is None:
+            return None
+        x_hat = interpolate_state(plan[0], plan[1], 1.0 - self._prev_alpha)
+        try:
+            f, a, b = (np.asarray(v, dtype=float)
+                       for v in model.linearize(x_hat[None], u_hat[None]))
+        except Exception:
+            _LOG.exception("preparation: delay linearisation failed")
+            return None
+        if not all(bool(np.isfinite(v).all()) for v in (f, a, b)):
+            return None
+        return x_hat, u_hat.copy(), f.reshape(NX), a.reshape(NX, NX), b.reshape(NX, NU)
 
     def prepare_next(self) -> None:
         """Preparation phase (after the setpoint went out): all the next tick can do ahead.
@@ -1024,7 +1035,7 @@ class ParallelMPC:
         self._maybe_train()  # Alg. 3 step 13
         self._foresee_transition()
         x_pred = self.mpc.predicted_state()
-        nxt = self._select(self._prev, x_pred)
+        nxt = self._select(x_pred, for_next_tick=True)
         self._next = nxt
         if x_pred is not None:
             self.mpc.prepare_next(x_pred, nxt.model)

@@ -78,6 +78,7 @@ from pmpc_offboard.algorithm.quadrotor import (
     nominal_model,
 )
 from pmpc_offboard.errors import ConfigError, InputError
+from pmpc_offboard.frames import wrap_angle
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int_]
@@ -97,6 +98,18 @@ TERMINAL_COSTS: Final = ("lqr", "scaled")
 #: 0.4 mrad, 0.03 rad/s; on a 2 m/s figure-8 beyond the velocity limit, p50 0.09–0.27 m/s and
 #: 0.1–0.2 rad/s, where the prepared steps tracked worse: README "Design decisions").
 RTI_TOLERANCE: Final = np.array([0.01] * 3 + [0.1] * 3 + [0.01] * 3 + [0.1] * 3)
+
+
+def state_deviation(x: FloatArray, x_ref: FloatArray) -> FloatArray:
+    """Return x − x_ref (12,) with the Euler-angle components wrapped to [−π, π)."""
+    d = np.asarray(x - x_ref, dtype=float)
+    d[_ANGLES] = wrap_angle(d[_ANGLES])
+    return d
+
+
+def within_rti_tolerance(deviation: FloatArray) -> bool:
+    """Return True if a state deviation (12,) lies within ``RTI_TOLERANCE`` in every component."""
+    return bool(np.all(np.abs(deviation) <= RTI_TOLERANCE))
 
 
 class MPCStatus(StrEnum):
@@ -785,18 +798,17 @@ class LinearTimeVaryingMPC:
         if x.shape != (NX,) or not np.all(np.isfinite(x)):
             return False
         t0 = self._time_fn()
-        n = self.config.horizon
         try:
             x_bar, u_bar = self._initial_guess(x, model)
-            f, a, b = (np.asarray(v, dtype=float) for v in model.linearize(x_bar, u_bar))
         except Exception:
-            _LOG.exception("preparation: model.linearize failed (the next step linearises)")
+            _LOG.exception("preparation: initial guess failed (the next step linearises)")
             return False
-        if not (f.shape == (n, NX) and a.shape == (n, NX, NX) and b.shape == (n, NX, NU)
-                and all(bool(np.isfinite(v).all()) for v in (f, a, b))):
+        lin = self._linearize(model, x_bar, u_bar)
+        if lin is None:
             return False
+        f, a, b = lin
         m_data, beq = self._structure(model, x_bar, u_bar, a, b)
-        if self._persistent is not None and hasattr(self._persistent, "load_constraints"):
+        if self._persistent is not None:
             self._persistent.load_constraints(self._qp, m_data)
         self._prepared = _Preparation(
             _model_key(model), self._plan_serial, self._qp.pattern_version, x_bar, u_bar,
@@ -809,13 +821,11 @@ class LinearTimeVaryingMPC:
         prep, self._prepared = self._prepared, None
         if prep is None:
             return None
-        d = x0 - prep.x_bar[0]
-        d[_ANGLES] = (d[_ANGLES] + np.pi) % (2.0 * np.pi) - np.pi
         if (
             prep.plan_serial != self._plan_serial
             or prep.pattern_version != self._qp.pattern_version
             or prep.key != _model_key(model)
-            or bool(np.any(np.abs(d) > RTI_TOLERANCE))
+            or not within_rti_tolerance(state_deviation(x0, prep.x_bar[0]))
         ):
             self.preparations_unused += 1
             return None
@@ -929,6 +939,23 @@ class LinearTimeVaryingMPC:
             x_bar[k] = xk[0]
         return x_bar, u_bar
 
+    def _linearize(
+        self, model: DiscreteModel, x_bar: FloatArray, u_bar: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+        """Return (f (N,12), A (N,12,12), B (N,12,4)) of eq. (19) at (x̄, ū), or None.
+
+        None if the model raised (logged) or returned mis-shaped or non-finite values.
+        """
+        n = len(x_bar)
+        try:
+            f, a, b = (np.asarray(v, dtype=float) for v in model.linearize(x_bar, u_bar))
+        except Exception:
+            _LOG.exception("model.linearize failed")
+            return None
+        ok = (f.shape == (n, NX) and a.shape == (n, NX, NX) and b.shape == (n, NX, NU)
+              and all(bool(np.isfinite(v).all()) for v in (f, a, b)))
+        return (f, a, b) if ok else None
+
     def _structure(
         self, model: DiscreteModel, x_bar: FloatArray, u_bar: FloatArray, a: FloatArray,
         b: FloatArray,
@@ -992,9 +1019,7 @@ class LinearTimeVaryingMPC:
         # b_k = f_k − A_k x̄_k − B_k ū_k (k ≥ 1); b_0 = f_0 − B_0 ū_0 + A_0 (x_0 − x̄_0): the
         # measured x_0 enters linearly (x̄_0 = x_0 unless the QP was prepared about a prediction)
         beq = f + beq_jac
-        d0 = x0 - x_bar[0]
-        d0[_ANGLES] = (d0[_ANGLES] + np.pi) % (2.0 * np.pi) - np.pi
-        beq[0] += a[0] @ d0
+        beq[0] += a[0] @ state_deviation(x0, x_bar[0])
         p_data = qp.hessian_data(p_terminal)
         const = float(
             np.sum(qp.r_stage[:-1] * ref_adj[:-1] ** 2)
@@ -1082,20 +1107,14 @@ class LinearTimeVaryingMPC:
                 f, a, b = prep.f, prep.a, prep.b
                 m_data, beq_jac = prep.m_data, prep.beq_jac
             else:
-                try:
-                    f, a, b = (np.asarray(v, dtype=float) for v in model.linearize(x_bar, u_bar))
-                    ok = (f.shape == (n, NX) and a.shape == (n, NX, NX)
-                          and b.shape == (n, NX, NU)
-                          and all(bool(np.isfinite(v).all()) for v in (f, a, b)))
-                except Exception:
-                    _LOG.exception("model.linearize failed")
-                    ok = False
+                lin = self._linearize(model, x_bar, u_bar)
                 t1 = self._time_fn()
                 lin_time += t1 - t0
-                if not ok:
+                if lin is None:
                     solver_status = "model returned non-finite or mis-shaped linearisation"
                     z = None
                     break
+                f, a, b = lin
                 m_data, beq_jac = self._structure(model, x_bar, u_bar, a, b)
             z_new, solver_status, solver_iters, cost = self._solve_qp(
                 x, ref, x_bar, u_bar, f, a, model, up, p_terminal, m_data, beq_jac

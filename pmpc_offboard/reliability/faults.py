@@ -283,6 +283,11 @@ class FaultyQP:
         lim = self.mpc.config.solver_time_limit_s
         return lim is not None and self.delay_s > lim
 
+    def load_constraints(self, layout: Any, m_data: FloatArray) -> None:
+        """Pass the preparation's constraint data on to the wrapped solver (no fault here)."""
+        assert self._inner is not None
+        self._inner.load_constraints(layout, m_data)
+
     # persistent path: the _ClarabelQP.solve signature
     def solve(self, layout: Any, p_data: FloatArray, q: FloatArray, m_data: FloatArray,
               rhs: FloatArray) -> tuple[FloatArray | None, str, int, float]:
