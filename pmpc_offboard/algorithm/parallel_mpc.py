@@ -9,7 +9,10 @@ One :meth:`ParallelMPC.step` per control tick:
      ``train_budget`` (bit-for-bit reproducible: what the in-process experiments use), or
    - ``mode='worker'``: in a ``threading.Thread`` fed with pool snapshots every
      ``train_every_ticks`` ticks; it publishes immutable model snapshots that the control thread
-     picks up atomically (training never blocks a tick);
+     picks up atomically (training never blocks a tick). With ``adopt_after_ticks`` = k > 0
+     the fit of the snapshot handed over at tick n is adopted at tick n + k exactly, the step
+     waiting for it if it is still running: for virtual time (the simulator's lockstep), where
+     waiting costs no vehicle time and the flight becomes reproducible;
 3. run the MPC (Alg. 2, ``predictive_control``) on the last *published* model and return the
    first input (Alg. 3 steps 14–17).
 
@@ -238,6 +241,10 @@ class PMPCConfig:
     gate: GateConfig = field(default_factory=GateConfig)
     #: 'sync' (in-process, reproducible) or 'worker' (live, a training thread)
     mode: TrainingMode = TrainingMode.SYNC
+    #: worker mode: 0 = adopt each fit as soon as it is published (wall time); k in
+    #: [1, train_every_ticks] = adopt the fit handed over at tick n at tick n + k, waiting for
+    #: the worker if needed (virtual time: lockstep; reproducible, module docstring)
+    adopt_after_ticks: int = 0
     #: 'gate' | 'nominal' | 'learned'
     model_selection: ModelSelection = ModelSelection.GATE
     #: keeps transient disturbances out of the pool
@@ -256,6 +263,7 @@ class PMPCConfig:
             ("train_every_ticks", 0),
             ("train_budget", 1),
             ("min_train_samples", 1),
+            ("adopt_after_ticks", 0),
         ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
@@ -264,6 +272,11 @@ class PMPCConfig:
             raise ConfigError(
                 f"min_train_samples ({self.min_train_samples}) exceeds pool_capacity "
                 f"({self.pool_capacity})"
+            )
+        if self.adopt_after_ticks > max(self.train_every_ticks, 1):
+            raise ConfigError(
+                f"adopt_after_ticks ({self.adopt_after_ticks}) exceeds train_every_ticks "
+                f"({self.train_every_ticks}): a fit must be adopted before the next hand-over"
             )
         for name, enum in (("mode", TrainingMode), ("model_selection", ModelSelection)):
             try:
@@ -481,6 +494,11 @@ class ParallelMPC:
         self._wake = threading.Condition(self._lock)
         self._pending: PoolSnapshot | None = None
         self._stop = False
+        #: ``adopt_after_ticks`` > 0: the tick at which the fit in progress is adopted, its
+        #: result (None: nothing to publish) and whether the worker has finished it
+        self._adopt_at: int | None = None
+        self._fit_result: _Published | None = None
+        self._fit_done = False
         self._thread: threading.Thread | None = None
         #: the last exception a fit raised (the MPC keeps flying on the last published model)
         self.training_error: BaseException | None = None
@@ -583,8 +601,27 @@ class ParallelMPC:
                     return
                 snap, self._pending = self._pending, None
             pub = self._guarded_fit(snap) if snap is not None else None
-            if pub is not None:
+            if self.config.adopt_after_ticks > 0:
+                with self._lock:  # handed back; the control thread adopts it on its tick
+                    self._fit_result, self._fit_done = pub, True
+                    self._wake.notify_all()
+            elif pub is not None:
                 self._published = pub  # one reference assignment: atomic under the GIL
+
+    def _adopt_due_fit(self) -> None:
+        """``adopt_after_ticks`` > 0: publish the fit in progress if its tick has come.
+
+        Waits for the worker if it is still fitting (virtual time only: module docstring).
+        """
+        if self._adopt_at is None or self._ticks < self._adopt_at:
+            return
+        with self._lock:
+            while not self._fit_done and self._thread is not None and self._thread.is_alive():
+                self._wake.wait(1.0)
+            pub, self._fit_result = self._fit_result, None
+            self._adopt_at = None
+        if pub is not None:
+            self._published = pub
 
     def _maybe_train(self) -> None:
         cfg = self.config
@@ -603,7 +640,10 @@ class ParallelMPC:
         else:
             with self._lock:
                 self._pending = snap  # the newest snapshot wins if the worker is busy
-                self._wake.notify()
+                if cfg.adopt_after_ticks > 0:
+                    self._adopt_at = self._ticks + cfg.adopt_after_ticks
+                    self._fit_done = False
+                self._wake.notify_all()
 
     # -- control -----------------------------------------------------------------------------
     @property
@@ -1032,6 +1072,7 @@ class ParallelMPC:
         next step's start.
         """
         self._owed = False
+        self._adopt_due_fit()
         self._maybe_train()  # Alg. 3 step 13
         self._foresee_transition()
         x_pred = self.mpc.predicted_state()

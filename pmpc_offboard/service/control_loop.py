@@ -8,6 +8,13 @@ a fresh sample it sends a level hover setpoint each period (stale hold, with a w
 ``stale_limit_s`` it stops commanding for good, so PX4's own offboard-loss failsafe acts
 (COM_OF_LOSS_T) and the daemon does not fight it.
 
+In lockstep (``lockstep=True``) each setpoint advances the simulator by one period and it answers
+with the next sample, so exactly one sample may be unanswered at a time. A sample that arrived
+before the previous setpoint went out was sent for an earlier setpoint: the simulator is one step
+ahead (a free-running sample answered late as lockstep began, measured: one flight in three). It
+is left unanswered (``lockstep_resyncs``), which brings the loop back to one step in flight;
+answering it would keep the state one period old for the rest of the flight.
+
 Every setpoint, MPC or hover, passes :func:`safety.filter_setpoint`. When the loop is switched
 off (vehicle left OFFBOARD, stop requested) no further setpoint is sent — also not one whose step
 was already running.
@@ -126,6 +133,8 @@ class LoopStats:
     #: model versions seen in ControlStep results (learner publications).
     model_versions: set[int] = field(default_factory=set)
     stalls: int = 0
+    #: lockstep: samples left unanswered because the simulator was a step ahead (module doc)
+    lockstep_resyncs: int = 0
 
 
 def _run_preparation(prepare: Callable[[], None]) -> None:
@@ -184,6 +193,7 @@ class ControlLoop:
         overrun_window: int = 50,
         step_budget_fraction: float | None = 0.8,
         transport_delay_s: float | None = 0.002,
+        lockstep: bool = False,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.controller = controller
@@ -201,6 +211,8 @@ class ControlLoop:
         self.time_scale = time_scale
         self.watchdog_stall_s = watchdog_stall_s
         self.clock = clock
+        #: the vehicle advances one period per setpoint (module docstring)
+        self.lockstep = lockstep
         self.overrun_fraction = overrun_fraction
         self.overrun_window = overrun_window
         #: [s] wall-clock budget of a step run in the worker thread: ``step_budget_fraction`` of
@@ -317,6 +329,13 @@ class ControlLoop:
             return
         k = math.floor(st.t_s / self.period_s + 1e-6)
         if self._last_k is not None and k <= self._last_k:
+            return
+        if self.lockstep and st.rx_s < self._last_send_wall:
+            # sent before our last setpoint reached the simulator: it is a step ahead
+            self._last_k = k
+            self.stats.lockstep_resyncs += 1
+            log.info("lockstep: sample at t=%.3f s left unanswered (simulator a step ahead)",
+                     st.t_s)
             return
         if self._last_k is not None and not self._stale:
             lost = max(0, k - self._last_k - 1)

@@ -68,6 +68,9 @@ SIGNING_KEY_ENV = "PMPC_MAVLINK_KEY"
 #: Fraction of the control period a step may take before the previous setpoint is resent in its
 #: place (issue #7 item 3: no gap in the stream longer than one period).
 STEP_BUDGET_FRACTION = 0.8
+#: Ticks between a snapshot's hand-over to the learner worker and the adoption of its fit in the
+#: built-in simulator's lockstep (``build_pmpc_config``; measured in the README).
+LOCKSTEP_ADOPT_AFTER_TICKS = 2
 
 
 @dataclass
@@ -121,13 +124,23 @@ def build_reference(cfg: FlightConfig) -> Reference:
     return reference_from_name(cfg.trajectory, **params)
 
 
-def build_pmpc_config(cfg: FlightConfig) -> PMPCConfig:
-    """Return the PMPCConfig: ``cfg.pmpc`` table, the interface, worker-mode training."""
+def build_pmpc_config(cfg: FlightConfig, *, is_simulator: bool = True) -> PMPCConfig:
+    """Return the PMPCConfig: ``cfg.pmpc`` table, the interface, worker-mode training.
+
+    In the built-in simulator's lockstep, vehicle time waits for each setpoint, so a fit need
+    not be adopted whenever the worker happens to finish it (wall time): it is adopted
+    ``LOCKSTEP_ADOPT_AFTER_TICKS`` ticks after its hand-over (``adopt_after_ticks``), which
+    makes the flight reproducible.
+    """
     table = dict(cfg.pmpc)
     table.pop("learner", None)
     base = dataclass_from_dict(PMPCConfig, table, "pmpc") if table else PMPCConfig()
     mpc = replace(base.mpc, interface=cfg.interface)
-    return replace(base, mpc=mpc, mode=TrainingMode.WORKER)
+    out = replace(base, mpc=mpc, mode=TrainingMode.WORKER)
+    if is_simulator and cfg.sim_time_mode == "lockstep" and "adopt_after_ticks" not in table:
+        out = replace(out, adopt_after_ticks=min(LOCKSTEP_ADOPT_AFTER_TICKS,
+                                                 max(out.train_every_ticks, 1)))
+    return out
 
 
 def build_nominal(
@@ -163,7 +176,7 @@ def build_controller(
     lcfg_table = {**vars(LearnerConfig.product()), **cfg.pmpc.get("learner", {})}
     lcfg = dataclass_from_dict(LearnerConfig, lcfg_table, "pmpc.learner")
     learner = ArtificialSystem(lcfg, interface=cfg.interface, dt_s=dt, nominal=nominal)
-    pm = ParallelMPC(build_pmpc_config(cfg), nominal, learner, reference)
+    pm = ParallelMPC(build_pmpc_config(cfg, is_simulator=is_simulator), nominal, learner, reference)
     if cfg.model_path:
         from pmpc_offboard.replay.fit import load_checkpoint
 
@@ -239,6 +252,7 @@ class Flight:
             step_budget_fraction=None if lockstep else STEP_BUDGET_FRACTION,
             transport_delay_s=(cfg.transport_delay_s
                                if cfg.delay_compensation and not lockstep else None),
+            lockstep=lockstep,
         )
         self.supervisor = Supervisor(
             config=cfg,
@@ -403,6 +417,8 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "safety_limited": dict(st.safety_limited),
         "stale_events": st.stale_events,
         "stale_hold_ticks": st.stale_hold_ticks,
+        # lockstep: samples left unanswered because the simulator was a step ahead
+        "lockstep_resyncs": st.lockstep_resyncs,
         "resumed": report.resumed,
         "stale_limit_hit": report.stale_limit_hit,
         "telemetry_dropped": dict(flight.assembler.dropped),

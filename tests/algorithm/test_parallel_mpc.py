@@ -197,6 +197,71 @@ def test_worker_mode_trains_in_a_thread_and_publishes() -> None:
     assert pmpc.training_error is None
 
 
+class SlowOracleLearner(OracleLearner):
+    """An OracleLearner whose fits take ``delay_s`` of wall time (a loaded machine)."""
+
+    def __init__(self, learned, delay_s: float) -> None:
+        super().__init__(learned)
+        self.delay_s = delay_s
+
+    def fit(self, snapshot: PoolSnapshot, budget: int | None = None) -> object:
+        import time
+
+        time.sleep(self.delay_s)
+        return super().fit(snapshot, budget)
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.05])
+def test_worker_adopts_each_fit_exactly_k_ticks_after_its_hand_over(delay_s) -> None:
+    # GIVEN worker training with adopt_after_ticks = 3, a fit every 10 ticks, and fits that
+    # are instant or take 2.5 periods of wall time
+    plant = _heavy_plant()
+    learner = SlowOracleLearner(plant, delay_s)
+    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=10,
+                     min_train_samples=40, mode=TrainingMode.WORKER, adopt_after_ticks=3)
+    with ParallelMPC(cfg, nominal_model("attitude"), learner, Hover()) as pmpc:
+        steps = _fly(pmpc, plant, 100)
+    # the first step that planned with each version (the watchdog may send single ticks back
+    # to the nominal model in between)
+    first_use = {}
+    for i, s in enumerate(steps):
+        if s.model_source is ModelSource.LEARNED:
+            first_use.setdefault(s.model_version, i)
+    # THEN the first fit (tick 70: 50 transitions to train on beside the 20 held out) plans
+    # from step 73 on, the next from 83 and 93, whatever the fit's duration: the flight does not
+    # depend on the wall clock
+    assert learner.threads and set(learner.threads) == {"pmpc-learner"}
+    assert first_use == {1: 73, 2: 83, 3: 93}, first_use
+
+
+def test_worker_with_fixed_adoption_is_reproducible_bit_for_bit() -> None:
+    # GIVEN the real artificial system trained in the worker thread, adopted 2 ticks later
+    def run() -> list:
+        nominal = nominal_model("attitude", QuadrotorParams().perturbed(np.random.default_rng(3)))
+        learner = ArtificialSystem(LearnerConfig.product(), interface=Interface.ATTITUDE,
+                                   dt_s=0.02, nominal=nominal)
+        cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=150, train_every_ticks=10,
+                         min_train_samples=40, mode=TrainingMode.WORKER, adopt_after_ticks=2)
+        with ParallelMPC(cfg, nominal, learner, Hover()) as pmpc:
+            return _fly(pmpc, _heavy_plant(), 100)
+
+    a, b = run(), run()
+    # THEN two runs agree bit for bit (a fit adopted on wall time would not)
+    assert any(s.model_source is ModelSource.LEARNED for s in a)
+    for sa, sb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(sa.u, sb.u)
+        assert (sa.model_source, sa.model_version) == (sb.model_source, sb.model_version)
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"adopt_after_ticks": 11, "train_every_ticks": 10}, "exceeds train_every_ticks"),
+    ({"adopt_after_ticks": -1}, "adopt_after_ticks must be an integer >= 0"),
+])
+def test_adopt_after_ticks_is_validated(kw, match) -> None:
+    with pytest.raises(ConfigError, match=match):
+        PMPCConfig(**kw)
+
+
 def test_nominal_selection_trains_in_shadow_but_flies_nominal() -> None:
     learner = OracleLearner(_heavy_plant())
     cfg = PMPCConfig(

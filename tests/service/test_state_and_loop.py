@@ -132,6 +132,69 @@ async def test_loop_ticks_once_per_period_of_vehicle_time_in_lockstep(rate_hz, s
     assert not loop.overrun_event.is_set()
 
 
+class AheadLockstepSim(LockstepSim):
+    """A LockstepSim that, once, also free-runs one period while a step is running.
+
+    That is what the built-in simulator does when lockstep begins while a free-running sample
+    is still unanswered: from then on one sample too many is in flight. ``answered_newest``
+    records, per setpoint, whether it answered the newest sample published.
+    """
+
+    def __init__(self, assembler, glitch_at: int) -> None:
+        super().__init__(assembler)
+        self.glitch_at = glitch_at
+        self.answered_newest: list[bool] = []
+
+    def send_setpoint(self, u, interface, t_vehicle_s):
+        self.answered_newest.append(abs(t_vehicle_s - self.t) < 1e-9)
+        super().send_setpoint(u, interface, t_vehicle_s)
+        if len(self.sent) == self.glitch_at:
+            asyncio.get_running_loop().call_later(0.002, self._free_run)
+
+    def _free_run(self):
+        self.t = round(self.t + self.dt, 9)
+        self.publish()
+
+
+@pytest.mark.parametrize("lockstep", [True, False])
+@pytest.mark.timeout(30)
+async def test_lockstep_loop_leaves_a_sample_unanswered_when_the_simulator_is_a_step_ahead(
+    lockstep,
+):
+    # GIVEN a lockstep simulator that once publishes a sample of its own during a 10 ms step
+    a = StateAssembler()
+    sim = AheadLockstepSim(a, glitch_at=10)
+
+    class SlowCtrl(FakeController):
+        def step(self, x, t_s, u_applied=None, **_):
+            import time
+
+            time.sleep(0.01)
+            return super().step(x, t_s)
+
+    loop = _loop(a, sim, SlowCtrl(), step_in_thread=True)
+    loop.lockstep = lockstep
+    sim.loop = loop
+    loop.set_mode(LoopMode.TRACK)
+    task = asyncio.create_task(loop.run())
+    sim.publish()
+    await until(lambda: len(sim.sent) >= 40, 0.001)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    # THEN in lockstep the loop leaves that one sample unanswered and every later setpoint
+    # answers the newest sample; without it, every later setpoint answers a sample one period
+    # old (the simulator stays a step ahead)
+    later = sim.answered_newest[12:]
+    if lockstep:
+        assert loop.stats.lockstep_resyncs == 1
+        assert all(later), sim.answered_newest
+    else:
+        assert loop.stats.lockstep_resyncs == 0
+        assert not any(later), sim.answered_newest
+    assert all(sim.answered_newest[:10])
+
+
 @pytest.mark.timeout(30)
 async def test_off_mode_sends_nothing_even_if_step_running(tmp_path):
     a = StateAssembler()
