@@ -533,6 +533,7 @@ class ParallelMPC:
             "revocations": self.revocations,
             "prediction_failures": self.prediction_failures,
             "preparations_unused": self.mpc.preparations_unused,
+            "first_stage_refreshes": self.mpc.first_stage_refreshes,
             **{f"pool_rejected_{k}": int(v) for k, v in self.pool.rejected.items()},
         }
 

@@ -58,7 +58,7 @@ import math
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any, Final
 
@@ -92,11 +92,12 @@ _ANGLES: Final = np.array(ANGLE_INDICES)
 
 
 TERMINAL_COSTS: Final = ("lqr", "scaled")
-#: A step uses its preparation only if the measured state is this close to the predicted one in
-#: every component (m, m/s, rad, rad/s): farther, the first-order initial-state term no longer
-#: stands for relinearising (measured on the paper helix: p99 of the deviation 0.6 mm, 0.06 m/s,
-#: 0.4 mrad, 0.03 rad/s; on a 2 m/s figure-8 beyond the velocity limit, p50 0.09–0.27 m/s and
-#: 0.1–0.2 rad/s, where the prepared steps tracked worse: README "Design decisions").
+#: A step uses its preparation as it is only if the measured state is this close to the predicted
+#: one in every component (m, m/s, rad, rad/s): farther, the first-order initial-state term no
+#: longer stands for relinearising, and the first stage is linearised again at the measured state
+#: (measured on the paper helix: p99 of the deviation 0.6 mm, 0.06 m/s, 0.4 mrad, 0.03 rad/s; on
+#: a 2 m/s figure-8 beyond the velocity limit, p50 0.09–0.27 m/s and 0.1–0.2 rad/s, where the
+#: prepared steps tracked worse: README "Design decisions").
 RTI_TOLERANCE: Final = np.array([0.01] * 3 + [0.1] * 3 + [0.01] * 3 + [0.1] * 3)
 
 
@@ -317,6 +318,9 @@ class MPCResult:
     #: [s] time the preparation phase of this step took (0 if not prepared): linearisation and
     #: constraint data, spent before the state was measured, not in ``total_time_s``.
     preparation_time_s: float = 0.0
+    #: The measured state lay beyond ``RTI_TOLERANCE`` of the prepared one: the first stage was
+    #: linearised again at it, the later stages kept (as a cold step linearises them).
+    first_stage_refreshed: bool = False
 
 
 def _model_key(model: DiscreteModel) -> object:
@@ -689,9 +693,12 @@ class LinearTimeVaryingMPC:
         self._plan_serial = 0
         #: the next step's preparation phase (:meth:`prepare_next`), if any
         self._prepared: _Preparation | None = None
-        #: preparations made but not used (model, plan or pattern changed, or the measured
-        #: state farther than ``RTI_TOLERANCE`` from the prediction): those steps linearised
+        #: preparations made but not used (model, plan or pattern changed): those steps
+        #: linearised the whole horizon
         self.preparations_unused = 0
+        #: prepared steps whose measured state lay beyond ``RTI_TOLERANCE`` of the prediction:
+        #: only their first stage was linearised again (:meth:`_refresh_first_stage`)
+        self.first_stage_refreshes = 0
 
     def _probe_pattern(self, model: DiscreteModel, x_bar: FloatArray, u_bar: FloatArray) -> None:
         """Set the QP pattern to the Jacobians' structural sparsity (seeded random probe).
@@ -816,20 +823,55 @@ class LinearTimeVaryingMPC:
         )
         return True
 
-    def _take_preparation(self, model: DiscreteModel, x0: FloatArray) -> _Preparation | None:
-        """Return the preparation if it was made for this solve (model, plan, pattern, x0)."""
+    def _take_preparation(
+        self, model: DiscreteModel, x0: FloatArray
+    ) -> tuple[_Preparation | None, float | None]:
+        """Return (the preparation if it was made for this solve, [s] its first-stage refresh).
+
+        Made for it: same model, plan and pattern. A measured state x0 beyond
+        ``RTI_TOLERANCE`` of the predicted one gets its first stage linearised again (the
+        time it took; None: not refreshed).
+        """
         prep, self._prepared = self._prepared, None
         if prep is None:
-            return None
+            return None, None
         if (
             prep.plan_serial != self._plan_serial
             or prep.pattern_version != self._qp.pattern_version
             or prep.key != _model_key(model)
-            or not within_rti_tolerance(state_deviation(x0, prep.x_bar[0]))
         ):
             self.preparations_unused += 1
+            return None, None
+        if within_rti_tolerance(state_deviation(x0, prep.x_bar[0])):
+            return prep, None
+        t0 = self._time_fn()
+        refreshed = self._refresh_first_stage(model, x0, prep)
+        if refreshed is None:
+            self.preparations_unused += 1
+            return None, None
+        self.first_stage_refreshes += 1
+        return refreshed, self._time_fn() - t0
+
+    def _refresh_first_stage(
+        self, model: DiscreteModel, x0: FloatArray, prep: _Preparation
+    ) -> _Preparation | None:
+        """Return the preparation with stage 0 of eq. (19) linearised at the measured x0.
+
+        The later stages stay linearised at the shifted plan, the points a cold step (whose
+        initial guess is the same shifted plan from x0) linearises them at: the QP is the cold
+        step's but for the wrap of the angles, for one model evaluation instead of N. None if
+        the model fails there (the step then linearises itself).
+        """
+        lin = self._linearize(model, x0[None], prep.u_bar[:1])
+        if lin is None:
             return None
-        return prep
+        f, a, b = prep.f.copy(), prep.a.copy(), prep.b.copy()
+        f[0], a[0], b[0] = lin[0][0], lin[1][0], lin[2][0]
+        x_bar = prep.x_bar.copy()
+        x_bar[0] = x0
+        m_data, beq = self._structure(model, x_bar, prep.u_bar, a, b)
+        return replace(prep, pattern_version=self._qp.pattern_version, x_bar=x_bar, f=f, a=a,
+                       b=b, m_data=m_data, beq_jac=beq)
 
     def _lqr_terminal(self, model: DiscreteModel) -> FloatArray:
         """Return the DARE cost-to-go P0 (12, 12) of the model linearised at hover, yaw 0."""
@@ -1085,7 +1127,9 @@ class LinearTimeVaryingMPC:
         qp = self._qp
         lin_time = 0.0
         qp_time = 0.0
-        prep = self._take_preparation(model, x)
+        prep, refresh_s = self._take_preparation(model, x)
+        if refresh_s is not None:
+            lin_time += refresh_s
         if prep is not None:
             x_bar, u_bar = prep.x_bar, prep.u_bar
         else:
@@ -1159,6 +1203,7 @@ class LinearTimeVaryingMPC:
                 cost=cost,
                 prepared=prep is not None,
                 preparation_time_s=prep.time_s if prep is not None else 0.0,
+                first_stage_refreshed=refresh_s is not None,
             )
         return self._fallback(x, model, t_start, lin_time, qp_time, iterations, solver_status)
 

@@ -92,6 +92,30 @@ def test_the_measured_state_enters_the_prepared_step_to_first_order():
     assert float(np.max(np.abs(c.u0 - b.u0))) > 4 * err  # (measured: 5x)
 
 
+@pytest.mark.parametrize("scale", [1.5, 10.0])
+def test_beyond_the_tolerance_the_refreshed_step_equals_the_cold_step(scale):
+    # GIVEN a prepared step and a measured state beyond RTI_TOLERANCE of the prediction in
+    # position, velocity, roll and yaw rate (1.5x: just beyond; 10x: a push, 0.1 m, 1 m/s)
+    mpc_a, model, _, t = _warm_mpc()
+    mpc_b, _, _, _ = _warm_mpc()
+    x_pred = mpc_a.predicted_state()
+    assert x_pred is not None
+    dx = np.zeros(NX)
+    for i in (0, 4, 6, 11):
+        dx[i] = scale * RTI_TOLERANCE[i]
+    assert mpc_a.prepare_next(x_pred, model)
+    u_prev = model.trim_input(x_pred)
+    a = mpc_a.solve(x_pred + dx, _targets(t, 12), model, u_prev)
+    b = mpc_b.solve(x_pred + dx, _targets(t, 12), model, u_prev)
+    # THEN only the first stage was linearised again, and the QP is the cold step's: a cold step
+    # linearises the later stages at the same shifted plan
+    assert a.prepared and a.first_stage_refreshed and not b.prepared
+    assert a.status is b.status is MPCStatus.SOLVED
+    np.testing.assert_allclose(a.u0, b.u0, atol=1e-8)
+    np.testing.assert_allclose(a.u_plan, b.u_plan, atol=1e-8)
+    assert mpc_a.preparations_unused == 0 and mpc_a.first_stage_refreshes == 1
+
+
 def test_a_preparation_is_used_only_for_its_model_and_plan():
     mpc, model, _, t = _warm_mpc()
     x_pred = mpc.predicted_state()
@@ -104,18 +128,21 @@ def test_a_preparation_is_used_only_for_its_model_and_plan():
     assert mpc.prepare_next(mpc.predicted_state(), model)
     assert mpc.solve(x_pred, _targets(t, 12), model).prepared
     assert not mpc.solve(x_pred, _targets(t + DT, 12), model).prepared
-    # a measured state farther from the prediction than RTI_TOLERANCE: linearised afresh
+    # a measured state farther from the prediction than RTI_TOLERANCE: still prepared, its
+    # first stage linearised again
     x_pred = mpc.predicted_state()
     assert mpc.prepare_next(x_pred, model)
-    unused = mpc.preparations_unused
+    unused, refreshes = mpc.preparations_unused, mpc.first_stage_refreshes
     far = x_pred.copy()
     far[3] += 2.0 * RTI_TOLERANCE[3]  # (0.2 m/s off in north velocity)
-    assert not mpc.solve(far, _targets(t, 12), model).prepared
-    assert mpc.preparations_unused == unused + 1
+    res = mpc.solve(far, _targets(t, 12), model)
+    assert res.prepared and res.first_stage_refreshed
+    assert (mpc.preparations_unused, mpc.first_stage_refreshes) == (unused, refreshes + 1)
     x_pred = mpc.predicted_state()
     assert mpc.prepare_next(x_pred, model)
     near = x_pred + 0.5 * RTI_TOLERANCE
-    assert mpc.solve(near, _targets(t, 12), model).prepared
+    res = mpc.solve(near, _targets(t, 12), model)
+    assert res.prepared and not res.first_stage_refreshed
     # after a reset there is no plan to prepare from
     mpc.reset()
     assert mpc.predicted_state() is None
