@@ -12,6 +12,7 @@ import argparse
 import json
 import logging
 import os
+from pathlib import Path
 
 from pmpc_offboard.service.bench import run
 
@@ -27,11 +28,14 @@ def main() -> int:
     p.add_argument("--controller", choices=("process", "thread", "both"), default="process",
                    help="the parallel MPC in a child process (the default in real time), in the "
                         "daemon's step thread, or both one after the other per rate")
+    p.add_argument("--keep", type=Path, default=None, metavar="DIR",
+                   help="keep each flight's directory (summary.json, controller.csv, flight.tlog) "
+                        "under DIR, e.g. to look into a flight that lost the helix")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
     mode = {"process": True, "thread": False, "both": None}[args.controller]
     results = run(args.rates, args.duration, step_in_thread=not args.inline,
-                  controller_process=False if args.inline else mode)
+                  controller_process=False if args.inline else mode, keep_dir=args.keep)
     print(json.dumps({"cpus": os.cpu_count(), "load_avg": os.getloadavg(), "results": results},
                      indent=2))
     return 0

@@ -115,14 +115,22 @@ async def bench_loop(
 
 def run(
     rates_hz: list[float], duration_s: float, step_in_thread: bool,
-    controller_process: bool | None = True,
+    controller_process: bool | None = True, keep_dir: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Run :func:`bench_loop` for each rate, one after the other.
 
     ``controller_process`` None: each rate twice, the controller in a child process and in the
-    daemon's own step thread (the ratio of one run on one machine).
+    daemon's own step thread (the ratio of one run on one machine). ``keep_dir``: keep each
+    flight's directory (summary, controller.csv, tlog) under it, named by rate and placement;
+    None: temporary.
     """
     modes = [True, False] if controller_process is None else [controller_process]
+
+    def flight_dir(rate: float, process: bool) -> Path | None:
+        if keep_dir is None:
+            return None
+        return Path(keep_dir) / f"{rate:g}hz_{'process' if process else 'thread'}"
+
     return [asyncio.run(bench_loop(r, duration_s, step_in_thread=step_in_thread,
-                                   controller_process=m))
+                                   controller_process=m, out_dir=flight_dir(r, m)))
             for r in rates_hz for m in modes]
