@@ -11,7 +11,7 @@ a fresh sample it sends a level hover setpoint each period (stale hold, with a w
 In lockstep (``lockstep=True``) each setpoint advances the simulator by one period and it answers
 with the next sample, so exactly one sample may be unanswered at a time. A sample that arrived
 before the previous setpoint went out was sent for an earlier setpoint: the simulator is one step
-ahead (a free-running sample answered late as lockstep began, measured: one flight in three). It
+ahead (a free-running sample answered late as lockstep began, measured: 6 of 14 flights). It
 is left unanswered (``lockstep_resyncs``), which brings the loop back to one step in flight;
 answering it would keep the state one period old for the rest of the flight.
 

@@ -69,7 +69,9 @@ SIGNING_KEY_ENV = "PMPC_MAVLINK_KEY"
 #: place (issue #7 item 3: no gap in the stream longer than one period).
 STEP_BUDGET_FRACTION = 0.8
 #: Ticks between a snapshot's hand-over to the learner worker and the adoption of its fit in the
-#: built-in simulator's lockstep (``build_pmpc_config``; measured in the README).
+#: built-in simulator's lockstep (``build_pmpc_config``). Close to real time at 50 Hz, where a
+#: fit (≈ 9 ms alone) is published within one or two ticks; measured in a 40 s lockstep flight:
+#: the steps waited 0.26 s in all for its ~200 fits.
 LOCKSTEP_ADOPT_AFTER_TICKS = 2
 
 
@@ -130,14 +132,20 @@ def build_pmpc_config(cfg: FlightConfig, *, is_simulator: bool = True) -> PMPCCo
     In the built-in simulator's lockstep, vehicle time waits for each setpoint, so a fit need
     not be adopted whenever the worker happens to finish it (wall time): it is adopted
     ``LOCKSTEP_ADOPT_AFTER_TICKS`` ticks after its hand-over (``adopt_after_ticks``), which
-    makes the flight reproducible.
+    makes the flight reproducible. Anywhere else a tick must not wait for a fit: a
+    ``pmpc.adopt_after_ticks`` set there is refused (ConfigError).
     """
     table = dict(cfg.pmpc)
     table.pop("learner", None)
     base = dataclass_from_dict(PMPCConfig, table, "pmpc") if table else PMPCConfig()
     mpc = replace(base.mpc, interface=cfg.interface)
     out = replace(base, mpc=mpc, mode=TrainingMode.WORKER)
-    if is_simulator and cfg.sim_time_mode == "lockstep" and "adopt_after_ticks" not in table:
+    lockstep = is_simulator and cfg.sim_time_mode == "lockstep"
+    if not lockstep and out.adopt_after_ticks > 0:
+        raise ConfigError(
+            f"pmpc.adopt_after_ticks = {out.adopt_after_ticks}: only for the built-in "
+            "simulator's lockstep (in real time a tick would wait for the learner); remove it")
+    if lockstep and "adopt_after_ticks" not in table:
         out = replace(out, adopt_after_ticks=min(LOCKSTEP_ADOPT_AFTER_TICKS,
                                                  max(out.train_every_ticks, 1)))
     return out

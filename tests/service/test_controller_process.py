@@ -31,7 +31,7 @@ def _states(n: int) -> list[np.ndarray]:
     for _ in range(n):
         x = np.zeros(NX)
         x[2] = -1.0
-        out.append(x + rng.normal(0.0, 0.002, NX))  # (within RTI_TOLERANCE of a hover)
+        out.append(x + rng.normal(0.0, 0.01, NX))
     return out
 
 
@@ -46,7 +46,6 @@ def test_the_child_steps_exactly_like_the_controller_in_process(tmp_path):
         functools.partial(build_controller, cfg, plan_child, None, is_simulator=True), plan_child)
     try:
         u = None
-        prepared = 0
         for k, x in enumerate(_states(30)):
             if k == 15:  # the supervisor moves on: both plans switch to tracking
                 plan_here.track(k * 0.02)
@@ -56,17 +55,13 @@ def test_the_child_steps_exactly_like_the_controller_in_process(tmp_path):
             # THEN every setpoint is bit for bit the same (the plan's segment travelled along)
             np.testing.assert_array_equal(a.u, b.u)
             assert a.status == b.status and a.pool_size == b.pool_size
-            assert a.mpc.prepared == b.mpc.prepared  # (the child prepares as the thread does)
-            prepared += int(a.mpc.prepared)
+            # (beyond RTI_TOLERANCE of the prediction, the first stage is refreshed: still prepared)
+            assert a.mpc.prepared == b.mpc.prepared == (k > 0)
             np.testing.assert_array_equal(a.onestep_pred_error_m, b.onestep_pred_error_m)
             here.prepare_next()  # (the child prepares after its reply)
             u = a.u
-        # (these random states are no dynamics: the transient filter keeps some out; the two
-        # pools agree)
-        assert child.counters()["pool_size"] == len(here.pool) > 0
-        n_pool = len(here.pool)
-        # (a state beyond RTI_TOLERANCE of the prediction is linearised afresh: not every step)
-        assert prepared > 0
+        # (with a delay the transitions are stored one tick late: 30 ticks, 28 transitions)
+        assert child.counters()["pool_size"] == len(here.pool) == 28
         assert child.model_in_use[0] == here.model_in_use[0]
     finally:
         here.close()
@@ -74,7 +69,7 @@ def test_the_child_steps_exactly_like_the_controller_in_process(tmp_path):
         name = child.close(tmp_path / "model.ckpt")
     assert name is not None and (tmp_path / name).exists()
     _, snap = load_checkpoint(tmp_path / name)
-    assert len(snap) == n_pool  # the child's checkpoint holds the whole live pool
+    assert len(snap) == 28  # the child's checkpoint holds the whole live pool
     assert child.close() is None  # a second close is a no-op
 
 

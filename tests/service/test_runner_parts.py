@@ -57,6 +57,17 @@ def test_controller_is_built_in_worker_mode_on_the_flight_plan():
         build_pmpc_config(FlightConfig(pmpc={"no_such_key": 1}))
 
 
+def test_fits_are_adopted_on_fixed_ticks_only_in_the_simulators_lockstep():
+    lock = FlightConfig(sim_time_mode="lockstep")
+    assert build_pmpc_config(lock).adopt_after_ticks == 2
+    assert build_pmpc_config(FlightConfig(sim_time_mode="realtime")).adopt_after_ticks == 0
+    assert build_pmpc_config(lock, is_simulator=False).adopt_after_ticks == 0
+    # set by the user: kept in lockstep, refused where a tick would wait for the learner
+    assert build_pmpc_config(FlightConfig(pmpc={"adopt_after_ticks": 5})).adopt_after_ticks == 5
+    with pytest.raises(ConfigError, match="adopt_after_ticks = 3: only for the built-in"):
+        build_pmpc_config(FlightConfig(sim_time_mode="realtime", pmpc={"adopt_after_ticks": 3}))
+
+
 def test_helix_reference_starts_two_metres_north_of_the_take_off_point():
     # eq. (27) in NED, centred above the take-off point at the take-off altitude
     ref = build_reference(FlightConfig(takeoff_alt_m=1.0))
