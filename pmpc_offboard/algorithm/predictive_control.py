@@ -14,6 +14,7 @@ programming:
        s.t. x_{k+1} = f_k + A_k (x_k − x̄_k) + B_k (u_k − ū_k)          (linearised eq. 19)
             U_min ≤ u_k ≤ U_max                                         (23), hard
             v_min − s ≤ v_k ≤ v_max + s,  η̇_min − s ≤ η̇_k ≤ η̇_max + s   (24), (25), soft
+            z_k ≤ −h_floor + s_z                                        altitude floor, soft
             s ≥ 0
 
    with e_k = x_k − S^d_k (angles wrapped about the linearisation point). This is the cost
@@ -22,7 +23,11 @@ programming:
    to hover), and the tracking sum runs over the predicted states x_1..x_N (e_0 is fixed by the
    measured state and does not change the minimiser). The L1 slack weight ρ₁ is an exact penalty
    (larger than the multipliers of the hard-constrained problem when that is feasible), so the
-   soft constraints hold exactly whenever they can, and every QP is feasible;
+   soft constraints hold exactly whenever they can, and every QP is feasible. The altitude
+   floor (``altitude_floor_m``, not in the paper: the NED down position of every predicted state
+   at least ``h_floor`` above the local origin, the take-off ground) is a product safety
+   constraint with its own, larger exact penalty, so the plan gives up the limits (24)–(25)
+   before it gives up height;
 3. solve it with Clarabel and apply the first input (Alg. 2 step 6). By default a thin adapter
    (``_ClarabelQP``) keeps one persistent Clarabel solver and only updates its data; the pattern
    of the dynamics rows follows the model's structural Jacobian sparsity (probed per model and
@@ -85,9 +90,10 @@ IntArray = NDArray[np.int_]
 
 _LOG = logging.getLogger(__name__)
 
-#: Number of soft-constrained state components per stage: velocity (24) and Euler rates (25).
-_NSOFT: Final = 6
+#: Soft-constrained state components of every stage: velocity (24) and Euler rates (25), both
+#: sides; the altitude floor (the NED down position, upper side only) is appended when set.
 _SOFT_INDICES: Final = np.r_[np.arange(NX)[VEL], np.arange(NX)[EULER_RATES]]
+_DOWN: Final = 2
 _ANGLES: Final = np.array(ANGLE_INDICES)
 
 
@@ -195,6 +201,15 @@ class MPCConfig:
     euler_rate_max_rad_s: tuple[float, ...] = (math.pi / 15,) * 3
     #: L1 (exact) penalty ρ₁ on the slacks of (24)–(25), per unit of violation.
     slack_l1_weight: float = 1.0e3
+    #: [m] altitude floor: every predicted state's NED down position z_k ≤ −altitude_floor_m,
+    #: i.e. at least this high above the local NED origin (PX4 initialises it on the ground at
+    #: the take-off point; the in-process experiments' ground is z = 0). Soft, with the exact
+    #: penalty ``altitude_slack_l1_weight``. Not in the paper: product safety (a learned model
+    #: has flown the vehicle into the ground). None: no floor (the paper's problem as stated).
+    altitude_floor_m: float | None = 0.3
+    #: L1 (exact) penalty on the altitude floor's slack, per metre below the floor: ten times
+    #: ρ₁, so a plan breaks the velocity and rate limits (24)–(25) before the floor.
+    altitude_slack_l1_weight: float = 1.0e4
     #: L2 penalty ρ₂ on the slacks (keeps the QP strictly convex).
     slack_l2_weight: float = 10.0
     #: SQP iterations per step (1 = real-time iteration).
@@ -263,7 +278,13 @@ class MPCConfig:
             raise ConfigError(
                 f"terminal_cost must be one of {TERMINAL_COSTS}, got {self.terminal_cost!r}"
             )
-        for name in ("terminal_weight_scale", "slack_l1_weight", "slack_l2_weight"):
+        floor = self.altitude_floor_m
+        if floor is not None and (isinstance(floor, bool) or not isinstance(floor, int | float)
+                                  or not (math.isfinite(floor) and 0.0 <= floor <= 100.0)):
+            raise ConfigError(f"altitude_floor_m must be None or a height in [0, 100] m, got "
+                              f"{floor!r}")
+        for name in ("terminal_weight_scale", "slack_l1_weight", "slack_l2_weight",
+                     "altitude_slack_l1_weight"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v >= 0.0):
                 raise ConfigError(f"{name} must be finite and >= 0, got {v!r}")
@@ -301,7 +322,8 @@ class MPCResult:
     #: [s] total time of the step.
     total_time_s: float
     #: Largest planned violation of the soft constraints: "velocity_m_s", "euler_rate_rad_s"
-    #: (over the horizon), "velocity_first_m_s", "euler_rate_first_rad_s" (at x_1), and
+    #: (over the horizon), "velocity_first_m_s", "euler_rate_first_rad_s" (at x_1),
+    #: "altitude_floor_m" (metres below the floor over the horizon, with a floor set), and
     #: "input_bound" (solver's excess over (23) before clipping; u0/u_plan are clipped).
     constraint_violation: dict[str, float] = field(default_factory=dict)
     #: SQP iterations run.
@@ -364,7 +386,11 @@ class _QPLayout:
         self.iu = 0
         self.ix = NU * n
         self.is_ = self.ix + NX * n
-        self.nz = self.is_ + _NSOFT * n
+        #: soft components per stage (``_SOFT_INDICES``, then the down position with a floor)
+        floor = cfg.altitude_floor_m
+        self.soft_idx = _SOFT_INDICES if floor is None else np.r_[_SOFT_INDICES, _DOWN]
+        ns = self.n_soft = int(self.soft_idx.size)
+        self.nz = self.is_ + ns * n
         assert cfg.input_scale is not None and cfg.u_min is not None and cfg.u_max is not None
         sigma2 = np.asarray(cfg.input_scale) ** 2
         wq = np.asarray(cfg.input_weights) / sigma2
@@ -395,10 +421,10 @@ class _QPLayout:
         rows.append(ix_all)
         cols.append(ix_all)
         vals.append(2.0 * self.r_stage[:-1].ravel())
-        is_all = self.is_ + np.arange(_NSOFT * n)
+        is_all = self.is_ + np.arange(ns * n)
         rows.append(is_all)
         cols.append(is_all)
-        vals.append(np.full(_NSOFT * n, 2.0 * cfg.slack_l2_weight))
+        vals.append(np.full(ns * n, 2.0 * cfg.slack_l2_weight))
         # terminal block on x_N: dense upper triangle, refreshed per solve
         self.tri_i, self.tri_j = np.triu_indices(NX)
         ix_n = self.ix + NX * (n - 1)
@@ -431,25 +457,33 @@ class _QPLayout:
             row += up.size + dn.size
         soft_lo = np.r_[cfg.velocity_min_m_s, cfg.euler_rate_min_rad_s]
         soft_hi = np.r_[cfg.velocity_max_m_s, cfg.euler_rate_max_rad_s]
+        weight = np.full(ns, cfg.slack_l1_weight)
+        if floor is not None:  # z ≤ −floor (NED down), no lower side
+            soft_lo = np.r_[soft_lo, -np.inf]
+            soft_hi = np.r_[soft_hi, -float(floor)]
+            weight[-1] = cfg.altitude_slack_l1_weight
         self.soft_lo, self.soft_hi = soft_lo, soft_hi
-        ones = np.ones(_NSOFT)
+        hi_i = np.flatnonzero(np.isfinite(soft_hi))
+        lo_i = np.flatnonzero(np.isfinite(soft_lo))
         for k in range(n):
-            cx = self.ix + NX * k + _SOFT_INDICES
-            cs = self.is_ + _NSOFT * k + np.arange(_NSOFT)
-            ar = np.arange(_NSOFT)
+            cx = self.ix + NX * k + self.soft_idx
+            cs = self.is_ + ns * k + np.arange(ns)
             # x − s ≤ hi ; −x − s ≤ −lo ; −s ≤ 0
-            gr += [row + ar, row + ar, row + _NSOFT + ar, row + _NSOFT + ar, row + 2 * _NSOFT + ar]
-            gc += [cx, cs, cx, cs, cs]
-            gv += [ones, -ones, -ones, -ones, -ones]
-            h += [soft_hi, -soft_lo, np.zeros(_NSOFT)]
-            row += 3 * _NSOFT
+            nh, nl = hi_i.size, lo_i.size
+            gr += [row + np.arange(nh), row + np.arange(nh),
+                   row + nh + np.arange(nl), row + nh + np.arange(nl),
+                   row + nh + nl + np.arange(ns)]
+            gc += [cx[hi_i], cs[hi_i], cx[lo_i], cs[lo_i], cs]
+            gv += [np.ones(nh), -np.ones(nh), -np.ones(nl), -np.ones(nl), -np.ones(ns)]
+            h += [soft_hi[hi_i], -soft_lo[lo_i], np.zeros(ns)]
+            row += nh + nl + ns
         self.n_ineq = row
         self.g_rows = np.concatenate(gr)
         self.g_cols = np.concatenate(gc)
         self.g_vals = np.concatenate(gv)
         self.h = np.concatenate(h)
         self.n_eq = NX * n
-        self.q_slack = np.full(_NSOFT * n, cfg.slack_l1_weight)
+        self.q_slack = np.tile(weight, n)
         self.u_lo, self.u_hi = u_lo, u_hi
         #: structural sparsity of the Jacobians used in the constraint pattern
         self.a_mask = np.ones((NX, NX), dtype=bool)
@@ -1177,15 +1211,17 @@ class LinearTimeVaryingMPC:
             excess = float(np.max(np.maximum(u_raw - qp.u_hi, qp.u_lo - u_raw)))
             u_plan = np.clip(u_raw, qp.u_lo, qp.u_hi)
             x_plan = np.vstack([x[None], z[qp.ix : qp.is_].reshape(n, NX)])
-            soft = x_plan[1:, _SOFT_INDICES]
+            soft = x_plan[1:, qp.soft_idx]
             over = np.maximum(np.maximum(soft - qp.soft_hi, qp.soft_lo - soft), 0.0)
             violation = {
                 "velocity_m_s": float(over[:, :3].max()),
-                "euler_rate_rad_s": float(over[:, 3:].max()),
+                "euler_rate_rad_s": float(over[:, 3:6].max()),
                 "velocity_first_m_s": float(over[0, :3].max()),
-                "euler_rate_first_rad_s": float(over[0, 3:].max()),
+                "euler_rate_first_rad_s": float(over[0, 3:6].max()),
                 "input_bound": max(excess, 0.0),
             }
+            if qp.n_soft > _SOFT_INDICES.size:
+                violation["altitude_floor_m"] = float(over[:, 6].max())
             self._plan_u, self._plan_x, self._plan_age = u_plan, x_plan, 0
             self._plan_serial += 1
             return MPCResult(

@@ -74,6 +74,7 @@ def _free_config(n: int, **kw: object) -> MPCConfig:
         velocity_max_m_s=(big,) * 3,
         euler_rate_min_rad_s=(-big,) * 3,
         euler_rate_max_rad_s=(big,) * 3,
+        altitude_floor_m=None,
         solver_tol=1e-9,
         **kw,  # type: ignore[arg-type]
     )
@@ -226,12 +227,15 @@ def test_soft_constraints_report_violations_and_still_solve() -> None:
 
 
 def test_soft_constraints_hold_exactly_when_feasible() -> None:
-    # GIVEN hover 0.5 m from the target: the limits can be met, the exact penalty meets them
+    # GIVEN hover 0.5 m from the target, 2 m up (above the default altitude floor): the limits
+    # can be met, the exact penalty meets them
     model = nominal_model("attitude")
     mpc = LinearTimeVaryingMPC()
     x = np.zeros(NX)
+    x[2] = -2.0
     ref = np.zeros((mpc.horizon, NX))
     ref[:, 0] = 0.5
+    ref[:, 2] = -2.0
     u = None
     for _ in range(40):
         res = mpc.solve(x, ref, model, u)
@@ -241,6 +245,58 @@ def test_soft_constraints_hold_exactly_when_feasible() -> None:
         x = model.predict(x[None], u[None])[0]
     assert 0.0 < x[0] < 0.5  # moving towards the target
     assert abs(x[9:12]).max() <= math.pi / 15 + 1e-5
+
+
+def _fly_towards(cfg: MPCConfig, x: np.ndarray, ref: np.ndarray, ticks: int) -> list[float]:
+    """Return the heights above the origin [m] of the nominal model flown by the MPC."""
+    model = nominal_model(cfg.interface)
+    mpc = LinearTimeVaryingMPC(cfg)
+    u = None
+    heights = []
+    for _ in range(ticks):
+        res = mpc.solve(x, ref, model, u)
+        assert res.status is MPCStatus.SOLVED
+        u = res.u0
+        x = model.predict(x[None], u[None])[0]
+        heights.append(-float(x[2]))
+    return heights
+
+
+@pytest.mark.parametrize("iface", ["attitude", "torque"])
+def test_the_altitude_floor_holds_when_the_reference_goes_below_it(iface: str) -> None:
+    # GIVEN hover 1 m up and a target 0.5 m below ground; the floor 0.3 m above the origin
+    x = np.zeros(NX)
+    x[2] = -1.0
+    ref = np.zeros((20, NX))
+    ref[:, 2] = 0.5
+    cfg = MPCConfig(interface=iface, altitude_floor_m=0.3)
+    heights = _fly_towards(cfg, x, ref, 150)
+    # THEN the vehicle descends to the floor and stays there (a few mm of the linearisation's
+    # error): the soft constraint holds exactly whenever it can
+    assert heights[-1] == pytest.approx(0.3, abs=0.02)
+    assert min(heights) > 0.28
+    # AND without a floor the same MPC flies down to the ground and beyond (the paper's problem)
+    free = _fly_towards(MPCConfig(interface=iface, altitude_floor_m=None), x, ref, 150)
+    assert min(free) < 0.0
+
+
+def test_a_plan_below_the_floor_is_reported_and_climbs() -> None:
+    # GIVEN a state sinking at 1 m/s 0.2 m above the origin, below a 0.3 m floor
+    x = np.zeros(NX)
+    x[2], x[5] = -0.2, 1.0
+    ref = np.zeros((20, NX))
+    ref[:, 2] = -0.2
+    res = LinearTimeVaryingMPC(MPCConfig(altitude_floor_m=0.3)).solve(
+        x, ref, nominal_model("attitude"))
+    # THEN the QP still solves, reports the unavoidable violation, and commands full thrust
+    assert res.status is MPCStatus.SOLVED
+    assert res.constraint_violation["altitude_floor_m"] > 0.1
+    assert res.u0[0] == pytest.approx(1.0, abs=1e-6)
+    assert -res.x_plan[-1, 2] > 0.3 - 1e-3  # back above the floor by the end of the horizon
+    # (no floor: no such entry)
+    free = LinearTimeVaryingMPC(MPCConfig(altitude_floor_m=None)).solve(
+        x, ref, nominal_model("attitude"))
+    assert "altitude_floor_m" not in free.constraint_violation
 
 
 def test_yaw_error_is_wrapped() -> None:
@@ -336,6 +392,10 @@ def test_leading_reference_row_is_accepted() -> None:
         ({"sqp_iterations": 0}, "sqp_iterations"),
         ({"interface": "joystick"}, "interface"),
         ({"input_scale": (0.0, 1.0, 1.0, 1.0)}, "input_scale"),
+        ({"altitude_floor_m": -0.1}, "altitude_floor_m"),
+        ({"altitude_floor_m": math.nan}, "altitude_floor_m"),
+        ({"altitude_floor_m": True}, "altitude_floor_m"),
+        ({"altitude_slack_l1_weight": -1.0}, "altitude_slack_l1_weight"),
     ],
 )
 def test_config_rejects_bad_values_naming_the_field(kwargs: dict, match: str) -> None:

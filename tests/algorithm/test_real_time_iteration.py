@@ -38,10 +38,12 @@ def _start() -> np.ndarray:
     return x
 
 
-def _warm_mpc(ticks: int = 30) -> tuple[LinearTimeVaryingMPC, object, np.ndarray, float]:
+def _warm_mpc(
+    ticks: int = 30, **cfg: object
+) -> tuple[LinearTimeVaryingMPC, object, np.ndarray, float]:
     """Return an MPC that tracked the helix for a while, its model, the state and time."""
     model = nominal_model("attitude")
-    mpc = LinearTimeVaryingMPC(MPCConfig(horizon=12))
+    mpc = LinearTimeVaryingMPC(MPCConfig(horizon=12, **cfg))  # type: ignore[arg-type]
     x = _start()
     for k in range(ticks):
         res = mpc.solve(x, _targets(k * DT, 12), model)
@@ -96,8 +98,10 @@ def test_the_measured_state_enters_the_prepared_step_to_first_order():
 def test_beyond_the_tolerance_the_refreshed_step_equals_the_cold_step(scale):
     # GIVEN a prepared step and a measured state beyond RTI_TOLERANCE of the prediction in
     # position, velocity, roll and yaw rate (1.5x: just beyond; 10x: a push, 0.1 m, 1 m/s)
-    mpc_a, model, _, t = _warm_mpc()
-    mpc_b, _, _, _ = _warm_mpc()
+    # (solved to 1e-9: two equal QPs then agree to 1e-8; at the default 1e-5 tolerance the
+    # interior-point iterates of QPs equal up to rounding differ by up to 6e-8)
+    mpc_a, model, _, t = _warm_mpc(solver_tol=1e-9)
+    mpc_b, _, _, _ = _warm_mpc(solver_tol=1e-9)
     x_pred = mpc_a.predicted_state()
     assert x_pred is not None
     dx = np.zeros(NX)
