@@ -28,7 +28,7 @@ FloatArray = NDArray[np.float64]
 _log = logging.getLogger(__name__)
 
 #: Reasons a transition is rejected (keys of ``ExperiencePool.rejected``).
-REJECT_REASONS = ("non_finite",)
+REJECT_REASONS = ("non_finite", "ground_contact")
 
 
 @dataclass(frozen=True)
@@ -95,8 +95,11 @@ class ExperiencePool:
     """FIFO of the latest ``capacity`` transitions (paper's 𝒩; eq. 7, Alg. 3 steps 7–12).
 
     Non-finite transitions are rejected and counted (``rejected['non_finite']``), never stored:
-    one NaN in the pool would poison every later fit. Wrong shapes are a caller bug and raise
-    ``InputError``.
+    one NaN in the pool would poison every later fit. Transitions the caller marks as touching
+    the ground (``add(..., ground_contact=True)``) are rejected and counted
+    (``rejected['ground_contact']``): a vehicle resting on or striking the ground is not flying,
+    and a learner that fits it learns the ground as dynamics (measured: it then held a crashed
+    vehicle on the ground). Wrong shapes are a caller bug and raise ``InputError``.
     """
 
     def __init__(self, capacity: int, nx: int = NX, nu: int = NU) -> None:
@@ -149,10 +152,14 @@ class ExperiencePool:
     def __len__(self) -> int:
         return self._size
 
-    def add(self, s_prev: ArrayLike, u_prev: ArrayLike, s: ArrayLike) -> bool:
+    def add(
+        self, s_prev: ArrayLike, u_prev: ArrayLike, s: ArrayLike, ground_contact: bool = False
+    ) -> bool:
         """Store the transition (S_{k-1}, U_{k-1}) -> S_k; return False if rejected (Alg. 3 8–11).
 
         When the pool is full the oldest transition is overwritten (Alg. 3 steps 10–11).
+        ``ground_contact``: the caller knows the vehicle touched the ground during it (never
+        stored, counted).
         """
         sp = np.asarray(s_prev, dtype=float)
         up = np.asarray(u_prev, dtype=float)
@@ -162,6 +169,10 @@ class ExperiencePool:
                 f"ExperiencePool.add: expected s_prev ({self._nx},), u_prev ({self._nu},), "
                 f"s ({self._nx},); got {sp.shape}, {up.shape}, {sn.shape}"
             )
+        if ground_contact:
+            self._rejected["ground_contact"] += 1
+            _log.debug("experience pool: rejected a transition touching the ground")
+            return False
         if not (np.isfinite(sp).all() and np.isfinite(up).all() and np.isfinite(sn).all()):
             self._rejected["non_finite"] += 1
             _log.debug("experience pool: rejected a non-finite transition")
@@ -183,6 +194,16 @@ class ExperiencePool:
         return PoolSnapshot(
             self._s[idx], self._u[idx], self._s_next[idx], first_seq=self._accepted - n
         )
+
+    def forget(self) -> None:
+        """Drop every transition; keep the counters and the sequence numbering.
+
+        For a dynamics change: the older transitions describe the vehicle as it was, but what
+        was accepted and rejected still happened, and an incremental learner must see the next
+        transitions as new (their sequence numbers continue).
+        """
+        self._head = 0
+        self._size = 0
 
     def clear(self) -> None:
         """Drop every transition and reset the counters."""

@@ -22,9 +22,15 @@ newest ``holdout_fraction`` of the pool, never trained on in that fit) is below 
 the nominal model's error on the same transitions. The gate is re-evaluated after every fit, so
 it stays in force in flight: a learned model that becomes worse than the nominal one is dropped.
 
-A second test guards the MPC against a model that predicts well but has input gains far from the
-physics prior (``max_input_gain_deviation``): the MPC acts through ∂F/∂U, which one-step errors on
-held-out data of narrow excitation barely check.
+Two further tests guard the MPC against a model that predicts well but has input gains far from
+the physics prior: the MPC acts through ∂F/∂U, which one-step errors on held-out data of narrow
+excitation barely check. The relative deviation of the whole input Jacobian is bounded
+(``max_input_gain_deviation``), and so is each input's gain along the nominal model's direction
+(``input_gain_bounds``, :func:`input_gain_ratios`): a learned model that believes an input acts
+at half its strength makes the MPC command twice the input, which saturates the autopilot, whose
+weaker response the learner then fits as a still lower gain (measured on the 2 m/s circle and
+figure-8: learned gains 0.3–0.7 x the nominal's, one-step and 20-step prediction errors 4x
+below the nominal's, and the vehicle flown into the ground; on the helix 0.8–1.2).
 
 Between fits an in-flight watchdog compares, tick by tick, the one-step errors of the learned model
 in use and of the nominal model on the newest transition (which no published model has seen) and
@@ -33,10 +39,10 @@ counts it); the next fit that passes the gate hands over again.
 
 Two further guards keep the learned model honest where Alg. 3 is silent (measured in the README):
 
-- the *transient filter* (``TransientFilterConfig``) holds back transitions whose one-step error
-  jumps far above the recent level; if the jump is over within ``persist_s`` (a push, a gust) they
-  never reach the pool, if it lasts the dynamics changed: they are admitted and the older
-  transitions forgotten, so the next fits learn the vehicle as it now is;
+- the *transient filter* (``transient_filter``) holds back transitions whose one-step error
+  jumps far above the recent level; if the jump is over soon (a push, a gust) they never reach
+  the pool, if it lasts the dynamics changed: they are admitted and the older transitions
+  forgotten, so the next fits learn the vehicle as it now is;
 - the *trust region*: a learned model is used only while the measured state (velocity, roll,
   pitch, Euler rates) lies within the widened range of the states it was fitted on; outside it
   the MPC plans with the nominal model for that tick (``out_of_domain_ticks``).
@@ -63,6 +69,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.experience_pool import ExperiencePool, PoolSnapshot
 from pmpc_offboard.algorithm.layout import ANGLE_INDICES, NU, NX, POS, Interface
+from pmpc_offboard.algorithm.model_supervisor import ModelSupervisor, SupervisorConfig
 from pmpc_offboard.algorithm.predictive_control import (
     LinearTimeVaryingMPC,
     MPCConfig,
@@ -74,6 +81,11 @@ from pmpc_offboard.algorithm.predictive_control import (
 )
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, nominal_model
 from pmpc_offboard.algorithm.references import Reference
+from pmpc_offboard.algorithm.transient_filter import (
+    TransientFilter,
+    TransientFilterConfig,
+    velocity_residual,
+)
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import wrap_angle
 
@@ -175,6 +187,10 @@ class GateConfig:
     #: this far (e.g. extrapolating to inputs it never saw) is not handed to the MPC, however
     #: well it predicts one step ahead (measured: it makes the MPC command thrust 0.8 in hover)
     max_input_gain_deviation: float = 2.0
+    #: per input (layout order), the (low, high) bounds of the learned gain along the nominal
+    #: model's input direction, median over the newest held-out points (:func:`input_gain_ratios`).
+    #: None: ``default_input_gain_bounds`` of the interface
+    input_gain_bounds: tuple[tuple[float, float], ...] | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.holdout_fraction) and 0.0 < self.holdout_fraction < 1.0):
@@ -187,39 +203,18 @@ class GateConfig:
         dev = self.max_input_gain_deviation
         if not (math.isfinite(dev) and dev > 0.0):
             raise ConfigError(f"gate.max_input_gain_deviation must be finite and > 0, got {dev!r}")
-
-
-@dataclass(frozen=True)
-class TransientFilterConfig:
-    """Keeps transient disturbances (a push, a gust) out of the experience pool.
-
-    Alg. 3 stores every transition; a 0.5 s push then sits in the pool for 𝒩 ticks and the
-    learner fits it as if it were dynamics, which costs tracking long after the push (measured:
-    README). A transition whose scaled one-step error (the in-flight watchdog's scale) exceeds
-    ``threshold``² times the running mean of recent inliers is held in quarantine; if the
-    outliers stop within ``persist_s`` they were a transient and are dropped (counted); if they
-    last longer the dynamics changed and the quarantine is admitted, as is everything until the
-    errors are back to normal.
-    """
-
-    enabled: bool = True
-    #: outlier threshold, in multiples of the running RMS of inlier errors
-    threshold: float = 4.0
-    #: [s] outliers lasting longer than this are a dynamics change and are learned
-    persist_s: float = 0.8
-    #: EWMA weight of the inlier error level
-    alpha: float = 0.05
-    #: on a detected dynamics change, forget the pool's older transitions (they describe the
-    #: vehicle as it was) so the next fits learn the new dynamics alone
-    forget_on_change: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("threshold", "persist_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ConfigError(f"transient_filter.{name} must be finite and > 0, got {v!r}")
-        if not 0.0 < self.alpha <= 1.0:
-            raise ConfigError(f"transient_filter.alpha must be in (0, 1], got {self.alpha!r}")
+        bounds = self.input_gain_bounds
+        if bounds is not None:
+            try:
+                pairs = tuple((float(lo), float(hi)) for lo, hi in bounds)
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"gate.input_gain_bounds must be {NU} (low, high) pairs, got "
+                                  f"{bounds!r}") from exc
+            if len(pairs) != NU or any(not (0.0 <= lo < hi) or math.isnan(hi)
+                                       for lo, hi in pairs):
+                raise ConfigError(f"gate.input_gain_bounds must be {NU} pairs with "
+                                  f"0 <= low < high, got {bounds!r}")
+            object.__setattr__(self, "input_gain_bounds", pairs)
 
 
 @dataclass(frozen=True)
@@ -249,6 +244,19 @@ class PMPCConfig:
     model_selection: ModelSelection = ModelSelection.GATE
     #: keeps transient disturbances out of the pool
     transient_filter: TransientFilterConfig = field(default_factory=TransientFilterConfig)
+    #: ground guard of the pool (product safety, not in the paper's Alg. 3, which stores every
+    #: transition): a transition touching the ground never enters the pool (counted as
+    #: ``pool_rejected_ground_contact``): the caller's ``step(ground_contact=True)`` for either
+    #: of its samples, or a start or end state lower than ``pool_ground_height_m`` above the
+    #: NED origin (the take-off ground). False: every transition is stored (the paper's method)
+    pool_ground_guard: bool = True
+    #: closed-loop supervisor of the learned model (``model_supervisor``): hands it back when it
+    #: tracks worse than the nominal model did, and holds it off
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    #: [m] transitions with a state below this height count as ground contact: within 5 σ of
+    #: a 2 cm estimator noise of the ground a landing gear may touch it, and the rotors work in
+    #: ground effect (the altitude floor the MPC keeps is 0.3 m)
+    pool_ground_height_m: float = 0.1
 
     def __post_init__(self) -> None:
         if not isinstance(self.transient_filter, TransientFilterConfig):
@@ -258,6 +266,16 @@ class PMPCConfig:
             raise ConfigError(f"mpc must be an MPCConfig, got {type(self.mpc).__name__}")
         if not isinstance(self.gate, GateConfig):
             raise ConfigError(f"gate must be a GateConfig, got {type(self.gate).__name__}")
+        if not isinstance(self.supervisor, SupervisorConfig):
+            raise ConfigError("supervisor must be a SupervisorConfig, got "
+                              f"{type(self.supervisor).__name__}")
+        if not isinstance(self.pool_ground_guard, bool):
+            raise ConfigError(f"pool_ground_guard must be true or false, got "
+                              f"{self.pool_ground_guard!r}")
+        h = self.pool_ground_height_m
+        if isinstance(h, bool) or not isinstance(h, int | float) or not (
+                math.isfinite(h) and 0.0 <= h <= 10.0):
+            raise ConfigError(f"pool_ground_height_m must be in [0, 10] m, got {h!r}")
         for name, lo in (
             ("pool_capacity", 2),
             ("train_every_ticks", 0),
@@ -303,6 +321,8 @@ class GateReport:
     use_learned: bool
     #: median relative deviation of the learned input Jacobian from the nominal one
     input_gain_deviation: float = math.nan
+    #: per input, the learned gain along the nominal model's direction (``input_gain_ratios``)
+    input_gains: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -403,6 +423,48 @@ def input_gain_deviation(
     return value if math.isfinite(value) else math.inf
 
 
+def default_input_gain_bounds(interface: Interface) -> tuple[tuple[float, float], ...]:
+    """Return the gate's default bounds on each input's learned/nominal gain ratio.
+
+    A gain the learner underestimates makes the MPC command larger inputs than the vehicle
+    needs (the dangerous side: module docstring), one it overestimates makes it timid, so the
+    lower bounds are the tight ones. Collective thrust (every interface): 0.5–2, a payload or
+    a thrust loss of up to a factor 2 (the paper's change is 1/1.3). Attitude and body-rate
+    set-points: 0.75–1.5; PX4's inner loops make the vehicle's response to them independent of
+    its mass and inertia, so a learned gain far from the nominal one is the learner's error (or
+    the autopilot saturating), not the vehicle's. Torques (``torque``): 0.5–4 (measured on the
+    paper scenario: the learned yaw-torque gain 1.2–3.6 x the nominal's where the vehicle flew
+    well).
+    """
+    thrust = (0.5, 2.0)
+    if Interface(interface) is Interface.TORQUE:
+        return (thrust, *((0.5, 4.0),) * (NU - 1))
+    return (thrust, *((0.75, 1.5),) * (NU - 1))
+
+
+def input_gain_ratios(
+    model: DiscreteModel, nominal: DiscreteModel, s: FloatArray, u: FloatArray
+) -> FloatArray:
+    """Return per input j the median over the points (s, u) of ⟨B_m e_j, B_n e_j⟩ / ‖B_n e_j‖².
+
+    The learned input gain along the nominal model's direction (1: as the physics prior;
+    0.5: half as strong; negative: reversed), shape (nu,); NaN where undefined.
+    """
+    _, _, b_m = model.linearize(s, u)
+    _, _, b_n = nominal.linearize(s, u)
+    bm, bn = np.asarray(b_m, dtype=float), np.asarray(b_n, dtype=float)
+    den = np.sum(bn * bn, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(den > 1e-18, np.sum(bm * bn, axis=1) / den, np.nan)
+    return np.asarray(np.median(ratio, axis=0))
+
+
+def _gains_within(gains: FloatArray, bounds: tuple[tuple[float, float], ...]) -> bool:
+    """Return True if every finite gain lies within its bounds (a NaN input: no evidence)."""
+    return all(not math.isfinite(g) or lo <= g <= hi
+               for g, (lo, hi) in zip(gains.tolist(), bounds, strict=True))
+
+
 def _slice(snap: PoolSnapshot, start: int, stop: int) -> PoolSnapshot:
     return PoolSnapshot(
         snap.s[start:stop], snap.u[start:stop], snap.s_next[start:stop], snap.first_seq + start
@@ -440,6 +502,8 @@ class ParallelMPC:
         self.reference = reference
         self.mpc = LinearTimeVaryingMPC(cfg.mpc)
         self.pool = ExperiencePool(cfg.pool_capacity, NX, NU)
+        self._gain_bounds = (cfg.gate.input_gain_bounds
+                             or default_input_gain_bounds(cfg.mpc.interface))
         self._ticks = 0
         self._prev: tuple[FloatArray, FloatArray, float] | None = None
         self._prev_model: DiscreteModel | None = None
@@ -447,18 +511,22 @@ class ParallelMPC:
         self._prev_alpha = 0.0
         #: the tick before the previous one (state, applied input, delay, model), if regular
         self._prev2: tuple[FloatArray, FloatArray, float, DiscreteModel | None] | None = None
+        #: the caller's ground-contact flags of the previous two samples (S_{k-1}, S_{k-2})
+        self._contact_prev = (False, False)
         #: in-flight watchdog: running mean squared scaled one-step errors (learned, nominal)
         self._watch_err = np.zeros(2)
         self._watch_n = 0
         self._watch_model: DiscreteModel | None = None
         self.revocations = 0
-        #: transient filter: inlier error level, quarantined transitions, change mode
-        self._inlier_level = math.nan
-        self._quarantine: list[tuple[FloatArray, FloatArray, FloatArray]] = []
-        self._admitting_change = False
-        #: transitions dropped as transients / admitted as a dynamics change
-        self.transients_dropped = 0
-        self.changes_admitted = 0
+        #: closed-loop supervisor (gate selection only): judged in the preparation phase
+        self.supervisor = ModelSupervisor(cfg.supervisor)
+        #: the source that flew the last tick, and whether its state left the trust region
+        self._last_source = ModelSource.NOMINAL
+        self._left_domain = False
+        self._watch_revoked = False
+        #: keeps transients out of the pool (``transient_filter``)
+        self.transient_filter = TransientFilter(cfg.transient_filter, dt)
+        self._t_now = math.nan
         #: ticks planned with the nominal model because the state left the learned model's domain
         self.out_of_domain_ticks = 0
         #: one-step predictions that raised (the step went on without the error figure)
@@ -531,11 +599,33 @@ class ParallelMPC:
             "frozen_rejected": self.frozen_rejected,
             "out_of_domain_ticks": self.out_of_domain_ticks,
             "revocations": self.revocations,
+            "supervisor_revocations": self.supervisor.revocations,
+            "supervisor_held_ticks": self.supervisor.held_ticks,
             "prediction_failures": self.prediction_failures,
             "preparations_unused": self.mpc.preparations_unused,
             "first_stage_refreshes": self.mpc.first_stage_refreshes,
             **{f"pool_rejected_{k}": int(v) for k, v in self.pool.rejected.items()},
         }
+
+    @property
+    def transients_dropped(self) -> int:
+        """Return the transitions the transient filter dropped as transients."""
+        return self.transient_filter.transients_dropped
+
+    @property
+    def changes_admitted(self) -> int:
+        """Return the dynamics changes the transient filter admitted."""
+        return self.transient_filter.changes_admitted
+
+    @property
+    def filter_events(self) -> list[tuple[float, str, int]]:
+        """Return the transient filter's decisions: (vehicle time s, kind, transitions)."""
+        return self.transient_filter.events
+
+    @property
+    def last_gate(self) -> GateReport | None:
+        """Return the last gate evaluation (None before the first gated fit)."""
+        return self._published.gate
 
     @property
     def worker_error(self) -> BaseException | None:
@@ -576,8 +666,12 @@ class ParallelMPC:
         e_nominal = gate_error(self.nominal, hold)
         newest = slice(max(0, len(hold) - _GAIN_POINTS), len(hold))
         dev = input_gain_deviation(model, self.nominal, hold.s[newest], hold.u[newest])
-        use = e_learned < cfg.gate.margin * e_nominal and dev <= cfg.gate.max_input_gain_deviation
-        gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use), dev)
+        gains = input_gain_ratios(model, self.nominal, hold.s[newest], hold.u[newest])
+        use = (e_learned < cfg.gate.margin * e_nominal
+               and dev <= cfg.gate.max_input_gain_deviation
+               and _gains_within(gains, self._gain_bounds))
+        gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use), dev,
+                          tuple(float(g) for g in gains))
         _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
                    e_nominal, "learned" if use else "nominal")
         # the terminal DARE and sparsity probe of a new model, here (the learner's thread) and
@@ -689,6 +783,7 @@ class ParallelMPC:
                 pub.version, self._watch_err[0], self._watch_err[1],
             )
             self._published = _Published(None, pub.version, pub.gate)
+            self._watch_revoked = True
 
     def _store(
         self, s_prev: FloatArray, u_last: FloatArray, x: FloatArray, pred: FloatArray | None
@@ -699,44 +794,18 @@ class ParallelMPC:
             # always noise, and gravity): a frozen estimator, not dynamics. Never learn from it.
             self.frozen_rejected += 1
             return
-        tf = self.config.transient_filter
-        if not tf.enabled or pred is None or self.learner is None:
+        if not self.config.transient_filter.enabled or pred is None or self.learner is None:
             self.pool.add(s_prev, u_last, x)
             return
         err = pred - x
         err[_ANGLES] = (err[_ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
         e2 = float(np.sum((err / _WATCH_SCALE) ** 2))
-        if not math.isfinite(e2):
-            self.pool.add(s_prev, u_last, x)  # the pool rejects and counts it
-            return
-        level = self._inlier_level
-        outlier = math.isfinite(level) and e2 > tf.threshold**2 * max(level, 1.0)
-        if not outlier:
-            if self._quarantine and not self._admitting_change:
-                self.transients_dropped += len(self._quarantine)
-                _LOG.info("transient of %d transitions kept out of the pool",
-                          len(self._quarantine))
-            self._quarantine.clear()
-            self._admitting_change = False
-            self._inlier_level = e2 if not math.isfinite(level) else (
-                (1.0 - tf.alpha) * level + tf.alpha * e2)
-            self.pool.add(s_prev, u_last, x)
-            return
-        if self._admitting_change:
-            self.pool.add(s_prev, u_last, x)
-            return
-        self._quarantine.append((s_prev, u_last, x))
-        if len(self._quarantine) * self.dt_s >= tf.persist_s:
-            _LOG.info("dynamics change: %d persistent outliers admitted to the pool%s",
-                      len(self._quarantine), ", older transitions forgotten"
-                      if tf.forget_on_change else "")
-            if tf.forget_on_change:
-                self.pool.clear()
-            for tr in self._quarantine:
-                self.pool.add(*tr)
-            self.changes_admitted += 1
-            self._quarantine.clear()
-            self._admitting_change = True
+        decision = self.transient_filter.offer(
+            self._t_now, (s_prev, u_last, x), e2, velocity_residual(pred, x))
+        if decision.clear_pool:
+            self.pool.forget()
+        for tr in decision.store:
+            self.pool.add(*tr)
 
     def _delay_fraction(self, input_delay_s: float) -> float:
         d = float(input_delay_s)
@@ -744,14 +813,31 @@ class ParallelMPC:
             raise InputError(f"input_delay_s must be finite and >= 0, got {input_delay_s!r}")
         return min(d / self.dt_s, MAX_DELAY_FRACTION)
 
+    def touches_ground(self, s_prev: FloatArray, x: FloatArray, flagged: bool) -> bool:
+        """Return True if a transition from s_prev to x touches the ground (the pool guard).
+
+        ``flagged``: the caller reported ground contact for one of its samples. Else a state
+        lower than ``pool_ground_height_m`` above the NED origin counts (NED down z > −h).
+        Always False with ``pool_ground_guard`` off (the paper's Alg. 3 stores everything).
+        """
+        cfg = self.config
+        if not cfg.pool_ground_guard:
+            return False
+        z_max = -cfg.pool_ground_height_m
+        return flagged or bool(s_prev[2] > z_max or x[2] > z_max)
+
     def _learn_transition(
-        self, s_prev: FloatArray, u_last: FloatArray, x: FloatArray, model: DiscreteModel | None
+        self, s_prev: FloatArray, u_last: FloatArray, x: FloatArray, model: DiscreteModel | None,
+        contact: bool = False,
     ) -> float:
         """Check a transition against the model that planned it, then store it (Alg. 3 7–12).
 
         Returns the position error [m] of that model's one-step prediction (NaN if none). The
         predictions come from the preparation when it foresaw this transition's start, input
-        and models exactly (``_foresee_transition``), else they are evaluated here.
+        and models exactly (``_foresee_transition``), else they are evaluated here. A
+        transition that touches the ground (``touches_ground``; ``contact``: the caller's flag)
+        is counted by the pool and neither stored nor shown to the watchdog or the transient
+        filter: the ground is not dynamics.
         """
         cache, self._pred_cache = self._pred_cache, None
         if (cache is not None and cache[2] is model and cache[3] is self.nominal
@@ -767,8 +853,11 @@ class ParallelMPC:
         pred_err = math.nan
         if pred is not None:
             pred_err = float(np.linalg.norm(pred[POS] - x[POS]))
-            if nom is not None:
-                self._watch(pred, nom, x, model)
+        if self.touches_ground(s_prev, x, contact):
+            self.pool.add(s_prev, u_last, x, ground_contact=True)
+            return pred_err
+        if pred is not None and nom is not None:
+            self._watch(pred, nom, x, model)
         self._store(s_prev, u_last, x, pred)
         return pred_err
 
@@ -854,6 +943,7 @@ class ParallelMPC:
         u_applied: ArrayLike | None = None,
         input_delay_s: float = 0.0,
         applied_delay_s: float | None = None,
+        ground_contact: bool = False,
     ) -> ControlStep:
         """Return the setpoint for measured state S_k (12,) at vehicle time t_s (s) (Alg. 3).
 
@@ -876,6 +966,8 @@ class ParallelMPC:
         clipped to 0.95 dt. ``applied_delay_s`` [s]: the delay with which ``u_applied``
         actually took effect after the previous sample, when it differs from that step's
         ``input_delay_s`` (a setpoint sent late, at the step's budget); None: as expected.
+        ``ground_contact``: the caller knows the vehicle touches the ground at S_k (a land
+        detector); no transition with this sample enters the pool (``pool_ground_guard``).
         """
         x = np.asarray(state12, dtype=float)
         if x.shape != (NX,):
@@ -888,7 +980,8 @@ class ParallelMPC:
         if self._owed:
             # the owner did not run the deferred preparation: nothing may be skipped
             self.prepare_next()
-        cs = self._feedback(x.copy(), float(t_s), u_applied, alpha, applied_delay_s)
+        cs = self._feedback(x.copy(), float(t_s), u_applied, alpha, applied_delay_s,
+                            bool(ground_contact))
         self._owed = True
         if self.defer_preparation:
             return cs
@@ -902,6 +995,7 @@ class ParallelMPC:
         u_applied: ArrayLike | None,
         alpha: float,
         applied_delay_s: float | None,
+        contact: bool = False,
     ) -> ControlStep:
         """Feedback phase of :meth:`step`: from the measured state to the setpoint.
 
@@ -912,11 +1006,14 @@ class ParallelMPC:
         """
         self._last_yaw = float(x[8])
         self._ticks += 1
+        self._t_now = t_s
         u_prev: FloatArray | None = None
         if applied_delay_s is not None and self._prev is not None:
             self._prev_alpha = self._delay_fraction(applied_delay_s)
         prev, prev2 = self._prev, self._prev2
         self._prev2 = None
+        c1, c2 = self._contact_prev
+        self._contact_prev = (contact, c1)
         pred_err = math.nan
         if prev is not None:
             s_prev, u_last, t_prev = prev
@@ -929,6 +1026,7 @@ class ParallelMPC:
                 u_prev = u_last
                 # the tick before, for the delayed transition: (S, U applied, alpha, model)
                 self._prev2 = (s_prev, u_last, self._prev_alpha, self._prev_model)
+                touched = contact or c1
                 if self._prev_alpha == 0.0 and (prev2 is None or prev2[2] == 0.0):
                     # inputs act at the sample instants: (S_{k-1}, U_{k-1}) -> S_k
                     tr = (s_prev, u_last, x, self._prev_model)
@@ -938,16 +1036,17 @@ class ParallelMPC:
                     s_a = interpolate_state(prev2[0], s_prev, prev2[2])
                     s_b = interpolate_state(s_prev, x, self._prev_alpha)
                     tr = (s_a, prev2[1], s_b, prev2[3])
+                    touched = touched or c2
                 else:
                     tr = None
                 if tr is not None:
-                    pred_err = self._learn_transition(*tr)
+                    pred_err = self._learn_transition(*tr, touched)
             else:
                 self.skipped_transitions += 1
                 _LOG.debug("tick gap %.4f s (dt %.4f s): transition not stored", gap, self.dt_s)
         nxt, self._next = self._next, None
         if nxt is None:
-            nxt = self._select(x, for_next_tick=False)
+            nxt = self._select(x, t_s, for_next_tick=False)
         source, version, model, pub = nxt.source, nxt.version, nxt.model, nxt.published
         out_of_domain = nxt.out_of_domain
         if source is ModelSource.LEARNED and self._published.model is None:
@@ -959,6 +1058,8 @@ class ParallelMPC:
             source, version, model = ModelSource.NOMINAL, 0, self.nominal
         if out_of_domain:
             self.out_of_domain_ticks += 1
+        self._left_domain = out_of_domain
+        self._last_source = source
         n = self.config.mpc.horizon
         delay = alpha * self.dt_s
         x0 = x
@@ -1012,24 +1113,31 @@ class ParallelMPC:
             self.prediction_failures += 1
             return None
 
-    def _select(self, x_expected: FloatArray | None, for_next_tick: bool) -> _NextTick:
+    def _select(
+        self, x_expected: FloatArray | None, t_s: float, for_next_tick: bool
+    ) -> _NextTick:
         """Adopt the newest publication and return the model the next tick plans with.
 
         ``x_expected``: the state the tick is expected to start from, for the trust region
-        (the feedback checks the measured state again); None: not checked here.
-        ``for_next_tick``: chosen in the preparation, with the delay compensation linearised
-        for the next sample (else for the tick at hand, nothing prepared).
+        (the feedback checks the measured state again); None: not checked here. ``t_s`` [s]:
+        the tick's time (the supervisor's hold-off). ``for_next_tick``: chosen in the
+        preparation, with the delay compensation linearised for the next sample (else for the
+        tick at hand, nothing prepared).
         """
         pub = self._published
         if pub.prepared is not None and pub.prepared is not self._adopted:
             self.mpc.adopt(pub.prepared)
             self._adopted = pub.prepared
         outside = False
-        if pub.model is not None and (x_expected is None or _in_domain(pub, x_expected)):
+        held = (self.config.model_selection is ModelSelection.GATE
+                and not self.supervisor.allows_learned(t_s))
+        if pub.model is not None and not held and (
+                x_expected is None or _in_domain(pub, x_expected)):
             source, version, model = ModelSource.LEARNED, pub.version, pub.model
         else:
-            # outside the data the learned model was fitted on: plan with the physics prior
-            outside = pub.model is not None
+            # outside the data the learned model was fitted on, or held off by the
+            # supervisor: plan with the physics prior
+            outside = pub.model is not None and not held
             source, version, model = ModelSource.NOMINAL, 0, self.nominal
         prev = self._prev if for_next_tick else None
         if prev is None:
@@ -1059,6 +1167,33 @@ class ParallelMPC:
             return None
         return x_hat, u_hat.copy(), f.reshape(NX), a.reshape(NX, NX), b.reshape(NX, NU)
 
+    def _supervise(self) -> None:
+        """Judge the tick just flown (preparation phase): the closed-loop supervisor.
+
+        Its tracking error ‖p − p^d(t)‖ goes to ``ModelSupervisor.observe``; a learned model it
+        finds tracking worse than the nominal one did is handed back (and held off), as is the
+        learned model after a trust-region exit (dwell). Gate selection with a learner only.
+        """
+        prev = self._prev
+        if (prev is None or self.learner is None
+                or self.config.model_selection is not ModelSelection.GATE):
+            return
+        x, _, t_s = prev
+        if self._left_domain or self._watch_revoked:
+            self.supervisor.dwell(t_s)
+            self._watch_revoked = False
+        try:
+            ref = np.asarray(self.reference.target_states(np.array([t_s])), dtype=float)
+        except Exception:  # the reference is the caller's: no judgement this tick
+            _LOG.exception("supervisor: reference unavailable")
+            return
+        err = float(np.linalg.norm(x[POS] - ref[0, POS]))
+        learned = self._last_source is ModelSource.LEARNED
+        if self.supervisor.observe(t_s, learned, err):
+            pub = self._published
+            if pub.model is not None:
+                self._published = _Published(None, pub.version, pub.gate)
+
     def prepare_next(self) -> None:
         """Preparation phase (after the setpoint went out): all the next tick can do ahead.
 
@@ -1073,11 +1208,13 @@ class ParallelMPC:
         next step's start.
         """
         self._owed = False
+        self._supervise()
         self._adopt_due_fit()
         self._maybe_train()  # Alg. 3 step 13
         self._foresee_transition()
         x_pred = self.mpc.predicted_state()
-        nxt = self._select(x_pred, for_next_tick=True)
+        t_next = self._prev[2] + self.dt_s if self._prev is not None else math.nan
+        nxt = self._select(x_pred, t_next, for_next_tick=True)
         self._next = nxt
         if x_pred is not None:
             self.mpc.prepare_next(x_pred, nxt.model)

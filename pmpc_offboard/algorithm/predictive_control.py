@@ -14,7 +14,7 @@ programming:
        s.t. x_{k+1} = f_k + A_k (x_k − x̄_k) + B_k (u_k − ū_k)          (linearised eq. 19)
             U_min ≤ u_k ≤ U_max                                         (23), hard
             v_min − s ≤ v_k ≤ v_max + s,  η̇_min − s ≤ η̇_k ≤ η̇_max + s   (24), (25), soft
-            z_k ≤ −h_floor + s_z                                        altitude floor, soft
+            z_k ≤ −h_floor + s,  z_k + τ_f ẑ_k ≤ −h_floor + s           altitude floor, soft
             s ≥ 0
 
    with e_k = x_k − S^d_k (angles wrapped about the linearisation point). This is the cost
@@ -24,10 +24,12 @@ programming:
    measured state and does not change the minimiser). The L1 slack weight ρ₁ is an exact penalty
    (larger than the multipliers of the hard-constrained problem when that is feasible), so the
    soft constraints hold exactly whenever they can, and every QP is feasible. The altitude
-   floor (``altitude_floor_m``, not in the paper: the NED down position of every predicted state
-   at least ``h_floor`` above the local origin, the take-off ground) is a product safety
-   constraint with its own, larger exact penalty, so the plan gives up the limits (24)–(25)
-   before it gives up height;
+   floor (``altitude_floor_m``, not in the paper) is a product safety constraint with its own,
+   larger exact penalty, so the plan gives up the limits (24)–(25) before it gives up height:
+   every predicted state lies at least h_floor above the local origin (the take-off ground),
+   and, descending at ẑ (NED down velocity), at least τ_f ẑ higher (``floor_time_margin_s``):
+   the plan of a biased model (a nominal model after a payload pick-up believes the hover
+   thrust decelerates a descent) reaches the floor with the speed it can still shed;
 3. solve it with Clarabel and apply the first input (Alg. 2 step 6). By default a thin adapter
    (``_ClarabelQP``) keeps one persistent Clarabel solver and only updates its data; the pattern
    of the dynamics rows follows the model's structural Jacobian sparsity (probed per model and
@@ -91,9 +93,36 @@ IntArray = NDArray[np.int_]
 _LOG = logging.getLogger(__name__)
 
 #: Soft-constrained state components of every stage: velocity (24) and Euler rates (25), both
-#: sides; the altitude floor (the NED down position, upper side only) is appended when set.
+#: sides; with a floor, the altitude rows (upper side only) follow (``_soft_rows``).
 _SOFT_INDICES: Final = np.r_[np.arange(NX)[VEL], np.arange(NX)[EULER_RATES]]
 _DOWN: Final = 2
+_V_DOWN: Final = 5
+
+
+def _soft_rows(cfg: MPCConfig) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Return the soft constraints lo ≤ C x ≤ hi of every stage: (C (ns, 12), lo, hi, ρ₁).
+
+    Rows: velocity (24), Euler rates (25), then with ``altitude_floor_m`` set z ≤ −h and
+    z + τ_f ẑ ≤ −h (NED down position and velocity; the second row only with τ_f > 0).
+    """
+    c = np.zeros((_SOFT_INDICES.size, NX))
+    c[np.arange(_SOFT_INDICES.size), _SOFT_INDICES] = 1.0
+    lo = np.r_[cfg.velocity_min_m_s, cfg.euler_rate_min_rad_s]
+    hi = np.r_[cfg.velocity_max_m_s, cfg.euler_rate_max_rad_s]
+    weight = np.full(_SOFT_INDICES.size, cfg.slack_l1_weight)
+    floor = cfg.altitude_floor_m
+    if floor is not None:
+        rows = [np.eye(NX)[_DOWN]]
+        if cfg.floor_time_margin_s > 0.0:
+            row = np.eye(NX)[_DOWN].copy()
+            row[_V_DOWN] = cfg.floor_time_margin_s
+            rows.append(row)
+        n = len(rows)
+        c = np.vstack([c, *rows])
+        lo = np.r_[lo, np.full(n, -np.inf)]
+        hi = np.r_[hi, np.full(n, -float(floor))]
+        weight = np.r_[weight, np.full(n, cfg.altitude_slack_l1_weight)]
+    return c, lo, hi, weight
 _ANGLES: Final = np.array(ANGLE_INDICES)
 
 
@@ -210,6 +239,9 @@ class MPCConfig:
     #: L1 (exact) penalty on the altitude floor's slack, per metre below the floor: ten times
     #: ρ₁, so a plan breaks the velocity and rate limits (24)–(25) before the floor.
     altitude_slack_l1_weight: float = 1.0e4
+    #: [s] τ_f: descending at v (NED down, m/s), a predicted state must be τ_f·v above the
+    #: floor as well (0: the floor alone).
+    floor_time_margin_s: float = 0.5
     #: L2 penalty ρ₂ on the slacks (keeps the QP strictly convex).
     slack_l2_weight: float = 10.0
     #: SQP iterations per step (1 = real-time iteration).
@@ -284,7 +316,7 @@ class MPCConfig:
             raise ConfigError(f"altitude_floor_m must be None or a height in [0, 100] m, got "
                               f"{floor!r}")
         for name in ("terminal_weight_scale", "slack_l1_weight", "slack_l2_weight",
-                     "altitude_slack_l1_weight"):
+                     "altitude_slack_l1_weight", "floor_time_margin_s"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v >= 0.0):
                 raise ConfigError(f"{name} must be finite and >= 0, got {v!r}")
@@ -323,7 +355,8 @@ class MPCResult:
     total_time_s: float
     #: Largest planned violation of the soft constraints: "velocity_m_s", "euler_rate_rad_s"
     #: (over the horizon), "velocity_first_m_s", "euler_rate_first_rad_s" (at x_1),
-    #: "altitude_floor_m" (metres below the floor over the horizon, with a floor set), and
+    #: "altitude_floor_m" (metres below the floor, or below its margin τ_f ẑ, over the
+    #: horizon, with a floor set), and
     #: "input_bound" (solver's excess over (23) before clipping; u0/u_plan are clipped).
     constraint_violation: dict[str, float] = field(default_factory=dict)
     #: SQP iterations run.
@@ -386,10 +419,9 @@ class _QPLayout:
         self.iu = 0
         self.ix = NU * n
         self.is_ = self.ix + NX * n
-        #: soft components per stage (``_SOFT_INDICES``, then the down position with a floor)
-        floor = cfg.altitude_floor_m
-        self.soft_idx = _SOFT_INDICES if floor is None else np.r_[_SOFT_INDICES, _DOWN]
-        ns = self.n_soft = int(self.soft_idx.size)
+        #: soft constraints lo ≤ C x_k ≤ hi of every stage (``_soft_rows``)
+        self.soft_c, soft_lo, soft_hi, weight = _soft_rows(cfg)
+        ns = self.n_soft = int(self.soft_c.shape[0])
         self.nz = self.is_ + ns * n
         assert cfg.input_scale is not None and cfg.u_min is not None and cfg.u_max is not None
         sigma2 = np.asarray(cfg.input_scale) ** 2
@@ -455,26 +487,25 @@ class _QPLayout:
             gv += [np.ones(up.size), -np.ones(dn.size)]
             h += [u_hi[up], -u_lo[dn]]
             row += up.size + dn.size
-        soft_lo = np.r_[cfg.velocity_min_m_s, cfg.euler_rate_min_rad_s]
-        soft_hi = np.r_[cfg.velocity_max_m_s, cfg.euler_rate_max_rad_s]
-        weight = np.full(ns, cfg.slack_l1_weight)
-        if floor is not None:  # z ≤ −floor (NED down), no lower side
-            soft_lo = np.r_[soft_lo, -np.inf]
-            soft_hi = np.r_[soft_hi, -float(floor)]
-            weight[-1] = cfg.altitude_slack_l1_weight
         self.soft_lo, self.soft_hi = soft_lo, soft_hi
         hi_i = np.flatnonzero(np.isfinite(soft_hi))
         lo_i = np.flatnonzero(np.isfinite(soft_lo))
+        c_row, c_col = np.nonzero(self.soft_c)
+        c_val = self.soft_c[c_row, c_col]
         for k in range(n):
-            cx = self.ix + NX * k + self.soft_idx
             cs = self.is_ + ns * k + np.arange(ns)
-            # x − s ≤ hi ; −x − s ≤ −lo ; −s ≤ 0
+            # C x − s ≤ hi ; −C x − s ≤ −lo ; −s ≤ 0
             nh, nl = hi_i.size, lo_i.size
-            gr += [row + np.arange(nh), row + np.arange(nh),
-                   row + nh + np.arange(nl), row + nh + np.arange(nl),
-                   row + nh + nl + np.arange(ns)]
-            gc += [cx[hi_i], cs[hi_i], cx[lo_i], cs[lo_i], cs]
-            gv += [np.ones(nh), -np.ones(nh), -np.ones(nl), -np.ones(nl), -np.ones(ns)]
+            for rows_i, sign, r0 in ((hi_i, 1.0, row), (lo_i, -1.0, row + nh)):
+                pos = np.full(ns, -1)
+                pos[rows_i] = np.arange(rows_i.size)
+                use = pos[c_row] >= 0
+                gr += [r0 + pos[c_row[use]], r0 + np.arange(rows_i.size)]
+                gc += [self.ix + NX * k + c_col[use], cs[rows_i]]
+                gv += [sign * c_val[use], -np.ones(rows_i.size)]
+            gr.append(row + nh + nl + np.arange(ns))
+            gc.append(cs)
+            gv.append(-np.ones(ns))
             h += [soft_hi[hi_i], -soft_lo[lo_i], np.zeros(ns)]
             row += nh + nl + ns
         self.n_ineq = row
@@ -1211,7 +1242,7 @@ class LinearTimeVaryingMPC:
             excess = float(np.max(np.maximum(u_raw - qp.u_hi, qp.u_lo - u_raw)))
             u_plan = np.clip(u_raw, qp.u_lo, qp.u_hi)
             x_plan = np.vstack([x[None], z[qp.ix : qp.is_].reshape(n, NX)])
-            soft = x_plan[1:, qp.soft_idx]
+            soft = x_plan[1:] @ qp.soft_c.T
             over = np.maximum(np.maximum(soft - qp.soft_hi, qp.soft_lo - soft), 0.0)
             violation = {
                 "velocity_m_s": float(over[:, :3].max()),
@@ -1221,7 +1252,7 @@ class LinearTimeVaryingMPC:
                 "input_bound": max(excess, 0.0),
             }
             if qp.n_soft > _SOFT_INDICES.size:
-                violation["altitude_floor_m"] = float(over[:, 6].max())
+                violation["altitude_floor_m"] = float(over[:, 6:].max())
             self._plan_u, self._plan_x, self._plan_age = u_plan, x_plan, 0
             self._plan_serial += 1
             return MPCResult(

@@ -15,8 +15,13 @@ and never switches back. Ctrl-C lands, disarms, writes the logs and exits 0.
 Without --connect the built-in simulator (sim_bridge) is started on loopback and flown in
 lockstep. Arming anything else needs --confirm-real-vehicle.
 
+The MPC keeps the vehicle above an altitude floor (altitude_floor_m, 0.3 m above the take-off
+ground by default) and the safety filter never lets it descend near it; ground contact or a
+breach of the floor while tracking is a safety stop: the daemon lands the vehicle.
+
 exit codes: 0 completed or interrupted and landed; 1 aborted or failed; 3 no vehicle / link
-error; 4 taken over by a pilot or ground station, or PX4's failsafe acted."""
+error; 4 taken over by a pilot or ground station, PX4's failsafe acted, or a safety stop
+(ground contact, altitude-floor breach)."""
 
 DEMO_HELP = """\
 The quick-start demo: fly the built-in simulator through the paper's scenario (helix of eq. 27,
@@ -48,7 +53,7 @@ def _exit_code(outcome: str) -> int:
     from pmpc_offboard.service.supervisor import Outcome
 
     return {Outcome.COMPLETED: 0, Outcome.INTERRUPTED: 0, Outcome.TAKEN_OVER: 4,
-            Outcome.FAILSAFE: 4}.get(Outcome(outcome), 1)
+            Outcome.FAILSAFE: 4, Outcome.SAFETY_STOP: 4}.get(Outcome(outcome), 1)
 
 
 def run_fly(args: argparse.Namespace) -> int:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import platform
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -61,6 +61,7 @@ from pmpc_offboard.metrics import (
     percentiles_ms,
     tracking_metrics,
 )
+from sim_bridge.autopilot import LandedState
 from sim_bridge.scenario import Scenario, named_scenario
 from sim_bridge.sim import Simulation
 
@@ -100,9 +101,18 @@ class ExperimentConfig:
     train_every_ticks: int = PMPCConfig.train_every_ticks
     #: the learner of ``pmpc`` (and of ``frozen_nn_mpc``): ``LearnerConfig.product()``
     learner: LearnerConfig = field(default_factory=LearnerConfig.product)
+    #: ``MPCConfig`` fields replacing the defaults for every MPC (e.g. the limits (24)–(25))
+    mpc_overrides: Mapping[str, Any] = field(default_factory=dict)
+    #: ``PMPCConfig`` fields replacing the defaults for every MPC controller (e.g. a safety
+    #: layer switched off: ``{"pool_ground_guard": False}``)
+    pmpc_overrides: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "interface", Interface(self.interface))
+        try:
+            PMPCConfig(mpc=_mpc_config(self), **dict(self.pmpc_overrides))
+        except TypeError as exc:
+            raise ConfigError(f"mpc_overrides / pmpc_overrides: {exc}") from exc
         unknown = [c for c in self.controllers if c not in CONTROLLERS]
         if unknown or not self.controllers:
             raise ConfigError(
@@ -128,16 +138,20 @@ def _reference(cfg: ExperimentConfig) -> Reference:
 
 
 def _mpc_config(cfg: ExperimentConfig) -> MPCConfig:
-    return MPCConfig(interface=cfg.interface, horizon=cfg.horizon)
+    return MPCConfig(interface=cfg.interface, horizon=cfg.horizon, **dict(cfg.mpc_overrides))
 
 
 def _pmpc_config(cfg: ExperimentConfig, selection: ModelSelection, train: bool) -> PMPCConfig:
+    base: dict[str, Any] = {
+        "min_train_samples": min(PMPCConfig().min_train_samples, cfg.pool_capacity // 2),
+        **dict(cfg.pmpc_overrides),
+    }
     return PMPCConfig(
         mpc=_mpc_config(cfg),
         model_selection=selection,
         pool_capacity=cfg.pool_capacity,
-        min_train_samples=min(PMPCConfig().min_train_samples, cfg.pool_capacity // 2),
         train_every_ticks=cfg.train_every_ticks if train else 0,
+        **base,
     )
 
 
@@ -156,10 +170,15 @@ class MPCController:
         self._remodel = remodel
 
     def step(self, t_s: float, state: FloatArray, sim: Simulation) -> Command:
-        """Return the MPC's first input for experiment time ``t_s``."""
+        """Return the MPC's first input for experiment time ``t_s``.
+
+        The autopilot's land detector is passed on as the daemon passes PX4's
+        (EXTENDED_SYS_STATE): a sample on the ground never enters the pool.
+        """
         if self._remodel is not None:
             self.pmpc.nominal = self._remodel(sim)
-        cs = self.pmpc.step(state, t_s)
+        cs = self.pmpc.step(state, t_s,
+                            ground_contact=sim.landed_state is LandedState.ON_GROUND)
         return Command(
             u=cs.u,
             onestep_error_m=cs.onestep_pred_error_m,

@@ -15,9 +15,14 @@ ahead (a free-running sample answered late as lockstep began, measured: 6 of 14 
 is left unanswered (``lockstep_resyncs``), which brings the loop back to one step in flight;
 answering it would keep the state one period old for the rest of the flight.
 
-Every setpoint, MPC or hover, passes :func:`safety.filter_setpoint`. When the loop is switched
-off (vehicle left OFFBOARD, stop requested) no further setpoint is sent — also not one whose step
-was already running.
+Every setpoint, MPC or hover, passes :func:`safety.filter_setpoint`, whose vertical limits are
+relative to the hover thrust estimated in flight (``hover_thrust.HoverThrustEstimator``, the
+nominal model's trim its prior). When the loop is switched off (vehicle left OFFBOARD, stop
+requested) no further setpoint is sent — also not one whose step was already running.
+
+Each tracking tick is checked by the ground watch (``ground_watch.GroundWatch``) before the step:
+a sample in ground contact is passed to the step as such (the pool never learns it), and the
+first contact or altitude-floor breach sets ``safety_event`` (the supervisor ends the flight).
 """
 
 from __future__ import annotations
@@ -38,6 +43,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pmpc_offboard.algorithm.layout import POS, YAW, Interface
+from pmpc_offboard.service.ground_watch import GroundWatch
+from pmpc_offboard.service.hover_thrust import HoverThrustEstimator
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import ControllerLog, TickRecord
 from pmpc_offboard.service.safety import (
@@ -90,12 +97,14 @@ class StepController(Protocol):
         u_applied: FloatArray | None = None,
         input_delay_s: float = 0.0,
         applied_delay_s: float | None = None,
+        ground_contact: bool = False,
     ) -> Any:
         """Return a ControlStep (``u``, ``status``, ``model_source``, ``model_version``...).
 
         ``u_applied``: the setpoint last sent (what the vehicle flew since the previous step);
         ``input_delay_s``: the expected sample -> setpoint-in-effect delay of this step [s];
-        ``applied_delay_s``: the delay with which ``u_applied`` took effect [s].
+        ``applied_delay_s``: the delay with which ``u_applied`` took effect [s];
+        ``ground_contact``: the sample touches the ground (not to be learned from).
         """
         ...
 
@@ -195,6 +204,9 @@ class ControlLoop:
         transport_delay_s: float | None = 0.002,
         lockstep: bool = False,
         clock: Callable[[], float] = time.monotonic,
+        ground_watch: GroundWatch | None = None,
+        landed_state_fn: Callable[[], int] = lambda: 0,
+        hover_estimator: HoverThrustEstimator | None = None,
     ) -> None:
         self.controller = controller
         self.assembler = assembler
@@ -262,6 +274,17 @@ class ControlLoop:
         self.last_state: AssembledState | None = None
         #: (trajectory time s, position m NED, reference position m NED) of every tracking tick.
         self.track_log: list[tuple[float, FloatArray, FloatArray]] = []
+        #: checks every tracking tick for ground contact and altitude-floor breaches
+        self.ground_watch = ground_watch
+        #: PX4's MAV_LANDED_STATE now (0: unknown)
+        self.landed_state_fn = landed_state_fn
+        #: set once by the first ground contact or floor breach (the supervisor lands)
+        self.safety_event = asyncio.Event()
+        #: why ``safety_event`` was set ("" before)
+        self.safety_reason = ""
+        self.hover_estimator = hover_estimator
+        #: (vehicle time s, state, thrust sent) of the last normal tick, for the estimator
+        self._hover_prev: tuple[float, FloatArray, float] | None = None
 
     # -- mode -------------------------------------------------------------------------------
 
@@ -411,19 +434,59 @@ class ControlLoop:
 
     def _hover_thrust(self, x: FloatArray) -> float:
         try:
-            return float(self.hover_thrust_fn(x))
+            prior = float(self.hover_thrust_fn(x))
         except Exception:  # a hover estimate must never stop a hold
             log.exception("hover thrust estimate failed; using mid-range thrust")
             return 0.5 * (self.limits.thrust_min_norm + self.limits.thrust_max_norm)
+        if self.hover_estimator is None:
+            return prior
+        return self.hover_estimator.hover_thrust(prior)
 
-    async def _run_step(self, x: FloatArray, t_s: float) -> Any:
+    def _note_hover(self, t_s: float, x: FloatArray, thrust_sent: float) -> None:
+        """Feed the hover-thrust estimator the period just flown (a gap restarts it)."""
+        est = self.hover_estimator
+        if est is None:
+            return
+        prev, self._hover_prev = self._hover_prev, (t_s, x.copy(), thrust_sent)
+        if prev is None:
+            return
+        dt = t_s - prev[0]
+        if not 0.5 * self.period_s <= dt <= 1.5 * self.period_s:
+            est.reset()
+            return
+        est.update(prev[2], prev[1], x, dt)
+
+    def _watch_ground(self, t_s: float, x: FloatArray) -> bool:
+        """Return True if the tracking sample touches the ground; raise the safety event."""
+        watch = self.ground_watch
+        if watch is None:
+            return False
+        try:
+            landed = int(self.landed_state_fn())
+        except Exception:
+            log.exception("landed state unavailable; ground watch on the state alone")
+            landed = 0
+        obs = watch.observe(t_s, x, landed)
+        if obs.event is not None and not self.safety_event.is_set():
+            floor = watch.config.altitude_floor_m
+            self.safety_reason = (f"{obs.event} at t={t_s:.2f} s, {-float(x[POS][2]):.2f} m "
+                                  "above the take-off ground"
+                                  + ("" if floor is None else f" (floor {floor:.2f} m)"))
+            log.error("safety event: %s", self.safety_reason)
+            self.safety_event.set()
+        return obs.contact
+
+    async def _run_step(self, x: FloatArray, t_s: float, contact: bool = False) -> Any:
         """Run the step; raise ``_StepLate`` if it misses its budget or one is still running."""
         # what the vehicle flew since the previous step: the safety filter's output, or the
         # plan's input that replaced a late step (the pool must learn from what was flown)
         applied = None if self._last_sent_u is None else self._last_sent_u.copy()
         expected = self._delay_ewma_s if self._delay_ewma_s is not None else 0.0
-        call = functools.partial(self.controller.step, x, t_s, applied,
-                                 input_delay_s=expected, applied_delay_s=self._applied_delay_s)
+        kwargs: dict[str, Any] = {"input_delay_s": expected,
+                                  "applied_delay_s": self._applied_delay_s}
+        if contact:
+            kwargs["ground_contact"] = True
+        call = functools.partial(self.controller.step, x, t_s, applied, **kwargs)
         if self._executor is None:
             return call()
         if self._inflight is not None and not self._inflight.done():
@@ -506,9 +569,10 @@ class ControlLoop:
         res: Any = None
         step_s = 0.0
         if self._mode is LoopMode.TRACK:
+            contact = self._watch_ground(t, x)
             t0 = self.clock()
             try:
-                res = await self._run_step(x.copy(), t)
+                res = await self._run_step(x.copy(), t, contact)
                 u_raw = np.asarray(res.u, dtype=float)
             except _StepLate as late:
                 # Solver over budget: fall back within this tick (issue #7 item 3) to the last
@@ -556,6 +620,7 @@ class ControlLoop:
             return
         safe = filter_setpoint(u_raw, self.interface, x, self.limits, hover)
         self._send(safe.u, t)
+        self._note_hover(t, x, float(safe.u[0]))
         done = self.clock()
         if res is not None:
             self._prepare_next()

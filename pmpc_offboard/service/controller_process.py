@@ -188,7 +188,7 @@ class ControllerProcess:
         return msg[0], msg[1]
 
     def step(self, state12: Any, t_s: float, u_applied: Any = None, input_delay_s: float = 0.0,
-             applied_delay_s: float | None = None) -> ControlStep:
+             applied_delay_s: float | None = None, ground_contact: bool = False) -> ControlStep:
         """Run ``ParallelMPC.step`` in the child (blocks this thread, not the interpreter)."""
         with self._lock:
             if self._closed:
@@ -196,7 +196,8 @@ class ControllerProcess:
             try:
                 self._conn.send(("step", self._plan.segment, (state12, t_s, u_applied),
                                  {"input_delay_s": input_delay_s,
-                                  "applied_delay_s": applied_delay_s}))
+                                  "applied_delay_s": applied_delay_s,
+                                  "ground_contact": ground_contact}))
             except (OSError, ValueError) as exc:
                 raise ControllerProcessError("the controller process died") from exc
             kind, payload = self._recv()

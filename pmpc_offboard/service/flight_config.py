@@ -57,6 +57,14 @@ class FlightConfig:
     geofence_max_ned_m: tuple[float, float, float] = (10.0, 10.0, 0.5)
     #: [m/s²] horizontal braking acceleration assumed by the geofence's stopping distance.
     geofence_brake_m_s2: float = 2.0
+    #: [m] altitude floor above the take-off ground (PX4's local origin): the MPC keeps every
+    #: predicted state above it (a soft constraint), the safety filter never lets the vehicle
+    #: descend near it, and a breach (``floor_breach_margin_m`` below it) or ground contact in
+    #: flight is a safety stop (land, exit status 4). None: no floor (ground contact is still a
+    #: safety stop). Must lie below the take-off height and the reference.
+    altitude_floor_m: float | None = 0.3
+    #: [m] how far below the altitude floor the vehicle may dip before it is a breach.
+    floor_breach_margin_m: float = 0.1
     #: stale state: after this many control periods without fresh telemetry -> hold setpoint.
     stale_hold_periods: int = 3
     #: [s] stale beyond this -> stop commanding and let PX4's own failsafe act (COM_OF_LOSS_T).
@@ -168,6 +176,20 @@ class FlightConfig:
                 raise ConfigError(f"geofence_min_ned_m[{i}] must be < geofence_max_ned_m[{i}]")
         if self.geofence_brake_m_s2 <= 0.0:
             raise ConfigError("geofence_brake_m_s2 must be > 0")
+        floor = self.altitude_floor_m
+        if floor is not None:
+            if isinstance(floor, bool) or not isinstance(floor, int | float) or not (
+                    math.isfinite(floor) and floor >= 0.0):
+                raise ConfigError(f"altitude_floor_m must be None or a height >= 0 m, got "
+                                  f"{floor!r}")
+            if floor >= 0.8 * self.takeoff_alt_m:
+                raise ConfigError(
+                    f"altitude_floor_m ({floor} m) must be below 0.8 x takeoff_alt_m "
+                    f"({0.8 * self.takeoff_alt_m:.2f} m): OFFBOARD starts from that height")
+        if not (math.isfinite(self.floor_breach_margin_m)
+                and 0.0 < self.floor_breach_margin_m <= 1.0):
+            raise ConfigError(f"floor_breach_margin_m must be in (0, 1] m, got "
+                              f"{self.floor_breach_margin_m!r}")
         if not isinstance(self.stale_hold_periods, int) or self.stale_hold_periods < 1:
             raise ConfigError(
                 f"stale_hold_periods must be an int >= 1, got {self.stale_hold_periods}"

@@ -47,6 +47,8 @@ from pmpc_offboard.replay.fit import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.controller_process import ControllerProcess
 from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.ground_watch import GroundWatch, GroundWatchConfig
+from pmpc_offboard.service.hover_thrust import HoverThrustEstimator
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import ControllerLog, TlogRecorder
 from pmpc_offboard.service.safety import SafetyLimits
@@ -115,7 +117,25 @@ def safety_limits(cfg: FlightConfig) -> SafetyLimits:
         geofence_min_ned_m=cfg.geofence_min_ned_m,
         geofence_max_ned_m=cfg.geofence_max_ned_m,
         brake_m_s2=cfg.geofence_brake_m_s2,
+        altitude_floor_m=cfg.altitude_floor_m,
     )
+
+
+def check_reference_above_floor(cfg: FlightConfig, reference: Reference) -> None:
+    """Raise ConfigError if the reference goes below the altitude floor within the flight.
+
+    Sampled every 50 ms over the tracking duration; heights above the NED origin (z up).
+    """
+    floor = cfg.altitude_floor_m
+    if floor is None:
+        return
+    t = np.arange(0.0, cfg.duration_s + 1e-9, 0.05)
+    lowest = float(np.min(-np.asarray(reference.target_states(t))[:, 2]))
+    if lowest < floor:
+        raise ConfigError(
+            f"trajectory {cfg.trajectory!r} goes down to {lowest:.2f} m above the take-off "
+            f"ground, below altitude_floor_m ({floor} m): raise the trajectory "
+            "(trajectory_params) or lower altitude_floor_m")
 
 
 def build_reference(cfg: FlightConfig) -> Reference:
@@ -137,8 +157,11 @@ def build_pmpc_config(cfg: FlightConfig, *, is_simulator: bool = True) -> PMPCCo
     """
     table = dict(cfg.pmpc)
     table.pop("learner", None)
+    if "altitude_floor_m" in dict(table.get("mpc", {})):
+        raise ConfigError("pmpc.mpc.altitude_floor_m: set the flight's altitude_floor_m instead "
+                          "(the MPC, the safety filter and the ground watch share it)")
     base = dataclass_from_dict(PMPCConfig, table, "pmpc") if table else PMPCConfig()
-    mpc = replace(base.mpc, interface=cfg.interface)
+    mpc = replace(base.mpc, interface=cfg.interface, altitude_floor_m=cfg.altitude_floor_m)
     out = replace(base, mpc=mpc, mode=TrainingMode.WORKER)
     lockstep = is_simulator and cfg.sim_time_mode == "lockstep"
     if not lockstep and out.adopt_after_ticks > 0:
@@ -217,6 +240,7 @@ class Flight:
         self.status = VehicleStatus()
         self.limits = safety_limits(cfg)
         self.reference = build_reference(cfg)
+        check_reference_above_floor(cfg, self.reference)
         self.plan = FlightPlan(self.reference, self.limits)
         lockstep = is_simulator and cfg.sim_time_mode == "lockstep"
         self.pmpc: ParallelMPC | ControllerProcess
@@ -261,6 +285,11 @@ class Flight:
             transport_delay_s=(cfg.transport_delay_s
                                if cfg.delay_compensation and not lockstep else None),
             lockstep=lockstep,
+            ground_watch=GroundWatch(GroundWatchConfig(
+                altitude_floor_m=cfg.altitude_floor_m,
+                breach_margin_m=cfg.floor_breach_margin_m)),
+            landed_state_fn=lambda: self.status.landed_state,
+            hover_estimator=HoverThrustEstimator(),
         )
         self.supervisor = Supervisor(
             config=cfg,
@@ -429,6 +458,8 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "lockstep_resyncs": st.lockstep_resyncs,
         "resumed": report.resumed,
         "stale_limit_hit": report.stale_limit_hit,
+        # ground contact and altitude-floor breaches while tracking (ground_watch.py)
+        "safety": _safety_summary(flight),
         "telemetry_dropped": dict(flight.assembler.dropped),
         "link": flight.client.link.stats.as_dict(),
         "wall_time_s": time.monotonic() - flight.t_wall_start,
@@ -442,6 +473,20 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
     else:
         out["rmse_m"] = {}
         out["figures"] = []
+    return out
+
+
+def _safety_summary(flight: Flight) -> dict[str, Any]:
+    """Return summary.json's ``safety`` table: the ground watch and the hover estimate."""
+    loop = flight.loop
+    out: dict[str, Any] = (loop.ground_watch.summary() if loop.ground_watch is not None
+                           else {"events": []})
+    out["safety_stop"] = loop.safety_event.is_set()
+    est = loop.hover_estimator
+    if est is not None and loop.last_state is not None:
+        prior = float(flight.nominal.trim_input(loop.last_state.x)[0])
+        out["hover_thrust_prior_norm"] = prior
+        out["hover_thrust_estimate_norm"] = est.hover_thrust(prior)
     return out
 
 

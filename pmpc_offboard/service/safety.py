@@ -13,6 +13,11 @@ horizontal acceleration the setpoint asks for points along ``n_xy``; the tilt is
   ``n`` on that axis is replaced by an inward braking component ``a_brake / g``;
 - geofence (vertical): too high and climbing -> thrust capped below hover; too low and sinking ->
   thrust raised above hover;
+- altitude floor (``altitude_floor_m`` above the NED origin, the take-off ground): at or below
+  it, or sinking towards it with a stopping point ``h − v_d·|v_d| / (2·a_brake)`` below it, the
+  setpoint never lets the vehicle descend: the vertical thrust ``T·cos(tilt)`` is raised to
+  ``(1 + vertical_thrust_factor)`` × hover (a climb), and the tilt is cut so that the thrust
+  limit can still deliver it (level at the thrust limit if even that cannot);
 - tilt: ``|n_xy|`` is scaled so the tilt is at most ``tilt_max_rad``; this keeps the horizontal
   direction of the request exactly (so a geofence brake stays a brake);
 - the limited ``n`` and the setpoint's yaw give roll and pitch back exactly (ZYX Euler).
@@ -50,6 +55,7 @@ class SafetyFlag(IntFlag):
     RATE = 8
     GEOFENCE_XY = 16
     GEOFENCE_Z = 32
+    ALTITUDE_FLOOR = 64
 
 
 @dataclass(frozen=True)
@@ -72,6 +78,11 @@ class SafetyLimits:
     attitude_gain_1_s: float = 3.0
     #: [-] vertical geofence: thrust factor relative to hover (cap when high, floor when low).
     vertical_thrust_factor: float = 0.25
+    #: [m] altitude floor above the NED origin (the take-off ground): near it no setpoint lets
+    #: the vehicle descend (module docstring). None: no floor.
+    altitude_floor_m: float | None = None
+    #: [m/s] the floor stops acting once the vehicle climbs back at least this fast.
+    floor_climb_m_s: float = 0.2
 
     def __post_init__(self) -> None:
         """Validate ranges; ConfigError names the field."""
@@ -96,6 +107,12 @@ class SafetyLimits:
                 raise ConfigError(f"{k} must be > 0")
         if not 0.0 < self.vertical_thrust_factor < 1.0:
             raise ConfigError("vertical_thrust_factor must be in (0, 1)")
+        floor = self.altitude_floor_m
+        if floor is not None and not (math.isfinite(floor) and 0.0 <= floor <= 100.0):
+            raise ConfigError(f"altitude_floor_m must be None or in [0, 100] m, got {floor!r}")
+        if not (math.isfinite(self.floor_climb_m_s) and self.floor_climb_m_s >= 0.0):
+            raise ConfigError(f"floor_climb_m_s must be finite and >= 0, got "
+                              f"{self.floor_climb_m_s!r}")
         lo, hi = self.geofence_min_ned_m, self.geofence_max_ned_m
         if len(lo) != 3 or len(hi) != 3:
             raise ConfigError("geofence corners must have 3 values each")
@@ -214,6 +231,42 @@ def _limit_direction(
     return n / np.linalg.norm(n), flags
 
 
+def near_floor(state: FloatArray, limits: SafetyLimits) -> bool:
+    """Return True if the altitude floor acts on state S (12,) (NED: z down).
+
+    At or below the floor, or stopping below it while sinking, and not yet climbing back at
+    ``floor_climb_m_s``.
+    """
+    floor = limits.altitude_floor_m
+    if floor is None:
+        return False
+    height = -float(state[POS][2])
+    v_down = float(state[VEL][2])
+    if v_down <= -limits.floor_climb_m_s:
+        return False
+    stop = height - max(v_down, 0.0) ** 2 / (2.0 * limits.brake_m_s2)
+    return height <= floor or stop <= floor
+
+
+def _floor_thrust(hover: float, limits: SafetyLimits) -> float:
+    """Return the vertical thrust (normalised) the floor asks for: a climb, within the limit."""
+    return min((1.0 + limits.vertical_thrust_factor) * hover, limits.thrust_max_norm)
+
+
+def _floor_direction(n: FloatArray, hover: float, limits: SafetyLimits) -> FloatArray:
+    """Return the thrust direction tilted at most so the thrust limit still gives the climb."""
+    cos_min = _floor_thrust(hover, limits) / limits.thrust_max_norm
+    up = -float(n[2])
+    if up >= cos_min - 1e-12:
+        return n
+    h = math.hypot(float(n[0]), float(n[1]))
+    h_max = math.sqrt(max(0.0, 1.0 - cos_min * cos_min))
+    out = np.array([0.0, 0.0, -cos_min])
+    if h > 0.0:
+        out[0], out[1] = n[0] / h * h_max, n[1] / h * h_max
+    return out / np.linalg.norm(out)
+
+
 def _vertical_fence(
     thrust: float, state: FloatArray, hover: float, limits: SafetyLimits, flags: SafetyFlag
 ) -> tuple[float, SafetyFlag]:
@@ -277,12 +330,22 @@ def _filter_attitude(
     yaw = float(wrap_angle(u[3]))
     n = thrust_direction(float(u[1]), float(u[2]), yaw)
     n, flags = _limit_direction(n, x, limits, flags)
+    floor = near_floor(x, limits)
+    if floor:
+        n = _floor_direction(n, hover, limits)
     roll, pitch = roll_pitch_from_direction(n, yaw)
     thrust = float(u[0])
     clipped = _clip_thrust(thrust, limits)
     if clipped != thrust:
         flags |= SafetyFlag.THRUST
     thrust, flags = _vertical_fence(clipped, x, hover, limits, flags)
+    if floor:
+        # never a descent: the vertical component T·cos(tilt) at least the climb thrust
+        need = min(_floor_thrust(hover, limits) / max(-float(n[2]), 1e-6),
+                   limits.thrust_max_norm)
+        if thrust < need:
+            thrust = need
+        flags |= SafetyFlag.ALTITUDE_FLOOR
     return np.array([thrust, roll, pitch, yaw]), flags
 
 
@@ -293,12 +356,19 @@ def _filter_rates(
     roll, pitch, yaw = (float(v) for v in euler)
     rates = u[1:4].copy()
     geo = [a for a, _ in _outward_axes(x, limits) if a < 2]
-    if geo or tilt_rad(roll, pitch) > limits.tilt_max_rad:
+    floor = near_floor(x, limits)
+    tilt_max = limits.tilt_max_rad
+    if floor:
+        tilt_max = min(tilt_max, math.acos(_floor_thrust(hover, limits)
+                                           / limits.thrust_max_norm))
+    if geo or tilt_rad(roll, pitch) > tilt_max:
         # Steer roll/pitch towards the limited direction (level, or a brake) with a P law on the
         # Euler angles; yaw rate zero so the map to body rates is linear in the gains.
         n, flags = _limit_direction(thrust_direction(roll, pitch, yaw), x, limits, flags)
         if not geo:
             n = np.array([0.0, 0.0, -1.0])
+        elif floor:
+            n = _floor_direction(n, hover, limits)
         roll_t, pitch_t = roll_pitch_from_direction(n, yaw)
         k = limits.attitude_gain_1_s
         euler_rates = np.array([k * (roll_t - roll), k * (pitch_t - pitch), 0.0])
@@ -313,4 +383,9 @@ def _filter_rates(
     if clipped != thrust:
         flags |= SafetyFlag.THRUST
     thrust, flags = _vertical_fence(clipped, x, hover, limits, flags)
+    if floor:
+        cos_tilt = max(math.cos(roll) * math.cos(pitch), 1e-6)
+        thrust = max(thrust, min(_floor_thrust(hover, limits) / cos_tilt,
+                                 limits.thrust_max_norm))
+        flags |= SafetyFlag.ALTITUDE_FLOOR
     return np.array([thrust, rates[0], rates[1], rates[2]]), flags

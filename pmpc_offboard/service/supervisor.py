@@ -12,6 +12,11 @@ Safety (issue #5 item 3):
   it waits for the vehicle to be disarmed by whoever took over, then reports;
 - stale telemetry beyond the limit: the loop stops commanding; PX4's offboard-loss failsafe acts
   and is reported, not fought;
+- ground contact or an altitude-floor breach while tracking (the control loop's ground watch):
+  a safety stop. The learner has already been kept from the sample; the supervisor commands
+  AUTO.LAND and waits for the landing and the disarm (outcome ``safety_stop``, exit status 4).
+  If PX4's failsafe or a pilot has already taken the vehicle (it left OFFBOARD), that takeover
+  is what is reported and nothing is commanded;
 - a stop request (Ctrl-C / SIGTERM): land (AUTO.LAND), wait for the landing and the disarm,
   finish the logs; the outcome is ``interrupted`` and the exit status 0;
 - arming anything but the built-in simulator needs ``confirm_real_vehicle``.
@@ -120,6 +125,7 @@ class Phase(StrEnum):
     TAKEN_OVER = "taken_over"
     FAILSAFE = "failsafe"
     ABORTED = "aborted"
+    SAFETY_STOP = "safety_stop"
 
 
 class Outcome(StrEnum):
@@ -130,6 +136,8 @@ class Outcome(StrEnum):
     TAKEN_OVER = "taken_over"
     FAILSAFE = "failsafe"
     ABORTED = "aborted"
+    #: the daemon stopped the flight for safety (ground contact, altitude-floor breach)
+    SAFETY_STOP = "safety_stop"
 
 
 class VehicleCommands(Protocol):
@@ -204,6 +212,10 @@ class TakenOver(Exception):
 
 class Overrun(Exception):
     """Internal: the control loop cannot keep its rate (tick boundaries lost)."""
+
+
+class SafetyStop(Exception):
+    """Internal: the ground watch raised a safety event (ground contact, floor breach)."""
 
 
 @dataclass
@@ -316,6 +328,8 @@ class Supervisor:
                 self._taken_over.is_set() or self.loop.off_reason == "stale_limit"
             ):
                 raise TakenOver
+            if interruptible and self.loop.safety_event.is_set():
+                raise SafetyStop
             if interruptible and self.loop.overrun_event.is_set():
                 raise Overrun
             if time.monotonic() > deadline:
@@ -354,6 +368,8 @@ class Supervisor:
             await self._graceful_land()
         except TakenOver:
             await self._after_takeover()
+        except SafetyStop:
+            await self._safety_stop()
         except Overrun:
             self.report.outcome = Outcome.ABORTED
             self.report.reason = "control loop overrun: the step cannot keep the control rate"
@@ -497,6 +513,10 @@ class Supervisor:
         if sink > RESUME_MAX_SINK_M_S:
             return f"the vehicle is descending at {sink:.2f} m/s"
         pos = np.asarray(x[POS], dtype=float)
+        floor = self.config.altitude_floor_m
+        if floor is not None and -float(pos[2]) < floor:
+            return (f"the vehicle is {-float(pos[2]):.2f} m above the take-off ground, below "
+                    f"the altitude floor ({floor:.2f} m)")
         inside = clamp_to_geofence(pos, self.plan.limits, self.plan.margin_m)
         if float(np.linalg.norm(inside - pos)) > 1e-6:
             return (f"the vehicle at {np.round(pos, 2).tolist()} m NED is outside the geofence "
@@ -614,6 +634,23 @@ class Supervisor:
                               interruptible=False)
         except VehicleError as exc:
             log.warning("%s; leaving the vehicle to its operator", exc)
+
+    async def _safety_stop(self) -> None:
+        """Land after a safety event, unless PX4 or a pilot already has the vehicle."""
+        if self._taken_over.is_set() or self.loop.off_reason == "stale_limit":
+            await self._after_takeover()  # their failsafe acts: report it, command nothing
+            return
+        self.report.outcome = Outcome.SAFETY_STOP
+        self.report.reason = f"safety stop: {self.loop.safety_reason}"
+        log.error("%s: landing", self.report.reason)
+        self._set_phase(Phase.SAFETY_STOP)
+        if self._commanding_offboard and self.status.armed:
+            # on the ground too: PX4's land mode disarms a landed vehicle (COM_DISARM_LAND)
+            try:
+                await self._land()
+            except VehicleError as exc:
+                log.error("landing after the safety stop failed: %s", exc)
+        self.loop.stop_commanding("safety_stop")
 
     async def _abort_safely(self) -> None:
         """After an error: if we were commanding it in the air, hand it to PX4's land mode.

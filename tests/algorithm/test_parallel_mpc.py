@@ -317,7 +317,7 @@ def test_tick_gaps_break_the_transition_chain() -> None:
 
     def x(k: int) -> np.ndarray:  # a slowly sinking vehicle (a state that really changes)
         s = np.zeros(NX)
-        s[2], s[5] = 1e-3 * k, 0.05
+        s[2], s[5] = -1.0 + 1e-3 * k, 0.05
         return s
 
     pmpc.step(x(0), 0.0)

@@ -159,3 +159,96 @@ def test_bad_limits_and_bad_shapes_are_rejected():
         filter_setpoint([0.5, 0.0], Interface.ATTITUDE, np.zeros(12), LIMITS, 0.4)
     with pytest.raises(InputError, match="interface"):
         filter_setpoint([0.5, 0, 0, 0], Interface.TORQUE, np.zeros(12), LIMITS, 0.4)
+
+
+FLOORED = SafetyLimits(
+    tilt_max_rad=math.radians(30.0),
+    thrust_min_norm=0.1,
+    thrust_max_norm=0.8,
+    rate_max_rad_s=1.5,
+    geofence_min_ned_m=(-5.0, -4.0, -6.0),
+    geofence_max_ned_m=(5.0, 4.0, 0.5),
+    altitude_floor_m=0.3,
+)
+
+
+@st.composite
+def low_states(draw):
+    """States near the ground: 0..1.2 m above the origin, sinking or climbing."""
+    x = draw(states())
+    x[0:2] = [draw(st.floats(-3.0, 3.0)), draw(st.floats(-3.0, 3.0))]
+    x[2] = -draw(st.floats(0.0, 1.2))
+    x[5] = draw(st.floats(-1.0, 3.0))
+    return x
+
+
+@settings(max_examples=400, deadline=None)
+@given(low_states(), st.lists(wild, min_size=4, max_size=4), st.floats(0.1, 0.7))
+def test_near_the_floor_no_attitude_setpoint_lets_the_vehicle_descend(x, u, hover):
+    out = filter_setpoint(np.array(u), Interface.ATTITUDE, x, FLOORED, hover)
+    thrust, roll, pitch, _ = out.u
+    assert FLOORED.thrust_min_norm <= thrust <= FLOORED.thrust_max_norm
+    assert tilt_rad(roll, pitch) <= FLOORED.tilt_max_rad + 1e-9
+    height, v_down = -x[2], x[5]
+    stop = height - max(v_down, 0.0) ** 2 / (2 * FLOORED.brake_m_s2)
+    if v_down > -FLOORED.floor_climb_m_s and (height <= 0.3 or stop <= 0.3):
+        # THEN the vertical thrust is a climb: 1.25 x hover, or all the thrust limit gives
+        assert out.flags & SafetyFlag.ALTITUDE_FLOOR
+        vertical = thrust * math.cos(roll) * math.cos(pitch)
+        assert vertical >= min(1.25 * hover, FLOORED.thrust_max_norm) * (1 - 1e-9)
+    elif height > 0.3 and stop > 0.3:
+        assert not out.flags & SafetyFlag.ALTITUDE_FLOOR
+
+
+@settings(max_examples=300, deadline=None)
+@given(low_states(), st.lists(wild, min_size=4, max_size=4), st.floats(0.1, 0.7))
+def test_near_the_floor_rates_setpoints_level_and_climb(x, u, hover):
+    out = filter_setpoint(np.array(u), Interface.RATES, x, FLOORED, hover)
+    assert FLOORED.thrust_min_norm <= out.u[0] <= FLOORED.thrust_max_norm
+    assert np.linalg.norm(out.u[1:]) <= FLOORED.rate_max_rad_s + 1e-9
+    height, v_down = -x[2], x[5]
+    stop = height - max(v_down, 0.0) ** 2 / (2 * FLOORED.brake_m_s2)
+    if v_down > -FLOORED.floor_climb_m_s and (height <= 0.3 or stop <= 0.3):
+        roll, pitch = x[6], x[7]
+        vertical = out.u[0] * math.cos(roll) * math.cos(pitch)
+        # the climb thrust at the present tilt, and beyond the tilt the floor allows the rates
+        # bring the vehicle level (d/dt cos φ cos θ >= 0)
+        assert vertical >= min(1.25 * hover, FLOORED.thrust_max_norm * math.cos(roll)
+                               * math.cos(pitch)) * (1 - 1e-9)
+        tilt_ok = math.acos(min(1.25 * hover / FLOORED.thrust_max_norm, 1.0))
+        if tilt_rad(roll, pitch) > min(FLOORED.tilt_max_rad, tilt_ok) + 1e-9:
+            p, q, r = out.u[1:]
+            dphi = p + (q * math.sin(roll) + r * math.cos(roll)) * math.tan(pitch)
+            dtheta = q * math.cos(roll) - r * math.sin(roll)
+            d = (-math.sin(roll) * math.cos(pitch) * dphi
+                 - math.cos(roll) * math.sin(pitch) * dtheta)
+            assert d >= -1e-9
+
+
+def test_at_the_floor_a_descent_command_becomes_a_climb_keeping_its_direction():
+    # GIVEN 0.25 m up, sinking at 0.5 m/s, and a setpoint that cuts thrust and tilts 30°
+    x = np.zeros(12)
+    x[2], x[5] = -0.25, 0.5
+    hover = 0.6
+    out = filter_setpoint([0.1, 0.0, -0.5, 0.0], Interface.ATTITUDE, x, FLOORED, hover)
+    # THEN the tilt is cut to what the 0.8 thrust limit can carry at 1.25 x hover, the pitch
+    # keeps its sign (the horizontal direction), and the vertical thrust is the climb
+    thrust, roll, pitch, _ = out.u
+    assert out.flags & SafetyFlag.ALTITUDE_FLOOR
+    assert math.cos(tilt_rad(roll, pitch)) == pytest.approx(0.75 / 0.8, abs=1e-9)
+    assert pitch < 0.0
+    assert thrust * math.cos(tilt_rad(roll, pitch)) == pytest.approx(0.75, abs=1e-9)
+    # AND higher up, with no floor set, the same setpoint passes (only the thrust limit acts)
+    x[2] = -2.0
+    assert not filter_setpoint([0.1, 0.0, -0.5, 0.0], Interface.ATTITUDE, x, FLOORED,
+                               hover).flags & SafetyFlag.ALTITUDE_FLOOR
+    x[2] = -0.25
+    plain = filter_setpoint([0.1, 0.0, -0.5, 0.0], Interface.ATTITUDE, x, LIMITS, hover)
+    assert plain.u[0] == pytest.approx(0.1)
+
+
+def test_the_floor_is_validated():
+    with pytest.raises(ConfigError, match="altitude_floor_m"):
+        SafetyLimits(altitude_floor_m=-1.0)
+    with pytest.raises(ConfigError, match="floor_climb_m_s"):
+        SafetyLimits(floor_climb_m_s=math.nan)

@@ -1,0 +1,403 @@
+"""Learner safety, measured: PMPC against the nominal MPC over seeds, and the transient filter.
+
+Two studies, both in process (``pmpc_offboard.experiment``: the simulator's 1 kHz plant and
+PX4-like autopilot, the controllers at 50 Hz, the paper scenario unless stated):
+
+``matrix``
+    every cell of {helix, circle 2 m/s, figure-8 2 m/s} x {paper limits, airframe limits} x
+    {attitude, torque} x {no noise, estimator noise}, PMPC and the nominal MPC on each seed.
+    Per run: the post-change RMSE (the metric windows of ``pmpc_offboard.metrics``), the lowest
+    height above the ground, the fraction of ticks flown on the learned model, and the
+    learner's counters.
+``transients``
+    pushes (force x duration x direction) and lasting changes (a mass step at several times, a
+    rotor's efficiency loss) on the helix, PMPC only: what the transient filter made of each
+    (dropped as a transient, or admitted as a dynamics change, and when).
+
+Every run appends one JSON line to ``OUT/runs.jsonl`` as it finishes; a study run again skips the
+runs already there (resumable). ``summary`` writes ``OUT/summary.md`` and ``OUT/summary.json``
+from the lines. Estimator noise is white noise on what the controller sees (position 2 cm,
+velocity 5 cm/s, attitude 0.5°, Euler rates 0.02 rad/s, seeded per run); the autopilot's
+inner loops see the true state. The "airframe" limits replace the paper's (24)-(25) by PX4's
+default velocity limits (MPC_XY_VEL_MAX 3 m/s, MPC_Z_VEL_MAX_UP 2 m/s, MPC_Z_VEL_MAX_DN
+1.5 m/s) and rate limits (MC_ROLLRATE_MAX / MC_PITCHRATE_MAX 220°/s, MC_YAWRATE_MAX 100°/s).
+
+    python tools/eval_learner_safety.py matrix --seeds 0-9 --workers 2 \\
+        --out docs/results/learner_safety/matrix
+    python tools/eval_learner_safety.py transients --seeds 0-2 --workers 2 \\
+        --out docs/results/learner_safety/transients
+    python tools/eval_learner_safety.py summary docs/results/learner_safety/matrix
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import multiprocessing
+import sys
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from pmpc_offboard.algorithm.references import Reference, reference_from_name  # noqa: E402
+from pmpc_offboard.experiment.closed_loop import Command, run_closed_loop  # noqa: E402
+from pmpc_offboard.experiment.reproduce import (  # noqa: E402
+    ExperimentConfig,
+    MPCController,
+    _new_sim,
+    _schedule,
+    build_controllers,
+    run_metrics,
+)
+from sim_bridge.physics import Airframe, TrueParams  # noqa: E402
+from sim_bridge.scenario import (  # noqa: E402
+    Impulse,
+    MassChange,
+    RotorEfficiencyChange,
+    Scenario,
+    named_scenario,
+)
+from sim_bridge.sim import SensorNoise, Simulation  # noqa: E402
+
+TRAJECTORIES: dict[str, tuple[str, dict[str, float]]] = {
+    "helix": ("helix", {}),
+    "circle2": ("circle", {"speed_m_s": 2.0}),
+    "figure8": ("figure8", {"peak_speed_m_s": 2.0}),
+}
+LIMITS: dict[str, dict[str, tuple[float, ...]]] = {
+    "paper": {},
+    "airframe": {
+        "velocity_min_m_s": (-3.0, -3.0, -2.0),
+        "velocity_max_m_s": (3.0, 3.0, 1.5),
+        "euler_rate_min_rad_s": (-math.radians(220.0),) * 2 + (-math.radians(100.0),),
+        "euler_rate_max_rad_s": (math.radians(220.0),) * 2 + (math.radians(100.0),),
+    },
+}
+ESTIMATOR_NOISE = SensorNoise(pos_m=0.02, vel_m_s=0.05, euler_rad=math.radians(0.5),
+                              euler_rate_rad_s=0.02)
+CONTROLLERS = ("pmpc", "nominal_mpc")
+MATRIX_S = 40.0
+TRANSIENT_S = 30.0
+#: start height above the ground (the paper's: hovering 1 m up)
+START_ALT_M = 1.0
+
+
+@dataclass(frozen=True)
+class Job:
+    """One closed-loop run."""
+
+    study: str
+    trajectory: str
+    limits: str
+    interface: str
+    noise: bool
+    seed: int
+    controller: str
+    #: the scenario: "paper", or a transient study's event ("push:F:D:dir", "mass:T", "rotor:T")
+    scenario: str = "paper"
+
+    @property
+    def key(self) -> str:
+        """Return the run's unique name (the JSON line's ``key``)."""
+        return "/".join([self.study, self.trajectory, self.limits, self.interface,
+                         "noise" if self.noise else "exact", self.scenario, str(self.seed),
+                         self.controller])
+
+
+class NoisyObserver:
+    """Wraps a controller: it sees the state with seeded white estimator noise."""
+
+    def __init__(self, inner: Any, noise: SensorNoise, seed: int) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self._sigma = noise.sigma12()
+        self._rng = np.random.default_rng([seed, 0x5EED])
+
+    def step(self, t_s: float, state: np.ndarray, sim: Simulation) -> Command:
+        """Return the inner controller's command for the noisy state."""
+        return self.inner.step(t_s, state + self._rng.normal(size=12) * self._sigma, sim)
+
+
+def scenario_for(spec: str, seed: int) -> Scenario:
+    """Return the scenario of a job (``Job.scenario``)."""
+    if spec == "paper":
+        return named_scenario("paper", seed=seed)
+    nominal = TrueParams.nominal(Airframe())
+    kind, *args = spec.split(":")
+    if kind == "push":
+        force, dur, direction = float(args[0]), float(args[1]), args[2]
+        vec = {"north": (force, 0.0, 0.0), "east": (0.0, force, 0.0),
+               "down": (0.0, 0.0, force), "up": (0.0, 0.0, -force)}[direction]
+        events: list[Any] = [Impulse(t_s=20.0, duration_s=dur, force_ned_n=vec)]
+    elif kind == "mass":
+        events = [MassChange(t_s=float(args[0]), factor=1.3)]
+    elif kind == "rotor":
+        events = [RotorEfficiencyChange(t_s=float(args[0]), rotor=1, efficiency=0.85)]
+    else:
+        raise ValueError(f"unknown scenario spec {spec!r}")
+    return Scenario(spec, events, seed=seed, nominal=nominal)
+
+
+def reference_for(name: str) -> Reference:
+    """Return a trajectory of the matrix, centred 1 m above the origin."""
+    kind, params = TRAJECTORIES[name]
+    return reference_from_name(kind, center_ned_m=(0.0, 0.0, -START_ALT_M), **params)
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Fly one job and return its JSON line."""
+    logging.disable(logging.WARNING)
+    duration = MATRIX_S if job.study == "matrix" else TRANSIENT_S
+    cfg = ExperimentConfig(trajectory=job.trajectory, interface=job.interface,
+                           controllers=(job.controller,), seed=job.seed, duration_s=duration,
+                           start_altitude_m=START_ALT_M, mpc_overrides=LIMITS[job.limits])
+    reference = reference_for(job.trajectory)
+    scenario = scenario_for(job.scenario, job.seed)
+    (ctl,) = build_controllers(cfg, reference, _new_sim(cfg, scenario))
+    flown: Any = NoisyObserver(ctl, ESTIMATOR_NOISE, job.seed) if job.noise else ctl
+    t0 = time.process_time()
+    rec = run_closed_loop(_new_sim(cfg, scenario_for(job.scenario, job.seed)), flown,
+                          reference, cfg.interface, cfg.duration_s, cfg.control_rate_hz)
+    cpu_s = time.process_time() - t0
+    assert isinstance(ctl, MPCController)
+    ctl.pmpc.close()
+    m = run_metrics(rec, _schedule(scenario), cfg)
+    heights = -rec.state[:, 2]
+    return {
+        "key": job.key,
+        "job": job.__dict__,
+        "rmse_m": m["rmse_m"],
+        "max_err_m": m["max_err_m"],
+        "min_height_m": float(np.min(heights)),
+        "t_min_height_s": float(rec.t_s[int(np.argmin(heights))]),
+        "learned_fraction": m["learned_fraction"],
+        "fallbacks": m["fallbacks"],
+        "counters": ctl.pmpc.counters(),
+        "filter_events": [list(e) for e in ctl.pmpc.filter_events],
+        "cpu_s": cpu_s,
+    }
+
+
+def seeds_from(text: str) -> list[int]:
+    """Return the seeds of '0-9' or '0,3,5'."""
+    out: list[int] = []
+    for part in text.split(","):
+        if "-" in part:
+            lo, hi = part.split("-")
+            out += list(range(int(lo), int(hi) + 1))
+        elif part:
+            out.append(int(part))
+    return out
+
+
+def matrix_jobs(seeds: Iterable[int], noise: Iterable[bool]) -> list[Job]:
+    """Return every run of the target matrix."""
+    return [Job("matrix", t, lim, iface, nz, s, c)
+            for nz in noise for t in TRAJECTORIES for lim in LIMITS
+            for iface in ("attitude", "torque") for s in seeds for c in CONTROLLERS]
+
+
+def transient_jobs(seeds: Iterable[int]) -> list[Job]:
+    """Return the pushes and lasting changes of the transient study (helix, PMPC)."""
+    specs = [f"push:{f}:{d}:{direction}" for f in (0.1, 0.25, 0.5)
+             for d in (0.2, 0.5, 1.0, 2.0) for direction in ("north", "down")]
+    specs += [f"mass:{t}" for t in (5.0, 10.0, 15.0, 25.0)] + ["rotor:10.0"]
+    return [Job("transients", "helix", "paper", "attitude", False, s, "pmpc", spec)
+            for spec in specs for s in seeds]
+
+
+def _done(path: Path) -> set[str]:
+    if not path.exists():
+        return set()
+    return {json.loads(line)["key"] for line in path.read_text().splitlines() if line.strip()}
+
+
+def run_jobs(jobs: list[Job], out: Path, workers: int) -> None:
+    """Run the jobs not yet in ``out/runs.jsonl``, ``workers`` processes, appending lines."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "runs.jsonl"
+    todo = [j for j in jobs if j.key not in _done(path)]
+    print(f"{len(todo)} of {len(jobs)} runs to go, {workers} workers", flush=True)
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(workers, maxtasksperchild=20) as pool, path.open("a") as fh:
+        for i, line in enumerate(pool.imap_unordered(run_job, todo), 1):
+            fh.write(json.dumps(line) + "\n")
+            fh.flush()
+            rm = line["rmse_m"].get("post_change")
+            print(f"[{i}/{len(todo)}] {line['key']}: post-change "
+                  f"{'-' if rm is None else f'{rm:.3f}'} m, lowest "
+                  f"{line['min_height_m']:.2f} m, learned {line['learned_fraction']:.2f}",
+                  flush=True)
+
+
+def _lines(out: Path) -> Iterator[dict[str, Any]]:
+    for line in (out / "runs.jsonl").read_text().splitlines():
+        if line.strip():
+            yield json.loads(line)
+
+
+def summarize_matrix(lines: list[dict[str, Any]]) -> tuple[dict[str, Any], list[str]]:
+    """Return the matrix figures per cell and their markdown table."""
+    runs: dict[tuple[Any, ...], dict[str, dict[str, Any]]] = {}
+    for ln in lines:
+        j = ln["job"]
+        cell = (j["trajectory"], j["limits"], j["interface"], j["noise"])
+        runs.setdefault(cell, {}).setdefault(str(j["seed"]), {})[j["controller"]] = ln
+    cells: dict[str, Any] = {}
+    md = ["| trajectory | limits | interface | noise | seeds | PMPC ≤ 1.05 x nominal | "
+          "worst ratio (seed) | mean ratio | lowest PMPC − nominal height (m, seed) | "
+          "PMPC lowest (m) | nominal lowest (m) | learned fraction |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for cell in sorted(runs):
+        per = runs[cell]
+        ratios: dict[str, float] = {}
+        height_gap: dict[str, float] = {}
+        lowest = {"pmpc": math.inf, "nominal_mpc": math.inf}
+        learned = []
+        for seed, both in sorted(per.items(), key=lambda kv: int(kv[0])):
+            if set(both) != set(CONTROLLERS):
+                continue
+            p, n = both["pmpc"], both["nominal_mpc"]
+            rp, rn = p["rmse_m"].get("post_change"), n["rmse_m"].get("post_change")
+            if rp is not None and rn:
+                ratios[seed] = rp / rn
+            height_gap[seed] = p["min_height_m"] - n["min_height_m"]
+            lowest["pmpc"] = min(lowest["pmpc"], p["min_height_m"])
+            lowest["nominal_mpc"] = min(lowest["nominal_mpc"], n["min_height_m"])
+            learned.append(p["learned_fraction"])
+        if not ratios:
+            continue
+        worst = max(ratios, key=lambda s: ratios[s])
+        gap = min(height_gap, key=lambda s: height_gap[s])
+        ok = sum(r <= 1.05 for r in ratios.values())
+        name = f"{cell[0]}/{cell[1]}/{cell[2]}/{'noise' if cell[3] else 'exact'}"
+        cells[name] = {
+            "seeds": len(ratios),
+            "ratios": ratios,
+            "seeds_within_1_05": ok,
+            "worst_ratio": ratios[worst],
+            "worst_seed": int(worst),
+            "mean_ratio": float(np.mean(list(ratios.values()))),
+            "min_height_gap_m": height_gap[gap],
+            "min_height_gap_seed": int(gap),
+            "height_ok": all(g >= -0.1 for g in height_gap.values()),
+            "lowest_pmpc_m": lowest["pmpc"],
+            "lowest_nominal_m": lowest["nominal_mpc"],
+            "learned_fraction_mean": float(np.mean(learned)),
+        }
+        c = cells[name]
+        md.append(f"| {cell[0]} | {cell[1]} | {cell[2]} | {'yes' if cell[3] else 'no'} | "
+                  f"{c['seeds']} | {ok}/{c['seeds']} | {c['worst_ratio']:.2f} ({worst}) | "
+                  f"{c['mean_ratio']:.2f} | {c['min_height_gap_m']:+.2f} ({gap}) | "
+                  f"{c['lowest_pmpc_m']:.2f} | {c['lowest_nominal_m']:.2f} | "
+                  f"{c['learned_fraction_mean']:.2f} |")
+    return cells, md
+
+
+def summarize_transients(lines: list[dict[str, Any]]) -> tuple[dict[str, Any], list[str]]:
+    """Return what the transient filter made of each event, and the markdown table."""
+    per: dict[str, list[dict[str, Any]]] = {}
+    for ln in lines:
+        per.setdefault(ln["job"]["scenario"], []).append(ln)
+    out: dict[str, Any] = {}
+    md = ["| event | runs | taken as a dynamics change | latency after the event (s) | "
+          "transitions dropped as transients (mean) | post-event RMSE (m, mean) |",
+          "|---|---|---|---|---|---|"]
+    for spec in sorted(per, key=lambda s: (s.split(":")[0], [float(v) if v[0].isdigit() else 0
+                                                           for v in s.split(":")[1:]], s)):
+        runs = per[spec]
+        kind, *args = spec.split(":")
+        t_event = 20.0 if kind == "push" else float(args[0])
+        changes, latency = 0, []
+        for ln in runs:
+            admitted = [e for e in ln["filter_events"] if e[1] == "change" and e[0] >= t_event]
+            if admitted:
+                changes += 1
+                latency.append(admitted[0][0] - t_event)
+        post = [ln["rmse_m"].get("post_disturbance") if kind == "push"
+                else ln["rmse_m"].get("post_change") for ln in runs]
+        post = [p for p in post if p is not None]
+        out[spec] = {"runs": len(runs), "changes": changes,
+                     "latency_s": latency,
+                     "transients_dropped": [ln["counters"]["transients_dropped"] for ln in runs]}
+        shown = f"{np.mean(post):.3f}" if post else "—"
+        md.append(f"| {spec} | {len(runs)} | {changes}/{len(runs)} | "
+                  f"{', '.join(f'{v:.2f}' for v in latency) or '—'} | "
+                  f"{np.mean(out[spec]['transients_dropped']):.0f} | {shown} |")
+    return out, md
+
+
+def summarize(out: Path) -> None:
+    """Write ``summary.md`` and ``summary.json`` from ``out/runs.jsonl``."""
+    lines = list(_lines(out))
+    study = lines[0]["job"]["study"] if lines else "matrix"
+    if study == "matrix":
+        figures, md = summarize_matrix(lines)
+        helix = [c for name, c in figures.items() if name.startswith("helix/")]
+        head = [f"# Learner safety: PMPC against the nominal MPC ({len(lines)} runs)", "",
+                "Post-change RMSE ratio PMPC / nominal MPC per seed (target ≤ 1.05 on every "
+                "seed; helix mean ≤ 0.5); lowest height of PMPC minus the nominal MPC's on the "
+                "same seed (target ≥ −0.1 m).", ""]
+        tail = ["", "Helix mean ratio per cell: "
+                + ", ".join(f"{c['mean_ratio']:.2f}" for c in helix)]
+    else:
+        figures, md = summarize_transients(lines)
+        head = [f"# Transient filter: pushes and lasting changes ({len(lines)} runs)", "",
+                "Helix, attitude interface, paper limits; pushes at t = 20 s (force N, "
+                "duration s, direction), a mass step x1.3 or rotor 1 at 85 % at the time given. "
+                "A push must not be taken as a dynamics change; a lasting change must.", ""]
+        tail = []
+    cmd = ("python tools/eval_learner_safety.py " + ("matrix" if study == "matrix" else
+                                                     "transients") + f" --out {out}")
+    text = "\n".join([*head, *md, *tail, "", f"Produced by `{cmd}` (then `summary`)."]) + "\n"
+    (out / "summary.md").write_text(text)
+    (out / "summary.json").write_text(json.dumps(figures, indent=1, sort_keys=True))
+    print(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run a study or summarize one (see the module docstring)."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    for name in ("matrix", "transients"):
+        s = sub.add_parser(name)
+        s.add_argument("--seeds", default="0-9" if name == "matrix" else "0-2")
+        s.add_argument("--workers", type=int, default=2)
+        s.add_argument("--out", type=Path, required=True)
+        s.add_argument("--only", default="",
+                       help="run only the jobs whose key contains each of these "
+                            "comma-separated words (e.g. 'figure8,attitude')")
+        if name == "matrix":
+            s.add_argument("--noise", choices=("both", "off", "on"), default="both")
+    s = sub.add_parser("summary")
+    s.add_argument("out", type=Path)
+    args = p.parse_args(argv)
+    if args.cmd == "summary":
+        summarize(args.out)
+        return 0
+    seeds = seeds_from(args.seeds)
+    if args.cmd == "matrix":
+        noise = {"both": (False, True), "off": (False,), "on": (True,)}[args.noise]
+        jobs = matrix_jobs(seeds, noise)
+    else:
+        jobs = transient_jobs(seeds)
+    words = [w for w in args.only.split(",") if w]
+    jobs = [j for j in jobs if all(w in j.key for w in words)]
+    run_jobs(jobs, args.out, max(1, min(args.workers, 2)))
+    summarize(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
