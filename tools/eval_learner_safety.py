@@ -13,6 +13,12 @@ PX4-like autopilot, the controllers at 50 Hz, the paper scenario unless stated):
     pushes (force x duration x direction) and lasting changes (a mass step at several times, a
     rotor's efficiency loss) on the helix, PMPC only: what the transient filter made of each
     (dropped as a transient, or admitted as a dynamics change, and when).
+``diagnose``
+    PMPC with the gate's input-gain test and the supervisor switched off (the learner as the
+    one-step gate alone lets it fly) on cells where it failed and on the helix; for every fit:
+    the one-step gate errors, the 20-step open-loop prediction error of the learned and of the
+    nominal model along the newest flown transitions (the states and the inputs the MPC's plans
+    produced), and the learned input gains. Which of them tells the failing runs apart.
 
 Every run appends one JSON line to ``OUT/runs.jsonl`` as it finishes; a study run again skips the
 runs already there (resumable). ``summary`` writes ``OUT/summary.md`` and ``OUT/summary.json``
@@ -49,6 +55,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from pmpc_offboard.algorithm.experience_pool import PoolSnapshot  # noqa: E402
+from pmpc_offboard.algorithm.layout import Interface  # noqa: E402
+from pmpc_offboard.algorithm.model_supervisor import SupervisorConfig  # noqa: E402
+from pmpc_offboard.algorithm.parallel_mpc import GateConfig, GateReport  # noqa: E402
 from pmpc_offboard.algorithm.references import Reference, reference_from_name  # noqa: E402
 from pmpc_offboard.experiment.closed_loop import Command, run_closed_loop  # noqa: E402
 from pmpc_offboard.experiment.reproduce import (  # noqa: E402
@@ -86,6 +96,11 @@ LIMITS: dict[str, dict[str, tuple[float, ...]]] = {
 ESTIMATOR_NOISE = SensorNoise(pos_m=0.02, vel_m_s=0.05, euler_rad=math.radians(0.5),
                               euler_rate_rad_s=0.02)
 CONTROLLERS = ("pmpc", "nominal_mpc")
+#: the diagnose study: PMPC judged by the one-step gate alone
+UNGUARDED = {"gate": GateConfig(input_gain_bounds=((0.0, math.inf),) * 4),
+             "supervisor": SupervisorConfig(enabled=False)}
+#: steps of the open-loop predictions compared in the diagnose study (the MPC's horizon)
+ROLLOUT_STEPS = 20
 MATRIX_S = 40.0
 TRANSIENT_S = 30.0
 #: start height above the ground (the paper's: hovering 1 m up)
@@ -154,22 +169,67 @@ def reference_for(name: str) -> Reference:
     return reference_from_name(kind, center_ned_m=(0.0, 0.0, -START_ALT_M), **params)
 
 
+def rollout_error_m(model: Any, snap: PoolSnapshot, steps: int, window: int) -> float:
+    """Return the mean position error [m] of ``steps``-step open-loop predictions.
+
+    From every start among the newest ``window`` transitions whose next ``steps`` transitions
+    are contiguous (each ends where the next starts), the model is rolled out under the inputs
+    flown; the error is averaged over the steps and the starts (NaN: no start).
+    """
+    n = len(snap)
+    chained = np.all(snap.s_next[:-1] == snap.s[1:], axis=1)
+    starts = [i for i in range(max(0, n - window), n - steps + 1)
+              if bool(np.all(chained[i:i + steps - 1]))]
+    if not starts:
+        return math.nan
+    idx = np.array(starts)
+    x = snap.s[idx].copy()
+    err = 0.0
+    for k in range(steps):
+        x = np.asarray(model.predict(x, snap.u[idx + k]), dtype=float)
+        err += float(np.mean(np.linalg.norm(x[:, :3] - snap.s_next[idx + k, :3], axis=1)))
+    return err / steps
+
+
+class FitLog:
+    """The diagnose study's fit observer: gate figures and open-loop errors of every fit."""
+
+    def __init__(self, nominal: Any) -> None:
+        self.nominal = nominal
+        self.fits: list[dict[str, Any]] = []
+
+    def __call__(self, t_s: float, snap: PoolSnapshot, model: Any,
+                 gate: GateReport | None) -> None:
+        """Record one fit (``ParallelMPC.fit_observer``)."""
+        if gate is None:
+            return
+        self.fits.append({
+            "t_s": t_s, "use": gate.use_learned, "gate_learned": gate.learned_error,
+            "gate_nominal": gate.nominal_error, "gains": list(gate.input_gains),
+            "rollout_learned_m": rollout_error_m(model, snap, ROLLOUT_STEPS, 100),
+            "rollout_nominal_m": rollout_error_m(self.nominal, snap, ROLLOUT_STEPS, 100)})
+
+
 def run_job(job: Job) -> dict[str, Any]:
     """Fly one job and return its JSON line."""
     logging.disable(logging.WARNING)
-    duration = MATRIX_S if job.study == "matrix" else TRANSIENT_S
-    cfg = ExperimentConfig(trajectory=job.trajectory, interface=job.interface,
+    duration = MATRIX_S if job.study in ("matrix", "diagnose") else TRANSIENT_S
+    cfg = ExperimentConfig(trajectory=job.trajectory, interface=Interface(job.interface),
                            controllers=(job.controller,), seed=job.seed, duration_s=duration,
-                           start_altitude_m=START_ALT_M, mpc_overrides=LIMITS[job.limits])
+                           start_altitude_m=START_ALT_M, mpc_overrides=LIMITS[job.limits],
+                           pmpc_overrides=UNGUARDED if job.study == "diagnose" else {})
     reference = reference_for(job.trajectory)
     scenario = scenario_for(job.scenario, job.seed)
     (ctl,) = build_controllers(cfg, reference, _new_sim(cfg, scenario))
+    assert isinstance(ctl, MPCController)
+    fit_log = FitLog(ctl.pmpc.nominal)
+    if job.study == "diagnose":
+        ctl.pmpc.fit_observer = fit_log
     flown: Any = NoisyObserver(ctl, ESTIMATOR_NOISE, job.seed) if job.noise else ctl
     t0 = time.process_time()
     rec = run_closed_loop(_new_sim(cfg, scenario_for(job.scenario, job.seed)), flown,
                           reference, cfg.interface, cfg.duration_s, cfg.control_rate_hz)
     cpu_s = time.process_time() - t0
-    assert isinstance(ctl, MPCController)
     ctl.pmpc.close()
     m = run_metrics(rec, _schedule(scenario), cfg)
     heights = -rec.state[:, 2]
@@ -184,6 +244,7 @@ def run_job(job: Job) -> dict[str, Any]:
         "fallbacks": m["fallbacks"],
         "counters": ctl.pmpc.counters(),
         "filter_events": [list(e) for e in ctl.pmpc.filter_events],
+        "fits": fit_log.fits,
         "cpu_s": cpu_s,
     }
 
@@ -214,6 +275,14 @@ def transient_jobs(seeds: Iterable[int]) -> list[Job]:
     specs += [f"mass:{t}" for t in (5.0, 10.0, 15.0, 25.0)] + ["rotor:10.0"]
     return [Job("transients", "helix", "paper", "attitude", False, s, "pmpc", spec)
             for spec in specs for s in seeds]
+
+
+def diagnose_jobs(seeds: Iterable[int]) -> list[Job]:
+    """Return the diagnose study's runs: unguarded PMPC (and the nominal MPC to compare)."""
+    cells = [("figure8", "paper", "attitude"), ("circle2", "airframe", "attitude"),
+             ("helix", "paper", "attitude")]
+    return [Job("diagnose", t, lim, iface, False, s, c)
+            for t, lim, iface in cells for s in seeds for c in CONTROLLERS]
 
 
 def _done(path: Path) -> set[str]:
@@ -337,6 +406,49 @@ def summarize_transients(lines: list[dict[str, Any]]) -> tuple[dict[str, Any], l
     return out, md
 
 
+def summarize_diagnose(lines: list[dict[str, Any]]) -> tuple[dict[str, Any], list[str]]:
+    """Return, per unguarded PMPC run, its outcome and what its fits' figures said."""
+    nominal = {(ln["job"]["trajectory"], ln["job"]["seed"]): ln for ln in lines
+               if ln["job"]["controller"] == "nominal_mpc"}
+    out: dict[str, Any] = {}
+    md = ["| run | post-change RMSE PMPC / nominal (m) | lowest height PMPC / nominal (m) | "
+          "fits passing the one-step gate | fits whose 20-step error beats the nominal's | "
+          "20-step error learned / nominal (median, m) | learned input gains, median "
+          "(thrust, roll, pitch, yaw) |", "|---|---|---|---|---|---|---|"]
+    for ln in sorted(lines, key=lambda v: v["key"]):
+        j = ln["job"]
+        if j["controller"] != "pmpc" or not ln["fits"]:
+            continue
+        nom = nominal.get((j["trajectory"], j["seed"]))
+        fits = ln["fits"]
+        rl = np.array([f["rollout_learned_m"] for f in fits], dtype=float)
+        rn = np.array([f["rollout_nominal_m"] for f in fits], dtype=float)
+        ok = np.isfinite(rl) & np.isfinite(rn)
+        gains = np.nanmedian(np.array([f["gains"] for f in fits], dtype=float), axis=0)
+        name = f"{j['trajectory']}/{j['limits']}/{j['interface']}/{j['seed']}"
+        row = {"post_change_m": ln["rmse_m"].get("post_change"),
+               "nominal_post_change_m": nom["rmse_m"].get("post_change") if nom else None,
+               "min_height_m": ln["min_height_m"],
+               "nominal_min_height_m": nom["min_height_m"] if nom else None,
+               "gate_pass_fraction": float(np.mean([f["use"] for f in fits])),
+               "rollout_beats_nominal_fraction": float(np.mean(rl[ok] < rn[ok])),
+               "rollout_learned_median_m": float(np.median(rl[ok])),
+               "rollout_nominal_median_m": float(np.median(rn[ok])),
+               "gains_median": gains.tolist()}
+        out[name] = row
+
+        def f3(v: Any) -> str:
+            return "—" if v is None else f"{v:.3f}"
+
+        md.append(f"| {name} | {f3(row['post_change_m'])} / {f3(row['nominal_post_change_m'])} "
+                  f"| {row['min_height_m']:.2f} / {f3(row['nominal_min_height_m'])} | "
+                  f"{row['gate_pass_fraction']:.2f} | {row['rollout_beats_nominal_fraction']:.2f}"
+                  f" | {row['rollout_learned_median_m']:.3f} / "
+                  f"{row['rollout_nominal_median_m']:.3f} | "
+                  f"{', '.join(f'{g:.2f}' for g in gains)} |")
+    return out, md
+
+
 def summarize(out: Path) -> None:
     """Write ``summary.md`` and ``summary.json`` from ``out/runs.jsonl``."""
     lines = list(_lines(out))
@@ -350,6 +462,15 @@ def summarize(out: Path) -> None:
                 "same seed (target ≥ −0.1 m).", ""]
         tail = ["", "Helix mean ratio per cell: "
                 + ", ".join(f"{c['mean_ratio']:.2f}" for c in helix)]
+    elif study == "diagnose":
+        figures, md = summarize_diagnose(lines)
+        head = ["# What tells a learned model that flies badly apart (PMPC, one-step gate only)",
+                "", "PMPC with the gate's input-gain test and the closed-loop supervisor off; "
+                "per run, over its fits: how often the one-step gate passed, how often the "
+                "learned model's 20-step open-loop prediction error along the flown "
+                "transitions was below the nominal model's, and its input gains (1 = the "
+                "nominal model's).", ""]
+        tail = []
     else:
         figures, md = summarize_transients(lines)
         head = [f"# Transient filter: pushes and lasting changes ({len(lines)} runs)", "",
@@ -357,8 +478,7 @@ def summarize(out: Path) -> None:
                 "duration s, direction), a mass step x1.3 or rotor 1 at 85 % at the time given. "
                 "A push must not be taken as a dynamics change; a lasting change must.", ""]
         tail = []
-    cmd = ("python tools/eval_learner_safety.py " + ("matrix" if study == "matrix" else
-                                                     "transients") + f" --out {out}")
+    cmd = f"python tools/eval_learner_safety.py {study} --out {out}"
     text = "\n".join([*head, *md, *tail, "", f"Produced by `{cmd}` (then `summary`)."]) + "\n"
     (out / "summary.md").write_text(text)
     (out / "summary.json").write_text(json.dumps(figures, indent=1, sort_keys=True))
@@ -370,9 +490,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("matrix", "transients"):
+    for name in ("matrix", "transients", "diagnose"):
         s = sub.add_parser(name)
-        s.add_argument("--seeds", default="0-9" if name == "matrix" else "0-2")
+        s.add_argument("--seeds", default={"matrix": "0-9", "transients": "0-2",
+                                           "diagnose": "1-2"}[name])
         s.add_argument("--workers", type=int, default=2)
         s.add_argument("--out", type=Path, required=True)
         s.add_argument("--only", default="",
@@ -390,6 +511,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "matrix":
         noise = {"both": (False, True), "off": (False,), "on": (True,)}[args.noise]
         jobs = matrix_jobs(seeds, noise)
+    elif args.cmd == "diagnose":
+        jobs = diagnose_jobs(seeds)
     else:
         jobs = transient_jobs(seeds)
     words = [w for w in args.only.split(",") if w]

@@ -60,6 +60,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Final, Protocol
@@ -337,6 +338,9 @@ class _Published:
     domain: tuple[FloatArray, FloatArray] | None = None
     #: the MPC's per-model data for ``model``, computed by the learner (None: on first use)
     prepared: PreparedModel | None = None
+    #: the fitted model whether or not the gate let it fly (None: no fit): the transient
+    #: filter judges transitions by the learner's newest prediction, whichever model planned
+    candidate: DiscreteModel | None = None
 
 
 @dataclass(frozen=True)
@@ -553,9 +557,11 @@ class ParallelMPC:
         #: a step ran since the last preparation
         self._owed = False
         #: predictions of the next transition made by the preparation (``_foresee_transition``):
-        #: (start state, input, model, nominal model, prediction, nominal prediction)
+        #: (start state, input, model, nominal model, prediction, nominal prediction, the
+        #: transient filter's judge model, its prediction)
         self._pred_cache: tuple[FloatArray, FloatArray, DiscreteModel | None, DiscreteModel,
-                                FloatArray | None, FloatArray | None] | None = None
+                                FloatArray | None, FloatArray | None, DiscreteModel | None,
+                                FloatArray | None] | None = None
         self._next: _NextTick | None = None
         # worker machinery
         self._lock = threading.Lock()
@@ -570,6 +576,11 @@ class ParallelMPC:
         self._thread: threading.Thread | None = None
         #: the last exception a fit raised (the MPC keeps flying on the last published model)
         self.training_error: BaseException | None = None
+        #: called after every gated fit, in the thread that fitted, with (vehicle time s of the
+        #: fit's tick, the snapshot fitted and held out, the fitted model, the gate report):
+        #: for studies of the gate (``tools/eval_learner_safety.py diagnose``); None: nothing
+        self.fit_observer: Callable[[float, PoolSnapshot, DiscreteModel, GateReport | None],
+                                    None] | None = None
         if cfg.mode is TrainingMode.WORKER and learner is not None and cfg.train_every_ticks > 0:
             self._thread = threading.Thread(
                 target=self._worker_loop, name="pmpc-learner", daemon=True
@@ -657,9 +668,9 @@ class ParallelMPC:
         model = self.learner.model()
         version = int(getattr(model, "version", self.fits))
         if cfg.model_selection is ModelSelection.LEARNED:
-            return _Published(model, version, None)
+            return _Published(model, version, None, candidate=model)
         if cfg.model_selection is ModelSelection.NOMINAL:
-            return _Published(None, version, None)
+            return _Published(None, version, None, candidate=model)
         domain = _training_domain(_slice(snap, 0, n_train))
         hold = _slice(snap, n_train, n)
         e_learned = gate_error(model, hold)
@@ -674,10 +685,13 @@ class ParallelMPC:
                           tuple(float(g) for g in gains))
         _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
                    e_nominal, "learned" if use else "nominal")
+        if self.fit_observer is not None:
+            self.fit_observer(self._t_now, snap, model, gate)
         # the terminal DARE and sparsity probe of a new model, here (the learner's thread) and
         # not on the control tick; the step adopts it
         prepared = self.mpc.prepare(model) if use else None
-        return _Published(model if use else None, version, gate, domain, prepared)
+        return _Published(model if use else None, version, gate, domain, prepared,
+                          candidate=model)
 
     def _guarded_fit(self, snap: PoolSnapshot) -> _Published | None:
         try:
@@ -782,7 +796,7 @@ class ParallelMPC:
                 "learned model v%d revoked in flight (one-step error %.3g vs nominal %.3g)",
                 pub.version, self._watch_err[0], self._watch_err[1],
             )
-            self._published = _Published(None, pub.version, pub.gate)
+            self._published = replace(pub, model=None)
             self._watch_revoked = True
 
     def _store(
@@ -840,16 +854,18 @@ class ParallelMPC:
         filter: the ground is not dynamics.
         """
         cache, self._pred_cache = self._pred_cache, None
+        judge = self._judge(model)
         if (cache is not None and cache[2] is model and cache[3] is self.nominal
+                and cache[6] is judge
                 and np.array_equal(cache[0], s_prev) and np.array_equal(cache[1], u_last)):
-            pred, nom = cache[4], cache[5]
+            pred, nom, jud = cache[4], cache[5], cache[7]
         else:
             try:
-                pred, nom = self._transition_predictions(s_prev, u_last, model)
+                pred, nom, jud = self._transition_predictions(s_prev, u_last, model, judge)
             except Exception:  # a broken model must not take the step down with it
                 _LOG.exception("one-step prediction failed; no error recorded this tick")
                 self.prediction_failures += 1
-                pred = nom = None
+                pred = nom = jud = None
         pred_err = math.nan
         if pred is not None:
             pred_err = float(np.linalg.norm(pred[POS] - x[POS]))
@@ -858,25 +874,43 @@ class ParallelMPC:
             return pred_err
         if pred is not None and nom is not None:
             self._watch(pred, nom, x, model)
-        self._store(s_prev, u_last, x, pred)
+        self._store(s_prev, u_last, x, jud)
         return pred_err
 
+    def _judge(self, model: DiscreteModel | None) -> DiscreteModel | None:
+        """Return the model the transient filter judges a transition by.
+
+        The learner's newest fit when there is one (what the pool teaches it: a transition it
+        predicts is no transient, whichever model planned; judged by the nominal model after a
+        hand-back, every transition of a vehicle that changed long ago would look new), else
+        the model that planned.
+        """
+        cand = self._published.candidate
+        return cand if cand is not None else model
+
     def _transition_predictions(
-        self, s: FloatArray, u: FloatArray, model: DiscreteModel | None
-    ) -> tuple[FloatArray | None, FloatArray | None]:
+        self, s: FloatArray, u: FloatArray, model: DiscreteModel | None,
+        judge: DiscreteModel | None,
+    ) -> tuple[FloatArray | None, FloatArray | None, FloatArray | None]:
         """Return the predictions (12,) of a transition's end from (s, u).
 
-        By the model that planned it (None without one) and, for the watchdog, by the nominal
-        model (None unless that model is a learned one under the gate). Raises what a model
-        raises.
+        By the model that planned it (None without one), for the watchdog by the nominal
+        model (None unless that model is a learned one under the gate), and for the transient
+        filter by ``judge`` (``_judge``). Raises what a model raises.
         """
         if model is None:
-            return None, None
+            return None, None, None
         pred = np.asarray(model.predict(s[None], u[None]), dtype=float).reshape(NX)
         nom = None
         if model is not self.nominal and self.config.model_selection is ModelSelection.GATE:
             nom = np.asarray(self.nominal.predict(s[None], u[None]), dtype=float).reshape(NX)
-        return pred, nom
+        if judge is None or judge is model:
+            jud = pred
+        elif judge is self.nominal and nom is not None:
+            jud = nom
+        else:
+            jud = np.asarray(judge.predict(s[None], u[None]), dtype=float).reshape(NX)
+        return pred, nom, jud
 
     def _foresee_transition(self) -> None:
         """Evaluate the predictions the next step's transition will need, ahead (preparation).
@@ -896,11 +930,12 @@ class ParallelMPC:
             s, u, model = interpolate_state(prev2[0], prev[0], prev2[2]), prev2[1], prev2[3]
         else:
             return
+        judge = self._judge(model)
         try:
-            pred, nom = self._transition_predictions(s, u, model)
+            pred, nom, jud = self._transition_predictions(s, u, model, judge)
         except Exception:  # the step evaluates it again, and counts the failure
             return
-        self._pred_cache = (s, u, model, self.nominal, pred, nom)
+        self._pred_cache = (s, u, model, self.nominal, pred, nom, judge, jud)
 
     def warm_start(self, snapshot: PoolSnapshot) -> GateReport | None:
         """Seed the experience pool with earlier experience and fit on it at once.
@@ -1192,7 +1227,7 @@ class ParallelMPC:
         if self.supervisor.observe(t_s, learned, err):
             pub = self._published
             if pub.model is not None:
-                self._published = _Published(None, pub.version, pub.gate)
+                self._published = replace(pub, model=None)
 
     def prepare_next(self) -> None:
         """Preparation phase (after the setpoint went out): all the next tick can do ahead.

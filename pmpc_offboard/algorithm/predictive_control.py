@@ -240,8 +240,10 @@ class MPCConfig:
     #: ρ₁, so a plan breaks the velocity and rate limits (24)–(25) before the floor.
     altitude_slack_l1_weight: float = 1.0e4
     #: [s] τ_f: descending at v (NED down, m/s), a predicted state must be τ_f·v above the
-    #: floor as well (0: the floor alone).
-    floor_time_margin_s: float = 0.5
+    #: floor as well (0: the floor alone). Measured on the 2 m/s circle with the paper's limits
+    #: (nominal MPC, mass +30 % from 10 s, seeds 1-2): lowest height 0.36/0.42 m at 0.5 s,
+    #: 0.53/0.60 m at 1 s, post-change RMSE +2 %; without the margin it hit the ground.
+    floor_time_margin_s: float = 1.0
     #: L2 penalty ρ₂ on the slacks (keeps the QP strictly convex).
     slack_l2_weight: float = 10.0
     #: SQP iterations per step (1 = real-time iteration).

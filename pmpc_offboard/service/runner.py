@@ -105,6 +105,9 @@ class SimHooks:
     on_start: Callable[[Any], None] | None = None
     #: extra coroutine functions run in the flight's task group: f(flight) -> None.
     tasks: list[Callable[[Flight], Awaitable[None]]] = field(default_factory=list)
+    #: the simulator's scenario (``sim_bridge.scenario.Scenario``: events of a test or a
+    #: campaign) instead of the named ``FlightConfig.scenario``.
+    scenario: Any = None
 
 
 def safety_limits(cfg: FlightConfig) -> SafetyLimits:
@@ -546,7 +549,9 @@ async def _builtin_simulator(
     links = [LinkConfig(f"udpout://127.0.0.1:{target}", "offboard", "onboard")]
     if hooks.gcs_port is not None:
         links.append(LinkConfig(f"udpout://127.0.0.1:{hooks.gcs_port}", "gcs", "normal"))
-    sim = Simulation(scenario=named_scenario(cfg.scenario, seed=cfg.seed), seed=cfg.seed)
+    scenario = (hooks.scenario if hooks.scenario is not None
+                else named_scenario(cfg.scenario, seed=cfg.seed))
+    sim = Simulation(scenario=scenario, seed=cfg.seed)
     track_start = cfg.track_start_s if cfg.track_start_s is not None else 0.0
     sim.reset(None, scenario_start_s=track_start)
     lockstep = cfg.sim_time_mode == "lockstep"

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.layout import NX, Interface
-from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig
+from pmpc_offboard.algorithm.model_supervisor import SupervisorConfig
+from pmpc_offboard.algorithm.parallel_mpc import GateConfig, ParallelMPC, PMPCConfig
 from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.algorithm.quadrotor import nominal_model
 from pmpc_offboard.algorithm.references import Hover
@@ -123,9 +124,11 @@ def test_delays_beyond_the_period_are_clipped():
     assert pm._prev_alpha == pytest.approx(0.95)
 
 
-def _fly_hold_then_helix(compensate: bool, seed: int = 3) -> float:
+def _fly_hold_then_helix(compensate: bool, seed: int = 3, **pmpc: object) -> float:
     """Hover 4 s, then the helix, vehicle 30 % heavier with a weak rotor from t = 0, setpoints
-    acting 5-12 ms after their samples; return the worst position error over the last 2 s [m]."""
+    acting 5-12 ms after their samples; return the worst position error over the last 2 s [m].
+
+    ``pmpc``: ``PMPCConfig`` fields replacing the defaults."""
     from pmpc_offboard.experiment import reproduce as R
     from pmpc_offboard.experiment.closed_loop import Command, apply_command
     from sim_bridge.physics import Airframe
@@ -136,7 +139,8 @@ def _fly_hold_then_helix(compensate: bool, seed: int = 3) -> float:
                                   RotorEfficiencyChange(t_s=0.0, rotor=1, efficiency=0.85)],
                         seed=0, nominal=TrueParams.nominal(Airframe()))
 
-    cfg = R.ExperimentConfig(duration_s=10.0, controllers=("pmpc",), model_error_fraction=0.0)
+    cfg = R.ExperimentConfig(duration_s=10.0, controllers=("pmpc",), model_error_fraction=0.0,
+                             pmpc_overrides=pmpc)
     helix = R._reference(cfg)
     hold_s = 4.0
 
@@ -180,8 +184,13 @@ def test_the_learner_keeps_the_helix_after_a_hover_only_with_delay_compensation(
     assert _fly_hold_then_helix(compensate=True) < 0.2
     # ... and without it the biased learned input gains lose it (measured 0.86-2.4 m with seeds
     # 1 and 3-8; seed 2 happened to track, 0.018 m: the failure depends on the delay sequence;
-    # seed 3 is used)
-    assert _fly_hold_then_helix(compensate=False) > 0.5
+    # seed 3 is used) when nothing but the one-step gate judges the learned model ...
+    unguarded = {"gate": GateConfig(input_gain_bounds=((0.0, math.inf),) * 4),
+                 "supervisor": SupervisorConfig(enabled=False)}
+    assert _fly_hold_then_helix(compensate=False, **unguarded) > 0.5
+    # ... while the gate's input-gain test and the closed-loop supervisor keep the biased
+    # model from losing it (measured 0.080 m)
+    assert _fly_hold_then_helix(compensate=False) < 0.2
 
 
 def test_zero_delay_is_bit_identical_to_no_delay_argument():
