@@ -270,11 +270,14 @@ def test_the_altitude_floor_holds_when_the_reference_goes_below_it(iface: str) -
     ref = np.zeros((20, NX))
     ref[:, 2] = 0.5
     cfg = MPCConfig(interface=iface, altitude_floor_m=0.3)
-    heights = _fly_towards(cfg, x, ref, 150)
+    heights = _fly_towards(cfg, x, ref, 300)
     # THEN the vehicle descends to the floor and stays there (a few mm of the linearisation's
-    # error): the soft constraint holds exactly whenever it can
-    assert heights[-1] == pytest.approx(0.3, abs=0.02)
-    assert min(heights) > 0.28
+    # error): the soft constraint holds exactly whenever it can; near it the descent slows
+    # down (height − 1 s x descent rate stays above the floor: the approach takes seconds)
+    assert heights[-1] == pytest.approx(0.3, abs=0.01)
+    assert min(heights) > 0.29
+    rates = -np.diff(heights) / 0.02
+    assert np.all(np.array(heights[1:]) - cfg.floor_time_margin_s * rates > 0.28)
     # AND without a floor the same MPC flies down to the ground and beyond (the paper's problem)
     free = _fly_towards(MPCConfig(interface=iface, altitude_floor_m=None), x, ref, 150)
     assert min(free) < 0.0
