@@ -42,7 +42,7 @@ class SupervisorConfig:
     #: [s] the learned model flies this long before its tracking is judged
     trial_s: float = 1.0
     #: relative tolerance over the nominal model's tracking error
-    tolerance: float = 0.25
+    tolerance: float = 0.1
     #: [m] absolute tolerance (noise and the reference's own variation)
     abs_tolerance_m: float = 0.02
     #: [s] hold-off after the first revocation, doubled with each further one

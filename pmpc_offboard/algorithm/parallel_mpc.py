@@ -183,6 +183,11 @@ class GateConfig:
     margin: float = 0.9
     #: fewest held-out transitions for a gate decision (fewer: the decision stays as it was)
     min_holdout: int = 20
+    #: hysteresis: a learned model flies only once this many consecutive fits passed every
+    #: test (it included); one failure starts the count again. Measured on the 2 m/s circle
+    #: with the paper's limits, where the learner is never good: single passes between failures
+    #: flew the learned model on 4 % of the ticks and lowered the lowest height by 0.12-0.15 m
+    passes_to_fly: int = 3
     #: largest relative deviation ‖B_learned − B_nominal‖_F / ‖B_nominal‖_F of the input
     #: Jacobian on the newest held-out points: a model whose input gains left the physics prior
     #: this far (e.g. extrapolating to inputs it never saw) is not handed to the MPC, however
@@ -201,6 +206,10 @@ class GateConfig:
             raise ConfigError(f"gate.margin must be finite and > 0, got {self.margin!r}")
         if not (isinstance(self.min_holdout, int) and self.min_holdout >= 1):
             raise ConfigError(f"gate.min_holdout must be an integer >= 1, got {self.min_holdout!r}")
+        if isinstance(self.passes_to_fly, bool) or not (
+                isinstance(self.passes_to_fly, int) and self.passes_to_fly >= 1):
+            raise ConfigError(f"gate.passes_to_fly must be an integer >= 1, got "
+                              f"{self.passes_to_fly!r}")
         dev = self.max_input_gain_deviation
         if not (math.isfinite(dev) and dev > 0.0):
             raise ConfigError(f"gate.max_input_gain_deviation must be finite and > 0, got {dev!r}")
@@ -318,12 +327,14 @@ class GateReport:
     nominal_error: float
     #: number of held-out transitions
     n_holdout: int
-    #: whether the learned model passed (both tests below)
+    #: whether the learned model flies: every test below passed, ``passes_to_fly`` fits running
     use_learned: bool
     #: median relative deviation of the learned input Jacobian from the nominal one
     input_gain_deviation: float = math.nan
     #: per input, the learned gain along the nominal model's direction (``input_gain_ratios``)
     input_gains: tuple[float, ...] = ()
+    #: consecutive fits that passed every test, this one included (``passes_to_fly``)
+    consecutive_passes: int = 0
 
 
 @dataclass(frozen=True)
@@ -431,19 +442,19 @@ def default_input_gain_bounds(interface: Interface) -> tuple[tuple[float, float]
     """Return the gate's default bounds on each input's learned/nominal gain ratio.
 
     A gain the learner underestimates makes the MPC command larger inputs than the vehicle
-    needs (the dangerous side: module docstring), one it overestimates makes it timid, so the
-    lower bounds are the tight ones. Collective thrust (every interface): 0.5–2, a payload or
-    a thrust loss of up to a factor 2 (the paper's change is 1/1.3). Attitude and body-rate
-    set-points: 0.75–1.5; PX4's inner loops make the vehicle's response to them independent of
-    its mass and inertia, so a learned gain far from the nominal one is the learner's error (or
-    the autopilot saturating), not the vehicle's. Torques (``torque``): 0.5–4 (measured on the
-    paper scenario: the learned yaw-torque gain 1.2–3.6 x the nominal's where the vehicle flew
-    well).
+    needs (module docstring). Collective thrust and, with ``torque``, the torques: 0.5–2, a
+    payload or a thrust loss of up to a factor 2 (the paper's change is 1/1.3 on the thrust
+    gain); the upper bound matters for the torques (measured on the paper scenario: learned
+    yaw-torque gains of 2.3–3.6 x the nominal's came with the runs that lost the attitude on
+    the 2 m/s circle and figure-8, 1.2–2.0 with the helix). Attitude and body-rate set-points:
+    0.75–1.5; PX4's inner loops make the vehicle's response to them independent of its mass
+    and inertia, so a learned gain far from the nominal one is the learner's error (or the
+    autopilot saturating), not the vehicle's.
     """
-    thrust = (0.5, 2.0)
+    wide = (0.5, 2.0)
     if Interface(interface) is Interface.TORQUE:
-        return (thrust, *((0.5, 4.0),) * (NU - 1))
-    return (thrust, *((0.75, 1.5),) * (NU - 1))
+        return (wide,) * NU
+    return (wide, *((0.75, 1.5),) * (NU - 1))
 
 
 def input_gain_ratios(
@@ -508,6 +519,8 @@ class ParallelMPC:
         self.pool = ExperiencePool(cfg.pool_capacity, NX, NU)
         self._gain_bounds = (cfg.gate.input_gain_bounds
                              or default_input_gain_bounds(cfg.mpc.interface))
+        #: consecutive fits that passed the gate's tests (the fitting thread's count)
+        self._gate_passes = 0
         self._ticks = 0
         self._prev: tuple[FloatArray, FloatArray, float] | None = None
         self._prev_model: DiscreteModel | None = None
@@ -650,8 +663,12 @@ class ParallelMPC:
         self.close()
 
     # -- training ----------------------------------------------------------------------------
-    def _fit_and_gate(self, snap: PoolSnapshot) -> _Published | None:
-        """Fit on all but the newest held-out transitions, gate, and return what to publish."""
+    def _fit_and_gate(self, snap: PoolSnapshot, once: bool = False) -> _Published | None:
+        """Fit on all but the newest held-out transitions, gate, and return what to publish.
+
+        ``once``: judged on its own, without the ``passes_to_fly`` hysteresis (a warm start:
+        a whole flight's data, fitted once).
+        """
         assert self.learner is not None
         cfg = self.config
         n = len(snap)
@@ -678,11 +695,13 @@ class ParallelMPC:
         newest = slice(max(0, len(hold) - _GAIN_POINTS), len(hold))
         dev = input_gain_deviation(model, self.nominal, hold.s[newest], hold.u[newest])
         gains = input_gain_ratios(model, self.nominal, hold.s[newest], hold.u[newest])
-        use = (e_learned < cfg.gate.margin * e_nominal
-               and dev <= cfg.gate.max_input_gain_deviation
-               and _gains_within(gains, self._gain_bounds))
+        passed = (e_learned < cfg.gate.margin * e_nominal
+                  and dev <= cfg.gate.max_input_gain_deviation
+                  and _gains_within(gains, self._gain_bounds))
+        self._gate_passes = self._gate_passes + 1 if passed else 0
+        use = passed and (once or self._gate_passes >= cfg.gate.passes_to_fly)
         gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use), dev,
-                          tuple(float(g) for g in gains))
+                          tuple(float(g) for g in gains), self._gate_passes)
         _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
                    e_nominal, "learned" if use else "nominal")
         if self.fit_observer is not None:
@@ -693,9 +712,9 @@ class ParallelMPC:
         return _Published(model if use else None, version, gate, domain, prepared,
                           candidate=model)
 
-    def _guarded_fit(self, snap: PoolSnapshot) -> _Published | None:
+    def _guarded_fit(self, snap: PoolSnapshot, once: bool = False) -> _Published | None:
         try:
-            return self._fit_and_gate(snap)
+            return self._fit_and_gate(snap, once)
         except Exception as exc:  # the control loop keeps flying on the last published model
             _LOG.exception("learner fit failed")
             self.training_error = exc
@@ -947,7 +966,7 @@ class ParallelMPC:
         used; the pool then keeps its newest 𝒩 transitions. Returns the gate's report (None:
         no learner, too little data, or the fit failed).
         """
-        pub = self._guarded_fit(snapshot) if self.learner is not None else None
+        pub = self._guarded_fit(snapshot, once=True) if self.learner is not None else None
         for s, u, s_next in zip(snapshot.s, snapshot.u, snapshot.s_next, strict=True):
             self.pool.add(s, u, s_next)
         if pub is None:
@@ -1207,7 +1226,8 @@ class ParallelMPC:
 
         Its tracking error ‖p − p^d(t)‖ goes to ``ModelSupervisor.observe``; a learned model it
         finds tracking worse than the nominal one did is handed back (and held off), as is the
-        learned model after a trust-region exit (dwell). Gate selection with a learner only.
+        learned model after a trust-region exit (dwell). Not while the transient filter holds
+        outliers (a push is not the model's fault). Gate selection with a learner only.
         """
         prev = self._prev
         if (prev is None or self.learner is None
@@ -1217,6 +1237,8 @@ class ParallelMPC:
         if self._left_domain or self._watch_revoked:
             self.supervisor.dwell(t_s)
             self._watch_revoked = False
+        if self.transient_filter.quarantined:
+            return  # a push or a change under way: the tracking error is not the model's
         try:
             ref = np.asarray(self.reference.target_states(np.array([t_s])), dtype=float)
         except Exception:  # the reference is the caller's: no judgement this tick

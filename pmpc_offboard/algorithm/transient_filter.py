@@ -105,6 +105,11 @@ class TransientFilter:
         #: (vehicle time s, "transient" | "change", quarantined transitions) of each decision
         self.events: list[tuple[float, str, int]] = []
 
+    @property
+    def quarantined(self) -> bool:
+        """Return True while outliers are held (a transient or a change not yet decided)."""
+        return bool(self._quarantine)
+
     def is_change(self) -> bool:
         """Return True if the quarantine held now is a dynamics change (module docstring)."""
         cfg = self.config

@@ -13,6 +13,7 @@ from pmpc_offboard.algorithm.layout import NX, Interface
 from pmpc_offboard.algorithm.model_supervisor import ModelSupervisor, SupervisorConfig
 from pmpc_offboard.algorithm.parallel_mpc import (
     GateConfig,
+    ModelSource,
     ParallelMPC,
     PMPCConfig,
     default_input_gain_bounds,
@@ -140,8 +141,8 @@ def test_repeated_revocations_double_the_hold_off_up_to_its_limit() -> None:
 def test_a_learned_model_tracking_as_well_or_better_keeps_flying() -> None:
     sup = ModelSupervisor()
     _feed(sup, 0.0, 3.0, learned=False, err=0.06)
-    # within the tolerance (0.06 x 1.25 + 0.02 = 0.095 m), and better
-    assert _feed(sup, 3.0, 8.0, learned=True, err=0.09) == []
+    # within the tolerance (0.06 x 1.1 + 0.02 = 0.086 m), and better
+    assert _feed(sup, 3.0, 8.0, learned=True, err=0.085) == []
     assert _feed(sup, 8.0, 20.0, learned=True, err=0.02) == []
     assert sup.revocations == 0 and sup.allows_learned(20.0)
 
@@ -195,7 +196,7 @@ class WeakInputModel:
         return self._inner.trim_input(x)
 
 
-OPEN_GAIN_TEST = GateConfig(input_gain_bounds=((0.0, math.inf),) * 4)
+OPEN_GAIN_TEST = GateConfig(input_gain_bounds=((0.0, math.inf),) * 4, passes_to_fly=1)
 
 
 def _fly_helix(
@@ -259,8 +260,43 @@ def test_input_gain_ratios_of_the_nominal_model_are_one() -> None:
     np.testing.assert_allclose(input_gain_ratios(model, model, s, u), 1.0)
     bounds = default_input_gain_bounds(Interface.ATTITUDE)
     assert bounds[0] == (0.5, 2.0) and bounds[1] == (0.75, 1.5)
-    assert default_input_gain_bounds(Interface.TORQUE) == ((0.5, 2.0),) + ((0.5, 4.0),) * 3
+    assert default_input_gain_bounds(Interface.TORQUE) == ((0.5, 2.0),) * 4
     with pytest.raises(ConfigError, match="input_gain_bounds"):
         GateConfig(input_gain_bounds=((1.0, 0.5),) * 4)
     with pytest.raises(ConfigError, match="input_gain_bounds"):
         GateConfig(input_gain_bounds=((0.5, 2.0),) * 3)
+
+
+class AlternatingLearner(OracleLearner):
+    """Every other fit 'learns' the plant exactly, the others a model twice as heavy."""
+
+    def __init__(self, good, bad) -> None:
+        super().__init__(good)
+        self._bad = bad
+
+    def model(self):
+        from tests.algorithm.test_parallel_mpc import VersionedModel
+
+        return VersionedModel(self._learned if self.version % 2 else self._bad, self.version)
+
+
+@pytest.mark.parametrize(("passes", "flies"), [(1, True), (2, False), (3, False)])
+def test_the_gate_hands_over_only_after_consecutive_passing_fits(passes, flies) -> None:
+    # GIVEN fits that pass and fail the gate alternately
+    truth = QuadrotorParams()
+    plant = nominal_model("attitude", dataclasses.replace(truth, mass_kg=truth.mass_kg * 1.3))
+    bad = nominal_model("attitude", dataclasses.replace(truth, mass_kg=truth.mass_kg * 2.0))
+    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=10,
+                     min_train_samples=40, gate=GateConfig(passes_to_fly=passes))
+    pmpc = ParallelMPC(cfg, nominal_model("attitude"), AlternatingLearner(plant, bad),
+                       Hover(pos_ned_m=(0.0, 0.0, -1.0)))
+    x = np.zeros(NX)
+    x[2] = -1.0
+    used = False
+    for k in range(160):
+        st = pmpc.step(x, 0.02 * k)
+        used = used or st.model_source is ModelSource.LEARNED
+        x = plant.predict(x[None], st.u[None])[0]
+    # THEN with a hysteresis of two or more the alternating learner never flies
+    assert used is flies
+    assert pmpc.last_gate is not None and pmpc.last_gate.consecutive_passes <= 1

@@ -24,6 +24,9 @@ from pmpc_offboard.algorithm.references import Helix, Hover
 from pmpc_offboard.errors import ConfigError, InputError
 
 FAST_MPC = MPCConfig(horizon=8)
+#: the gate's hand-over after a single passing fit (the product waits for three in a row:
+#: ``GateConfig.passes_to_fly``); for the tests of what happens at the hand-over
+ONE_FIT = GateConfig(passes_to_fly=1)
 
 
 class VersionedModel:
@@ -89,7 +92,8 @@ def test_gate_hands_over_to_a_better_learned_model_in_sync_mode() -> None:
     # GIVEN a plant 30 % heavier than the nominal model and a learner that learns it exactly
     plant = _heavy_plant()
     learner = OracleLearner(plant)
-    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=10, min_train_samples=40)
+    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=10, min_train_samples=40,
+                     gate=ONE_FIT)
     pmpc = ParallelMPC(cfg, nominal_model("attitude"), learner, Hover(pos_ned_m=(0, 0, -1)))
     steps = _fly(pmpc, plant, 90)
     # THEN the MPC starts on the nominal model and hands over after the first gated fit
@@ -125,7 +129,8 @@ def test_gate_keeps_the_nominal_model_when_the_learned_one_is_worse() -> None:
 def test_watchdog_revokes_a_learned_model_that_goes_wrong_in_flight() -> None:
     # GIVEN a learner that learned the vehicle exactly, then the vehicle gets 30 % heavier
     light, heavy = nominal_model("attitude"), _heavy_plant()
-    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=60, min_train_samples=30)
+    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=60, min_train_samples=30,
+                     gate=ONE_FIT)
     learned = OracleLearner(nominal_model("attitude", QuadrotorParams().perturbed(
         np.random.default_rng(1), 0.0)))
     pmpc = ParallelMPC(cfg, nominal_model("attitude", QuadrotorParams().perturbed(
@@ -218,7 +223,8 @@ def test_worker_adopts_each_fit_exactly_k_ticks_after_its_hand_over(delay_s) -> 
     plant = _heavy_plant()
     learner = SlowOracleLearner(plant, delay_s)
     cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=10,
-                     min_train_samples=40, mode=TrainingMode.WORKER, adopt_after_ticks=3)
+                     min_train_samples=40, mode=TrainingMode.WORKER, adopt_after_ticks=3,
+                     gate=ONE_FIT)
     with ParallelMPC(cfg, nominal_model("attitude"), learner, Hover()) as pmpc:
         steps = _fly(pmpc, plant, 100)
     # the first step that planned with each version (the watchdog may send single ticks back
@@ -474,7 +480,8 @@ def test_transient_filter_admits_a_lasting_change_and_forgets_the_old_dynamics()
 def test_learned_model_is_not_trusted_outside_the_states_it_was_fitted_on() -> None:
     # GIVEN a learned model (better than the nominal one) fitted on hover data only
     plant = _heavy_plant()
-    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=10, min_train_samples=40)
+    cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=10, min_train_samples=40,
+                     gate=ONE_FIT)
     pmpc = ParallelMPC(cfg, nominal_model("attitude"), OracleLearner(plant), Hover())
     steps = _fly(pmpc, plant, 90)
     assert steps[-1].model_source is ModelSource.LEARNED
