@@ -200,7 +200,7 @@ class FitLog:
 
     def __call__(self, t_s: float, snap: PoolSnapshot, model: Any,
                  gate: GateReport | None) -> None:
-        """Record one fit (``ParallelMPC.fit_observer``)."""
+        """Record one fit (``ParallelMPC.gate_observer``)."""
         if gate is None:
             return
         self.fits.append({
@@ -224,7 +224,7 @@ def run_job(job: Job) -> dict[str, Any]:
     assert isinstance(ctl, MPCController)
     fit_log = FitLog(ctl.pmpc.nominal)
     if job.study == "diagnose":
-        ctl.pmpc.fit_observer = fit_log
+        ctl.pmpc.gate_observer = fit_log
     flown: Any = NoisyObserver(ctl, ESTIMATOR_NOISE, job.seed) if job.noise else ctl
     t0 = time.process_time()
     rec = run_closed_loop(_new_sim(cfg, scenario_for(job.scenario, job.seed)), flown,

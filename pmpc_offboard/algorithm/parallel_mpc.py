@@ -592,7 +592,7 @@ class ParallelMPC:
         #: called after every gated fit, in the thread that fitted, with (vehicle time s of the
         #: fit's tick, the snapshot fitted and held out, the fitted model, the gate report):
         #: for studies of the gate (``tools/eval_learner_safety.py diagnose``); None: nothing
-        self.fit_observer: Callable[[float, PoolSnapshot, DiscreteModel, GateReport | None],
+        self.gate_observer: Callable[[float, PoolSnapshot, DiscreteModel, GateReport | None],
                                     None] | None = None
         if cfg.mode is TrainingMode.WORKER and learner is not None and cfg.train_every_ticks > 0:
             self._thread = threading.Thread(
@@ -704,8 +704,8 @@ class ParallelMPC:
                           tuple(float(g) for g in gains), self._gate_passes)
         _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
                    e_nominal, "learned" if use else "nominal")
-        if self.fit_observer is not None:
-            self.fit_observer(self._t_now, snap, model, gate)
+        if self.gate_observer is not None:
+            self.gate_observer(self._t_now, snap, model, gate)
         # the terminal DARE and sparsity probe of a new model, here (the learner's thread) and
         # not on the control tick; the step adopts it
         prepared = self.mpc.prepare(model) if use else None

@@ -7,15 +7,26 @@ errors are back to normal the quarantine was a transient and is dropped (counted
 the dynamics changed: the quarantine is admitted, as is everything until the errors are back to
 normal, and (``forget_on_change``) the older transitions are forgotten.
 
-"It lasts" is decided from what a push can and cannot look like:
+"It lasts" is decided from what a push can and cannot look like. A dynamics change is
+*stationary*: the velocity residual (measured minus predicted) of the quarantine's first
+``window_s`` and of its last ``window_s`` agree (``stationary_cos``, magnitudes within a factor
+2, each at least ``min_residual``). A push is not: while it acts the residual is its force;
+once it stops, the errors of the vehicle's recovery (states the learner has not seen) follow,
+in other directions (measured: such recoveries kept 0.25–0.5 N pushes of 0.5–2 s outliers for
+up to 3 s, and a rule on duration alone took them for changes). Then:
 
-- an external force (a push, a gust) adds a fixed NED acceleration, whatever the vehicle's
-  attitude and thrust; a change of the thrust-to-mass ratio (a payload, a weaker rotor) adds an
-  acceleration along the thrust axis. A quarantine whose mean velocity residual lies within
-  ``axis_cos`` of the body z axis (and is large enough to have a direction: ``min_residual``)
-  is a dynamics change once it lasted ``persist_s``;
-- anything else is a dynamics change only once it lasted longer than the longest transient the
-  product tolerates, ``max_transient_s`` (pushes of up to 2 s must not clear the pool).
+- an external force adds a fixed NED acceleration, whatever the vehicle's attitude and thrust;
+  a change of the thrust-to-mass ratio (a payload, a weaker rotor) adds one along the thrust
+  axis, proportional to the thrust flown. A stationary quarantine whose residuals lie within
+  ``axis_cos`` of the body z axis is a dynamics change once it lasted ``persist_s``, unless the
+  thrust varied by at least ``min_thrust_variation`` over it and its component along the axis
+  did not follow the thrust (a least-squares fit r = α + β T: an intercept α explaining more
+  than half of it is a force, a push along the axis; measured: a 0.25 N push down for 1 s was
+  otherwise taken for a payload);
+- any other stationary quarantine is a change once it lasted longer than the longest transient
+  the product tolerates, ``max_transient_s`` (pushes of up to 2 s must not clear the pool);
+- a quarantine that lasts ``max_quarantine_s`` is a change whatever it looks like (the
+  learner must not be starved of the data of a vehicle that changed in a way not foreseen).
 
 A push along the thrust axis (straight down or up on a hovering vehicle) cannot be told from a
 payload by its direction: it is admitted after ``persist_s`` like one (measured and reported in
@@ -31,7 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from pmpc_offboard.algorithm.layout import EULER, VEL
+from pmpc_offboard.algorithm.layout import EULER, U_THRUST, VEL
 from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.frames import rotation_from_euler
 
@@ -53,11 +64,20 @@ class TransientFilterConfig:
     #: [s] the longest push the product tolerates as a transient (the requirement: 0.1–0.5 N
     #: for 0.2–2 s); any quarantine lasting longer than this is a dynamics change
     max_transient_s: float = 2.2
+    #: [s] a quarantine held this long is a dynamics change whatever it looks like
+    max_quarantine_s: float = 5.0
     #: |cos| of the angle between the mean velocity residual and the body z axis above which
     #: the residual is along the thrust axis (0.9: within 26°)
     axis_cos: float = 0.9
     #: [m/s] smallest mean one-step velocity residual that has a direction (below it: noise)
     min_residual: float = 0.01
+    #: [s] length of the quarantine's first and last windows compared for stationarity
+    window_s: float = 0.3
+    #: cos of the largest angle between the two windows' mean residuals of a stationary one
+    stationary_cos: float = 0.8
+    #: relative standard deviation of the thrust over a quarantine from which on the residual's
+    #: dependence on the thrust is tested (below it: a change along the axis is not tested)
+    min_thrust_variation: float = 0.05
     #: EWMA weight of the inlier error level
     alpha: float = 0.05
     #: on a detected dynamics change, forget the pool's older transitions (they describe the
@@ -65,15 +85,20 @@ class TransientFilterConfig:
     forget_on_change: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("threshold", "persist_s", "max_transient_s", "min_residual"):
+        for name in ("threshold", "persist_s", "max_transient_s", "max_quarantine_s",
+                     "min_residual", "window_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ConfigError(f"transient_filter.{name} must be finite and > 0, got {v!r}")
-        if self.max_transient_s < self.persist_s:
-            raise ConfigError("transient_filter.max_transient_s must be >= persist_s")
-        if not 0.0 < self.axis_cos <= 1.0:
-            raise ConfigError(f"transient_filter.axis_cos must be in (0, 1], got "
-                              f"{self.axis_cos!r}")
+        if not self.persist_s <= self.max_transient_s <= self.max_quarantine_s:
+            raise ConfigError("transient_filter: persist_s <= max_transient_s <= "
+                              "max_quarantine_s required")
+        if 2.0 * self.window_s > self.persist_s:
+            raise ConfigError("transient_filter.window_s must be at most half of persist_s")
+        for name in ("axis_cos", "stationary_cos", "min_thrust_variation"):
+            v = getattr(self, name)
+            if not 0.0 < v <= 1.0:
+                raise ConfigError(f"transient_filter.{name} must be in (0, 1], got {v!r}")
         if not 0.0 < self.alpha <= 1.0:
             raise ConfigError(f"transient_filter.alpha must be in (0, 1], got {self.alpha!r}")
 
@@ -96,8 +121,11 @@ class TransientFilter:
         self.dt_s = float(dt_s)
         self._level = math.nan
         self._quarantine: list[Transition] = []
-        self._residual_sum = np.zeros(3)
-        self._axis_sum = np.zeros(3)
+        #: per quarantined transition: velocity residual (3,) and body z axis (3,), NED, and
+        #: the collective thrust flown (the input's first component, the interface's unit)
+        self._residuals: list[FloatArray] = []
+        self._axes: list[FloatArray] = []
+        self._thrust: list[float] = []
         self._admitting = False
         #: transitions dropped as transients / dynamics changes admitted
         self.transients_dropped = 0
@@ -113,16 +141,44 @@ class TransientFilter:
     def is_change(self) -> bool:
         """Return True if the quarantine held now is a dynamics change (module docstring)."""
         cfg = self.config
-        span = len(self._quarantine) * self.dt_s
-        if span >= cfg.max_transient_s - 1e-9:
+        n = len(self._quarantine)
+        span = n * self.dt_s
+        if span >= cfg.max_quarantine_s - 1e-9:
             return True
         if span < cfg.persist_s - 1e-9:
             return False
-        n = len(self._quarantine)
-        mean = self._residual_sum / n
-        norm = float(np.linalg.norm(mean))
-        axis = self._axis_sum / max(float(np.linalg.norm(self._axis_sum)), 1e-12)
-        return norm >= cfg.min_residual and abs(float(mean @ axis)) >= cfg.axis_cos * norm
+        w = max(1, round(cfg.window_s / self.dt_s))
+        res = np.asarray(self._residuals)
+        first, last = res[:w].mean(axis=0), res[-w:].mean(axis=0)
+        n1, n2 = float(np.linalg.norm(first)), float(np.linalg.norm(last))
+        if min(n1, n2) < cfg.min_residual or not 0.5 <= n2 / n1 <= 2.0:
+            return False
+        if float(first @ last) < cfg.stationary_cos * n1 * n2:
+            return False
+        if span >= cfg.max_transient_s - 1e-9:
+            return True
+        axes = np.asarray(self._axes)
+        along = all(abs(float(r @ a)) >= cfg.axis_cos * float(np.linalg.norm(r))
+                    * max(float(np.linalg.norm(a)), 1e-12)
+                    for r, a in ((first, axes[:w].mean(axis=0)),
+                                 (last, axes[-w:].mean(axis=0))))
+        return along and not self._force_along_axis(res, axes)
+
+    def _force_along_axis(self, res: FloatArray, axes: FloatArray) -> bool:
+        """Return True if the residual along the thrust axis did not follow the thrust.
+
+        r_k = (residual · axis) per transition, T_k the thrust flown: least squares
+        r = α + β T; True when the thrust varied enough to tell and |α| explains more than
+        half of the mean |r| (a force: a push along the axis), False otherwise.
+        """
+        thrust = np.asarray(self._thrust, dtype=float)
+        mean_t = float(np.mean(thrust))
+        if mean_t <= 0.0 or float(np.std(thrust)) < self.config.min_thrust_variation * mean_t:
+            return False
+        r = np.sum(res * axes, axis=1)
+        design = np.stack([np.ones_like(thrust), thrust], axis=1)
+        (alpha, _beta), *_ = np.linalg.lstsq(design, r, rcond=None)
+        return abs(float(alpha)) > 0.5 * abs(float(np.mean(r)))
 
     def offer(
         self, t_s: float, transition: Transition, error2: float, velocity_residual: FloatArray
@@ -151,11 +207,11 @@ class TransientFilter:
         if self._admitting:
             return FilterDecision([transition])
         self._quarantine.append(transition)
-        self._residual_sum += np.asarray(velocity_residual, dtype=float)
-        s_next = transition[2]
-        euler = s_next[EULER]
-        self._axis_sum += rotation_from_euler(float(euler[0]), float(euler[1]),
-                                              float(euler[2]))[:, 2]
+        self._residuals.append(np.asarray(velocity_residual, dtype=float))
+        euler = transition[2][EULER]
+        self._axes.append(rotation_from_euler(float(euler[0]), float(euler[1]),
+                                              float(euler[2]))[:, 2])
+        self._thrust.append(float(transition[1][U_THRUST]))
         if not self.is_change():
             return FilterDecision()
         n = len(self._quarantine)
@@ -170,8 +226,9 @@ class TransientFilter:
 
     def _reset_quarantine(self) -> None:
         self._quarantine.clear()
-        self._residual_sum[:] = 0.0
-        self._axis_sum[:] = 0.0
+        self._residuals.clear()
+        self._axes.clear()
+        self._thrust.clear()
 
 
 def velocity_residual(pred: FloatArray, x: FloatArray) -> FloatArray:
