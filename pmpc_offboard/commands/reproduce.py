@@ -21,21 +21,26 @@ def register(sub: Any) -> None:
 
     p = sub.add_parser("reproduce", help="run the paper's experiment in process",
                        description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="paper",
+    # every default is None: a flag that is given wins, anything else comes from --config's
+    # [experiment] table, then from ExperimentConfig's defaults (the paper's Sec. 4)
+    p.add_argument("--scenario", default=None,
                    help="simulator scenario: paper, nominal, payload, wind, battery "
                    "(default paper)")
-    p.add_argument("--trajectory", default="helix",
+    p.add_argument("--trajectory", default=None,
                    help="reference: helix (eq. 27), circle, figure8, hover (default helix)")
-    p.add_argument("--interface", choices=[i.value for i in Interface], default="attitude",
+    p.add_argument("--interface", choices=[i.value for i in Interface], default=None,
                    help="attitude (the product, default), rates, or torque (the paper's setting)")
-    p.add_argument("--controllers", default="all",
+    p.add_argument("--controllers", default=None,
                    help=f"comma-separated subset of {','.join(CONTROLLERS)} (default all)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="seconds per run (default 40, 16 with --quick)")
-    p.add_argument("--horizon", type=int, default=20, metavar="N", help="MPC horizon (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="seed of model errors and scenario")
+    p.add_argument("--horizon", type=int, default=None, metavar="N",
+                   help="MPC horizon (default 20)")
+    p.add_argument("--seed", type=int, default=None, help="seed of model errors and scenario "
+                   "(default 0)")
     p.add_argument("--config", type=Path, default=None,
-                   help="TOML file with an [experiment] table (command-line flags win)")
+                   help="TOML file with an [experiment] table of ExperimentConfig fields "
+                   "(flags given on the command line win)")
     p.add_argument("--out", type=Path, default=Path("out/reproduce"), metavar="DIR",
                    help="output directory (default out/reproduce)")
     p.add_argument("--quick", action="store_true",
@@ -43,33 +48,44 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+#: flag (argparse dest) -> ExperimentConfig field, for the flags that map one to one
+_FLAG_FIELDS = {"scenario": "scenario", "trajectory": "trajectory", "interface": "interface",
+                "horizon": "horizon", "seed": "seed", "duration": "duration_s"}
+
+
+def config_from_args(args: argparse.Namespace) -> Any:
+    """Return the ExperimentConfig of parsed arguments: given flags, then the TOML, then defaults.
+
+    ``--quick`` sets 16 s (unless ``--duration``), pmpc and nominal_mpc (unless
+    ``--controllers``) and a 10 s frozen-network training flight (unless the file sets one).
+    """
+    from pmpc_offboard.config import dataclass_from_dict, load_toml
+    from pmpc_offboard.experiment.reproduce import ExperimentConfig, controllers_from_arg
+
+    table: dict[str, Any] = {}
+    if args.config is not None:
+        table = dict(load_toml(args.config).get("experiment", {}))
+    if args.quick:
+        table.setdefault("frozen_training_s", 10.0)
+        table["duration_s"] = 16.0
+        table["controllers"] = ["pmpc", "nominal_mpc"]
+    for flag, name in _FLAG_FIELDS.items():
+        value = getattr(args, flag, None)
+        if value is not None:
+            table[name] = value
+    if args.controllers is not None:
+        table["controllers"] = list(controllers_from_arg(args.controllers))
+    return dataclass_from_dict(ExperimentConfig, table, "experiment")
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the experiment with a rich progress bar; return 0."""
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from pmpc_offboard.config import dataclass_from_dict, load_toml
-    from pmpc_offboard.experiment.reproduce import (
-        ExperimentConfig,
-        controllers_from_arg,
-        run_experiment,
-    )
+    from pmpc_offboard.experiment.reproduce import run_experiment
 
-    table: dict[str, Any] = {}
-    if args.config is not None:
-        table = dict(load_toml(args.config).get("experiment", {}))
-    table.update(scenario=args.scenario, trajectory=args.trajectory, interface=args.interface,
-                 horizon=args.horizon, seed=args.seed)
-    if args.quick:
-        table.setdefault("frozen_training_s", 10.0)
-        table["duration_s"] = 16.0
-        table["controllers"] = (["pmpc", "nominal_mpc"] if args.controllers == "all"
-                                else list(controllers_from_arg(args.controllers)))
-    else:
-        table["controllers"] = list(controllers_from_arg(args.controllers))
-    if args.duration is not None:
-        table["duration_s"] = args.duration
-    cfg = dataclass_from_dict(ExperimentConfig, table, "experiment")
+    cfg = config_from_args(args)
     console = Console(stderr=True)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                   TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),

@@ -77,3 +77,47 @@ def test_bad_experiment_config_names_the_field(kw, match):
 def test_cli_reports_bad_usage_with_exit_code_2(tmp_path, capsys):
     assert main(["reproduce", "--controllers", "nope", "--out", str(tmp_path)]) == 2
     assert "controllers" in capsys.readouterr().err
+
+
+def _cfg(argv):
+    from pmpc_offboard.cli import build_parser
+    from pmpc_offboard.commands.reproduce import config_from_args
+
+    return config_from_args(build_parser().parse_args(["reproduce", *argv]))
+
+
+def test_toml_values_are_used_unless_a_flag_is_given(tmp_path):
+    # GIVEN an [experiment] table that sets every field the flags also set
+    toml = tmp_path / "exp.toml"
+    toml.write_text(
+        '[experiment]\nscenario = "nominal"\ntrajectory = "circle"\ninterface = "torque"\n'
+        'horizon = 12\nseed = 3\nduration_s = 7.0\ncontrollers = ["nominal_mpc"]\n')
+    # WHEN no flag is given THEN the file's values are used, not the CLI's defaults
+    cfg = _cfg(["--config", str(toml)])
+    assert (cfg.scenario, cfg.trajectory, cfg.interface.value, cfg.horizon, cfg.seed,
+            cfg.duration_s, cfg.controllers) == (
+        "nominal", "circle", "torque", 12, 3, 7.0, ("nominal_mpc",))
+    # WHEN flags are given THEN they win, field by field, and the rest still comes from the file
+    cfg = _cfg(["--config", str(toml), "--seed", "5", "--trajectory", "helix",
+                "--controllers", "pmpc,nominal_mpc"])
+    assert (cfg.seed, cfg.trajectory, cfg.controllers) == (5, "helix", ("pmpc", "nominal_mpc"))
+    assert (cfg.scenario, cfg.interface.value, cfg.horizon, cfg.duration_s) == (
+        "nominal", "torque", 12, 7.0)
+    # WHEN neither THEN ExperimentConfig's defaults (the paper's Sec. 4)
+    assert _cfg([]) == ExperimentConfig()
+
+
+def test_quick_keeps_the_files_values_it_does_not_set(tmp_path):
+    toml = tmp_path / "exp.toml"
+    toml.write_text('[experiment]\nseed = 4\nfrozen_training_s = 3.0\n')
+    cfg = _cfg(["--config", str(toml), "--quick"])
+    assert (cfg.seed, cfg.frozen_training_s, cfg.duration_s) == (4, 3.0, 16.0)
+    assert cfg.controllers == ("pmpc", "nominal_mpc")
+    assert _cfg(["--quick", "--duration", "9", "--controllers", "oracle_mpc"]).duration_s == 9.0
+
+
+def test_unknown_toml_key_is_a_config_error_naming_it(tmp_path):
+    toml = tmp_path / "exp.toml"
+    toml.write_text('[experiment]\nhorizn = 12\n')
+    with pytest.raises(ConfigError, match=r"experiment\.horizn"):
+        _cfg(["--config", str(toml)])
