@@ -23,6 +23,7 @@ from pmpc_offboard.errors import ConfigError, LinkError
 
 from .impairments import ImpairmentConfig
 from .signing import SigningConfig, SigningMode, load_key
+from .sim import SENSOR_NOISE_PRESETS
 from .telemetry import HomeConfig
 from .vehicle import LinkConfig, SimVehicle, VehicleConfig
 
@@ -74,6 +75,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="[s] vehicle time at which the scenario's clock starts (its event times "
                           "count from here; e.g. the daemon's track_start_s, so the flight and "
                           "the scenario line up as in the in-process reproduction)")
+    run.add_argument("--sensor-noise", choices=list(SENSOR_NOISE_PRESETS), default="off",
+                     help="state-estimate noise of telemetry and autopilot: off (the exact "
+                          "state, default) or px4 (white noise of 1 sigma 2 cm position, "
+                          "5 cm/s velocity, 0.5 deg attitude, 0.02 rad/s Euler rates, drawn "
+                          "every physics step from --seed)")
+    run.add_argument("--estimator-delay", type=float, default=0.0, metavar="S",
+                     help="[s] the state estimate lags the true state by this much (0..0.5, "
+                          "default 0)")
     run.add_argument("--home", default=None, metavar="LAT,LON,ALT",
                      help="geodetic origin (deg, deg, m AMSL); default PX4 SITL's Zurich")
     sig = run.add_argument_group("signing (MAVLink 2)")
@@ -156,6 +165,17 @@ def build_config(args: argparse.Namespace) -> VehicleConfig:
     )
 
 
+def build_simulation(args: argparse.Namespace) -> Any:
+    """Return the ``Simulation`` of parsed ``run`` arguments: scenario, seed, estimator noise."""
+    from .sim import SensorNoise, Simulation
+
+    noise = SensorNoise.preset(args.sensor_noise, delay_s=args.estimator_delay)
+    simulation = Simulation(scenario=build_scenario(args), seed=args.seed, sensor_noise=noise)
+    if args.scenario_start:
+        simulation.reset(None, scenario_start_s=args.scenario_start)
+    return simulation
+
+
 async def run_vehicle(
     config: VehicleConfig, simulation: Any, duration_s: float | None, status: bool
 ) -> None:
@@ -190,12 +210,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=str(args.log_level).upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
-        from .sim import Simulation
-
         config = build_config(args)
-        simulation = Simulation(scenario=build_scenario(args), seed=args.seed)
-        if args.scenario_start:
-            simulation.reset(None, scenario_start_s=args.scenario_start)
+        simulation = build_simulation(args)
     except ConfigError as exc:
         sys.stderr.write(f"sim-bridge: {exc}\n")
         return 2

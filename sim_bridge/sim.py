@@ -6,15 +6,17 @@
 is one physics step: the autopilot's inner loops run every step, its position loop and commander
 at ``AutopilotParams.pos_loop_rate_hz`` (PX4 runs mc_pos_control slower than the rate loop).
 
-Pure and deterministic: no clock, no I/O; optional sensor noise is seeded (off by default: the
-autopilot sees the true state). The MAVLink front end (``sim_bridge.vehicle``) and the in-process
-experiments drive the same object. Cost: about 0.1 ms per step on this machine, most of it the
-RK4 of the plant (``tools/bench_sim.py`` measures it).
+Pure and deterministic: no clock, no I/O; optional estimator noise and delay (``SensorNoise``)
+are seeded (off by default: the autopilot and telemetry see the true state). The MAVLink front
+end (``sim_bridge.vehicle``) and the in-process experiments drive the same object. Cost: about
+0.1 ms per step on this machine, most of it the RK4 of the plant (``tools/bench_sim.py``
+measures it).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -36,20 +38,33 @@ from sim_bridge.scenario import Impulse, Scenario
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["NOMINAL_CELL_VOLTAGE_V", "SensorNoise", "Simulation"]
+__all__ = ["NOMINAL_CELL_VOLTAGE_V", "SENSOR_NOISE_PRESETS", "SensorNoise", "Simulation"]
 
 #: [V] battery voltage reported when the scenario has no battery model (a full 1S LiPo).
 NOMINAL_CELL_VOLTAGE_V = 4.2
 
 
+#: Names of :meth:`SensorNoise.preset`.
+SENSOR_NOISE_PRESETS = ("off", "px4")
+
+
 @dataclass(frozen=True)
 class SensorNoise:
-    """Standard deviations of white noise on what the autopilot sees (0 = exact)."""
+    """What the vehicle's state estimator gets wrong: white noise and an optional delay.
+
+    The estimate ``Simulation.estimate`` is the true 12-state ``delay_s`` ago plus zero-mean
+    Gaussian white noise of these standard deviations, drawn afresh every physics step from
+    the simulation's seed. It is what the autopilot's controllers fly on and what telemetry
+    reports (PX4's controllers and its MAVLink streams both use the EKF2 output). All zero:
+    the exact state, as before any noise option existed.
+    """
 
     pos_m: float = 0.0  #: [m] on NED position
     vel_m_s: float = 0.0  #: [m/s] on NED velocity
     euler_rad: float = 0.0  #: [rad] on roll, pitch, yaw
     euler_rate_rad_s: float = 0.0  #: [rad/s] on the Euler-angle rates
+    #: [s] the estimate lags the true state by this much (rounded to whole physics steps)
+    delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("pos_m", "vel_m_s", "euler_rad", "euler_rate_rad_s"):
@@ -58,11 +73,37 @@ class SensorNoise:
                 math.isfinite(v) and 0.0 <= v <= 10.0
             ):
                 raise ConfigError(f"SensorNoise.{name}: {v!r} must be finite and in [0, 10]")
+        d = self.delay_s
+        if isinstance(d, bool) or not isinstance(d, int | float) or not (
+            math.isfinite(d) and 0.0 <= d <= 0.5
+        ):
+            raise ConfigError(f"SensorNoise.delay_s: {d!r} must be finite and in [0, 0.5] s")
+
+    @classmethod
+    def px4(cls, delay_s: float = 0.0) -> SensorNoise:
+        """Return PX4-like estimator noise: 2 cm, 5 cm/s, 0.5°, 0.02 rad/s (1 σ), ``delay_s``.
+
+        The order of EKF2's output noise on a small multicopter in steady flight (position and
+        velocity fused from GNSS or vision, attitude from the IMU).
+        """
+        return cls(pos_m=0.02, vel_m_s=0.05, euler_rad=math.radians(0.5),
+                   euler_rate_rad_s=0.02, delay_s=delay_s)
+
+    @classmethod
+    def preset(cls, name: str, delay_s: float = 0.0) -> SensorNoise:
+        """Return the noise called ``name``: 'off' (exact state) or 'px4' (:meth:`px4`)."""
+        if name == "off":
+            return cls(delay_s=delay_s)
+        if name == "px4":
+            return cls.px4(delay_s)
+        raise ConfigError(f"sensor noise: unknown preset {name!r}; choose from "
+                          f"{', '.join(SENSOR_NOISE_PRESETS)}")
 
     @property
     def enabled(self) -> bool:
-        """Return True if any standard deviation is non-zero."""
-        return any((self.pos_m, self.vel_m_s, self.euler_rad, self.euler_rate_rad_s))
+        """Return True if the estimate differs from the true state (noise or delay)."""
+        return any((self.pos_m, self.vel_m_s, self.euler_rad, self.euler_rate_rad_s,
+                    self.delay_s))
 
     def sigma12(self) -> FloatArray:
         """Return the per-component standard deviation of the 12-state S."""
@@ -117,6 +158,11 @@ class Simulation:
         self._rng = np.random.default_rng(self.seed)
         self._sigma = self.sensor_noise.sigma12()
         self._noisy = self.sensor_noise.enabled
+        #: past true states for the estimator delay, newest last (delay steps + 1 of them)
+        self._delay_steps = round(self.sensor_noise.delay_s / dt)
+        self._history: deque[FloatArray] = deque(maxlen=self._delay_steps + 1)
+        #: the estimate of the current state (x16: estimated S, true rotor speeds)
+        self._meas: FloatArray = np.zeros(16)
         self._x: FloatArray = np.zeros(16)
         self._step_index = 0
         self._t0_s = 0.0
@@ -159,10 +205,24 @@ class Simulation:
             x16 = x
         state = self.plant.reset(x16)
         self._x = state.copy()
+        self._history.clear()
+        self._refresh_estimate()
         self.autopilot.reset(0.0, state, in_air=in_air)
         self._v_prev = (0.0, 0.0, 0.0)
         self._refresh_conditions(0.0, force=True)
         return state
+
+    def _refresh_estimate(self) -> None:
+        """Draw the estimate of the current state (``SensorNoise``: delayed, plus white noise)."""
+        if not self._noisy:
+            return
+        x = self._x
+        self._history.append(x[:12].copy())
+        meas = x.copy()
+        meas[:12] = self._history[0] + self._rng.normal(0.0, 1.0, 12) * self._sigma
+        for i in (6, 8):  # roll and yaw stay in [-pi, pi) like the true state's
+            meas[i] = (meas[i] + math.pi) % (2.0 * math.pi) - math.pi
+        self._meas = meas
 
     @property
     def t_s(self) -> float:
@@ -173,6 +233,16 @@ class Simulation:
     def state(self) -> FloatArray:
         """Return the true plant state x16 (copy): S in NED/FRD, then ω_1..ω_4 [rad/s]."""
         return self.plant.state
+
+    @property
+    def estimate(self) -> FloatArray:
+        """Return the estimated 12-state S now (copy): what the autopilot and telemetry use.
+
+        The true state without ``SensorNoise``; else the true state ``delay_s`` ago plus the
+        noise drawn for this physics step (the same draw the autopilot's next update uses).
+        """
+        src = self._meas if self._noisy else self._x
+        return np.array(src[:12])
 
     def true_params(self) -> TrueParams:
         """Return the true parameters acting now (scenario changes and battery included)."""
@@ -199,15 +269,13 @@ class Simulation:
         t = self.t_s
         plant = self.plant
         x = self._x
-        meas = x
-        if self._noisy:
-            meas = x.copy()
-            meas[:12] += self._rng.normal(0.0, 1.0, 12) * self._sigma
-        omega = self.autopilot.update(t, meas, dt, self._params)
+        omega = self.autopilot.update(t, self._meas if self._noisy else x, dt, self._params)
         self._v_prev = (x[3], x[4], x[5])
         new = plant.step(omega, self._params, self._disturbance)
         self._x = new
         self._step_index += 1
+        if self._noisy:
+            self._refresh_estimate()
         if self.scenario.battery is not None:
             self.scenario.step_battery(dt, plant.total_thrust_n)
         self._refresh_conditions(self.t_s)

@@ -475,7 +475,7 @@ class SimVehicle:
     def _build_snapshot(self) -> VehicleSnapshot:
         sim = self.simulation
         ap = sim.autopilot
-        x = np.asarray(sim.state, dtype=float)
+        x = sim.estimate  # what PX4's estimator reports (``SensorNoise``; exact by default)
         euler = x[6:9]
         rates = body_rates_from_euler_rates(euler, x[9:12])
         q = quat_from_euler(float(euler[0]), float(euler[1]), float(euler[2]))

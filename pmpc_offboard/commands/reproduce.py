@@ -38,6 +38,13 @@ def register(sub: Any) -> None:
                    help="MPC horizon (default 20)")
     p.add_argument("--seed", type=int, default=None, help="seed of model errors and scenario "
                    "(default 0)")
+    p.add_argument("--sensor-noise", choices=["off", "px4"], default=None,
+                   help="state-estimate noise the controllers see: off (the true state, "
+                   "default) or px4 (white noise, 1 sigma 2 cm position, 5 cm/s velocity, "
+                   "0.5 deg attitude, 0.02 rad/s Euler rates; seeded by --seed). Metrics are "
+                   "on the true state")
+    p.add_argument("--estimator-delay", type=float, default=None, metavar="S",
+                   help="[s] the state estimate lags the true state by this much (default 0)")
     p.add_argument("--config", type=Path, default=None,
                    help="TOML file with an [experiment] table of ExperimentConfig fields "
                    "(flags given on the command line win)")
@@ -50,7 +57,8 @@ def register(sub: Any) -> None:
 
 #: flag (argparse dest) -> ExperimentConfig field, for the flags that map one to one
 _FLAG_FIELDS = {"scenario": "scenario", "trajectory": "trajectory", "interface": "interface",
-                "horizon": "horizon", "seed": "seed", "duration": "duration_s"}
+                "horizon": "horizon", "seed": "seed", "duration": "duration_s",
+                "sensor_noise": "sensor_noise", "estimator_delay": "estimator_delay_s"}
 
 
 def config_from_args(args: argparse.Namespace) -> Any:

@@ -2,8 +2,9 @@
 
 The vehicle starts hovering (AUTO.LOITER) at the start position; the harness streams hover
 setpoints for ``pre_roll_s`` (PX4 needs > 1 s of stream before OFFBOARD), switches to OFFBOARD at
-experiment time t = 0 and then calls the controller every control period with the true state
-(the paper's setting: full state feedback). Scenario events are in experiment time.
+experiment time t = 0 and then calls the controller every control period with the state
+estimate (the true state, the paper's full state feedback, unless the simulation has
+``SensorNoise``). Scenario events are in experiment time.
 """
 
 from __future__ import annotations
@@ -165,8 +166,9 @@ def run_closed_loop(
 ) -> RunRecord:
     """Fly ``controller`` for ``duration_s`` from OFFBOARD at t = 0; return the run's record.
 
-    Each period: read the true 12-state, time the controller's step with ``clock``, send its
-    command, advance the plant one period. The record is sampled at the control instants.
+    Each period: time the controller's step on the estimated 12-state (``Simulation.estimate``:
+    the true state unless the simulation has ``SensorNoise``) with ``clock``, send its command,
+    advance the plant one period. The record (true states) is sampled at the control instants.
     ``input_delay_s`` (< one period) makes each command act that long after the state it
     answered, as over a real link (telemetry + compute + setpoint transport).
     """
@@ -188,7 +190,7 @@ def run_closed_loop(
         t = k * period
         x = sim.state[: layout.NX].copy()
         t0 = clock()
-        cmd = controller.step(t, x, sim)
+        cmd = controller.step(t, sim.estimate, sim)
         step_time[k] = clock() - t0
         if input_delay_s > 0.0:
             sim.advance(input_delay_s)

@@ -62,7 +62,7 @@ from pmpc_offboard.metrics import (
     tracking_metrics,
 )
 from sim_bridge.scenario import Scenario, named_scenario
-from sim_bridge.sim import Simulation
+from sim_bridge.sim import SensorNoise, Simulation
 
 FloatArray = np.ndarray
 log = logging.getLogger(__name__)
@@ -100,6 +100,12 @@ class ExperimentConfig:
     train_every_ticks: int = PMPCConfig.train_every_ticks
     #: the learner of ``pmpc`` (and of ``frozen_nn_mpc``): ``LearnerConfig.product()``
     learner: LearnerConfig = field(default_factory=LearnerConfig.product)
+    #: state-estimate noise the controllers (and the autopilot) see: 'off' (the true state, the
+    #: paper's setting) or 'px4' (``SensorNoise.px4``: 1 σ 2 cm, 5 cm/s, 0.5°, 0.02 rad/s white
+    #: noise, seeded by ``seed``); metrics are always on the true state
+    sensor_noise: str = "off"
+    #: [s] the state estimate lags the true state by this much (0..0.5)
+    estimator_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "interface", Interface(self.interface))
@@ -118,6 +124,11 @@ class ExperimentConfig:
                               f"{self.model_error_fraction!r}")
         if self.horizon < 1:
             raise ConfigError(f"horizon must be >= 1, got {self.horizon!r}")
+        self.noise()  # validates sensor_noise and estimator_delay_s
+
+    def noise(self) -> SensorNoise:
+        """Return the simulator's ``SensorNoise`` of ``sensor_noise`` and ``estimator_delay_s``."""
+        return SensorNoise.preset(self.sensor_noise, delay_s=self.estimator_delay_s)
 
 
 def _reference(cfg: ExperimentConfig) -> Reference:
@@ -171,7 +182,7 @@ class MPCController:
 
 
 def _new_sim(cfg: ExperimentConfig, scenario: Scenario) -> Simulation:
-    sim = Simulation(scenario=scenario, seed=cfg.seed)
+    sim = Simulation(scenario=scenario, seed=cfg.seed, sensor_noise=cfg.noise())
     start_in_offboard(sim, (0.0, 0.0, -cfg.start_altitude_m))
     return sim
 

@@ -112,6 +112,13 @@ class FlightConfig:
     #: built-in simulator: time mode ``lockstep`` or ``realtime``, and speed factor for realtime.
     sim_time_mode: str = "lockstep"
     sim_speed: float = 1.0
+    #: built-in simulator: noise of the state estimate it reports, ``px4`` (default: white noise
+    #: of 1 σ 2 cm position, 5 cm/s velocity, 0.5° attitude, 0.02 rad/s Euler rates, seeded by
+    #: ``seed``, as PX4 SITL and real vehicles always have) or ``off`` (the exact state), and
+    #: [s] the estimate's lag behind the true state (0..0.5). PX4 SITL and real vehicles bring
+    #: their own estimator: both are ignored there.
+    sim_sensor_noise: str = "px4"
+    sim_estimator_delay_s: float = 0.0
     #: ``PMPCConfig`` fields as a plain table (passed to the algorithm's config by the runner).
     pmpc: dict[str, Any] = field(default_factory=dict)
     #: the nominal model's airframe: ``QuadrotorParams`` fields (``mass_kg``, ``thrust_min_n``,
@@ -194,6 +201,9 @@ class FlightConfig:
             raise ConfigError(
                 f"sim_time_mode must be lockstep|realtime, got {self.sim_time_mode!r}"
             )
+        from sim_bridge.sim import SensorNoise  # validates the preset name and the delay
+
+        SensorNoise.preset(self.sim_sensor_noise, delay_s=self.sim_estimator_delay_s)
         if not 0.1 <= self.sim_speed <= 100.0:
             raise ConfigError(f"sim_speed must be in [0.1, 100], got {self.sim_speed}")
         if not 0.0 <= self.sim_model_error_fraction < 0.5:

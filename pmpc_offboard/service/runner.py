@@ -492,7 +492,7 @@ async def _builtin_simulator(
     cfg: FlightConfig, daemon_port: int, hooks: SimHooks
 ) -> AsyncIterator[Any]:
     from sim_bridge.scenario import named_scenario
-    from sim_bridge.sim import Simulation
+    from sim_bridge.sim import SensorNoise, Simulation
     from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
     target = daemon_port
@@ -501,7 +501,9 @@ async def _builtin_simulator(
     links = [LinkConfig(f"udpout://127.0.0.1:{target}", "offboard", "onboard")]
     if hooks.gcs_port is not None:
         links.append(LinkConfig(f"udpout://127.0.0.1:{hooks.gcs_port}", "gcs", "normal"))
-    sim = Simulation(scenario=named_scenario(cfg.scenario, seed=cfg.seed), seed=cfg.seed)
+    noise = SensorNoise.preset(cfg.sim_sensor_noise, delay_s=cfg.sim_estimator_delay_s)
+    sim = Simulation(scenario=named_scenario(cfg.scenario, seed=cfg.seed), seed=cfg.seed,
+                     sensor_noise=noise)
     track_start = cfg.track_start_s if cfg.track_start_s is not None else 0.0
     sim.reset(None, scenario_start_s=track_start)
     lockstep = cfg.sim_time_mode == "lockstep"
@@ -635,6 +637,10 @@ def add_fly_arguments(p: Any) -> None:
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate (default 50 Hz)")
     p.add_argument("--scenario", help="built-in simulator scenario: paper (default), nominal, "
                                       "payload, rotor_loss, wind, battery")
+    p.add_argument("--sensor-noise", choices=["px4", "off"],
+                   help="built-in simulator only: noise of the state estimate it reports, px4 "
+                        "(default: white noise of 1 sigma 2 cm, 5 cm/s, 0.5 deg, 0.02 rad/s, "
+                        "as SITL and real vehicles have) or off (the exact state)")
     p.add_argument("--out", default="flight", metavar="DIR",
                    help="output directory: summary.json, controller.csv, figures")
     p.add_argument("--console", action=argparse.BooleanOptionalAction, default=None,
@@ -697,6 +703,7 @@ def config_from_args(args: Any) -> FlightConfig:
         confirm_real_vehicle=True if args.confirm_real_vehicle else None,
         model_path=getattr(args, "model", None),
         resume_airborne=True if getattr(args, "resume_airborne", None) else None,
+        sim_sensor_noise=getattr(args, "sensor_noise", None),
     )
 
 

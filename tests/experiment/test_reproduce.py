@@ -121,3 +121,30 @@ def test_unknown_toml_key_is_a_config_error_naming_it(tmp_path):
     toml.write_text('[experiment]\nhorizn = 12\n')
     with pytest.raises(ConfigError, match=r"experiment\.horizn"):
         _cfg(["--config", str(toml)])
+
+
+def test_controllers_see_the_estimate_and_metrics_use_the_true_state():
+    from pmpc_offboard.algorithm.layout import Interface
+    from pmpc_offboard.algorithm.references import Hover
+    from pmpc_offboard.experiment.closed_loop import Command, run_closed_loop, start_in_offboard
+    from sim_bridge.sim import SensorNoise, Simulation
+
+    cfg = ExperimentConfig(sensor_noise="px4", estimator_delay_s=0.01)
+    assert cfg.noise() == SensorNoise.px4(delay_s=0.01)
+    sim = Simulation(seed=0, sensor_noise=cfg.noise())
+    start_in_offboard(sim, (0.0, 0.0, -1.0))
+    seen = []
+
+    class Spy:
+        name = "spy"
+
+        def step(self, t_s, state, sim_):
+            seen.append((state.copy(), sim_.estimate, sim_.state[:12]))
+            return Command(u=np.array([0.327, 0.0, 0.0, 0.0]))
+
+    rec = run_closed_loop(sim, Spy(), Hover((0.0, 0.0, -1.0)), Interface.ATTITUDE, 0.5)
+    assert all(np.array_equal(s, est) for s, est, _ in seen)
+    assert all(not np.array_equal(s, true) for s, _, true in seen)
+    np.testing.assert_array_equal(rec.state, np.array([true for _, _, true in seen]))
+    with pytest.raises(ConfigError, match="unknown preset"):
+        ExperimentConfig(sensor_noise="gps")

@@ -16,9 +16,13 @@ pytestmark = pytest.mark.integration
 
 
 def _cfg(**over) -> FlightConfig:
-    # a hover at the take-off point with the 5 %-off nominal model, nothing changes in flight
+    # a hover at the take-off point with the 5 %-off nominal model, nothing changes in flight;
+    # the exact state (no estimator noise): what is measured is the warm start, and with PX4-like
+    # noise a model fitted on a 6 s hover does not pass the gate in hover (measured: the warm
+    # flight kept the nominal model)
     base = dict(trajectory="hover", trajectory_params={"pos_ned_m": (0.0, 0.0, -1.0)},
-                duration_s=6.0, scenario="nominal", seed=0, sim_time_mode="lockstep")
+                duration_s=6.0, scenario="nominal", seed=0, sim_time_mode="lockstep",
+                sim_sensor_noise="off")
     base.update(over)
     return FlightConfig(**base)
 

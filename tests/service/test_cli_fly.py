@@ -33,3 +33,15 @@ def test_bad_config_file_is_a_usage_error(tmp_path, capsys):
     bad.write_text("[fly]\nrate_hz = 'fast'\n")
     assert main(["fly", "--config", str(bad), "--out", str(tmp_path / "out")]) == 2
     assert "rate_hz" in capsys.readouterr().err
+
+
+def test_the_built_in_simulator_has_px4_like_estimator_noise_unless_turned_off(tmp_path, capsys):
+    from pmpc_offboard.service.runner import build_arg_parser, config_from_args
+
+    assert config_from_args(build_arg_parser().parse_args([])).sim_sensor_noise == "px4"
+    off = config_from_args(build_arg_parser().parse_args(["--sensor-noise", "off"]))
+    assert off.sim_sensor_noise == "off"
+    bad = tmp_path / "fly.toml"
+    bad.write_text("[fly]\nsim_sensor_noise = 'gps'\n")
+    assert main(["fly", "--config", str(bad), "--out", str(tmp_path / "out")]) == 2
+    assert "unknown preset 'gps'" in capsys.readouterr().err

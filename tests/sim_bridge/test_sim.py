@@ -167,3 +167,59 @@ def test_pure_modules_import_no_io() -> None:
             else:
                 continue
             assert not mods & forbidden, f"{name} imports {mods & forbidden}"
+
+
+def test_the_estimate_is_the_true_state_without_noise() -> None:
+    sim = Simulation(scenario=named_scenario("paper", seed=0))
+    sim.reset(in_air=True)
+    for _ in range(5):
+        sim.advance(0.02)
+        assert np.array_equal(sim.estimate, sim.state[:12])
+
+
+def test_px4_noise_has_the_stated_standard_deviations_and_is_seeded() -> None:
+    # GIVEN PX4-like estimator noise on a hovering vehicle, sampled at 50 Hz for 20 s
+    noise = SensorNoise.px4()
+    assert (noise.pos_m, noise.vel_m_s, noise.euler_rate_rad_s) == (0.02, 0.05, 0.02)
+    assert noise.euler_rad == pytest.approx(math.radians(0.5))
+
+    def errors(seed: int) -> np.ndarray:
+        sim = Simulation(seed=seed, sensor_noise=noise)
+        sim.reset(in_air=True)
+        out = []
+        for _ in range(1000):
+            sim.advance(0.02)
+            e = sim.estimate - sim.state[:12]
+            e[6:9] = (e[6:9] + math.pi) % (2 * math.pi) - math.pi
+            out.append(e)
+        return np.array(out)
+
+    e = errors(0)
+    # THEN each component is zero-mean white noise of the stated sigma (1000 samples: ±10 %)
+    np.testing.assert_allclose(e.std(axis=0), noise.sigma12(), rtol=0.1)
+    assert np.all(np.abs(e.mean(axis=0)) < 0.2 * noise.sigma12())
+    lag1 = np.mean(e[1:, 0] * e[:-1, 0]) / np.var(e[:, 0])
+    assert abs(lag1) < 0.1
+    # AND the same seed draws the same noise, another seed other noise
+    assert np.array_equal(e, errors(0))
+    assert not np.array_equal(e, errors(1))
+
+
+def test_estimator_delay_reports_the_state_of_delay_s_ago() -> None:
+    sim = Simulation(scenario=named_scenario("paper", seed=0),
+                     sensor_noise=SensorNoise(delay_s=0.015))
+    sim.reset(in_air=True)
+    history = [sim.state[:12]]
+    for _ in range(100):
+        sim.step()
+        history.append(sim.state[:12])
+    assert np.array_equal(sim.estimate, history[-16])
+
+
+def test_sensor_noise_presets_and_bad_values() -> None:
+    assert SensorNoise.preset("off") == SensorNoise()
+    assert SensorNoise.preset("px4", delay_s=0.01) == SensorNoise.px4(0.01)
+    with pytest.raises(ConfigError, match="unknown preset 'gps'"):
+        SensorNoise.preset("gps")
+    with pytest.raises(ConfigError, match=r"SensorNoise\.delay_s"):
+        SensorNoise(delay_s=1.0)

@@ -89,3 +89,34 @@ def test_scenario_from_a_toml_file(tmp_path: Path) -> None:
     assert sc.name == "heavy" and sc.seed == 4 and len(sc.events) == 1
     f.write_text('[scenario]\nevents = [{type = "warp"}]\n')
     assert main(["run", "--scenario", str(f)]) == 2
+
+
+def test_sensor_noise_flags_build_the_simulations_estimator() -> None:
+    from sim_bridge.cli import build_simulation
+    from sim_bridge.sim import SensorNoise
+
+    sim = build_simulation(build_parser().parse_args(["run"]))
+    assert sim.sensor_noise == SensorNoise() and not sim.sensor_noise.enabled
+    args = build_parser().parse_args(["run", "--sensor-noise", "px4", "--estimator-delay", "0.01",
+                                      "--seed", "2"])
+    sim = build_simulation(args)
+    assert sim.sensor_noise == SensorNoise.px4(delay_s=0.01) and sim.seed == 2
+    assert main(["run", "--estimator-delay", "-1"]) == 2
+
+
+def test_telemetry_reports_the_noisy_estimate_not_the_true_state() -> None:
+    import numpy as np
+
+    from pmpc_offboard.frames import euler_from_quat
+    from sim_bridge.sim import SensorNoise, Simulation
+
+    sim = Simulation(sensor_noise=SensorNoise.px4(), seed=1)
+    sim.reset(in_air=True)
+    sim.advance(0.1)
+    vehicle = SimVehicle(VehicleConfig(links=(LinkConfig("udpin://127.0.0.1:0", "offboard",
+                                                         "onboard"),)), simulation=sim)
+    snap = vehicle.snapshot()
+    est = sim.estimate
+    assert np.array_equal(snap.pos_ned_m, est[:3]) and np.array_equal(snap.vel_ned_m_s, est[3:6])
+    np.testing.assert_allclose(euler_from_quat(snap.q_wxyz), est[6:9], atol=1e-12)
+    assert not np.array_equal(snap.pos_ned_m, sim.state[:3])
