@@ -207,6 +207,60 @@ class LearnerConfig:
         kw.update(overrides)
         return cls(**kw)  # type: ignore[arg-type]
 
+    @classmethod
+    def preset(cls, name: str, **overrides: object) -> LearnerConfig:
+        """Return the learner called ``name`` (``LEARNER_PRESETS``) with fields overridden.
+
+        'product': :meth:`product`; 'paper': :meth:`paper`; 'lstsq_delta': the closed-form
+        solve on the state change, no nominal model; 'rls': the product's with recursive least
+        squares; 'mlp': a 2x64 tanh MLP trained with Adam on the state change.
+        """
+        kw: dict[str, object]
+        if name == "product":
+            return cls.product(**overrides)
+        if name == "paper":
+            return cls.paper(**overrides)
+        if name == "lstsq_delta":
+            kw = {}
+        elif name == "rls":
+            kw = {"target": "residual", "ridge": 1e-2, "method": "rls"}
+        elif name == "mlp":
+            kw = {"method": "mlp_adam", "target": "delta"}
+        else:
+            raise ConfigError(f"learner: unknown preset {name!r}; choose from "
+                              f"{', '.join(LEARNER_PRESETS)}")
+        kw.update(overrides)
+        return cls(**kw)  # type: ignore[arg-type]
+
+    @classmethod
+    def from_table(
+        cls, value: object, default: str = "product", where: str = "learner"
+    ) -> LearnerConfig:
+        """Return the learner a configuration value describes (TOML ``learner = ...``).
+
+        A preset name (``"paper"``), a table of fields overriding a preset (its ``preset`` key,
+        else ``default``), or a ``LearnerConfig`` as it is. ConfigError names a bad key.
+        """
+        if isinstance(value, LearnerConfig):
+            return value
+        if isinstance(value, str):
+            return cls.preset(value)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where} must be a preset name or a table, got {value!r}")
+        from pmpc_offboard.config import dataclass_from_dict
+
+        table = dict(value)
+        name = table.pop("preset", default)
+        if not isinstance(name, str):
+            raise ConfigError(f"{where}.preset must be a name, got {name!r}")
+        base = vars(cls.preset(name))
+        return dataclass_from_dict(cls, {**base, **table}, where)
+
+
+#: Named learner configurations (``LearnerConfig.preset``): the product's, the paper's, and the
+#: variants the learning benchmark compares.
+LEARNER_PRESETS = ("product", "paper", "lstsq_delta", "rls", "mlp")
+
 
 @dataclass(frozen=True)
 class FitReport:

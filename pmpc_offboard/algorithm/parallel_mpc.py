@@ -103,6 +103,13 @@ _DOMAIN_FLOOR: Final = np.array([0.1, 0.1, 0.1, 0.03, 0.03, 0.05, 0.05, 0.05])
 _TICK_TOLERANCE: Final = 0.25
 #: largest input delay handled, in control periods (beyond: clipped)
 MAX_DELAY_FRACTION: Final = 0.95
+#: the product's layers beyond Alg. 3 that ``PMPCConfig.ablate`` can switch off, one guard each:
+#: 'gate' (the held-out hand-over test: the learned model is used once a fit exists),
+#: 'transient_filter' (every transition enters the pool), 'trust_region' (the learned model
+#: is used whatever the state), 'watchdog' (no in-flight revocation), 'delay_compensation'
+#: (inputs taken to act at the sample instants, whatever ``input_delay_s`` says)
+ABLATIONS: Final = ("gate", "transient_filter", "trust_region", "watchdog",
+                    "delay_compensation")
 
 
 def interpolate_state(a: FloatArray, b: FloatArray, alpha: float) -> FloatArray:
@@ -249,8 +256,19 @@ class PMPCConfig:
     model_selection: ModelSelection = ModelSelection.GATE
     #: keeps transient disturbances out of the pool
     transient_filter: TransientFilterConfig = field(default_factory=TransientFilterConfig)
+    #: layers switched off, names from ``ABLATIONS`` (empty: the product as it flies)
+    ablate: frozenset[str] = frozenset()
 
     def __post_init__(self) -> None:
+        names = self.ablate
+        if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+            raise ConfigError(f"ablate must be a set of layer names from {ABLATIONS}, got "
+                              f"{names!r}")
+        unknown = sorted(set(names) - set(ABLATIONS))
+        if unknown:
+            raise ConfigError(f"ablate: unknown layer(s) {', '.join(unknown)}; known: "
+                              f"{', '.join(ABLATIONS)}")
+        object.__setattr__(self, "ablate", frozenset(names))
         if not isinstance(self.transient_filter, TransientFilterConfig):
             raise ConfigError("transient_filter must be a TransientFilterConfig, got "
                               f"{type(self.transient_filter).__name__}")
@@ -555,7 +573,7 @@ class ParallelMPC:
         cfg = self.config
         n = len(snap)
         n_hold = max(cfg.gate.min_holdout, round(cfg.gate.holdout_fraction * n))
-        use_gate = cfg.model_selection is ModelSelection.GATE
+        use_gate = cfg.model_selection is ModelSelection.GATE and "gate" not in cfg.ablate
         n_train = n - n_hold if use_gate else n
         if n_train < cfg.min_train_samples:
             return None
@@ -570,7 +588,10 @@ class ParallelMPC:
             return _Published(model, version, None)
         if cfg.model_selection is ModelSelection.NOMINAL:
             return _Published(None, version, None)
-        domain = _training_domain(_slice(snap, 0, n_train))
+        domain = (None if "trust_region" in cfg.ablate
+                  else _training_domain(_slice(snap, 0, n_train)))
+        if not use_gate:  # ablated: every fit is flown, nothing held out
+            return _Published(model, version, None, domain, self.mpc.prepare(model))
         hold = _slice(snap, n_train, n)
         e_learned = gate_error(model, hold)
         e_nominal = gate_error(self.nominal, hold)
@@ -700,7 +721,8 @@ class ParallelMPC:
             self.frozen_rejected += 1
             return
         tf = self.config.transient_filter
-        if not tf.enabled or pred is None or self.learner is None:
+        if (not tf.enabled or "transient_filter" in self.config.ablate or pred is None
+                or self.learner is None):
             self.pool.add(s_prev, u_last, x)
             return
         err = pred - x
@@ -742,6 +764,8 @@ class ParallelMPC:
         d = float(input_delay_s)
         if not math.isfinite(d) or d < 0.0:
             raise InputError(f"input_delay_s must be finite and >= 0, got {input_delay_s!r}")
+        if "delay_compensation" in self.config.ablate:
+            return 0.0
         return min(d / self.dt_s, MAX_DELAY_FRACTION)
 
     def _learn_transition(
@@ -785,7 +809,8 @@ class ParallelMPC:
             return None, None
         pred = np.asarray(model.predict(s[None], u[None]), dtype=float).reshape(NX)
         nom = None
-        if model is not self.nominal and self.config.model_selection is ModelSelection.GATE:
+        if (model is not self.nominal and self.config.model_selection is ModelSelection.GATE
+                and "watchdog" not in self.config.ablate):
             nom = np.asarray(self.nominal.predict(s[None], u[None]), dtype=float).reshape(NX)
         return pred, nom
 

@@ -17,6 +17,8 @@ fig4_states.png, fig5_errors.png, model_error_and_step_time.png (cf. the paper's
 
 def register(sub: Any) -> None:
     """Add the ``reproduce`` subcommand."""
+    from pmpc_offboard.algorithm.artificial_system import LEARNER_PRESETS
+    from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS
     from pmpc_offboard.experiment.reproduce import CONTROLLERS
 
     p = sub.add_parser("reproduce", help="run the paper's experiment in process",
@@ -45,6 +47,13 @@ def register(sub: Any) -> None:
                    "on the true state")
     p.add_argument("--estimator-delay", type=float, default=None, metavar="S",
                    help="[s] the state estimate lags the true state by this much (default 0)")
+    p.add_argument("--learner", default=None, choices=list(LEARNER_PRESETS),
+                   help="the learner of pmpc and frozen_nn_mpc (default product: closed-form "
+                   "least squares on the nominal model's residual; paper: eq. 6 state target, "
+                   "sigmoid features, gradient rule 10)")
+    p.add_argument("--ablate", default=None, metavar="LAYER,...",
+                   help=f"switch layers of pmpc off: {','.join(ABLATIONS)} ('none': all on, "
+                   "the default)")
     p.add_argument("--config", type=Path, default=None,
                    help="TOML file with an [experiment] table of ExperimentConfig fields "
                    "(flags given on the command line win)")
@@ -83,7 +92,18 @@ def config_from_args(args: argparse.Namespace) -> Any:
             table[name] = value
     if args.controllers is not None:
         table["controllers"] = list(controllers_from_arg(args.controllers))
+    if args.learner is not None:
+        table["learner"] = args.learner
+    if args.ablate is not None:
+        table["ablate"] = list(names_from_arg(args.ablate))
     return dataclass_from_dict(ExperimentConfig, table, "experiment")
+
+
+def names_from_arg(text: str) -> tuple[str, ...]:
+    """Return the names of a comma-separated list ('none' or '' for none)."""
+    if text.strip().lower() in ("", "none"):
+        return ()
+    return tuple(n.strip() for n in text.split(",") if n.strip())
 
 
 def run(args: argparse.Namespace) -> int:

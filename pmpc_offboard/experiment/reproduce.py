@@ -21,7 +21,7 @@ import logging
 import math
 import platform
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -98,8 +98,12 @@ class ExperimentConfig:
     pool_capacity: int = PMPCConfig.pool_capacity
     #: ``pmpc`` retrains every k control ticks (Alg. 3 step 13)
     train_every_ticks: int = PMPCConfig.train_every_ticks
-    #: the learner of ``pmpc`` (and of ``frozen_nn_mpc``): ``LearnerConfig.product()``
-    learner: LearnerConfig = field(default_factory=LearnerConfig.product)
+    #: the learner of ``pmpc`` (and of ``frozen_nn_mpc``): a ``LearnerConfig``, a preset name of
+    #: ``LearnerConfig.preset`` ('product', 'paper'...) or a table of fields over a preset
+    learner: dict[str, Any] | str | LearnerConfig = field(default_factory=LearnerConfig.product)
+    #: layers of ``pmpc`` switched off (``parallel_mpc.ABLATIONS``: gate, transient_filter,
+    #: trust_region, watchdog, delay_compensation)
+    ablate: tuple[str, ...] = ()
     #: state-estimate noise the controllers (and the autopilot) see: 'off' (the true state, the
     #: paper's setting) or 'px4' (``SensorNoise.px4``: 1 σ 2 cm, 5 cm/s, 0.5°, 0.02 rad/s white
     #: noise, seeded by ``seed``); metrics are always on the true state
@@ -125,6 +129,17 @@ class ExperimentConfig:
         if self.horizon < 1:
             raise ConfigError(f"horizon must be >= 1, got {self.horizon!r}")
         self.noise()  # validates sensor_noise and estimator_delay_s
+        object.__setattr__(self, "learner", LearnerConfig.from_table(self.learner))
+        if isinstance(self.ablate, str):
+            raise ConfigError(f"ablate must be a list of layer names, got {self.ablate!r}")
+        ablate = PMPCConfig(ablate=frozenset(self.ablate)).ablate
+        object.__setattr__(self, "ablate", tuple(sorted(ablate)))
+
+    @property
+    def learner_config(self) -> LearnerConfig:
+        """Return ``learner`` as the ``LearnerConfig`` it is after validation."""
+        assert isinstance(self.learner, LearnerConfig)
+        return self.learner
 
     def noise(self) -> SensorNoise:
         """Return the simulator's ``SensorNoise`` of ``sensor_noise`` and ``estimator_delay_s``."""
@@ -193,7 +208,8 @@ def _train_frozen_learner(
     """Fly the unchanged vehicle under the nominal MPC and fit the network on that flight."""
     dt = 1.0 / cfg.control_rate_hz
     nominal = nominal_model(cfg.interface, model_params, dt)
-    learner = ArtificialSystem(cfg.learner, interface=cfg.interface, dt_s=dt, nominal=nominal)
+    learner = ArtificialSystem(cfg.learner_config, interface=cfg.interface, dt_s=dt,
+                               nominal=nominal)
     pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.NOMINAL, train=False), nominal, None,
                      reference)
     sim = _new_sim(cfg, named_scenario("nominal", seed=cfg.seed))
@@ -224,10 +240,10 @@ def build_controllers(
             continue
         nominal = nominal_model(cfg.interface, wrong, dt)
         if name == "pmpc":
-            learner = ArtificialSystem(cfg.learner, interface=cfg.interface, dt_s=dt,
+            learner = ArtificialSystem(cfg.learner_config, interface=cfg.interface, dt_s=dt,
                                        nominal=nominal)
-            pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.GATE, train=True), nominal,
-                             learner, reference)
+            pm = ParallelMPC(replace(_pmpc_config(cfg, ModelSelection.GATE, train=True),
+                                     ablate=frozenset(cfg.ablate)), nominal, learner, reference)
             out.append(MPCController(name, pm))
         elif name == "nominal_mpc":
             pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.NOMINAL, train=False), nominal,

@@ -33,9 +33,18 @@ from typing import Any
 
 import numpy as np
 
-from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.artificial_system import (
+    LEARNER_PRESETS,
+    ArtificialSystem,
+    LearnerConfig,
+)
 from pmpc_offboard.algorithm.layout import Interface
-from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig, TrainingMode
+from pmpc_offboard.algorithm.parallel_mpc import (
+    ABLATIONS,
+    ParallelMPC,
+    PMPCConfig,
+    TrainingMode,
+)
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.config import dataclass_from_dict
@@ -177,12 +186,12 @@ def build_controller(
     parameters are ``cfg.vehicle`` (``QuadrotorParams`` fields; default the paper's airframe).
     On the simulator they are made ``cfg.sim_model_error_fraction`` off with ``cfg.seed``: the
     same construction as the in-process reproduction's ``pmpc`` controller, so the two compare.
-    The learner is ``LearnerConfig.product()`` unless ``cfg.pmpc["learner"]`` overrides fields.
+    The learner is ``LearnerConfig.product()`` unless ``cfg.pmpc["learner"]`` names another
+    preset or overrides fields (``LearnerConfig.from_table``).
     """
     dt = 1.0 / cfg.rate_hz
     nominal = build_nominal(cfg, model_params, is_simulator=is_simulator)
-    lcfg_table = {**vars(LearnerConfig.product()), **cfg.pmpc.get("learner", {})}
-    lcfg = dataclass_from_dict(LearnerConfig, lcfg_table, "pmpc.learner")
+    lcfg = LearnerConfig.from_table(cfg.pmpc.get("learner", {}), where="pmpc.learner")
     learner = ArtificialSystem(lcfg, interface=cfg.interface, dt_s=dt, nominal=nominal)
     pm = ParallelMPC(build_pmpc_config(cfg, is_simulator=is_simulator), nominal, learner, reference)
     if cfg.model_path:
@@ -637,6 +646,12 @@ def add_fly_arguments(p: Any) -> None:
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate (default 50 Hz)")
     p.add_argument("--scenario", help="built-in simulator scenario: paper (default), nominal, "
                                       "payload, rotor_loss, wind, battery")
+    p.add_argument("--learner", choices=list(LEARNER_PRESETS),
+                   help="the artificial system: product (default) or paper (eq. 6 state "
+                        "target, sigmoid features, gradient rule 10), or a benchmark variant")
+    p.add_argument("--ablate", metavar="LAYER,...",
+                   help=f"switch layers of the parallel MPC off: {','.join(ABLATIONS)} ('none': "
+                        "all on, the default)")
     p.add_argument("--sensor-noise", choices=["px4", "off"],
                    help="built-in simulator only: noise of the state estimate it reports, px4 "
                         "(default: white noise of 1 sigma 2 cm, 5 cm/s, 0.5 deg, 0.02 rad/s, "
@@ -674,6 +689,10 @@ def build_arg_parser() -> Any:
 def run_from_args(args: Any) -> FlightSummary:
     """Fly what parsed ``fly`` arguments describe (SIGINT/SIGTERM land); return the summary."""
     cfg = config_from_args(args)
+    # the learner and MPC tables are read when the flight is built: refuse bad ones before
+    # anything starts (ConfigError -> exit 2)
+    build_pmpc_config(cfg, is_simulator=args.connect is None)
+    LearnerConfig.from_table(cfg.pmpc.get("learner", {}), where="pmpc.learner")
     console = args.console if args.console is not None else sys.stderr.isatty()
     signing: SigningConfig | None = None
     key_file = getattr(args, "signing_key", None)
@@ -693,8 +712,18 @@ def config_from_args(args: Any) -> FlightConfig:
 
         doc = load_toml(args.config)
         base = FlightConfig.from_dict(doc.get("fly", doc))
+    pmpc = dict(base.pmpc)
+    if getattr(args, "learner", None):
+        learner = pmpc.get("learner")
+        pmpc["learner"] = ({**learner, "preset": args.learner} if isinstance(learner, dict)
+                           else args.learner)
+    if getattr(args, "ablate", None) is not None:
+        text = str(args.ablate).strip()
+        pmpc["ablate"] = ([] if text.lower() in ("", "none")
+                          else [n.strip() for n in text.split(",") if n.strip()])
     return flight_config_from_args(
         base,
+        pmpc=pmpc if pmpc != base.pmpc else None,
         trajectory=args.trajectory,
         duration_s=args.duration,
         interface=args.interface,

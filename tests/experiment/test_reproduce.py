@@ -148,3 +148,28 @@ def test_controllers_see_the_estimate_and_metrics_use_the_true_state():
     np.testing.assert_array_equal(rec.state, np.array([true for _, _, true in seen]))
     with pytest.raises(ConfigError, match="unknown preset"):
         ExperimentConfig(sensor_noise="gps")
+
+
+def test_learner_and_ablate_come_from_flags_or_toml(tmp_path):
+    from pmpc_offboard.algorithm.artificial_system import LearnerConfig
+    from pmpc_offboard.algorithm.parallel_mpc import ModelSelection
+    from pmpc_offboard.experiment.reproduce import _new_sim, _reference, build_controllers
+    from sim_bridge.scenario import named_scenario
+
+    toml = tmp_path / "exp.toml"
+    toml.write_text('[experiment]\nablate = ["watchdog"]\nlearner = { preset = "rls" }\n')
+    cfg = _cfg(["--config", str(toml)])
+    assert cfg.ablate == ("watchdog",) and cfg.learner == LearnerConfig.preset("rls")
+    cfg = _cfg(["--config", str(toml), "--learner", "paper", "--ablate", "gate,trust_region"])
+    assert cfg.ablate == ("gate", "trust_region") and cfg.learner == LearnerConfig.paper()
+    assert _cfg(["--ablate", "none"]).ablate == ()
+    # THEN the pmpc controller is built with them
+    cfg = ExperimentConfig(controllers=("pmpc",), ablate=("gate", "watchdog"), learner="paper")
+    (ctl,) = build_controllers(cfg, _reference(cfg), _new_sim(cfg, named_scenario("paper")))
+    assert ctl.pmpc.config.ablate == frozenset({"gate", "watchdog"})
+    assert ctl.pmpc.config.model_selection is ModelSelection.GATE
+    assert ctl.pmpc.learner.config == LearnerConfig.paper()
+    with pytest.raises(ConfigError, match="unknown layer"):
+        ExperimentConfig(ablate=("gatee",))
+    with pytest.raises(ConfigError, match="unknown preset"):
+        ExperimentConfig(learner="best")

@@ -45,3 +45,30 @@ def test_the_built_in_simulator_has_px4_like_estimator_noise_unless_turned_off(t
     bad.write_text("[fly]\nsim_sensor_noise = 'gps'\n")
     assert main(["fly", "--config", str(bad), "--out", str(tmp_path / "out")]) == 2
     assert "unknown preset 'gps'" in capsys.readouterr().err
+
+
+def test_learner_and_ablate_flags_and_toml_reach_the_parallel_mpc(tmp_path, capsys):
+    from pmpc_offboard.algorithm.artificial_system import LearnerConfig
+    from pmpc_offboard.service.runner import build_arg_parser, build_pmpc_config, config_from_args
+
+    def cfg_of(argv):
+        return config_from_args(build_arg_parser().parse_args(argv))
+
+    cfg = cfg_of(["--learner", "paper", "--ablate", "gate,watchdog"])
+    assert build_pmpc_config(cfg).ablate == frozenset({"gate", "watchdog"})
+    assert LearnerConfig.from_table(cfg.pmpc["learner"]) == LearnerConfig.paper()
+    # GIVEN the same in a TOML file, with a learner table over a preset
+    toml = tmp_path / "fly.toml"
+    toml.write_text('[fly.pmpc]\nablate = ["trust_region"]\n'
+                    '[fly.pmpc.learner]\npreset = "product"\nridge = 0.5\n')
+    cfg = cfg_of(["--config", str(toml)])
+    assert build_pmpc_config(cfg).ablate == frozenset({"trust_region"})
+    assert LearnerConfig.from_table(cfg.pmpc["learner"]) == LearnerConfig.product(ridge=0.5)
+    # WHEN flags are given as well THEN they win, and the table's other fields stay
+    cfg = cfg_of(["--config", str(toml), "--ablate", "none", "--learner", "rls"])
+    assert build_pmpc_config(cfg).ablate == frozenset()
+    assert LearnerConfig.from_table(cfg.pmpc["learner"]) == LearnerConfig.preset("rls",
+                                                                                  ridge=0.5)
+    # AND an unknown layer is a usage error, named, before anything flies
+    assert main(["fly", "--ablate", "gatee", "--out", str(tmp_path / "out")]) == 2
+    assert "gatee" in capsys.readouterr().err
