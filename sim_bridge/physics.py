@@ -59,7 +59,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Final
 
 import numpy as np
@@ -245,6 +245,17 @@ class Effects:
             rotor_dynamics=False, aero_drag=False, blade_flapping=False, hub_force=False,
             rotor_gyroscopic=True, full_rigid_body=False, ground_contact=False,
         )
+
+    @classmethod
+    def paper(cls) -> Effects:
+        """Return eq. (1) in the air on the ground plane: the paper's plant, flyable end to end.
+
+        ``none()`` plus ``ground_contact``: the ground is a constraint (the vehicle rests on it
+        disarmed, take-off and landing work), not dynamics; in the air the derivative is eq. (1)
+        exactly. With the default ``Airframe`` the rotor speeds stay in the paper's
+        [110, 860] rad/s.
+        """
+        return replace(cls.none(), ground_contact=True)
 
     @classmethod
     def all(cls) -> Effects:

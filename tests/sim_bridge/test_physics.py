@@ -608,3 +608,34 @@ def test_plant_with_scenario_runs_60_s_well_inside_the_10x_real_time_budget():
     cpu_s = time.process_time() - c0
     assert not plant.landed and abs(plant.state[2] + 10.0) < 1e-3
     assert cpu_s < 4.0, cpu_s
+
+
+def test_paper_plant_steps_eq1_exactly_and_clips_rotors_to_the_papers_range():
+    # GIVEN the paper's plant (reproduce --plant paper) in the air, off-hover, tilted, spinning
+    eff = Effects.paper()
+    assert eff == Effects(**{**Effects.none().__dict__, "ground_contact": True})
+    assert (AF.omega_min_rad_s, AF.omega_max_rad_s) == (110.0, 860.0)
+    x = np.concatenate([[0.3, -0.2, -5.0, 0.4, -0.3, 0.2, 0.1, -0.15, 0.3, 0.2, -0.1, 0.3],
+                        [480.0, 520.0, 505.0, 495.0]])
+    w = np.array([470.0, 530.0, 860.0, 50.0])  # full speed, and one below idle: saturated
+    plant = QuadrotorPlant(AF, eff, dt_s=1e-3, x0=x)
+    got = plant.step(w)
+    # THEN one step is the classical RK4 of eq. (1), as printed in the paper's frame, with the
+    # rotor speeds equal to the saturated commands (no motor lag)
+    wc = np.clip(w, 110.0, 860.0)
+    u_p, om_p = paper_inputs_from_rotor_speeds(wc, AF.k_thrust, AF.torque_thrust_ratio_m,
+                                               AF.arm_length_m)
+    nominal = TrueParams.nominal(AF)
+
+    def f(s_ned):
+        return SIGN * eq1_paper(SIGN * s_ned, u_p, om_p, nominal.mass_kg, nominal.inertia_kg_m2,
+                                AF.rotor_inertia_kg_m2, AF.gravity_m_s2, AF.arm_length_m)
+
+    s, h = x[:12], 1e-3
+    k1 = f(s)
+    k2 = f(s + h / 2 * k1)
+    k3 = f(s + h / 2 * k2)
+    k4 = f(s + h * k3)
+    np.testing.assert_allclose(got[:12], s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4),
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(got[12:], wc)
