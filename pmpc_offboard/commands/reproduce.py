@@ -47,6 +47,20 @@ def register(sub: Any) -> None:
                    "on the true state")
     p.add_argument("--estimator-delay", type=float, default=None, metavar="S",
                    help="[s] the state estimate lags the true state by this much (default 0)")
+    p.add_argument("--trajectory-param", action="append", default=None, metavar="KEY=VALUE",
+                   help="a parameter of the reference, e.g. speed_m_s=2 (circle) or "
+                   "peak_speed_m_s=2 (figure8); VALUE is a TOML value (repeatable; replaces the "
+                   "file's trajectory_params)")
+    p.add_argument("--limits", choices=["paper", "airframe"], default=None,
+                   help="velocity and Euler-rate limits of the MPC: paper (Sec. 4: 1 m/s, "
+                   "pi/15 rad/s; default) or airframe (the simulated vehicle's PX4 limits: "
+                   "3 m/s horizontal, 2 m/s up, 1.5 m/s down, 220/220/100 deg/s)")
+    p.add_argument("--weights", choices=["product", "paper"], default=None,
+                   help="MPC cost weights: product (default, tuned) or paper (eq. 26: Q = 10 I "
+                   "on the input, R = I on the tracking error, no rate or terminal term)")
+    p.add_argument("--plant", choices=["full", "paper"], default=None,
+                   help="simulator plant: full (eq. 1 plus drag, flapping, hub force, motor lag; "
+                   "default) or paper (eq. 1 only, rotors in [110, 860] rad/s)")
     p.add_argument("--learner", default=None, choices=list(LEARNER_PRESETS),
                    help="the learner of pmpc and frozen_nn_mpc (default product: closed-form "
                    "least squares on the nominal model's residual; paper: eq. 6 state target, "
@@ -67,7 +81,8 @@ def register(sub: Any) -> None:
 #: flag (argparse dest) -> ExperimentConfig field, for the flags that map one to one
 _FLAG_FIELDS = {"scenario": "scenario", "trajectory": "trajectory", "interface": "interface",
                 "horizon": "horizon", "seed": "seed", "duration": "duration_s",
-                "sensor_noise": "sensor_noise", "estimator_delay": "estimator_delay_s"}
+                "sensor_noise": "sensor_noise", "estimator_delay": "estimator_delay_s",
+                "limits": "limits", "weights": "weights", "plant": "plant"}
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
@@ -92,11 +107,29 @@ def config_from_args(args: argparse.Namespace) -> Any:
             table[name] = value
     if args.controllers is not None:
         table["controllers"] = list(controllers_from_arg(args.controllers))
+    if args.trajectory_param is not None:
+        table["trajectory_params"] = dict(param_from_arg(p) for p in args.trajectory_param)
     if args.learner is not None:
         table["learner"] = args.learner
     if args.ablate is not None:
         table["ablate"] = list(names_from_arg(args.ablate))
     return dataclass_from_dict(ExperimentConfig, table, "experiment")
+
+
+def param_from_arg(text: str) -> tuple[str, Any]:
+    """Return (key, value) of a ``KEY=VALUE`` flag; VALUE a TOML value (2, [0, 0, -1], "x")."""
+    import tomllib
+
+    from pmpc_offboard.errors import ConfigError
+
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--trajectory-param {text!r}: expected KEY=VALUE")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()  # a bare word: a string
+    return key.strip(), parsed
 
 
 def names_from_arg(text: str) -> tuple[str, ...]:

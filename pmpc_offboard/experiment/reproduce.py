@@ -55,6 +55,7 @@ from pmpc_offboard.experiment.report import (
     results_table,
     write_summary,
 )
+from pmpc_offboard.experiment.settings import plant_effects, with_limits, with_weights
 from pmpc_offboard.metrics import (
     PhaseSchedule,
     constraint_violation,
@@ -78,6 +79,9 @@ class ExperimentConfig:
     scenario: str = "paper"
     #: reference name of ``references.reference_from_name`` ('helix' is eq. 27)
     trajectory: str = "helix"
+    #: keyword parameters of the reference (e.g. ``{"speed_m_s": 2.0}`` for a 2 m/s circle);
+    #: its centre (``pos_ned_m`` for 'hover') defaults to the start point
+    trajectory_params: dict[str, Any] = field(default_factory=dict)
     #: control interface: 'attitude' (the product), 'rates', or 'torque' (the paper's own setting)
     interface: Interface = Interface.ATTITUDE
     controllers: tuple[str, ...] = CONTROLLERS
@@ -92,6 +96,15 @@ class ExperimentConfig:
     model_error_fraction: float = 0.05
     #: MPC horizon N
     horizon: int = 20
+    #: velocity and Euler-rate limits (24)–(25) of every MPC: 'paper' (Sec. 4: 1 m/s, π/15 rad/s)
+    #: or 'airframe' (the simulated vehicle's PX4 limits; ``settings.with_limits``)
+    limits: str = "paper"
+    #: cost weights of every MPC: 'product' (the tuned defaults) or 'paper' (eq. 26 with the
+    #: roles of eq. 20: Q = 10·I on the input, R = I on the error; ``settings.with_weights``)
+    weights: str = "product"
+    #: the simulator's plant: 'full' (eq. 1 plus drag, flapping, hub force, motor lag, exact
+    #: rigid body) or 'paper' (eq. 1 only; ``settings.plant_effects``)
+    plant: str = "full"
     #: [s] length of the offline flight that trains the frozen network
     frozen_training_s: float = 30.0
     #: 𝒩, the experience-pool length of ``pmpc`` (Alg. 3 step 1)
@@ -129,6 +142,10 @@ class ExperimentConfig:
         if self.horizon < 1:
             raise ConfigError(f"horizon must be >= 1, got {self.horizon!r}")
         self.noise()  # validates sensor_noise and estimator_delay_s
+        object.__setattr__(self, "trajectory_params", dict(self.trajectory_params))
+        _mpc_config(self)  # validates limits and weights
+        plant_effects(self.plant)
+        _reference(self)  # validates the trajectory and its parameters
         object.__setattr__(self, "learner", LearnerConfig.from_table(self.learner))
         if isinstance(self.ablate, str):
             raise ConfigError(f"ablate must be a list of layer names, got {self.ablate!r}")
@@ -148,13 +165,18 @@ class ExperimentConfig:
 
 def _reference(cfg: ExperimentConfig) -> Reference:
     center = (0.0, 0.0, -cfg.start_altitude_m)
-    if cfg.trajectory == "hover":
-        return reference_from_name("hover", pos_ned_m=center)
-    return reference_from_name(cfg.trajectory, center_ned_m=center)
+    params = dict(cfg.trajectory_params)
+    key = cfg.trajectory.strip().lower().replace("-", "").replace("_", "")
+    if key == "hover":
+        params.setdefault("pos_ned_m", center)
+    elif key in ("helix", "circle", "figure8"):
+        params.setdefault("center_ned_m", center)
+    return reference_from_name(cfg.trajectory, **params)
 
 
 def _mpc_config(cfg: ExperimentConfig) -> MPCConfig:
-    return MPCConfig(interface=cfg.interface, horizon=cfg.horizon)
+    mpc = MPCConfig(interface=cfg.interface, horizon=cfg.horizon)
+    return with_weights(with_limits(mpc, cfg.limits), cfg.weights)
 
 
 def _pmpc_config(cfg: ExperimentConfig, selection: ModelSelection, train: bool) -> PMPCConfig:
@@ -197,7 +219,8 @@ class MPCController:
 
 
 def _new_sim(cfg: ExperimentConfig, scenario: Scenario) -> Simulation:
-    sim = Simulation(scenario=scenario, seed=cfg.seed, sensor_noise=cfg.noise())
+    sim = Simulation(effects=plant_effects(cfg.plant), scenario=scenario, seed=cfg.seed,
+                     sensor_noise=cfg.noise())
     start_in_offboard(sim, (0.0, 0.0, -cfg.start_altitude_m))
     return sim
 
