@@ -22,6 +22,7 @@ from typing import Any
 from pmpc_offboard.errors import ConfigError, LinkError
 
 from .impairments import ImpairmentConfig
+from .physics import PLANTS, Effects
 from .signing import SigningConfig, SigningMode, load_key
 from .sim import SENSOR_NOISE_PRESETS
 from .telemetry import HomeConfig
@@ -83,6 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--estimator-delay", type=float, default=0.0, metavar="S",
                      help="[s] the state estimate lags the true state by this much (0..0.5, "
                           "default 0)")
+    run.add_argument("--plant", choices=list(PLANTS), default="full",
+                     help="physics: full (eq. 1 plus motor lag, drag, blade flapping, hub force, "
+                          "exact rigid body; default) or paper (eq. 1 only, rotors in [110, 860] "
+                          "rad/s)")
     run.add_argument("--home", default=None, metavar="LAT,LON,ALT",
                      help="geodetic origin (deg, deg, m AMSL); default PX4 SITL's Zurich")
     sig = run.add_argument_group("signing (MAVLink 2)")
@@ -170,7 +175,8 @@ def build_simulation(args: argparse.Namespace) -> Any:
     from .sim import SensorNoise, Simulation
 
     noise = SensorNoise.preset(args.sensor_noise, delay_s=args.estimator_delay)
-    simulation = Simulation(scenario=build_scenario(args), seed=args.seed, sensor_noise=noise)
+    simulation = Simulation(effects=Effects.named(args.plant), scenario=build_scenario(args),
+                            seed=args.seed, sensor_noise=noise)
     if args.scenario_start:
         simulation.reset(None, scenario_start_s=args.scenario_start)
     return simulation

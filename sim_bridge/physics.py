@@ -220,6 +220,10 @@ class Airframe:
         return np.array([[d * ux, d * uy, -self.rotor_height_m] for ux, uy in _ROTOR_XY_UNIT])
 
 
+#: Names of ``Effects.named``: the full plant and the paper's eq. (1).
+PLANTS: Final = ("full", "paper")
+
+
 @dataclass(frozen=True)
 class Effects:
     """Which effects beyond eq. (1) the plant simulates (see the module docstring)."""
@@ -261,6 +265,15 @@ class Effects:
     def all(cls) -> Effects:
         """Return every effect on (the realistic plant)."""
         return cls()
+
+    @classmethod
+    def named(cls, name: str) -> Effects:
+        """Return the plant called ``name`` (``PLANTS``): 'full' = all(), 'paper' = paper()."""
+        if name == "full":
+            return cls.all()
+        if name == "paper":
+            return cls.paper()
+        raise ConfigError(f"plant: unknown {name!r}; choose from {', '.join(PLANTS)}")
 
 
 @dataclass(frozen=True)

@@ -39,11 +39,11 @@ from typing import Final
 from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.errors import ConfigError
 from sim_bridge.autopilot import AutopilotParams
-from sim_bridge.physics import Effects
+from sim_bridge.physics import PLANTS, Effects
 
 LIMITS: Final = ("paper", "airframe")
 WEIGHTS: Final = ("product", "paper")
-PLANTS: Final = ("full", "paper")
+__all__ = ["LIMITS", "PLANTS", "WEIGHTS", "plant_effects", "with_limits", "with_weights"]
 
 
 def _check(kind: str, name: str, choices: tuple[str, ...]) -> None:
@@ -87,5 +87,4 @@ def with_weights(mpc: MPCConfig, name: str) -> MPCConfig:
 
 def plant_effects(name: str) -> Effects:
     """Return the simulator's effects for the plant called ``name`` (module docstring)."""
-    _check("plant", name, PLANTS)
-    return Effects.all() if name == "full" else Effects.paper()
+    return Effects.named(name)

@@ -120,3 +120,12 @@ def test_telemetry_reports_the_noisy_estimate_not_the_true_state() -> None:
     assert np.array_equal(snap.pos_ned_m, est[:3]) and np.array_equal(snap.vel_ned_m_s, est[3:6])
     np.testing.assert_allclose(euler_from_quat(snap.q_wxyz), est[6:9], atol=1e-12)
     assert not np.array_equal(snap.pos_ned_m, sim.state[:3])
+
+
+def test_plant_flag_builds_the_papers_eq1_plant() -> None:
+    from sim_bridge.cli import build_simulation
+    from sim_bridge.physics import Effects
+
+    assert build_simulation(build_parser().parse_args(["run"])).effects == Effects.all()
+    sim = build_simulation(build_parser().parse_args(["run", "--plant", "paper"]))
+    assert sim.effects == Effects.paper() and sim.plant.effects == Effects.paper()
