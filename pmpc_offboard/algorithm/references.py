@@ -203,10 +203,13 @@ def _check_yaw(owner: str, yaw: str, yaw_rad: float, modes: Sequence[str] = YAW_
 class Helix(_Trajectory):
     """The paper's target trajectory, eq. (27), in NED with a configurable start altitude.
 
-    x_n = c_n + r cos(ωt + φ₀), y_e = c_e + r sin(ωt + φ₀), z_d = z₀ − c·t: a circle of radius
-    r = 2 m at ω = 0.05π rad/s (one turn in 40 s) climbing at c = 0.2 m/s (z_d decreases:
-    the altitude rises). ``center_ned_m`` = (c_n, c_e, z₀); the paper's experiment starts at
-    z₀ = −1 m (1 m up).
+    Eq. (27) is written in the paper's z-up frame (x = 2 cos 0.05πt, y = 2 sin 0.05πt,
+    z = 0.2 t); the frame map to NED (``sim_bridge.physics.paper_to_ned_state``: x = x_p,
+    y = −y_p, z = −z_p) gives x_n = c_n + r cos(ωt + φ₀), y_e = c_e − r sin(ωt + φ₀),
+    z_d = z₀ − c·t: a circle of radius r = 2 m at ω = 0.05π rad/s (one turn in 40 s),
+    counter-clockwise seen from above (north, then west), climbing at c = 0.2 m/s (z_d
+    decreases: the altitude rises). ``center_ned_m`` = (c_n, c_e, z₀); the paper's experiment
+    starts at z₀ = −1 m (1 m up).
     """
 
     radius_m: float = 2.0
@@ -233,15 +236,32 @@ class Helix(_Trajectory):
         return float(self.yaw_rad)
 
     def _pva(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        r, w, c = self.radius_m, self.omega_rad_s, self.climb_m_s
-        cn, ce, z0 = self.center_ned_m
-        ph = w * t + self.phase_rad
-        cs, sn = np.cos(ph), np.sin(ph)
-        zero = np.zeros_like(t)
-        p = np.stack([cn + r * cs, ce + r * sn, z0 - c * t], axis=1)
-        v = np.stack([-r * w * sn, r * w * cs, np.full_like(t, -c)], axis=1)
-        a = np.stack([-r * w * w * cs, -r * w * w * sn, zero], axis=1)
-        return p, v, a
+        return _turn_pva(t, self.radius_m, self.omega_rad_s, self.climb_m_s,
+                         self.center_ned_m, self.phase_rad, east_sign=-1.0)
+
+
+def _turn_pva(
+    t: FloatArray,
+    r: float,
+    w: float,
+    climb: float,
+    center: tuple[float, float, float],
+    phase: float,
+    east_sign: float,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Return (pos, vel, acc) (N, 3) of x_n = c_n + r cos φ, y_e = c_e ± r sin φ, z_d = z₀ − c t.
+
+    φ = ωt + φ₀; ``east_sign`` +1 turns north → east (clockwise seen from above), −1 north →
+    west (counter-clockwise).
+    """
+    cn, ce, z0 = center
+    ph = w * t + phase
+    cs, sn = np.cos(ph), np.sin(ph)
+    zero = np.zeros_like(t)
+    p = np.stack([cn + r * cs, ce + east_sign * r * sn, z0 - climb * t], axis=1)
+    v = np.stack([-r * w * sn, east_sign * r * w * cs, np.full_like(t, -climb)], axis=1)
+    a = np.stack([-r * w * w * cs, -east_sign * r * w * w * sn, zero], axis=1)
+    return p, v, a
 
 
 @dataclass(frozen=True)
@@ -270,10 +290,8 @@ class Circle(_Trajectory):
         return float(self.yaw_rad)
 
     def _pva(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        helix = Helix(
-            self.radius_m, self.speed_m_s / self.radius_m, 0.0, self.center_ned_m, self.phase_rad
-        )
-        return helix._pva(t)
+        return _turn_pva(t, self.radius_m, self.speed_m_s / self.radius_m, 0.0,
+                         self.center_ned_m, self.phase_rad, east_sign=1.0)
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ from pmpc_offboard.algorithm.references import (
 )
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import rotation_from_euler, wrap_angle
+from sim_bridge.physics import paper_to_ned_state
 
 WAYPOINTS = (
     Waypoint(0.0, (0.0, 0.0, -1.0), 0.0),
@@ -48,9 +49,15 @@ def test_helix_is_eq_27_in_ned() -> None:
     t = np.array([0.0, 5.0, 10.0, 20.0, 40.0])
     s = ref.target_states(t)
     w = 0.05 * math.pi
-    # THEN x = 2 cos(0.05πt), y = 2 sin(0.05πt), altitude 1 + 0.2 t (z_d = −1 − 0.2 t)
-    np.testing.assert_allclose(s[:, 0], 2 * np.cos(w * t), atol=1e-12)
-    np.testing.assert_allclose(s[:, 1], 2 * np.sin(w * t), atol=1e-12)
+    # THEN it is eq. (27) as printed (z up: x = 2 cos 0.05πt, y = 2 sin 0.05πt, z = 0.2 t, here
+    # started 1 m up) taken to NED by the project's one frame map
+    paper = np.zeros((t.size, 12))
+    paper[:, 0], paper[:, 1], paper[:, 2] = 2 * np.cos(w * t), 2 * np.sin(w * t), 1.0 + 0.2 * t
+    paper[:, 3], paper[:, 4], paper[:, 5] = -2 * w * np.sin(w * t), 2 * w * np.cos(w * t), 0.2
+    ned = paper_to_ned_state(paper)
+    np.testing.assert_allclose(s[:, :6], ned[:, :6], atol=1e-12)
+    # i.e. counter-clockwise seen from above: from north towards west (y_e < 0 after t = 0)
+    assert s[1, 1] < 0.0
     np.testing.assert_allclose(s[:, 2], -1.0 - 0.2 * t, atol=1e-12)
     assert np.all(np.diff(s[:, 2]) < 0)  # climbing: down-coordinate decreases
     # and its analytic velocity: tangential 2·0.05π m/s, vertical −0.2 m/s (up)
