@@ -3,13 +3,17 @@
 Every figure is computed from sampled time series; one definition serves every caller so that
 ``rmse_m.post_change`` means the same thing in ``reproduce``, ``fly`` and ``bench``.
 
-Phase windows follow the paper's experiment (Sec. 4, issue #3): with a dynamics change at
-``change_t_s`` (10 s) and a disturbance at ``disturbance_t_s`` (20 s):
+Phase windows follow the paper's experiment (Sec. 4): with a dynamics change at ``change_t_s``
+(10 s) and a disturbance at ``disturbance_t_s`` (20 s):
 
 - ``full``: t >= ``settle_t_s`` (5 s) — the first seconds are the approach to the reference;
 - ``pre_change``: [5 s, change);
+- ``change_transient``: [change, change + 2 s) — where the speed of adaptation shows;
 - ``post_change``: [change + 2 s, disturbance);
+- ``disturbance_transient``: [disturbance, disturbance + 3 s);
 - ``post_disturbance``: [disturbance + 3 s, end].
+
+A phase that starts after the end of the run has no RMSE (None).
 """
 
 from __future__ import annotations
@@ -51,8 +55,10 @@ class PhaseSchedule:
         out["pre_change"] = (self.settle_t_s, min(first_event, t_end_s + 1.0))
         if change is not None:
             stop = dist if dist is not None and dist > change else math.inf
+            out["change_transient"] = (change, min(change + self.post_change_margin_s, stop))
             out["post_change"] = (change + self.post_change_margin_s, stop)
         if dist is not None:
+            out["disturbance_transient"] = (dist, dist + self.post_disturbance_margin_s)
             out["post_disturbance"] = (dist + self.post_disturbance_margin_s, math.inf)
         return out
 
@@ -90,7 +96,7 @@ def convergence_time_s(
 ) -> float | None:
     """Return the first time after which the error stays below threshold for ``hold_s``, else None.
 
-    Issue #3: "first time after which the error stays below 0.1 m for 2 s".
+    With the defaults: the first time after which the error stays below 0.1 m for 2 s.
     """
     below = err_m < threshold_m
     n = t_s.size
@@ -113,16 +119,17 @@ def recovery_time_s(
     err_m: FloatArray,
     event_t_s: float,
     until_t_s: float,
-    floor_m: float = 0.1,
+    floor_m: float = 0.0,
     factor: float = 1.2,
     window_s: float = 1.0,
 ) -> float | None:
-    """Return the time in s from an event until the 1 s rolling error is back below its threshold.
+    """Return the time [s] from an event until the 1 s rolling error is back at its pre-event level.
 
-    Threshold = max(``floor_m``, ``factor`` x the rolling error just before the event). The error is
+    Threshold = max(``floor_m``, ``factor`` x the rolling error just before the event): back
+    within 20 % of how well the vehicle tracked before it, however small that was. The error is
     "back" at the first time after which the rolling error stays below the threshold until
-    ``until_t_s`` (the next event or the end); 0.0 if it never rose above it, None if it never came
-    back before ``until_t_s``.
+    ``until_t_s`` (the next event or the end); 0.0 if it never rose above it, None if it never
+    came back before ``until_t_s`` (a controller that settles worse than before never recovers).
     """
     roll = rolling_mean(t_s, err_m, window_s)
     before = np.nonzero(t_s < event_t_s)[0]
@@ -159,10 +166,12 @@ def tracking_metrics(
     ref_pos_ned_m: ArrayLike,
     schedule: PhaseSchedule | None = None,
 ) -> dict[str, Any]:
-    """Return the tracking figures of issue #3 for one run (JSON-ready; m and s).
+    """Return the tracking figures of one run (JSON-ready; m and s).
 
     Keys: ``rmse_m`` {phase: RMSE of the 3-D position error}, ``mean_err_m``, ``max_err_m`` (over
-    ``full``), ``convergence_time_s``, ``recovery_time_s`` {``change``, ``disturbance``}.
+    ``full``), ``convergence_time_s``, ``recovery_time_s`` {``change``, ``disturbance``: None
+    if the error never came back to its pre-event level; an event after the end of the run
+    has no key}.
     """
     sched = schedule or PhaseSchedule()
     t, pos = _as_series(t_s, pos_ned_m, "pos_ned_m")
@@ -173,7 +182,7 @@ def tracking_metrics(
     rmse: dict[str, float | None] = {}
     for phase, (lo, hi) in sched.windows(t_end).items():
         m = (t >= lo) & (t < hi)
-        rmse[phase] = float(np.sqrt(np.mean(err[m] ** 2))) if np.any(m) else None
+        rmse[phase] = float(np.sqrt(np.mean(err[m] ** 2))) if np.any(m) and lo <= t_end else None
     full = t >= sched.settle_t_s
     out: dict[str, Any] = {
         "rmse_m": rmse,
@@ -185,11 +194,11 @@ def tracking_metrics(
     events = [("change", sched.change_t_s), ("disturbance", sched.disturbance_t_s)]
     times = sorted(e for _, e in events if e is not None)
     for name, ev in events:
-        if ev is None:
+        if ev is None or ev > t_end:
             continue
         later = [e for e in times if e > ev]
         until = later[0] if later else t_end + 1e-9
-        recovery[name] = recovery_time_s(t, err, ev, until) if ev <= t_end else None
+        recovery[name] = recovery_time_s(t, err, ev, until)
     out["recovery_time_s"] = recovery
     return out
 
@@ -217,3 +226,40 @@ def constraint_violation(
         "euler_rate_rad_s": float(max(0.0, np.max(rates, initial=0.0))),
         "input": float(max(0.0, np.max(lo, initial=0.0), np.max(hi, initial=0.0))),
     }
+
+
+#: [m] a run whose 3-D position error exceeds this has lost its reference: diverged. The
+#: paper's helix has a 2 m radius and starts 2 m from the vehicle; 3 m off is no tracking.
+DIVERGENCE_ERROR_M = 3.0
+
+
+def divergence(
+    t_s: ArrayLike,
+    err_m: ArrayLike,
+    on_ground: ArrayLike,
+    bound_m: float = DIVERGENCE_ERROR_M,
+    sim_failure: str | None = None,
+) -> dict[str, Any]:
+    """Return whether and when a run diverged (JSON-ready).
+
+    Diverged at the first sample where the 3-D position error exceeds ``bound_m`` [m]
+    ('position_error') or the vehicle touches the ground ('ground_contact', physical contact
+    in flight), or at the last sample when the simulation stopped early ('simulation',
+    ``sim_failure`` says why). Keys: ``diverged``, ``diverged_at_s`` [s], ``divergence_reason``.
+    """
+    t = np.asarray(t_s, dtype=float)
+    err = np.asarray(err_m, dtype=float)
+    ground = np.asarray(on_ground, dtype=bool)
+    candidates: list[tuple[float, str]] = []
+    lost = np.nonzero(~(err <= bound_m))[0]  # NaN counts as lost
+    if lost.size:
+        candidates.append((float(t[lost[0]]), "position_error"))
+    down = np.nonzero(ground)[0] if ground.shape == t.shape else np.empty(0, dtype=int)
+    if down.size:
+        candidates.append((float(t[down[0]]), "ground_contact"))
+    if sim_failure is not None and t.size:
+        candidates.append((float(t[-1]), "simulation"))
+    if not candidates:
+        return {"diverged": False, "diverged_at_s": None, "divergence_reason": None}
+    when, why = min(candidates)
+    return {"diverged": True, "diverged_at_s": when, "divergence_reason": why}

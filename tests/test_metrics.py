@@ -55,7 +55,7 @@ def test_recovery_time_measures_return_below_threshold():
     err = np.full_like(t, 0.05)
     err[(t >= 10) & (t < 12)] = 1.0
     rec = recovery_time_s(t, err, 10.0, 30.0)
-    # rolling 1 s mean falls below 0.1 m about 1 s after the error drops at 12 s
+    # rolling 1 s mean falls back within 20 % of 0.05 m about 1 s after the error drops at 12 s
     assert 2.9 < rec < 3.05
     assert recovery_time_s(t, np.full_like(t, 0.05), 10.0, 30.0) == 0.0
     never = np.where(t >= 10, 1.0, 0.05)
@@ -87,3 +87,52 @@ def test_bad_input_is_rejected_with_a_clear_error():
         tracking_metrics(t, np.full((5, 3), np.nan), np.zeros((5, 3)))
     with pytest.raises(InputError, match="positions"):
         tracking_metrics(t, np.zeros((5, 2)), np.zeros((5, 2)))
+
+
+def test_recovery_is_measured_against_the_pre_event_level_however_small():
+    # GIVEN millimetre tracking (4 mm) before an event that costs 2 cm for 1.5 s
+    t = np.arange(0, 30, 0.02)
+    err = np.full_like(t, 0.004)
+    err[(t >= 10) & (t < 11.5)] = 0.02
+    # THEN that is a recovery of 1.5 s plus the rolling window, not 0 (no 0.1 m floor)
+    rec = recovery_time_s(t, err, 10.0, 20.0)
+    assert rec is not None and 2.4 < rec < 2.6
+    # AND a controller that settles at 6 mm after it (1.5x its level before) never recovers
+    worse = np.where(t >= 10, 0.006, 0.004)
+    assert recovery_time_s(t, worse, 10.0, 20.0) is None
+
+
+def test_transient_windows_and_events_beyond_the_run():
+    # GIVEN an error of 0.3 m in the 2 s after the change and 0.4 m in the 3 s after the push
+    def err(t):
+        return 0.3 if 10 <= t < 12 else (0.4 if 20 <= t < 23 else 0.01)
+
+    t, pos, ref = _run(err)
+    m = tracking_metrics(t, pos, ref)
+    assert m["rmse_m"]["change_transient"] == pytest.approx(0.3)
+    assert m["rmse_m"]["disturbance_transient"] == pytest.approx(0.4)
+    assert m["rmse_m"]["post_change"] == pytest.approx(0.01)
+    # AND a 16 s run has no disturbance figures: no window, no recovery key
+    short = t <= 16.0
+    m = tracking_metrics(t[short], pos[short], ref[short])
+    assert m["rmse_m"]["disturbance_transient"] is None
+    assert "disturbance" not in m["recovery_time_s"] and "change" in m["recovery_time_s"]
+
+
+def test_divergence_is_the_first_lost_sample_ground_contact_or_a_stopped_simulation():
+    from pmpc_offboard.metrics import divergence
+
+    t = np.arange(0.0, 10.0, 0.02)
+    err = np.full_like(t, 0.1)
+    ground = np.zeros_like(t, dtype=bool)
+    assert divergence(t, err, ground) == {"diverged": False, "diverged_at_s": None,
+                                          "divergence_reason": None}
+    err[t >= 6.0] = 3.5  # lost at 6 s
+    assert divergence(t, err, ground)["diverged_at_s"] == pytest.approx(6.0)
+    ground[t >= 4.0] = True  # on the ground first, at 4 s
+    d = divergence(t, err, ground)
+    assert d["diverged"] and d["divergence_reason"] == "ground_contact"
+    assert d["diverged_at_s"] == pytest.approx(4.0)
+    ok = np.full_like(t[:100], 0.1)
+    d = divergence(t[:100], ok, np.zeros(100, dtype=bool), sim_failure="plant diverged")
+    assert d["divergence_reason"] == "simulation" and d["diverged_at_s"] == pytest.approx(1.98)
