@@ -62,6 +62,7 @@ from pmpc_offboard.algorithm.layout import (
     YAW,
     Interface,
 )
+from pmpc_offboard.algorithm.learner_conditioning import Conditioning, conditioning
 from pmpc_offboard.errors import ConfigError, InputError, PmpcError
 
 if TYPE_CHECKING:  # torch is imported only when an MLP is trained (it takes seconds to load)
@@ -74,6 +75,7 @@ _log = logging.getLogger(__name__)
 METHODS = ("paper_gd", "lstsq", "rls", "mlp_adam")
 TARGETS = ("state", "delta", "residual")
 FEATURES = ("quadrotor", "raw")
+PHIS = ("linear", "sigmoid")
 
 
 class NominalModel(Protocol):
@@ -116,6 +118,9 @@ class LearnerConfig:
     hidden_units: int = 64
     #: append the normalised features and a constant 1 to Ψ (False = the paper's pure Ψ)
     linear_skip: bool = True
+    #: Φ, the fixed random input layer: 'linear' (Φ(z) = W z + b, Ψ = σ(Φ): one sigmoid
+    #: layer) or 'sigmoid' (Φ(z) = σ(W z + b), Ψ = σ(Φ): both activations sigmoid, Sec. 4)
+    phi: str = "linear"
     #: l_m of eq. (10); paper Sec. 4: lr = 0.01
     learning_rate: float = 0.01
     #: ζ of the stop test (11), in normalised output units
@@ -155,6 +160,8 @@ class LearnerConfig:
             raise bad("target", f"must be one of {TARGETS}")
         if self.features not in FEATURES:
             raise bad("features", f"must be one of {FEATURES}")
+        if self.phi not in PHIS:
+            raise bad("phi", f"must be one of {PHIS}")
         for name in ("hidden_units", "max_iterations", "batch_size", "min_samples"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
@@ -196,9 +203,19 @@ class LearnerConfig:
 
     @classmethod
     def paper(cls, **overrides: object) -> LearnerConfig:
-        """Return the paper-faithful config: eq. (6) state target, pure sigmoid Ψ, eq. (10) GD."""
+        """Return the paper's artificial system: Sec. 3.2 and Sec. 4 as written.
+
+        Eq. (6) on T_k = [S_k, U_k] as they are (``features='raw'``) predicting S_{k+1} itself
+        (``target='state'``), Φ and Ψ both sigmoid (``phi='sigmoid'``, pure Ψ without a linear
+        skip), output weights trained by the gradient rule (10) with l_m = 0.01 until the stop
+        test (11) holds or the budget is spent, the bound (18) checked. Inputs and targets are
+        normalised by the pool's statistics of the first fit (a scaling the paper does not
+        state; without it the sigmoids of raw positions and torques saturate).
+        """
         kw: dict[str, object] = {
             "thrust_features": False,
+            "features": "raw",
+            "phi": "sigmoid",
             "method": "paper_gd",
             "target": "state",
             "linear_skip": False,
@@ -284,6 +301,8 @@ class FitReport:
     learning_rate_bound: float | None = None
     #: why nothing was fitted (None when a model was published)
     skipped: str | None = None
+    #: how well eq. (10) can descend on this pool (paper_gd only; ``learner_conditioning``)
+    conditioning: Conditioning | None = None
 
 
 @dataclass(frozen=True)
@@ -491,16 +510,28 @@ def _body_z_axis(euler: FloatArray, with_jacobian: bool) -> tuple[FloatArray, Fl
 
 @dataclass(frozen=True)
 class _RandomFeatureNet:
-    """ŷ = Ŵᵀ Ψ(Φ(z)) with Φ(z) = W_in z + b fixed, Ψ = sigmoid (eq. 6), optional linear skip."""
+    """ŷ = Ŵᵀ Ψ(Φ(z)) (eq. 6): Φ(z) = W_in z + b fixed (σ of it with ``phi_sigmoid``), Ψ = σ.
+
+    Optional linear skip: the normalised features and a constant appended to Ψ.
+    """
 
     w_in: FloatArray  # (h, nz)
     b_in: FloatArray  # (h,)
     w_out: FloatArray  # (p, ny), p = h [+ nz + 1]
     linear_skip: bool
+    phi_sigmoid: bool = False
+
+    def _hidden(self, zn: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Return (Ψ(Φ(z)) (N, h), dΨ/d(W_in z) (N, h)): the sigmoid units and their slope."""
+        a = sigmoid(zn @ self.w_in.T + self.b_in)
+        if not self.phi_sigmoid:
+            return a, a * (1.0 - a)
+        s2 = sigmoid(a)
+        return s2, s2 * (1.0 - s2) * a * (1.0 - a)
 
     def psi(self, zn: FloatArray) -> FloatArray:
         """Return Ψ(Φ(z)) (N, p)."""
-        a = sigmoid(zn @ self.w_in.T + self.b_in)
+        a = self._hidden(zn)[0]
         if not self.linear_skip:
             return a
         return np.concatenate([a, zn, np.ones((zn.shape[0], 1))], axis=1)
@@ -520,9 +551,9 @@ class _RandomFeatureNet:
         if kernel is None:
             kernel = (self.w_out[:h, :, None] * self.w_in[:, None, :]).reshape(h, ny * nz)
             object.__setattr__(self, "_kernel", kernel)
-        a = sigmoid(zn @ self.w_in.T + self.b_in)
+        a, slope = self._hidden(zn)
         y = a @ self.w_out[:h]
-        jac = ((a * (1.0 - a)) @ kernel).reshape(zn.shape[0], ny, nz)
+        jac = (slope @ kernel).reshape(zn.shape[0], ny, nz)
         if self.linear_skip:
             y = y + zn @ self.w_out[h : h + nz] + self.w_out[h + nz]
             jac = jac + self.w_out[h : h + nz].T
@@ -636,7 +667,8 @@ class LearnedModel:
         )
         if isinstance(net, _RandomFeatureNet):
             self._net: _RandomFeatureNet | _MlpNet = _RandomFeatureNet(
-                _freeze(net.w_in), _freeze(net.b_in), _freeze(net.w_out), net.linear_skip
+                _freeze(net.w_in), _freeze(net.b_in), _freeze(net.w_out), net.linear_skip,
+                net.phi_sigmoid,
             )
         else:
             self._net = _MlpNet(
@@ -929,9 +961,12 @@ class ArtificialSystem:
                 raise InputError(f"fit: snapshot.{name} contains non-finite values")
 
     def _psi(self, zn: FloatArray) -> FloatArray:
-        return _RandomFeatureNet(self._w_in, self._b_in, self._w_out, self.config.linear_skip).psi(
-            zn
-        )
+        return self._net_now().psi(zn)
+
+    def _net_now(self) -> _RandomFeatureNet:
+        cfg = self.config
+        return _RandomFeatureNet(self._w_in, self._b_in, self._w_out, cfg.linear_skip,
+                                 cfg.phi == "sigmoid")
 
     # -- fit ------------------------------------------------------------------------------------
 
@@ -964,10 +999,13 @@ class ArtificialSystem:
         y = self._targets(snapshot.s, snapshot.u, snapshot.s_next)
         self._u_mean = snapshot.u.mean(axis=0)
         lr_bound: float | None = None
+        diag: Conditioning | None = None
         if cfg.method == "lstsq":
             report = self._fit_lstsq(z, y)
         elif cfg.method == "paper_gd":
-            report, lr_bound = self._fit_paper_gd(z, y, budget or cfg.max_iterations)
+            y_hold = self._targets(snapshot.s, snapshot.u, snapshot.s)
+            report, lr_bound, diag = self._fit_paper_gd(z, y, y_hold,
+                                                        budget or cfg.max_iterations)
         elif cfg.method == "rls":
             report = self._fit_rls(z, y, snapshot, budget)
         else:
@@ -984,6 +1022,7 @@ class ArtificialSystem:
             converged,
             self._version,
             learning_rate_bound=lr_bound,
+            conditioning=diag,
         )
 
     def _publish(self) -> None:
@@ -999,7 +1038,7 @@ class ArtificialSystem:
                 tuple(m.bias.detach().numpy().copy() for m in lin),
             )
         else:
-            net = _RandomFeatureNet(self._w_in, self._b_in, self._w_out, self.config.linear_skip)
+            net = self._net_now()
         self._model = LearnedModel(
             interface=self.interface,
             dt_s=self.dt_s,
@@ -1038,12 +1077,18 @@ class ArtificialSystem:
         return 1, _em(err), stop_test_value(w_prev, self._w_out, err), True
 
     def _fit_paper_gd(
-        self, z: FloatArray, y: FloatArray, budget: int
-    ) -> tuple[tuple[int, float, float, bool], float]:
-        """Alg. 1: iterate eq. (10) until the stop test (11) ≤ ζ or the budget is spent."""
+        self, z: FloatArray, y: FloatArray, y_hold: FloatArray, budget: int
+    ) -> tuple[tuple[int, float, float, bool], float, Conditioning]:
+        """Alg. 1: iterate eq. (10) until the stop test (11) ≤ ζ or the budget is spent.
+
+        Also returns the bound (18) from the measured α_M and the fit's ``Conditioning``
+        (``y_hold``: the targets of a no-change prediction, for comparison).
+        """
         cfg = self.config
         zn, yn = self._normalised(z, y, refresh=False)
         psi = self._psi(zn)
+        assert self._norm is not None
+        diag = conditioning(psi, yn, (y_hold - self._norm.y_mean) / self._norm.y_std)
         alpha_m = float(np.max(np.linalg.norm(psi, axis=1)))
         bound = learning_rate_bound(alpha_m, cfg.gamma_m)
         if cfg.learning_rate >= bound and not self._warned_lr:
@@ -1079,7 +1124,7 @@ class ArtificialSystem:
                 break
         self._w_out = w
         err = psi @ w - yn
-        return (it, _em(err), stop, converged), bound
+        return (it, _em(err), stop, converged), bound, diag
 
     def _fit_rls(
         self, z: FloatArray, y: FloatArray, snap: PoolSnapshot, budget: int | None

@@ -54,6 +54,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Final, Protocol
@@ -497,6 +498,8 @@ class ParallelMPC:
             version = int(getattr(initial, "version", 0))
         self._published = _Published(initial, version, None)
         self._adopted: PreparedModel | None = None
+        #: called with every fit's report (``FitReport``) in the thread that fitted it
+        self.fit_observer: Callable[[object], None] | None = None
         #: True: :meth:`step` returns after the feedback phase and the owner calls
         #: :meth:`prepare_next` once the setpoint is out (the daemon); False: step runs both
         self.defer_preparation = False
@@ -582,6 +585,8 @@ class ParallelMPC:
             _LOG.debug("fit skipped: %s", getattr(report, "skipped", ""))
             return None
         self.fits += 1
+        if self.fit_observer is not None:
+            self.fit_observer(report)
         model = self.learner.model()
         version = int(getattr(model, "version", self.fits))
         if cfg.model_selection is ModelSelection.LEARNED:

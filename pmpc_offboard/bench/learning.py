@@ -63,7 +63,10 @@ PAPER_CHANGE_ONLY: Final[Mapping[str, Any]] = {
 def default_variants() -> dict[str, LearnerConfig]:
     """Return the artificial-system variants compared (DESIGN.md "where the paper is silent")."""
     return {
-        "paper_gd_state": LearnerConfig.paper(),
+        # the paper's rule (10) and state target on the product's feature map (linear Φ);
+        # ``LearnerConfig.paper()`` is the paper's network as written (raw T_k, sigmoid Φ)
+        "paper_gd_state": LearnerConfig(method="paper_gd", target="state", linear_skip=False,
+                                        thrust_features=False),
         "lstsq_state": LearnerConfig(method="lstsq", target="state"),
         "lstsq_delta": LearnerConfig(method="lstsq", target="delta"),
         "lstsq_residual": LearnerConfig(method="lstsq", target="residual"),

@@ -10,6 +10,7 @@ estimate (the true state, the paper's full state feedback, unless the simulation
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -24,13 +25,14 @@ from pmpc_offboard.algorithm import layout
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams
 from pmpc_offboard.algorithm.references import Reference, ReferenceSample
-from pmpc_offboard.errors import PmpcError
+from pmpc_offboard.errors import InputError, PmpcError
 from pmpc_offboard.experiment.report import RunRecord
 from sim_bridge import physics
 from sim_bridge.autopilot import FlightMode
 from sim_bridge.sim import Simulation
 
 FloatArray = NDArray[np.float64]
+log = logging.getLogger(__name__)
 
 #: SET_ATTITUDE_TARGET type_mask: ignore the three body rates (attitude + thrust).
 _ATTITUDE_MASK = 1 | 2 | 4
@@ -170,7 +172,9 @@ def run_closed_loop(
     the true state unless the simulation has ``SensorNoise``) with ``clock``, send its command,
     advance the plant one period. The record (true states) is sampled at the control instants.
     ``input_delay_s`` (< one period) makes each command act that long after the state it
-    answered, as over a real link (telemetry + compute + setpoint transport).
+    answered, as over a real link (telemetry + compute + setpoint transport). If the plant
+    leaves its physical bounds (a diverged flight) the run stops there and the record says why
+    (``RunRecord.sim_failure``), its series ending at the last sample.
     """
     if not 0.0 <= input_delay_s < 1.0 / control_rate_hz:
         raise PmpcError(f"input_delay_s must be in [0, one period), got {input_delay_s!r}")
@@ -185,16 +189,22 @@ def run_closed_loop(
     err = np.full(n, np.nan)
     ver = np.zeros(n, dtype=np.int64)
     learned = np.zeros(n, dtype=bool)
+    ground = np.zeros(n, dtype=bool)
     fallbacks = 0
+    failure: str | None = None
     for k in range(n):
         t = k * period
         x = sim.state[: layout.NX].copy()
+        ground[k] = sim.on_ground
         t0 = clock()
         cmd = controller.step(t, sim.estimate, sim)
         step_time[k] = clock() - t0
-        if input_delay_s > 0.0:
-            sim.advance(input_delay_s)
-        apply_command(sim, sim.t_s, interface, cmd)
+        try:
+            if input_delay_s > 0.0:
+                sim.advance(input_delay_s)
+            apply_command(sim, sim.t_s, interface, cmd)
+        except InputError as exc:  # the vehicle refused the command: a diverged run
+            failure = f"t = {t:.2f} s: {exc}"
         t_rec[k] = t
         states[k] = x
         if cmd.u is not None:
@@ -204,22 +214,32 @@ def run_closed_loop(
         learned[k] = cmd.learned
         fallbacks += int(cmd.fallback)
         mpc_time[k] = cmd.mpc_time_s
-        sim.advance(t_start + (k + 1) * period - sim.t_s)
+        if failure is None:
+            try:
+                sim.advance(t_start + (k + 1) * period - sim.t_s)
+            except InputError as exc:  # the plant left its physical bounds
+                failure = f"t = {t:.2f} s: {exc}"
+        if failure is not None:
+            log.warning("%s: simulation stopped at %s", controller.name, failure)
+            n = k + 1
+            break
         if progress is not None and k % 25 == 0:
             progress(t)
-    ref = reference.target_states(t_rec)
+    ref = reference.target_states(t_rec[:n])
     return RunRecord(
         controller=controller.name,
-        t_s=t_rec,
-        state=states,
+        t_s=t_rec[:n],
+        state=states[:n],
         reference=ref,
-        u=u_rec,
-        step_time_s=step_time,
-        mpc_time_s=mpc_time,
-        onestep_error_m=err,
-        model_version=ver,
-        learned_in_use=learned,
+        u=u_rec[:n],
+        step_time_s=step_time[:n],
+        mpc_time_s=mpc_time[:n],
+        onestep_error_m=err[:n],
+        model_version=ver[:n],
+        learned_in_use=learned[:n],
         fallbacks=fallbacks,
+        on_ground=ground[:n],
+        sim_failure=failure,
     )
 
 

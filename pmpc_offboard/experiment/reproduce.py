@@ -12,7 +12,13 @@ loses 15 % thrust; at t = 20 s a 0.25 N push north acts for 0.5 s. Controllers:
   kept constant (the prior art the paper argues against);
 - ``oracle_mpc``: the same MPC on the plant's true parameters at every instant;
 - ``px4_cascade``: the reference as position/velocity/acceleration targets to the PX4-like
-  position controller.
+  position controller;
+- ``pmpc_paper``: the paper's Alg. 1–3 as written, its own learner and no product layer;
+  ``pmpc_paper_gated``: that learner behind the product's layers (``paper_method``).
+
+A run that diverges (position error above ``divergence_error_m``, ground contact, or a
+simulation that left its physical bounds) is recorded as such with the time it diverged
+(``metrics.divergence``) and fails every target it takes part in.
 """
 
 from __future__ import annotations
@@ -49,16 +55,24 @@ from pmpc_offboard.experiment.closed_loop import (
     run_closed_loop,
     start_in_offboard,
 )
+from pmpc_offboard.experiment.paper_method import (
+    PAPER_CONTROLLERS,
+    FitLog,
+    paper_learner,
+    paper_pmpc_config,
+)
 from pmpc_offboard.experiment.report import (
     RunRecord,
     plot_runs,
-    results_table,
     write_summary,
 )
 from pmpc_offboard.experiment.settings import plant_effects, with_limits, with_weights
+from pmpc_offboard.experiment.targets import evaluate_targets, results_md
 from pmpc_offboard.metrics import (
+    DIVERGENCE_ERROR_M,
     PhaseSchedule,
     constraint_violation,
+    divergence,
     percentiles_ms,
     tracking_metrics,
 )
@@ -68,7 +82,8 @@ from sim_bridge.sim import SensorNoise, Simulation
 FloatArray = np.ndarray
 log = logging.getLogger(__name__)
 
-CONTROLLERS = ("pmpc", "nominal_mpc", "frozen_nn_mpc", "oracle_mpc", "px4_cascade")
+CONTROLLERS = ("pmpc", "nominal_mpc", "frozen_nn_mpc", "oracle_mpc", "px4_cascade",
+               *PAPER_CONTROLLERS)
 
 
 @dataclass(frozen=True)
@@ -105,6 +120,8 @@ class ExperimentConfig:
     #: the simulator's plant: 'full' (eq. 1 plus drag, flapping, hub force, motor lag, exact
     #: rigid body) or 'paper' (eq. 1 only; ``settings.plant_effects``)
     plant: str = "full"
+    #: [m] a run whose 3-D position error exceeds this has diverged (``metrics.divergence``)
+    divergence_error_m: float = DIVERGENCE_ERROR_M
     #: [s] length of the offline flight that trains the frozen network
     frozen_training_s: float = 30.0
     #: 𝒩, the experience-pool length of ``pmpc`` (Alg. 3 step 1)
@@ -132,7 +149,7 @@ class ExperimentConfig:
                 f"controllers: unknown {unknown or 'empty list'}; "
                 f"choose from {', '.join(CONTROLLERS)}"
             )
-        for name in ("duration_s", "control_rate_hz", "frozen_training_s"):
+        for name in ("duration_s", "control_rate_hz", "frozen_training_s", "divergence_error_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"{name} must be > 0, got {v!r}")
@@ -202,12 +219,21 @@ class MPCController:
         self.name = name
         self.pmpc = pmpc
         self._remodel = remodel
+        #: the learner's fits, when it learns online
+        self.fit_log: FitLog | None = None
+        if pmpc.learner is not None and pmpc.config.train_every_ticks > 0:
+            learner_cfg = getattr(pmpc.learner, "config", None)
+            if isinstance(learner_cfg, LearnerConfig):
+                self.fit_log = FitLog(learner_cfg)
+                pmpc.fit_observer = self.fit_log
 
     def step(self, t_s: float, state: FloatArray, sim: Simulation) -> Command:
         """Return the MPC's first input for experiment time ``t_s``."""
         if self._remodel is not None:
             self.pmpc.nominal = self._remodel(sim)
         cs = self.pmpc.step(state, t_s)
+        if self.fit_log is not None and cs.gate is not None:
+            self.fit_log.note_gate(cs.gate)
         return Command(
             u=cs.u,
             onestep_error_m=cs.onestep_pred_error_m,
@@ -277,6 +303,14 @@ def build_controllers(
             pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.LEARNED, train=False), nominal,
                              learner, reference)
             out.append(MPCController(name, pm))
+        elif name in PAPER_CONTROLLERS:
+            gated = name == "pmpc_paper_gated"
+            learner = ArtificialSystem(paper_learner(), interface=cfg.interface, dt_s=dt,
+                                       nominal=nominal)
+            pcfg = paper_pmpc_config(_pmpc_config(cfg, ModelSelection.GATE, train=True), gated)
+            if gated:  # the product's layers, as ``pmpc`` flies them (ablations included)
+                pcfg = replace(pcfg, ablate=frozenset(cfg.ablate))
+            out.append(MPCController(name, ParallelMPC(pcfg, nominal, learner, reference)))
         elif name == "oracle_mpc":
             def remodel(sim: Simulation) -> Any:
                 return nominal_model(cfg.interface, oracle_params(sim), dt)
@@ -317,6 +351,14 @@ def run_metrics(
     m["fallbacks"] = rec.fallbacks
     m["learned_fraction"] = float(np.mean(rec.learned_in_use))
     m["model_versions"] = int(np.max(rec.model_version)) if rec.model_version.size else 0
+    pos_err = np.linalg.norm(rec.state[:, layout.POS] - rec.reference[:, layout.POS], axis=1)
+    m.update(divergence(rec.t_s, pos_err, rec.on_ground, cfg.divergence_error_m,
+                        rec.sim_failure))
+    m["sim_failure"] = rec.sim_failure
+    m["t_end_s"] = float(rec.t_s[-1]) if rec.t_s.size else 0.0
+    # NED: the altitude above the ground plane (z_d = 0) is -z_d
+    m["min_altitude_m"] = (float(-np.max(rec.state[:, layout.Z_D])) + 0.0  # no -0.0
+                           if rec.t_s.size else None)
     return m
 
 
@@ -348,6 +390,9 @@ def run_experiment(
         if isinstance(ctl, MPCController):
             ctl.pmpc.close()
         rec.metrics = run_metrics(rec, schedule, cfg)
+        if isinstance(ctl, MPCController) and ctl.fit_log is not None:
+            rec.metrics["learner"] = ctl.fit_log.summary()
+            rec.metrics["counters"] = ctl.pmpc.counters()
         runs.append(rec)
         per[ctl.name] = rec.metrics
         log.info("%s: rmse full %.3f m", ctl.name, rec.metrics["rmse_m"]["full"] or math.nan)
@@ -366,70 +411,28 @@ def run_experiment(
         out_dir / "runs.npz",
         **{f"{r.controller}__{k}": getattr(r, k) for r in runs
            for k in ("t_s", "state", "reference", "u", "step_time_s", "mpc_time_s",
-                     "onestep_error_m")},
+                     "onestep_error_m", "on_ground", "learned_in_use")},
     )
     return summary
 
 
-def evaluate_targets(per: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """Return the issue #3 targets with measured ratios and pass/fail (None: not measurable)."""
-
-    def get(c: str, *keys: str) -> float | None:
-        v: Any = per.get(c)
-        for k in keys:
-            if not isinstance(v, dict):
-                return None
-            v = v.get(k)
-        return float(v) if isinstance(v, int | float) and math.isfinite(v) else None
-
-    def ratio(a: float | None, b: float | None) -> float | None:
-        return a / b if a is not None and b not in (None, 0.0) else None
-
-    t: dict[str, Any] = {}
-    pc = get("pmpc", "rmse_m", "post_change")
-    r = ratio(pc, get("nominal_mpc", "rmse_m", "post_change"))
-    t["post_change_vs_nominal"] = {"ratio": r, "target": 0.5, "ok": None if r is None else r <= 0.5}
-    fz = get("frozen_nn_mpc", "rmse_m", "post_change")
-    t["post_change_below_frozen"] = {"pmpc": pc, "frozen": fz,
-                                     "ok": None if pc is None or fz is None else pc < fz}
-    r = ratio(get("pmpc", "rmse_m", "full"), get("oracle_mpc", "rmse_m", "full"))
-    t["full_vs_oracle"] = {"ratio": r, "target": 1.3, "ok": None if r is None else r <= 1.3}
-    r = ratio(get("pmpc", "rmse_m", "post_disturbance"),
-              get("oracle_mpc", "rmse_m", "post_disturbance"))
-    t["post_disturbance_vs_oracle"] = {"ratio": r, "target": 1.5,
-                                       "ok": None if r is None else r <= 1.5}
-    conv = get("pmpc", "convergence_time_s")
-    t["convergence_s"] = {"value": conv, "target": 15.0, "ok": None if conv is None else conv <= 15}
-    for ev in ("change", "disturbance"):
-        v = get("pmpc", "recovery_time_s", ev)
-        t[f"recovery_{ev}_s"] = {"value": v, "target": 3.0, "ok": None if v is None else v <= 3.0}
-    p99 = get("pmpc", "step_time_ms", "p99")
-    t["step_p99_ms"] = {"value": p99, "target": 10.0, "ok": None if p99 is None else p99 <= 10}
-    return t
-
-
 def _results_md(cfg: ExperimentConfig, per: dict[str, dict[str, Any]],
                 targets: dict[str, Any]) -> str:
-    lines = [
-        f"# Reproduction of Qi et al. 2023, Sec. 4 — interface `{cfg.interface.value}`",
-        "",
-        f"Scenario `{cfg.scenario}`, reference `{cfg.trajectory}`, {cfg.duration_s:g} s, "
+    header = f"# Reproduction of Qi et al. 2023, Sec. 4 — interface `{cfg.interface.value}`"
+    extra = "".join(f", {k}={v}" for k, v in cfg.trajectory_params.items())
+    settings = (
+        f"Scenario `{cfg.scenario}`, reference `{cfg.trajectory}`{extra}, {cfg.duration_s:g} s, "
         f"seed {cfg.seed}, horizon N = {cfg.horizon}, controller {cfg.control_rate_hz:g} Hz, "
-        "physics 1 kHz. RMSE: true 3-D position error (m).",
-        "",
-        results_table(per),
-        "## Targets (issue #3)",
-        "",
-        "| target | measured | goal | met |",
-        "|---|---|---|---|",
-    ]
-    for name, t in targets.items():
-        measured = t.get("ratio", t.get("value", t.get("pmpc")))
-        goal = t.get("target", "< frozen")
-        ok = {True: "yes", False: "**no**", None: "—"}[t.get("ok")]
-        shown = "—" if measured is None else f"{measured:.3g}"
-        lines.append(f"| {name} | {shown} | {goal} | {ok} |")
-    return "\n".join(lines) + "\n"
+        f"physics 1 kHz; plant `{cfg.plant}`, limits `{cfg.limits}`, weights `{cfg.weights}`, "
+        f"sensor noise `{cfg.sensor_noise}`"
+        + (f" (estimator delay {cfg.estimator_delay_s:g} s)" if cfg.estimator_delay_s else "")
+        + (f", pmpc ablated: {', '.join(cfg.ablate)}" if cfg.ablate else "")
+        + ". RMSE: true 3-D position error (m); windows: full t >= 5 s, pre-change 5–10 s, "
+        "change transient 10–12 s, post-change 12–20 s, disturbance transient 20–23 s, "
+        "post-disturbance 23 s–end. Recovery: until the 1 s rolling error is back within "
+        "1.2x its level just before the event (— : never)."
+    )
+    return results_md(header, settings, per, targets)
 
 
 def machine_info() -> dict[str, Any]:

@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pmpc_offboard.algorithm.layout import POS, YAW, Interface
+from pmpc_offboard.service.events import EventLog
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import ControllerLog, TickRecord
 from pmpc_offboard.service.safety import (
@@ -156,6 +157,11 @@ def _float_or_nan(v: Any) -> float:
         return math.nan
 
 
+def _flag_names(flags: int) -> str:
+    """Return the names of the safety flags set, comma-separated."""
+    return ",".join(f.name for f in SafetyFlag if f.value and flags & f and f.name)
+
+
 def _status_name(status: Any) -> str:
     if status is None:
         return ""
@@ -262,6 +268,9 @@ class ControlLoop:
         self.last_state: AssembledState | None = None
         #: (trajectory time s, position m NED, reference position m NED) of every tracking tick.
         self.track_log: list[tuple[float, FloatArray, FloatArray]] = []
+        #: safety events: safety-filter spans, stale holds, the end of commanding (any part of
+        #: the daemon may add its own kinds)
+        self.events = EventLog()
 
     # -- mode -------------------------------------------------------------------------------
 
@@ -289,6 +298,8 @@ class ControlLoop:
         if self.off_reason is None:
             self.off_reason = reason
             log.warning("control loop: stop commanding (%s)", reason)
+            t = self.last_state.t_s if self.last_state is not None else math.nan
+            self.events.note(t, "stop_commanding", reason, self._traj_time(t))
         self._mode = LoopMode.OFF
         self._wake.set()
 
@@ -350,6 +361,7 @@ class ControlLoop:
             log.warning("telemetry fresh again: resume (%d stale holds so far)",
                         self.stats.stale_hold_ticks)
             self._stale = False
+            self.events.span("stale_hold", False, st.t_s)
         await self._tick(st, kind=str(self._mode))
 
     def _note_boundaries(self, lost: int) -> None:
@@ -406,6 +418,7 @@ class ControlLoop:
         self._send(safe.u, t)
         self._last_tick_wall = now
         self.stats.stale_hold_ticks += 1
+        self.events.span("stale_hold", True, t, "", self._traj_time(t))
         self._count_flags(safe.flags)
         self._record(st, x, t, "stale_hold", u, safe.u, int(safe.flags), None, 0.0, math.nan, False)
 
@@ -578,6 +591,7 @@ class ControlLoop:
         t_traj = self.plan.trajectory_time_s(t)
         if t_traj is not None:
             self.track_log.append((t_traj, x[POS].copy(), ref))
+        self.events.span("safety_filter", bool(safe.flags), t, _flag_names(safe.flags), t_traj)
         self._record(st, x, t, kind, u_raw, safe.u, int(safe.flags), res, step_s, latency, miss,
                      delay_s)
 
@@ -604,6 +618,9 @@ class ControlLoop:
             self._last_send_wall = self.clock()
         except Exception:
             log.exception("sending a setpoint failed")
+
+    def _traj_time(self, t_s: float) -> float | None:
+        return self.plan.trajectory_time_s(t_s) if math.isfinite(t_s) else None
 
     def _count_flags(self, flags: SafetyFlag) -> None:
         for f in SafetyFlag:

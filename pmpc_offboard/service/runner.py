@@ -56,6 +56,7 @@ from pmpc_offboard.replay.fit import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.controller_process import ControllerProcess
 from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.flight_figures import tracking_figure
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import ControllerLog, TlogRecorder
 from pmpc_offboard.service.safety import SafetyLimits
@@ -436,6 +437,9 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "stale_hold_ticks": st.stale_hold_ticks,
         # lockstep: samples left unanswered because the simulator was a step ahead
         "lockstep_resyncs": st.lockstep_resyncs,
+        # safety events in time order (safety filter spans, stale holds, end of commanding...)
+        "events": flight.loop.events.as_list(),
+        "events_dropped": flight.loop.events.dropped,
         "resumed": report.resumed,
         "stale_limit_hit": report.stale_limit_hit,
         "telemetry_dropped": dict(flight.assembler.dropped),
@@ -447,41 +451,12 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         pos = np.array([r[1] for r in flight.loop.track_log])
         ref = np.array([r[2] for r in flight.loop.track_log])
         out.update(tracking_metrics(t, pos, ref, schedule))
-        out["figures"] = _figures(flight.out_dir, t, pos, ref, schedule)
+        fig = tracking_figure(flight.out_dir, t, pos, ref, schedule, out["events"])
+        out["figures"] = [fig] if fig else []
     else:
         out["rmse_m"] = {}
         out["figures"] = []
     return out
-
-
-def _figures(out_dir: Path, t: np.ndarray, pos: np.ndarray, ref: np.ndarray,
-             schedule: PhaseSchedule) -> list[str]:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:  # pragma: no cover - matplotlib is a dependency
-        return []
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
-    axes[0].plot(ref[:, 1], ref[:, 0], "k--", label="reference")
-    axes[0].plot(pos[:, 1], pos[:, 0], "C0", label="vehicle")
-    axes[0].set_xlabel("east [m]")
-    axes[0].set_ylabel("north [m]")
-    axes[0].set_aspect("equal", adjustable="datalim")
-    axes[0].legend()
-    err = np.linalg.norm(pos - ref, axis=1)
-    axes[1].plot(t, err, "C0")
-    for ev in (schedule.change_t_s, schedule.disturbance_t_s):
-        if ev is not None:
-            axes[1].axvline(ev, color="r", ls=":")
-    axes[1].set_xlabel("trajectory time [s]")
-    axes[1].set_ylabel("position error [m]")
-    fig.tight_layout()
-    name = "tracking.png"
-    fig.savefig(out_dir / name, dpi=100)
-    plt.close(fig)
-    return [name]
 
 
 def _jsonable(v: Any) -> Any:

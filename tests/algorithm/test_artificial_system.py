@@ -170,6 +170,21 @@ def test_paper_config_is_the_paper_form() -> None:
         False,
         0.01,
     )
+    assert (cfg.features, cfg.phi) == ("raw", "sigmoid")  # T_k = [S, U]; Φ and Ψ sigmoid
+
+
+def test_sigmoid_phi_is_a_sigmoid_of_the_random_layer_under_the_sigmoid_psi(
+    train: PoolSnapshot,
+) -> None:
+    # GIVEN the paper's network fitted on flight data
+    sys_ = ArtificialSystem(LearnerConfig.paper(max_iterations=5))
+    sys_.fit(train)
+    net = sys_.model()._net
+    zn = np.random.default_rng(3).normal(0.0, 1.0, (7, net.w_in.shape[1]))
+    # THEN Ψ(Φ(z)) = σ(σ(W z + b)): every feature in (σ(0), σ(1)) = (0.5, 0.731)
+    psi = net.psi(zn)
+    np.testing.assert_allclose(psi, sigmoid(sigmoid(zn @ net.w_in.T + net.b_in)), rtol=1e-15)
+    assert psi.shape == (7, 64) and np.all((psi > 0.5) & (psi < 0.7311))
 
 
 def test_residual_target_needs_a_nominal_model() -> None:
@@ -422,8 +437,11 @@ def test_trim_input_of_a_learned_model_is_the_hover_input(train: PoolSnapshot) -
         (LearnerConfig(target="residual"), Interface.ATTITUDE),
         (LearnerConfig(thrust_features=False), Interface.RATES),
         (LearnerConfig(features="raw", target="state"), Interface.TORQUE),
+        (LearnerConfig(features="raw", target="state", phi="sigmoid", linear_skip=False),
+         Interface.TORQUE),
     ],
-    ids=["lstsq", "rls", "paper", "mlp", "residual", "rates-no-thrust-feat", "raw-state"],
+    ids=["lstsq", "rls", "paper", "mlp", "residual", "rates-no-thrust-feat", "raw-state",
+         "sigmoid-phi"],
 )
 def test_batched_jacobians_match_finite_differences(
     cfg: LearnerConfig, interface: Interface, train: PoolSnapshot
