@@ -366,10 +366,14 @@ def run_experiment(
     cfg: ExperimentConfig,
     out_dir: Path,
     progress: Callable[[str, float], None] | None = None,
+    *,
+    figures: bool = True,
+    save_runs: bool = True,
 ) -> dict[str, Any]:
     """Run every controller of ``cfg`` and write figures, ``results.md`` and ``summary.json``.
 
-    Returns the summary (also written to ``out_dir/summary.json``).
+    Returns the summary (also written to ``out_dir/summary.json``). ``figures`` False skips
+    the figures, ``save_runs`` False the time series (``runs.npz``): for many-seed studies.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     reference = _reference(cfg)
@@ -397,16 +401,18 @@ def run_experiment(
         per[ctl.name] = rec.metrics
         log.info("%s: rmse full %.3f m", ctl.name, rec.metrics["rmse_m"]["full"] or math.nan)
     events = [e for e in (schedule.change_t_s, schedule.disturbance_t_s) if e is not None]
-    figures = plot_runs(out_dir, runs, events)
+    drawn = plot_runs(out_dir, runs, events) if figures else []
     summary: dict[str, Any] = {
         "config": asdict(cfg),  # Interface is a StrEnum: JSON writes its value
         "machine": machine_info(),
         "controllers": per,
         "targets": evaluate_targets(per),
-        "figures": [p.name for p in figures],
+        "figures": [p.name for p in drawn],
     }
     (out_dir / "results.md").write_text(_results_md(cfg, per, summary["targets"]))
     write_summary(out_dir, summary)
+    if not save_runs:
+        return summary
     np.savez_compressed(
         out_dir / "runs.npz",
         **{f"{r.controller}__{k}": getattr(r, k) for r in runs
