@@ -1,8 +1,9 @@
 """The paper's own method in the reproduction, and what its learner did in flight.
 
 Two controllers of ``reproduce`` (and so of campaigns) fly the paper's artificial system
-(``LearnerConfig.paper()``: eq. (6) on T_k = [S_k, U_k], state target, Φ and Ψ sigmoid, output
-weights by the gradient rule (10) with l_m = 0.01, the stop test (11), the bound (18) checked):
+(``ExperimentConfig.paper_learner``, by default ``LearnerConfig.paper()``: eq. (6) on
+T_k = [S_k, U_k], state target, Φ and Ψ sigmoid, output weights by the gradient rule (10) with
+l_m = 0.01, the stop test (11), the bound (18) checked):
 
 - ``pmpc_paper``: Alg. 1–3 as written. Every control tick (Alg. 3 step 13) the learner runs
   eq. (10) on the experience pool until (11) holds or ``ITERATIONS_PER_TICK`` gradient steps
@@ -41,11 +42,6 @@ PAPER_CONTROLLERS: Final = ("pmpc_paper", "pmpc_paper_gated")
 #: Gradient steps of eq. (10) per control tick, when the stop test (11) does not end them
 #: first: 200 at 50 Hz is 10,000 steps per second of flight (≈ 13 ms per tick here).
 ITERATIONS_PER_TICK: Final = 200
-
-
-def paper_learner() -> LearnerConfig:
-    """Return the learner both controllers fly: the paper's artificial system."""
-    return LearnerConfig.paper()
 
 
 def paper_pmpc_config(base: PMPCConfig, gated: bool) -> PMPCConfig:

@@ -43,12 +43,19 @@ class RunRecord:
     sim_failure: str | None = None
 
 
-def _fmt(v: Any, digits: int = 3) -> str:
+def fmt_number(v: Any, digits: int = 3, spec: str = "f") -> str:
+    """Return ``v`` for a markdown table ("—" for None or NaN).
+
+    Floats get ``digits`` decimals (``spec`` 'f') or significant digits ('g').
+    """
     if v is None:
         return "—"
     if isinstance(v, float):
-        return "—" if math.isnan(v) else f"{v:.{digits}f}"
+        return "—" if math.isnan(v) else f"{v:.{digits}{spec}}"
     return str(v)
+
+
+_fmt = fmt_number
 
 
 def write_summary(out_dir: Path, summary: Mapping[str, Any]) -> Path:

@@ -58,7 +58,6 @@ from pmpc_offboard.experiment.closed_loop import (
 from pmpc_offboard.experiment.paper_method import (
     PAPER_CONTROLLERS,
     FitLog,
-    paper_learner,
     paper_pmpc_config,
 )
 from pmpc_offboard.experiment.report import (
@@ -134,6 +133,9 @@ class ExperimentConfig:
     #: layers of ``pmpc`` switched off (``parallel_mpc.ABLATIONS``: gate, transient_filter,
     #: trust_region, watchdog, delay_compensation)
     ablate: tuple[str, ...] = ()
+    #: the learner of ``pmpc_paper`` and ``pmpc_paper_gated``: the paper's (default), or a
+    #: table of fields over it (e.g. ``{target = "delta"}``) to find out what makes it fail
+    paper_learner: dict[str, Any] | str | LearnerConfig = "paper"
     #: state-estimate noise the controllers (and the autopilot) see: 'off' (the true state, the
     #: paper's setting) or 'px4' (``SensorNoise.px4``: 1 σ 2 cm, 5 cm/s, 0.5°, 0.02 rad/s white
     #: noise, seeded by ``seed``); metrics are always on the true state
@@ -164,6 +166,9 @@ class ExperimentConfig:
         plant_effects(self.plant)
         _reference(self)  # validates the trajectory and its parameters
         object.__setattr__(self, "learner", LearnerConfig.from_table(self.learner))
+        object.__setattr__(self, "paper_learner",
+                           LearnerConfig.from_table(self.paper_learner, default="paper",
+                                                    where="paper_learner"))
         if isinstance(self.ablate, str):
             raise ConfigError(f"ablate must be a list of layer names, got {self.ablate!r}")
         ablate = PMPCConfig(ablate=frozenset(self.ablate)).ablate
@@ -305,7 +310,8 @@ def build_controllers(
             out.append(MPCController(name, pm))
         elif name in PAPER_CONTROLLERS:
             gated = name == "pmpc_paper_gated"
-            learner = ArtificialSystem(paper_learner(), interface=cfg.interface, dt_s=dt,
+            assert isinstance(cfg.paper_learner, LearnerConfig)
+            learner = ArtificialSystem(cfg.paper_learner, interface=cfg.interface, dt_s=dt,
                                        nominal=nominal)
             pcfg = paper_pmpc_config(_pmpc_config(cfg, ModelSelection.GATE, train=True), gated)
             if gated:  # the product's layers, as ``pmpc`` flies them (ablations included)

@@ -12,7 +12,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from pmpc_offboard.experiment.report import results_table
+from pmpc_offboard.experiment.report import fmt_number, results_table
 
 #: (name, pmpc's figure, the baseline's, its figure, largest ratio) of the ratio targets
 _RATIOS: tuple[tuple[str, tuple[str, ...], str, float], ...] = (
@@ -150,11 +150,7 @@ def results_md(header: str, settings: str, per: Mapping[str, Mapping[str, Any]],
 
 
 def _fmt(v: Any, digits: int = 3) -> str:
-    if v is None:
-        return "—"
-    if isinstance(v, float):
-        return "—" if math.isnan(v) else f"{v:.{digits}g}"
-    return str(v)
+    return fmt_number(v, digits, "g")
 
 
 def _pair(spread: Any) -> str:

@@ -53,6 +53,10 @@ def test_both_controllers_fly_the_papers_learner():
     # the campaign's ablations act on the product's layers of the gated one only
     assert paper.pmpc.config.ablate == frozenset(ABLATIONS)
     assert gated.pmpc.config.ablate == frozenset({"watchdog"})
+    # AND a field of the paper's learner can be changed, to find out what makes it fail
+    cfg = ExperimentConfig(controllers=("pmpc_paper",), paper_learner={"target": "delta"})
+    (ctl,) = build_controllers(cfg, _reference(cfg), _new_sim(cfg, named_scenario("paper")))
+    assert ctl.pmpc.learner.config == LearnerConfig.paper(target="delta")
 
 
 def _report(converged: bool, stop: float, bound: float, cond: float) -> FitReport:
