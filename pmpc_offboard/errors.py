@@ -17,6 +17,10 @@ class LinkError(PmpcError):
     """A MAVLink link could not be opened or used (bad URI, port in use, serial missing)."""
 
 
+class UriError(ConfigError, LinkError):
+    """A link URI is malformed or names an unsupported scheme (a usage error about a link)."""
+
+
 class VehicleError(PmpcError):
     """The vehicle refused or did not answer a command (says what was attempted and the answer)."""
 

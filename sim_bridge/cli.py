@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Any
 
 from pmpc_offboard.errors import ConfigError, LinkError
+from pmpc_offboard.link.signing import SigningConfig, SigningMode, load_key
 
 from .impairments import ImpairmentConfig
-from .signing import SigningConfig, SigningMode, load_key
 from .telemetry import HomeConfig
 from .vehicle import LinkConfig, SimVehicle, VehicleConfig
 
@@ -76,14 +76,22 @@ def build_parser() -> argparse.ArgumentParser:
                           "the scenario line up as in the in-process reproduction)")
     run.add_argument("--home", default=None, metavar="LAT,LON,ALT",
                      help="geodetic origin (deg, deg, m AMSL); default PX4 SITL's Zurich")
-    sig = run.add_argument_group("signing (MAVLink 2)")
-    sig.add_argument("--signing-key-file", default=None, help="32-byte, hex or passphrase file")
-    sig.add_argument("--signing-key-env", default=None, help="environment variable with the key")
+    sig = run.add_argument_group(
+        "signing (MAVLink 2)",
+        "With a key, the chosen links sign every frame and drop unsigned (strict) or badly "
+        "signed, replayed and stale frames, counted by reason; a sender gets telemetry only "
+        "once a frame of it passed. A strict link without a key is refused.")
+    sig.add_argument("--signing-key-file", default=None, metavar="FILE",
+                     help="key file, mode 0600: 32 raw bytes, 64 hex digits or a passphrase")
+    sig.add_argument("--signing-key-env", default=None, metavar="VAR",
+                     help="environment variable with the key (hex or passphrase)")
     sig.add_argument("--signing", choices=[m.value for m in SigningMode],
                      default=SigningMode.ALLOW_UNSIGNED.value,
-                     help="receive policy of signed links (default %(default)s: MAVSDK can't sign)")
-    sig.add_argument("--signing-links", default="all",
-                     help="comma-separated link names to sign (offboard, gcs, linkN) or 'all'")
+                     help="receive policy of signed links (default %(default)s: MAVSDK can't "
+                          "sign); strict needs a key")
+    sig.add_argument("--signing-links", default=None, metavar="NAMES",
+                     help="comma-separated link names to sign (offboard, gcs, linkN) or 'all' "
+                          "(default all); needs a key")
     imp = run.add_argument_group("link impairments (both directions, every link)")
     imp.add_argument("--loss", type=float, default=0.0, help="packet loss probability 0..1")
     imp.add_argument("--latency", type=float, default=0.0, help="[s] one-way latency")
@@ -127,6 +135,31 @@ def build_scenario(args: argparse.Namespace) -> Any:
     return scenario
 
 
+def _signing_key(args: argparse.Namespace) -> bytes | None:
+    """Return the key of --signing-key-file / --signing-key-env; fail closed without one."""
+    if args.signing_key_file or args.signing_key_env:
+        return load_key(args.signing_key_file, args.signing_key_env)
+    if args.signing == SigningMode.STRICT:
+        raise ConfigError("--signing strict needs a signing key: give --signing-key-file FILE "
+                          "(mode 0600) or --signing-key-env VAR")
+    if args.signing_links is not None:
+        raise ConfigError("--signing-links needs a signing key: give --signing-key-file FILE "
+                          "(mode 0600) or --signing-key-env VAR")
+    return None
+
+
+def _signed_links(args: argparse.Namespace, names: list[str]) -> set[str]:
+    """Return the names of the links to sign; an unknown name is an error naming the valid ones."""
+    text = "all" if args.signing_links is None else str(args.signing_links)
+    chosen = {n.strip() for n in text.split(",") if n.strip()}
+    unknown = sorted(chosen - set(names) - {"all"})
+    if unknown or not chosen:
+        bad = ", ".join(repr(n) for n in unknown) if unknown else repr(text)
+        raise ConfigError(f"--signing-links: unknown link name {bad} "
+                          f"(links: {', '.join(names)}, or all)")
+    return set(names) if "all" in chosen else chosen
+
+
 def build_config(args: argparse.Namespace) -> VehicleConfig:
     """Return the :class:`VehicleConfig` of parsed ``run`` arguments (ConfigError if invalid)."""
     impair = ImpairmentConfig(loss=args.loss, latency_s=args.latency, jitter_s=args.jitter,
@@ -139,15 +172,13 @@ def build_config(args: argparse.Namespace) -> VehicleConfig:
     for i, text in enumerate(args.link):
         uri, _, profile = text.partition(",")
         specs.append((uri, f"link{i + 2}", profile or "normal"))
-    key = None
-    if args.signing_key_file or args.signing_key_env:
-        key = load_key(args.signing_key_file, args.signing_key_env)
-    chosen = {n.strip() for n in str(args.signing_links).split(",")}
+    key = _signing_key(args)
+    chosen = _signed_links(args, [name for _, name, _ in specs])
     links = []
     for idx, (uri, name, profile) in enumerate(specs):
         signing = None
-        if key is not None and ("all" in chosen or name in chosen):
-            signing = SigningConfig(key, SigningMode(args.signing), link_id=idx)
+        if key is not None and name in chosen:
+            signing = SigningConfig.for_mode(key, args.signing, link_id=idx)
         links.append(LinkConfig(uri, name, profile, signing, impair, impair))
     home = HomeConfig(*_floats(args.home, 3, "--home")) if args.home else HomeConfig()
     return VehicleConfig(

@@ -2,6 +2,9 @@
 
 It plays the ground-station / companion side: one UDP socket, a pymavlink ``MAVLink`` codec
 (optionally signing), a queue of received messages and helpers for COMMAND_LONG / COMMAND_ACK.
+With a key it signs what it sends and checks what it receives with
+``pmpc_offboard.link.signing``, but keeps every frame (a test must see a wrong-key vehicle):
+each message's ``_signed`` says whether it verified, :attr:`MavClient.checks` counts outcomes.
 """
 
 from __future__ import annotations
@@ -16,8 +19,8 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import VehicleError
-
-from .signing import signing_timestamp_now
+from pmpc_offboard.link.reader import FrameReader
+from pmpc_offboard.link.signing import Check, SigningConfig, SigningState
 
 
 class _Proto(asyncio.DatagramProtocol):
@@ -47,17 +50,23 @@ class MavClient:
         key: bytes | None = None,
         history: int = 20000,
         parse: bool = True,
+        link_id: int = 0,
+        signing_timestamp: int | None = None,
     ) -> None:
         self.remote = remote
         self.bind_port = bind_port
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.mav.robust_parsing = True
+        #: signing state (None: unsigned client); ``signing_timestamp`` injects its clock
+        self.signing: SigningState | None = None
         if key is not None:
-            self.mav.signing.secret_key = key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = signing_timestamp_now()
-            # sign what we send, but read anything (a test client must see a wrong-key vehicle)
-            self.mav.signing.allow_unsigned_callback = lambda _mav, _msg_id: True
+            cfg = SigningConfig(key, link_id=link_id, allow_unsigned=True)
+            self.signing = SigningState(cfg, timestamp=signing_timestamp)
+            self.signing.attach(self.mav)
+        #: signing outcome of every frame received (with a key), by Check value
+        self.checks: Counter[str] = Counter()
+        #: drops of the keyless parser (bad_crc, truncated...), by reason
+        self.drops: Counter[str] = Counter()
+        self._reader = FrameReader(None, self._count_drop, "MavClient")
         self._transport: asyncio.DatagramTransport | None = None
         # one bounded queue per message type: waiting for a rare COMMAND_ACK never wades
         # through thousands of queued telemetry messages
@@ -98,7 +107,11 @@ class MavClient:
         if not self.parse:
             return
         now = time.monotonic()
-        for msg in self.mav.parse_buffer(data) or []:
+        for msg, _ in self._reader.read(data, datagram=True):
+            if self.signing is not None:
+                check = self.signing.check(msg.get_msgbuf())
+                self.checks[check] += 1
+                msg._signed = check is Check.SIGNED
             mtype = msg.get_type()
             self.counts[mtype] += 1
             self.received.append((now, msg))
@@ -109,6 +122,9 @@ class MavClient:
             ev = self._events.get(mtype)
             if ev is not None:
                 ev.set()
+
+    def _count_drop(self, reason: str) -> None:
+        self.drops[reason] += 1
 
     def send_bytes(self, data: bytes) -> None:
         """Send raw bytes (one datagram) to the vehicle."""

@@ -1,14 +1,16 @@
-"""Byte links of the simulated vehicle: URI parsing and asyncio UDP/TCP endpoints.
+"""Byte links of the simulated vehicle: asyncio UDP/TCP endpoints for the URIs it serves.
 
 A link moves raw bytes between the vehicle and its *peers* (the clients that talk to it). It knows
-nothing about MAVLink. Three kinds, chosen by URI like PX4 SITL / MAVSDK:
+nothing about MAVLink. Three kinds, chosen by URI (parsed by ``pmpc_offboard.link.uri``) like PX4
+SITL / MAVSDK:
 
-- ``udpin://HOST:PORT``   bind HOST:PORT and reply to every address that sends to it;
+- ``udpin://HOST:PORT``   bind HOST:PORT and hand up what any address sends to it;
 - ``udpout://HOST:PORT``  send to HOST:PORT from a local socket (bound to ``?bind=LOCAL_PORT``,
-  default an ephemeral port, as PX4 SITL sends from 14580 to 14540), and also reply to whoever
-  talks to that socket;
+  default an ephemeral port, as PX4 SITL sends from 14580 to 14540), and also hand up whatever
+  reaches that socket;
 - ``tcpin://HOST:PORT``   listen on HOST:PORT; every accepted connection is a peer.
 
+Which senders become peers that receive telemetry is the vehicle's decision (``sim_bridge.peers``).
 Port 0 binds an ephemeral port; the bound address is :attr:`Link.local_address` once open.
 """
 
@@ -18,14 +20,14 @@ import asyncio
 import itertools
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Final
-from urllib.parse import parse_qs, urlsplit
 
-from pmpc_offboard.errors import ConfigError, LinkError
+from pmpc_offboard.errors import LinkError
+from pmpc_offboard.link.uri import Endpoint, parse_uri
 
 _LOG = logging.getLogger(__name__)
 
+#: The URI schemes the simulator serves.
 SCHEMES: Final = ("udpin", "udpout", "tcpin")
 
 #: (host, port) of a UDP peer, or ("tcp", n) for the n-th accepted TCP connection.
@@ -34,58 +36,15 @@ PeerKey = tuple[str, int]
 ReceiveCallback = Callable[[PeerKey, bytes], None]
 
 
-@dataclass(frozen=True)
-class LinkUri:
-    """A parsed link URI (``scheme://host:port[?bind=P]``)."""
-
-    scheme: str
-    host: str
-    port: int
-    #: Local port for ``udpout`` (0 = ephemeral); ignored by the other schemes.
-    bind_port: int = 0
-
-    def __post_init__(self) -> None:
-        if self.scheme not in SCHEMES:
-            raise ConfigError(f"link uri: scheme {self.scheme!r} is not one of {SCHEMES}")
-        if not self.host:
-            raise ConfigError("link uri: host is empty")
-        if not 0 <= self.port <= 65535:
-            raise ConfigError(f"link uri: port {self.port} out of range 0..65535")
-        if not 0 <= self.bind_port <= 65535:
-            raise ConfigError(f"link uri: bind port {self.bind_port} out of range 0..65535")
-        if self.scheme == "udpout" and self.port == 0:
-            raise ConfigError("link uri: udpout needs a destination port")
-
-    def __str__(self) -> str:
-        q = f"?bind={self.bind_port}" if self.scheme == "udpout" and self.bind_port else ""
-        return f"{self.scheme}://{self.host}:{self.port}{q}"
-
-
-def parse_link_uri(uri: str) -> LinkUri:
-    """Return the :class:`LinkUri` of ``uri``; raise ConfigError naming what is wrong."""
-    if not isinstance(uri, str) or "://" not in uri:
-        raise ConfigError(f"link uri: {uri!r} is not of the form scheme://host:port")
-    parts = urlsplit(uri)
-    try:
-        port = parts.port
-    except ValueError as exc:
-        raise ConfigError(f"link uri: {uri!r} has a bad port") from exc
-    if port is None:
-        raise ConfigError(f"link uri: {uri!r} has no port")
-    bind = 0
-    query = parse_qs(parts.query)
-    if "bind" in query:
-        try:
-            bind = int(query["bind"][-1])
-        except ValueError as exc:
-            raise ConfigError(f"link uri: {uri!r} has a bad bind port") from exc
-    return LinkUri(parts.scheme, parts.hostname or "", port, bind)
+def parse_link_uri(uri: str) -> Endpoint:
+    """Return the :class:`Endpoint` of a simulator link URI (UriError naming what is wrong)."""
+    return parse_uri(uri, SCHEMES)
 
 
 class Link:
     """One byte link; subclasses implement the transport. Never opens anything in __init__."""
 
-    def __init__(self, uri: LinkUri, on_receive: ReceiveCallback) -> None:
+    def __init__(self, uri: Endpoint, on_receive: ReceiveCallback) -> None:
         self.uri = uri
         self._on_receive = on_receive
         #: Bytes and datagrams in/out, and send errors (ICMP refused etc.).
@@ -138,7 +97,7 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 class UdpLink(Link):
     """``udpin`` / ``udpout`` link on one UDP socket: replies go out from the receiving socket."""
 
-    def __init__(self, uri: LinkUri, on_receive: ReceiveCallback) -> None:
+    def __init__(self, uri: Endpoint, on_receive: ReceiveCallback) -> None:
         super().__init__(uri, on_receive)
         self._transport: asyncio.DatagramTransport | None = None
         self._local: tuple[str, int] = ("", 0)
@@ -197,7 +156,7 @@ class TcpServerLink(Link):
 
     def __init__(
         self,
-        uri: LinkUri,
+        uri: Endpoint,
         on_receive: ReceiveCallback,
         on_disconnect: Callable[[PeerKey], None] | None = None,
     ) -> None:
@@ -272,7 +231,7 @@ class TcpServerLink(Link):
 
 
 def make_link(
-    uri: LinkUri | str,
+    uri: Endpoint | str,
     on_receive: ReceiveCallback,
     on_disconnect: Callable[[PeerKey], None] | None = None,
 ) -> Link:

@@ -24,9 +24,20 @@ Simulation time drives every time field and every stream rate. Three pacings:
 Physics runs in 1 ms steps (the Simulation's ``physics_dt_s``) batched between telemetry events, on
 the event loop.
 
+Receiving
+---------
+Each sender's bytes go through its own keyless parser and, on a signed link, the link's
+:class:`pmpc_offboard.link.signing.SigningState` (verify first, then the timestamp, then record).
+A sender gets nothing back until one of its frames has passed every check (``sim_bridge.peers``).
+SETUP_SIGNING is obeyed only in a frame whose signature verified, as PX4 does; the key it carries
+is used from the next frame on, on every signed link, and is never logged.
+
 Drops are counted by reason in :attr:`SimVehicle.stats` (``drops``): ``bad_data``, ``bad_crc``,
-``truncated``, ``bad_signature``, ``unsigned``, ``wrong_target``, ``non_finite``,
-``rejected_setpoint``, ``unknown_message``, ``rx_impairment``.
+``bad_length``, ``bad_header``, ``truncated``, ``unknown_message``; signing: ``unsigned``,
+``bad_signature``, ``replay``, ``old_timestamp``, ``too_many_streams``; ``not_a_peer`` (accepted
+unsigned by a strict link's exceptions but from a sender that is not a peer),
+``untrusted_setup_signing``, ``setup_signing_refused``; ``wrong_target``, ``non_finite``,
+``rejected_setpoint``, ``rx_impairment``.
 """
 
 from __future__ import annotations
@@ -47,12 +58,14 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import ConfigError, InputError, LinkError
 from pmpc_offboard.frames import body_rates_from_euler_rates, quat_from_euler
+from pmpc_offboard.link.signing import DROP_CHECKS, Check, SigningConfig, SigningState
+from pmpc_offboard.link.uri import Endpoint
 
 from .autopilot import Autopilot, FlightMode
 from .impairments import Impairment, ImpairmentConfig
-from .links import Link, LinkUri, PeerKey, make_link, parse_link_uri
+from .links import Link, PeerKey, make_link, parse_link_uri
 from .params import ParamStore, ParamType, decode_wire, encode_wire
-from .signing import SigningConfig, apply_signing, frame_is_signed, is_forged
+from .peers import Peer, PeerTable
 from .sim import Simulation
 from .streams import PROFILES, StreamScheduler
 from .telemetry import HomeConfig, TelemetryEncoder, VehicleSnapshot
@@ -110,7 +123,7 @@ class LinkConfig:
             raise ConfigError(f"link.profile: {self.profile!r} is not one of {sorted(PROFILES)}")
 
     @property
-    def parsed(self) -> LinkUri:
+    def parsed(self) -> Endpoint:
         """Return the parsed URI."""
         return parse_link_uri(self.uri)
 
@@ -208,6 +221,8 @@ class VehicleStatus:
     links: tuple[tuple[str, int, float], ...]
     #: Per link: (name, {message type: Hz over the last second}), all peers together.
     stream_rates_hz: tuple[tuple[str, dict[str, float]], ...] = ()
+    #: Frames dropped by signing so far, by reason (only the reasons that occurred).
+    signing_drops: tuple[tuple[str, int], ...] = ()
 
     def line(self) -> str:
         """Return the status as one console line."""
@@ -223,20 +238,9 @@ class VehicleStatus:
             top = sorted(rates.get(name, {}).items(), key=lambda kv: -kv[1])[:3]
             streams = ",".join(f"{_SHORT.get(k, k[:6])}:{v:.0f}" for k, v in top)
             parts.append(f"{name}:{peers}p {rate:4.0f}msg/s[{streams}]")
+        if self.signing_drops:
+            parts.append("sig-drops[" + ",".join(f"{k}:{n}" for k, n in self.signing_drops) + "]")
         return " ".join(parts)
-
-
-class _Peer:
-    """One client of a link: its MAVLink codec (seq, signing) and its stream rates."""
-
-    def __init__(self, key: PeerKey, mav: Any, streams: StreamScheduler, fixed: bool) -> None:
-        self.key = key
-        self.mav = mav
-        self.streams = streams
-        self.fixed = fixed
-        self.last_rx_wall_s = -math.inf
-        self.client_sysid = 0
-        self.client_compid = 0
 
 
 class _LinkState:
@@ -245,7 +249,12 @@ class _LinkState:
         self.config = config
         self.name = config.name or f"link{index}"
         self.link: Link | None = None
-        self.peers: dict[PeerKey, _Peer] = {}
+        #: one signing state (key, replay timestamps per stream) for the whole link, as PX4 has
+        #: per MAVLink channel: a frame replayed from another address is still a replay
+        self.signing = SigningState(config.signing) if config.signing is not None else None
+        #: admitted peers and candidates (set up by SimVehicle); ``peers`` are the admitted ones
+        self.table: PeerTable | None = None
+        self.peers: dict[PeerKey, Peer] = {}
         self.rx_imp = Impairment(config.rx_impairment, seed * 1000 + 2 * index)
         self.tx_imp = Impairment(config.tx_impairment, seed * 1000 + 2 * index + 1)
         self.opened_wall_s = 0.0
@@ -256,9 +265,6 @@ class _LinkState:
         self.tx_by_type: Counter[str] = Counter()
         self.rates_hz: dict[str, float] = {}
         self._tx_by_type_prev: Counter[str] = Counter()
-        #: one signing state (keys, replay timestamps per stream) for the whole link, as PX4 has
-        #: per MAVLink channel: a frame replayed from another address is still a replay
-        self.signing_state: Any = None
 
 
 def _transition(result: Any) -> int:
@@ -294,6 +300,10 @@ class SimVehicle:
         self._links = [
             _LinkState(i, lc, self.config.seed) for i, lc in enumerate(self.config.links)
         ]
+        for ls in self._links:
+            ls.table = PeerTable(ls.name, ls.signing, functools.partial(self._packer, ls),
+                                 functools.partial(self._streams, ls), self._drop)
+            ls.peers = ls.table.peers
         self._encoder = TelemetryEncoder(self.config.sysid, self.config.compid, self.config.home)
         self.params = ParamStore(
             self._initial_params(), on_change=self._param_changed, read_only=_READ_ONLY_PARAMS
@@ -331,7 +341,7 @@ class SimVehicle:
                 opened.append(ls.link)
                 ls.opened_wall_s = loop.time()
                 for key in ls.link.fixed_peers:
-                    self._add_peer(ls, key, fixed=True)
+                    self._table(ls).add_fixed(key)
         except LinkError:
             for link in opened:
                 await link.close()
@@ -353,6 +363,8 @@ class SimVehicle:
         for ls in self._links:
             if ls.link is not None:
                 await ls.link.close()
+        if self.signing_drops():
+            _LOG.info("sim vehicle: frames dropped by signing: %s", dict(self.signing_drops()))
         self._started = False
 
     async def __aenter__(self) -> SimVehicle:
@@ -371,6 +383,14 @@ class SimVehicle:
         """Return the configured stream rates (msg id -> Hz) of every peer of a link."""
         return {k: p.streams.rates_hz() for k, p in self._links[link_index].peers.items()}
 
+    def candidates(self, link_index: int) -> tuple[PeerKey, ...]:
+        """Return the senders of a link that are not peers (yet): they get nothing back."""
+        return self._table(self._links[link_index]).candidates
+
+    def link_signing(self, link_index: int) -> SigningState | None:
+        """Return the signing state of a link (None: unsigned), e.g. for its clock and counts."""
+        return self._links[link_index].signing
+
     def status(self) -> VehicleStatus:
         """Return the current :class:`VehicleStatus`."""
         snap = self.snapshot()
@@ -382,7 +402,12 @@ class SimVehicle:
             (float(snap.pos_ned_m[0]), float(snap.pos_ned_m[1]), float(snap.pos_ned_m[2])),
             tuple((ls.name, len(ls.peers), ls.tx_rate_hz) for ls in self._links),
             tuple((ls.name, dict(ls.rates_hz)) for ls in self._links),
+            self.signing_drops(),
         )
+
+    def signing_drops(self) -> tuple[tuple[str, int], ...]:
+        """Return the frames dropped by signing so far, by reason (reasons that occurred)."""
+        return tuple((str(c), self.stats.drops[c]) for c in DROP_CHECKS if self.stats.drops[c])
 
     async def _run(self) -> None:
         try:
@@ -558,7 +583,7 @@ class SimVehicle:
 
     # ------------------------------------------------------------------ sending
 
-    def _send(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _send(self, ls: _LinkState, peer: Peer, msg: Any) -> None:
         try:
             data = bytes(msg.pack(peer.mav))
         except Exception:  # a struct error here is a bug in an encoder: log, keep flying
@@ -600,22 +625,29 @@ class SimVehicle:
 
     # ------------------------------------------------------------------ receiving
 
-    def _add_peer(self, ls: _LinkState, key: PeerKey, fixed: bool = False) -> _Peer:
+    def _packer(self, ls: _LinkState) -> Any:
         mav = mavlink.MAVLink(None, srcSystem=self.config.sysid, srcComponent=self.config.compid)
-        mav.robust_parsing = True
-        if ls.signing_state is None:
-            apply_signing(mav, ls.config.signing)
-            ls.signing_state = mav.signing
-        else:
-            mav.signing = ls.signing_state
-        sched = StreamScheduler(PROFILES[ls.config.profile], float(self.simulation.t_s))
-        peer = _Peer(key, mav, sched, fixed)
-        ls.peers[key] = peer
-        _LOG.info("link %s: new peer %s", ls.name, key)
-        return peer
+        if ls.signing is not None:
+            ls.signing.attach(mav)
+        return mav
+
+    def _streams(self, ls: _LinkState) -> StreamScheduler:
+        return StreamScheduler(PROFILES[ls.config.profile], float(self.simulation.t_s))
+
+    @staticmethod
+    def _table(ls: _LinkState) -> PeerTable:
+        assert ls.table is not None
+        return ls.table
 
     def _peer_gone(self, ls: _LinkState, key: PeerKey) -> None:
-        ls.peers.pop(key, None)
+        self._table(ls).forget(key)
+
+    def inject(self, link_index: int, peer: PeerKey, data: bytes) -> None:
+        """Process ``data`` as if ``peer`` had sent it on link ``link_index`` (tests, fuzzing).
+
+        The same path as bytes from the socket, impairments included.
+        """
+        self._on_receive(self._links[link_index], peer, data)
 
     def _on_receive(self, ls: _LinkState, key: PeerKey, data: bytes) -> None:
         if not ls.rx_imp.config.active:
@@ -632,31 +664,24 @@ class SimVehicle:
                 self._later(delay, self._process, ls, key, data)
 
     def _process(self, ls: _LinkState, key: PeerKey, data: bytes) -> None:
-        peer = ls.peers.get(key) or self._add_peer(ls, key)
-        peer.last_rx_wall_s = asyncio.get_running_loop().time()
-        mav = peer.mav
-        try:
-            msgs = mav.parse_buffer(data) or []
-        except Exception:  # robust parsing should not raise; never let bytes kill the loop
-            msgs = []
-            self.stats.drops["bad_data"] += 1
-            self._reset_parser(mav)
-        if key[0] != "tcp" and mav.buf_len() > 0:
-            # A datagram holds whole frames: a partial one left over is a truncated frame.
-            self.stats.drops["truncated"] += 1
-            self._reset_parser(mav)
-        for msg in msgs:
+        table = self._table(ls)
+        peer = table.sender(key)
+        now = asyncio.get_running_loop().time()
+        if not peer.admitted:
+            peer.last_rx_wall_s = now
+        # checked one by one as handled: a SETUP_SIGNING's key applies to the very next frame
+        for msg, check in peer.reader.read(data, datagram=key[0] != "tcp"):
+            if not peer.admitted:
+                if not table.admits(check):
+                    self._drop("not_a_peer", msg.get_type())
+                    continue
+                table.admit(peer)
+            peer.last_rx_wall_s = now
             try:
-                self._handle(ls, peer, msg)
+                self._handle(ls, peer, msg, check)
             except Exception:
                 _LOG.exception("link %s: handling %s failed", ls.name, msg.get_type())
                 self.stats.drops["handler_error"] += 1
-
-    @staticmethod
-    def _reset_parser(mav: Any) -> None:
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
 
     def _drop(self, reason: str, detail: str = "") -> None:
         self.stats.drops[reason] += 1
@@ -668,53 +693,60 @@ class SimVehicle:
             self.config.compid,
         )
 
-    def _handle(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _handle(self, ls: _LinkState, peer: Peer, msg: Any, check: Check | None) -> None:
         mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            reason = str(getattr(msg, "reason", ""))
-            if "signature" in reason:
-                self._drop("bad_signature" if frame_is_signed(msg.data) else "unsigned", reason)
-            elif "CRC" in reason:
-                self._drop("bad_crc", reason)
-            else:
-                self._drop("bad_data", reason)
-            return
-        if mtype.startswith("UNKNOWN"):
-            self._drop("unknown_message", mtype)
-            return
-        if ls.config.signing is not None and is_forged(msg):
-            self._drop("bad_signature", mtype)  # allow_unsigned still refuses wrong keys
-            return
         peer.client_sysid, peer.client_compid = msg.get_srcSystem(), msg.get_srcComponent()
-        handler = self._HANDLERS.get(mtype)
         self.stats.rx[mtype] += 1
+        if mtype == "SETUP_SIGNING":
+            self._on_setup_signing(ls, peer, msg, check)
+            return
+        handler = self._HANDLERS.get(mtype)
         if handler is not None:
             handler(self, ls, peer, msg)
 
+    def _on_setup_signing(self, ls: _LinkState, peer: Peer, msg: Any, check: Check | None) -> None:
+        """Install the key of a SETUP_SIGNING whose own signature verified (as PX4 does)."""
+        if ls.signing is None or check is not Check.SIGNED:
+            self._drop("untrusted_setup_signing", f"from {peer.key} on link {ls.name}")
+            return
+        if not self._targets_me(msg.target_system, msg.target_component):
+            self._drop("wrong_target", "SETUP_SIGNING")
+            return
+        key = bytes(msg.secret_key)
+        timestamp = int(msg.initial_timestamp)
+        if key == bytes(32) and timestamp == 0:
+            # PX4 lets a signed blank key switch signing off; a strict link here stays strict
+            self._drop("setup_signing_refused", f"blank key from {peer.key}: signing stays on")
+            return
+        for other in self._links:  # one key for the vehicle, as PX4 keeps one for its links
+            if other.signing is not None:
+                other.signing.install_key(key, timestamp)
+        _LOG.info("link %s: signing key replaced by SETUP_SIGNING from %s", ls.name, peer.key)
+
     # ------------------------------------------------------------------ commands
 
-    def _ack(self, ls: _LinkState, peer: _Peer, command: int, result: int) -> None:
+    def _ack(self, ls: _LinkState, peer: Peer, command: int, result: int) -> None:
         self.stats.acks[(command, result)] += 1
         msg = self._encoder.mav.command_ack_encode(
             command, result, 0, 0, peer.client_sysid, peer.client_compid
         )
         self._send(ls, peer, msg)
 
-    def _on_command_long(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _on_command_long(self, ls: _LinkState, peer: Peer, msg: Any) -> None:
         if not self._targets_me(msg.target_system, msg.target_component):
             self._drop("wrong_target", f"COMMAND_LONG {msg.command} for {msg.target_system}")
             return
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         self._command(ls, peer, int(msg.command), p)
 
-    def _on_command_int(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _on_command_int(self, ls: _LinkState, peer: Peer, msg: Any) -> None:
         if not self._targets_me(msg.target_system, msg.target_component):
             self._drop("wrong_target", f"COMMAND_INT {msg.command}")
             return
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7, msg.z)
         self._command(ls, peer, int(msg.command), p)
 
-    def _command(self, ls: _LinkState, peer: _Peer, command: int, p: tuple[float, ...]) -> None:
+    def _command(self, ls: _LinkState, peer: Peer, command: int, p: tuple[float, ...]) -> None:
         result, follow = self.command_result(command, p, peer)
         self._ack(ls, peer, command, result)
         for m in follow:
@@ -722,7 +754,7 @@ class SimVehicle:
         self._after_change()
 
     def command_result(
-        self, command: int, p: tuple[float, ...], peer: _Peer | None = None
+        self, command: int, p: tuple[float, ...], peer: Peer | None = None
     ) -> tuple[int, list[Any]]:
         """Run one MAV_CMD (params p1..p7); return (MAV_RESULT, messages to send after the ACK)."""
         sim = self.simulation
@@ -784,7 +816,7 @@ class SimVehicle:
         self._drop("wrong_target", msg.get_type())
         return False
 
-    def _on_set_attitude_target(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _on_set_attitude_target(self, ls: _LinkState, peer: Peer, msg: Any) -> None:
         if not self._setpoint_target_ok(msg):
             return
         mask = int(msg.type_mask)
@@ -813,7 +845,7 @@ class SimVehicle:
             return
         self._lockstep_setpoint(ls)
 
-    def _on_set_position_target_local_ned(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _on_set_position_target_local_ned(self, ls: _LinkState, peer: Peer, msg: Any) -> None:
         if not self._setpoint_target_ok(msg):
             return
         mask = int(msg.type_mask)
@@ -855,7 +887,7 @@ class SimVehicle:
             return
         self._lockstep_setpoint(ls)
 
-    def _on_set_actuator_control_target(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _on_set_actuator_control_target(self, ls: _LinkState, peer: Peer, msg: Any) -> None:
         if not self._setpoint_target_ok(msg):
             return
         if int(msg.group_mlx) != 0:
@@ -880,19 +912,19 @@ class SimVehicle:
 
     # ------------------------------------------------------------------ small protocols
 
-    def _on_timesync(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _on_timesync(self, ls: _LinkState, peer: Peer, msg: Any) -> None:
         if int(msg.tc1) == 0:  # a request: answer with our (simulation) clock in ns
             now_ns = max(1, int(self.simulation.t_s * 1e9))  # tc1 = 0 would read as a request
             self._send(ls, peer, self._encoder.mav.timesync_encode(now_ns, int(msg.ts1)))
 
-    def _on_ping(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _on_ping(self, ls: _LinkState, peer: Peer, msg: Any) -> None:
         if int(msg.target_system) == 0:
             reply = self._encoder.mav.ping_encode(
                 int(msg.time_usec), int(msg.seq), msg.get_srcSystem(), msg.get_srcComponent()
             )
             self._send(ls, peer, reply)
 
-    def _on_mission_request_list(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _on_mission_request_list(self, ls: _LinkState, peer: Peer, msg: Any) -> None:
         # No mission, fence or rally storage: answer "0 items" so a ground station's download
         # at connect completes instead of retrying (QGroundControl does this).
         if not self._targets_me(msg.target_system, msg.target_component):
@@ -909,14 +941,14 @@ class SimVehicle:
             self.params.count, self.params.index(name),
         )
 
-    def _on_param_request_list(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _on_param_request_list(self, ls: _LinkState, peer: Peer, msg: Any) -> None:
         if not self._targets_me(msg.target_system, msg.target_component):
             self._drop("wrong_target", "PARAM_REQUEST_LIST")
             return
         for name in self.params.names:
             self._send(ls, peer, self._param_value(name))
 
-    def _on_param_request_read(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _on_param_request_read(self, ls: _LinkState, peer: Peer, msg: Any) -> None:
         if not self._targets_me(msg.target_system, msg.target_component):
             self._drop("wrong_target", "PARAM_REQUEST_READ")
             return
@@ -927,7 +959,7 @@ class SimVehicle:
             return
         self._send(ls, peer, self._param_value(name))
 
-    def _on_param_set(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+    def _on_param_set(self, ls: _LinkState, peer: Peer, msg: Any) -> None:
         if not self._targets_me(msg.target_system, msg.target_component):
             self._drop("wrong_target", "PARAM_SET")
             return
@@ -973,12 +1005,9 @@ class SimVehicle:
                 sent = ls.tx_by_type - ls._tx_by_type_prev
                 ls.rates_hz = {k: float(v) for k, v in sent.items()}
                 ls._tx_by_type_prev = Counter(ls.tx_by_type)
-                for key, peer in list(ls.peers.items()):
-                    if not peer.fixed and now - peer.last_rx_wall_s > self.config.peer_timeout_s:
-                        del ls.peers[key]
-                        _LOG.info("link %s: peer %s timed out", ls.name, key)
+                self._table(ls).expire(now, self.config.peer_timeout_s)
 
-    _HANDLERS: Final[dict[str, Callable[[SimVehicle, _LinkState, _Peer, Any], None]]] = {
+    _HANDLERS: Final[dict[str, Callable[[SimVehicle, _LinkState, Peer, Any], None]]] = {
         "COMMAND_LONG": _on_command_long,
         "COMMAND_INT": _on_command_int,
         "SET_ATTITUDE_TARGET": _on_set_attitude_target,

@@ -1,45 +1,43 @@
 """MAVLink transport: a URI becomes an asyncio link that moves whole, checked MAVLink 2 frames.
 
-Supported URIs (MAVSDK spelling, DESIGN.md "Layout"):
+URIs (``pmpc_offboard.link.uri``): ``udpin://HOST:PORT`` listens and replies to the peer it has
+admitted (PX4 SITL's offboard link: ``udpin://0.0.0.0:14540``); ``udpout://HOST:PORT[?bind=P]``
+sends to HOST:PORT and receives only that peer's replies; ``tcpin://HOST:PORT`` listens (the
+newest accepted connection is the peer); ``tcpout://HOST:PORT`` connects once (losing the
+connection closes the link: the caller's supervisor decides); ``serial:///dev/ttyACM0:921600``
+is a POSIX tty (termios, raw 8N1).
 
-- ``udpin://HOST:PORT``  listen on HOST:PORT, reply to the last peer that sent a *valid* frame
-  (PX4 SITL's offboard link: ``udpin://0.0.0.0:14540``). ``udpin://:PORT`` is refused like MAVSDK.
-- ``udpout://HOST:PORT`` send to HOST:PORT, receive only that peer's replies.
-- ``tcpin://HOST:PORT``  listen; the newest accepted connection is the peer.
-- ``tcpout://HOST:PORT`` connect once; losing the connection closes the link (no automatic
-  reconnect: the caller's supervisor decides).
-- ``serial:///dev/ttyACM0:921600`` a POSIX tty (termios, raw 8N1), baud optional (57600).
-
-Bytes from the asyncio protocols feed one robust pymavlink parser (``robust_parsing = True``):
-garbage, bad CRCs, bad signatures and truncated datagrams are *counted by reason* in
-:class:`LinkStats`, never raised (STYLE.md principle 4). Decoded frames go to a bounded queue; a
-full queue drops the new frame and counts ``queue_full``. A frame hook sees every valid frame in
-and out (raw bytes and a wall-clock µs timestamp) for the ``.tlog`` recorder.
-
-MAVLink 2 signing (:class:`SigningConfig`): the key comes from a 0600 file or an environment
-variable and is never logged or shown in ``repr``.
+Bytes from the asyncio protocols feed one :class:`~pmpc_offboard.link.reader.FrameReader`:
+garbage, bad CRCs, truncated datagrams and frames that fail MAVLink 2 signing
+(``pmpc_offboard.link.signing``: unsigned, bad signature, replay, old timestamp, too many
+streams) are *counted by reason* in :class:`LinkStats`, never raised. A udpin sender becomes the
+peer only with a frame that passed every check (on a signed link: a verified signature).
+Decoded frames go to a bounded queue; a full queue drops the new frame and counts
+``queue_full``. A frame hook sees every valid frame in and out (raw bytes and a wall-clock µs
+timestamp) for the ``.tlog`` recorder, except SETUP_SIGNING, which carries a key.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import hashlib
 import logging
 import os
-import stat
 import termios
 import time
 import tty
 from collections import Counter
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
-from enum import StrEnum
 from typing import Any, Final, Literal
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import LinkError
+from pmpc_offboard.link.drops import DropReason
+from pmpc_offboard.link.reader import FrameReader
+from pmpc_offboard.link.signing import SETUP_SIGNING_ID, SigningConfig, SigningState
+from pmpc_offboard.link.uri import BAUDS, DEFAULT_URI, Endpoint, parse_uri
 
 __all__ = [
     "DEFAULT_URI",
@@ -57,198 +55,16 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-#: PX4 SITL's offboard link (PX4_MAVLINK.md).
-DEFAULT_URI: Final = "udpin://0.0.0.0:14540"
 #: MAV_COMP_ID_ONBOARD_COMPUTER.
 DEFAULT_SRC_COMPONENT: Final = 191
-DEFAULT_SERIAL_BAUD: Final = 57600
-#: Seconds between the Unix epoch and 2015-01-01, the MAVLink 2 signing epoch.
-_SIGNING_EPOCH_UNIX_S: Final = 1_420_070_400
 
-Scheme = Literal["udpin", "udpout", "tcpin", "tcpout", "serial"]
-_SCHEMES: Final = ("udpin", "udpout", "tcpin", "tcpout", "serial")
 Direction = Literal["in", "out"]
 #: Called with (direction, raw frame bytes, wall-clock time in µs since the Unix epoch).
 FrameHook = Callable[[Direction, bytes, int], None]
 
-_BAUDS: Final = {
-    b: getattr(termios, f"B{b}")
-    for b in (
-        9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
-        1000000, 1500000, 2000000, 3000000,
-    )
-    if hasattr(termios, f"B{b}")
-}
-
-
-class DropReason(StrEnum):
-    """Why a frame (or a decoded message) was dropped; the key of :attr:`LinkStats.drops`."""
-
-    BAD_DATA = "bad_data"  # bytes that are not a MAVLink frame (bad prefix, garbage)
-    BAD_HEADER = "bad_header"  # unknown incompat flags
-    BAD_LENGTH = "bad_length"  # payload length inconsistent with the header
-    BAD_CRC = "bad_crc"
-    BAD_SIGNATURE = "bad_signature"  # wrong key, replayed timestamp, or unsigned on a strict link
-    TRUNCATED = "truncated"  # a datagram ended inside a frame
-    UNKNOWN_MESSAGE = "unknown_message"  # message id not in the common dialect
-    QUEUE_FULL = "queue_full"  # receiver too slow: new frame dropped
-    NOT_CONNECTED = "not_connected"  # send with no peer yet (udpin, tcpin) or after a TCP loss
-    SEND_ERROR = "send_error"  # the OS refused the write
-    CLOSED = "closed"  # send after close()
-    # Counted by the codec / PX4 layers into the same stats:
-    NON_FINITE = "non_finite"
-    OUT_OF_RANGE = "out_of_range"
-    UNSUPPORTED_FRAME = "unsupported_frame"  # e.g. ODOMETRY in a frame the codec does not convert
-    FOREIGN_SOURCE = "foreign_source"  # telemetry from a sysid/compid other than the autopilot
-    DUPLICATE = "duplicate"  # timestamped telemetry with the same time as the last one
-    REORDERED = "reordered"  # timestamped telemetry older than the last one (UDP reordering)
-    SUBSCRIBER_FULL = "subscriber_full"
-
 
 class LinkClosed(LinkError):
     """The link was closed while (or before) receiving."""
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """A parsed link URI: where to listen or connect.
-
-    ``host``/``port`` are set for the network schemes, ``device``/``baud`` for ``serial``.
-    """
-
-    scheme: Scheme
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 0
-
-    @property
-    def uri(self) -> str:
-        """Return the canonical URI string of this endpoint."""
-        if self.scheme == "serial":
-            return f"serial://{self.device}:{self.baud}"
-        host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"{self.scheme}://{host}:{self.port}"
-
-
-def _parse_port(text: str, uri: str, *, allow_zero: bool) -> int:
-    if not text.isdigit():
-        raise LinkError(f"link URI {uri!r}: port {text!r} is not a number")
-    port = int(text)
-    lo = 0 if allow_zero else 1
-    if not lo <= port <= 65535:
-        raise LinkError(f"link URI {uri!r}: port {port} out of range {lo}..65535")
-    return port
-
-
-def parse_uri(uri: str) -> Endpoint:
-    """Return the :class:`Endpoint` of a link URI; raise :class:`LinkError` naming what is wrong.
-
-    Listening schemes accept port 0 (the OS picks one; read :attr:`MavlinkLink.local_address`).
-    """
-    if not isinstance(uri, str) or "://" not in uri:
-        raise LinkError(
-            f"link URI {uri!r} has no scheme: write e.g. {DEFAULT_URI} "
-            f"(schemes: {', '.join(_SCHEMES)})"
-        )
-    scheme, rest = uri.split("://", 1)
-    if scheme not in _SCHEMES:
-        raise LinkError(
-            f"link URI {uri!r}: unknown scheme {scheme!r} (use one of {', '.join(_SCHEMES)})"
-        )
-    if scheme == "serial":
-        if not rest.startswith("/"):
-            raise LinkError(f"link URI {uri!r}: serial device must be an absolute path, e.g. "
-                            "serial:///dev/ttyACM0:921600")
-        device, baud = rest, DEFAULT_SERIAL_BAUD
-        head, sep, tail = rest.rpartition(":")
-        if sep and tail.isdigit():
-            device, baud = head, int(tail)
-        elif sep:
-            raise LinkError(f"link URI {uri!r}: baud rate {tail!r} is not a number")
-        if baud not in _BAUDS:
-            raise LinkError(f"link URI {uri!r}: baud rate {baud} not supported "
-                            f"(one of {sorted(_BAUDS)})")
-        return Endpoint("serial", device=device, baud=baud)
-    if rest.startswith("["):  # [IPv6]:port
-        host, sep, port_text = rest[1:].partition("]:")
-        if not sep:
-            raise LinkError(f"link URI {uri!r}: write an IPv6 address as [addr]:port")
-    else:
-        host, sep, port_text = rest.rpartition(":")
-        if not sep:
-            raise LinkError(f"link URI {uri!r}: missing ':PORT', e.g. {scheme}://0.0.0.0:14540")
-    if not host:
-        hint = "0.0.0.0" if scheme in ("udpin", "tcpin") else "127.0.0.1"
-        raise LinkError(f"link URI {uri!r}: empty host; write {scheme}://{hint}:{port_text}")
-    if "/" in host or " " in host:
-        raise LinkError(f"link URI {uri!r}: bad host {host!r}")
-    port = _parse_port(port_text, uri, allow_zero=scheme in ("udpin", "tcpin"))
-    return Endpoint(scheme, host=host, port=port)  # type: ignore[arg-type]
-
-
-@dataclass(frozen=True)
-class SigningConfig:
-    """MAVLink 2 signing of one link: a 32-byte secret key (never shown), link id, policy.
-
-    ``allow_unsigned``: ``False`` drops every unsigned or badly signed frame (strict), ``True``
-    accepts them (needed for MAVSDK peers, which cannot sign), or a set of message ids accepted
-    unsigned (e.g. ``{0}`` for HEARTBEAT only).
-    """
-
-    key: bytes = field(repr=False)
-    link_id: int = 0
-    sign_outgoing: bool = True
-    allow_unsigned: bool | frozenset[int] = False
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.key, bytes) or len(self.key) != 32:
-            raise LinkError("SigningConfig.key must be 32 bytes")
-        if not 0 <= self.link_id <= 255:
-            raise LinkError(f"SigningConfig.link_id {self.link_id} out of range 0..255")
-        if not isinstance(self.allow_unsigned, bool):
-            object.__setattr__(self, "allow_unsigned", frozenset(self.allow_unsigned))
-
-    def __repr__(self) -> str:
-        return (f"SigningConfig(key=<32 bytes hidden>, link_id={self.link_id}, "
-                f"sign_outgoing={self.sign_outgoing}, allow_unsigned={self.allow_unsigned!r})")
-
-    @staticmethod
-    def key_from_text(text: str) -> bytes:
-        """Return the 32-byte key of a text: 64 hex digits as is, else SHA-256 of the passphrase.
-
-        The passphrase rule is MAVProxy's ``signing setup``, so keys agree with it.
-        """
-        s = text.strip()
-        if not s:
-            raise LinkError("signing key is empty")
-        if len(s) == 64:
-            with contextlib.suppress(ValueError):
-                return bytes.fromhex(s)
-        return hashlib.sha256(s.encode("utf-8")).digest()
-
-    @classmethod
-    def from_file(cls, path: str | os.PathLike[str], **kw: Any) -> SigningConfig:
-        """Return a config with the key read from a file that only its owner may read (0600)."""
-        try:
-            st = os.stat(path)
-        except OSError as exc:
-            raise LinkError(f"signing key file {os.fspath(path)!r}: {exc.strerror}") from exc
-        if stat.S_IMODE(st.st_mode) & 0o077:
-            raise LinkError(f"signing key file {os.fspath(path)!r} is readable by group/others "
-                            f"(mode {stat.S_IMODE(st.st_mode):04o}); chmod 600 it")
-        with open(path, "rb") as fh:
-            raw = fh.read()
-        key = raw if len(raw) == 32 else cls.key_from_text(raw.decode("utf-8", errors="strict"))
-        return cls(key=key, **kw)
-
-    @classmethod
-    def from_env(cls, var: str = "PMPC_MAVLINK_KEY", **kw: Any) -> SigningConfig:
-        """Return a config with the key from environment variable ``var`` (hex or passphrase)."""
-        text = os.environ.get(var)
-        if text is None:
-            raise LinkError(f"signing key environment variable {var} is not set")
-        return cls(key=cls.key_from_text(text), **kw)
 
 
 @dataclass
@@ -279,19 +95,6 @@ class LinkStats:
         }
 
 
-def _classify_bad_data(reason: str) -> DropReason:
-    r = reason.lower()
-    if "crc" in r:
-        return DropReason.BAD_CRC
-    if "signature" in r:
-        return DropReason.BAD_SIGNATURE
-    if "length" in r or "bad message of type" in r:
-        return DropReason.BAD_LENGTH
-    if "incompat" in r:
-        return DropReason.BAD_HEADER
-    return DropReason.BAD_DATA
-
-
 _CLOSED: Final = object()
 
 
@@ -301,11 +104,12 @@ class _Datagram(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
         link = self._link
-        if link.feed(data, datagram=True) and (
-            link.peer_system is None or link.peer_system in link._fed_systems
-        ):
-            # udpin replies to the sender; with ``peer_system`` only to one that speaks for
-            # that system, so a stray (or hostile) frame from elsewhere cannot redirect setpoints
+        link.feed(data, datagram=True)
+        admitting = link._admitting_systems
+        if admitting and (link.peer_system is None or link.peer_system in admitting):
+            # udpin replies to the sender of a frame that passed every check (signed link: a
+            # verified signature); with ``peer_system`` only to one that speaks for that system,
+            # so a stray (or hostile) frame from elsewhere cannot redirect setpoints
             link._peer = addr
 
     def error_received(self, exc: Exception) -> None:
@@ -324,7 +128,7 @@ class _Stream(asyncio.Protocol):
         old = self._link._stream
         self.transport = transport
         self._link._stream = self
-        self._link._reset_parser()
+        self._link._reader.reset()
         if old is not None and old is not self and old.transport is not None:
             _log.info("%s: new TCP peer replaces the previous one", self._link.endpoint.uri)
             old.transport.close()
@@ -373,11 +177,13 @@ class MavlinkLink:
         self.endpoint = endpoint
         self.stats = LinkStats()
         self.frame_hook = frame_hook
-        self._signing = signing
+        #: the link's signing state (None: unsigned link); its counts go to summary.json
+        self.signing = SigningState(signing) if signing is not None else None
+        # packs (and signs) what we send; the reader parses keyless and checks signatures itself
         self._mav = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
-        self._mav.robust_parsing = True
-        if signing is not None:
-            self._setup_signing(signing)
+        if self.signing is not None:
+            self.signing.attach(self._mav)
+        self._reader = FrameReader(self.signing, self.stats.count_drop, endpoint.uri)
         self._queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=queue_size)
         self._closed = False
         self._opened = False
@@ -385,7 +191,8 @@ class MavlinkLink:
         #: udpin: only a datagram carrying a valid frame from this MAVLink system id may become
         #: the peer (None: any sender). ``Px4Client`` sets it to its target system.
         self.peer_system: int | None = None
-        self._fed_systems: set[int] = set()
+        #: system ids whose frames in the last fed bytes may make their sender the udpin peer
+        self._admitting_systems: set[int] = set()
         self._udp: asyncio.DatagramTransport | None = None
         self._stream: _Stream | None = None
         self._server: asyncio.Server | None = None
@@ -444,8 +251,12 @@ class MavlinkLink:
                     lambda: _Datagram(self), local_addr=(ep.host, ep.port))
                 self._udp = tr
             elif ep.scheme == "udpout":
+                local = None
+                if ep.bind_port:
+                    loopback = ep.host in ("127.0.0.1", "localhost", "::1")
+                    local = ("127.0.0.1" if loopback else "0.0.0.0", ep.bind_port)
                 tr, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagram(self), remote_addr=(ep.host, ep.port))
+                    lambda: _Datagram(self), local_addr=local, remote_addr=(ep.host, ep.port))
                 self._udp = tr
                 self._peer = (ep.host, ep.port)
             elif ep.scheme == "tcpin":
@@ -474,7 +285,7 @@ class MavlinkLink:
                 raise LinkError(f"cannot open {ep.uri}: {ep.device} is not a tty")
             tty.setraw(fd)
             attrs = termios.tcgetattr(fd)
-            speed = _BAUDS[ep.baud]
+            speed = BAUDS[ep.baud]
             attrs[4] = attrs[5] = speed  # ispeed, ospeed
             attrs[2] = (attrs[2] | termios.CLOCAL | termios.CREAD) & ~termios.CRTSCTS
             termios.tcsetattr(fd, termios.TCSANOW, attrs)
@@ -531,27 +342,6 @@ class MavlinkLink:
         await asyncio.sleep(0)  # let the transports run their close callbacks
 
     # -- receive ----------------------------------------------------------------------------
-    def _setup_signing(self, cfg: SigningConfig) -> None:
-        s = self._mav.signing
-        s.secret_key = cfg.key
-        s.link_id = cfg.link_id
-        s.sign_outgoing = cfg.sign_outgoing
-        # 10 µs units since 2015-01-01 (MAVLink 2 signing); must not go backwards across restarts.
-        s.timestamp = int((time.time() - _SIGNING_EPOCH_UNIX_S) * 100_000)
-        allow = cfg.allow_unsigned
-        if allow is True:
-            s.allow_unsigned_callback = lambda _mav, _msg_id: True
-        elif allow is False:
-            s.allow_unsigned_callback = None
-        else:
-            ids = frozenset(allow)
-            s.allow_unsigned_callback = lambda _mav, msg_id: msg_id in ids
-
-    def _reset_parser(self) -> None:
-        self._mav.buf = bytearray()
-        self._mav.buf_index = 0
-        self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-
     def feed(self, data: bytes, *, datagram: bool = False) -> int:
         """Parse bytes as if received; queue valid frames, count the rest by reason.
 
@@ -562,28 +352,16 @@ class MavlinkLink:
         if self._closed:
             return 0
         self.stats.bytes_in += len(data)
-        try:
-            msgs = self._mav.parse_buffer(data) or []
-        except Exception as exc:  # robust parsing should never raise; never let it kill the loop
-            _log.warning("%s: parser raised %r; resynchronising", self.endpoint.uri, exc)
-            self.stats.count_drop(DropReason.BAD_DATA)
-            self._reset_parser()
-            return 0
         valid = 0
-        self._fed_systems.clear()
-        for msg in msgs:
-            msg_id = msg.get_msgId()
-            if msg_id == mavlink.MAVLINK_MSG_ID_BAD_DATA:
-                self.stats.count_drop(_classify_bad_data(str(getattr(msg, "reason", ""))))
-                continue
-            if isinstance(msg, mavlink.MAVLink_unknown):
-                self.stats.count_drop(DropReason.UNKNOWN_MESSAGE)
-                continue
-            if self._signing is not None and self._forged(msg):
-                self.stats.count_drop(DropReason.BAD_SIGNATURE)
+        self._admitting_systems.clear()
+        for msg, check in self._reader.read(data, datagram=datagram):
+            if msg.get_msgId() == SETUP_SIGNING_ID:
+                # a key sent over the link: the daemon takes its key only from its configuration
+                self.stats.count_drop(DropReason.SETUP_SIGNING)
                 continue
             valid += 1
-            self._fed_systems.add(int(msg.get_srcSystem()))
+            if self.signing is None or self.signing.admits_peer(check):  # type: ignore[arg-type]
+                self._admitting_systems.add(int(msg.get_srcSystem()))
             self.stats.frames_in += 1
             if self.frame_hook is not None:
                 self._call_hook("in", bytes(msg.get_msgbuf()))
@@ -591,24 +369,7 @@ class MavlinkLink:
                 self._queue.put_nowait(msg)
             except asyncio.QueueFull:
                 self.stats.count_drop(DropReason.QUEUE_FULL)
-        if datagram and self._mav.buf_len() > 0:
-            # A datagram carries whole frames; a tail is a truncated frame that must not swallow
-            # the start of the next datagram.
-            self.stats.count_drop(DropReason.TRUNCATED)
-            self._reset_parser()
         return valid
-
-    @staticmethod
-    def _forged(msg: Any) -> bool:
-        """Return True for a frame that carries a signature which did not verify.
-
-        pymavlink asks ``allow_unsigned_callback`` for badly *signed* frames too, so a link that
-        accepts unsigned frames would otherwise accept forged ones.
-        """
-        buf = msg.get_msgbuf()
-        signed = (len(buf) > 2 and buf[0] == mavlink.PROTOCOL_MARKER_V2
-                  and bool(buf[2] & mavlink.MAVLINK_IFLAG_SIGNED))
-        return signed and not getattr(msg, "_signed", False)
 
     def _call_hook(self, direction: Direction, frame: bytes) -> None:
         assert self.frame_hook is not None
@@ -691,7 +452,7 @@ class MavlinkLink:
             return False
         self.stats.frames_out += 1
         self.stats.bytes_out += len(buf)
-        if self.frame_hook is not None:
+        if self.frame_hook is not None and msg.get_msgId() != SETUP_SIGNING_ID:
             self._call_hook("out", buf)
         return True
 

@@ -3,8 +3,10 @@
 :class:`FrameFuzzer` makes seeded datagrams of each :class:`FrameKind`: random bytes, valid
 frames with a flipped bit, truncated frames, bad CRCs, valid frames carrying NaN / inf or
 out-of-range fields, frames for another system, unknown message ids, duplicated and reordered
-copies of real frames. ``vehicle_frames`` target the vehicle (setpoints and commands a PX4 must
-refuse), ``telemetry_frames`` target the offboard side (telemetry a controller must refuse).
+copies of real frames, and (for signed links only) correctly framed frames of the legitimate
+sender whose signature was made without the key. ``vehicle_frames`` target the vehicle (setpoints
+and commands a PX4 must refuse), ``telemetry_frames`` target the offboard side (telemetry a
+controller must refuse).
 
 Every kind is built so that the receiver *must* drop it (or, for DUPLICATE / REORDERED, must
 gain nothing from it): an injected frame never takes control of the vehicle. pymavlink is used
@@ -22,6 +24,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import ConfigError
+from pmpc_offboard.link.signing import SigningConfig, SigningState
 
 
 class FrameKind(StrEnum):
@@ -38,6 +41,8 @@ class FrameKind(StrEnum):
     UNKNOWN_MESSAGE = "unknown_message"
     DUPLICATE = "duplicate"
     REORDERED = "reordered"
+    #: signed without the key: only a signed link drops it (not in the kind lists below)
+    FORGED_SIGNATURE = "forged_signature"
 
 
 #: kinds a receiver must drop outright (no valid frame reaches the application)
@@ -85,6 +90,8 @@ class FrameFuzzer:
         self.target = (target_system, target_component)
         self._mav = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
         self._foreign = mavlink.MAVLink(None, srcSystem=foreign_system, srcComponent=1)
+        # packs forged signed frames: the sender's ids, a fresh wrong key for every frame
+        self._forger = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
         self._history: list[bytes] = []
 
     # -- packing ---------------------------------------------------------------------------
@@ -238,6 +245,57 @@ class FrameFuzzer:
                 self._ms(), 30.0, 0.0, -50.0, 0.0, 0.0, 0.0)
         return self.pack(msg, self._foreign)
 
+    # -- forged signatures -----------------------------------------------------------------
+    def harmful_vehicle_message(self) -> Any:
+        """Return a message that would hurt a flight if a vehicle obeyed it."""
+        ts, tc = self.target
+        choice = self.rng.randrange(4)
+        if choice == 0:  # forced disarm (in the air: the vehicle falls)
+            return mavlink.MAVLink_command_long_message(
+                ts, tc, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0, 21196.0, 0, 0, 0, 0, 0)
+        if choice == 1:  # land now
+            return mavlink.MAVLink_command_long_message(
+                ts, tc, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, _NAN, _NAN, _NAN)
+        if choice == 2:  # full thrust, 30° roll
+            return mavlink.MAVLink_set_attitude_target_message(
+                self._ms(), ts, tc, 0b111, [0.966, 0.259, 0.0, 0.0], 0.0, 0.0, 0.0, 1.0)
+        return mavlink.MAVLink_set_position_target_local_ned_message(  # fly away
+            self._ms(), ts, tc, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1101_1111_1000,
+            50.0, 50.0, -20.0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+    def harmful_telemetry_message(self) -> Any:
+        """Return telemetry that would hurt a flight if a controller believed it."""
+        choice = self.rng.randrange(3)
+        if choice == 0:  # armed, POSCTL: a pilot took over
+            return mavlink.MAVLink_heartbeat_message(2, 12, 129 | 128, 3 << 16, 4, 3)
+        if choice == 1:  # 30 m off
+            return mavlink.MAVLink_local_position_ned_message(
+                self._ms(), 30.0, -30.0, -5.0, 5.0, 0.0, 0.0)
+        return mavlink.MAVLink_attitude_quaternion_message(  # upside down
+            self._ms(), 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0])
+
+    def forged_signature(self, *, telemetry: bool = False, link_id: int = 0,
+                         now: int = 0) -> bytes:
+        """Return a correctly framed frame of the legitimate sender that fails signing.
+
+        Valid CRC, the sender's system/component ids, signing link ``link_id`` and a timestamp
+        from 2 min before to 10 min after ``now`` (10 µs units since 2015-01-01): what an
+        attacker who sees the traffic but lacks the key can send. It is signed with a fresh
+        random key, or carries random signature bytes. Half the frames carry harmful content.
+        """
+        if self.rng.random() < 0.5:
+            msg = self.harmful_telemetry_message() if telemetry else self.harmful_vehicle_message()
+        else:
+            raw = self.valid_telemetry_frame() if telemetry else self.valid_vehicle_frame()
+            msg = self._mav.decode(bytearray(raw))
+        wrong = SigningConfig(self.rng.randbytes(32), link_id=link_id)
+        ts = max(0, now + self.rng.randrange(-12_000_000, 60_000_000))
+        SigningState(wrong, timestamp=ts).attach(self._forger)
+        frame = bytearray(self.pack(msg, self._forger))
+        if self.rng.random() < 0.5:
+            frame[-6:] = self.rng.randbytes(6)
+        return bytes(frame)
+
     # -- duplicates / reordering -----------------------------------------------------------
     def remember(self, frame: bytes, keep: int = 64) -> None:
         """Record a real frame of the link (raw material for DUPLICATE / REORDERED)."""
@@ -277,6 +335,8 @@ class FrameFuzzer:
             return self.wrong_target()
         if kind is FrameKind.WRONG_SOURCE:
             return self.wrong_source()
+        if kind is FrameKind.FORGED_SIGNATURE:
+            return self.forged_signature(telemetry=telemetry)
         if kind is FrameKind.DUPLICATE:
             return self.duplicate()
         return self.reordered()

@@ -196,7 +196,6 @@ def hold_setpoint(pos_ned_m: Any, vel_ned_m_s: Any, hover_thrust: float) -> tupl
 async def run_soak(config: SoakConfig | None = None) -> SoakReport:
     """Fly the pair, fuzz both ends, and return the :class:`SoakReport` (module docstring)."""
     from sim_bridge import physics
-    from sim_bridge.signing import SigningConfig as SimSigning
     from sim_bridge.sim import Simulation
     from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
@@ -218,7 +217,7 @@ async def run_soak(config: SoakConfig | None = None) -> SoakReport:
     sim.reset(x0, in_air=True)
     hover = physics.hover_thrust_norm(sim.airframe)
     lc = LinkConfig(f"udpout://127.0.0.1:{ctl_port}", "offboard", "onboard",
-                    signing=SimSigning(SOAK_KEY) if cfg.signed else None)
+                    signing=SigningConfig(SOAK_KEY) if cfg.signed else None)
     client = Px4Client(link)
     loop = asyncio.get_running_loop()
     errors: list[float] = []

@@ -10,7 +10,8 @@ supervisor is done (or fails) the group is cancelled, the logs are flushed and
 
 ``vehicle_uri=None`` starts the built-in simulator (``sim_bridge.vehicle.SimVehicle``) on free
 loopback ports and flies it; its scenario clock starts at ``track_start_s`` so the flight and the
-in-process reproduction see the same events at the same trajectory times.
+in-process reproduction see the same events at the same trajectory times. With a signing key the
+simulator's offboard link uses the same key, strict, like a vehicle provisioned with it.
 """
 
 from __future__ import annotations
@@ -41,7 +42,8 @@ from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.config import dataclass_from_dict
 from pmpc_offboard.errors import ConfigError, LinkError, PmpcError, VehicleError
 from pmpc_offboard.link.px4 import Px4Client
-from pmpc_offboard.link.transport import MavlinkLink, SigningConfig, open_link
+from pmpc_offboard.link.signing import KEY_ENV_VAR, SigningConfig
+from pmpc_offboard.link.transport import MavlinkLink, open_link
 from pmpc_offboard.metrics import PhaseSchedule, percentiles_ms, tracking_metrics
 from pmpc_offboard.replay.fit import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.service.control_loop import ControlLoop
@@ -64,7 +66,7 @@ log = logging.getLogger(__name__)
 #: [s] default vehicle time of the track start on the built-in simulator (take-off done by then).
 SIM_TRACK_START_S = 8.0
 #: Environment variable holding the MAVLink 2 signing key (hex or passphrase).
-SIGNING_KEY_ENV = "PMPC_MAVLINK_KEY"
+SIGNING_KEY_ENV = KEY_ENV_VAR
 #: Fraction of the control period a step may take before the previous setpoint is resent in its
 #: place (issue #7 item 3: no gap in the stream longer than one period).
 STEP_BUDGET_FRACTION = 0.8
@@ -337,7 +339,8 @@ class Flight:
                 try:
                     await self.client.wait_heartbeat(self.cfg.connect_timeout_s)
                 except VehicleError as exc:
-                    raise LinkError(f"no vehicle answered: {exc}") from exc
+                    hint = _signing_hint(self.client.link.stats.drops)
+                    raise LinkError(f"no vehicle answered: {exc}{hint}") from exc
                 await self.vehicle.request_streams(self.cfg.rate_hz)
                 report = await self.supervisor.run()
                 if self.task_failure and not report.reason:
@@ -431,6 +434,8 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "stale_limit_hit": report.stale_limit_hit,
         "telemetry_dropped": dict(flight.assembler.dropped),
         "link": flight.client.link.stats.as_dict(),
+        # MAVLink 2 signing of the daemon's link (None: unsigned): frames verified, drops by reason
+        "signing": _signing_summary(flight.client.link),
         "wall_time_s": time.monotonic() - flight.t_wall_start,
     }
     if flight.loop.track_log:
@@ -443,6 +448,21 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         out["rmse_m"] = {}
         out["figures"] = []
     return out
+
+
+def _signing_hint(drops: dict[str, int]) -> str:
+    """Return why a signed link heard no vehicle, from its drop counts ('' if not signing)."""
+    if drops.get("bad_signature", 0):
+        return "; the vehicle's frames are signed with another key"
+    if drops.get("unsigned", 0):
+        return ("; the vehicle's frames are unsigned: provision the key on it (SETUP_SIGNING "
+                "over a trusted link) or fly without a signing key")
+    return ""
+
+
+def _signing_summary(link: Any) -> dict[str, Any] | None:
+    state = getattr(link, "signing", None)
+    return None if state is None else state.summary()
 
 
 def _figures(out_dir: Path, t: np.ndarray, pos: np.ndarray, ref: np.ndarray,
@@ -489,7 +509,7 @@ def _jsonable(v: Any) -> Any:
 
 @contextlib.asynccontextmanager
 async def _builtin_simulator(
-    cfg: FlightConfig, daemon_port: int, hooks: SimHooks
+    cfg: FlightConfig, daemon_port: int, hooks: SimHooks, signing: SigningConfig | None = None
 ) -> AsyncIterator[Any]:
     from sim_bridge.scenario import named_scenario
     from sim_bridge.sim import Simulation
@@ -498,7 +518,9 @@ async def _builtin_simulator(
     target = daemon_port
     if hooks.relay is not None:
         target = await hooks.relay(daemon_port)
-    links = [LinkConfig(f"udpout://127.0.0.1:{target}", "offboard", "onboard")]
+    # the daemon's key, strict: unsigned and wrongly signed frames never reach the autopilot
+    sim_signing = None if signing is None else SigningConfig(signing.key)
+    links = [LinkConfig(f"udpout://127.0.0.1:{target}", "offboard", "onboard", sim_signing)]
     if hooks.gcs_port is not None:
         links.append(LinkConfig(f"udpout://127.0.0.1:{hooks.gcs_port}", "gcs", "normal"))
     sim = Simulation(scenario=named_scenario(cfg.scenario, seed=cfg.seed), seed=cfg.seed)
@@ -570,7 +592,7 @@ async def fly(
 
                 assert link.local_address is not None
                 vehicle = await stack.enter_async_context(
-                    _builtin_simulator(cfg, int(link.local_address[1]), hooks))
+                    _builtin_simulator(cfg, int(link.local_address[1]), hooks, signing))
                 home_alt = float(vehicle.config.home.alt_m)
                 params = nominal_params_of(vehicle.simulation)
             client = Px4Client(link)
@@ -649,9 +671,10 @@ def add_fly_arguments(p: Any) -> None:
                    help="warm-start the learner from a checkpoint: a flight's DIR/model.ckpt or "
                         "`replay --mode fit`'s model.npz")
     p.add_argument("--signing-key", metavar="FILE",
-                   help="sign every frame with MAVLink 2 signing, key from FILE (mode 0600: raw "
-                        "32 bytes, 64 hex digits or a passphrase); or set PMPC_MAVLINK_KEY. The "
-                        "key is never logged")
+                   help="MAVLink 2 signing, strict: sign every frame and drop unsigned or "
+                        "badly signed ones, key from FILE (mode 0600: raw 32 bytes, 64 hex "
+                        "digits or a passphrase); or set PMPC_MAVLINK_KEY. Without --connect "
+                        "the built-in simulator uses the same key. The key is never logged")
 
 
 def build_arg_parser() -> Any:

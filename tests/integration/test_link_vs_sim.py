@@ -23,7 +23,6 @@ from pmpc_offboard.link.codec import (
 from pmpc_offboard.link.px4 import CommandFailed, MavResult, Px4Client, VehicleTimeout
 from pmpc_offboard.link.transport import DropReason, SigningConfig, open_link
 from sim_bridge.impairments import ImpairmentConfig
-from sim_bridge.signing import SigningConfig as SimSigning
 from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 pytestmark = pytest.mark.integration
@@ -36,7 +35,7 @@ KEY = bytes(range(32))
 
 @contextlib.asynccontextmanager
 async def flying_pair(
-    *, signing: SigningConfig | None = None, sim_signing: SimSigning | None = None,
+    *, signing: SigningConfig | None = None, sim_signing: SigningConfig | None = None,
     tx_impairment: ImpairmentConfig | None = None,
 ) -> AsyncIterator[tuple[Px4Client, SimVehicle]]:
     link = await open_link("udpin://127.0.0.1:0", signing=signing)
@@ -117,13 +116,13 @@ async def test_offboard_without_setpoints_is_refused_as_a_typed_error() -> None:
 
 async def test_signed_link_with_the_same_key_works_and_a_wrong_key_is_dropped() -> None:
     async with flying_pair(signing=SigningConfig(KEY),
-                           sim_signing=SimSigning(KEY)) as (client, veh):
+                           sim_signing=SigningConfig(KEY)) as (client, veh):
         await client.wait_heartbeat(timeout_s=5.0)
         await client.arm()
         assert client.link.stats.drops[DropReason.BAD_SIGNATURE] == 0
         assert sum(veh.stats.drops.values()) == 0, veh.stats.drops
     async with flying_pair(signing=SigningConfig(bytes(32)),
-                           sim_signing=SimSigning(KEY)) as (client, _):
+                           sim_signing=SigningConfig(KEY)) as (client, _):
         with pytest.raises(VehicleTimeout):
             await client.wait_heartbeat(timeout_s=1.0)
         assert client.link.stats.drops[DropReason.BAD_SIGNATURE] > 0

@@ -222,10 +222,10 @@ async def _not(getter: Callable[[], Awaitable[bool]]) -> bool:
 async def test_mavsdk_works_on_a_signed_link_that_allows_unsigned_frames() -> None:
     # MAVSDK 4.1 cannot sign: on an allow-unsigned link it still reads the vehicle's signed frames
     # and its unsigned commands are accepted.
-    from sim_bridge.signing import SigningConfig, SigningMode
+    from pmpc_offboard.link.signing import SigningConfig
 
     port = _free_udp_port()
-    signing = SigningConfig(bytes(range(32)), SigningMode.ALLOW_UNSIGNED)
+    signing = SigningConfig(bytes(range(32)), allow_unsigned=True)
     link = LinkConfig(f"udpout://127.0.0.1:{port}", "offboard", "onboard", signing)
     async with SimVehicle(VehicleConfig(links=(link,), speed=SPEED)) as vehicle:
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)

@@ -6,14 +6,13 @@ import asyncio
 import os
 import random
 import socket
-import time
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from pmpc_offboard.errors import LinkError
+from pmpc_offboard.errors import ConfigError, LinkError
 from pmpc_offboard.link.transport import (
     DEFAULT_URI,
     DropReason,
@@ -28,14 +27,8 @@ from pmpc_offboard.link.transport import (
 KEY = bytes(range(32))
 
 
-def encoder(sysid: int = 1, compid: int = 1, key: bytes | None = None) -> mavlink.MAVLink:
-    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-    if key is not None:
-        mav.signing.secret_key = key
-        mav.signing.sign_outgoing = True
-        # 10 µs units since 2015-01-01; a new stream more than 1 min behind is refused
-        mav.signing.timestamp = int((time.time() - 1_420_070_400) * 100_000)
-    return mav
+def encoder(sysid: int = 1, compid: int = 1) -> mavlink.MAVLink:
+    return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
 
 
 def frame(mav: mavlink.MAVLink, i: int = 0) -> bytes:
@@ -104,6 +97,30 @@ def test_parse_uri_accepts_the_mavsdk_spellings(uri: str, expected: Endpoint) ->
 def test_parse_uri_refuses_bad_uris_with_a_clear_message(uri: str, needle: str) -> None:
     with pytest.raises(LinkError, match=needle.replace(".", r"\.").replace("(", r"\(")):
         parse_uri(uri)
+
+
+def test_a_bad_uri_is_a_usage_error_and_a_link_error() -> None:
+    # the CLI maps ConfigError to exit status 2; callers that expect LinkError still catch it
+    with pytest.raises(ConfigError, match="unknown scheme"):
+        parse_uri("udp://0.0.0.0:14540")
+    with pytest.raises(LinkError, match=r"\?bind= is only for udpout"):
+        parse_uri("udpin://0.0.0.0:14540?bind=14580")
+    with pytest.raises(LinkError, match="not supported here"):
+        parse_uri("serial:///dev/ttyACM0", ("udpin", "udpout", "tcpin"))
+
+
+async def test_udpout_sends_from_the_bind_port(raw_udp: socket.socket) -> None:
+    host, port = raw_udp.getsockname()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        bind = s.getsockname()[1]
+    ep = parse_uri(f"udpout://{host}:{port}?bind={bind}")
+    assert ep.bind_port == bind and parse_uri(ep.uri) == ep
+    async with MavlinkLink(ep) as link:
+        assert link.local_address == ("127.0.0.1", bind)
+        link.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        _, src = await asyncio.to_thread(raw_udp.recvfrom, 2048)
+    assert src[1] == bind
 
 
 # -- UDP --------------------------------------------------------------------------------------
@@ -254,39 +271,7 @@ def test_full_queue_drops_new_frames_and_counts_them() -> None:
     assert [m.time_boot_ms for m in drain(link)] == [0, 1]
 
 
-# -- signing ----------------------------------------------------------------------------------
-def test_signing_accepts_the_right_key_and_drops_wrong_key_replay_and_unsigned() -> None:
-    link = MavlinkLink(parse_uri("udpin://127.0.0.1:0"), signing=SigningConfig(KEY))
-    good = encoder(key=KEY)
-    f1 = frame(good, 1)
-    assert link.feed(f1, datagram=True) == 1
-    assert link.feed(f1, datagram=True) == 0  # replayed timestamp
-    assert link.feed(frame(encoder(key=bytes(32)), 2), datagram=True) == 0  # wrong key
-    assert link.feed(frame(encoder(), 3), datagram=True) == 0  # unsigned on a strict link
-    assert link.stats.drops[DropReason.BAD_SIGNATURE] == 3
-    assert [m.time_boot_ms for m in drain(link)] == [1]
-
-
-def test_signing_can_allow_chosen_unsigned_message_ids() -> None:
-    cfg = SigningConfig(KEY, allow_unsigned=frozenset({0}))
-    link = MavlinkLink(parse_uri("udpin://127.0.0.1:0"), signing=cfg)
-    plain = encoder()
-    assert link.feed(hb_frame(plain), datagram=True) == 1  # HEARTBEAT allowed unsigned
-    assert link.feed(frame(plain, 1), datagram=True) == 0
-    assert link.stats.drops[DropReason.BAD_SIGNATURE] == 1
-
-
-def test_a_link_allowing_unsigned_frames_still_drops_forged_signatures() -> None:
-    # pymavlink consults allow_unsigned_callback for bad signatures too: the link must not
-    link = MavlinkLink(parse_uri("udpin://127.0.0.1:0"),
-                       signing=SigningConfig(KEY, allow_unsigned=True))
-    assert link.feed(frame(encoder(), 1), datagram=True) == 1  # unsigned (e.g. MAVSDK): ok
-    assert link.feed(frame(encoder(key=bytes(32)), 2), datagram=True) == 0  # forged
-    assert link.feed(frame(encoder(key=KEY), 3), datagram=True) == 1
-    assert link.stats.drops[DropReason.BAD_SIGNATURE] == 1
-    assert [m.time_boot_ms for m in drain(link)] == [1, 3]
-
-
+# -- signing (the checks: tests/link/test_signing.py) -------------------------------------------
 async def test_outgoing_frames_are_signed_and_verify_with_the_key(raw_udp: socket.socket) -> None:
     host, port = raw_udp.getsockname()
     async with await open_link(f"udpout://{host}:{port}", signing=SigningConfig(KEY)) as link:
@@ -295,26 +280,6 @@ async def test_outgoing_frames_are_signed_and_verify_with_the_key(raw_udp: socke
     assert data[2] & mavlink.MAVLINK_IFLAG_SIGNED
     assert len(parse_all(data, key=KEY)) == 1
     assert parse_all(data, key=bytes(32)) == []
-
-
-def test_signing_key_file_must_be_private_and_key_is_never_shown(tmp_path, monkeypatch) -> None:
-    p = tmp_path / "key"
-    p.write_text("correct horse battery staple\n")
-    os.chmod(p, 0o644)
-    with pytest.raises(LinkError, match="chmod 600"):
-        SigningConfig.from_file(p)
-    os.chmod(p, 0o600)
-    cfg = SigningConfig.from_file(p, link_id=3)
-    assert cfg.key == SigningConfig.key_from_text("correct horse battery staple")
-    assert len(cfg.key) == 32 and cfg.link_id == 3
-    assert cfg.key.hex() not in repr(cfg) and "hidden" in repr(cfg)
-    monkeypatch.setenv("PMPC_TEST_KEY", KEY.hex())
-    assert SigningConfig.from_env("PMPC_TEST_KEY").key == KEY
-    monkeypatch.delenv("PMPC_TEST_KEY")
-    with pytest.raises(LinkError, match="PMPC_TEST_KEY"):
-        SigningConfig.from_env("PMPC_TEST_KEY")
-    with pytest.raises(LinkError, match="32 bytes"):
-        SigningConfig(b"short")
 
 
 # -- hooks, TCP, serial, close ----------------------------------------------------------------

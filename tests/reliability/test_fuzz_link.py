@@ -1,4 +1,4 @@
-"""Issue #7 item 1, the offboard side: the link receive path under fuzzed bytes and frames."""
+"""The offboard side: the link receive path under fuzzed bytes and frames."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pmpc_offboard.link.px4 import Px4Client
-from pmpc_offboard.link.transport import DropReason, MavlinkLink, parse_uri
+from pmpc_offboard.link.transport import DropReason, MavlinkLink, SigningConfig, parse_uri
 from pmpc_offboard.reliability.fuzz import MALFORMED, TELEMETRY_KINDS, FrameFuzzer, FrameKind
 
 
@@ -28,7 +28,7 @@ def test_random_datagrams_never_raise_and_never_leave_a_partial_frame(data):
     link = _link()
     n = link.feed(data, datagram=True)
     assert n >= 0
-    assert link._mav.buf_len() == 0
+    assert link._reader.buffered == 0
     # a good frame right after any garbage datagram is still parsed
     good = _autopilot_fuzzer().valid_telemetry_frame()
     assert link.feed(good, datagram=True) == 1
@@ -119,3 +119,24 @@ async def test_an_intruder_frame_does_not_steal_the_udpin_peer():
             intruder.close()
     finally:
         link.close()
+
+
+@given(st.integers(0, 2**32 - 1), st.booleans())
+@settings(max_examples=200, deadline=None, suppress_health_check=list(HealthCheck))
+def test_forged_signatures_are_well_framed_frames_of_the_sender_that_a_signed_link_drops(
+    seed, telemetry
+):
+    # GIVEN a forged frame of the autopilot (or of the controller) with the victim's link id
+    sender = (1, 1) if telemetry else (255, 190)
+    fz = FrameFuzzer(seed, src_system=sender[0], src_component=sender[1], target_system=1)
+    frame = fz.forged_signature(telemetry=telemetry, link_id=3, now=350_000_000_000)
+    # THEN it is a well-formed signed frame of that sender: an unsigned link accepts it...
+    plain = _link()
+    assert plain.feed(frame, datagram=True) == 1
+    msg = plain.recv_nowait()
+    assert (msg.get_srcSystem(), msg.get_srcComponent()) == sender
+    assert frame[2] & 1 and frame[-13] == 3
+    # ...and a signed link drops it as a bad signature, whatever its timestamp
+    signed = MavlinkLink(parse_uri("udpin://127.0.0.1:0"), signing=SigningConfig(bytes(32)))
+    assert signed.feed(frame, datagram=True) == 0
+    assert signed.stats.drops == {DropReason.BAD_SIGNATURE: 1}

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
+from pmpc_offboard.link.signing import SigningMode
 from sim_bridge.cli import build_config, build_parser, build_scenario, main
 from sim_bridge.client import MavClient
-from sim_bridge.signing import SigningMode
 from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 
@@ -50,7 +50,7 @@ def test_bad_arguments_exit_with_status_2(capsys: pytest.CaptureFixture[str]) ->
     assert main(["run", "--offboard-uri", "serial:///dev/x"]) == 2
     assert main(["run", "--scenario", "nope"]) == 2
     err = capsys.readouterr().err
-    assert "vehicle.speed" in err and "link uri" in err and "nope" in err
+    assert "vehicle.speed" in err and "link URI" in err and "nope" in err
 
 
 @pytest.mark.integration

@@ -11,10 +11,10 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from pmpc_offboard.link.signing import SigningConfig, SigningMode
 from sim_bridge import streams as sid
 from sim_bridge.client import MavClient
 from sim_bridge.params import ParamType, decode_wire, encode_wire
-from sim_bridge.signing import SigningConfig, SigningMode
 from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
@@ -338,7 +338,7 @@ async def test_rx_impairment_drops_are_counted() -> None:
 async def test_signing_per_link(
     mode: SigningMode, client_key: bytes | None, acked: bool, reason: str | None
 ) -> None:
-    signing = SigningConfig(KEY, mode)
+    signing = SigningConfig.for_mode(KEY, mode)
     async with vehicle_with_client(client_key=KEY if acked and client_key else client_key,
                                    signing=signing) as (vehicle, client):
         hb = await client.recv("HEARTBEAT")

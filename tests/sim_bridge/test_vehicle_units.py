@@ -1,28 +1,18 @@
-"""Unit tests of the front end's helpers: URIs, params, streams, signing, impairments."""
+"""Unit tests of the front end's helpers: URIs, params, streams, impairments."""
 
 from __future__ import annotations
 
 import asyncio
 import math
-from pathlib import Path
 
 import pytest
-from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import ConfigError, InputError
+from pmpc_offboard.link.uri import Endpoint
 from sim_bridge import streams as sid
 from sim_bridge.impairments import Impairment, ImpairmentConfig
-from sim_bridge.links import LinkUri, make_link, parse_link_uri
+from sim_bridge.links import make_link, parse_link_uri
 from sim_bridge.params import ParamStore, ParamType, decode_wire, encode_wire
-from sim_bridge.signing import (
-    SigningConfig,
-    SigningMode,
-    apply_signing,
-    is_forged,
-    key_from_text,
-    load_key,
-    signing_timestamp_now,
-)
 from sim_bridge.streams import StreamScheduler
 
 # ---------------------------------------------------------------- URIs
@@ -31,12 +21,13 @@ from sim_bridge.streams import StreamScheduler
 @pytest.mark.parametrize(
     ("uri", "expected"),
     [
-        ("udpin://127.0.0.1:14540", LinkUri("udpin", "127.0.0.1", 14540)),
-        ("udpout://127.0.0.1:14540?bind=14580", LinkUri("udpout", "127.0.0.1", 14540, 14580)),
-        ("tcpin://127.0.0.1:0", LinkUri("tcpin", "127.0.0.1", 0)),
+        ("udpin://127.0.0.1:14540", Endpoint("udpin", "127.0.0.1", 14540)),
+        ("udpout://127.0.0.1:14540?bind=14580",
+         Endpoint("udpout", "127.0.0.1", 14540, bind_port=14580)),
+        ("tcpin://127.0.0.1:0", Endpoint("tcpin", "127.0.0.1", 0)),
     ],
 )
-def test_parse_link_uri_accepts_px4_style_uris(uri: str, expected: LinkUri) -> None:
+def test_parse_link_uri_accepts_px4_style_uris(uri: str, expected: Endpoint) -> None:
     assert parse_link_uri(uri) == expected
     assert parse_link_uri(str(expected)) == expected
 
@@ -47,7 +38,7 @@ def test_parse_link_uri_accepts_px4_style_uris(uri: str, expected: LinkUri) -> N
      "udpin://127.0.0.1:99999", "udpout://127.0.0.1:5?bind=x"],
 )
 def test_parse_link_uri_rejects_bad_uris(uri: str) -> None:
-    with pytest.raises(ConfigError, match="link uri"):
+    with pytest.raises(ConfigError, match="link URI"):
         parse_link_uri(uri)
 
 
@@ -171,62 +162,6 @@ def test_stream_scheduler_next_due_and_no_burst_after_stall() -> None:
     assert sched.due(5.0) == [sid.ATTITUDE]  # a 5 s stall: one send, not 50
     assert sched.due(5.0) == []
     assert sched.next_due_s() == pytest.approx(5.1)
-
-
-# ---------------------------------------------------------------- signing
-
-KEY = bytes(range(32))
-OTHER = bytes(range(1, 33))
-
-
-def _frames(key: bytes | None) -> bytes:
-    tx = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
-    if key is not None:
-        tx.signing.secret_key = key
-        tx.signing.sign_outgoing = True
-        tx.signing.timestamp = signing_timestamp_now()
-    return bytes(tx.heartbeat_encode(6, 8, 0, 0, 0).pack(tx))
-
-
-@pytest.mark.parametrize(
-    ("mode", "sender_key", "accepted", "forged"),
-    [
-        (SigningMode.STRICT, KEY, True, False),
-        (SigningMode.STRICT, OTHER, False, False),
-        (SigningMode.STRICT, None, False, False),
-        (SigningMode.ALLOW_UNSIGNED, None, True, False),
-        (SigningMode.ALLOW_UNSIGNED, KEY, True, False),
-        (SigningMode.ALLOW_UNSIGNED, OTHER, True, True),  # decoded, then dropped as forged
-    ],
-    ids=["strict-good", "strict-wrong", "strict-unsigned", "allow-unsigned", "allow-good",
-         "allow-wrong"],
-)
-def test_signing_policies(
-    mode: SigningMode, sender_key: bytes | None, accepted: bool, forged: bool
-) -> None:
-    rx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    rx.robust_parsing = True
-    apply_signing(rx, SigningConfig(KEY, mode))
-    (msg,) = rx.parse_buffer(_frames(sender_key)) or []
-    assert (msg.get_type() == "HEARTBEAT") is accepted
-    assert is_forged(msg) is forged
-
-
-def test_signing_key_sources(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    raw = tmp_path / "raw.key"
-    raw.write_bytes(KEY)
-    assert load_key(raw) == KEY
-    hexf = tmp_path / "hex.key"
-    hexf.write_text(KEY.hex() + "\n")
-    assert load_key(hexf) == KEY
-    monkeypatch.setenv("SIM_KEY", "correct horse")
-    assert load_key(env_var="SIM_KEY") == key_from_text("correct horse")
-    assert len(key_from_text("correct horse")) == 32
-    with pytest.raises(ConfigError, match="NOT_SET_VAR"):
-        load_key(env_var="NOT_SET_VAR")
-    with pytest.raises(ConfigError, match="32 bytes"):
-        SigningConfig(b"short")
-    assert KEY.hex() not in repr(SigningConfig(KEY))
 
 
 # ---------------------------------------------------------------- impairments
