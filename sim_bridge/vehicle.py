@@ -244,7 +244,15 @@ class VehicleStatus:
 
 
 class _LinkState:
-    def __init__(self, index: int, config: LinkConfig, seed: int) -> None:
+    def __init__(
+        self,
+        index: int,
+        config: LinkConfig,
+        seed: int,
+        new_packer: Callable[[SigningState | None], Any],
+        sim_time_s: Callable[[], float],
+        count_drop: Callable[[str], None],
+    ) -> None:
         self.index = index
         self.config = config
         self.name = config.name or f"link{index}"
@@ -252,9 +260,12 @@ class _LinkState:
         #: one signing state (key, replay timestamps per stream) for the whole link, as PX4 has
         #: per MAVLink channel: a frame replayed from another address is still a replay
         self.signing = SigningState(config.signing) if config.signing is not None else None
-        #: admitted peers and candidates (set up by SimVehicle); ``peers`` are the admitted ones
-        self.table: PeerTable | None = None
-        self.peers: dict[PeerKey, Peer] = {}
+        #: admitted peers and candidates; ``peers`` are the admitted ones (telemetry goes there)
+        self.table = PeerTable(
+            self.name, self.signing, functools.partial(new_packer, self.signing),
+            lambda: StreamScheduler(PROFILES[config.profile], sim_time_s()), count_drop,
+        )
+        self.peers: dict[PeerKey, Peer] = self.table.peers
         self.rx_imp = Impairment(config.rx_impairment, seed * 1000 + 2 * index)
         self.tx_imp = Impairment(config.tx_impairment, seed * 1000 + 2 * index + 1)
         self.opened_wall_s = 0.0
@@ -298,12 +309,10 @@ class SimVehicle:
         self.simulation = simulation if simulation is not None else Simulation()
         self.stats = VehicleStats()
         self._links = [
-            _LinkState(i, lc, self.config.seed) for i, lc in enumerate(self.config.links)
+            _LinkState(i, lc, self.config.seed, self._packer, lambda: float(self.simulation.t_s),
+                       self._drop)
+            for i, lc in enumerate(self.config.links)
         ]
-        for ls in self._links:
-            ls.table = PeerTable(ls.name, ls.signing, functools.partial(self._packer, ls),
-                                 functools.partial(self._streams, ls), self._drop)
-            ls.peers = ls.table.peers
         self._encoder = TelemetryEncoder(self.config.sysid, self.config.compid, self.config.home)
         self.params = ParamStore(
             self._initial_params(), on_change=self._param_changed, read_only=_READ_ONLY_PARAMS
@@ -341,7 +350,7 @@ class SimVehicle:
                 opened.append(ls.link)
                 ls.opened_wall_s = loop.time()
                 for key in ls.link.fixed_peers:
-                    self._table(ls).add_fixed(key)
+                    ls.table.add_fixed(key)
         except LinkError:
             for link in opened:
                 await link.close()
@@ -385,7 +394,7 @@ class SimVehicle:
 
     def candidates(self, link_index: int) -> tuple[PeerKey, ...]:
         """Return the senders of a link that are not peers (yet): they get nothing back."""
-        return self._table(self._links[link_index]).candidates
+        return self._links[link_index].table.candidates
 
     def link_signing(self, link_index: int) -> SigningState | None:
         """Return the signing state of a link (None: unsigned), e.g. for its clock and counts."""
@@ -625,22 +634,15 @@ class SimVehicle:
 
     # ------------------------------------------------------------------ receiving
 
-    def _packer(self, ls: _LinkState) -> Any:
+    def _packer(self, signing: SigningState | None) -> Any:
+        """Return a pymavlink MAVLink that packs (and signs) as this autopilot, for one peer."""
         mav = mavlink.MAVLink(None, srcSystem=self.config.sysid, srcComponent=self.config.compid)
-        if ls.signing is not None:
-            ls.signing.attach(mav)
+        if signing is not None:
+            signing.attach(mav)
         return mav
 
-    def _streams(self, ls: _LinkState) -> StreamScheduler:
-        return StreamScheduler(PROFILES[ls.config.profile], float(self.simulation.t_s))
-
-    @staticmethod
-    def _table(ls: _LinkState) -> PeerTable:
-        assert ls.table is not None
-        return ls.table
-
     def _peer_gone(self, ls: _LinkState, key: PeerKey) -> None:
-        self._table(ls).forget(key)
+        ls.table.forget(key)
 
     def inject(self, link_index: int, peer: PeerKey, data: bytes) -> None:
         """Process ``data`` as if ``peer`` had sent it on link ``link_index`` (tests, fuzzing).
@@ -664,7 +666,7 @@ class SimVehicle:
                 self._later(delay, self._process, ls, key, data)
 
     def _process(self, ls: _LinkState, key: PeerKey, data: bytes) -> None:
-        table = self._table(ls)
+        table = ls.table
         peer = table.sender(key)
         now = asyncio.get_running_loop().time()
         if not peer.admitted:
@@ -1005,7 +1007,7 @@ class SimVehicle:
                 sent = ls.tx_by_type - ls._tx_by_type_prev
                 ls.rates_hz = {k: float(v) for k, v in sent.items()}
                 ls._tx_by_type_prev = Counter(ls.tx_by_type)
-                self._table(ls).expire(now, self.config.peer_timeout_s)
+                ls.table.expire(now, self.config.peer_timeout_s)
 
     _HANDLERS: Final[dict[str, Callable[[SimVehicle, _LinkState, Peer, Any], None]]] = {
         "COMMAND_LONG": _on_command_long,
