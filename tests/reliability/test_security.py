@@ -143,11 +143,11 @@ def test_fly_with_a_signing_key_flies_the_builtin_simulator_signed_in_lockstep(t
 
 
 async def test_10000_forged_frames_leave_a_signed_flight_unaffected(tmp_path, caplog):
-    # GIVEN a signed lockstep flight of the built-in simulator, and 10,000 correctly framed
-    # frames signed without the key (seeded): half the vehicle's telemetry ids towards the
-    # daemon, half the daemon's ids towards the vehicle, timestamps up to 10 min ahead, half
-    # of them harmful (forced disarm, full thrust, a pilot "taking over", positions 30 m off)
-    n_each = 5000
+    # GIVEN a signed lockstep flight of the built-in simulator, and for each end 10,000 correctly
+    # framed frames signed without the key (seeded): the vehicle's ids towards the daemon, the
+    # daemon's ids towards the vehicle, timestamps up to 10 min ahead, half of them harmful
+    # (forced disarm, full thrust, a pilot "taking over", positions 30 m off)
+    n_each = 10_000
     now = signing_timestamp_now()
     to_daemon = [FrameFuzzer(11, src_system=1, src_component=1, target_system=1)
                  .forged_signature(telemetry=True, now=now) for _ in range(n_each)]
