@@ -3,8 +3,10 @@
 What PX4 runs on board, reduced to what the loopback vehicle needs (DESIGN.md, ``sim_bridge``):
 
 - **commander**: disarmed / armed, landed states (MAV_LANDED_STATE), modes POSCTL-like position
-  hold, AUTO.TAKEOFF, AUTO.LOITER, AUTO.LAND, AUTO.RTL and OFFBOARD (no manual modes: there is
-  no RC); arming and disarming rules, auto-disarm after landing (COM_DISARM_LAND) and before
+  hold, AUTO.TAKEOFF, AUTO.LOITER, AUTO.LAND, AUTO.RTL, AUTO.MISSION and OFFBOARD (no manual
+  modes: there is no RC); AUTO.MISSION flies the setpoints of an attached navigator
+  (:class:`NavigatorHook`, ``sim_bridge.navigator``), which also reports geofence breaches;
+  arming and disarming rules, auto-disarm after landing (COM_DISARM_LAND) and before
   take-off
   (COM_DISARM_PRFLT); the offboard "proof of life" rules of PX4_MAVLINK.md (stream > 2 Hz for
   > 1 s before OFFBOARD, no setpoint in the last 0.5 s = denied, loss for COM_OF_LOSS_T = failsafe
@@ -40,7 +42,7 @@ import logging
 import math
 from dataclasses import dataclass
 from enum import IntEnum, StrEnum
-from typing import TYPE_CHECKING, Any, Final
+from typing import TYPE_CHECKING, Any, Final, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -66,7 +68,13 @@ __all__ = [
     "CommandResult",
     "FlightMode",
     "LandedState",
+    "NavInput",
+    "NavOutput",
+    "NavRequest",
+    "NavSetpoint",
+    "NavigatorHook",
     "PositionTarget",
+    "SetpointKind",
 ]
 
 _LOG = logging.getLogger(__name__)
@@ -102,6 +110,7 @@ class FlightMode(StrEnum):
     AUTO_LOITER = "AUTO.LOITER"
     AUTO_LAND = "AUTO.LAND"
     AUTO_RTL = "AUTO.RTL"
+    AUTO_MISSION = "AUTO.MISSION"
     OFFBOARD = "OFFBOARD"
 
     @property
@@ -111,7 +120,7 @@ class FlightMode(StrEnum):
 
     @property
     def px4_sub_mode(self) -> int:
-        """Return PX4's AUTO sub mode (TAKEOFF 2, LOITER 3, RTL 5, LAND 6; 0 outside AUTO)."""
+        """Return PX4's AUTO sub mode (TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6; else 0)."""
         return _PX4_MODES[self][1]
 
     @property
@@ -145,6 +154,7 @@ _PX4_MODES: Final[dict[FlightMode, tuple[int, int]]] = {
     FlightMode.POSCTL: (3, 0),
     FlightMode.AUTO_TAKEOFF: (4, 2),
     FlightMode.AUTO_LOITER: (4, 3),
+    FlightMode.AUTO_MISSION: (4, 4),
     FlightMode.AUTO_RTL: (4, 5),
     FlightMode.AUTO_LAND: (4, 6),
     FlightMode.OFFBOARD: (6, 0),
@@ -423,6 +433,69 @@ class ActuatorTarget:
     u_torque: tuple[float, float, float, float]  #: [U1 N, U2 N, U3 N, U4 N m]
 
 
+class SetpointKind(IntEnum):
+    """What a navigator setpoint asks of the controllers (PX4 position_setpoint.type)."""
+
+    POSITION = 0
+    TAKEOFF = 1
+    LAND = 2
+    IDLE = 3
+
+
+@dataclass(frozen=True)
+class NavSetpoint:
+    """A navigator's setpoint in local NED: position (TAKEOFF: target height; LAND: x, y)."""
+
+    kind: SetpointKind
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class NavRequest:
+    """A mode change or a flight termination the navigator asks the commander for.
+
+    ``mode``: AUTO_LOITER, AUTO_RTL or AUTO_LAND; ``failsafe``: the reason reported (None: none).
+    """
+
+    mode: FlightMode | None = None
+    terminate: bool = False
+    failsafe: str | None = None
+
+
+@dataclass(frozen=True)
+class NavInput:
+    """What the navigator sees each commander step."""
+
+    state: list[float]
+    armed: bool
+    landed: bool
+    mode: FlightMode
+    home_ned_m: tuple[float, float, float] | None
+    params: AutopilotParams
+
+
+@dataclass(frozen=True)
+class NavOutput:
+    """The navigator's answer: the AUTO.MISSION setpoint (None outside it) and a request."""
+
+    setpoint: NavSetpoint | None = None
+    request: NavRequest | None = None
+
+
+class NavigatorHook(Protocol):
+    """The mission executor the autopilot steps at the commander rate (``sim_bridge.navigator``)."""
+
+    def mission_available(self) -> bool:
+        """Return True if a valid mission may start (AUTO.MISSION is refused otherwise)."""
+        ...
+
+    def update(self, t_s: float, inp: NavInput) -> NavOutput:
+        """Advance to ``t_s`` and return the setpoint and any request."""
+        ...
+
+
 # --- scalar quaternion helpers (floats only: they run at 1 kHz) ---------------------------------
 
 _Q = tuple[float, float, float, float]
@@ -603,8 +676,13 @@ class Autopilot:
         self._act_esc: TrueParams | None = None
         self._act_omega = np.zeros(4)
         self._esc_cache = (0.0, 0.0)
+        self._navigator: NavigatorHook | None = None
         self._apply_params()
         self.reset()
+
+    def attach_navigator(self, navigator: NavigatorHook | None) -> None:
+        """Attach the mission executor AUTO.MISSION flies (None detaches it)."""
+        self._navigator = navigator
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -683,6 +761,7 @@ class Autopilot:
         self._ground_contact_since: float | None = None
         self._land_thrust_scale = 1.0
         self._takeoff_alt_m: float | None = None
+        self._nav_sp: NavSetpoint | None = None
         self._takeoff_target: _V | None = None
         self._z_sp_ramp = 0.0
         self._rtl_phase = 0
@@ -859,6 +938,9 @@ class Autopilot:
             if self._mode is FlightMode.OFFBOARD and not self._stream_ok(t):
                 _LOG.info("arming denied: OFFBOARD without offboard setpoints")
                 return CommandResult.DENIED
+            if self._mode is FlightMode.AUTO_MISSION and not self._mission_available():
+                _LOG.info("arming denied: AUTO.MISSION without a valid mission")
+                return CommandResult.DENIED
             s = self._last_state
             if s is not None and math.cos(s[6]) * math.cos(s[7]) < 0.5:
                 _LOG.info("arming denied: vehicle tilted")
@@ -908,6 +990,13 @@ class Autopilot:
             return CommandResult.ACCEPTED
         if m is FlightMode.AUTO_TAKEOFF:
             return self.takeoff(t)
+        if m is FlightMode.AUTO_MISSION:
+            if not self._mission_available():
+                _LOG.info("AUTO.MISSION denied: no valid mission")
+                return CommandResult.DENIED
+            self._failsafe = None
+            self._mode = FlightMode.AUTO_MISSION
+            return CommandResult.ACCEPTED
         if m is FlightMode.AUTO_LAND:
             return self.land(t)
         if m is FlightMode.AUTO_RTL:
@@ -1223,6 +1312,8 @@ class Autopilot:
             self._pos_next_t = max(self._pos_next_t + self._pos_period_s,
                                    t + 0.5 * self._pos_period_s)
             self._commander(t, s)
+            if self._navigator is not None:
+                self._navigate(t, s)
 
         if not self._armed:
             self._u = [0.0, 0.0, 0.0, 0.0]
@@ -1351,7 +1442,9 @@ class Autopilot:
                 self._maybe_landed_since = None
                 _LOG.info("take-off detected at t=%.3f s", t)
             return
-        if ls is LandedState.TAKEOFF and self._mode is not FlightMode.AUTO_TAKEOFF:
+        if ls is LandedState.TAKEOFF and self._mode is not FlightMode.AUTO_TAKEOFF and not (
+            self._mode is FlightMode.AUTO_MISSION and self._nav_kind(SetpointKind.TAKEOFF)
+        ):
             self._landed_state = ls = LandedState.IN_AIR
         vz, vxy2 = s[5], s[3] * s[3] + s[4] * s[4]
         rot2 = s[9] * s[9] + s[10] * s[10] + s[11] * s[11]
@@ -1360,7 +1453,7 @@ class Autopilot:
                  and rot2 < (p.LNDMC_ROT_MAX * _DEG) ** 2)
         descending = self._mode is FlightMode.AUTO_LAND or (
             self._mode is FlightMode.AUTO_RTL and self._rtl_phase == 2
-        )
+        ) or (self._mode is FlightMode.AUTO_MISSION and self._nav_kind(SetpointKind.LAND))
         # ground contact: asked to descend, not descending (PX4 ground_contact)
         if still and descending:
             if self._ground_contact_since is None:
@@ -1422,13 +1515,7 @@ class Autopilot:
                 self._hold_yaw
         elif mode is FlightMode.AUTO_TAKEOFF and self._takeoff_target is not None:
             tx, ty, tz = self._takeoff_target
-            # the z setpoint climbs at MPC_TKO_SPEED towards the target and slows down before
-            # it (at _TKO_DECEL_M_S2), so the vehicle does not overshoot the take-off height
-            remaining = max(0.0, min(self._z_sp_ramp, s[2] + 0.5) - tz)
-            v_ramp = min(p.MPC_TKO_SPEED, math.sqrt(2.0 * _TKO_DECEL_M_S2 * remaining))
-            self._z_sp_ramp = max(tz, tz + remaining - v_ramp * dt)
-            pos_sp = (tx, ty, self._z_sp_ramp)
-            vel_sp = (0.0, 0.0, -v_ramp)
+            pos_sp, vel_sp = self._climb(s, tx, ty, tz, dt)
             acc_sp = (0.0, 0.0, 0.0)
             yaw_sp = self._hold_yaw
             if abs(s[2] - tz) < 0.1 and abs(s[5]) < 0.3:
@@ -1440,19 +1527,12 @@ class Autopilot:
                 _LOG.info("take-off complete at t=%.3f s, loiter", t)
         elif mode is FlightMode.AUTO_LAND or (mode is FlightMode.AUTO_RTL and self._rtl_phase == 2):
             hx, hy, _ = self._hold_pos
-            pos_sp = (hx, hy, nan)
-            vel_sp = (0.0, 0.0, p.MPC_LAND_SPEED)
+            pos_sp, vel_sp, thrust_limit = self._descend(t, hx, hy, dt)
             acc_sp = (0.0, 0.0, 0.0)
             yaw_sp = self._hold_yaw
-            if self._ground_contact_since is not None and t - self._ground_contact_since > 0.2:
-                # on the ground: ramp the thrust down so the land detector can trigger
-                self._land_thrust_scale = max(0.0, self._land_thrust_scale - dt / 1.0)
-            elif self._ground_contact_since is None:
-                self._land_thrust_scale = 1.0
-            thrust_limit = max(p.MPC_THR_MIN * self._land_thrust_scale,
-                               p.MPC_THR_MAX * self._land_thrust_scale)
-            if self._armed and self.in_air:
-                self._landed_state = LandedState.LANDING
+        elif mode is FlightMode.AUTO_MISSION:
+            pos_sp, vel_sp, yaw_sp, thrust_limit = self._mission_task(t, s, dt)
+            acc_sp = (0.0, 0.0, 0.0)
         elif mode is FlightMode.AUTO_RTL:
             pos_sp, vel_sp, yaw_sp = self._rtl_task(t, s, dt)
             acc_sp = (0.0, 0.0, 0.0)
@@ -1461,6 +1541,87 @@ class Autopilot:
                 self._hold_yaw
         self._pos_sp, self._vel_sp, self._acc_sp = pos_sp, vel_sp, acc_sp
         self._position_control(s, pos_sp, vel_sp, acc_sp, yaw_sp, yaw_rate_ff, dt, thrust_limit)
+
+    def _climb(self, s: list[float], tx: float, ty: float, tz: float, dt: float) -> tuple[_V, _V]:
+        """Return the take-off climb's (pos_sp, vel_sp) towards height ``tz`` (NED z, m).
+
+        The z setpoint climbs at MPC_TKO_SPEED and slows down before the target (at
+        _TKO_DECEL_M_S2), so the vehicle does not overshoot the take-off height.
+        """
+        remaining = max(0.0, min(self._z_sp_ramp, s[2] + 0.5) - tz)
+        v_ramp = min(self._params.MPC_TKO_SPEED, math.sqrt(2.0 * _TKO_DECEL_M_S2 * remaining))
+        self._z_sp_ramp = max(tz, tz + remaining - v_ramp * dt)
+        return (tx, ty, self._z_sp_ramp), (0.0, 0.0, -v_ramp)
+
+    def _descend(self, t: float, x: float, y: float, dt: float) -> tuple[_V, _V, float]:
+        """Return the landing descent's (pos_sp, vel_sp, thrust limit) above (x, y)."""
+        p = self._params
+        if self._ground_contact_since is not None and t - self._ground_contact_since > 0.2:
+            # on the ground: ramp the thrust down so the land detector can trigger
+            self._land_thrust_scale = max(0.0, self._land_thrust_scale - dt / 1.0)
+        elif self._ground_contact_since is None:
+            self._land_thrust_scale = 1.0
+        thrust_limit = max(p.MPC_THR_MIN * self._land_thrust_scale,
+                           p.MPC_THR_MAX * self._land_thrust_scale)
+        if self._armed and self.in_air:
+            self._landed_state = LandedState.LANDING
+        return (x, y, math.nan), (0.0, 0.0, p.MPC_LAND_SPEED), thrust_limit
+
+    # ------------------------------------------------------------------ navigator (missions)
+    def _mission_available(self) -> bool:
+        return self._navigator is not None and self._navigator.mission_available()
+
+    def _nav_kind(self, kind: SetpointKind) -> bool:
+        return self._nav_sp is not None and self._nav_sp.kind is kind
+
+    def _navigate(self, t: float, s: list[float]) -> None:
+        """Step the navigator (commander rate); start a mission take-off; apply its request."""
+        nav = self._navigator
+        assert nav is not None
+        out = nav.update(t, NavInput(s, self._armed, not self.in_air, self._mode, self._home,
+                                     self._params))
+        was_landing = self._nav_kind(SetpointKind.LAND)
+        self._nav_sp = out.setpoint if self._mode is FlightMode.AUTO_MISSION else None
+        if self._nav_kind(SetpointKind.LAND) and not was_landing:
+            self._ground_contact_since = None
+            self._land_thrust_scale = 1.0
+        if (self._nav_kind(SetpointKind.TAKEOFF) and self._armed
+                and self._landed_state is LandedState.ON_GROUND):
+            self._landed_state = LandedState.TAKEOFF
+            self._z_sp_ramp = s[2]
+            self._hold_yaw = s[8]
+            self._reset_integrators()
+        elif (self._landed_state is LandedState.TAKEOFF and self._mode is FlightMode.AUTO_MISSION
+              and not self._nav_kind(SetpointKind.TAKEOFF)):
+            self._landed_state = LandedState.IN_AIR
+        req = out.request
+        if req is None:
+            return
+        if req.terminate:
+            self._do_disarm("flight termination")
+        elif req.mode is FlightMode.AUTO_RTL and self._armed and self.in_air and self._home:
+            self._enter_rtl()
+        elif req.mode is FlightMode.AUTO_LAND or req.mode is FlightMode.AUTO_RTL:
+            if self._armed and self.in_air:
+                self._enter_land()
+        elif req.mode is not None:
+            self._enter_hold(req.mode)
+        if req.failsafe is not None:
+            self._failsafe = req.failsafe
+
+    def _mission_task(self, t: float, s: list[float], dt: float) -> tuple[_V, _V, float, float]:
+        """Return (pos_sp, vel_sp, yaw_sp, thrust limit) of the navigator's setpoint."""
+        sp = self._nav_sp
+        if sp is None or sp.kind is SetpointKind.IDLE:
+            return self._hold_pos, (0.0, 0.0, 0.0), self._hold_yaw, self._params.MPC_THR_MAX
+        if sp.kind is SetpointKind.TAKEOFF:
+            pos, vel = self._climb(s, sp.pos_ned_m[0], sp.pos_ned_m[1], sp.pos_ned_m[2], dt)
+            return pos, vel, sp.yaw_rad, self._params.MPC_THR_MAX
+        if sp.kind is SetpointKind.LAND:
+            pos, vel, limit = self._descend(t, sp.pos_ned_m[0], sp.pos_ned_m[1], dt)
+            return pos, vel, sp.yaw_rad, limit
+        self._hold_pos, self._hold_yaw = sp.pos_ned_m, sp.yaw_rad
+        return sp.pos_ned_m, sp.vel_ned_m_s, sp.yaw_rad, self._params.MPC_THR_MAX
 
     def _apply_attitude_target(self) -> None:
         """Track the offboard attitude or body-rate target (SET_ATTITUDE_TARGET semantics)."""

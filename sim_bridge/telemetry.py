@@ -17,12 +17,12 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.frames import rotation_from_quat
+from pmpc_offboard.geodesy import LocalFrame
 
 from . import streams as sid
 
 FloatArray = NDArray[np.float64]
 
-_EARTH_RADIUS_M: Final = 6_378_137.0
 _GRAVITY_M_S2: Final = 9.80665
 _UINT16_MAX: Final = 65535
 _INT16_MAX: Final = 32767
@@ -78,13 +78,16 @@ class HomeConfig:
         if not (math.isfinite(self.alt_m) and -500.0 <= self.alt_m <= 9000.0):
             raise ConfigError(f"home.alt_m: {self.alt_m!r} not in [-500, 9000]")
 
+    @property
+    def frame(self) -> LocalFrame:
+        """Return the local NED frame of this origin (``pmpc_offboard.geodesy``)."""
+        return LocalFrame(self.lat_deg, self.lon_deg, self.alt_m)
+
     def geodetic(self, pos_ned_m: FloatArray) -> tuple[float, float, float]:
-        """Return (lat_deg, lon_deg, alt_amsl_m) of a local NED position (flat-earth, < 10 km)."""
-        lat = self.lat_deg + math.degrees(float(pos_ned_m[0]) / _EARTH_RADIUS_M)
-        lon = self.lon_deg + math.degrees(
-            float(pos_ned_m[1]) / (_EARTH_RADIUS_M * math.cos(math.radians(self.lat_deg)))
+        """Return (lat_deg, lon_deg, alt_amsl_m) of a local NED position (PX4's projection)."""
+        return self.frame.geodetic_from_ned(
+            float(pos_ned_m[0]), float(pos_ned_m[1]), float(pos_ned_m[2])
         )
-        return lat, lon, self.alt_m - float(pos_ned_m[2])
 
 
 @dataclass(frozen=True)
