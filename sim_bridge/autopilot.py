@@ -450,6 +450,8 @@ class NavSetpoint:
     pos_ned_m: tuple[float, float, float]
     vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw_rad: float = 0.0
+    #: [m/s] horizontal speed limit of the position controller (PX4: the cruise speed in AUTO).
+    speed_xy_m_s: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -1494,6 +1496,7 @@ class Autopilot:
         self._rates_direct = False
         yaw_rate_ff = 0.0
         thrust_limit = p.MPC_THR_MAX
+        vel_xy_max = math.inf
         if mode is FlightMode.OFFBOARD and self._kind in (_Kind.ATTITUDE, _Kind.RATES):
             self._apply_attitude_target()
             return
@@ -1533,6 +1536,8 @@ class Autopilot:
         elif mode is FlightMode.AUTO_MISSION:
             pos_sp, vel_sp, yaw_sp, thrust_limit = self._mission_task(t, s, dt)
             acc_sp = (0.0, 0.0, 0.0)
+            if self._nav_sp is not None:
+                vel_xy_max = self._nav_sp.speed_xy_m_s
         elif mode is FlightMode.AUTO_RTL:
             pos_sp, vel_sp, yaw_sp = self._rtl_task(t, s, dt)
             acc_sp = (0.0, 0.0, 0.0)
@@ -1540,7 +1545,8 @@ class Autopilot:
             pos_sp, vel_sp, acc_sp, yaw_sp = self._hold_pos, (0.0, 0.0, 0.0), (0.0,) * 3, \
                 self._hold_yaw
         self._pos_sp, self._vel_sp, self._acc_sp = pos_sp, vel_sp, acc_sp
-        self._position_control(s, pos_sp, vel_sp, acc_sp, yaw_sp, yaw_rate_ff, dt, thrust_limit)
+        self._position_control(s, pos_sp, vel_sp, acc_sp, yaw_sp, yaw_rate_ff, dt, thrust_limit,
+                               vel_xy_max)
 
     def _climb(self, s: list[float], tx: float, ty: float, tz: float, dt: float) -> tuple[_V, _V]:
         """Return the take-off climb's (pos_sp, vel_sp) towards height ``tz`` (NED z, m).
@@ -1682,8 +1688,12 @@ class Autopilot:
         yaw_rate_ff: float,
         dt: float,
         thrust_max: float,
+        vel_xy_max: float = math.inf,
     ) -> None:
-        """PX4 PositionControl: pos P -> vel PID -> acc -> (q_sp, thrust_sp); NaN = free axis."""
+        """PX4 PositionControl: pos P -> vel PID -> acc -> (q_sp, thrust_sp); NaN = free axis.
+
+        ``vel_xy_max`` [m/s] lowers the horizontal velocity limit below MPC_XY_VEL_MAX.
+        """
         p = self._params
         vx, vy, vz = s[3], s[4], s[5]
         # velocity setpoint
@@ -1700,9 +1710,10 @@ class Autopilot:
                 vel_controlled[i] = False
         # limit: horizontal norm, vertical up/down
         nxy = math.hypot(vsp[0], vsp[1])
-        if nxy > p.MPC_XY_VEL_MAX:
-            vsp[0] *= p.MPC_XY_VEL_MAX / nxy
-            vsp[1] *= p.MPC_XY_VEL_MAX / nxy
+        v_lim = min(p.MPC_XY_VEL_MAX, vel_xy_max)
+        if nxy > v_lim:
+            vsp[0] *= v_lim / nxy
+            vsp[1] *= v_lim / nxy
         vsp[2] = _clamp(vsp[2], -p.MPC_Z_VEL_MAX_UP, p.MPC_Z_VEL_MAX_DN)
         # velocity derivative (D term), low-passed
         if self._vel_prev is not None:

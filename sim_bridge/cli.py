@@ -1,6 +1,7 @@
 """``sim-bridge`` / ``python -m sim_bridge``: run the loopback vehicle (``run``) or the demo.
 
-``sim-bridge run`` starts a :class:`sim_bridge.vehicle.SimVehicle` with PX4 SITL's two default
+``sim-bridge run`` (also ``sim-bridge`` with no subcommand, or with only ``run``'s options)
+starts a :class:`sim_bridge.vehicle.SimVehicle` with PX4 SITL's two default
 links (offboard/API: 127.0.0.1:14580 -> 14540, ground station: 18570 -> 14550) and prints a
 status line on stderr once a second while it runs (Ctrl-C stops it).
 """
@@ -50,8 +51,8 @@ def _outage(text: str) -> tuple[float, float]:
 def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser of ``sim-bridge``."""
     parser = argparse.ArgumentParser(prog="sim-bridge", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run", help="run the simulated PX4-like vehicle")
+    sub = parser.add_subparsers(dest="command")
+    run = sub.add_parser("run", help="run the simulated PX4-like vehicle (the default)")
     run.add_argument("--offboard-uri", default=DEFAULT_OFFBOARD_URI,
                      help="offboard/API link (default %(default)s); 'none' disables it")
     run.add_argument("--gcs-uri", default=DEFAULT_GCS_URI,
@@ -186,6 +187,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             sys.stderr.write("sim-bridge demo: sim_bridge.demo is not available\n")
             return 2
         return int(demo.main_demo(raw[1:]) or 0)
+    if not raw or (raw[0] not in ("run", "-h", "--help") and raw[0].startswith("-")):
+        raw = ["run", *raw]  # no subcommand: run the vehicle
     args = build_parser().parse_args(raw)
     logging.basicConfig(level=str(args.log_level).upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import math
 import struct
-import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Final
+
+from .px4crc import crc32_part
 
 
 class MissionType(IntEnum):
@@ -201,14 +202,6 @@ def _round_int(v: float) -> int:
     return round(v) if math.isfinite(v) else 0
 
 
-_PX4_CRC_XOR: Final = 0xFFFFFFFF
-
-
-def crc32_part(data: bytes, crc: int) -> int:
-    """Return PX4's ``crc32part`` (CRC-32 table, no initial or final inversion) of ``data``."""
-    return zlib.crc32(data, crc ^ _PX4_CRC_XOR) ^ _PX4_CRC_XOR
-
-
 def item_crc(w: WireItem, int_mode: bool, crc: int) -> int:
     """Return the running checksum after one received item (PX4 keeps one per transfer).
 
@@ -324,7 +317,6 @@ __all__ = [
     "MissionStore",
     "MissionType",
     "WireItem",
-    "crc32_part",
     "item_crc",
     "parse_item",
     "wire_fields",

@@ -129,7 +129,10 @@ class MissionTransfer:
                    seq=self._seq, int_mode=self.int_mode)
 
     def _idle(self) -> None:
+        # the upload lock goes with the state, however an upload ends (in PX4 a download request
+        # that interrupts an upload leaves the flag set and blocks every later upload)
         self.state = State.IDLE
+        self._release()
 
     def _release(self) -> None:
         if self.lock.holder is self:
@@ -315,12 +318,14 @@ class MissionTransfer:
         """Run the retry and timeout timers at time ``t`` (call often, e.g. every loop)."""
         if not self._active_timers:
             return []
-        if self.state is State.GETLIST and t - self._t_sent > RETRY_TIMEOUT_S:
-            return [self._request(t)]
+        # the timeout is checked first (PX4 checks the retry first, which is the same at its
+        # loop rate but would never time out when ticked less often than the retry period)
         if self.state is not State.IDLE and t - self._t_recv > PROTOCOL_TIMEOUT_S:
             self._idle()
             self._release()
             return [_critical("Operation timeout")]
+        if self.state is State.GETLIST and t - self._t_sent > RETRY_TIMEOUT_S:
+            return [self._request(t)]
         if self.state is State.IDLE:
             self._active_timers = False
         return []

@@ -54,8 +54,12 @@ from .geofence import BreachMonitor, FenceLimits, GeofenceAction, inside_fence, 
 from .mission_store import POSITION_COMMANDS, Cmd, MissionItem, MissionStore, MissionType
 from .mission_transfer import Progress
 
-#: [m/s²] horizontal acceleration of the leg's speed profile (PX4 MPC_ACC_HOR default 3).
-_ACC_HOR_M_S2: Final = 3.0
+#: [m/s²] acceleration of the leg's speed profile (below PX4's MPC_ACC_HOR 3, which PX4 reaches
+#: through a jerk-limited generator this simple profile does not have).
+_ACC_HOR_M_S2: Final = 1.5
+#: [s], [m] how far ahead of the vehicle the moving setpoint may be: _LEAD_S·speed + _LEAD_M.
+_LEAD_S: Final = 0.3
+_LEAD_M: Final = 0.3
 #: [m] beyond this horizontal distance to the target the nose points along the leg.
 _YAW_ALONG_MIN_M: Final = 1.0
 _DEG: Final = math.pi / 180.0
@@ -157,6 +161,7 @@ class Navigator:
         self._cruise_m_s: float | None = None
         self._reset_item()
         self._sp: NavSetpoint | None = None
+        self._last_wp: _V | None = None
         self._yaw_sp = 0.0
         store.observe(self._on_store)
 
@@ -324,6 +329,7 @@ class Navigator:
         self._seq_reached = -1
         s = inp.state
         self._yaw_sp = s[8]
+        self._last_wp = None
         if not self._valid:
             self._say(_CRITICAL, "No valid mission available, refusing takeoff" if inp.landed
                       else "No valid mission available, loitering")
@@ -374,6 +380,7 @@ class Navigator:
             sp = self._takeoff(pos, target_z, s[8])
             if self._climbed(pos, target_z):
                 self._need_climb = False  # PX4's climb work item: not reported as reached
+                self._last_wp = sp.pos_ned_m
             return sp, None
         if cmd == Cmd.NAV_TAKEOFF:
             return self._do_takeoff(t, inp, it, pos), None
@@ -402,8 +409,8 @@ class Navigator:
         return sp, None
 
     def _last_target(self, pos: _V) -> _V:
-        return self._sp.pos_ned_m if self._sp is not None and \
-            self._sp.kind is SetpointKind.POSITION else pos
+        """Return the last position item's target (PX4's current triplet point), else ``pos``."""
+        return self._last_wp if self._last_wp is not None else pos
 
     def _hold(self, pos: Sequence[float]) -> NavSetpoint:
         return NavSetpoint(SetpointKind.POSITION, (pos[0], pos[1], pos[2]), yaw_rad=self._yaw_sp)
@@ -444,6 +451,7 @@ class Navigator:
                 self._hold((self._takeoff_xy[0], self._takeoff_xy[1], target_z))
             self._takeoff_xy = (sp.pos_ned_m[0], sp.pos_ned_m[1])
         if not inp.landed and self._climbed(pos, target_z):
+            self._last_wp = sp.pos_ned_m
             self._reached(t, inp)
             sp = self._hold(sp.pos_ned_m)
         return sp
@@ -525,11 +533,20 @@ class Navigator:
                 v_max = min(v_max, v_z / abs(u[2]))
             v = min(v_max, self._speed + _ACC_HOR_M_S2 * dt,
                     math.sqrt(2.0 * _ACC_HOR_M_S2 * dist))
+            # the setpoint may not run away from a vehicle that lags (PX4's trajectory generator
+            # keeps its setpoint close to the vehicle): past the lead, it waits
+            lead = (c[0] - pos[0]) * u[0] + (c[1] - pos[1]) * u[1] + (c[2] - pos[2]) * u[2]
+            if lead > _LEAD_S * v + _LEAD_M:
+                v = min(v, max(0.0, self._speed))
+                step_ok = False
+            else:
+                step_ok = True
             self._speed = v
-            step = min(dist, v * dt)
+            step = min(dist, v * dt) if step_ok else 0.0
             c = (c[0] + u[0] * step, c[1] + u[1] * step, c[2] + u[2] * step)
             self._carrot = c
             vel = (u[0] * v, u[1] * v, u[2] * v) if step < dist else (0.0, 0.0, 0.0)
+        cruise = min(self._cruise_m_s or ap.MPC_XY_CRUISE, ap.MPC_XY_VEL_MAX)
         # heading: the item's, or along the leg while far from the target (MPC_YAW_MODE 0)
         desired = self._yaw_sp
         item = self.items[self.store.current_seq] if self.items else None
@@ -543,7 +560,8 @@ class Navigator:
         step_yaw = self.params.MPC_YAWRAUTO_MAX * _DEG * dt
         dy = _wrap(desired - self._yaw_sp)
         self._yaw_sp = _wrap(self._yaw_sp + max(-step_yaw, min(step_yaw, dy)))
-        return NavSetpoint(SetpointKind.POSITION, c, vel, self._yaw_sp)
+        self._last_wp = target
+        return NavSetpoint(SetpointKind.POSITION, c, vel, self._yaw_sp, cruise)
 
     # ------------------------------------------------------------------ progress
     def _reached(self, t: float, inp: NavInput) -> None:

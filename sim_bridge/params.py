@@ -15,12 +15,17 @@ from typing import Final
 
 from pmpc_offboard.errors import InputError
 
+from .px4crc import crc32_part
+
 PARAM_ID_LEN: Final = 16
+#: The pseudo parameter of PX4's parameter-cache check (QGroundControl's).
+HASH_PARAM: Final = "_HASH_CHECK"
 
 
 class ParamType(IntEnum):
     """MAV_PARAM_TYPE values used by PX4."""
 
+    UINT32 = 5
     INT32 = 6
     REAL32 = 9
 
@@ -30,6 +35,11 @@ def encode_wire(value: float | int, ptype: ParamType) -> float:
     if ptype is ParamType.INT32:
         return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
     return float(value)
+
+
+def hash_wire(hash32: int) -> float:
+    """Return the float ``param_value`` carrying the uint32 ``_HASH_CHECK`` value (bytewise)."""
+    return float(struct.unpack("<f", struct.pack("<I", hash32 & 0xFFFFFFFF))[0])
 
 
 def decode_wire(param_value: float, ptype: ParamType) -> float | int:
@@ -98,6 +108,22 @@ class ParamStore:
     def as_dict(self) -> dict[str, float | int]:
         """Return a copy of every value by name."""
         return dict(self._values)
+
+    def hash_check(self) -> int:
+        """Return PX4's ``param_hash_check()``: CRC over every name and its 4 value bytes.
+
+        In index order, each parameter's name (ASCII, no terminator) then its value as stored
+        (int32 or float32, little-endian), chained with ``crc32_part`` from 0. A ground station
+        that computes the same over its cached copy knows the cache is current.
+        """
+        crc = 0
+        for name in self._names:
+            crc = crc32_part(name.encode("ascii"), crc)
+            v = self._values[name]
+            raw = (struct.pack("<i", int(v)) if self._types[name] is ParamType.INT32
+                   else struct.pack("<f", float(v)))
+            crc = crc32_part(raw, crc)
+        return crc
 
     def set(self, name: str, value: float | int) -> bool:
         """Set ``name``; return False (unchanged) if unknown, read-only, or not finite."""

@@ -31,32 +31,51 @@ _MAG_NED_GAUSS: Final = np.array([0.21523, 0.00771, 0.42741])
 
 #: PX4 v1.14.0, FIRMWARE_VERSION_TYPE_OFFICIAL.
 FLIGHT_SW_VERSION: Final = (1 << 24) | (14 << 16) | (0 << 8) | 255
-#: What AUTOPILOT_VERSION announces (PX4 set, minus FTP/missions this simulator does not serve).
+#: What AUTOPILOT_VERSION announces: PX4's set minus FTP (no files are served: ``sim_bridge.ftp``).
 CAPABILITIES: Final = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
 
-_SENSORS_PRESENT: Final = (
-    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
-    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
-    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+#: SYS_STATUS components PX4 (``streams/SYS_STATUS.hpp``) fills from its health report, and
+#: those of them this simulated vehicle has. Bits PX4 does not list stay 0.
+_SENSORS_LISTED: Final = (
+    mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
     | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
     | mavlink.MAV_SYS_STATUS_AHRS
-    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
-    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    | mavlink.MAV_SYS_STATUS_LOGGING
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
 )
+_SENSORS_PRESENT: Final = (
+    mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink.MAV_SYS_STATUS_AHRS
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+)
+#: [0..1] remaining charge below which the battery reports a warning (PX4 BAT_LOW_THR).
+_BAT_LOW_THR: Final = 0.15
 
 
 @dataclass(frozen=True)
@@ -134,6 +153,9 @@ class VehicleSnapshot:
     pos_target_yaw_rate_rad_s: float
     #: [m] home in local NED (set at arming, as PX4; the origin before).
     home_ned_m: FloatArray
+    #: a geofence is in force / the vehicle is outside it (SYS_STATUS GEOFENCE bits).
+    geofence_present: bool = False
+    geofence_breached: bool = False
 
 
 def _f(x: float) -> float:
@@ -181,12 +203,28 @@ class TelemetryEncoder:
         )
 
     def sys_status(self, s: VehicleSnapshot) -> Any:
-        """Return SYS_STATUS with sensor bits (PREARM_CHECK healthy when arming would pass)."""
-        health = _SENSORS_PRESENT
-        if not s.prearm_ok:
-            health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        """Return SYS_STATUS with the sensor bits set by PX4's rule.
+
+        For each component PX4 lists: present if the vehicle has it, healthy unless it reports a
+        problem (the battery below BAT_LOW_THR), enabled if present or unhealthy; PREARM_CHECK
+        healthy when arming would pass. PX4 does not list the geofence; it is reported here by
+        the same rule (present when a fence is in force, unhealthy while breached), so ground
+        stations that read the bit (MAVProxy) see the fence's real state.
+        """
+        present = _SENSORS_PRESENT
+        health = _SENSORS_LISTED
+        if s.battery_remaining < _BAT_LOW_THR:
+            health &= ~mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+        fence = mavlink.MAV_SYS_STATUS_GEOFENCE
+        if s.geofence_present:
+            present |= fence
+        if not s.geofence_breached:
+            health |= fence
+        enabled = present | ((_SENSORS_LISTED | fence) & ~health)
+        if s.prearm_ok:
+            health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
         return self._mav.sys_status_encode(
-            _SENSORS_PRESENT, _SENSORS_PRESENT, health, 100,
+            present, enabled, health, 100,
             _i32(s.battery_voltage_v * 1000.0, 0, _UINT16_MAX - 1),
             _i32(s.battery_current_a * 100.0, -1, _INT16_MAX, -1),
             _i32(s.battery_remaining * 100.0, 0, 100), 0, 0, 0, 0, 0, 0,

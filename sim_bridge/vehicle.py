@@ -2,7 +2,10 @@
 
 :class:`SimVehicle` owns the links (``sim_bridge.links``), one MAVLink parser/encoder per peer,
 per-peer telemetry streams (``sim_bridge.streams``), command dispatch with COMMAND_ACK, the
-parameter protocol, signing and impairments, and paces a pure ``sim_bridge.sim.Simulation``.
+parameter protocol (with PX4's ``_HASH_CHECK``), signing and impairments, and paces a pure
+``sim_bridge.sim.Simulation``. Missions, fence and rally points (``sim_bridge.mission_link``) are
+kept for the vehicle's lifetime and flown in AUTO.MISSION by ``sim_bridge.navigator``; MAVLink FTP
+is refused at once (``sim_bridge.ftp``); SET_MODE is taken like MAV_CMD_DO_SET_MODE.
 
 Time
 ----
@@ -48,10 +51,14 @@ from pymavlink.dialects.v20 import common as mavlink
 from pmpc_offboard.errors import ConfigError, InputError, LinkError
 from pmpc_offboard.frames import body_rates_from_euler_rates, quat_from_euler
 
+from . import ftp
 from .autopilot import Autopilot, FlightMode
 from .impairments import Impairment, ImpairmentConfig
 from .links import Link, LinkUri, PeerKey, make_link, parse_link_uri
-from .params import ParamStore, ParamType, decode_wire, encode_wire
+from .mission_link import MissionLink, Send
+from .mission_store import MissionStore, MissionType
+from .navigator import Navigator, NavigatorParams
+from .params import HASH_PARAM, ParamStore, ParamType, decode_wire, encode_wire, hash_wire
 from .signing import SigningConfig, apply_signing, frame_is_signed, is_forged
 from .sim import Simulation
 from .streams import PROFILES, StreamScheduler
@@ -80,6 +87,8 @@ CMD_COMPONENT_ARM_DISARM: Final = 400
 CMD_SET_MESSAGE_INTERVAL: Final = 511
 CMD_REQUEST_MESSAGE: Final = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES: Final = 520
+CMD_DO_SET_MISSION_CURRENT: Final = 224
+CMD_MISSION_START: Final = 300
 #: param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces arming/disarming (PX4's magic number).
 FORCE_MAGIC: Final = 21196
 
@@ -295,6 +304,13 @@ class SimVehicle:
             _LinkState(i, lc, self.config.seed) for i, lc in enumerate(self.config.links)
         ]
         self._encoder = TelemetryEncoder(self.config.sysid, self.config.compid, self.config.home)
+        #: mission, fence and rally storage, its executor and the protocol edge
+        self.missions = MissionStore()
+        self.navigator = Navigator(self.missions, self.config.home.frame, NavigatorParams())
+        self.simulation.autopilot.attach_navigator(self.navigator)
+        self._mission_link = MissionLink(
+            self._encoder.mav, self.config.sysid, self.config.compid, self.missions,
+            self.navigator.progress, self._encoder.statustext)
         self.params = ParamStore(
             self._initial_params(), on_change=self._param_changed, read_only=_READ_ONLY_PARAMS
         )
@@ -496,7 +512,10 @@ class SimVehicle:
             custom_mode=int(ap.mode.px4_custom_mode),
             landed_state=int(ap.landed_state),
             system_status=status,
-            prearm_ok=_prearm_ok(ap, euler),
+            prearm_ok=_prearm_ok(ap, euler) and (
+                ap.mode is not FlightMode.AUTO_MISSION or self.navigator.mission_available()),
+            geofence_present=self.navigator.geofence_present,
+            geofence_breached=self.navigator.fence.breached,
             battery_voltage_v=batt[0],
             battery_current_a=batt[1],
             battery_remaining=batt[2],
@@ -533,6 +552,16 @@ class SimVehicle:
                 self._broadcast(self._encoder.statustext(
                     mavlink.MAV_SEVERITY_WARNING, f"Failsafe: {failsafe}, {ap.mode.value}"
                 ))
+        for severity, text in self.navigator.pop_events():
+            self._broadcast(self._encoder.statustext(severity, text))
+        self._mission_sends(self._mission_link.tick(
+            float(self.simulation.t_s), (ls.index for ls in self._links if ls.peers)))
+
+    def _mission_sends(self, sends: list[Send]) -> None:
+        for index, peer, msg in sends:
+            ls = self._links[index]
+            for p in ([peer] if peer is not None else list(ls.peers.values())):
+                self._send(ls, p, msg)
 
     def _send_heartbeats(self) -> None:
         msg = self._encoder.heartbeat(self.snapshot())
@@ -763,6 +792,15 @@ class SimVehicle:
             return (ACCEPTED, [m]) if m is not None else (DENIED, [])
         if command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return ACCEPTED, [self._encoder.autopilot_version()]
+        if command == CMD_DO_SET_MISSION_CURRENT:
+            ok = math.isfinite(p[0]) and self.missions.set_current(round(p[0]))
+            return (ACCEPTED if ok else FAILED), []
+        if command == CMD_MISSION_START:
+            # PX4: start the mission (from param1 if given) by switching to AUTO.MISSION
+            if math.isfinite(p[0]) and p[0] >= 0 and round(p[0]) < self.missions.count(
+                    MissionType.MISSION):
+                self.missions.set_current(round(p[0]))
+            return _transition(ap.set_mode(t, FlightMode.AUTO_MISSION)), []
         return UNSUPPORTED, []
 
     def _set_mode(self, t: float, p: tuple[float, ...]) -> int:
@@ -892,15 +930,38 @@ class SimVehicle:
             )
             self._send(ls, peer, reply)
 
-    def _on_mission_request_list(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
-        # No mission, fence or rally storage: answer "0 items" so a ground station's download
-        # at connect completes instead of retrying (QGroundControl does this).
-        if not self._targets_me(msg.target_system, msg.target_component):
-            self._drop("wrong_target", "MISSION_REQUEST_LIST")
+    def _on_mission(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        sends = self._mission_link.handle(float(self.simulation.t_s), ls.index, peer, msg)
+        if sends is None:
+            self._drop("wrong_target", msg.get_type())
             return
-        self._send(ls, peer, self._encoder.mav.mission_count_encode(
-            peer.client_sysid, peer.client_compid, 0, int(msg.mission_type)
-        ))
+        self._mission_sends(sends)
+        self._after_change()
+
+    def _on_set_mode(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        # PX4 turns SET_MODE into MAV_CMD_DO_SET_MODE (and acknowledges that command)
+        if int(msg.target_system) != self.config.sysid:
+            self._drop("wrong_target", "SET_MODE")
+            return
+        c = int(msg.custom_mode)
+        self._command(ls, peer, CMD_DO_SET_MODE,
+                      (float(msg.base_mode), float((c >> 16) & 0xFF), float((c >> 24) & 0xFF),
+                       math.nan, math.nan, math.nan, math.nan))
+
+    def _on_file_transfer_protocol(self, ls: _LinkState, peer: _Peer, msg: Any) -> None:
+        if int(msg.target_system) not in (0, self.config.sysid):
+            self._drop("wrong_target", "FILE_TRANSFER_PROTOCOL")
+            return
+        answer = ftp.reply(bytes(msg.payload))
+        if answer is not None:
+            self._send(ls, peer, self._encoder.mav.file_transfer_protocol_encode(
+                0, peer.client_sysid, peer.client_compid, list(answer)))
+
+    def _hash_value(self) -> Any:
+        # PX4: the hash as uint32 bytes in param_value, index -1 (65535 on the uint16 wire)
+        return self._encoder.mav.param_value_encode(
+            HASH_PARAM.encode("ascii"), hash_wire(self.params.hash_check()),
+            int(ParamType.UINT32), self.params.count, 65535)
 
     def _param_value(self, name: str) -> Any:
         ptype = self.params.type_of(name)
@@ -913,6 +974,7 @@ class SimVehicle:
         if not self._targets_me(msg.target_system, msg.target_component):
             self._drop("wrong_target", "PARAM_REQUEST_LIST")
             return
+        self._send(ls, peer, self._hash_value())  # PX4 sends the cache hash first
         for name in self.params.names:
             self._send(ls, peer, self._param_value(name))
 
@@ -922,6 +984,9 @@ class SimVehicle:
             return
         index = int(msg.param_index)
         name = self.params.name_at(index) if index >= 0 else _param_id(msg.param_id)
+        if index < 0 and name == HASH_PARAM:
+            self._send(ls, peer, self._hash_value())
+            return
         if name is None or name not in self.params:
             self._drop("unknown_param", str(name))
             return
@@ -932,6 +997,8 @@ class SimVehicle:
             self._drop("wrong_target", "PARAM_SET")
             return
         name = _param_id(msg.param_id)
+        if name == HASH_PARAM:
+            return  # a ground station's "cache is current": PX4 stops a list, answers nothing
         if name not in self.params:
             self._drop("unknown_param", name)
             return
@@ -949,6 +1016,7 @@ class SimVehicle:
         values: dict[str, float | int] = {}
         ap = self.simulation.autopilot
         values.update(ap.params.as_dict())
+        values.update(self.navigator.params.as_dict())
         values["MAV_SYS_ID"] = self.config.sysid
         values["MAV_COMP_ID"] = self.config.compid
         values["SYS_AUTOSTART"] = 10016  # PX4 SITL's generic quadrotor airframe id
@@ -958,7 +1026,10 @@ class SimVehicle:
         return values
 
     def _param_changed(self, name: str, value: float | int) -> None:
-        _apply_autopilot_param(self.simulation.autopilot, name, value)
+        if name in self.navigator.params.as_dict():
+            self.navigator.set_param(name, value)
+        else:
+            _apply_autopilot_param(self.simulation.autopilot, name, value)
 
     # ------------------------------------------------------------------ housekeeping
 
@@ -989,7 +1060,9 @@ class SimVehicle:
         "PARAM_REQUEST_LIST": _on_param_request_list,
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,
-        "MISSION_REQUEST_LIST": _on_mission_request_list,
+        "SET_MODE": _on_set_mode,
+        "FILE_TRANSFER_PROTOCOL": _on_file_transfer_protocol,
+        **dict.fromkeys(MissionLink.MESSAGES, _on_mission),
     }
 
 

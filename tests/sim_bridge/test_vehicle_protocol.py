@@ -195,6 +195,10 @@ async def test_each_peer_of_a_udpin_link_has_its_own_rates() -> None:
 async def test_param_download_read_and_set_with_px4_encoding() -> None:
     async with vehicle_with_client() as (vehicle, client):
         client.send(client.mav.param_request_list_encode(1, 1))
+        # PX4 sends its parameter-cache hash first (index -1 on the uint16 wire, type UINT32)
+        first = await client.recv("PARAM_VALUE", 2.0)
+        assert (first.param_id, first.param_index, first.param_type) == ("_HASH_CHECK", 65535, 5)
+        assert first.param_count == vehicle.params.count
         got = {}
         while len(got) < vehicle.params.count:
             m = await client.recv("PARAM_VALUE", 2.0)
