@@ -207,7 +207,7 @@ def test_download_serves_count_items_in_the_request_mode_and_ends_on_ack() -> No
 
 
 def test_download_of_an_unexpected_item_is_an_error() -> None:
-    store, _, tr = fresh()
+    _store, _, tr = fresh()
     upload(tr, 3)
     tr.on_request_list(1.0, GCS, 0)
     assert acks(tr.on_request(1.0, GCS, 2, 0, True)) == [MissionResult.ERROR]
@@ -215,7 +215,7 @@ def test_download_of_an_unexpected_item_is_an_error() -> None:
 
 
 def test_download_of_empty_lists_and_abandoned_downloads() -> None:
-    store, _, tr = fresh()
+    _store, _, tr = fresh()
     assert tr.on_request_list(0.0, GCS, 1)[0].count == 0
     assert tr.on_request_list(0.0, GCS, 2)[0].count == 0
     assert acks(tr.on_count(0.5, GCS, 1, 0)) == [MissionResult.ERROR]  # still sending the list
