@@ -341,6 +341,10 @@ class Progress:
     seq_reached: int
     #: MISSION_STATE: 0 unknown, 2 not started, 3 active, 4 paused, 5 complete
     mission_state: int
+    #: every item reached since start, in order, with the running count of the first one
+    #: (the executor may reach several between two reports: each gets its ITEM_REACHED)
+    reached_log: tuple[int, ...] = ()
+    reached_log_start: int = 0
 
 
 class ProgressReporter:
@@ -357,6 +361,7 @@ class ProgressReporter:
         self._reached = -1
         self._repeats = 0
         self._t_slow = -math.inf
+        self._log_seen = 0
 
     def _current_msg(self, p: Progress) -> Out:
         total = p.seq_total if p.seq_total > 0 else 65535
@@ -371,10 +376,15 @@ class ProgressReporter:
                 self._current = p.seq_current
                 if p.seq_total > 0 and p.seq_current < p.seq_total:
                     out.append(self._current_msg(p))
+            new = p.reached_log[max(0, self._log_seen - p.reached_log_start):]
+            self._log_seen = p.reached_log_start + len(p.reached_log)
+            if p.seq_total > 0:
+                out += [Out("reached", seq=seq) for seq in new if seq != self._reached
+                        or len(new) > 1]
             if p.seq_reached != self._reached:
                 self._reached = p.seq_reached
                 self._repeats = 0
-                if p.seq_total > 0 and self._reached >= 0:
+                if p.seq_total > 0 and self._reached >= 0 and not new:
                     out.append(Out("reached", seq=self._reached))
             return out
         if t - self._t_slow >= SLOW_PERIOD_S:

@@ -157,6 +157,9 @@ class Navigator:
         self._activated_once = False
         self._disarmed_inactive = False
         self._seq_reached = -1
+        #: the last items reached, in order; ``_log_start`` counts those dropped before them
+        self._reached_log: list[int] = []
+        self._log_start = 0
         self._jumps: dict[int, int] = {}
         self._cruise_m_s: float | None = None
         self._reset_item()
@@ -212,7 +215,8 @@ class Navigator:
             state = _PAUSED
         else:
             state = _UNKNOWN
-        return Progress(self.store.current_seq, total, self._seq_reached, state)
+        return Progress(self.store.current_seq, total, self._seq_reached, state,
+                        tuple(self._reached_log), self._log_start)
 
     @property
     def geofence_present(self) -> bool:
@@ -566,6 +570,11 @@ class Navigator:
     # ------------------------------------------------------------------ progress
     def _reached(self, t: float, inp: NavInput) -> None:
         seq = self.store.current_seq
+        if self._seq_reached != seq:
+            self._reached_log.append(seq)
+            if len(self._reached_log) > 64:
+                del self._reached_log[:32]
+                self._log_start += 32
         self._seq_reached = seq
         if self.items[seq].autocontinue:
             self._advance(inp)  # otherwise PX4 holds at the reached item

@@ -89,3 +89,20 @@ def test_scenario_from_a_toml_file(tmp_path: Path) -> None:
     assert sc.name == "heavy" and sc.seed == 4 and len(sc.events) == 1
     f.write_text('[scenario]\nevents = [{type = "warp"}]\n')
     assert main(["run", "--scenario", str(f)]) == 2
+
+
+@pytest.mark.integration
+def test_no_subcommand_runs_the_vehicle_like_run() -> None:
+    import subprocess
+    import sys
+
+    # as a user types it: `python -m sim_bridge` with only run's options (and none at all:
+    # parse only, the default links would need the PX4 SITL ports)
+    assert build_parser().parse_args([]).command is None
+    out = subprocess.run(
+        [sys.executable, "-m", "sim_bridge", "--offboard-uri", "udpin://127.0.0.1:0",
+         "--gcs-uri", "none", "--duration", "0.3", "--no-status"],
+        capture_output=True, text=True, timeout=60, check=False)
+    assert out.returncode == 0, out.stderr
+    assert "bound to 127.0.0.1" in out.stderr
+    assert main(["--speed", "0"]) == 2  # run's options without `run` are run's
