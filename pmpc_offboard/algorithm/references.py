@@ -193,6 +193,10 @@ class _Trajectory:
         return out
 
 
+#: The shared machinery for references defined in other modules (``path_reference``).
+AnalyticTrajectory = _Trajectory
+
+
 def _check_yaw(owner: str, yaw: str, yaw_rad: float, modes: Sequence[str] = YAW_MODES) -> None:
     if yaw not in modes:
         raise ConfigError(f"{owner}.yaw must be one of {tuple(modes)}, got {yaw!r}")

@@ -20,11 +20,12 @@ feeds these setpoints implements the paper's Alg. 3 (Sec. 3.4) one layer up, in 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import time
 from collections import defaultdict, deque
-from collections.abc import AsyncIterator, Callable, Mapping, Sequence
+from collections.abc import AsyncIterator, Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any, Final, TypeVar
@@ -258,6 +259,7 @@ class Px4Client:
         self._cmd_locks: dict[int, asyncio.Lock] = defaultdict(asyncio.Lock)
         self._changed = asyncio.Event()
         self._t0: float | None = None
+        self._listeners: dict[str, list[asyncio.Queue[Any]]] = defaultdict(list)
 
     # -- time -------------------------------------------------------------------------------
     def now_s(self) -> float:
@@ -303,6 +305,10 @@ class Px4Client:
                 or msg.get_srcComponent() != self.target_compid):
             self.link.stats.count_drop(DropReason.FOREIGN_SOURCE)
             return None
+        for q in self._listeners.get(msg.get_type(), ()):
+            if q.full():
+                q.get_nowait()
+            q.put_nowait(msg)
         now = self.now_s()
         self._arrivals[int(msg.get_msgId())].append(now)
         dec = codec.decode(msg)
@@ -372,6 +378,21 @@ class Px4Client:
         sub = Subscription(self, maxsize, tuple(types) if types is not None else None)
         self._subscribers.add(sub)
         return sub
+
+    @contextlib.contextmanager
+    def listen(self, *mtypes: str, maxsize: int = 256) -> Iterator[asyncio.Queue[Any]]:
+        """Yield a bounded queue of the autopilot's raw messages of ``mtypes``.
+
+        For protocol clients (``link.mission``); the oldest message goes when it is full.
+        """
+        q: asyncio.Queue[Any] = asyncio.Queue(maxsize=maxsize)
+        for t in mtypes:
+            self._listeners[t].append(q)
+        try:
+            yield q
+        finally:
+            for t in mtypes:
+                self._listeners[t].remove(q)
 
     def get(self, kind: type[T]) -> T | None:
         """Return the latest received value of telemetry type ``kind`` (e.g. LocalPosition)."""

@@ -39,6 +39,9 @@ class FlightConfig:
     trajectory: str = "helix"
     #: keyword parameters of the trajectory (e.g. ``{"z0_m": -1.0}``).
     trajectory_params: dict[str, Any] = field(default_factory=dict)
+    #: a QGroundControl ``.plan`` file flown as the reference (trajectory ``plan``); trajectory
+    #: ``mission`` downloads the vehicle's mission instead (``service/mission_setup.py``).
+    plan_path: str | None = None
     #: [s] tracking duration (trajectory time; the paper's experiment runs 40 s).
     duration_s: float = 40.0
     #: built-in simulator scenario name (``paper``, ``nominal``...; ignored for real vehicles).
@@ -210,6 +213,12 @@ class FlightConfig:
                 raise ConfigError(f"{name} must be > 0")
         if not isinstance(self.trajectory, str) or not self.trajectory:
             raise ConfigError("trajectory must be a non-empty name")
+        if self.plan_path is not None and self.trajectory != "plan":
+            object.__setattr__(self, "trajectory", "plan")
+        if self.trajectory == "plan" and (
+            not self.plan_path or not Path(self.plan_path).is_file()
+        ):
+            raise ConfigError(f"plan_path: plan file {self.plan_path!r} does not exist")
         if not isinstance(self.resume_airborne, bool):
             raise ConfigError(f"resume_airborne must be true or false, got "
                               f"{self.resume_airborne!r}")

@@ -43,10 +43,18 @@ from pmpc_offboard.errors import ConfigError, LinkError, PmpcError, VehicleError
 from pmpc_offboard.link.px4 import Px4Client
 from pmpc_offboard.link.transport import MavlinkLink, SigningConfig, open_link
 from pmpc_offboard.metrics import PhaseSchedule, percentiles_ms, tracking_metrics
+from pmpc_offboard.mission.path import Home
 from pmpc_offboard.replay.fit import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.controller_process import ControllerProcess
 from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.mission_setup import (
+    MISSION_TRAJECTORIES,
+    MissionSetup,
+    build_mission,
+    fetch_vehicle_plan,
+    load_plan,
+)
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import ControllerLog, TlogRecorder
 from pmpc_offboard.service.safety import SafetyLimits
@@ -208,6 +216,7 @@ class Flight:
         time_scale: float = 1.0,
         home_alt_amsl_m: float | None = None,
         model_params: QuadrotorParams | None = None,
+        mission: MissionSetup | None = None,
     ) -> None:
         self.cfg = cfg
         self.client = client
@@ -215,8 +224,11 @@ class Flight:
         self.is_simulator = is_simulator
         self.assembler = StateAssembler()
         self.status = VehicleStatus()
-        self.limits = safety_limits(cfg)
-        self.reference = build_reference(cfg)
+        self.limits = mission.limits if mission is not None else safety_limits(cfg)
+        self.reference: Reference = (mission.reference if mission is not None
+                                     else build_reference(cfg))
+        #: the mission flown (summary.json's ``mission``), None for a named trajectory
+        self.mission_info = mission.info if mission is not None else None
         self.plan = FlightPlan(self.reference, self.limits)
         lockstep = is_simulator and cfg.sim_time_mode == "lockstep"
         self.pmpc: ParallelMPC | ControllerProcess
@@ -428,6 +440,7 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         # lockstep: samples left unanswered because the simulator was a step ahead
         "lockstep_resyncs": st.lockstep_resyncs,
         "resumed": report.resumed,
+        "mission": flight.mission_info,
         "stale_limit_hit": report.stale_limit_hit,
         "telemetry_dropped": dict(flight.assembler.dropped),
         "link": flight.client.link.stats.as_dict(),
@@ -540,10 +553,11 @@ async def fly(
     scenario passes them).
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     hooks = sim_hooks or SimHooks()
     is_sim = vehicle_uri is None
     cfg = config
+    plan = load_plan(cfg)  # a bad plan file stops here, before anything connects
+    out_dir.mkdir(parents=True, exist_ok=True)
     if is_sim and cfg.track_start_s is None:
         cfg = replace(cfg, track_start_s=SIM_TRACK_START_S)
     time_scale = cfg.sim_speed if is_sim and cfg.sim_time_mode == "realtime" else 1.0
@@ -574,9 +588,19 @@ async def fly(
                 home_alt = float(vehicle.config.home.alt_m)
                 params = nominal_params_of(vehicle.simulation)
             client = Px4Client(link)
+            mission: MissionSetup | None = None
+            if cfg.trajectory in MISSION_TRAJECTORIES:
+                sim_home = None
+                if is_sim:
+                    h = vehicle.config.home
+                    sim_home = Home(h.lat_deg, h.lon_deg, h.alt_m, (0.0, 0.0, 0.0))
+                plan_, home = await fetch_vehicle_plan(client, cfg, plan, sim_home)
+                mission = build_mission(cfg, plan_, home, safety_limits(cfg),
+                                        build_pmpc_config(cfg, is_simulator=is_sim).mpc)
+                cfg = replace(cfg, duration_s=mission.duration_s)
             flight = Flight(cfg, client, out_dir=out_dir, is_simulator=is_sim,
                             time_scale=time_scale, home_alt_amsl_m=home_alt,
-                            model_params=params)
+                            model_params=params, mission=mission)
             if install_signal_handlers:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.add_signal_handler(sig, flight.supervisor.request_stop)
@@ -628,8 +652,13 @@ def add_fly_arguments(p: Any) -> None:
     p.add_argument("--config", metavar="FILE.toml",
                    help="TOML file with a [fly] table (FlightConfig fields; flags win)")
     p.add_argument("--trajectory",
-                   help="reference: helix (eq. 27, default), circle, figure8, hover")
-    p.add_argument("--duration", type=float, metavar="S", help="tracking duration (default 40 s)")
+                   help="reference: helix (eq. 27, default), circle, figure8, hover, or "
+                        "mission: download the vehicle's mission (and fence) and fly it")
+    p.add_argument("--plan", metavar="FILE.plan",
+                   help="fly a QGroundControl plan file (its mission as the reference, its "
+                        "geofence as the safety box); bad or unknown items exit 2")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="tracking duration (default 40 s; a mission or plan flies to its end)")
     p.add_argument("--interface", choices=["attitude", "rates"],
                    help="SET_ATTITUDE_TARGET with attitude + thrust (default) or rates + thrust")
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate (default 50 Hz)")
@@ -690,6 +719,7 @@ def config_from_args(args: Any) -> FlightConfig:
     return flight_config_from_args(
         base,
         trajectory=args.trajectory,
+        plan_path=getattr(args, "plan", None),
         duration_s=args.duration,
         interface=args.interface,
         rate_hz=args.rate,

@@ -122,7 +122,7 @@ async def test_param_plugin_gets_and_sets_every_parameter() -> None:
         await param.set_param_int("GF_ACTION", 3)
         assert vehicle.navigator.params.GF_ACTION == 3
         await param.set_param_float("MPC_XY_CRUISE", 1.25)
-        assert vehicle.simulation.autopilot.params.MPC_XY_CRUISE == pytest.approx(1.25)
+        assert pytest.approx(1.25) == vehicle.simulation.autopilot.params.MPC_XY_CRUISE
         for name in floats:  # every one written back (unchanged values are accepted too)
             if name not in ("SIM_HOVER_THR",):
                 await param.set_param_float(name, floats[name] if name != "MPC_XY_CRUISE"

@@ -1,0 +1,1 @@
+"""Missions as references: QGroundControl plans, downloaded missions, fences, paths."""

@@ -1,0 +1,100 @@
+"""The daemon's mission model: items, fence zones, rally points and the plan grouping them.
+
+Items are as MAVLink carries them, with latitude/longitude in degrees. Pure data: the plan-file
+reader and the mission-download client fill it, ``mission.path`` turns it into a path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Final
+
+# MAV_CMD values the reference builder knows
+NAV_WAYPOINT: Final = 16
+NAV_LOITER_UNLIM: Final = 17
+NAV_LOITER_TIME: Final = 19
+NAV_RETURN_TO_LAUNCH: Final = 20
+NAV_LAND: Final = 21
+NAV_TAKEOFF: Final = 22
+NAV_LOITER_TO_ALT: Final = 31
+NAV_DELAY: Final = 93
+CONDITION_DELAY: Final = 112
+DO_JUMP: Final = 177
+DO_CHANGE_SPEED: Final = 178
+FENCE_POLYGON_INCLUSION: Final = 5001
+FENCE_POLYGON_EXCLUSION: Final = 5002
+FENCE_CIRCLE_INCLUSION: Final = 5003
+FENCE_CIRCLE_EXCLUSION: Final = 5004
+RALLY_POINT: Final = 5100
+
+#: Commands that do not move the vehicle (camera, gimbal, ROI, markers...): passed over.
+PASSIVE_COMMANDS: Final = frozenset({
+    179, 189, 195, 196, 197, 200, 201, 203, 204, 205, 206, 214, 260, 530, 531, 532, 534,
+    1000, 1001, 2000, 2001, 2003, 2500, 2501, 80,
+})
+
+# MAV_FRAME values
+FRAME_GLOBAL: Final = 0
+FRAME_MISSION: Final = 2
+FRAME_GLOBAL_RELATIVE_ALT: Final = 3
+FRAME_GLOBAL_INT: Final = 5
+FRAME_GLOBAL_RELATIVE_ALT_INT: Final = 6
+GLOBAL_FRAMES: Final = frozenset({0, 3, 5, 6})
+RELATIVE_FRAMES: Final = frozenset({3, 6})
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One mission item: MAV_CMD, MAV_FRAME, params 1–7 (5/6 = lat/lon deg, 7 = altitude m)."""
+
+    seq: int
+    command: int
+    frame: int
+    params: tuple[float, float, float, float, float, float, float]
+    autocontinue: bool = True
+    #: where it came from, for error messages (``mission.items[3]``, ``downloaded item 3``)
+    origin: str = ""
+
+    @property
+    def lat_deg(self) -> float:
+        """Return the latitude (param 5) in degrees."""
+        return self.params[4]
+
+    @property
+    def lon_deg(self) -> float:
+        """Return the longitude (param 6) in degrees."""
+        return self.params[5]
+
+    @property
+    def alt_m(self) -> float:
+        """Return the altitude (param 7) in m (relative to home in the relative frames)."""
+        return self.params[6]
+
+    @property
+    def name(self) -> str:
+        """Return how to name this item in a message."""
+        return self.origin or f"mission item {self.seq}"
+
+
+@dataclass(frozen=True)
+class FenceZone:
+    """A geofence zone in degrees: a polygon [(lat, lon), ...] or a circle (centre, radius m)."""
+
+    inclusion: bool
+    polygon: tuple[tuple[float, float], ...] = ()
+    center: tuple[float, float] = (0.0, 0.0)
+    radius_m: float = 0.0
+    origin: str = ""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A mission with its fence and rally points (a .plan file, or downloaded from the vehicle)."""
+
+    items: tuple[MissionItem, ...]
+    fence: tuple[FenceZone, ...] = ()
+    rally: tuple[tuple[float, float, float], ...] = ()
+    #: (lat, lon, alt AMSL) the plan was made for (QGroundControl's plannedHomePosition)
+    planned_home: tuple[float, float, float] | None = None
+    source: str = ""
+    extra: dict[str, object] = field(default_factory=dict)
