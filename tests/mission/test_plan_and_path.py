@@ -121,7 +121,7 @@ def test_reference_is_smooth_and_within_the_limits() -> None:
     ref = PathReference(pts, (0.0, 0.0, -2.0), 0.0, lim)
     t = np.arange(-1.0, ref.end_t_s + 2.0, 0.005)
     p, v, a = ref._pva(t)
-    yaw, rate = ref._yaw(t, v, a)
+    _yaw, rate = ref._yaw(t, v, a)
     assert np.all(np.abs(v) <= np.array(lim.velocity_max_ned_m_s) + 1e-9)
     assert np.max(np.linalg.norm(a, axis=1)) <= lim.acc_max_m_s2 + 1e-9
     jerk = np.linalg.norm(np.diff(a, axis=0), axis=1) / 0.005
@@ -155,7 +155,7 @@ def test_fence_box_is_inside_the_fence_and_grows_to_the_limits() -> None:
     square = FenceZone(True, (ll(-6, -6), ll(6, -6), ll(6, 6), ll(-6, 6)), origin="square")
     box = fence_box([square], HOME, [(0.0, 0.0), (2.0, 2.0)], (-10.0, -10.0), (10.0, 10.0))
     assert box == pytest.approx((-6.0, -6.0, 6.0, 6.0), abs=0.6)
-    assert -6.0 <= box[0] and box[2] <= 6.0  # never beyond the polygon
+    assert box[0] >= -6.0 and box[2] <= 6.0  # never beyond the polygon
     hole = FenceZone(False, center=ll(4.0, 0.0), radius_m=1.0, origin="hole")
     box2 = fence_box([square, hole], HOME, [(0.0, 0.0)], (-10.0, -10.0), (10.0, 10.0))
     assert box2[2] <= 3.0 + 1e-9 or box2[3] <= -1.0 or box2[1] >= 1.0  # the hole stays out
