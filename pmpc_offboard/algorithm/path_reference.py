@@ -4,9 +4,9 @@ The path (NED points, each with a hold time, the leg's speed cap and an optional
 stop-and-go, as a multicopter flies a mission whose waypoints it must reach: at each point the
 velocity and acceleration are zero. Per leg:
 
-1. **turn** in place to the leg's heading (the point's, else the leg's bearing when it moves more
-   than 1 m horizontally, else unchanged): a rest-to-rest quintic in yaw whose peak rate
-   (1.875 Δψ/T) is ``yaw_rate_max_rad_s``;
+1. **turn** in place to the point's heading when it has one (otherwise the heading is kept: with
+   the paper's yaw-rate bound a turn to each leg's bearing, as PX4 flies, would cost about 10 s a
+   corner): a rest-to-rest quintic in yaw whose peak rate (1.875 Δψ/T) is ``yaw_rate_max_rad_s``;
 2. **move** along the straight line with a smooth trapezoid in speed: the acceleration rises and
    falls as ``a sin²(π t/T_a)`` (continuous acceleration, bounded jerk a π/T_a), the cruise speed
    v held, then the mirror image; v is the leg's cap limited so every NED component stays within
@@ -32,9 +32,6 @@ from pmpc_offboard.algorithm.references import GRAVITY_M_S2, AnalyticTrajectory
 from pmpc_offboard.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
-
-#: [m] legs shorter than this horizontally keep the previous heading.
-_BEARING_MIN_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -148,9 +145,7 @@ class PathReference(AnalyticTrajectory):
             target = (float(pt.pos_ned_m[0]), float(pt.pos_ned_m[1]), float(pt.pos_ned_m[2]))
             d = np.subtract(target, pos)
             length = float(np.linalg.norm(d))
-            horiz = math.hypot(d[0], d[1])
-            want = pt.yaw_rad if pt.yaw_rad is not None else (
-                math.atan2(d[1], d[0]) if horiz > _BEARING_MIN_M else yaw)
+            want = pt.yaw_rad if pt.yaw_rad is not None else yaw
             dyaw = _wrap(want - yaw)
             if abs(dyaw) > 1e-6:
                 dur = 1.875 * abs(dyaw) / lim.yaw_rate_max_rad_s
