@@ -68,8 +68,9 @@ def test_px4_custom_mode_encoding_round_trips() -> None:
         assert FlightMode.from_px4(mode.px4_main_mode, mode.px4_sub_mode) is mode
     with pytest.raises(InputError, match="not supported"):
         FlightMode.from_px4(1, 0)  # MANUAL: no RC here
+    assert FlightMode.from_px4(4, 4) is FlightMode.AUTO_MISSION
     with pytest.raises(InputError):
-        FlightMode.from_px4(4, 4)  # AUTO.MISSION
+        FlightMode.from_px4(4, 8)  # AUTO.FOLLOW_TARGET
 
 
 def test_params_as_dict_and_with_param() -> None:
