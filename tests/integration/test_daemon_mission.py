@@ -70,14 +70,16 @@ async def test_daemon_flies_a_plan_file_inside_its_fence(tmp_path: Path) -> None
     assert res.summary["rmse_m"]["full"] < 0.3  # the MPC followed the path
 
 
-async def test_bad_plan_is_refused_before_connecting(tmp_path: Path, capsys) -> None:
+def test_bad_plans_exit_2_naming_the_problem(tmp_path: Path, capsys) -> None:
+    # an unknown item type is refused before anything connects
     bad = tmp_path / "bad.plan"
     bad.write_text(json.dumps({"fileType": "Plan", "version": 1,
                                "mission": {"version": 2, "items": [{"type": "Weird"}]}}))
     assert cli_main(["fly", "--plan", str(bad), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "mission.items[0]: unknown item type 'Weird'" in err
-    far = write_plan(tmp_path / "far.plan", fence_radius_m=1.0)  # the path leaves the fence
+    # a path that leaves the plan's fence is refused before the take-off
+    far = write_plan(tmp_path / "far.plan", fence_radius_m=1.0)
     assert cli_main(["fly", "--plan", str(far), "--out", str(tmp_path / "o2")]) == 2
     assert "not inside the plan's geofence" in capsys.readouterr().err
 
@@ -96,5 +98,6 @@ async def test_daemon_downloads_and_flies_the_vehicles_mission(tmp_path: Path) -
                     sim_hooks=SimHooks(on_start=upload))
     assert res.ok, res.reason
     pts = np.array(res.summary["mission"]["path_points"])
-    assert pts[:, :2].tolist() == [[0.0, 0.0], [1.5, 0.0], [1.5, 0.0]]
+    # degE7 on the wire: within a centimetre of where the mission was made
+    assert np.allclose(pts[:, :2], [[0.0, 0.0], [1.5, 0.0], [1.5, 0.0]], atol=0.01)
     assert res.summary["mission"]["source"] == "the vehicle's mission"
