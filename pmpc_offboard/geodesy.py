@@ -10,6 +10,7 @@ altitude difference: ``d = alt_ref − alt`` (no Earth curvature term, as PX4's 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
 
@@ -69,4 +70,20 @@ class LocalFrame:
         return math.degrees(lat), math.degrees(lon), self.alt_m - down_m
 
 
-__all__ = ["EARTH_RADIUS_M", "LocalFrame"]
+def point_in_polygon(n: float, e: float, vertices: Sequence[tuple[float, float]]) -> bool:
+    """Return True if the local point (n, e) lies inside the simple polygon (even-odd rule).
+
+    PX4's geofence test (PNPOLY); vertices are (north, east) in m, in order, not closed.
+    """
+    inside = False
+    j = len(vertices) - 1
+    for i in range(len(vertices)):
+        ni, ei = vertices[i]
+        nj, ej = vertices[j]
+        if (ei >= e) != (ej >= e) and n <= (nj - ni) * (e - ei) / (ej - ei) + ni:
+            inside = not inside
+        j = i
+    return inside
+
+
+__all__ = ["EARTH_RADIUS_M", "LocalFrame", "point_in_polygon"]

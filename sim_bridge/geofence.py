@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Final
 
-from pmpc_offboard.geodesy import LocalFrame
+from pmpc_offboard.geodesy import LocalFrame, point_in_polygon
 
 from .mission_store import Cmd, MissionItem
 
@@ -62,19 +62,6 @@ class Zone:
     def passes(self, north_m: float, east_m: float) -> bool:
         """Return True if the point satisfies the zone (in an inclusion, out of an exclusion)."""
         return self.contains(north_m, east_m) == self.inclusion
-
-
-def point_in_polygon(n: float, e: float, vertices: Sequence[tuple[float, float]]) -> bool:
-    """Return True if (n, e) is inside the simple polygon (even-odd rule, PNPOLY)."""
-    inside = False
-    j = len(vertices) - 1
-    for i in range(len(vertices)):
-        ni, ei = vertices[i]
-        nj, ej = vertices[j]
-        if (ei >= e) != (ej >= e) and n <= (nj - ni) * (e - ei) / (ej - ei) + ni:
-            inside = not inside
-        j = i
-    return inside
 
 
 def zones_from_items(

@@ -17,23 +17,12 @@ import math
 from collections.abc import Sequence
 
 from pmpc_offboard.errors import InputError
+from pmpc_offboard.geodesy import point_in_polygon
 
 from .items import FenceZone
 from .path import Home
 
 Box = tuple[float, float, float, float]  # north min, east min, north max, east max
-
-
-def _inside_polygon(n: float, e: float, verts: Sequence[tuple[float, float]]) -> bool:
-    inside = False
-    j = len(verts) - 1
-    for i in range(len(verts)):
-        ni, ei = verts[i]
-        nj, ej = verts[j]
-        if (ei > e) != (ej > e) and n < (nj - ni) * (e - ei) / (ej - ei) + ni:
-            inside = not inside
-        j = i
-    return inside
 
 
 class _Zone:
@@ -54,7 +43,7 @@ class _Zone:
 
     def contains(self, n: float, e: float) -> bool:
         if self.verts:
-            return _inside_polygon(n, e, self.verts)
+            return point_in_polygon(n, e, self.verts)
         return math.hypot(n - self.center[0], e - self.center[1]) < self.radius
 
     def box_ok(self, box: Box, step_m: float) -> bool:
