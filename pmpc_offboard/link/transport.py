@@ -360,7 +360,7 @@ class MavlinkLink:
                 self.stats.count_drop(DropReason.SETUP_SIGNING)
                 continue
             valid += 1
-            if self.signing is None or self.signing.admits_peer(check):  # type: ignore[arg-type]
+            if check is None or (self.signing is not None and self.signing.admits_peer(check)):
                 self._admitting_systems.add(int(msg.get_srcSystem()))
             self.stats.frames_in += 1
             if self.frame_hook is not None:
