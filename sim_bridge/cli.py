@@ -81,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
         "signing (MAVLink 2)",
         "With a key, the chosen links sign every frame and drop unsigned (strict) or badly "
         "signed, replayed and stale frames, counted by reason; a sender gets telemetry only "
-        "once a frame of it passed. A strict link without a key is refused.")
+        "once a frame of it passed. --signing strict without a key is refused.")
     sig.add_argument("--signing-key-file", default=None, metavar="FILE",
                      help="key file, mode 0600: 32 raw bytes, 64 hex digits or a passphrase")
     sig.add_argument("--signing-key-env", default=None, metavar="VAR",

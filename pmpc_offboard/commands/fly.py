@@ -15,8 +15,9 @@ and never switches back. Ctrl-C lands, disarms, writes the logs and exits 0.
 Without --connect the built-in simulator (sim_bridge) is started on loopback and flown in
 lockstep. Arming anything else needs --confirm-real-vehicle.
 
-exit codes: 0 completed or interrupted and landed; 1 aborted or failed; 3 no vehicle / link
-error; 4 taken over by a pilot or ground station, or PX4's failsafe acted."""
+exit codes: 0 completed or interrupted and landed; 1 aborted or failed; 2 bad usage or
+configuration (e.g. a bad URI, a key file others may read); 3 no vehicle / link error; 4 taken
+over by a pilot or ground station, or PX4's failsafe acted."""
 
 DEMO_HELP = """\
 The quick-start demo: fly the built-in simulator through the paper's scenario (helix of eq. 27,
