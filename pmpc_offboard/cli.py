@@ -39,6 +39,7 @@ EXIT_LOG = 5
 COMMAND_MODULES: tuple[str, ...] = (
     "pmpc_offboard.commands.fly",
     "pmpc_offboard.commands.reproduce",
+    "pmpc_offboard.commands.campaign",
     "pmpc_offboard.replay.cli",
     "pmpc_offboard.bench.cli",
 )

@@ -119,3 +119,15 @@ def dataclass_from_dict(cls: type[T], data: Mapping[str, Any], where: str = "") 
         return cls(**kwargs)
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}" if where else str(exc)) from exc
+
+
+def field_value(cls: type, name: str, value: Any, where: str) -> Any:
+    """Return ``value`` converted to the type of dataclass ``cls``'s field ``name``.
+
+    ConfigError names ``where`` (the dotted TOML path) when ``name`` is not a field of ``cls`` or
+    the value is of the wrong type. Range checks stay with the dataclass's ``__post_init__``.
+    """
+    fields = {f.name for f in dataclasses.fields(cls) if f.init}
+    if name not in fields:
+        raise ConfigError(f"{where}: unknown key; known: {', '.join(sorted(fields))}")
+    return _convert(value, typing.get_type_hints(cls)[name], where)

@@ -61,7 +61,8 @@ from pmpc_offboard.metrics import (
     percentiles_ms,
     tracking_metrics,
 )
-from sim_bridge.scenario import Scenario, named_scenario
+from sim_bridge.scenario import Scenario, named_scenario, scenario_from_dict
+from sim_bridge.scenario_overrides import override_scenario
 from sim_bridge.sim import Simulation
 
 FloatArray = np.ndarray
@@ -74,8 +75,12 @@ CONTROLLERS = ("pmpc", "nominal_mpc", "frozen_nn_mpc", "oracle_mpc", "px4_cascad
 class ExperimentConfig:
     """What ``reproduce`` runs (defaults: the paper's Sec. 4 experiment)."""
 
-    #: scenario of ``sim_bridge.scenario.named_scenario`` ('paper': change at 10 s, push at 20 s)
-    scenario: str = "paper"
+    #: scenario: a name of ``sim_bridge.scenario.named_scenario`` ('paper': change at 10 s, push
+    #: at 20 s) or a table of ``scenario_from_dict`` (its seed is ``seed``, so it has no ``seed``)
+    scenario: str | dict[str, Any] = "paper"
+    #: parameter overrides of the scenario, ``sim_bridge.scenario_overrides`` keys (e.g.
+    #: ``{"impulse.force_ned_n": [0.5, 0, 0], "change.t_s": 12.0}``)
+    scenario_overrides: dict[str, Any] = field(default_factory=dict)
     #: reference name of ``references.reference_from_name`` ('helix' is eq. 27)
     trajectory: str = "helix"
     #: control interface: 'attitude' (the product), 'rates', or 'torque' (the paper's own setting)
@@ -118,6 +123,28 @@ class ExperimentConfig:
                               f"{self.model_error_fraction!r}")
         if self.horizon < 1:
             raise ConfigError(f"horizon must be >= 1, got {self.horizon!r}")
+        if isinstance(self.scenario, dict) and "seed" in self.scenario:
+            raise ConfigError("scenario.seed: the experiment's seed seeds the scenario; "
+                              "remove the scenario table's seed")
+        scenario_of(self)  # a bad scenario or override is a config error now, not mid-run
+
+
+def scenario_of(cfg: ExperimentConfig) -> Scenario:
+    """Return the scenario of ``cfg`` (named or a table, then its overrides) seeded by its seed."""
+    if isinstance(cfg.scenario, str):
+        base = named_scenario(cfg.scenario, seed=cfg.seed)
+    else:
+        base = scenario_from_dict({**cfg.scenario, "seed": cfg.seed})
+    return override_scenario(base, cfg.scenario_overrides) if cfg.scenario_overrides else base
+
+
+def scenario_label(cfg: ExperimentConfig) -> str:
+    """Return a short name of ``cfg``'s scenario for tables (name, then any overrides)."""
+    name = (cfg.scenario if isinstance(cfg.scenario, str)
+            else str(cfg.scenario.get("name", cfg.scenario.get("base", "custom"))))
+    if not cfg.scenario_overrides:
+        return name
+    return name + " (" + ", ".join(f"{k}={v}" for k, v in cfg.scenario_overrides.items()) + ")"
 
 
 def _reference(cfg: ExperimentConfig) -> Reference:
@@ -197,44 +224,62 @@ def _train_frozen_learner(
     return learner
 
 
+def model_params_of(cfg: ExperimentConfig, sim_for_params: Simulation) -> QuadrotorParams:
+    """Return the model-based baselines' nominal parameters: the true ones, off by the seed.
+
+    A function of ``cfg.seed`` alone (a fresh generator per call), so every controller of a seed
+    plans with the same wrong model whether it runs alone or with the others: paired runs.
+    """
+    rng = np.random.default_rng(cfg.seed)
+    true_nominal = nominal_params_of(sim_for_params)
+    return (true_nominal.perturbed(rng, cfg.model_error_fraction)
+            if cfg.model_error_fraction > 0 else true_nominal)
+
+
+def build_controller(
+    cfg: ExperimentConfig, name: str, reference: Reference, sim_for_params: Simulation
+) -> Controller:
+    """Return the controller ``name`` of ``CONTROLLERS`` (model error seeded by ``cfg.seed``)."""
+    dt = 1.0 / cfg.control_rate_hz
+    if name == "px4_cascade":
+        return CascadeController(reference)
+    wrong = model_params_of(cfg, sim_for_params)
+    nominal = nominal_model(cfg.interface, wrong, dt)
+    if name == "pmpc":
+        learner = ArtificialSystem(cfg.learner, interface=cfg.interface, dt_s=dt,
+                                   nominal=nominal)
+        pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.GATE, train=True), nominal,
+                         learner, reference)
+        return MPCController(name, pm)
+    if name == "nominal_mpc":
+        pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.NOMINAL, train=False), nominal,
+                         None, reference)
+        return MPCController(name, pm)
+    if name == "frozen_nn_mpc":
+        learner = _train_frozen_learner(cfg, wrong, reference)
+        pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.LEARNED, train=False), nominal,
+                         learner, reference)
+        return MPCController(name, pm)
+    if name == "oracle_mpc":
+        def remodel(sim: Simulation) -> Any:
+            return nominal_model(cfg.interface, oracle_params(sim), dt)
+
+        pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.NOMINAL, train=False),
+                         remodel(sim_for_params), None, reference)
+        return MPCController(name, pm, remodel)
+    raise ConfigError(f"controller {name!r} unknown; choose from {', '.join(CONTROLLERS)}")
+
+
 def build_controllers(
     cfg: ExperimentConfig, reference: Reference, sim_for_params: Simulation
 ) -> list[Controller]:
     """Return the controllers of ``cfg.controllers`` (model errors seeded by ``cfg.seed``)."""
-    dt = 1.0 / cfg.control_rate_hz
-    rng = np.random.default_rng(cfg.seed)
-    true_nominal = nominal_params_of(sim_for_params)
-    wrong = (true_nominal.perturbed(rng, cfg.model_error_fraction)
-             if cfg.model_error_fraction > 0 else true_nominal)
-    out: list[Controller] = []
-    for name in cfg.controllers:
-        if name == "px4_cascade":
-            out.append(CascadeController(reference))
-            continue
-        nominal = nominal_model(cfg.interface, wrong, dt)
-        if name == "pmpc":
-            learner = ArtificialSystem(cfg.learner, interface=cfg.interface, dt_s=dt,
-                                       nominal=nominal)
-            pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.GATE, train=True), nominal,
-                             learner, reference)
-            out.append(MPCController(name, pm))
-        elif name == "nominal_mpc":
-            pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.NOMINAL, train=False), nominal,
-                             None, reference)
-            out.append(MPCController(name, pm))
-        elif name == "frozen_nn_mpc":
-            learner = _train_frozen_learner(cfg, wrong, reference)
-            pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.LEARNED, train=False), nominal,
-                             learner, reference)
-            out.append(MPCController(name, pm))
-        elif name == "oracle_mpc":
-            def remodel(sim: Simulation) -> Any:
-                return nominal_model(cfg.interface, oracle_params(sim), dt)
+    return [build_controller(cfg, name, reference, sim_for_params) for name in cfg.controllers]
 
-            pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.NOMINAL, train=False),
-                             remodel(sim_for_params), None, reference)
-            out.append(MPCController(name, pm, remodel))
-    return out
+
+def phase_schedule(cfg: ExperimentConfig) -> PhaseSchedule:
+    """Return the metric phases of ``cfg``'s scenario (its change and disturbance times)."""
+    return _schedule(scenario_of(cfg))
 
 
 def _schedule(scenario: Scenario) -> PhaseSchedule:
@@ -270,6 +315,38 @@ def run_metrics(
     return m
 
 
+def run_controller(
+    cfg: ExperimentConfig,
+    name: str,
+    progress: Callable[[str, float], None] | None = None,
+) -> RunRecord:
+    """Fly the one controller ``name`` as ``run_experiment`` does; return its record and metrics.
+
+    Everything it depends on is a function of ``cfg`` (plant and scenario seeded by ``cfg.seed``,
+    the model error by ``model_params_of``), so its result is the same alone, inside a full
+    ``run_experiment`` or in a campaign worker. ``rec.metrics`` is its ``summary.json`` entry.
+    """
+    reference = _reference(cfg)
+    scenario_probe = scenario_of(cfg)
+    schedule = _schedule(scenario_probe)
+    ctl = build_controller(cfg, name, reference, _new_sim(cfg, scenario_probe))
+    sim = _new_sim(cfg, scenario_of(cfg))
+
+    def tick(t: float) -> None:
+        if progress is not None:
+            progress(name, t / cfg.duration_s)
+
+    try:
+        rec = run_closed_loop(sim, ctl, reference, cfg.interface, cfg.duration_s,
+                              cfg.control_rate_hz, progress=tick)
+    finally:
+        if isinstance(ctl, MPCController):
+            ctl.pmpc.close()
+    rec.metrics = run_metrics(rec, schedule, cfg)
+    log.info("%s: rmse full %.3f m", name, rec.metrics["rmse_m"]["full"] or math.nan)
+    return rec
+
+
 def run_experiment(
     cfg: ExperimentConfig,
     out_dir: Path,
@@ -280,27 +357,9 @@ def run_experiment(
     Returns the summary (also written to ``out_dir/summary.json``).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
-    reference = _reference(cfg)
-    scenario_probe = named_scenario(cfg.scenario, seed=cfg.seed)
-    schedule = _schedule(scenario_probe)
-    controllers = build_controllers(cfg, reference, _new_sim(cfg, scenario_probe))
-    runs: list[RunRecord] = []
-    per: dict[str, dict[str, Any]] = {}
-    for ctl in controllers:
-        sim = _new_sim(cfg, named_scenario(cfg.scenario, seed=cfg.seed))
-
-        def tick(t: float, name: str = ctl.name) -> None:
-            if progress is not None:
-                progress(name, t / cfg.duration_s)
-
-        rec = run_closed_loop(sim, ctl, reference, cfg.interface, cfg.duration_s,
-                              cfg.control_rate_hz, progress=tick)
-        if isinstance(ctl, MPCController):
-            ctl.pmpc.close()
-        rec.metrics = run_metrics(rec, schedule, cfg)
-        runs.append(rec)
-        per[ctl.name] = rec.metrics
-        log.info("%s: rmse full %.3f m", ctl.name, rec.metrics["rmse_m"]["full"] or math.nan)
+    schedule = _schedule(scenario_of(cfg))
+    runs = [run_controller(cfg, name, progress) for name in cfg.controllers]
+    per = {rec.controller: rec.metrics for rec in runs}
     events = [e for e in (schedule.change_t_s, schedule.disturbance_t_s) if e is not None]
     figures = plot_runs(out_dir, runs, events)
     summary: dict[str, Any] = {
@@ -363,7 +422,7 @@ def _results_md(cfg: ExperimentConfig, per: dict[str, dict[str, Any]],
     lines = [
         f"# Reproduction of Qi et al. 2023, Sec. 4 — interface `{cfg.interface.value}`",
         "",
-        f"Scenario `{cfg.scenario}`, reference `{cfg.trajectory}`, {cfg.duration_s:g} s, "
+        f"Scenario `{scenario_label(cfg)}`, reference `{cfg.trajectory}`, {cfg.duration_s:g} s, "
         f"seed {cfg.seed}, horizon N = {cfg.horizon}, controller {cfg.control_rate_hz:g} Hz, "
         "physics 1 kHz. RMSE: true 3-D position error (m).",
         "",

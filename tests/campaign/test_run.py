@@ -1,0 +1,223 @@
+"""Campaign runs: local pool vs Ray, cell vs reproduce, failures, Ctrl-C and resume, the report.
+
+Cells are 6 s flights (the harness itself) or stand-in cell functions where a test is about the
+runner; every wait is on an event (a file count, a process exit) with a timeout.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pmpc_offboard.campaign.cells import TIMING_KEYS, read_cells
+from pmpc_offboard.campaign.engines import LocalEngine, RayEngine
+from pmpc_offboard.campaign.report import build_report
+from pmpc_offboard.campaign.runner import run_campaign
+from pmpc_offboard.campaign.spec import load_plan, plan_from_dict
+from pmpc_offboard.cli import main
+from pmpc_offboard.experiment.reproduce import ExperimentConfig, run_experiment
+from tests.campaign import cellfns
+
+ROOT = Path(__file__).resolve().parents[2]
+FOUR_CELLS = """\
+[campaign]
+name = "four"
+controllers = ["pmpc", "nominal_mpc"]
+seeds = [0, 1]
+references = ["nominal_mpc"]
+cell_timeout_s = 300
+
+[experiment]
+duration_s = 6.0
+"""
+
+
+def seeded_part(record):
+    """The cell record without its wall-clock fields."""
+    s = {k: v for k, v in record["summary"].items() if k not in TIMING_KEYS}
+    return {"summary": s, "config": record["config"], "id": record["id"],
+            "status": record["status"], "events": record["events"]}
+
+
+@pytest.fixture(scope="module")
+def local_campaign(tmp_path_factory):
+    d = tmp_path_factory.mktemp("campaign")
+    (d / "four.toml").write_text(FOUR_CELLS)
+    code = main(["campaign", "--config", str(d / "four.toml"), "--out", str(d / "out"),
+                 "--workers", "2"])
+    assert code == 0
+    return d
+
+
+def test_local_campaign_writes_every_cell_and_the_report(local_campaign):
+    out = local_campaign / "out"
+    cells = read_cells(out / "cells")
+    assert len(cells) == 4 and all(r["status"] == "ok" for r in cells.values())
+    rec = next(iter(cells.values()))
+    assert rec["engine"] == "local" and rec["wall_s"] > 0 and rec["host"]
+    assert rec["versions"]["torch"] and rec["versions"]["pmpc_offboard"]
+    assert (out / "campaign.md").stat().st_size > 500
+    rep = json.loads((out / "campaign.json").read_text())
+    assert rep["cells"] == {"planned": 4, "ok": 4, "failed": 0, "pending": 0, "diverged": 0}
+    # the statistics are those of the cells: mean max error of pmpc over its two seeds
+    pm = [r["summary"]["max_err_m"] for r in cells.values() if r["controller"] == "pmpc"]
+    blk = rep["conditions"][0]["controllers"]["pmpc"]["metrics"]["max_err_m"]
+    assert blk["mean"] == pytest.approx(np.mean(pm)) and blk["worst"] == max(pm)
+    assert blk["sd"] == pytest.approx(np.std(pm, ddof=1))
+    (ratio,) = [r for r in rep["conditions"][0]["ratios"] if r["metric"] == "max_err_m"]
+    assert ratio["controller"] == "pmpc" and ratio["reference"] == "nominal_mpc"
+    assert ratio["wins"] + ratio["losses"] + ratio["ties"] == 2
+
+
+def test_a_cell_gives_what_the_same_controller_gives_inside_reproduce(local_campaign, tmp_path):
+    cells = read_cells(local_campaign / "out" / "cells")
+    cfg = ExperimentConfig(duration_s=6.0, seed=1, controllers=("pmpc", "nominal_mpc"))
+    summary = run_experiment(cfg, tmp_path)
+    for name in cfg.controllers:
+        (rec,) = [r for r in cells.values() if r["controller"] == name and r["seed"] == 1]
+        full = json.loads((tmp_path / "summary.json").read_text())["controllers"][name]
+        assert seeded_part(rec)["summary"] == {k: v for k, v in full.items()
+                                               if k not in TIMING_KEYS}, name
+    assert summary["controllers"]["pmpc"]["learned_fraction"] > 0  # the learner did run
+
+
+def test_the_same_cells_give_the_same_results_on_ray(local_campaign, tmp_path):
+    pytest.importorskip("ray", reason="ray is an optional extra: pip install 'pmpc-offboard[ray]'")
+    plan = load_plan(local_campaign / "four.toml")
+    out = run_campaign(plan, tmp_path, RayEngine(workers=2))
+    assert out.ok == 4 and not out.interrupted
+    ray_cells = read_cells(tmp_path / "cells")
+    local_cells = read_cells(local_campaign / "out" / "cells")
+    assert sorted(ray_cells) == sorted(local_cells)
+    for cid, rec in ray_cells.items():
+        assert rec["engine"] == "ray"
+        assert seeded_part(rec) == seeded_part(local_cells[cid])
+
+
+def test_report_rebuild_is_bit_identical(local_campaign):
+    out = local_campaign / "out"
+    files = sorted([out / "campaign.json", out / "campaign.md", *(out / "figures").glob("*.png")])
+    assert len(files) > 4
+    before = {p: p.read_bytes() for p in files}
+    assert main(["campaign", "report", str(out)]) == 0
+    after = {p: p.read_bytes() for p in sorted([out / "campaign.json", out / "campaign.md",
+                                                *(out / "figures").glob("*.png")])}
+    assert after == before
+
+
+def test_a_failing_and_a_hanging_cell_are_recorded_and_the_campaign_goes_on(tmp_path):
+    fn = partial(cellfns.fails_on_seed_1_hangs_on_seed_2, tmp_path / "executions")
+    plan = plan_from_dict({"campaign": {"controllers": ["px4_cascade"], "seeds": [0, 1, 2, 3],
+                                        "cell_timeout_s": 1.0}}, tmp_path, "robust")
+    out = run_campaign(plan, tmp_path / "out", LocalEngine(2, fn))
+    assert (out.ok, out.failed) == (2, 2)
+    by_seed = {r["seed"]: r for r in read_cells(tmp_path / "out" / "cells").values()}
+    assert sorted(by_seed) == [0, 1, 2, 3]
+    assert by_seed[1]["status"] == "failed" and by_seed[1]["error"]["type"] == "RuntimeError"
+    assert "exploded on purpose" in by_seed[1]["error"]["message"]
+    assert "Traceback" in by_seed[1]["error"]["traceback"]
+    assert by_seed[2]["error"]["timed_out"] is True
+    assert by_seed[0]["status"] == by_seed[3]["status"] == "ok"
+    # the report counts the failures in every denominator
+    rep = build_report(tmp_path / "out", figures=False)
+    blk = rep["conditions"][0]["controllers"]["px4_cascade"]
+    assert blk["cells"] == {"planned": 4, "ok": 2, "failed": 2, "pending": 0, "diverged": 0}
+    assert blk["diverged_fraction"] == 0.5
+    assert [f["seed"] for f in blk["failed"]] == [1, 2]
+    assert blk["metrics"]["rmse_m.post_change"]["n"] == 2
+    md = (tmp_path / "out" / "campaign.md").read_text()
+    assert "seed 1" in md and "exploded on purpose" in md
+
+
+def test_failed_cells_are_skipped_on_resume_unless_retried(tmp_path):
+    executions = tmp_path / "executions"
+    plan = plan_from_dict({"campaign": {"controllers": ["px4_cascade"], "seeds": [0, 1]}},
+                          tmp_path, "retry")
+    fn = partial(cellfns.fails_on_seed_1_hangs_on_seed_2, executions)
+    run_campaign(plan, tmp_path / "out", LocalEngine(1, fn))
+    with pytest.raises(Exception, match="pass --resume"):
+        run_campaign(plan, tmp_path / "out", LocalEngine(1, fn))
+    again = run_campaign(plan, tmp_path / "out", LocalEngine(1, fn), resume=True)
+    assert (again.skipped, again.ok, again.failed) == (2, 0, 0)
+    retried = run_campaign(plan, tmp_path / "out", LocalEngine(1, fn), resume=True,
+                           retry_failed=True)
+    assert (retried.skipped, retried.failed) == (1, 1)
+    assert executions.read_text().splitlines() == ["px4_cascade 0", "px4_cascade 1",
+                                                   "px4_cascade 1"]
+
+
+DRIVER = textwrap.dedent("""
+    import json, sys
+    from functools import partial
+    from pathlib import Path
+    from pmpc_offboard.campaign.engines import LocalEngine
+    from pmpc_offboard.campaign.runner import run_campaign
+    from pmpc_offboard.campaign.spec import load_plan
+    from tests.campaign.cellfns import counted_run_cell
+    if __name__ == "__main__":
+        out = run_campaign(load_plan(Path(sys.argv[1])), Path(sys.argv[2]),
+                           LocalEngine(1, partial(counted_run_cell, sys.argv[3])),
+                           resume=len(sys.argv) > 4)
+        print(json.dumps({"interrupted": out.interrupted, "lost": out.lost, "ok": out.ok}))
+""")
+
+
+def _wait_for(predicate, timeout_s, what):
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def test_ctrl_c_loses_at_most_the_cells_in_flight_and_resume_reruns_nothing_finished(tmp_path):
+    (tmp_path / "c.toml").write_text(textwrap.dedent("""
+        [campaign]
+        controllers = ["px4_cascade"]
+        seeds = {start = 0, stop = 6}
+        [experiment]
+        duration_s = 2.0
+    """))
+    (tmp_path / "driver.py").write_text(DRIVER)
+    out_dir = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    args = [sys.executable, str(tmp_path / "driver.py"), str(tmp_path / "c.toml"), str(out_dir),
+            str(tmp_path / "ex")]
+    # a new session: the signal goes to the driver and its pool, as Ctrl-C in a terminal does
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, start_new_session=True)
+    try:
+        _wait_for(lambda: len(list((out_dir / "cells").glob("*.json"))) >= 2, 120,
+                  "two finished cells")
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    first = json.loads(stdout)
+    assert first["interrupted"] is True and proc.returncode == 0
+    done_before = {p.name: p.read_bytes() for p in (out_dir / "cells").glob("*.json")}
+    assert 2 <= len(done_before) < 6
+    assert len(first["lost"]) <= 1  # one worker: at most one cell in flight
+    ran_before = len((tmp_path / "ex").read_text().splitlines())
+
+    resumed = subprocess.run([*args, "--resume"], env=env, capture_output=True, timeout=120,
+                             check=True)
+    second = json.loads(resumed.stdout)
+    assert second["interrupted"] is False and second["ok"] == 6 - len(done_before)
+    # nothing lost: all six cells; nothing finished re-run: their files are untouched
+    after = {p.name: p.read_bytes() for p in (out_dir / "cells").glob("*.json")}
+    assert len(after) == 6
+    assert all(after[name] == data for name, data in done_before.items())
+    executions = (tmp_path / "ex").read_text().splitlines()
+    assert len(executions) - ran_before == 6 - len(done_before)
+    seeds_run_after = [int(line.split()[1]) for line in executions[ran_before:]]
+    seeds_done_before = {json.loads(d)["seed"] for d in done_before.values()}
+    assert not set(seeds_run_after) & seeds_done_before
