@@ -315,7 +315,7 @@ def plan_from_dict(doc: Mapping[str, Any], base_dir: Path, default_name: str) ->
             else:
                 table[field] = {**table.get(field, {}), sub: v}
             values[axis] = jsonable(v)
-            labels.append(f"{axis}={label}")
+            labels.append(f"{sub or axis}={label}")
         label = ", ".join(labels) if labels else "all"
         cond_id = ""
         for controller in settings.controllers:

@@ -126,7 +126,8 @@ class ExperimentConfig:
         if isinstance(self.scenario, dict) and "seed" in self.scenario:
             raise ConfigError("scenario.seed: the experiment's seed seeds the scenario; "
                               "remove the scenario table's seed")
-        scenario_of(self)  # a bad scenario or override is a config error now, not mid-run
+        scenario_of(self)  # a bad scenario, override or reference is a config error now,
+        _reference(self)  # not a failure mid-run
 
 
 def scenario_of(cfg: ExperimentConfig) -> Scenario:

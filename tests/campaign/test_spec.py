@@ -77,8 +77,7 @@ def test_scenario_overrides_sweep_one_axis_per_key():
     last = next(c for c in p.cells if c.condition == p.conditions[-1].id).config
     assert last.scenario_overrides == {"impulse.force_ned_n": [1.0, 0, 0],
                                        "impulse.duration_s": 2.0}
-    assert p.conditions[-1].label == ("scenario_overrides.impulse.force_ned_n=[1, 0, 0], "
-                                      "scenario_overrides.impulse.duration_s=2")
+    assert p.conditions[-1].label == "impulse.force_ned_n=[1, 0, 0], impulse.duration_s=2"
 
 
 def test_scenario_from_a_toml_file_is_inlined(tmp_path):
