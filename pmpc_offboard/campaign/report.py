@@ -300,7 +300,7 @@ def _plot_condition(out_dir: Path, index: int, cond: Mapping[str, Any],
     fig_dir.mkdir(exist_ok=True)
     names: list[str] = []
     rng = np.random.default_rng(0)
-    for key, _, _ in METRICS:
+    for key, _, unit in METRICS:
         if not any(key in blk["metrics"] for blk in cond["controllers"].values()):
             continue
         data, ticks = [], []
@@ -315,6 +315,8 @@ def _plot_condition(out_dir: Path, index: int, cond: Mapping[str, Any],
         for i, d in enumerate(data, start=1):
             ax.plot(i + rng.uniform(-0.12, 0.12, len(d)), d, "o", ms=4, alpha=0.7)
         ax.set_xticks(range(1, len(ticks) + 1), ticks, fontsize=8)
+        if unit == "m" and any(data) and all(v > 0 for d in data for v in d):
+            ax.set_yscale("log")  # errors span decades when a run diverges
         ax.set_ylabel(_LABELS[key])
         ax.set_title(f"{_LABELS[key]}\n{cond['label']}", fontsize=9)
         ax.grid(alpha=0.3, axis="y")

@@ -77,3 +77,26 @@ def test_bad_experiment_config_names_the_field(kw, match):
 def test_cli_reports_bad_usage_with_exit_code_2(tmp_path, capsys):
     assert main(["reproduce", "--controllers", "nope", "--out", str(tmp_path)]) == 2
     assert "controllers" in capsys.readouterr().err
+
+
+def test_scenario_tables_and_overrides_build_the_run_scenario():
+    from pmpc_offboard.experiment.reproduce import scenario_label, scenario_of
+    from sim_bridge.scenario import Impulse
+
+    cfg = ExperimentConfig(scenario={"base": "paper", "name": "mine"}, seed=4,
+                           scenario_overrides={"impulse.duration_s": 1.0, "change.t_s": 8.0})
+    sc = scenario_of(cfg)
+    assert sc.seed == 4 and sc.change_times_s == (8.0,)
+    assert [e.duration_s for e in sc.events if isinstance(e, Impulse)] == [1.0]
+    assert scenario_label(cfg) == "mine (impulse.duration_s=1.0, change.t_s=8.0)"
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"scenario_overrides": {"impulse.duration_s": 0.0}}, "must be > 0"),
+    ({"scenario": "nominal", "scenario_overrides": {"impulse.t_s": 3.0}}, "no impulse event"),
+    ({"scenario": {"base": "paper", "seed": 3}}, "scenario.seed"),
+    ({"trajectory": "spiral"}, "unknown name 'spiral'"),
+])
+def test_bad_scenarios_and_references_fail_when_the_config_is_built(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        ExperimentConfig(**kw)
