@@ -24,10 +24,10 @@ from typing import Any
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from pmpc_offboard.campaign.cells import TIMING_KEYS, CellTask  # noqa: E402
-from pmpc_offboard.campaign.engines import LocalEngine, RayEngine  # noqa: E402
-from pmpc_offboard.campaign.runner import run_campaign  # noqa: E402
-from pmpc_offboard.campaign.spec import Cell, Plan, plan_from_dict  # noqa: E402
+from pmpc_offboard.campaign.cells import TIMING_KEYS, CellTask
+from pmpc_offboard.campaign.engines import LocalEngine, RayEngine
+from pmpc_offboard.campaign.runner import run_campaign
+from pmpc_offboard.campaign.spec import Cell, Plan, plan_from_dict
 
 
 class Timed:
@@ -99,18 +99,22 @@ def report(name: str, timed: Timed, recs: dict[str, dict[str, Any]], total: floa
     walls = [recs[i]["wall_s"] for i in order]
     lat = [timed.received[i] - timed.submitted[i] for i in order]
     over = [a - w for a, w in zip(lat, walls, strict=True)]
-    warm = over[workers:]  # the first wave also starts each worker (imports)
+    warm = over[workers:]  # the first wave also starts each worker (imports): once per campaign
+    startup = statistics.fmean(over[:workers])
     frac = sum(over) / sum(walls)
     warm_frac = sum(warm) / sum(walls[workers:]) if warm else float("nan")
-    print(f"{name}: engine start {timed.start_s:.2f} s; campaign {total:.1f} s for "
-          f"{len(order)} cells on {workers} workers; cell wall median "
-          f"{statistics.median(walls):.2f} s")
-    print(f"  overhead per cell (latency - cell wall): median {statistics.median(over):.3f} s, "
-          f"max {max(over):.3f} s; all cells {100 * frac:.2f} % of the cell time, after the "
-          f"first wave {100 * warm_frac:.2f} %")
+    print(f"{name}: campaign {total:.1f} s for {len(order)} cells on {workers} workers; cell "
+          f"wall median {statistics.median(walls):.2f} s")
+    print(f"  per cell, after the first wave: overhead (latency - cell wall) median "
+          f"{statistics.median(warm):.3f} s, max {max(warm):.3f} s = {100 * warm_frac:.2f} % "
+          "of the cell time")
+    print(f"  once per campaign: engine start {timed.start_s:.2f} s, then each worker's start "
+          f"(imports) {startup:.2f} s, paid by the first wave of cells; over these "
+          f"{len(order)} cells everything together is {100 * frac:.2f} % of the cell time")
     for i, a, w in zip(order, lat, walls, strict=True):
         print(f"    {i}  cell {w:7.2f} s  latency {a:7.2f} s  overhead {a - w:6.3f} s")
-    return {"frac": frac, "warm_frac": warm_frac, "total": total}
+    return {"frac": frac, "warm_frac": warm_frac, "total": total, "startup": startup,
+            "start": timed.start_s}
 
 
 def main() -> int:
@@ -145,9 +149,10 @@ def main() -> int:
     with open("/proc/loadavg") as fh:
         load1 = fh.read().split()[:3]
     print(f"same seeded results on both engines: {'yes' if same else 'NO'}")
-    print(f"Ray overhead per cell: {100 * ray_fig['frac']:.2f} % of the cell time "
-          f"({100 * ray_fig['warm_frac']:.2f} % after the first wave); local pool "
-          f"{100 * loc['frac']:.2f} %; target < 5 %")
+    print(f"Ray overhead per cell: {100 * ray_fig['warm_frac']:.2f} % of the cell time (local "
+          f"pool {100 * loc['warm_frac']:.2f} %; target < 5 %), plus once per campaign "
+          f"{ray_fig['start']:.1f} s of ray.init and {ray_fig['startup']:.1f} s per worker "
+          f"(local: {loc['start']:.1f} s and {loc['startup']:.1f} s)")
     print(f"# load average at end {' '.join(load1)}")
     return 0 if same else 1
 
