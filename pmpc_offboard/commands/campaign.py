@@ -99,11 +99,16 @@ def run(args: argparse.Namespace) -> int:
         outcome = run_campaign(plan, args.out, engine, resume=args.resume,
                                retry_failed=args.retry_failed,
                                source_text=args.config.read_text(), observer=view)
+    except KeyboardInterrupt:  # while preparing DIR, before any cell was handed out
+        console.print("interrupted before the campaign started; continue with --resume",
+                      soft_wrap=True)
+        return 1
     finally:
         view.close()
     if outcome.interrupted:
         console.print(f"interrupted: {outcome.ok + outcome.failed} cell(s) finished in this run, "
-                      f"{len(outcome.lost)} in flight lost; continue with --resume")
+                      f"{len(outcome.lost)} in flight lost; continue with --resume",
+                      soft_wrap=True)
         return 1
     console.print(f"{outcome.ok} cell(s) finished, {outcome.failed} failed, {outcome.skipped} "
                   "already on disk")

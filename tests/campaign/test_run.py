@@ -23,6 +23,7 @@ from pmpc_offboard.campaign.report import build_report
 from pmpc_offboard.campaign.runner import run_campaign
 from pmpc_offboard.campaign.spec import load_plan, plan_from_dict
 from pmpc_offboard.cli import main
+from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.experiment.reproduce import ExperimentConfig, run_experiment
 from tests.campaign import cellfns
 
@@ -30,9 +31,9 @@ ROOT = Path(__file__).resolve().parents[2]
 FOUR_CELLS = """\
 [campaign]
 name = "four"
-controllers = ["pmpc", "nominal_mpc"]
+controllers = ["pmpc", "px4_cascade"]
 seeds = [0, 1]
-references = ["nominal_mpc"]
+references = ["px4_cascade"]
 cell_timeout_s = 300
 
 [experiment]
@@ -73,13 +74,14 @@ def test_local_campaign_writes_every_cell_and_the_report(local_campaign):
     assert blk["mean"] == pytest.approx(np.mean(pm)) and blk["worst"] == max(pm)
     assert blk["sd"] == pytest.approx(np.std(pm, ddof=1))
     (ratio,) = [r for r in rep["conditions"][0]["ratios"] if r["metric"] == "max_err_m"]
-    assert ratio["controller"] == "pmpc" and ratio["reference"] == "nominal_mpc"
+    assert ratio["controller"] == "pmpc" and ratio["reference"] == "px4_cascade"
     assert ratio["wins"] + ratio["losses"] + ratio["ties"] == 2
 
 
 def test_a_cell_gives_what_the_same_controller_gives_inside_reproduce(local_campaign, tmp_path):
     cells = read_cells(local_campaign / "out" / "cells")
-    cfg = ExperimentConfig(duration_s=6.0, seed=1, controllers=("pmpc", "nominal_mpc"))
+    # pmpc second: what ran before it in the same process does not change it
+    cfg = ExperimentConfig(duration_s=6.0, seed=1, controllers=("px4_cascade", "pmpc"))
     summary = run_experiment(cfg, tmp_path)
     for name in cfg.controllers:
         (rec,) = [r for r in cells.values() if r["controller"] == name and r["seed"] == 1]
@@ -114,7 +116,8 @@ def test_report_rebuild_is_bit_identical(local_campaign):
 
 
 def test_a_failing_and_a_hanging_cell_are_recorded_and_the_campaign_goes_on(tmp_path):
-    fn = partial(cellfns.fails_on_seed_1_hangs_on_seed_2, tmp_path / "executions")
+    executions = tmp_path / "executions"
+    fn = partial(cellfns.fails_on_seed_1_hangs_on_seed_2, executions)
     plan = plan_from_dict({"campaign": {"controllers": ["px4_cascade"], "seeds": [0, 1, 2, 3],
                                         "cell_timeout_s": 1.0}}, tmp_path, "robust")
     out = run_campaign(plan, tmp_path / "out", LocalEngine(2, fn))
@@ -136,25 +139,21 @@ def test_a_failing_and_a_hanging_cell_are_recorded_and_the_campaign_goes_on(tmp_
     md = (tmp_path / "out" / "campaign.md").read_text()
     assert "seed 1" in md and "exploded on purpose" in md
 
-
-def test_failed_cells_are_skipped_on_resume_unless_retried(tmp_path):
-    executions = tmp_path / "executions"
-    plan = plan_from_dict({"campaign": {"controllers": ["px4_cascade"], "seeds": [0, 1]}},
-                          tmp_path, "retry")
-    fn = partial(cellfns.fails_on_seed_1_hangs_on_seed_2, executions)
-    run_campaign(plan, tmp_path / "out", LocalEngine(1, fn))
-    with pytest.raises(Exception, match="pass --resume"):
-        run_campaign(plan, tmp_path / "out", LocalEngine(1, fn))
-    again = run_campaign(plan, tmp_path / "out", LocalEngine(1, fn), resume=True)
-    assert (again.skipped, again.ok, again.failed) == (2, 0, 0)
-    retried = run_campaign(plan, tmp_path / "out", LocalEngine(1, fn), resume=True,
+    # the same directory again: refused without --resume; with it, failed cells are finished
+    # cells (nothing runs); --retry-failed runs exactly the failed ones again
+    with pytest.raises(ConfigError, match="pass --resume"):
+        run_campaign(plan, tmp_path / "out", LocalEngine(2, fn))
+    again = run_campaign(plan, tmp_path / "out", LocalEngine(2, fn), resume=True)
+    assert (again.skipped, again.ok, again.failed) == (4, 0, 0)
+    retried = run_campaign(plan, tmp_path / "out", LocalEngine(2, fn), resume=True,
                            retry_failed=True)
-    assert (retried.skipped, retried.failed) == (1, 1)
-    assert executions.read_text().splitlines() == ["px4_cascade 0", "px4_cascade 1",
-                                                   "px4_cascade 1"]
+    assert (retried.skipped, retried.failed) == (2, 2)
+    runs = sorted(executions.read_text().splitlines())
+    assert runs == sorted([f"px4_cascade {s}" for s in (0, 1, 2, 3, 1, 2)])
 
 
-DRIVER = textwrap.dedent("""
+#: Resumes a campaign with every cell execution counted (the CLI has no cell-function seam).
+RESUME = textwrap.dedent("""
     import json, sys
     from functools import partial
     from pathlib import Path
@@ -164,9 +163,8 @@ DRIVER = textwrap.dedent("""
     from tests.campaign.cellfns import counted_run_cell
     if __name__ == "__main__":
         out = run_campaign(load_plan(Path(sys.argv[1])), Path(sys.argv[2]),
-                           LocalEngine(1, partial(counted_run_cell, sys.argv[3])),
-                           resume=len(sys.argv) > 4)
-        print(json.dumps({"interrupted": out.interrupted, "lost": out.lost, "ok": out.ok}))
+                           LocalEngine(1, partial(counted_run_cell, sys.argv[3])), resume=True)
+        print(json.dumps({"interrupted": out.interrupted, "ok": out.ok, "skipped": out.skipped}))
 """)
 
 
@@ -186,38 +184,42 @@ def test_ctrl_c_loses_at_most_the_cells_in_flight_and_resume_reruns_nothing_fini
         [experiment]
         duration_s = 2.0
     """))
-    (tmp_path / "driver.py").write_text(DRIVER)
+    (tmp_path / "resume.py").write_text(RESUME)
     out_dir = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    args = [sys.executable, str(tmp_path / "driver.py"), str(tmp_path / "c.toml"), str(out_dir),
-            str(tmp_path / "ex")]
-    # a new session: the signal goes to the driver and its pool, as Ctrl-C in a terminal does
-    proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, start_new_session=True)
+    cli = [sys.executable, "-m", "pmpc_offboard.cli", "campaign", "--config",
+           str(tmp_path / "c.toml"), "--out", str(out_dir), "--workers", "1"]
+    # a new session: the signal goes to the CLI and its pool, as Ctrl-C in a terminal does
+    proc = subprocess.Popen(cli, env=env, stderr=subprocess.PIPE, start_new_session=True)
     try:
         _wait_for(lambda: len(list((out_dir / "cells").glob("*.json"))) >= 2, 120,
                   "two finished cells")
         os.killpg(proc.pid, signal.SIGINT)
-        stdout, _ = proc.communicate(timeout=60)
+        _, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    first = json.loads(stdout)
-    assert first["interrupted"] is True and proc.returncode == 0
+    assert proc.returncode == 1, stderr.decode()  # interrupted
+    assert b"continue with --resume" in stderr
     done_before = {p.name: p.read_bytes() for p in (out_dir / "cells").glob("*.json")}
     assert 2 <= len(done_before) < 6
-    assert len(first["lost"]) <= 1  # one worker: at most one cell in flight
-    ran_before = len((tmp_path / "ex").read_text().splitlines())
+    assert not (out_dir / "campaign.md").exists()  # no report of an interrupted run
+    journal = [json.loads(line) for line in (out_dir / "journal.jsonl").read_text().splitlines()]
+    (stop,) = [e for e in journal if e["event"] == "interrupted"]
+    assert len(stop["in_flight"]) <= 1  # one worker: at most one cell in flight is lost
 
-    resumed = subprocess.run([*args, "--resume"], env=env, capture_output=True, timeout=120,
-                             check=True)
+    resumed = subprocess.run([sys.executable, str(tmp_path / "resume.py"),
+                              str(tmp_path / "c.toml"), str(out_dir), str(tmp_path / "ex")],
+                             env=env, capture_output=True, timeout=120, check=True)
     second = json.loads(resumed.stdout)
-    assert second["interrupted"] is False and second["ok"] == 6 - len(done_before)
-    # nothing lost: all six cells; nothing finished re-run: their files are untouched
+    assert second == {"interrupted": False, "ok": 6 - len(done_before),
+                      "skipped": len(done_before)}
+    # nothing lost: all six cells; nothing finished re-run: their files are untouched and the
+    # resumed run executed exactly the missing seeds, once each
     after = {p.name: p.read_bytes() for p in (out_dir / "cells").glob("*.json")}
     assert len(after) == 6
     assert all(after[name] == data for name, data in done_before.items())
-    executions = (tmp_path / "ex").read_text().splitlines()
-    assert len(executions) - ran_before == 6 - len(done_before)
-    seeds_run_after = [int(line.split()[1]) for line in executions[ran_before:]]
+    seeds_run = sorted(int(line.split()[1])
+                       for line in (tmp_path / "ex").read_text().splitlines())
     seeds_done_before = {json.loads(d)["seed"] for d in done_before.values()}
-    assert not set(seeds_run_after) & seeds_done_before
+    assert seeds_run == sorted(set(range(6)) - seeds_done_before)
