@@ -17,7 +17,7 @@ from typing import Any, Final
 import numpy as np
 
 from pmpc_offboard.campaign.cells import METRICS, TIME_METRICS, read_cells
-from pmpc_offboard.campaign.spec import plan_settings_from_json
+from pmpc_offboard.campaign.spec import check_plan_json
 from pmpc_offboard.campaign.stats import (
     BOOTSTRAP_RESAMPLES,
     BOOTSTRAP_SEED,
@@ -355,7 +355,7 @@ def build_report(out_dir: Path, figures: bool = True) -> dict[str, Any]:
     """Write ``campaign.json``, ``campaign.md`` and the figures of ``out_dir``; return it."""
     plan_path = out_dir / "plan.json"
     try:
-        plan = plan_settings_from_json(json.loads(plan_path.read_text()))
+        plan = check_plan_json(json.loads(plan_path.read_text()))
     except FileNotFoundError as err:
         raise ConfigError(f"{out_dir} is not a campaign directory (no plan.json)") from err
     except json.JSONDecodeError as err:

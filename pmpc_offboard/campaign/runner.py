@@ -13,12 +13,17 @@ import datetime
 import json
 import logging
 import time
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final, Protocol
 
-from pmpc_offboard.campaign.cells import CellTask, read_cells, write_atomic, write_cell
+from pmpc_offboard.campaign.cells import (
+    CellTask,
+    failed_record,
+    read_cells,
+    write_atomic,
+    write_cell,
+)
 from pmpc_offboard.campaign.engines import Engine
 from pmpc_offboard.campaign.spec import Cell, Plan
 from pmpc_offboard.errors import ConfigError
@@ -194,8 +199,6 @@ def run_campaign(
 def _overdue(engine: Engine, flying: dict[str, tuple[Cell, CellTask, float]],
              timeout: float | None) -> list[dict[str, Any]]:
     """Return failed records for cells whose worker did not answer within limit + grace."""
-    from pmpc_offboard.campaign.cells import failed_record
-
     if timeout is None:
         return []
     now = time.monotonic()
@@ -208,10 +211,3 @@ def _overdue(engine: Engine, flying: dict[str, tuple[Cell, CellTask, float]],
                                      "native call)", now - t0))
     return out
 
-
-def finished_cells(plan: Plan, out_dir: Path) -> Iterable[dict[str, Any]]:
-    """Yield the records on disk of the plan's cells, in plan order."""
-    on_disk = read_cells(out_dir / "cells")
-    for c in plan.cells:
-        if c.id in on_disk:
-            yield on_disk[c.id]

@@ -339,8 +339,10 @@ def plan_from_dict(doc: Mapping[str, Any], base_dir: Path, default_name: str) ->
                 tuple(cells))
 
 
-def plan_settings_from_json(d: Mapping[str, Any]) -> dict[str, Any]:
-    """Return the report's view of a ``plan.json``; ConfigError when it is not one."""
+def check_plan_json(d: Any) -> dict[str, Any]:
+    """Return ``d`` if it is a ``plan.json`` of this version; ConfigError when it is not."""
+    if not isinstance(d, Mapping):
+        raise ConfigError("plan.json: not a JSON object")
     if d.get("schema") != PLAN_SCHEMA:
         raise ConfigError(f"plan.json: schema {d.get('schema')!r} is not {PLAN_SCHEMA}")
     return dict(d)
