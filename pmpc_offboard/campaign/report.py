@@ -232,7 +232,9 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
         f"{rep['intervals']['median_ratio']}; win rate — {rep['intervals']['win_rate']}. "
         "Statistics of a metric are over the finished runs that have it (diverged runs "
         "included); a time that never came (no convergence or recovery) is counted as "
-        "'never' and left out of its statistics. Diverged fraction = (diverged + failed) / "
+        "'never' and left out of its statistics. The t-interval assumes a roughly normal mean: "
+        "where runs diverged (a skewed sample) read the median, the worst case and the "
+        "ratios' bootstrap interval instead. Diverged fraction = (diverged + failed) / "
         "finished. A paired ratio divides a controller's figure by the reference's on the same "
         "seed (below 1: better than the reference); a failed run loses its pair.",
         "",
