@@ -72,10 +72,11 @@ class LocalEngine:
         """Spawn the worker processes."""
         for k, v in THREAD_ENV.items():
             os.environ.setdefault(k, v)
-        # forkserver: workers fork from a server that has imported the harness once (no
-        # threads there, unlike this process), so a new worker starts in milliseconds
+        # forkserver: workers fork from a server that has imported the harness and torch once
+        # (no threads there, unlike this process), so a new worker starts in milliseconds
+        # instead of importing them again (~4 s each, measured)
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["pmpc_offboard.campaign.cells"])
+        ctx.set_forkserver_preload(["pmpc_offboard.campaign.cells", "torch"])
         self._pool = ctx.Pool(self.workers, initializer=_init_local_worker)
 
     def submit(self, task: CellTask) -> None:
