@@ -10,7 +10,8 @@ supervisor is done (or fails) the group is cancelled, the logs are flushed and
 
 ``vehicle_uri=None`` starts the built-in simulator (``sim_bridge.vehicle.SimVehicle``) on free
 loopback ports and flies it; its scenario clock starts at ``track_start_s`` so the flight and the
-in-process reproduction see the same events at the same trajectory times.
+in-process reproduction see the same events at the same trajectory times. With a signing key the
+simulator's offboard link uses the same key, strict, like a vehicle provisioned with it.
 """
 
 from __future__ import annotations
@@ -50,13 +51,22 @@ from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.config import dataclass_from_dict
 from pmpc_offboard.errors import ConfigError, LinkError, PmpcError, VehicleError
 from pmpc_offboard.link.px4 import Px4Client
-from pmpc_offboard.link.transport import MavlinkLink, SigningConfig, open_link
+from pmpc_offboard.link.signing import KEY_ENV_VAR, SigningConfig
+from pmpc_offboard.link.transport import MavlinkLink, open_link
 from pmpc_offboard.metrics import PhaseSchedule, percentiles_ms, tracking_metrics
+from pmpc_offboard.mission.path import Home
 from pmpc_offboard.replay.fit import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.controller_process import ControllerProcess
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.flight_figures import tracking_figure
+from pmpc_offboard.service.mission_setup import (
+    MISSION_TRAJECTORIES,
+    MissionSetup,
+    build_mission,
+    fetch_vehicle_plan,
+    load_plan,
+)
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import ControllerLog, TlogRecorder
 from pmpc_offboard.service.safety import SafetyLimits
@@ -74,7 +84,7 @@ log = logging.getLogger(__name__)
 #: [s] default vehicle time of the track start on the built-in simulator (take-off done by then).
 SIM_TRACK_START_S = 8.0
 #: Environment variable holding the MAVLink 2 signing key (hex or passphrase).
-SIGNING_KEY_ENV = "PMPC_MAVLINK_KEY"
+SIGNING_KEY_ENV = KEY_ENV_VAR
 #: Fraction of the control period a step may take before the previous setpoint is resent in its
 #: place (issue #7 item 3: no gap in the stream longer than one period).
 STEP_BUDGET_FRACTION = 0.8
@@ -218,6 +228,7 @@ class Flight:
         time_scale: float = 1.0,
         home_alt_amsl_m: float | None = None,
         model_params: QuadrotorParams | None = None,
+        mission: MissionSetup | None = None,
     ) -> None:
         self.cfg = cfg
         self.client = client
@@ -225,8 +236,11 @@ class Flight:
         self.is_simulator = is_simulator
         self.assembler = StateAssembler()
         self.status = VehicleStatus()
-        self.limits = safety_limits(cfg)
-        self.reference = build_reference(cfg)
+        self.limits = mission.limits if mission is not None else safety_limits(cfg)
+        self.reference: Reference = (mission.reference if mission is not None
+                                     else build_reference(cfg))
+        #: the mission flown (summary.json's ``mission``), None for a named trajectory
+        self.mission_info = mission.info if mission is not None else None
         self.plan = FlightPlan(self.reference, self.limits)
         lockstep = is_simulator and cfg.sim_time_mode == "lockstep"
         self.pmpc: ParallelMPC | ControllerProcess
@@ -347,7 +361,8 @@ class Flight:
                 try:
                     await self.client.wait_heartbeat(self.cfg.connect_timeout_s)
                 except VehicleError as exc:
-                    raise LinkError(f"no vehicle answered: {exc}") from exc
+                    hint = _signing_hint(self.client.link.stats.drops)
+                    raise LinkError(f"no vehicle answered: {exc}{hint}") from exc
                 await self.vehicle.request_streams(self.cfg.rate_hz)
                 report = await self.supervisor.run()
                 if self.task_failure and not report.reason:
@@ -441,9 +456,12 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "events": flight.loop.events.as_list(),
         "events_dropped": flight.loop.events.dropped,
         "resumed": report.resumed,
+        "mission": flight.mission_info,
         "stale_limit_hit": report.stale_limit_hit,
         "telemetry_dropped": dict(flight.assembler.dropped),
         "link": flight.client.link.stats.as_dict(),
+        # MAVLink 2 signing of the daemon's link (None: unsigned): frames verified, drops by reason
+        "signing": _signing_summary(flight.client.link),
         "wall_time_s": time.monotonic() - flight.t_wall_start,
     }
     if flight.loop.track_log:
@@ -457,6 +475,21 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         out["rmse_m"] = {}
         out["figures"] = []
     return out
+
+
+def _signing_hint(drops: dict[str, int]) -> str:
+    """Return why a signed link heard no vehicle, from its drop counts ('' if not signing)."""
+    if drops.get("bad_signature", 0):
+        return "; the vehicle's frames are signed with another key"
+    if drops.get("unsigned", 0):
+        return ("; the vehicle's frames are unsigned: provision the key on it (SETUP_SIGNING "
+                "over a trusted link) or fly without a signing key")
+    return ""
+
+
+def _signing_summary(link: Any) -> dict[str, Any] | None:
+    state = getattr(link, "signing", None)
+    return None if state is None else state.summary()
 
 
 def _jsonable(v: Any) -> Any:
@@ -473,7 +506,7 @@ def _jsonable(v: Any) -> Any:
 
 @contextlib.asynccontextmanager
 async def _builtin_simulator(
-    cfg: FlightConfig, daemon_port: int, hooks: SimHooks
+    cfg: FlightConfig, daemon_port: int, hooks: SimHooks, signing: SigningConfig | None = None
 ) -> AsyncIterator[Any]:
     from sim_bridge.scenario import named_scenario
     from sim_bridge.sim import SensorNoise, Simulation
@@ -482,7 +515,9 @@ async def _builtin_simulator(
     target = daemon_port
     if hooks.relay is not None:
         target = await hooks.relay(daemon_port)
-    links = [LinkConfig(f"udpout://127.0.0.1:{target}", "offboard", "onboard")]
+    # the daemon's key, strict: unsigned and wrongly signed frames never reach the autopilot
+    sim_signing = None if signing is None else SigningConfig(signing.key)
+    links = [LinkConfig(f"udpout://127.0.0.1:{target}", "offboard", "onboard", sim_signing)]
     if hooks.gcs_port is not None:
         links.append(LinkConfig(f"udpout://127.0.0.1:{hooks.gcs_port}", "gcs", "normal"))
     noise = SensorNoise.preset(cfg.sim_sensor_noise, delay_s=cfg.sim_estimator_delay_s)
@@ -526,10 +561,11 @@ async def fly(
     scenario passes them).
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     hooks = sim_hooks or SimHooks()
     is_sim = vehicle_uri is None
     cfg = config
+    plan = load_plan(cfg)  # a bad plan file stops here, before anything connects
+    out_dir.mkdir(parents=True, exist_ok=True)
     if is_sim and cfg.track_start_s is None:
         cfg = replace(cfg, track_start_s=SIM_TRACK_START_S)
     time_scale = cfg.sim_speed if is_sim and cfg.sim_time_mode == "realtime" else 1.0
@@ -556,13 +592,23 @@ async def fly(
 
                 assert link.local_address is not None
                 vehicle = await stack.enter_async_context(
-                    _builtin_simulator(cfg, int(link.local_address[1]), hooks))
+                    _builtin_simulator(cfg, int(link.local_address[1]), hooks, signing))
                 home_alt = float(vehicle.config.home.alt_m)
                 params = nominal_params_of(vehicle.simulation)
             client = Px4Client(link)
+            mission: MissionSetup | None = None
+            if cfg.trajectory in MISSION_TRAJECTORIES:
+                sim_home = None
+                if is_sim:
+                    h = vehicle.config.home
+                    sim_home = Home(h.lat_deg, h.lon_deg, h.alt_m, (0.0, 0.0, 0.0))
+                plan_, home = await fetch_vehicle_plan(client, cfg, plan, sim_home)
+                mission = build_mission(cfg, plan_, home, safety_limits(cfg),
+                                        build_pmpc_config(cfg, is_simulator=is_sim).mpc)
+                cfg = replace(cfg, duration_s=mission.duration_s)
             flight = Flight(cfg, client, out_dir=out_dir, is_simulator=is_sim,
                             time_scale=time_scale, home_alt_amsl_m=home_alt,
-                            model_params=params)
+                            model_params=params, mission=mission)
             if install_signal_handlers:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.add_signal_handler(sig, flight.supervisor.request_stop)
@@ -614,8 +660,13 @@ def add_fly_arguments(p: Any) -> None:
     p.add_argument("--config", metavar="FILE.toml",
                    help="TOML file with a [fly] table (FlightConfig fields; flags win)")
     p.add_argument("--trajectory",
-                   help="reference: helix (eq. 27, default), circle, figure8, hover")
-    p.add_argument("--duration", type=float, metavar="S", help="tracking duration (default 40 s)")
+                   help="reference: helix (eq. 27, default), circle, figure8, hover, or "
+                        "mission: download the vehicle's mission (and fence) and fly it")
+    p.add_argument("--plan", metavar="FILE.plan",
+                   help="fly a QGroundControl plan file (its mission as the reference, its "
+                        "geofence as the safety box); bad or unknown items exit 2")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="tracking duration (default 40 s; a mission or plan flies to its end)")
     p.add_argument("--interface", choices=["attitude", "rates"],
                    help="SET_ATTITUDE_TARGET with attitude + thrust (default) or rates + thrust")
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate (default 50 Hz)")
@@ -645,9 +696,10 @@ def add_fly_arguments(p: Any) -> None:
                    help="warm-start the learner from a checkpoint: a flight's DIR/model.ckpt or "
                         "`replay --mode fit`'s model.npz")
     p.add_argument("--signing-key", metavar="FILE",
-                   help="sign every frame with MAVLink 2 signing, key from FILE (mode 0600: raw "
-                        "32 bytes, 64 hex digits or a passphrase); or set PMPC_MAVLINK_KEY. The "
-                        "key is never logged")
+                   help="MAVLink 2 signing, strict: sign every frame and drop unsigned or "
+                        "badly signed ones, key from FILE (mode 0600: raw 32 bytes, 64 hex "
+                        "digits or a passphrase); or set PMPC_MAVLINK_KEY. Without --connect "
+                        "the built-in simulator uses the same key. The key is never logged")
 
 
 def build_arg_parser() -> Any:
@@ -700,6 +752,7 @@ def config_from_args(args: Any) -> FlightConfig:
         base,
         pmpc=pmpc if pmpc != base.pmpc else None,
         trajectory=args.trajectory,
+        plan_path=getattr(args, "plan", None),
         duration_s=args.duration,
         interface=args.interface,
         rate_hz=args.rate,
