@@ -114,8 +114,12 @@ def test_replayed_transitions_equal_the_live_pools(
 def realtime_flight(tmp_path_factory: pytest.TempPathFactory) -> FlightSummary:
     out = tmp_path_factory.mktemp("own_flight_rt")
     # a loaded machine may make steps late: that is part of what is replayed (held inputs,
-    # broken chains), so the overrun abort is off and the flight need not end "ok"
-    res = asyncio.run(fly(_cfg(sim_time_mode="realtime", overrun_abort_fraction=2.0),
+    # broken chains), so the overrun abort is off and the flight need not end "ok". Without
+    # estimator noise: with it nearly every sample lies beyond RTI_TOLERANCE of the prediction
+    # and the step relinearises its first stage (measured under a load of 6.5 on 2 cores: 182
+    # refreshes and 226 of 300 steps over budget, leaving 50 transitions; 15 and 117 without)
+    res = asyncio.run(fly(_cfg(sim_time_mode="realtime", overrun_abort_fraction=2.0,
+                               sim_sensor_noise="off"),
                           vehicle_uri=None, out_dir=out))
     assert (out / FLIGHT_CHECKPOINT).exists(), res.reason
     return res
