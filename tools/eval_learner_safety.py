@@ -22,11 +22,10 @@ PX4-like autopilot, the controllers at 50 Hz, the paper scenario unless stated):
 
 Every run appends one JSON line to ``OUT/runs.jsonl`` as it finishes; a study run again skips the
 runs already there (resumable). ``summary`` writes ``OUT/summary.md`` and ``OUT/summary.json``
-from the lines. Estimator noise is white noise on what the controller sees (position 2 cm,
-velocity 5 cm/s, attitude 0.5°, Euler rates 0.02 rad/s, seeded per run); the autopilot's
-inner loops see the true state. The "airframe" limits replace the paper's (24)-(25) by PX4's
-default velocity limits (MPC_XY_VEL_MAX 3 m/s, MPC_Z_VEL_MAX_UP 2 m/s, MPC_Z_VEL_MAX_DN
-1.5 m/s) and rate limits (MC_ROLLRATE_MAX / MC_PITCHRATE_MAX 220°/s, MC_YAWRATE_MAX 100°/s).
+from the lines. Every run is an ``ExperimentConfig`` of ``reproduce`` (what the campaign
+command runs): estimator noise is ``sensor_noise='px4'`` (white noise of 2 cm, 5 cm/s, 0.5°,
+0.02 rad/s on what the controllers and the autopilot see, seeded by the seed), the airframe
+limits ``limits='airframe'`` (``experiment.settings.with_limits``).
 
     python tools/eval_learner_safety.py matrix --seeds 0-9 --workers 2 \\
         --out docs/results/learner_safety/matrix
@@ -59,45 +58,28 @@ from pmpc_offboard.algorithm.experience_pool import PoolSnapshot  # noqa: E402
 from pmpc_offboard.algorithm.layout import Interface  # noqa: E402
 from pmpc_offboard.algorithm.model_supervisor import SupervisorConfig  # noqa: E402
 from pmpc_offboard.algorithm.parallel_mpc import GateConfig, GateReport  # noqa: E402
-from pmpc_offboard.algorithm.references import Reference, reference_from_name  # noqa: E402
-from pmpc_offboard.experiment.closed_loop import Command, run_closed_loop  # noqa: E402
+from pmpc_offboard.experiment.closed_loop import run_closed_loop  # noqa: E402
 from pmpc_offboard.experiment.reproduce import (  # noqa: E402
     ExperimentConfig,
     MPCController,
     _new_sim,
+    _reference,
     _schedule,
-    build_controllers,
+    build_controller,
     run_metrics,
+    scenario_of,
 )
-from sim_bridge.physics import Airframe, TrueParams  # noqa: E402
-from sim_bridge.scenario import (  # noqa: E402
-    Impulse,
-    MassChange,
-    RotorEfficiencyChange,
-    Scenario,
-    named_scenario,
-)
-from sim_bridge.sim import SensorNoise, Simulation  # noqa: E402
 
 TRAJECTORIES: dict[str, tuple[str, dict[str, float]]] = {
     "helix": ("helix", {}),
     "circle2": ("circle", {"speed_m_s": 2.0}),
     "figure8": ("figure8", {"peak_speed_m_s": 2.0}),
 }
-LIMITS: dict[str, dict[str, tuple[float, ...]]] = {
-    "paper": {},
-    "airframe": {
-        "velocity_min_m_s": (-3.0, -3.0, -2.0),
-        "velocity_max_m_s": (3.0, 3.0, 1.5),
-        "euler_rate_min_rad_s": (-math.radians(220.0),) * 2 + (-math.radians(100.0),),
-        "euler_rate_max_rad_s": (math.radians(220.0),) * 2 + (math.radians(100.0),),
-    },
-}
-ESTIMATOR_NOISE = SensorNoise(pos_m=0.02, vel_m_s=0.05, euler_rad=math.radians(0.5),
-                              euler_rate_rad_s=0.02)
+#: ``ExperimentConfig.limits``: the paper's (24)-(25), or the simulated airframe's PX4 limits
+LIMITS = ("paper", "airframe")
 CONTROLLERS = ("pmpc", "nominal_mpc")
 #: the diagnose study: PMPC judged by the one-step gate alone
-UNGUARDED = {"gate": GateConfig(input_gain_bounds=((0.0, math.inf),) * 4),
+UNGUARDED = {"gate": GateConfig(input_gain_bounds=((0.0, math.inf),) * 4, passes_to_fly=1),
              "supervisor": SupervisorConfig(enabled=False)}
 #: steps of the open-loop predictions compared in the diagnose study (the MPC's horizon)
 ROLLOUT_STEPS = 20
@@ -129,44 +111,25 @@ class Job:
                          self.controller])
 
 
-class NoisyObserver:
-    """Wraps a controller: it sees the state with seeded white estimator noise."""
-
-    def __init__(self, inner: Any, noise: SensorNoise, seed: int) -> None:
-        self.inner = inner
-        self.name = inner.name
-        self._sigma = noise.sigma12()
-        self._rng = np.random.default_rng([seed, 0x5EED])
-
-    def step(self, t_s: float, state: np.ndarray, sim: Simulation) -> Command:
-        """Return the inner controller's command for the noisy state."""
-        return self.inner.step(t_s, state + self._rng.normal(size=12) * self._sigma, sim)
-
-
-def scenario_for(spec: str, seed: int) -> Scenario:
-    """Return the scenario of a job (``Job.scenario``)."""
+def scenario_for(spec: str) -> str | dict[str, Any]:
+    """Return ``ExperimentConfig.scenario`` of a job (``Job.scenario``)."""
     if spec == "paper":
-        return named_scenario("paper", seed=seed)
-    nominal = TrueParams.nominal(Airframe())
+        return "paper"
     kind, *args = spec.split(":")
     if kind == "push":
         force, dur, direction = float(args[0]), float(args[1]), args[2]
-        vec = {"north": (force, 0.0, 0.0), "east": (0.0, force, 0.0),
-               "down": (0.0, 0.0, force), "up": (0.0, 0.0, -force)}[direction]
-        events: list[Any] = [Impulse(t_s=20.0, duration_s=dur, force_ned_n=vec)]
+        vec = {"north": [force, 0.0, 0.0], "east": [0.0, force, 0.0],
+               "down": [0.0, 0.0, force], "up": [0.0, 0.0, -force]}[direction]
+        event: dict[str, Any] = {"type": "impulse", "t_s": 20.0, "duration_s": dur,
+                                 "force_ned_n": vec}
     elif kind == "mass":
-        events = [MassChange(t_s=float(args[0]), factor=1.3)]
+        event = {"type": "mass", "t_s": float(args[0]), "factor": 1.3}
     elif kind == "rotor":
-        events = [RotorEfficiencyChange(t_s=float(args[0]), rotor=1, efficiency=0.85)]
+        event = {"type": "rotor_efficiency", "t_s": float(args[0]), "rotor": 1,
+                 "efficiency": 0.85}
     else:
         raise ValueError(f"unknown scenario spec {spec!r}")
-    return Scenario(spec, events, seed=seed, nominal=nominal)
-
-
-def reference_for(name: str) -> Reference:
-    """Return a trajectory of the matrix, centred 1 m above the origin."""
-    kind, params = TRAJECTORIES[name]
-    return reference_from_name(kind, center_ned_m=(0.0, 0.0, -START_ALT_M), **params)
+    return {"name": spec, "events": [event]}
 
 
 def rollout_error_m(model: Any, snap: PoolSnapshot, steps: int, window: int) -> float:
@@ -214,21 +177,23 @@ def run_job(job: Job) -> dict[str, Any]:
     """Fly one job and return its JSON line."""
     logging.disable(logging.WARNING)
     duration = MATRIX_S if job.study in ("matrix", "diagnose") else TRANSIENT_S
-    cfg = ExperimentConfig(trajectory=job.trajectory, interface=Interface(job.interface),
-                           controllers=(job.controller,), seed=job.seed, duration_s=duration,
-                           start_altitude_m=START_ALT_M, mpc_overrides=LIMITS[job.limits],
+    kind, params = TRAJECTORIES[job.trajectory]
+    cfg = ExperimentConfig(trajectory=kind, trajectory_params=params,
+                           interface=Interface(job.interface), controllers=(job.controller,),
+                           seed=job.seed, duration_s=duration, start_altitude_m=START_ALT_M,
+                           limits=job.limits, sensor_noise="px4" if job.noise else "off",
+                           scenario=scenario_for(job.scenario),
                            pmpc_overrides=UNGUARDED if job.study == "diagnose" else {})
-    reference = reference_for(job.trajectory)
-    scenario = scenario_for(job.scenario, job.seed)
-    (ctl,) = build_controllers(cfg, reference, _new_sim(cfg, scenario))
+    reference = _reference(cfg)
+    scenario = scenario_of(cfg)
+    ctl = build_controller(cfg, job.controller, reference, _new_sim(cfg, scenario))
     assert isinstance(ctl, MPCController)
     fit_log = FitLog(ctl.pmpc.nominal)
     if job.study == "diagnose":
         ctl.pmpc.gate_observer = fit_log
-    flown: Any = NoisyObserver(ctl, ESTIMATOR_NOISE, job.seed) if job.noise else ctl
     t0 = time.process_time()
-    rec = run_closed_loop(_new_sim(cfg, scenario_for(job.scenario, job.seed)), flown,
-                          reference, cfg.interface, cfg.duration_s, cfg.control_rate_hz)
+    rec = run_closed_loop(_new_sim(cfg, scenario_of(cfg)), ctl, reference, cfg.interface,
+                          cfg.duration_s, cfg.control_rate_hz)
     cpu_s = time.process_time() - t0
     ctl.pmpc.close()
     m = run_metrics(rec, _schedule(scenario), cfg)

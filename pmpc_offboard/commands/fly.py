@@ -19,9 +19,10 @@ The MPC keeps the vehicle above an altitude floor (altitude_floor_m, 0.3 m above
 ground by default) and the safety filter never lets it descend near it; ground contact or a
 breach of the floor while tracking is a safety stop: the daemon lands the vehicle.
 
-exit codes: 0 completed or interrupted and landed; 1 aborted or failed; 3 no vehicle / link
-error; 4 taken over by a pilot or ground station, PX4's failsafe acted, or a safety stop
-(ground contact, altitude-floor breach)."""
+exit codes: 0 completed or interrupted and landed; 1 aborted or failed; 2 bad usage or
+configuration (e.g. a bad URI, a key file others may read); 3 no vehicle / link error; 4 taken
+over by a pilot or ground station, PX4's failsafe acted, or a safety stop (ground contact,
+altitude-floor breach)."""
 
 DEMO_HELP = """\
 The quick-start demo: fly the built-in simulator through the paper's scenario (helix of eq. 27,

@@ -10,7 +10,8 @@ supervisor is done (or fails) the group is cancelled, the logs are flushed and
 
 ``vehicle_uri=None`` starts the built-in simulator (``sim_bridge.vehicle.SimVehicle``) on free
 loopback ports and flies it; its scenario clock starts at ``track_start_s`` so the flight and the
-in-process reproduction see the same events at the same trajectory times.
+in-process reproduction see the same events at the same trajectory times. With a signing key the
+simulator's offboard link uses the same key, strict, like a vehicle provisioned with it.
 """
 
 from __future__ import annotations
@@ -33,22 +34,41 @@ from typing import Any
 
 import numpy as np
 
-from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.artificial_system import (
+    LEARNER_PRESETS,
+    ArtificialSystem,
+    LearnerConfig,
+)
 from pmpc_offboard.algorithm.layout import Interface
-from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig, TrainingMode
+from pmpc_offboard.algorithm.parallel_mpc import (
+    ABLATIONS,
+    ParallelMPC,
+    PMPCConfig,
+    TrainingMode,
+)
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.config import dataclass_from_dict
 from pmpc_offboard.errors import ConfigError, LinkError, PmpcError, VehicleError
 from pmpc_offboard.link.px4 import Px4Client
-from pmpc_offboard.link.transport import MavlinkLink, SigningConfig, open_link
+from pmpc_offboard.link.signing import KEY_ENV_VAR, SigningConfig
+from pmpc_offboard.link.transport import MavlinkLink, open_link
 from pmpc_offboard.metrics import PhaseSchedule, percentiles_ms, tracking_metrics
+from pmpc_offboard.mission.path import Home
 from pmpc_offboard.replay.fit import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.controller_process import ControllerProcess
 from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.flight_figures import tracking_figure
 from pmpc_offboard.service.ground_watch import GroundWatch, GroundWatchConfig
 from pmpc_offboard.service.hover_thrust import HoverThrustEstimator
+from pmpc_offboard.service.mission_setup import (
+    MISSION_TRAJECTORIES,
+    MissionSetup,
+    build_mission,
+    fetch_vehicle_plan,
+    load_plan,
+)
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import ControllerLog, TlogRecorder
 from pmpc_offboard.service.safety import SafetyLimits
@@ -66,7 +86,7 @@ log = logging.getLogger(__name__)
 #: [s] default vehicle time of the track start on the built-in simulator (take-off done by then).
 SIM_TRACK_START_S = 8.0
 #: Environment variable holding the MAVLink 2 signing key (hex or passphrase).
-SIGNING_KEY_ENV = "PMPC_MAVLINK_KEY"
+SIGNING_KEY_ENV = KEY_ENV_VAR
 #: Fraction of the control period a step may take before the previous setpoint is resent in its
 #: place (issue #7 item 3: no gap in the stream longer than one period).
 STEP_BUDGET_FRACTION = 0.8
@@ -203,12 +223,12 @@ def build_controller(
     parameters are ``cfg.vehicle`` (``QuadrotorParams`` fields; default the paper's airframe).
     On the simulator they are made ``cfg.sim_model_error_fraction`` off with ``cfg.seed``: the
     same construction as the in-process reproduction's ``pmpc`` controller, so the two compare.
-    The learner is ``LearnerConfig.product()`` unless ``cfg.pmpc["learner"]`` overrides fields.
+    The learner is ``LearnerConfig.product()`` unless ``cfg.pmpc["learner"]`` names another
+    preset or overrides fields (``LearnerConfig.from_table``).
     """
     dt = 1.0 / cfg.rate_hz
     nominal = build_nominal(cfg, model_params, is_simulator=is_simulator)
-    lcfg_table = {**vars(LearnerConfig.product()), **cfg.pmpc.get("learner", {})}
-    lcfg = dataclass_from_dict(LearnerConfig, lcfg_table, "pmpc.learner")
+    lcfg = LearnerConfig.from_table(cfg.pmpc.get("learner", {}), where="pmpc.learner")
     learner = ArtificialSystem(lcfg, interface=cfg.interface, dt_s=dt, nominal=nominal)
     pm = ParallelMPC(build_pmpc_config(cfg, is_simulator=is_simulator), nominal, learner, reference)
     if cfg.model_path:
@@ -234,6 +254,7 @@ class Flight:
         time_scale: float = 1.0,
         home_alt_amsl_m: float | None = None,
         model_params: QuadrotorParams | None = None,
+        mission: MissionSetup | None = None,
     ) -> None:
         self.cfg = cfg
         self.client = client
@@ -241,9 +262,13 @@ class Flight:
         self.is_simulator = is_simulator
         self.assembler = StateAssembler()
         self.status = VehicleStatus()
-        self.limits = safety_limits(cfg)
-        self.reference = build_reference(cfg)
-        check_reference_above_floor(cfg, self.reference)
+        self.limits = mission.limits if mission is not None else safety_limits(cfg)
+        self.reference: Reference = (mission.reference if mission is not None
+                                     else build_reference(cfg))
+        if mission is None:
+            check_reference_above_floor(cfg, self.reference)
+        #: the mission flown (summary.json's ``mission``), None for a named trajectory
+        self.mission_info = mission.info if mission is not None else None
         self.plan = FlightPlan(self.reference, self.limits)
         lockstep = is_simulator and cfg.sim_time_mode == "lockstep"
         self.pmpc: ParallelMPC | ControllerProcess
@@ -369,7 +394,8 @@ class Flight:
                 try:
                     await self.client.wait_heartbeat(self.cfg.connect_timeout_s)
                 except VehicleError as exc:
-                    raise LinkError(f"no vehicle answered: {exc}") from exc
+                    hint = _signing_hint(self.client.link.stats.drops)
+                    raise LinkError(f"no vehicle answered: {exc}{hint}") from exc
                 await self.vehicle.request_streams(self.cfg.rate_hz)
                 report = await self.supervisor.run()
                 if self.task_failure and not report.reason:
@@ -459,12 +485,18 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "stale_hold_ticks": st.stale_hold_ticks,
         # lockstep: samples left unanswered because the simulator was a step ahead
         "lockstep_resyncs": st.lockstep_resyncs,
+        # safety events in time order (safety filter spans, stale holds, end of commanding...)
+        "events": flight.loop.events.as_list(),
+        "events_dropped": flight.loop.events.dropped,
         "resumed": report.resumed,
+        "mission": flight.mission_info,
         "stale_limit_hit": report.stale_limit_hit,
         # ground contact and altitude-floor breaches while tracking (ground_watch.py)
         "safety": _safety_summary(flight),
         "telemetry_dropped": dict(flight.assembler.dropped),
         "link": flight.client.link.stats.as_dict(),
+        # MAVLink 2 signing of the daemon's link (None: unsigned): frames verified, drops by reason
+        "signing": _signing_summary(flight.client.link),
         "wall_time_s": time.monotonic() - flight.t_wall_start,
     }
     if flight.loop.track_log:
@@ -472,7 +504,8 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         pos = np.array([r[1] for r in flight.loop.track_log])
         ref = np.array([r[2] for r in flight.loop.track_log])
         out.update(tracking_metrics(t, pos, ref, schedule))
-        out["figures"] = _figures(flight.out_dir, t, pos, ref, schedule)
+        fig = tracking_figure(flight.out_dir, t, pos, ref, schedule, out["events"])
+        out["figures"] = [fig] if fig else []
     else:
         out["rmse_m"] = {}
         out["figures"] = []
@@ -493,34 +526,19 @@ def _safety_summary(flight: Flight) -> dict[str, Any]:
     return out
 
 
-def _figures(out_dir: Path, t: np.ndarray, pos: np.ndarray, ref: np.ndarray,
-             schedule: PhaseSchedule) -> list[str]:
-    try:
-        import matplotlib
+def _signing_hint(drops: dict[str, int]) -> str:
+    """Return why a signed link heard no vehicle, from its drop counts ('' if not signing)."""
+    if drops.get("bad_signature", 0):
+        return "; the vehicle's frames are signed with another key"
+    if drops.get("unsigned", 0):
+        return ("; the vehicle's frames are unsigned: provision the key on it (SETUP_SIGNING "
+                "over a trusted link) or fly without a signing key")
+    return ""
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:  # pragma: no cover - matplotlib is a dependency
-        return []
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
-    axes[0].plot(ref[:, 1], ref[:, 0], "k--", label="reference")
-    axes[0].plot(pos[:, 1], pos[:, 0], "C0", label="vehicle")
-    axes[0].set_xlabel("east [m]")
-    axes[0].set_ylabel("north [m]")
-    axes[0].set_aspect("equal", adjustable="datalim")
-    axes[0].legend()
-    err = np.linalg.norm(pos - ref, axis=1)
-    axes[1].plot(t, err, "C0")
-    for ev in (schedule.change_t_s, schedule.disturbance_t_s):
-        if ev is not None:
-            axes[1].axvline(ev, color="r", ls=":")
-    axes[1].set_xlabel("trajectory time [s]")
-    axes[1].set_ylabel("position error [m]")
-    fig.tight_layout()
-    name = "tracking.png"
-    fig.savefig(out_dir / name, dpi=100)
-    plt.close(fig)
-    return [name]
+
+def _signing_summary(link: Any) -> dict[str, Any] | None:
+    state = getattr(link, "signing", None)
+    return None if state is None else state.summary()
 
 
 def _jsonable(v: Any) -> Any:
@@ -537,21 +555,24 @@ def _jsonable(v: Any) -> Any:
 
 @contextlib.asynccontextmanager
 async def _builtin_simulator(
-    cfg: FlightConfig, daemon_port: int, hooks: SimHooks
+    cfg: FlightConfig, daemon_port: int, hooks: SimHooks, signing: SigningConfig | None = None
 ) -> AsyncIterator[Any]:
     from sim_bridge.scenario import named_scenario
-    from sim_bridge.sim import Simulation
+    from sim_bridge.sim import SensorNoise, Simulation
     from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
     target = daemon_port
     if hooks.relay is not None:
         target = await hooks.relay(daemon_port)
-    links = [LinkConfig(f"udpout://127.0.0.1:{target}", "offboard", "onboard")]
+    # the daemon's key, strict: unsigned and wrongly signed frames never reach the autopilot
+    sim_signing = None if signing is None else SigningConfig(signing.key)
+    links = [LinkConfig(f"udpout://127.0.0.1:{target}", "offboard", "onboard", sim_signing)]
     if hooks.gcs_port is not None:
         links.append(LinkConfig(f"udpout://127.0.0.1:{hooks.gcs_port}", "gcs", "normal"))
+    noise = SensorNoise.preset(cfg.sim_sensor_noise, delay_s=cfg.sim_estimator_delay_s)
     scenario = (hooks.scenario if hooks.scenario is not None
                 else named_scenario(cfg.scenario, seed=cfg.seed))
-    sim = Simulation(scenario=scenario, seed=cfg.seed)
+    sim = Simulation(scenario=scenario, seed=cfg.seed, sensor_noise=noise)
     track_start = cfg.track_start_s if cfg.track_start_s is not None else 0.0
     sim.reset(None, scenario_start_s=track_start)
     lockstep = cfg.sim_time_mode == "lockstep"
@@ -590,10 +611,11 @@ async def fly(
     scenario passes them).
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     hooks = sim_hooks or SimHooks()
     is_sim = vehicle_uri is None
     cfg = config
+    plan = load_plan(cfg)  # a bad plan file stops here, before anything connects
+    out_dir.mkdir(parents=True, exist_ok=True)
     if is_sim and cfg.track_start_s is None:
         cfg = replace(cfg, track_start_s=SIM_TRACK_START_S)
     time_scale = cfg.sim_speed if is_sim and cfg.sim_time_mode == "realtime" else 1.0
@@ -620,13 +642,23 @@ async def fly(
 
                 assert link.local_address is not None
                 vehicle = await stack.enter_async_context(
-                    _builtin_simulator(cfg, int(link.local_address[1]), hooks))
+                    _builtin_simulator(cfg, int(link.local_address[1]), hooks, signing))
                 home_alt = float(vehicle.config.home.alt_m)
                 params = nominal_params_of(vehicle.simulation)
             client = Px4Client(link)
+            mission: MissionSetup | None = None
+            if cfg.trajectory in MISSION_TRAJECTORIES:
+                sim_home = None
+                if is_sim:
+                    h = vehicle.config.home
+                    sim_home = Home(h.lat_deg, h.lon_deg, h.alt_m, (0.0, 0.0, 0.0))
+                plan_, home = await fetch_vehicle_plan(client, cfg, plan, sim_home)
+                mission = build_mission(cfg, plan_, home, safety_limits(cfg),
+                                        build_pmpc_config(cfg, is_simulator=is_sim).mpc)
+                cfg = replace(cfg, duration_s=mission.duration_s)
             flight = Flight(cfg, client, out_dir=out_dir, is_simulator=is_sim,
                             time_scale=time_scale, home_alt_amsl_m=home_alt,
-                            model_params=params)
+                            model_params=params, mission=mission)
             if install_signal_handlers:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.add_signal_handler(sig, flight.supervisor.request_stop)
@@ -678,13 +710,28 @@ def add_fly_arguments(p: Any) -> None:
     p.add_argument("--config", metavar="FILE.toml",
                    help="TOML file with a [fly] table (FlightConfig fields; flags win)")
     p.add_argument("--trajectory",
-                   help="reference: helix (eq. 27, default), circle, figure8, hover")
-    p.add_argument("--duration", type=float, metavar="S", help="tracking duration (default 40 s)")
+                   help="reference: helix (eq. 27, default), circle, figure8, hover, or "
+                        "mission: download the vehicle's mission (and fence) and fly it")
+    p.add_argument("--plan", metavar="FILE.plan",
+                   help="fly a QGroundControl plan file (its mission as the reference, its "
+                        "geofence as the safety box); bad or unknown items exit 2")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="tracking duration (default 40 s; a mission or plan flies to its end)")
     p.add_argument("--interface", choices=["attitude", "rates"],
                    help="SET_ATTITUDE_TARGET with attitude + thrust (default) or rates + thrust")
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate (default 50 Hz)")
     p.add_argument("--scenario", help="built-in simulator scenario: paper (default), nominal, "
                                       "payload, rotor_loss, wind, battery")
+    p.add_argument("--learner", choices=list(LEARNER_PRESETS),
+                   help="the artificial system: product (default) or paper (eq. 6 state "
+                        "target, sigmoid features, gradient rule 10), or a benchmark variant")
+    p.add_argument("--ablate", metavar="LAYER,...",
+                   help=f"switch layers of the parallel MPC off: {','.join(ABLATIONS)} ('none': "
+                        "all on, the default)")
+    p.add_argument("--sensor-noise", choices=["px4", "off"],
+                   help="built-in simulator only: noise of the state estimate it reports, px4 "
+                        "(default: white noise of 1 sigma 2 cm, 5 cm/s, 0.5 deg, 0.02 rad/s, "
+                        "as SITL and real vehicles have) or off (the exact state)")
     p.add_argument("--out", default="flight", metavar="DIR",
                    help="output directory: summary.json, controller.csv, figures")
     p.add_argument("--console", action=argparse.BooleanOptionalAction, default=None,
@@ -699,9 +746,10 @@ def add_fly_arguments(p: Any) -> None:
                    help="warm-start the learner from a checkpoint: a flight's DIR/model.ckpt or "
                         "`replay --mode fit`'s model.npz")
     p.add_argument("--signing-key", metavar="FILE",
-                   help="sign every frame with MAVLink 2 signing, key from FILE (mode 0600: raw "
-                        "32 bytes, 64 hex digits or a passphrase); or set PMPC_MAVLINK_KEY. The "
-                        "key is never logged")
+                   help="MAVLink 2 signing, strict: sign every frame and drop unsigned or "
+                        "badly signed ones, key from FILE (mode 0600: raw 32 bytes, 64 hex "
+                        "digits or a passphrase); or set PMPC_MAVLINK_KEY. Without --connect "
+                        "the built-in simulator uses the same key. The key is never logged")
 
 
 def build_arg_parser() -> Any:
@@ -718,6 +766,10 @@ def build_arg_parser() -> Any:
 def run_from_args(args: Any) -> FlightSummary:
     """Fly what parsed ``fly`` arguments describe (SIGINT/SIGTERM land); return the summary."""
     cfg = config_from_args(args)
+    # the learner and MPC tables are read when the flight is built: refuse bad ones before
+    # anything starts (ConfigError -> exit 2)
+    build_pmpc_config(cfg, is_simulator=args.connect is None)
+    LearnerConfig.from_table(cfg.pmpc.get("learner", {}), where="pmpc.learner")
     console = args.console if args.console is not None else sys.stderr.isatty()
     signing: SigningConfig | None = None
     key_file = getattr(args, "signing_key", None)
@@ -737,9 +789,20 @@ def config_from_args(args: Any) -> FlightConfig:
 
         doc = load_toml(args.config)
         base = FlightConfig.from_dict(doc.get("fly", doc))
+    pmpc = dict(base.pmpc)
+    if getattr(args, "learner", None):
+        learner = pmpc.get("learner")
+        pmpc["learner"] = ({**learner, "preset": args.learner} if isinstance(learner, dict)
+                           else args.learner)
+    if getattr(args, "ablate", None) is not None:
+        text = str(args.ablate).strip()
+        pmpc["ablate"] = ([] if text.lower() in ("", "none")
+                          else [n.strip() for n in text.split(",") if n.strip()])
     return flight_config_from_args(
         base,
+        pmpc=pmpc if pmpc != base.pmpc else None,
         trajectory=args.trajectory,
+        plan_path=getattr(args, "plan", None),
         duration_s=args.duration,
         interface=args.interface,
         rate_hz=args.rate,
@@ -747,6 +810,7 @@ def config_from_args(args: Any) -> FlightConfig:
         confirm_real_vehicle=True if args.confirm_real_vehicle else None,
         model_path=getattr(args, "model", None),
         resume_airborne=True if getattr(args, "resume_airborne", None) else None,
+        sim_sensor_noise=getattr(args, "sensor_noise", None),
     )
 
 
