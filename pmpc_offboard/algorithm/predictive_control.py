@@ -14,7 +14,7 @@ programming:
        s.t. x_{k+1} = f_k + A_k (x_k − x̄_k) + B_k (u_k − ū_k)          (linearised eq. 19)
             U_min ≤ u_k ≤ U_max                                         (23), hard
             v_min − s ≤ v_k ≤ v_max + s,  η̇_min − s ≤ η̇_k ≤ η̇_max + s   (24), (25), soft
-            z_k ≤ −h_floor + s,  z_k + τ_f ẑ_k ≤ −h_floor + s           altitude floor, soft
+            z_k + τ_f ẑ_k ≤ −h_floor + s                                 altitude floor, soft
             s ≥ 0
 
    with e_k = x_k − S^d_k (angles wrapped about the linearisation point). This is the cost
@@ -27,9 +27,10 @@ programming:
    floor (``altitude_floor_m``, not in the paper) is a product safety constraint with its own,
    larger exact penalty, so the plan gives up the limits (24)–(25) before it gives up height:
    every predicted state lies at least h_floor above the local origin (the take-off ground),
-   and, descending at ẑ (NED down velocity), at least τ_f ẑ higher (``floor_time_margin_s``):
-   the plan of a biased model (a nominal model after a payload pick-up believes the hover
-   thrust decelerates a descent) reaches the floor with the speed it can still shed;
+   and, descending at ẑ (NED down velocity), at least τ_f ẑ higher (``floor_time_margin_s``;
+   climbing, up to τ_f |ẑ| lower): the plan of a biased model (a nominal model after a payload
+   pick-up believes the hover thrust decelerates a descent) reaches the floor with the speed it
+   can still shed;
 3. solve it with Clarabel and apply the first input (Alg. 2 step 6). By default a thin adapter
    (``_ClarabelQP``) keeps one persistent Clarabel solver and only updates its data; the pattern
    of the dynamics rows follows the model's structural Jacobian sparsity (probed per model and
@@ -102,8 +103,8 @@ _V_DOWN: Final = 5
 def _soft_rows(cfg: MPCConfig) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Return the soft constraints lo ≤ C x ≤ hi of every stage: (C (ns, 12), lo, hi, ρ₁).
 
-    Rows: velocity (24), Euler rates (25), then with ``altitude_floor_m`` set z ≤ −h and
-    z + τ_f ẑ ≤ −h (NED down position and velocity; the second row only with τ_f > 0).
+    Rows: velocity (24), Euler rates (25), then with ``altitude_floor_m`` set
+    z + τ_f ẑ ≤ −h (NED down position and velocity).
     """
     c = np.zeros((_SOFT_INDICES.size, NX))
     c[np.arange(_SOFT_INDICES.size), _SOFT_INDICES] = 1.0
@@ -112,16 +113,15 @@ def _soft_rows(cfg: MPCConfig) -> tuple[FloatArray, FloatArray, FloatArray, Floa
     weight = np.full(_SOFT_INDICES.size, cfg.slack_l1_weight)
     floor = cfg.altitude_floor_m
     if floor is not None:
-        rows = [np.eye(NX)[_DOWN]]
-        if cfg.floor_time_margin_s > 0.0:
-            row = np.eye(NX)[_DOWN].copy()
-            row[_V_DOWN] = cfg.floor_time_margin_s
-            rows.append(row)
-        n = len(rows)
-        c = np.vstack([c, *rows])
-        lo = np.r_[lo, np.full(n, -np.inf)]
-        hi = np.r_[hi, np.full(n, -float(floor))]
-        weight = np.r_[weight, np.full(n, cfg.altitude_slack_l1_weight)]
+        # one row, z + τ_f ẑ ≤ −h: the floor itself at rest, τ_f ẑ higher while descending (a
+        # climbing state may be below the floor by τ_f |ẑ|: it is leaving it). One row rather
+        # than the floor and its margin as two: each costs ~0.3 ms of solve time at N = 20
+        row = np.eye(NX)[_DOWN].copy()
+        row[_V_DOWN] = cfg.floor_time_margin_s
+        c = np.vstack([c, row])
+        lo = np.r_[lo, -np.inf]
+        hi = np.r_[hi, -float(floor)]
+        weight = np.r_[weight, cfg.altitude_slack_l1_weight]
     return c, lo, hi, weight
 _ANGLES: Final = np.array(ANGLE_INDICES)
 
@@ -240,9 +240,9 @@ class MPCConfig:
     #: ρ₁, so a plan breaks the velocity and rate limits (24)–(25) before the floor.
     altitude_slack_l1_weight: float = 1.0e4
     #: [s] τ_f: descending at v (NED down, m/s), a predicted state must be τ_f·v above the
-    #: floor as well (0: the floor alone). Measured on the 2 m/s circle with the paper's limits
-    #: (nominal MPC, mass +30 % from 10 s, seeds 1-2): lowest height 0.36/0.42 m at 0.5 s,
-    #: 0.53/0.60 m at 1 s, post-change RMSE +2 %; without the margin it hit the ground.
+    #: floor (0: the floor alone). Without it the nominal MPC alone hit the ground on the
+    #: 2 m/s circle with the paper's limits after the mass change (docs/design.md, "Learner
+    #: safety").
     floor_time_margin_s: float = 1.0
     #: L2 penalty ρ₂ on the slacks (keeps the QP strictly convex).
     slack_l2_weight: float = 10.0
@@ -357,8 +357,8 @@ class MPCResult:
     total_time_s: float
     #: Largest planned violation of the soft constraints: "velocity_m_s", "euler_rate_rad_s"
     #: (over the horizon), "velocity_first_m_s", "euler_rate_first_rad_s" (at x_1),
-    #: "altitude_floor_m" (metres below the floor, or below its margin τ_f ẑ, over the
-    #: horizon, with a floor set), and
+    #: "altitude_floor_m" (metres of z + τ_f ẑ below the floor over the horizon, with a
+    #: floor set), and
     #: "input_bound" (solver's excess over (23) before clipping; u0/u_plan are clipped).
     constraint_violation: dict[str, float] = field(default_factory=dict)
     #: SQP iterations run.

@@ -735,8 +735,9 @@ def run_inprocess_case(case: InProcessCase, clean_rmse_m: float = math.nan) -> I
         if case.target == "learner":
             learner = FaultyLearner(learner, clock, case.windows, case.kind)
     gate_extra: dict[str, Any] = {}
-    if case.gate_margin > 1.0 and "max_input_gain_deviation" in GateConfig.__dataclass_fields__:
-        gate_extra["max_input_gain_deviation"] = 1e9  # permissive gate: the error test only
+    if case.gate_margin > 1.0:  # permissive gate: the error test only, from the first fit
+        gate_extra.update(max_input_gain_deviation=1e9, passes_to_fly=1,
+                          input_gain_bounds=((0.0, math.inf),) * 4)
     cfg = PMPCConfig(
         mpc=MPCConfig(interface=iface, solver_time_limit_s=case.solver_time_limit_s),
         train_every_ticks=10 if learner is not None else 0,

@@ -186,14 +186,14 @@ def test_the_learner_keeps_the_helix_after_a_hover_only_with_delay_compensation(
     # ... and without it the biased learned input gains lose it (measured 0.86-2.4 m with seeds
     # 1 and 3-8; seed 2 happened to track, 0.018 m: the failure depends on the delay sequence;
     # seed 3 is used) when nothing but the one-step gate judges the learned model and the MPC
-    # has no altitude floor (measured on this code: 1.74 m; 2.39 m with the floor but without
-    # its descent-time margin) ...
+    # has no altitude floor (measured on this code: 1.74 m) ...
     unguarded = {"gate": GateConfig(input_gain_bounds=((0.0, math.inf),) * 4, passes_to_fly=1),
                  "supervisor": SupervisorConfig(enabled=False)}
     assert _fly_hold_then_helix(compensate=False, mpc={"altitude_floor_m": None},
                                 **unguarded) > 0.5
     # ... while the product's learner-safety layers keep the biased model from losing it
-    # (measured 0.080 m; 0.144 m with the floor alone)
+    # (measured 0.080 m; 0.021 m with the floor alone: the floor's descent margin keeps the
+    # biased model from the descents in which it lost the helix)
     assert _fly_hold_then_helix(compensate=False) < 0.2
 
 

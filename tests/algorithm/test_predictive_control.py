@@ -295,7 +295,10 @@ def test_a_plan_below_the_floor_is_reported_and_climbs() -> None:
     assert res.status is MPCStatus.SOLVED
     assert res.constraint_violation["altitude_floor_m"] > 0.1
     assert res.u0[0] == pytest.approx(1.0, abs=1e-6)
-    assert -res.x_plan[-1, 2] > 0.3 - 1e-3  # back above the floor by the end of the horizon
+    # by the end of the horizon the plan climbs back, its margin z + 1 s x descent rate met
+    end = res.x_plan[-1]
+    assert end[5] < 0.0 and -(end[2] + 1.0 * end[5]) > 0.3 - 1e-3
+    assert -res.x_plan[-1, 2] > -res.x_plan[10, 2] > 0.2
     # (no floor: no such entry)
     free = LinearTimeVaryingMPC(MPCConfig(altitude_floor_m=None)).solve(
         x, ref, nominal_model("attitude"))
