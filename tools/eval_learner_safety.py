@@ -245,7 +245,8 @@ def transient_jobs(seeds: Iterable[int]) -> list[Job]:
 def diagnose_jobs(seeds: Iterable[int]) -> list[Job]:
     """Return the diagnose study's runs: unguarded PMPC (and the nominal MPC to compare)."""
     cells = [("figure8", "paper", "attitude"), ("circle2", "airframe", "attitude"),
-             ("helix", "paper", "attitude")]
+             ("helix", "paper", "attitude"), ("circle2", "airframe", "torque"),
+             ("helix", "paper", "torque")]
     return [Job("diagnose", t, lim, iface, False, s, c)
             for t, lim, iface in cells for s in seeds for c in CONTROLLERS]
 

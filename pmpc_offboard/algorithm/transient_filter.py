@@ -20,9 +20,9 @@ up to 3 s, and a rule on duration alone took them for changes). Then:
   axis, proportional to the thrust flown. A stationary quarantine whose residuals lie within
   ``axis_cos`` of the body z axis is a dynamics change once it lasted ``persist_s``, unless the
   thrust varied by at least ``min_thrust_variation`` over it and its component along the axis
-  did not follow the thrust (a least-squares fit r = α + β T: an intercept α explaining more
-  than half of it is a force, a push along the axis; measured: a 0.25 N push down for 1 s was
-  otherwise taken for a payload);
+  did not grow with the thrust (a force, a push along the axis; measured: a 0.25 N push down
+  for 1 s was otherwise taken for a payload: the thrust rose 28 % while the residual fell
+  16 %; the paper's payload: thrust +25 %, residual +27 %);
 - any other stationary quarantine is a change once it lasted longer than the longest transient
   the product tolerates, ``max_transient_s`` (pushes of up to 2 s must not clear the pool);
 - a quarantine that lasts ``max_quarantine_s`` is a change whatever it looks like (the
@@ -165,20 +165,26 @@ class TransientFilter:
         return along and not self._force_along_axis(res, axes)
 
     def _force_along_axis(self, res: FloatArray, axes: FloatArray) -> bool:
-        """Return True if the residual along the thrust axis did not follow the thrust.
+        """Return True if the residual along the thrust axis is a force, not a thrust gain.
 
-        r_k = (residual · axis) per transition, T_k the thrust flown: least squares
-        r = α + β T; True when the thrust varied enough to tell and |α| explains more than
-        half of the mean |r| (a force: a push along the axis), False otherwise.
+        r_k = (residual · axis) per transition, T_k the thrust flown. A change of the
+        thrust-to-mass ratio makes r grow with T (r ∝ T, plus what the learner's own affine
+        error adds), a force leaves it as it is: True when the thrust varied enough to tell and
+        the slope β of the least-squares line r = α + β T is below a fifth of the proportional
+        law's mean(r) / mean(T) (measured over the first 0.8 s: the paper's payload 0.37 of it,
+        the thrust lagging the residual; a 0.25 N push down −0.38). The slope over the ±10 %
+        the thrust varies is well determined; the intercept, an extrapolation to T = 0, is not
+        (measured: a test on it took the paper's payload for a force).
         """
         thrust = np.asarray(self._thrust, dtype=float)
         mean_t = float(np.mean(thrust))
         if mean_t <= 0.0 or float(np.std(thrust)) < self.config.min_thrust_variation * mean_t:
             return False
         r = np.sum(res * axes, axis=1)
-        design = np.stack([np.ones_like(thrust), thrust], axis=1)
-        (alpha, _beta), *_ = np.linalg.lstsq(design, r, rcond=None)
-        return abs(float(alpha)) > 0.5 * abs(float(np.mean(r)))
+        dt = thrust - mean_t
+        beta = float(dt @ (r - np.mean(r))) / float(dt @ dt)
+        proportional = float(np.mean(r)) / mean_t
+        return beta * proportional < 0.2 * proportional * proportional  # sign-safe β < 0.2 p
 
     def offer(
         self, t_s: float, transition: Transition, error2: float, velocity_residual: FloatArray
