@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from . import streams as sid
-from .client import MavClient
-from .vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.mavlink import streams as sid
+from sim_bridge.mavlink.client import MavClient
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 #: Streams raised on both links for the benchmark (Hz): 50–100 Hz telemetry as a controller asks.
 BENCH_RATES_HZ = {

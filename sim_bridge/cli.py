@@ -1,7 +1,7 @@
 """``sim-bridge`` / ``python -m sim_bridge``: run the loopback vehicle (``run``) or the demo.
 
 ``sim-bridge run`` (also ``sim-bridge`` with no subcommand, or with only ``run``'s options)
-starts a :class:`sim_bridge.vehicle.SimVehicle` with PX4 SITL's two default
+starts a :class:`sim_bridge.mavlink.vehicle.SimVehicle` with PX4 SITL's two default
 links (offboard/API: 127.0.0.1:14580 -> 14540, ground station: 18570 -> 14550) and prints a
 status line on stderr once a second while it runs (Ctrl-C stops it).
 """
@@ -22,10 +22,9 @@ from typing import Any
 
 from pmpc_offboard.errors import ConfigError, LinkError
 from pmpc_offboard.link.signing import SigningConfig, SigningMode, load_key
-
-from .impairments import ImpairmentConfig
-from .telemetry import HomeConfig
-from .vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.mavlink.impairments import ImpairmentConfig
+from sim_bridge.mavlink.telemetry import HomeConfig
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 _LOG = logging.getLogger("sim_bridge")
 
@@ -109,8 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def build_scenario(args: argparse.Namespace) -> Any:
-    """Return the ``sim_bridge.scenario.Scenario`` selected by --scenario / --wind / --seed."""
-    from . import scenario as sc
+    """Return the ``sim_bridge.core.scenario.Scenario`` selected by --scenario / --wind / --seed."""
+    from sim_bridge.core import scenario as sc
 
     spec = str(args.scenario)
     if spec.endswith(".toml"):
@@ -224,7 +223,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=str(args.log_level).upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
-        from .sim import Simulation
+        from sim_bridge.core.simulation import Simulation
 
         config = build_config(args)
         simulation = Simulation(scenario=build_scenario(args), seed=args.seed)

@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 
 from pmpc_offboard.errors import ConfigError, PmpcError
-from sim_bridge.autopilot import CommandResult, FlightMode
-from sim_bridge.scenario import SCENARIO_NAMES, named_scenario
-from sim_bridge.sim import Simulation
+from sim_bridge.core.autopilot import CommandResult, FlightMode
+from sim_bridge.core.scenario import SCENARIO_NAMES, named_scenario
+from sim_bridge.core.simulation import Simulation
 
 __all__ = [
     "DEFAULT_WAYPOINTS_NED_M",
@@ -151,7 +151,7 @@ def run_demo(
 
     ``duration_s`` [s] is the time given to the waypoint legs (split evenly, at least 3 s each);
     take-off and landing take what they need (with timeouts). ``waypoints_ned_m`` are relative
-    to home, NED (negative z is up). ``scenario`` names a ``sim_bridge.scenario`` scenario.
+    to home, NED (negative z is up). ``scenario`` names a ``sim_bridge.core.scenario`` scenario.
     """
     d = float(duration_s)
     if not (math.isfinite(d) and 0.0 < d <= 600.0):

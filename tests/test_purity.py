@@ -8,11 +8,12 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PURE = sorted(
     [*(ROOT / "pmpc_offboard" / "algorithm").glob("*.py")]
-    + [ROOT / "sim_bridge" / n for n in ("physics.py", "scenario.py", "scenario_overrides.py",
-                                          "autopilot.py", "sim.py")]
+    + [ROOT / "sim_bridge" / "core" / n for n in ("physics.py", "scenario.py",
+                                                   "scenario_overrides.py", "autopilot.py",
+                                                   "simulation.py")]
 )
 FORBIDDEN = {"asyncio", "socket", "pymavlink", "mavsdk", "selectors", "threading_io", "subprocess",
-             "sim_bridge.vehicle", "pmpc_offboard.link", "pmpc_offboard.service"}
+             "sim_bridge.mavlink.vehicle", "pmpc_offboard.link", "pmpc_offboard.service"}
 
 
 def _imports(path: pathlib.Path) -> set[str]:

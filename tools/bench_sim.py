@@ -12,8 +12,8 @@ import argparse
 import os
 import sys
 
+from sim_bridge.core.scenario import SCENARIO_NAMES
 from sim_bridge.demo import run_benchmark
-from sim_bridge.scenario import SCENARIO_NAMES
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -46,8 +46,8 @@ from pmpc_offboard.experiment.closed_loop import (
     run_closed_loop,
     start_in_offboard,
 )
-from sim_bridge.scenario import named_scenario
-from sim_bridge.sim import Simulation
+from sim_bridge.core.scenario import named_scenario
+from sim_bridge.core.simulation import Simulation
 
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)

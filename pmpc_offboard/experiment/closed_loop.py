@@ -25,9 +25,9 @@ from pmpc_offboard.algorithm.quadrotor import QuadrotorParams
 from pmpc_offboard.algorithm.references import Reference, ReferenceSample
 from pmpc_offboard.errors import PmpcError
 from pmpc_offboard.experiment.report import RunRecord
-from sim_bridge import physics
-from sim_bridge.autopilot import FlightMode
-from sim_bridge.sim import Simulation
+from sim_bridge.core import physics
+from sim_bridge.core.autopilot import FlightMode
+from sim_bridge.core.simulation import Simulation
 
 FloatArray = NDArray[np.float64]
 

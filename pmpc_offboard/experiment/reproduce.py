@@ -61,9 +61,9 @@ from pmpc_offboard.metrics import (
     percentiles_ms,
     tracking_metrics,
 )
-from sim_bridge.scenario import Scenario, named_scenario, scenario_from_dict
-from sim_bridge.scenario_overrides import override_scenario
-from sim_bridge.sim import Simulation
+from sim_bridge.core.scenario import Scenario, named_scenario, scenario_from_dict
+from sim_bridge.core.scenario_overrides import override_scenario
+from sim_bridge.core.simulation import Simulation
 
 FloatArray = np.ndarray
 log = logging.getLogger(__name__)
@@ -75,10 +75,10 @@ CONTROLLERS = ("pmpc", "nominal_mpc", "frozen_nn_mpc", "oracle_mpc", "px4_cascad
 class ExperimentConfig:
     """What ``reproduce`` runs (defaults: the paper's Sec. 4 experiment)."""
 
-    #: scenario: a name of ``sim_bridge.scenario.named_scenario`` ('paper': change at 10 s, push
-    #: at 20 s) or a table of ``scenario_from_dict`` (its seed is ``seed``, so it has no ``seed``)
+    #: scenario: a name of ``sim_bridge.core.scenario.named_scenario`` ('paper': change at 10 s,
+    #: push at 20 s) or a table of ``scenario_from_dict`` (its seed is ``seed``: it has no ``seed``)
     scenario: str | dict[str, Any] = "paper"
-    #: parameter overrides of the scenario, ``sim_bridge.scenario_overrides`` keys (e.g.
+    #: parameter overrides of the scenario, ``sim_bridge.core.scenario_overrides`` keys (e.g.
     #: ``{"impulse.force_ned_n": [0.5, 0, 0], "change.t_s": 12.0}``)
     scenario_overrides: dict[str, Any] = field(default_factory=dict)
     #: reference name of ``references.reference_from_name`` ('helix' is eq. 27)

@@ -1,6 +1,6 @@
 """Repeated daemon restarts against one flying vehicle (issue #7 items 2 and 5, soak form).
 
-:func:`run_restart_soak` starts *one* built-in simulator (``sim_bridge.vehicle.SimVehicle``,
+:func:`run_restart_soak` starts *one* built-in simulator (``sim_bridge.mavlink.vehicle.SimVehicle``,
 real time, loopback UDP) and, against that same vehicle for the whole run, a sequence of
 offboard daemons as subprocesses (``python -m pmpc_offboard.service --connect
 udpin://127.0.0.1:P --confirm-real-vehicle``). Daemon 0 takes off and tracks a hover in
@@ -109,7 +109,7 @@ class RestartSoakConfig:
     observe_s: float = 0.5
     #: the simulator's COM_OBL_RC_ACT (one of :data:`HOLD_ACTIONS`)
     offboard_loss_action: int = 5
-    #: the simulator's named scenario (``sim_bridge.scenario``; e.g. ``wind`` makes the hold
+    #: the simulator's named scenario (``sim_bridge.core.scenario``; e.g. ``wind`` makes the hold
     #: and the tracking work against gusts)
     scenario: str = "nominal"
     #: learn online in the daemons (False: nominal MPC, cheaper and without learner variance)
@@ -128,7 +128,7 @@ class RestartSoakConfig:
                 raise ConfigError(f"{name} must be a finite number >= 0, got {v!r}")
         if self.phase_timeout_s < 5.0:
             raise ConfigError(f"phase_timeout_s must be >= 5 s, got {self.phase_timeout_s!r}")
-        from sim_bridge.scenario import SCENARIO_NAMES
+        from sim_bridge.core.scenario import SCENARIO_NAMES
 
         if self.scenario not in SCENARIO_NAMES:
             raise ConfigError(f"scenario must be one of {SCENARIO_NAMES}, got {self.scenario!r}")
@@ -853,9 +853,9 @@ async def run_restart_soak(config: RestartSoakConfig | None = None,
     if out_dir is None:
         with tempfile.TemporaryDirectory(prefix="pmpc-restarts-") as tmp:
             return await run_restart_soak(cfg, Path(tmp))
-    from sim_bridge.scenario import named_scenario
-    from sim_bridge.sim import Simulation
-    from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+    from sim_bridge.core.scenario import named_scenario
+    from sim_bridge.core.simulation import Simulation
+    from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,6 @@
 """Loopback soak: a flying controller/vehicle pair under a flood of fuzzed frames (issue #7).
 
-:func:`run_soak` starts the built-in simulator (``sim_bridge.vehicle.SimVehicle``, hovering
+:func:`run_soak` starts the built-in simulator (``sim_bridge.mavlink.vehicle.SimVehicle``, hovering
 in AUTO.LOITER), connects a ``pmpc_offboard.link`` client over loopback UDP, engages OFFBOARD
 with a small position-hold controller at 50 Hz (SET_ATTITUDE_TARGET), and meanwhile throws
 :mod:`fuzz` datagrams at both ends at ``rate_hz`` (each end gets half):
@@ -195,9 +195,9 @@ def hold_setpoint(pos_ned_m: Any, vel_ned_m_s: Any, hover_thrust: float) -> tupl
 
 async def run_soak(config: SoakConfig | None = None) -> SoakReport:
     """Fly the pair, fuzz both ends, and return the :class:`SoakReport` (module docstring)."""
-    from sim_bridge import physics
-    from sim_bridge.sim import Simulation
-    from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+    from sim_bridge.core import physics
+    from sim_bridge.core.simulation import Simulation
+    from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
     cfg = config if config is not None else SoakConfig()
     report = SoakReport(cfg)

@@ -8,7 +8,7 @@ and its step runs in a dedicated single thread, so neither blocks the event loop
 supervisor is done (or fails) the group is cancelled, the logs are flushed and
 ``out_dir/summary.json`` is written.
 
-``vehicle_uri=None`` starts the built-in simulator (``sim_bridge.vehicle.SimVehicle``) on free
+``vehicle_uri=None`` starts the built-in simulator (``sim_bridge.mavlink.vehicle``) on free
 loopback ports and flies it; its scenario clock starts at ``track_start_s`` so the flight and the
 in-process reproduction see the same events at the same trajectory times. With a signing key the
 simulator's offboard link uses the same key, strict, like a vehicle provisioned with it.
@@ -390,7 +390,7 @@ def schedule_for(cfg: FlightConfig, is_simulator: bool) -> PhaseSchedule:
     """Return the metric phases of a flight: the scenario's events on the built-in simulator."""
     if not is_simulator:
         return PhaseSchedule(change_t_s=None, disturbance_t_s=None)
-    from sim_bridge.scenario import named_scenario
+    from sim_bridge.core.scenario import named_scenario
 
     sc = named_scenario(cfg.scenario, seed=cfg.seed)
     change = list(getattr(sc, "change_times_s", ()))
@@ -524,9 +524,9 @@ def _jsonable(v: Any) -> Any:
 async def _builtin_simulator(
     cfg: FlightConfig, daemon_port: int, hooks: SimHooks, signing: SigningConfig | None = None
 ) -> AsyncIterator[Any]:
-    from sim_bridge.scenario import named_scenario
-    from sim_bridge.sim import Simulation
-    from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+    from sim_bridge.core.scenario import named_scenario
+    from sim_bridge.core.simulation import Simulation
+    from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
     target = daemon_port
     if hooks.relay is not None:

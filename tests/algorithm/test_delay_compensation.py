@@ -128,8 +128,8 @@ def _fly_hold_then_helix(compensate: bool, seed: int = 3) -> float:
     acting 5-12 ms after their samples; return the worst position error over the last 2 s [m]."""
     from pmpc_offboard.experiment import reproduce as R
     from pmpc_offboard.experiment.closed_loop import Command, apply_command
-    from sim_bridge.physics import Airframe
-    from sim_bridge.scenario import MassChange, RotorEfficiencyChange, Scenario, TrueParams
+    from sim_bridge.core.physics import Airframe
+    from sim_bridge.core.scenario import MassChange, RotorEfficiencyChange, Scenario, TrueParams
 
     def scenario() -> Scenario:
         return Scenario("early", [MassChange(t_s=0.0, factor=1.3),

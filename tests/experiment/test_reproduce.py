@@ -81,7 +81,7 @@ def test_cli_reports_bad_usage_with_exit_code_2(tmp_path, capsys):
 
 def test_scenario_tables_and_overrides_build_the_run_scenario():
     from pmpc_offboard.experiment.reproduce import scenario_label, scenario_of
-    from sim_bridge.scenario import Impulse
+    from sim_bridge.core.scenario import Impulse
 
     cfg = ExperimentConfig(scenario={"base": "paper", "name": "mine"}, seed=4,
                            scenario_overrides={"impulse.duration_s": 1.0, "change.t_s": 8.0})

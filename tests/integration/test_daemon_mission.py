@@ -14,7 +14,7 @@ from pmpc_offboard.cli import main as cli_main
 from pmpc_offboard.geodesy import LocalFrame
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.runner import SimHooks, fly
-from sim_bridge.mission_store import Frame, MissionItem, MissionType
+from sim_bridge.core.mission_store import Frame, MissionItem, MissionType
 
 pytestmark = pytest.mark.integration
 

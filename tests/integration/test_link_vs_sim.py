@@ -1,4 +1,4 @@
-"""pmpc_offboard.link (transport + codec + px4) against sim_bridge.vehicle over loopback UDP.
+"""pmpc_offboard.link (transport, codec, px4) against sim_bridge.mavlink.vehicle over loopback UDP.
 
 Topology as PX4 SITL: the vehicle sends from an ephemeral port to the client's ``udpin`` port.
 """
@@ -22,8 +22,8 @@ from pmpc_offboard.link.codec import (
 )
 from pmpc_offboard.link.px4 import CommandFailed, MavResult, Px4Client, VehicleTimeout
 from pmpc_offboard.link.transport import DropReason, SigningConfig, open_link
-from sim_bridge.impairments import ImpairmentConfig
-from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.mavlink.impairments import ImpairmentConfig
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 pytestmark = pytest.mark.integration
 
@@ -146,7 +146,7 @@ async def test_lossy_duplicating_reordering_link_still_commands_and_counts() -> 
 def test_torque_full_scale_agrees_between_codec_and_simulator() -> None:
     # GIVEN the daemon's encoder scale and the simulator's decoder scale
     from pmpc_offboard.link.codec import TorqueScale
-    from sim_bridge.vehicle import TORQUE_FULL_SCALE
+    from sim_bridge.mavlink.vehicle import TORQUE_FULL_SCALE
 
     s = TorqueScale()
     # THEN U1..U4 full scales are the same constants on both ends of the wire

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 pytest.importorskip("MAVProxy")
 

@@ -11,8 +11,8 @@ from collections.abc import Awaitable, Callable
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_bridge.client import MavClient
-from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.mavlink.client import MavClient
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, Vehicle  # noqa: E402

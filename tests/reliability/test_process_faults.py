@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from pmpc_offboard.service.recorder import COLUMNS
-from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 

@@ -33,7 +33,7 @@ from pmpc_offboard.reliability.fuzz import FrameFuzzer
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.runner import Flight, SimHooks, fly
 from sim_bridge import cli as sim_cli
-from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import quat_from_euler
-from sim_bridge.autopilot import (
+from sim_bridge.core.autopilot import (
     AllocationModel,
     Autopilot,
     AutopilotParams,
@@ -20,14 +20,14 @@ from sim_bridge.autopilot import (
     FlightMode,
     LandedState,
 )
-from sim_bridge.physics import (
+from sim_bridge.core.physics import (
     Airframe,
     TrueParams,
     rotor_commands_to_speeds,
     torque_inputs_from_rotor_speeds,
 )
-from sim_bridge.scenario import Scenario, Wind
-from sim_bridge.sim import Simulation
+from sim_bridge.core.scenario import Scenario, Wind
+from sim_bridge.core.simulation import Simulation
 
 OMEGA_MIN, OMEGA_MAX = 110.0, 860.0
 SP_PERIOD_S = 0.05  # 20 Hz, like MAVSDK's offboard resend rate

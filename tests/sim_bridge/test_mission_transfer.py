@@ -8,8 +8,8 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim_bridge.mission_store import MissionResult, MissionStore, MissionType, WireItem
-from sim_bridge.mission_transfer import (
+from sim_bridge.core.mission_store import MissionResult, MissionStore, MissionType, WireItem
+from sim_bridge.core.mission_transfer import (
     PROTOCOL_TIMEOUT_S,
     RETRY_TIMEOUT_S,
     MissionTransfer,

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.geodesy import LocalFrame
-from sim_bridge.autopilot import FlightMode, LandedState
-from sim_bridge.geofence import Zone, inside_fence, point_in_polygon, zones_from_items
-from sim_bridge.mission_store import Frame, MissionItem, MissionStore, MissionType
-from sim_bridge.navigator import Navigator, NavigatorParams
-from sim_bridge.sim import Simulation
+from sim_bridge.core.autopilot import FlightMode, LandedState
+from sim_bridge.core.geofence import Zone, inside_fence, point_in_polygon, zones_from_items
+from sim_bridge.core.mission_store import Frame, MissionItem, MissionStore, MissionType
+from sim_bridge.core.navigator import Navigator, NavigatorParams
+from sim_bridge.core.simulation import Simulation
 
 FRAME = LocalFrame(47.397742, 8.545594, 488.0)
 NAN = math.nan
@@ -212,7 +212,7 @@ def test_fence_geometry_and_px4_discards() -> None:
     assert not inside_fence((12.0, 5.0, -2.0), zones, None, _limits())
     _, problems = zones_from_items(verts[:2], FRAME)
     assert problems  # an incomplete polygon is reported and skipped
-    from sim_bridge.geofence import BreachMonitor
+    from sim_bridge.core.geofence import BreachMonitor
 
     mon = BreachMonitor()
     notes = mon.load([Zone(True, center_ne=(20.0, 0.0), radius_m=3.0)], (0.0, 0.0, 0.0), None,
@@ -221,6 +221,6 @@ def test_fence_geometry_and_px4_discards() -> None:
 
 
 def _limits():  # type: ignore[no-untyped-def]
-    from sim_bridge.geofence import FenceLimits
+    from sim_bridge.core.geofence import FenceLimits
 
     return FenceLimits()

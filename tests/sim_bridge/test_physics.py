@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import body_rates_from_euler_rates, rotation_from_euler
-from sim_bridge import physics as ph
-from sim_bridge.physics import (
+from sim_bridge.core import physics as ph
+from sim_bridge.core.physics import (
     PLANT_NX,
     Airframe,
     Disturbance,
@@ -596,7 +596,7 @@ def test_plant_with_scenario_runs_60_s_well_inside_the_10x_real_time_budget():
     # 1 kHz, battery scenario, airborne throughout) must stay below 4 s of CPU time.
     import time
 
-    from sim_bridge.scenario import named_scenario
+    from sim_bridge.core.scenario import named_scenario
 
     scen = named_scenario("battery")
     plant = QuadrotorPlant(x0=hover_state())

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.errors import ConfigError, InputError
-from sim_bridge import scenario as sc
-from sim_bridge.physics import (
+from sim_bridge.core import scenario as sc
+from sim_bridge.core.physics import (
     PLANT_NX,
     Airframe,
     Disturbance,
@@ -23,7 +23,7 @@ from sim_bridge.physics import (
     hover_thrust_norm,
     rotor_commands_to_speeds,
 )
-from sim_bridge.scenario import (
+from sim_bridge.core.scenario import (
     SCENARIO_NAMES,
     Battery,
     CogShift,
@@ -366,5 +366,5 @@ def test_scenario_is_pure():
         "typing",
         "numpy",
         "pmpc_offboard.errors",
-        "sim_bridge.physics",
+        "sim_bridge.core.physics",
     }

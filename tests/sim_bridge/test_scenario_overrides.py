@@ -3,8 +3,8 @@
 import pytest
 
 from pmpc_offboard.errors import ConfigError
-from sim_bridge.scenario import Impulse, MassChange, RotorEfficiencyChange, named_scenario
-from sim_bridge.scenario_overrides import override_scenario
+from sim_bridge.core.scenario import Impulse, MassChange, RotorEfficiencyChange, named_scenario
+from sim_bridge.core.scenario_overrides import override_scenario
 
 
 def test_push_force_and_length_are_replaced_and_act_as_given():

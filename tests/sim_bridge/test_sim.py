@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.errors import ConfigError, InputError
-from sim_bridge.autopilot import CommandResult, FlightMode, LandedState
-from sim_bridge.physics import Airframe, Effects
-from sim_bridge.scenario import Impulse, Scenario, named_scenario
-from sim_bridge.sim import NOMINAL_CELL_VOLTAGE_V, SensorNoise, Simulation
+from sim_bridge.core.autopilot import CommandResult, FlightMode, LandedState
+from sim_bridge.core.physics import Airframe, Effects
+from sim_bridge.core.scenario import Impulse, Scenario, named_scenario
+from sim_bridge.core.simulation import NOMINAL_CELL_VOLTAGE_V, SensorNoise, Simulation
 
 G = Airframe().gravity_m_s2
 
@@ -156,8 +156,8 @@ def test_eq1_plant_with_torque_interface() -> None:
 def test_pure_modules_import_no_io() -> None:
     # The numerical core imports no asyncio, sockets, files or clocks (STYLE.md principle 1).
     forbidden = {"asyncio", "socket", "time", "pymavlink", "mavsdk", "os", "io", "pathlib"}
-    root = Path(__file__).resolve().parents[2] / "sim_bridge"
-    for name in ("autopilot.py", "sim.py"):
+    root = Path(__file__).resolve().parents[2] / "sim_bridge" / "core"
+    for name in ("autopilot.py", "simulation.py"):
         tree = ast.parse((root / name).read_text(encoding="utf-8"))
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):

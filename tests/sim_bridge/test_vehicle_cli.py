@@ -9,8 +9,8 @@ import pytest
 
 from pmpc_offboard.link.signing import SigningMode
 from sim_bridge.cli import build_config, build_parser, build_scenario, main
-from sim_bridge.client import MavClient
-from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.mavlink.client import MavClient
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 
 def test_default_links_are_px4_sitl_ports() -> None:

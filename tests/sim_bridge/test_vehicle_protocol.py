@@ -12,10 +12,10 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.link.signing import SigningConfig, SigningMode
-from sim_bridge import streams as sid
-from sim_bridge.client import MavClient
-from sim_bridge.params import ParamType, decode_wire, encode_wire
-from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.core.param_store import ParamType, decode_wire, encode_wire
+from sim_bridge.mavlink import streams as sid
+from sim_bridge.mavlink.client import MavClient
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
@@ -315,7 +315,7 @@ async def test_malformed_frames_are_dropped_and_counted_and_the_vehicle_flies_on
 
 
 async def test_rx_impairment_drops_are_counted() -> None:
-    from sim_bridge.impairments import ImpairmentConfig
+    from sim_bridge.mavlink.impairments import ImpairmentConfig
 
     async with vehicle_with_client(rx_impairment=ImpairmentConfig(loss=1.0)) as (v, client):
         with pytest.raises(TimeoutError):
@@ -399,7 +399,7 @@ async def test_lockstep_advances_one_period_per_setpoint() -> None:
 
 
 async def test_tx_impairments_delay_duplicate_and_black_out() -> None:
-    from sim_bridge.impairments import ImpairmentConfig
+    from sim_bridge.mavlink.impairments import ImpairmentConfig
 
     # GIVEN 150 ms latency and every datagram duplicated on the way out
     slow = ImpairmentConfig(latency_s=0.15, duplicate=1.0)

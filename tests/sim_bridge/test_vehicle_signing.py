@@ -21,8 +21,8 @@ from pmpc_offboard.link.signing import (
     SigningState,
 )
 from sim_bridge import cli
-from sim_bridge.client import MavClient
-from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.mavlink.client import MavClient
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 

@@ -9,11 +9,11 @@ import pytest
 
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.link.uri import Endpoint
-from sim_bridge import streams as sid
-from sim_bridge.impairments import Impairment, ImpairmentConfig
-from sim_bridge.links import make_link, parse_link_uri
-from sim_bridge.params import ParamStore, ParamType, decode_wire, encode_wire
-from sim_bridge.streams import StreamScheduler
+from sim_bridge.core.param_store import ParamStore, ParamType, decode_wire, encode_wire
+from sim_bridge.mavlink import streams as sid
+from sim_bridge.mavlink.impairments import Impairment, ImpairmentConfig
+from sim_bridge.mavlink.links import make_link, parse_link_uri
+from sim_bridge.mavlink.streams import StreamScheduler
 
 # ---------------------------------------------------------------- URIs
 

@@ -10,7 +10,8 @@ SITL / MAVSDK:
   reaches that socket;
 - ``tcpin://HOST:PORT``   listen on HOST:PORT; every accepted connection is a peer.
 
-Which senders become peers that receive telemetry is the vehicle's decision (``sim_bridge.peers``).
+Which senders become peers that receive telemetry is the vehicle's decision
+(``sim_bridge.mavlink.peers``).
 Port 0 binds an ephemeral port; the bound address is :attr:`Link.local_address` once open.
 """
 

@@ -20,8 +20,7 @@ from enum import IntEnum
 from typing import Final
 
 from pmpc_offboard.geodesy import LocalFrame, point_in_polygon
-
-from .mission_store import Cmd, MissionItem
+from sim_bridge.core.mission_store import Cmd, MissionItem
 
 #: [s] how often the position is checked (PX4 navigator: GEOFENCE_CHECK_INTERVAL 200 ms).
 CHECK_PERIOD_S: Final = 0.2

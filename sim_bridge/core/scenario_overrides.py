@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from typing import Any, Final
 
 from pmpc_offboard.errors import ConfigError
-from sim_bridge.scenario import _CHANGE_TYPES, _EVENT_TYPES, Event, Scenario
+from sim_bridge.core.scenario import _CHANGE_TYPES, _EVENT_TYPES, Event, Scenario
 
 _KEY: Final = re.compile(r"^(?P<what>[a-z_]+)(?:\[(?P<index>\d+)\])?\.(?P<field>[a-z_]+)$")
 

@@ -1,11 +1,11 @@
 """The simulated vehicle's MAVLink front end: an asyncio service that speaks like PX4 SITL.
 
-:class:`SimVehicle` owns the links (``sim_bridge.links``), one MAVLink parser/encoder per peer,
-per-peer telemetry streams (``sim_bridge.streams``), command dispatch with COMMAND_ACK, the
+:class:`SimVehicle` owns the links (``mavlink.links``), one MAVLink parser/encoder per peer,
+per-peer telemetry streams (``mavlink.streams``), command dispatch with COMMAND_ACK, the
 parameter protocol (with PX4's ``_HASH_CHECK``), signing and impairments, and paces a pure
-``sim_bridge.sim.Simulation``. Missions, fence and rally points (``sim_bridge.mission_link``) are
-kept for the vehicle's lifetime and flown in AUTO.MISSION by ``sim_bridge.navigator``; MAVLink FTP
-is refused at once (``sim_bridge.ftp``); SET_MODE is taken like MAV_CMD_DO_SET_MODE.
+``core.simulation.Simulation``. Missions, fence and rally points (``mavlink.mission_link``) are
+kept for the vehicle's lifetime and flown in AUTO.MISSION by ``core.navigator``; MAVLink FTP
+is refused at once (``mavlink.ftp``); SET_MODE is taken like MAV_CMD_DO_SET_MODE.
 
 Time
 ----
@@ -31,7 +31,7 @@ Receiving
 ---------
 Each sender's bytes go through its own keyless parser and, on a signed link, the link's
 :class:`pmpc_offboard.link.signing.SigningState` (verify first, then the timestamp, then record).
-A sender gets nothing back until one of its frames has passed every check (``sim_bridge.peers``).
+A sender gets nothing back until one of its frames has passed every check (``mavlink.peers``).
 SETUP_SIGNING is obeyed only in a frame whose signature verified, as PX4 does; the key it carries
 is used from the next frame on, on every signed link, and is never logged.
 
@@ -63,19 +63,25 @@ from pmpc_offboard.errors import ConfigError, InputError, LinkError
 from pmpc_offboard.frames import body_rates_from_euler_rates, quat_from_euler
 from pmpc_offboard.link.signing import DROP_CHECKS, Check, SigningConfig, SigningState
 from pmpc_offboard.link.uri import Endpoint
-
-from . import ftp
-from .autopilot import Autopilot, FlightMode
-from .impairments import Impairment, ImpairmentConfig
-from .links import Link, PeerKey, make_link, parse_link_uri
-from .mission_link import MissionLink, Send
-from .mission_store import MissionStore, MissionType
-from .navigator import Navigator, NavigatorParams
-from .params import HASH_PARAM, ParamStore, ParamType, decode_wire, encode_wire, hash_wire
-from .peers import Peer, PeerTable
-from .sim import Simulation
-from .streams import PROFILES, StreamScheduler
-from .telemetry import HomeConfig, TelemetryEncoder, VehicleSnapshot
+from sim_bridge.core.autopilot import Autopilot, FlightMode
+from sim_bridge.core.mission_store import MissionStore, MissionType
+from sim_bridge.core.navigator import Navigator, NavigatorParams
+from sim_bridge.core.param_store import (
+    HASH_PARAM,
+    ParamStore,
+    ParamType,
+    decode_wire,
+    encode_wire,
+    hash_wire,
+)
+from sim_bridge.core.simulation import Simulation
+from sim_bridge.mavlink import ftp
+from sim_bridge.mavlink.impairments import Impairment, ImpairmentConfig
+from sim_bridge.mavlink.links import Link, PeerKey, make_link, parse_link_uri
+from sim_bridge.mavlink.mission_link import MissionLink, Send
+from sim_bridge.mavlink.peers import Peer, PeerTable
+from sim_bridge.mavlink.streams import PROFILES, StreamScheduler
+from sim_bridge.mavlink.telemetry import HomeConfig, TelemetryEncoder, VehicleSnapshot
 
 #: Full scale of the torque interface on the wire: SET_ACTUATOR_CONTROL_TARGET group 0 carries
 #: [U2/10 N, U3/10 N, U4/1 N·m, U1/40 N] (PX4 order roll, pitch, yaw, thrust), the same fixed
@@ -120,7 +126,7 @@ class LinkConfig:
     #: ``udpin://host:port``, ``udpout://host:port[?bind=P]`` or ``tcpin://host:port``.
     uri: str
     name: str = ""
-    #: Default stream rates: a key of ``sim_bridge.streams.PROFILES`` (onboard, normal, minimal).
+    #: Default stream rates: a key of ``mavlink.streams.PROFILES`` (onboard, normal, minimal).
     profile: str = "onboard"
     signing: SigningConfig | None = None
     rx_impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)
@@ -1098,7 +1104,7 @@ class SimVehicle:
 
 
 # ---------------------------------------------------------------------- autopilot adapters
-# The only place that knows the shape of ``sim_bridge.autopilot`` / ``sim_bridge.sim`` objects.
+# The only place that knows the shape of ``core.autopilot`` / ``core.simulation`` objects.
 
 
 def _mode_from_px4(main: int, sub: int) -> FlightMode | None:

@@ -19,9 +19,8 @@ from typing import Any, Final
 
 from pmpc_offboard.link.reader import FrameReader
 from pmpc_offboard.link.signing import Check, SigningState
-
-from .links import PeerKey
-from .streams import StreamScheduler
+from sim_bridge.mavlink.links import PeerKey
+from sim_bridge.mavlink.streams import StreamScheduler
 
 __all__ = ["MAX_CANDIDATES", "Peer", "PeerTable"]
 

@@ -22,8 +22,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.errors import ConfigError, InputError
-from sim_bridge.autopilot import Autopilot, AutopilotParams, FlightMode, LandedState
-from sim_bridge.physics import (
+from sim_bridge.core.autopilot import Autopilot, AutopilotParams, FlightMode, LandedState
+from sim_bridge.core.physics import (
     NO_DISTURBANCE,
     Airframe,
     Disturbance,
@@ -32,7 +32,7 @@ from sim_bridge.physics import (
     TrueParams,
     hover_omega_rad_s,
 )
-from sim_bridge.scenario import Impulse, Scenario
+from sim_bridge.core.scenario import Impulse, Scenario
 
 FloatArray = NDArray[np.float64]
 

@@ -14,8 +14,7 @@ from enum import IntEnum
 from typing import Final
 
 from pmpc_offboard.errors import InputError
-
-from .px4crc import crc32_part
+from sim_bridge.core.px4crc import crc32_part
 
 PARAM_ID_LEN: Final = 16
 #: The pseudo parameter of PX4's parameter-cache check (QGroundControl's).

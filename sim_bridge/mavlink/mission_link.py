@@ -1,9 +1,9 @@
 """The mission protocol's MAVLink edge: decode, route to one state machine per link, encode.
 
-The vehicle (``sim_bridge.vehicle``) hands every MISSION_* message here with the link it came on
+The vehicle (``mavlink.vehicle``) hands every MISSION_* message here with the link it came on
 and the peer that sent it; :class:`MissionLink` checks the target as PX4 does (system = ours,
 component = ours, MAV_COMP_ID_MISSIONPLANNER 190 or 0 — a broadcast system id is not accepted),
-turns it into the plain values of ``sim_bridge.mission_transfer`` and encodes what comes back.
+turns it into the plain values of ``sim_bridge.core.mission_transfer`` and encodes what comes back.
 :meth:`MissionLink.tick` runs the retry/timeout timers and PX4's MISSION_CURRENT /
 MISSION_ITEM_REACHED reporting on every link. Peers are opaque handles of the vehicle.
 """
@@ -14,8 +14,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Final
 
-from .mission_store import MissionStore, WireItem, wire_fields
-from .mission_transfer import (
+from sim_bridge.core.mission_store import MissionStore, WireItem, wire_fields
+from sim_bridge.core.mission_transfer import (
     MissionTransfer,
     Out,
     Partner,

@@ -1,8 +1,8 @@
 """The mission executor (PX4's navigator: Mission, MissionBlock, geofence checks), pure.
 
 Stepped by the autopilot at its commander rate (``Autopilot.attach_navigator``); reads the
-:class:`~sim_bridge.mission_store.MissionStore` the MAVLink mission protocol fills. In AUTO.MISSION
-it flies the current item as PX4 does for a multicopter:
+:class:`~sim_bridge.core.mission_store.MissionStore` the MAVLink mission protocol fills. In
+AUTO.MISSION it flies the current item as PX4 does for a multicopter:
 
 - **take-off** (NAV_TAKEOFF): climb at the current position to the item's height, at least
   MIS_TAKEOFF_ALT above home; reached when the altitude is within NAV_MC_ALT_RAD (half the take-off
@@ -26,7 +26,7 @@ it flies the current item as PX4 does for a multicopter:
 
 Entering AUTO.MISSION needs a valid mission (every position item finite and inside the geofence).
 A mission that had finished restarts from its first item when re-entered after a disarm.
-The geofence (``sim_bridge.geofence``) is checked in every mode while armed; a breach makes the
+The geofence (``sim_bridge.core.geofence``) is checked in every mode while armed; a breach makes the
 commander carry out GF_ACTION. Status texts PX4 would send are queued for the MAVLink edge
 (:meth:`Navigator.pop_events`).
 """
@@ -41,8 +41,7 @@ from typing import Any, Final
 
 from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.geodesy import LocalFrame
-
-from .autopilot import (
+from sim_bridge.core.autopilot import (
     FlightMode,
     NavInput,
     NavOutput,
@@ -50,9 +49,21 @@ from .autopilot import (
     NavSetpoint,
     SetpointKind,
 )
-from .geofence import BreachMonitor, FenceLimits, GeofenceAction, inside_fence, zones_from_items
-from .mission_store import POSITION_COMMANDS, Cmd, MissionItem, MissionStore, MissionType
-from .mission_transfer import Progress
+from sim_bridge.core.geofence import (
+    BreachMonitor,
+    FenceLimits,
+    GeofenceAction,
+    inside_fence,
+    zones_from_items,
+)
+from sim_bridge.core.mission_store import (
+    POSITION_COMMANDS,
+    Cmd,
+    MissionItem,
+    MissionStore,
+    MissionType,
+)
+from sim_bridge.core.mission_transfer import Progress
 
 #: [m/s²] acceleration of the leg's speed profile (below PX4's MPC_ACC_HOR 3, which PX4 reaches
 #: through a jerk-limited generator this simple profile does not have).

@@ -29,7 +29,7 @@ from typing import Any, Final
 import numpy as np
 
 from pmpc_offboard.errors import ConfigError, InputError
-from sim_bridge.physics import NO_DISTURBANCE, Airframe, Disturbance, TrueParams
+from sim_bridge.core.physics import NO_DISTURBANCE, Airframe, Disturbance, TrueParams
 
 Vec3 = tuple[float, float, float]
 

@@ -18,8 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.frames import rotation_from_quat
 from pmpc_offboard.geodesy import LocalFrame
-
-from . import streams as sid
+from sim_bridge.mavlink import streams as sid
 
 FloatArray = NDArray[np.float64]
 
@@ -31,7 +30,7 @@ _MAG_NED_GAUSS: Final = np.array([0.21523, 0.00771, 0.42741])
 
 #: PX4 v1.14.0, FIRMWARE_VERSION_TYPE_OFFICIAL.
 FLIGHT_SW_VERSION: Final = (1 << 24) | (14 << 16) | (0 << 8) | 255
-#: What AUTOPILOT_VERSION announces: PX4's set minus FTP (no files are served: ``sim_bridge.ftp``).
+#: What AUTOPILOT_VERSION announces: PX4's set minus FTP (no files are served: ``mavlink.ftp``).
 CAPABILITIES: Final = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT

@@ -5,7 +5,7 @@ What PX4 runs on board, reduced to what the loopback vehicle needs (DESIGN.md, `
 - **commander**: disarmed / armed, landed states (MAV_LANDED_STATE), modes POSCTL-like position
   hold, AUTO.TAKEOFF, AUTO.LOITER, AUTO.LAND, AUTO.RTL, AUTO.MISSION and OFFBOARD (no manual
   modes: there is no RC); AUTO.MISSION flies the setpoints of an attached navigator
-  (:class:`NavigatorHook`, ``sim_bridge.navigator``), which also reports geofence breaches;
+  (:class:`NavigatorHook`, ``sim_bridge.core.navigator``), which also reports geofence breaches;
   arming and disarming rules, auto-disarm after landing (COM_DISARM_LAND) and before
   take-off
   (COM_DISARM_PRFLT); the offboard "proof of life" rules of PX4_MAVLINK.md (stream > 2 Hz for
@@ -50,7 +50,7 @@ from numpy.typing import ArrayLike, NDArray
 from pmpc_offboard.errors import ConfigError, InputError
 
 if TYPE_CHECKING:
-    from sim_bridge.physics import Airframe, TrueParams
+    from sim_bridge.core.physics import Airframe, TrueParams
 
 __all__ = [
     "ATT_IGNORE_ATTITUDE",
@@ -383,7 +383,7 @@ class AllocationModel:
 
     @staticmethod
     def from_airframe(airframe: Airframe) -> AllocationModel:
-        """Return the nominal allocation model of a ``sim_bridge.physics.Airframe``.
+        """Return the nominal allocation model of a ``sim_bridge.core.physics.Airframe``.
 
         Rotors sit at (±L/√2, ±L/√2) in FRD (physics module docstring), so both moment arms are
         L/√2; the drag torque per newton is κ = ``torque_thrust_ratio_m``.
@@ -487,7 +487,7 @@ class NavOutput:
 
 
 class NavigatorHook(Protocol):
-    """The mission executor the autopilot steps at the commander rate (``sim_bridge.navigator``)."""
+    """The mission executor the autopilot steps at the commander rate (``core.navigator``)."""
 
     def mission_available(self) -> bool:
         """Return True if a valid mission may start (AUTO.MISSION is refused otherwise)."""
@@ -664,7 +664,7 @@ class Autopilot:
         allocation: AllocationModel | None = None,
     ) -> None:
         """Build an autopilot for ``airframe`` (default: the paper's, ``physics.Airframe()``)."""
-        from sim_bridge import physics
+        from sim_bridge.core import physics
 
         self._physics = physics
         self._airframe: Airframe = airframe if airframe is not None else physics.Airframe()

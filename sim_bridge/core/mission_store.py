@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Final
 
-from .px4crc import crc32_part
+from sim_bridge.core.px4crc import crc32_part
 
 
 class MissionType(IntEnum):

@@ -6,13 +6,13 @@ transfer partner (sysid, compid), item requests in float (MISSION_REQUEST) or in
 on a MISSION_ACK UNSUPPORTED from the partner —, a lost request re-sent every
 ``RETRY_TIMEOUT_S`` and a transfer abandoned after ``PROTOCOL_TIMEOUT_S`` without a message from
 the partner (no ACK then, as PX4). Uploads fill a scratch list and commit it to the
-:class:`~sim_bridge.mission_store.MissionStore` only when complete, so a rejected or abandoned
+:class:`~sim_bridge.core.mission_store.MissionStore` only when complete, so a rejected or abandoned
 upload leaves the previous list in force. One upload at a time across all links
 (:class:`TransferLock`, PX4's ``_transfer_in_progress``).
 
 Every ``on_*`` method takes the time (s, any monotonic clock; the vehicle passes simulation time)
 and returns the messages to send as plain :class:`Out` records; the MAVLink encoding is the edge's
-(``sim_bridge.mission_link``). :class:`ProgressReporter` is PX4's MISSION_CURRENT /
+(``sim_bridge.mavlink.mission_link``). :class:`ProgressReporter` is PX4's MISSION_CURRENT /
 MISSION_ITEM_REACHED timing.
 """
 
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Final
 
-from .mission_store import (
+from sim_bridge.core.mission_store import (
     FENCE_COMMANDS,
     MAX_COUNT,
     Cmd,
