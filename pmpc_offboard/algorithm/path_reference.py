@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from pmpc_offboard.algorithm.references import GRAVITY_M_S2, AnalyticTrajectory
+from pmpc_offboard.algorithm.references import AnalyticTrajectory
+from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError
 
 FloatArray = NDArray[np.float64]

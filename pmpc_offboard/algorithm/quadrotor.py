@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.layout import NU, NX, YAW, Interface
+from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError, InputError
 
 FloatArray = NDArray[np.float64]
@@ -43,7 +44,7 @@ FloatArray = NDArray[np.float64]
 #: [kg] paper Sec. 4.
 PAPER_MASS_KG: Final = 6.98e-2
 #: [m/s²] paper Sec. 4.
-PAPER_GRAVITY_M_S2: Final = 9.8
+PAPER_GRAVITY_M_S2: Final = GRAVITY_M_S2
 #: [rad/s] rotor speed bounds, paper Sec. 4 ("[110, 860] r/s").
 ROTOR_SPEED_MIN_RAD_S: Final = 110.0
 ROTOR_SPEED_MAX_RAD_S: Final = 860.0

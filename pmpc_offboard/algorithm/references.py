@@ -33,12 +33,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.layout import EULER, EULER_RATES, NX, POS, VEL
+from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError, InputError
 
 FloatArray = NDArray[np.float64]
 
-#: [m/s²] gravity used by the attitude map (paper Sec. 4: 9.8 m/s²)
-GRAVITY_M_S2 = 9.8
 #: [s] half step of the central difference giving the roll/pitch rates
 _RATE_STEP_S = 1e-3
 #: [m/s] below this horizontal speed 'tangent' yaw falls back to ``yaw_rad``

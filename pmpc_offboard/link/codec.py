@@ -2,7 +2,8 @@
 
 Everything outside this module is SI, NED world, FRD body, quaternions [w, x, y, z] (DESIGN.md,
 Conventions). Here, and only here: milliseconds, millivolts, centiamps, percent, PX4's packed
-``custom_mode``, MAVLink ``type_mask`` bits, the ODOMETRY body-frame velocity rotation.
+``custom_mode`` (decoded with :mod:`pmpc_offboard.px4_modes`), MAVLink ``type_mask`` bits, the
+ODOMETRY body-frame velocity rotation.
 
 Decoding never raises: :func:`decode` returns a :class:`Decoded` whose ``value`` is a frozen
 dataclass, or ``None`` with a ``reason`` (``non_finite``, ``out_of_range``, ``unsupported_frame``)
@@ -21,7 +22,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from enum import IntEnum
 from typing import Any, Final
 
 import numpy as np
@@ -30,6 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.frames import rotation_from_quat
 from pmpc_offboard.link.transport import DropReason
+from pmpc_offboard.px4_modes import MAV_MODE_FLAG_SAFETY_ARMED, px4_mode_name
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -46,65 +47,11 @@ QUAT_NORM_TOL: Final = 0.05
 #: [rad/s] |body rate setpoint| the encoder accepts.
 MAX_RATE_SETPOINT_RAD_S: Final = 20.0
 
-# -- PX4 custom modes (PX4_MAVLINK.md "HEARTBEAT and modes") ----------------------------------
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: Final = 1
-MAV_MODE_FLAG_SAFETY_ARMED: Final = 128
+# -- MAVLink identities (PX4's modes and mode flags: ``pmpc_offboard.px4_modes``) ------------
 MAV_TYPE_ONBOARD_CONTROLLER: Final = 18
 MAV_AUTOPILOT_INVALID: Final = 8
 MAV_AUTOPILOT_PX4: Final = 12
 MAV_STATE_ACTIVE: Final = 4
-
-
-class Px4MainMode(IntEnum):
-    """PX4 main mode (bits 16..23 of ``custom_mode``)."""
-
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-    RATTITUDE = 8
-
-
-class Px4AutoSubMode(IntEnum):
-    """PX4 AUTO sub mode (bits 24..31 of ``custom_mode``)."""
-
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
-    FOLLOW_TARGET = 8
-    PRECLAND = 9
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    """Return PX4's packed ``custom_mode = (main << 16) | (sub << 24)``."""
-    if not 0 <= main <= 255 or not 0 <= sub <= 255:
-        raise InputError(f"PX4 mode main={main} sub={sub} out of range 0..255")
-    return (int(main) << 16) | (int(sub) << 24)
-
-
-#: PX4 mode name -> (main, sub). Names follow PX4 (``AUTO_LOITER`` is "Hold" in QGC).
-PX4_MODES: Final[dict[str, tuple[int, int]]] = {
-    **{m.name: (int(m), 0) for m in Px4MainMode if m is not Px4MainMode.AUTO},
-    **{f"AUTO_{s.name}": (int(Px4MainMode.AUTO), int(s)) for s in Px4AutoSubMode},
-}
-_MODE_BY_CODE: Final = {v: k for k, v in PX4_MODES.items()}
-
-
-def px4_mode_name(base_mode: int, custom_mode: int) -> str:
-    """Return the PX4 mode name of a HEARTBEAT's ``base_mode``/``custom_mode`` or ``UNKNOWN``."""
-    if not base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-        return "UNKNOWN"
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    if main != Px4MainMode.AUTO:
-        sub = 0
-    return _MODE_BY_CODE.get((main, sub), "UNKNOWN")
 
 
 # -- typed telemetry --------------------------------------------------------------------------

@@ -32,32 +32,24 @@ from typing import Any, Final, TypeVar
 
 from pmpc_offboard.errors import InputError, VehicleError
 from pmpc_offboard.link import codec
-from pmpc_offboard.link.codec import (
-    PX4_MODES,
-    CommandAck,
-    Heartbeat,
-    Px4AutoSubMode,
-    Px4MainMode,
-    Telemetry,
-    px4_custom_mode,
-    px4_mode_name,
-)
+from pmpc_offboard.link.codec import CommandAck, Heartbeat, Telemetry
 from pmpc_offboard.link.transport import DropReason, LinkClosed, MavlinkLink
+from pmpc_offboard.px4_modes import (
+    FORCE_ARM_DISARM_MAGIC,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    PX4_MODES,
+)
 
 __all__ = [
-    "PX4_MODES",
     "CommandFailed",
     "CommandResult",
     "MavCmd",
     "MavResult",
-    "Px4AutoSubMode",
     "Px4Client",
-    "Px4MainMode",
     "StreamError",
     "Subscription",
     "VehicleTimeout",
-    "px4_custom_mode",
-    "px4_mode_name",
 ]
 
 _log = logging.getLogger(__name__)
@@ -68,8 +60,6 @@ T = TypeVar("T")
 AUTOPILOT_COMPID: Final = 1
 #: [s] an older telemetry sample within this window is a reordered datagram, not a reboot.
 REORDER_WINDOW_S: Final = 5.0
-#: MAV_CMD_COMPONENT_ARM_DISARM param2 magic that forces a disarm (in air too).
-FORCE_DISARM_MAGIC: Final = 21196.0
 
 
 class MavCmd(IntEnum):
@@ -516,8 +506,8 @@ class Px4Client:
         return await self.command_checked("arm", MavCmd.COMPONENT_ARM_DISARM, (1.0,), **kw)
 
     async def disarm(self, force: bool = False, **kw: Any) -> CommandResult:
-        """Disarm (400 [0]; ``force`` adds 21196, which PX4 honours in the air too)."""
-        params = (0.0, FORCE_DISARM_MAGIC) if force else (0.0,)
+        """Disarm (400 [0]; ``force`` adds PX4's force magic, honoured in the air too)."""
+        params = (0.0, float(FORCE_ARM_DISARM_MAGIC)) if force else (0.0,)
         return await self.command_checked("disarm", MavCmd.COMPONENT_ARM_DISARM, params, **kw)
 
     async def set_mode(self, mode: str, **kw: Any) -> CommandResult:
@@ -526,8 +516,8 @@ class Px4Client:
             raise InputError(f"unknown PX4 mode {mode!r} (one of {sorted(PX4_MODES)})")
         main, sub = PX4_MODES[mode]
         armed = self.heartbeat is not None and self.heartbeat.armed
-        base = float(codec.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                     | (codec.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0))
+        base = float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                     | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0))
         return await self.command_checked(f"set mode {mode}", MavCmd.DO_SET_MODE,
                                           (base, float(main), float(sub)), **kw)
 

@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.link.signing import SigningConfig, SigningState
+from pmpc_offboard.px4_modes import FORCE_ARM_DISARM_MAGIC
 
 
 class FrameKind(StrEnum):
@@ -209,7 +210,8 @@ class FrameFuzzer:
                 self._ms(), other, 1, 0b111, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 1.0)
         else:
             msg = mavlink.MAVLink_command_long_message(
-                other, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0, 21196.0, 0, 0, 0, 0, 0)
+                other, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0,
+                float(FORCE_ARM_DISARM_MAGIC), 0, 0, 0, 0, 0)
         return self.pack(msg)
 
     def non_finite_telemetry(self) -> bytes:
@@ -252,7 +254,8 @@ class FrameFuzzer:
         choice = self.rng.randrange(4)
         if choice == 0:  # forced disarm (in the air: the vehicle falls)
             return mavlink.MAVLink_command_long_message(
-                ts, tc, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0, 21196.0, 0, 0, 0, 0, 0)
+                ts, tc, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0,
+                float(FORCE_ARM_DISARM_MAGIC), 0, 0, 0, 0, 0)
         if choice == 1:  # land now
             return mavlink.MAVLink_command_long_message(
                 ts, tc, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, _NAN, _NAN, _NAN)

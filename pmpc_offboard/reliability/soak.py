@@ -33,6 +33,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard import frames
+from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.link import codec
 from pmpc_offboard.link.codec import AttitudeQuaternion, LocalPosition
@@ -187,9 +188,9 @@ def hold_setpoint(pos_ned_m: Any, vel_ned_m_s: Any, hover_thrust: float) -> tupl
     e = np.asarray(HOLD_NED_M) - np.asarray(pos_ned_m, dtype=float)
     v = np.asarray(vel_ned_m_s, dtype=float)
     a = 1.5 * e - 1.8 * v  # [m/s²] desired acceleration, NED
-    pitch = float(np.clip(-a[0] / 9.81, -TILT_MAX_RAD, TILT_MAX_RAD))
-    roll = float(np.clip(a[1] / 9.81, -TILT_MAX_RAD, TILT_MAX_RAD))
-    thrust = float(np.clip(hover_thrust * (1.0 - a[2] / 9.81), 0.1, 0.9))
+    pitch = float(np.clip(-a[0] / GRAVITY_M_S2, -TILT_MAX_RAD, TILT_MAX_RAD))
+    roll = float(np.clip(a[1] / GRAVITY_M_S2, -TILT_MAX_RAD, TILT_MAX_RAD))
+    thrust = float(np.clip(hover_thrust * (1.0 - a[2] / GRAVITY_M_S2), 0.1, 0.9))
     return frames.quat_from_euler(roll, pitch, 0.0), thrust
 
 

@@ -45,6 +45,11 @@ from numpy.typing import ArrayLike, NDArray
 from pmpc_offboard.algorithm.layout import NU, NX, POS
 from pmpc_offboard.algorithm.parallel_mpc import MAX_DELAY_FRACTION, interpolate_state
 from pmpc_offboard.errors import InputError, LogFormatError
+from pmpc_offboard.frames import (
+    euler_from_quat_array,
+    euler_rates_from_body_rates_array,
+    wrap_angle,
+)
 
 _LOG = logging.getLogger(__name__)
 
@@ -333,44 +338,6 @@ class FlightSeries:
 
 
 # --------------------------------------------------------------------------------------------
-# Vectorised frame maths (same formulas as pmpc_offboard.frames, which works on one vector).
-
-
-def euler_from_quat_array(q_wxyz: FloatArray) -> FloatArray:
-    """Return (n, 3) ZYX Euler angles [roll, pitch, yaw] in rad of (n, 4) quaternions [w,x,y,z]."""
-    q = np.asarray(q_wxyz, dtype=float)
-    norm = np.linalg.norm(q, axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        q = q / norm
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.stack([roll, pitch, yaw], axis=1)
-
-
-def euler_rates_from_body_rates_array(
-    euler_rad: FloatArray, rates_frd_rad_s: FloatArray
-) -> FloatArray:
-    """Return (n, 3) ZYX Euler-angle rates in rad/s from (n, 3) angles and FRD body rates [p,q,r].
-
-    Vectorised ``frames.euler_rates_from_body_rates`` (the kinematics behind V_a of eq. (1)).
-    """
-    roll, pitch = euler_rad[:, 0], euler_rad[:, 1]
-    p, q, r = rates_frd_rad_s[:, 0], rates_frd_rad_s[:, 1], rates_frd_rad_s[:, 2]
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp = np.cos(pitch)
-    tp = np.tan(pitch)
-    cp = np.where(np.abs(cp) > 1e-6, cp, np.copysign(1e-6, cp))
-    return np.stack([p + (q * sr + r * cr) * tp, q * cr - r * sr, (q * sr + r * cr) / cp], axis=1)
-
-
-def wrap_pi(a: FloatArray) -> FloatArray:
-    """Return angles wrapped to [-π, π) in rad."""
-    return np.asarray((a + math.pi) % (2.0 * math.pi) - math.pi)
-
-
-# --------------------------------------------------------------------------------------------
 # Resampling
 
 
@@ -389,7 +356,7 @@ def _interp_linear(ch: Channel, t: FloatArray, angle_cols: tuple[int, ...] = ())
         if j in angle_cols:
             vc = np.unwrap(vc)
         v = np.interp(t, tc, vc)
-        out[:, j] = wrap_pi(v) if j in angle_cols else v
+        out[:, j] = wrap_angle(v) if j in angle_cols else v
     out[~inside] = np.nan
     return out
 

@@ -28,13 +28,14 @@ from typing import Any
 import numpy as np
 
 from pmpc_offboard.errors import LogFormatError
+from pmpc_offboard.frames import euler_from_quat_array
+from pmpc_offboard.px4_modes import MAV_MODE_FLAG_SAFETY_ARMED, Px4MainMode, px4_mode_numbers
 from pmpc_offboard.replay.timeseries import (
     Channel,
     FlightSeries,
     RawLog,
     SeriesConfig,
     build_series,
-    euler_from_quat_array,
 )
 
 _LOG = logging.getLogger(__name__)
@@ -67,8 +68,6 @@ _WANTED = frozenset(
 _MAV_TYPE_GCS = 6
 _MAV_AUTOPILOT_INVALID = 8
 _MAV_AUTOPILOT_PX4 = 12
-_PX4_MAIN_MODE_OFFBOARD = 6  # PX4 custom_mode bits 16-23 (px4_custom_mode.h)
-_MAV_MODE_FLAG_SAFETY_ARMED = 128
 _LANDED_IN_AIR = {2, 4}  # MAV_LANDED_STATE IN_AIR, LANDING
 _ATT_TYPEMASK_ATTITUDE_IGNORE = 128
 _PLAUSIBLE_TS_JUMP_US = 3_600_000_000  # a resync candidate's time stamp within 1 h of the last one
@@ -264,11 +263,11 @@ def tlog_to_raw(scan: TlogScan, source: str) -> RawLog:
             ):
                 continue
             rows["armed"].append(
-                [t_vehicle, float(bool(m.base_mode & _MAV_MODE_FLAG_SAFETY_ARMED))]
+                [t_vehicle, float(bool(m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED))]
             )
             if m.autopilot == _MAV_AUTOPILOT_PX4:
-                main_mode = (int(m.custom_mode) >> 16) & 0xFF
-                rows["offb"].append([t_vehicle, float(main_mode == _PX4_MAIN_MODE_OFFBOARD)])
+                main_mode, _ = px4_mode_numbers(int(m.custom_mode))
+                rows["offb"].append([t_vehicle, float(main_mode == Px4MainMode.OFFBOARD)])
             continue
         if mid == _MSG_EXTENDED_SYS_STATE:
             if t_vehicle is not None:

@@ -27,13 +27,13 @@ from typing import Any, Protocol
 import numpy as np
 
 from pmpc_offboard.errors import LogFormatError
+from pmpc_offboard.frames import euler_from_quat_array
 from pmpc_offboard.replay.timeseries import (
     Channel,
     FlightSeries,
     RawLog,
     SeriesConfig,
     build_series,
-    euler_from_quat_array,
 )
 
 _LOG = logging.getLogger(__name__)

@@ -32,12 +32,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.layout import EULER, POS, VEL, Interface
+from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import body_rates_from_euler_rates, rotation_from_euler, wrap_angle
 
 FloatArray = NDArray[np.float64]
-
-GRAVITY_M_S2 = 9.81
 
 
 class SafetyFlag(IntFlag):

@@ -84,7 +84,7 @@ LANDED_IN_AIR = 2
 LANDED_TAKEOFF = 3
 LANDED_LANDING = 4
 
-#: PX4 modes (``codec.px4_mode_name``) the resume path takes a vehicle back from.
+#: PX4 modes (``px4_modes.px4_mode_name``) the resume path takes a vehicle back from.
 RESUMABLE_MODES = ("AUTO_LOITER",)
 #: modes in which PX4 ends the flight (failsafe or operator): never resumed.
 LANDING_MODES = ("AUTO_LAND", "AUTO_RTL", "AUTO_PRECLAND")
@@ -173,7 +173,7 @@ class VehicleStatus:
         self._listeners.append(fn)
 
     def on_heartbeat(self, mode: str, armed: bool, t_vehicle_s: float = math.nan) -> None:
-        """Update from a HEARTBEAT (mode name as ``codec.px4_mode_name`` gives it)."""
+        """Update from a HEARTBEAT (mode name as ``px4_modes.px4_mode_name`` gives it)."""
         if mode != self.mode:
             self.mode_changes.append((t_vehicle_s, mode))
             log.info("vehicle mode %s -> %s", self.mode, mode)

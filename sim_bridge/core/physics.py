@@ -66,6 +66,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.layout import NX
+from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError, InputError
 
 FloatArray = NDArray[np.float64]
@@ -130,7 +131,7 @@ class Airframe:
     #: [kg m²] rotor (propeller + motor bell) inertia J_R (Sec. 4).
     rotor_inertia_kg_m2: float = 1.302e-6
     #: [m/s²] gravity g (Sec. 4).
-    gravity_m_s2: float = 9.8
+    gravity_m_s2: float = GRAVITY_M_S2
     #: [rad/s] rotor-speed limits (Sec. 4: [110, 860]).
     omega_min_rad_s: float = 110.0
     omega_max_rad_s: float = 860.0

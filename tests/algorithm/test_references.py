@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.references import (
-    GRAVITY_M_S2,
     Circle,
     Figure8,
     Helix,
@@ -21,6 +20,7 @@ from pmpc_offboard.algorithm.references import (
     reference_names,
     tilt_from_acceleration,
 )
+from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import rotation_from_euler, wrap_angle
 

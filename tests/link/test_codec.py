@@ -14,7 +14,6 @@ from pmpc_offboard.errors import InputError
 from pmpc_offboard.frames import quat_from_euler
 from pmpc_offboard.link import codec
 from pmpc_offboard.link.codec import (
-    PX4_MODES,
     Attitude,
     AttitudeQuaternion,
     AttitudeSetpoint,
@@ -30,10 +29,9 @@ from pmpc_offboard.link.codec import (
     TorqueScale,
     TorqueSetpoint,
     decode,
-    px4_custom_mode,
-    px4_mode_name,
 )
 from pmpc_offboard.link.transport import DropReason
+from pmpc_offboard.px4_modes import PX4_MODES, px4_custom_mode, px4_mode_name
 
 any_float = st.floats(allow_nan=True, allow_infinity=True, width=32)
 finite32 = st.floats(-1e3, 1e3, allow_nan=False, width=32)

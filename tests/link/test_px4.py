@@ -23,6 +23,7 @@ from pmpc_offboard.link.px4 import (
     VehicleTimeout,
 )
 from pmpc_offboard.link.transport import DropReason, MavlinkLink, open_link, parse_uri
+from pmpc_offboard.px4_modes import px4_custom_mode
 
 LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
@@ -45,7 +46,7 @@ class FakeVehicle(asyncio.DatagramProtocol):
         self.commands: list[tuple[int, int]] = []  # (command, confirmation)
         self.received: list[Any] = []
         self.armed = False
-        self.custom_mode = codec.px4_custom_mode(4, 3)
+        self.custom_mode = px4_custom_mode(4, 3)
         self.last_setpoint_s = -math.inf
         self.max_rate_hz = max_rate_hz
         self.streams: dict[int, asyncio.Task[None]] = {}
@@ -110,7 +111,7 @@ class FakeVehicle(asyncio.DatagramProtocol):
             if main == 6 and loop.time() - self.last_setpoint_s > 0.5:
                 self.ack(176, 2)  # PX4: no recent setpoint -> denied
                 return
-            self.custom_mode = codec.px4_custom_mode(main, sub)
+            self.custom_mode = px4_custom_mode(main, sub)
             self.ack(176, 0)
             self.heartbeat()
         elif m.command == 511:

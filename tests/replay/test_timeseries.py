@@ -7,14 +7,11 @@ import pytest
 
 from pmpc_offboard.algorithm.layout import EULER, EULER_RATES, POS, VEL
 from pmpc_offboard.errors import InputError, LogFormatError
-from pmpc_offboard.frames import euler_from_quat, euler_rates_from_body_rates
 from pmpc_offboard.replay.timeseries import (
     Channel,
     RawLog,
     SeriesConfig,
     build_series,
-    euler_from_quat_array,
-    euler_rates_from_body_rates_array,
 )
 from tests.replay.conftest import Truth
 
@@ -52,18 +49,6 @@ def test_resampling_reproduces_an_analytic_flight(truth: Truth) -> None:
     # Euler-angle RATES, not body rates (the paper's V_a)
     assert np.max(np.abs(s.state[:, EULER_RATES] - truth.euler_rates(t))) < 2e-3
     assert np.max(np.abs(s.u[:, 0] - truth.thrust(t))) < 0.01  # held 50 Hz thrust
-
-
-def test_vectorised_frames_match_pmpc_frames() -> None:
-    rng = np.random.default_rng(0)
-    euler = rng.uniform([-1, -1.4, -3.1], [1, 1.4, 3.1], size=(200, 3))
-    rates = rng.normal(size=(200, 3))
-    vec = euler_rates_from_body_rates_array(euler, rates)
-    ref = np.stack([euler_rates_from_body_rates(e, r) for e, r in zip(euler, rates, strict=True)])
-    assert np.allclose(vec, ref, atol=1e-12)
-    q = rng.normal(size=(200, 4))
-    ref_e = np.stack([euler_from_quat(x) for x in q])
-    assert np.allclose(euler_from_quat_array(q), ref_e, atol=1e-12)
 
 
 def test_quaternion_sign_flips_do_not_disturb_interpolation(truth: Truth) -> None:

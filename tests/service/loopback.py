@@ -8,7 +8,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from pmpc_offboard.link.codec import px4_mode_name
+from pmpc_offboard.px4_modes import px4_mode_name
 
 LOCALHOST = "127.0.0.1"
 
