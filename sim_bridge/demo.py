@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from pmpc_offboard.errors import ConfigError, PmpcError
-from sim_bridge.core.autopilot import CommandResult, FlightMode
+from sim_bridge.core.autopilot.modes import CommandResult, FlightMode
 from sim_bridge.core.scenario import SCENARIO_NAMES, named_scenario
 from sim_bridge.core.simulation import Simulation
 

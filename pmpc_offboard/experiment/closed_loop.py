@@ -26,7 +26,7 @@ from pmpc_offboard.algorithm.references import Reference, ReferenceSample
 from pmpc_offboard.errors import PmpcError
 from pmpc_offboard.experiment.report import RunRecord
 from sim_bridge.core import physics
-from sim_bridge.core.autopilot import FlightMode
+from sim_bridge.core.autopilot.modes import FlightMode
 from sim_bridge.core.simulation import Simulation
 
 FloatArray = NDArray[np.float64]

@@ -41,8 +41,8 @@ from typing import Any, Final
 
 from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.geodesy import LocalFrame
-from sim_bridge.core.autopilot import (
-    FlightMode,
+from sim_bridge.core.autopilot.modes import FlightMode
+from sim_bridge.core.autopilot.navigator_hooks import (
     NavInput,
     NavOutput,
     NavRequest,

@@ -22,7 +22,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.errors import ConfigError, InputError
-from sim_bridge.core.autopilot import Autopilot, AutopilotParams, FlightMode, LandedState
+from sim_bridge.core.autopilot.modes import FlightMode, LandedState
+from sim_bridge.core.autopilot.params import AutopilotParams
+from sim_bridge.core.autopilot.stack import Autopilot
 from sim_bridge.core.physics import (
     NO_DISTURBANCE,
     Airframe,

@@ -63,7 +63,8 @@ from pmpc_offboard.errors import ConfigError, InputError, LinkError
 from pmpc_offboard.frames import body_rates_from_euler_rates, quat_from_euler
 from pmpc_offboard.link.signing import DROP_CHECKS, Check, SigningConfig, SigningState
 from pmpc_offboard.link.uri import Endpoint
-from sim_bridge.core.autopilot import Autopilot, FlightMode
+from sim_bridge.core.autopilot.modes import FlightMode
+from sim_bridge.core.autopilot.stack import Autopilot
 from sim_bridge.core.mission_store import MissionStore, MissionType
 from sim_bridge.core.navigator import Navigator, NavigatorParams
 from sim_bridge.core.param_store import (

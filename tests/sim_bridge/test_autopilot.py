@@ -12,14 +12,10 @@ from hypothesis import strategies as st
 
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import quat_from_euler
-from sim_bridge.core.autopilot import (
-    AllocationModel,
-    Autopilot,
-    AutopilotParams,
-    CommandResult,
-    FlightMode,
-    LandedState,
-)
+from sim_bridge.core.autopilot.control_allocation import AllocationModel, EscMap, Mixer
+from sim_bridge.core.autopilot.modes import CommandResult, FlightMode, LandedState
+from sim_bridge.core.autopilot.params import AutopilotParams
+from sim_bridge.core.autopilot.stack import Autopilot
 from sim_bridge.core.physics import (
     Airframe,
     TrueParams,
@@ -31,6 +27,15 @@ from sim_bridge.core.simulation import Simulation
 
 OMEGA_MIN, OMEGA_MAX = 110.0, 860.0
 SP_PERIOD_S = 0.05  # 20 Hz, like MAVSDK's offboard resend rate
+
+
+def _mix(
+    thrust: float, m_r: float, m_p: float, m_y: float, mixer: Mixer | None = None
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Return (rotor commands u, rotor speeds [rad/s], collective) of the quad-X mix."""
+    u = (mixer if mixer is not None else Mixer()).mix(thrust, m_r, m_p, m_y)
+    omega = EscMap(Airframe()).speeds(*u, TrueParams())
+    return np.array(u), omega, 0.25 * sum(u)
 
 
 def _hover_sim(**kw: object) -> Simulation:
@@ -129,7 +134,7 @@ def test_mixer_signs_match_the_plant(axis: int) -> None:
     ap = Autopilot()
     cmd = [0.0, 0.0, 0.0]
     cmd[axis] = 0.1
-    omega = ap._mix_and_map(0.5, cmd[0], cmd[1], cmd[2], TrueParams())
+    _, omega, _ = _mix(0.5, cmd[0], cmd[1], cmd[2])
     # THEN the plant's own allocation sees a positive torque on that axis only (FRD)
     u = torque_inputs_from_rotor_speeds(omega, Airframe())
     torque = np.array([0.117 * u[1], 0.117 * u[2], u[3]])
@@ -144,19 +149,16 @@ def test_mixer_signs_match_the_plant(axis: int) -> None:
 
 def test_mixer_keeps_attitude_authority_when_saturated() -> None:
     # GIVEN a roll demand far beyond what the rotors give at a high collective
-    ap = Autopilot()
-    omega = ap._mix_and_map(0.9, 3.0, 0.0, 0.0, TrueParams())
-    u = ap.rotor_commands
+    u, omega, thrust = _mix(0.9, 3.0, 0.0, 0.0)
     # THEN the collective is lowered to keep roll torque (airmode off: never raised) ...
-    assert ap.thrust_norm < 0.9
+    assert thrust < 0.9
     assert u.min() == pytest.approx(0.0) and u.max() == pytest.approx(1.0)
     assert torque_inputs_from_rotor_speeds(omega, Airframe())[1] > 0.0
     # ... and a huge demand at hover keeps the hover collective (centred, not cut to zero)
-    ap._mix_and_map(0.33, 5.0, -5.0, 0.0, TrueParams())
-    assert ap.thrust_norm == pytest.approx(0.33)
+    assert _mix(0.33, 5.0, -5.0, 0.0)[2] == pytest.approx(0.33)
 
 
-_MIXER_AP = Autopilot()
+_MIXER = Mixer()
 
 
 @settings(max_examples=300, deadline=None, derandomize=True)
@@ -167,13 +169,11 @@ _MIXER_AP = Autopilot()
     m_y=st.floats(-5.0, 5.0),
 )
 def test_mixer_output_always_in_limits(thrust: float, m_r: float, m_p: float, m_y: float) -> None:
-    ap = _MIXER_AP
-    omega = ap._mix_and_map(thrust, m_r, m_p, m_y, TrueParams())
-    u = ap.rotor_commands
+    u, omega, collective = _mix(thrust, m_r, m_p, m_y, _MIXER)
     assert np.all(u >= 0.0) and np.all(u <= 1.0)
     assert np.all(omega >= OMEGA_MIN - 1e-9) and np.all(omega <= OMEGA_MAX + 1e-9)
     # the collective is never raised to make room (airmode off)
-    assert ap.thrust_norm <= thrust + 1e-12 or abs(m_y) > 0.0
+    assert collective <= thrust + 1e-12 or abs(m_y) > 0.0
     # roll and pitch keep their sign (direction of the torque is kept)
     tau = torque_inputs_from_rotor_speeds(omega, Airframe())
     if abs(m_r) > 1e-3 and thrust > 1e-3:

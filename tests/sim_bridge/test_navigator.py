@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.geodesy import LocalFrame
-from sim_bridge.core.autopilot import FlightMode, LandedState
+from sim_bridge.core.autopilot.modes import FlightMode, LandedState
 from sim_bridge.core.geofence import Zone, inside_fence, point_in_polygon, zones_from_items
 from sim_bridge.core.mission_store import Frame, MissionItem, MissionStore, MissionType
 from sim_bridge.core.navigator import Navigator, NavigatorParams
