@@ -1,4 +1,10 @@
-"""The numerical core imports no I/O: no asyncio, sockets, files or pymavlink (STYLE.md #1)."""
+"""The pure cores import no I/O: no asyncio, sockets, threads, clocks, processes, files or MAVLink.
+
+Every module of the simulator's core (``sim_bridge/core``, found by walking the package, so a new
+module is checked without editing this file) and of ``pmpc_offboard/algorithm``. The algorithm's
+list does not yet forbid ``threading`` and ``time``: its learner worker thread and solve timing
+still live there.
+"""
 
 import ast
 import pathlib
@@ -6,35 +12,105 @@ import pathlib
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-PURE = sorted(
-    [*(ROOT / "pmpc_offboard" / "algorithm").glob("*.py")]
-    + [ROOT / "sim_bridge" / "core" / n for n in ("physics.py", "scenario.py",
-                                                   "scenario_overrides.py", "autopilot.py",
-                                                   "simulation.py")]
-)
-FORBIDDEN = {"asyncio", "socket", "pymavlink", "mavsdk", "selectors", "threading_io", "subprocess",
-             "sim_bridge.mavlink.vehicle", "pmpc_offboard.link", "pmpc_offboard.service"}
+ALGORITHM = sorted((ROOT / "pmpc_offboard" / "algorithm").glob("*.py"))
+SIM_CORE = sorted((ROOT / "sim_bridge" / "core").rglob("*.py"))
+
+#: Imports that do I/O, wait, read a clock or speak MAVLink.
+_IO = {"asyncio", "socket", "selectors", "subprocess", "multiprocessing", "pymavlink", "mavsdk",
+       "pmpc_offboard.link", "pmpc_offboard.service", "sim_bridge.mavlink"}
+ALGORITHM_FORBIDDEN = _IO
+SIM_CORE_FORBIDDEN = _IO | {
+    "threading", "concurrent", "time", "os", "io", "pathlib", "shutil", "tempfile",
+    # the core is the bottom layer: nothing above it
+    "sim_bridge.cli", "sim_bridge.demo", "sim_bridge.bench", "pmpc_offboard.replay",
+    "pmpc_offboard.experiment", "pmpc_offboard.campaign", "pmpc_offboard.reliability",
+    "pmpc_offboard.bench", "pmpc_offboard.commands", "pmpc_offboard.cli",
+}
+
+#: Everything the simulator's core may import (anything else needs a reason to be added here).
+SIM_CORE_ALLOWED = {
+    "__future__", "bisect", "collections", "collections.abc", "dataclasses", "enum",
+    "functools", "itertools", "logging", "math", "numbers", "operator", "re", "struct", "typing",
+    "zlib", "numpy", "numpy.typing", "pmpc_offboard.algorithm.layout", "pmpc_offboard.constants",
+    "pmpc_offboard.errors", "pmpc_offboard.frames", "pmpc_offboard.geodesy",
+    "pmpc_offboard.px4_modes",
+}
 
 
 def _imports(path: pathlib.Path) -> set[str]:
-    tree = ast.parse(path.read_text())
+    tree = ast.parse(path.read_text(encoding="utf-8"))
     names: set[str] = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             names.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module:
             names.add(node.module)
+            # ``from sim_bridge import mavlink`` names the module in the imported names
+            names.update(f"{node.module}.{a.name}" for a in node.names)
     return names
 
 
-@pytest.mark.parametrize("path", [p for p in PURE if p.exists()], ids=lambda p: p.name)
-def test_pure_module_has_no_io_imports(path):
-    bad = {n for n in _imports(path) if any(n == f or n.startswith(f + ".") for f in FORBIDDEN)}
+def _opens_files(path: pathlib.Path) -> bool:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call):
+            f = node.func
+            name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) \
+                else ""
+            if name in ("open", "read_text", "write_text", "read_bytes", "write_bytes"):
+                return True
+    return False
+
+
+def _forbidden(path: pathlib.Path, forbidden: set[str]) -> set[str]:
+    return {n for n in _imports(path) if any(n == f or n.startswith(f + ".") for f in forbidden)}
+
+
+def test_the_simulator_core_is_found() -> None:
+    # the walk must see the core's packages (a moved core would silently check nothing)
+    names = {p.relative_to(ROOT / "sim_bridge" / "core").as_posix() for p in SIM_CORE}
+    assert {"physics.py", "simulation.py", "scenario.py", "navigator.py",
+            "autopilot/stack.py", "autopilot/commander.py"} <= names
+
+
+@pytest.mark.parametrize("path", SIM_CORE, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_simulator_core_module_does_no_io(path: pathlib.Path) -> None:
+    bad = _forbidden(path, SIM_CORE_FORBIDDEN)
     assert not bad, f"{path.name} imports {bad}"
-    src = path.read_text()
-    assert "open(" not in src.replace("isopen(", ""), f"{path.name} opens files"
+    assert not _opens_files(path), f"{path.name} opens files"
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    modules = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names} | {
+        n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    others = {m for m in modules if m not in SIM_CORE_ALLOWED and m != "sim_bridge.core"
+              and not m.startswith("sim_bridge.core.")}
+    assert not others, f"{path.name} imports {others}, not on the core's list"
 
 
-def test_algorithm_never_imports_the_simulator():
-    for p in (ROOT / "pmpc_offboard" / "algorithm").glob("*.py"):
+@pytest.mark.parametrize("path", ALGORITHM, ids=lambda p: p.name)
+def test_algorithm_module_does_no_io(path: pathlib.Path) -> None:
+    bad = _forbidden(path, ALGORITHM_FORBIDDEN)
+    assert not bad, f"{path.name} imports {bad}"
+    assert not _opens_files(path), f"{path.name} opens files"
+
+
+def test_algorithm_never_imports_the_simulator() -> None:
+    for p in ALGORITHM:
         assert not any(n.startswith("sim_bridge") for n in _imports(p)), p.name
+
+
+def test_the_checks_catch_what_they_forbid(tmp_path: pathlib.Path) -> None:
+    # GIVEN modules that read the clock, start a thread, speak MAVLink or open a file
+    cases = {
+        "clock.py": "import time\n",
+        "thread.py": "from threading import Thread\n",
+        "edge.py": "from sim_bridge import mavlink\n",
+        "files.py": "def f(p):\n    return p.read_text()\n",
+        "opens.py": "def f(n):\n    with open(n) as fh:\n        return fh.read()\n",
+    }
+    for name, src in cases.items():
+        (tmp_path / name).write_text(src, encoding="utf-8")
+    # THEN each is caught by the simulator core's checks
+    for name in ("clock.py", "thread.py", "edge.py"):
+        assert _forbidden(tmp_path / name, SIM_CORE_FORBIDDEN), name
+    for name in ("files.py", "opens.py"):
+        assert _opens_files(tmp_path / name), name

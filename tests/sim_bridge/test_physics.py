@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import ast
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -537,27 +535,6 @@ def test_params_change_mid_flight_takes_effect():
         x = plant.step([W_HOVER] * 4, params=heavy)
     assert x[5] > 0.0 and plant.params is heavy
     assert plant.total_thrust_n == pytest.approx(AF.mass_kg * AF.gravity_m_s2)
-
-
-def test_physics_is_pure():
-    src = Path(ph.__file__).read_text()
-    imported = set()
-    for node in ast.walk(ast.parse(src)):
-        if isinstance(node, ast.Import):
-            imported |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            imported.add(node.module)
-    assert imported <= {
-        "__future__",
-        "math",
-        "collections.abc",
-        "dataclasses",
-        "typing",
-        "numpy",
-        "numpy.typing",
-        "pmpc_offboard.algorithm.layout",
-        "pmpc_offboard.errors",
-    }
 
 
 def test_angles_stay_in_their_ranges_and_the_attitude_is_continuous():

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import ast
 import math
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -346,25 +344,3 @@ def test_conditions_are_cheap_and_cached_between_events():
     s = named_scenario("paper")
     assert s.conditions(11.0).params is s.conditions(12.0).params
     assert s.conditions(1.0).disturbance is s.conditions(2.0).disturbance
-
-
-def test_scenario_is_pure():
-    src = Path(sc.__file__).read_text()
-    imported = set()
-    for node in ast.walk(ast.parse(src)):
-        if isinstance(node, ast.Import):
-            imported |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            imported.add(node.module)
-    assert imported <= {
-        "__future__",
-        "bisect",
-        "itertools",
-        "math",
-        "collections.abc",
-        "dataclasses",
-        "typing",
-        "numpy",
-        "pmpc_offboard.errors",
-        "sim_bridge.core.physics",
-    }
