@@ -22,7 +22,6 @@ from sim_bridge.mavlink import streams as sid
 
 FloatArray = NDArray[np.float64]
 
-_GRAVITY_M_S2: Final = 9.80665
 _UINT16_MAX: Final = 65535
 _INT16_MAX: Final = 32767
 #: Earth magnetic field in NED, gauss (roughly PX4 SITL's default location, Zurich).
@@ -118,6 +117,8 @@ class VehicleSnapshot:
     vel_ned_m_s: FloatArray
     #: [m/s²] NED acceleration (kinematic, gravity not included).
     acc_ned_m_s2: FloatArray
+    #: [m/s²] FRD specific force, what an accelerometer reads (the simulated world's gravity).
+    specific_force_frd_m_s2: FloatArray
     #: FRD -> NED attitude [w, x, y, z].
     q_wxyz: FloatArray
     #: [rad] ZYX Euler angles [roll, pitch, yaw].
@@ -320,10 +321,13 @@ class TelemetryEncoder:
         return self._mav.statustext_encode(severity, text.encode("ascii", "replace")[:50])
 
     def highres_imu(self, s: VehicleSnapshot) -> Any:
-        """Return HIGHRES_IMU: specific force (m/s², FRD), gyro (rad/s), mag (gauss), baro."""
-        r_t = rotation_from_quat(s.q_wxyz).T
-        f_body = r_t @ (s.acc_ned_m_s2 - np.array([0.0, 0.0, _GRAVITY_M_S2]))
-        mag = r_t @ _MAG_NED_GAUSS
+        """Return HIGHRES_IMU: specific force (m/s², FRD), gyro (rad/s), mag (gauss), baro.
+
+        The specific force is the simulation's (``Simulation.specific_force_frd_m_s2``): at rest
+        it reads −g with the plant's g (``pmpc_offboard.constants.GRAVITY_M_S2``), not WGS-84's.
+        """
+        f_body = s.specific_force_frd_m_s2
+        mag = rotation_from_quat(s.q_wxyz).T @ _MAG_NED_GAUSS
         _, _, alt = self.home.geodetic(s.pos_ned_m)
         pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
         w = s.rates_frd_rad_s

@@ -146,7 +146,7 @@ async def test_lossy_duplicating_reordering_link_still_commands_and_counts() -> 
 def test_torque_full_scale_agrees_between_codec_and_simulator() -> None:
     # GIVEN the daemon's encoder scale and the simulator's decoder scale
     from pmpc_offboard.link.codec import TorqueScale
-    from sim_bridge.mavlink.vehicle import TORQUE_FULL_SCALE
+    from sim_bridge.mavlink.setpoint_intake import TORQUE_FULL_SCALE
 
     s = TorqueScale()
     # THEN U1..U4 full scales are the same constants on both ends of the wire

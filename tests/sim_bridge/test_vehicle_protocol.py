@@ -13,8 +13,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.link.signing import SigningConfig, SigningMode
 from sim_bridge.core.param_store import ParamType, decode_wire, encode_wire
+from sim_bridge.core.simulation import Simulation
 from sim_bridge.mavlink import streams as sid
 from sim_bridge.mavlink.client import MavClient
+from sim_bridge.mavlink.commands import CommandEvent
 from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
@@ -28,11 +30,16 @@ KEY = bytes(range(32))
 async def vehicle_with_client(
     client_key: bytes | None = None, **cfg: Any
 ) -> AsyncIterator[tuple[SimVehicle, MavClient]]:
-    """A vehicle whose single link (udpout) sends to a fresh pymavlink client."""
+    """A vehicle whose single link (udpout) sends to a fresh pymavlink client.
+
+    ``cfg``: VehicleConfig fields, the link's ``signing`` / ``*_impairment`` and ``simulation``
+    (the Simulation the vehicle paces).
+    """
     link_kw = {k: cfg.pop(k) for k in ("signing", "rx_impairment", "tx_impairment") if k in cfg}
+    simulation = cfg.pop("simulation", None)
     async with MavClient(key=client_key) as client:
         link = LinkConfig(f"udpout://127.0.0.1:{client.port}", "offboard", "onboard", **link_kw)
-        async with SimVehicle(VehicleConfig(links=(link,), **cfg)) as vehicle:
+        async with SimVehicle(VehicleConfig(links=(link,), **cfg), simulation) as vehicle:
             await client.recv("HEARTBEAT", 5.0)
             yield vehicle, client
 
@@ -122,6 +129,29 @@ async def test_every_command_gets_the_ack_px4_gives(
         if follow is not None:
             await client.recv(follow, 2.0)
         assert vehicle.stats.acks.total() == acks_before + 1  # exactly one ACK
+
+
+async def test_the_command_observer_sees_each_command_and_may_substitute_the_ack() -> None:
+    # GIVEN a vehicle whose observer records commands and answers DENIED to the first ARM
+    events: list[CommandEvent] = []
+
+    def observer(ev: CommandEvent) -> int | None:
+        events.append(ev)
+        return DENIED if ev.command == 400 and len(events) == 1 else None
+
+    async with vehicle_with_client() as (vehicle, client):
+        vehicle.command_observer = observer
+        # WHEN it is armed twice, then a mode is set with SET_MODE
+        assert await client.command(400, 1) == DENIED  # the observer's answer ...
+        assert vehicle.simulation.autopilot.armed  # ... while the command itself ran
+        assert await client.command(400, 1) == ACCEPTED
+        assert await client.command(511, 32, 100_000) == ACCEPTED
+        # THEN the observer saw every command with its own result and the armed states
+        assert [(e.command, e.result, e.armed_before, e.armed_after) for e in events] == [
+            (400, ACCEPTED, False, True), (400, ACCEPTED, True, True), (511, ACCEPTED, True, True)]
+        assert events[0].params[0] == 1.0 and events[0].link_index == 0
+        assert events[0].t_s <= events[1].t_s <= vehicle.simulation.t_s
+        assert vehicle.stats.acks[(400, DENIED)] == 1  # the ACK counted is the one sent
 
 
 async def test_commands_for_another_system_or_component_are_dropped_without_ack() -> None:
@@ -445,19 +475,28 @@ async def test_lockstep_without_free_run_is_reproducible_bit_for_bit() -> None:
     assert x1[2] < -0.5 and x1[0] > 0.1  # and it did fly: up (NED -z) and north
 
 
+class _DivergingSimulation(Simulation):
+    """A simulation whose plant fails (raises) once past ``at_s`` of simulated time."""
+
+    def __init__(self, at_s: float) -> None:
+        super().__init__()
+        self.at_s = at_s
+
+    def step(self) -> Any:
+        if self.t_s > self.at_s:
+            raise FloatingPointError("plant diverged")
+        return super().step()
+
+
 async def test_a_simulation_failure_is_recorded_and_stops_heartbeats() -> None:
-    async with vehicle_with_client() as (vehicle, client):
-        sim = vehicle.simulation
-        real_step = sim.step
-
-        def broken_step() -> Any:
-            if sim.t_s > 0.3:
-                raise FloatingPointError("plant diverged")
-            return real_step()
-
-        sim.step = broken_step  # type: ignore[method-assign]
-        await asyncio.sleep(0.6)
+    # GIVEN a vehicle pacing a simulation that fails after 0.3 s
+    async with vehicle_with_client(simulation=_DivergingSimulation(0.3)) as (vehicle, client):
+        # WHEN it fails THEN the failure is recorded ...
+        async with asyncio.timeout(10.0):
+            while vehicle.failure is None:  # noqa: ASYNC110 - an attribute, not an event
+                await asyncio.sleep(0.01)
         assert isinstance(vehicle.failure, FloatingPointError)
+        # ... and the heartbeats stop
         client.drain()
         with pytest.raises(TimeoutError):
             await client.recv("HEARTBEAT", 1.2)

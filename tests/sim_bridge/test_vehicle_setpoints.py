@@ -9,7 +9,7 @@ import pytest
 
 from pmpc_offboard.frames import quat_from_euler
 from sim_bridge.core.autopilot.setpoints import ActuatorTarget, AttitudeTarget, PositionTarget
-from sim_bridge.mavlink.vehicle import TORQUE_FULL_SCALE
+from sim_bridge.mavlink.setpoint_intake import TORQUE_FULL_SCALE
 
 from .test_vehicle_protocol import ACCEPTED, vehicle_with_client
 
