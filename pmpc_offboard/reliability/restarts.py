@@ -33,9 +33,9 @@ and whether the daemon's flight directory is readable up to its end (controller.
 with the recorder's header, the tlog scans with no corrupt frame, summary.json where the
 daemon ended by itself).
 
-Second arms are counted by the simulator itself: its command handler is wrapped (a test tap,
-the wrapper calls the real handler) and every MAV_CMD_COMPONENT_ARM_DISARM is recorded with
-the armed state before and after. Only 127.0.0.1 is used; the daemon port is ephemeral.
+Second arms are counted by the simulator itself: its command observer (``CommandTap``) sees
+every command it runs, and every MAV_CMD_COMPONENT_ARM_DISARM is recorded with the armed state
+before and after. Only 127.0.0.1 is used; the daemon port is ephemeral.
 """
 
 from __future__ import annotations
@@ -165,28 +165,23 @@ class ArmCommand:
 
 
 class CommandTap:
-    """Record every COMMAND_LONG/INT a ``SimVehicle`` handles (wraps ``command_result``)."""
+    """Record every COMMAND_LONG/INT a ``SimVehicle`` runs (its command observer)."""
 
     def __init__(self, vehicle: Any) -> None:
         self.vehicle = vehicle
-        self._inner = vehicle.command_result
         #: [(vehicle time s, MAV_CMD)] of every command, in order, and their wall times
         self.commands: list[tuple[float, int]] = []
         self.commands_wall_s: list[float] = []
         self.arm_commands: list[ArmCommand] = []
-        vehicle.command_result = self._tap
+        vehicle.command_observer = self._observe
 
-    def _tap(self, command: int, p: tuple[float, ...], peer: Any = None) -> Any:
-        sim = self.vehicle.simulation
-        t = float(sim.t_s)
-        before = bool(sim.autopilot.armed)
-        out = self._inner(command, p, peer)
-        self.commands.append((t, int(command)))
+    def _observe(self, ev: Any) -> None:
+        """Record one ``sim_bridge.mavlink.commands.CommandEvent``; the result is kept."""
+        self.commands.append((ev.t_s, ev.command))
         self.commands_wall_s.append(time.monotonic())
-        if int(command) == CMD_ARM_DISARM and math.isfinite(p[0]):
-            self.arm_commands.append(ArmCommand(t, round(p[0]) == 1, before,
-                                                bool(sim.autopilot.armed), int(out[0])))
-        return out
+        if ev.command == CMD_ARM_DISARM and math.isfinite(ev.params[0]):
+            self.arm_commands.append(ArmCommand(ev.t_s, round(ev.params[0]) == 1,
+                                                ev.armed_before, ev.armed_after, ev.result))
 
     def first_command_after(self, t_s: float) -> float | None:
         """Return the vehicle time of the first command received at or after ``t_s``."""

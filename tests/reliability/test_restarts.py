@@ -37,6 +37,7 @@ from pmpc_offboard.reliability.restarts import (
     run_restart_soak,
 )
 from pmpc_offboard.service.recorder import COLUMNS
+from sim_bridge.mavlink.commands import CommandEvent
 
 # -- unit: configuration ---------------------------------------------------------------------
 
@@ -74,15 +75,20 @@ def test_config_accepts_the_kind_as_text_and_the_daemon_toml_is_valid():
 
 
 class _FakeVehicle:
-    """command_result like SimVehicle's: ARM/DISARM flips the autopilot's armed state."""
+    """Runs commands like SimVehicle: ARM/DISARM flips armed; the observer sees each one."""
 
     def __init__(self) -> None:
         self.simulation = SimpleNamespace(t_s=0.0, autopilot=SimpleNamespace(armed=False))
+        self.command_observer = None
 
-    def command_result(self, command, p, peer=None):
+    def command(self, command, p):
+        ap = self.simulation.autopilot
+        before = ap.armed
         if command == CMD_ARM_DISARM:
-            self.simulation.autopilot.armed = round(p[0]) == 1
-        return 0, []
+            ap.armed = round(p[0]) == 1
+        event = CommandEvent(self.simulation.t_s, command, p, 0, before, ap.armed, 0)
+        assert self.command_observer is not None
+        return self.command_observer(event)
 
 
 def test_command_tap_counts_arms_and_arms_while_armed():
@@ -94,7 +100,7 @@ def test_command_tap_counts_arms_and_arms_while_armed():
     for t, cmd, p1 in ((0.5, 511, 32.0), (1.0, CMD_ARM_DISARM, 1.0), (2.0, CMD_ARM_DISARM, 1.0),
                        (3.0, CMD_ARM_DISARM, 0.0)):
         veh.simulation.t_s = t
-        assert veh.command_result(cmd, (p1, nan, nan, nan, nan, nan, nan)) == (0, [])
+        assert veh.command(cmd, (p1, nan, nan, nan, nan, nan, nan)) is None  # result kept
     # THEN the tap saw every command and classifies the arms
     assert [c for _, c in tap.commands] == [511, 400, 400, 400]
     arms = tap.arms_between(0.0, 10.0)
@@ -145,7 +151,7 @@ def _resume_run(tmp: Path, commands: list[tuple[float, int, float]], *,
     nan = math.nan
     for t, cmd, p1 in commands:
         veh.simulation.t_s = t
-        veh.command_result(cmd, (p1, nan, nan, nan, nan, nan, nan))
+        veh.command(cmd, (p1, nan, nan, nan, nan, nan, nan))
     # the vehicle holds (the previous daemon's failsafe), is taken back into OFFBOARD at 1 s,
     # tracks, is killed at 2.99 s, and PX4's failsafe holds it again from 3 s
     def mode(i: int) -> str:
