@@ -15,16 +15,15 @@ attitude or rates inner-loop approximation of ``quadrotor.py``), its thrust map 
 log's own hover thrust so the comparison is not against a different vehicle. The figure reported
 is the mean position error in metres over the airborne segments.
 
-The final pool is saved as a checkpoint (``save_checkpoint``): refitting the learner on it
-(``load_checkpoint``) reproduces the final model exactly (lstsq is a function of the pool).
+The final pool is saved as a checkpoint (``save_checkpoint``, in the format of
+``pmpc_offboard.checkpoint``): refitting the learner on it (``checkpoint.load_checkpoint``)
+reproduces the final model exactly (lstsq is a function of the pool).
 """
 
 from __future__ import annotations
 
-import json
-import logging
 import math
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -34,12 +33,9 @@ from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerC
 from pmpc_offboard.algorithm.experience_pool import ExperiencePool, PoolSnapshot
 from pmpc_offboard.algorithm.layout import NU, NX, POS, Interface
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
+from pmpc_offboard.checkpoint import write_checkpoint
 from pmpc_offboard.errors import ConfigError, LogFormatError
 from pmpc_offboard.replay.timeseries import MODE_FIT, FlightSeries
-
-_LOG = logging.getLogger(__name__)
-
-CHECKPOINT_FORMAT = "pmpc-offboard/pool-checkpoint/1"
 
 
 @dataclass(frozen=True)
@@ -289,48 +285,6 @@ def replay_fit(series: FlightSeries, cfg: FitConfig | None = None) -> FitResult:
     )
 
 
-# --------------------------------------------------------------------------------------------
-# Checkpoint: the final pool + the learner configuration (JSON metadata in an .npz)
-
-
-def write_checkpoint(
-    path: str | Path,
-    snapshot: PoolSnapshot,
-    *,
-    interface: str,
-    dt_s: float,
-    learner_config: LearnerConfig,
-    nominal_params: QuadrotorParams | None,
-    model_version: int,
-    source: str | None,
-) -> Path:
-    """Write a pool checkpoint (.npz: the pool of eq. (7) + the learner's config); return its path.
-
-    The file is written next to ``path`` and renamed into place, so a reader never sees half a
-    checkpoint. ``nominal_params``: the nominal model of eq. (1) a residual learner corrects
-    (None: the paper's defaults).
-    """
-    p = Path(path)
-    meta = {
-        "format": CHECKPOINT_FORMAT,
-        "interface": str(Interface(interface).value),
-        "dt_s": float(dt_s),
-        "learner": asdict(learner_config),
-        "nominal_params": asdict(nominal_params or QuadrotorParams()),
-        "model_version": int(model_version),
-        "pool_first_seq": int(snapshot.first_seq),
-        "source": source,
-    }
-    tmp = p.with_name(p.name + ".tmp")
-    with tmp.open("wb") as f:
-        np.savez(
-            f, s=snapshot.s, u=snapshot.u, s_next=snapshot.s_next,
-            meta=np.array(json.dumps(meta)),
-        )  # fmt: skip
-    tmp.replace(p)
-    return p
-
-
 def save_checkpoint(path: str | Path, result: FitResult, cfg: FitConfig, dt_s: float) -> Path:
     """Write the final pool and learner configuration of a replay fit to ``path``; return it."""
     return write_checkpoint(
@@ -343,80 +297,3 @@ def save_checkpoint(path: str | Path, result: FitResult, cfg: FitConfig, dt_s: f
         model_version=result.learner.version,
         source=result.summary.get("log"),
     )
-
-
-#: File name of the checkpoint every flight leaves in its directory
-#: (``fly --model DIR/model.ckpt`` starts from it).
-FLIGHT_CHECKPOINT = "model.ckpt"
-
-
-def save_flight_checkpoint(path: str | Path, pmpc: Any, source: str | None = None) -> str | None:
-    """Write a flight's experience pool as a checkpoint; return the file name, or None.
-
-    ``pmpc``: the flight's ``ParallelMPC`` after its learner worker stopped. The checkpoint has
-    the format of ``replay --mode fit`` (:func:`write_checkpoint`): the live pool's snapshot (its
-    latest ≤ 𝒩 transitions, Alg. 3 steps 7–12), the learner's configuration and the nominal
-    parameters its residual corrects — no refit here; ``load_checkpoint`` refits on the pool.
-    None (nothing written) when the flight had no learner or fewer transitions than the
-    learner's ``min_samples``; a failure to write is logged as a warning, never raised (the
-    flight's exit matters more than its checkpoint).
-    """
-    try:
-        learner = getattr(pmpc, "learner", None)
-        if learner is None:
-            return None
-        snap = pmpc.pool.snapshot()
-        if len(snap) < learner.config.min_samples:
-            _LOG.info("no checkpoint: %d transitions in the pool (min_samples %d)",
-                      len(snap), learner.config.min_samples)  # fmt: skip
-            return None
-        _, version, _ = pmpc.model_in_use
-        p = write_checkpoint(
-            path,
-            snap,
-            interface=str(Interface(pmpc.config.mpc.interface).value),
-            dt_s=float(pmpc.dt_s),
-            learner_config=learner.config,
-            nominal_params=getattr(pmpc.nominal, "params", None),
-            model_version=int(version),
-            source=source,
-        )
-        return p.name
-    except Exception as exc:  # never break the flight's exit (docstring)
-        _LOG.warning("could not write the flight checkpoint %s: %r", path, exc)
-        return None
-
-
-def load_checkpoint(path: str | Path) -> tuple[ArtificialSystem, PoolSnapshot]:
-    """Return a learner refitted on a checkpoint's pool (its model = the saved final model).
-
-    With the residual target the nominal model is rebuilt from the saved (calibrated) params.
-
-    Raises ``LogFormatError`` if the file is not a pool checkpoint of this project.
-    """
-    p = Path(path)
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            snap = PoolSnapshot(z["s"], z["u"], z["s_next"], int(meta.get("pool_first_seq", 0)))
-    except (OSError, KeyError, ValueError, TypeError) as exc:
-        raise LogFormatError(f"{p}: not a pmpc-offboard model checkpoint ({exc})") from exc
-    if meta.get("format") != CHECKPOINT_FORMAT:
-        raise LogFormatError(f"{p}: unknown checkpoint format {meta.get('format')!r}")
-    known = {f.name for f in fields(LearnerConfig)}
-    lc = {k: v for k, v in meta["learner"].items() if k in known}
-    if "mlp_hidden" in lc:
-        lc["mlp_hidden"] = tuple(lc["mlp_hidden"])
-    lcfg = LearnerConfig(**lc)
-    iface = Interface(meta["interface"])
-    dt_s = float(meta["dt_s"])
-    nominal = None
-    if lcfg.target == "residual":
-        pk = {f.name for f in fields(QuadrotorParams)}
-        pp = {k: v for k, v in meta.get("nominal_params", {}).items() if k in pk}
-        if "inertia_kg_m2" in pp:
-            pp["inertia_kg_m2"] = tuple(pp["inertia_kg_m2"])
-        nominal = nominal_model(iface, QuadrotorParams(**pp), dt_s)
-    learner = ArtificialSystem(lcfg, interface=iface, dt_s=dt_s, nominal=nominal)
-    learner.fit(snap)
-    return learner, snap

@@ -29,15 +29,10 @@ from typing import Any
 
 import numpy as np
 
+from pmpc_offboard.checkpoint import load_checkpoint
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.replay.detect import read_log
-from pmpc_offboard.replay.fit import (
-    FitConfig,
-    FitResult,
-    load_checkpoint,
-    replay_fit,
-    save_checkpoint,
-)
+from pmpc_offboard.replay.fit import FitConfig, FitResult, replay_fit, save_checkpoint
 from pmpc_offboard.replay.shadow import (
     LOG_SETPOINTS,
     ShadowConfig,

@@ -106,7 +106,7 @@ def _serve(conn: Connection, pmpc: ParallelMPC, plan: Any) -> None:
             pmpc.close()
             name = None
             if checkpoint_path is not None:
-                from pmpc_offboard.replay.fit import save_flight_checkpoint
+                from pmpc_offboard.checkpoint import save_flight_checkpoint
 
                 name = save_flight_checkpoint(Path(checkpoint_path), pmpc,
                                               source=str(Path(checkpoint_path).parent))

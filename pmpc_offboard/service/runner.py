@@ -39,6 +39,7 @@ from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig, TrainingMode
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
+from pmpc_offboard.checkpoint import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.config import dataclass_from_dict
 from pmpc_offboard.errors import ConfigError, LinkError, PmpcError, VehicleError
 from pmpc_offboard.link.px4 import Px4Client
@@ -46,7 +47,6 @@ from pmpc_offboard.link.signing import KEY_ENV_VAR, SigningConfig
 from pmpc_offboard.link.transport import MavlinkLink, open_link
 from pmpc_offboard.metrics import PhaseSchedule, percentiles_ms, tracking_metrics
 from pmpc_offboard.mission.path import Home
-from pmpc_offboard.replay.fit import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.controller_process import ControllerProcess
 from pmpc_offboard.service.flight_config import FlightConfig
@@ -196,7 +196,7 @@ def build_controller(
     learner = ArtificialSystem(lcfg, interface=cfg.interface, dt_s=dt, nominal=nominal)
     pm = ParallelMPC(build_pmpc_config(cfg, is_simulator=is_simulator), nominal, learner, reference)
     if cfg.model_path:
-        from pmpc_offboard.replay.fit import load_checkpoint
+        from pmpc_offboard.checkpoint import load_checkpoint
 
         _, snap = load_checkpoint(cfg.model_path)
         gate = pm.warm_start(snap)

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.layout import STATE_NAMES
+from pmpc_offboard.checkpoint import FLIGHT_CHECKPOINT, load_checkpoint
 from pmpc_offboard.replay.detect import read_log
-from pmpc_offboard.replay.fit import FLIGHT_CHECKPOINT, load_checkpoint
 from pmpc_offboard.replay.run import run_replay
 from pmpc_offboard.replay.timeseries import TIME_BASE_TICKS
 from pmpc_offboard.service.flight_config import FlightConfig

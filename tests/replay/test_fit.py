@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pmpc_offboard.checkpoint import load_checkpoint
 from pmpc_offboard.errors import ConfigError, LogFormatError
 from pmpc_offboard.replay import read_log
 from pmpc_offboard.replay.fit import (
     FitConfig,
     calibrated_params,
-    load_checkpoint,
     replay_fit,
     save_checkpoint,
 )

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from pmpc_offboard import cli
+from pmpc_offboard.checkpoint import load_checkpoint
 from pmpc_offboard.errors import LogFormatError
-from pmpc_offboard.replay.fit import FitConfig, load_checkpoint
+from pmpc_offboard.replay.fit import FitConfig
 from pmpc_offboard.replay.run import ERROR_KEYS, run_replay
 from pmpc_offboard.replay.shadow import ShadowConfig
 from tests.replay.conftest import DRONEKIT_TLOG, SAMPLE_ULG

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.layout import NX
+from pmpc_offboard.checkpoint import load_checkpoint
 from pmpc_offboard.errors import InputError
-from pmpc_offboard.replay.fit import load_checkpoint
 from pmpc_offboard.service.controller_process import ControllerProcess, ControllerProcessError
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.plan import FlightPlan

@@ -12,7 +12,7 @@ import pytest
 
 from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, nominal_parallel_mpc
 from pmpc_offboard.algorithm.references import reference_from_name
-from pmpc_offboard.replay.fit import (
+from pmpc_offboard.checkpoint import (
     CHECKPOINT_FORMAT,
     FLIGHT_CHECKPOINT,
     load_checkpoint,
