@@ -1,4 +1,4 @@
-"""MAVLink wire fuzzing: bad frames for both ends (issue #7 item 1).
+"""MAVLink wire fuzzing: seeded bad frames for both ends of the link.
 
 :class:`FrameFuzzer` makes seeded datagrams of each :class:`FrameKind`: random bytes, valid
 frames with a flipped bit, truncated frames, bad CRCs, valid frames carrying NaN / inf or
@@ -9,8 +9,9 @@ and commands a PX4 must refuse), ``telemetry_frames`` target the offboard side (
 controller must refuse).
 
 Every kind is built so that the receiver *must* drop it (or, for DUPLICATE / REORDERED, must
-gain nothing from it): an injected frame never takes control of the vehicle. pymavlink is used
-only to pack frames (``MAVLink.send`` is never called).
+gain nothing from it): an injected frame never takes control of the vehicle. Frames are built
+and packed with ``pmpc_offboard.link.raw_frames`` (unchecked, so NaN and out-of-range fields
+reach the wire); nothing is sent from here.
 """
 
 from __future__ import annotations
@@ -21,9 +22,9 @@ from collections.abc import Iterator, Sequence
 from enum import StrEnum
 from typing import Any
 
-from pymavlink.dialects.v20 import common as mavlink
-
 from pmpc_offboard.errors import ConfigError
+from pmpc_offboard.link import raw_frames as rf
+from pmpc_offboard.link.raw_frames import FramePacker
 from pmpc_offboard.link.signing import SigningConfig, SigningState
 
 
@@ -88,19 +89,16 @@ class FrameFuzzer:
                 raise ConfigError(f"{name} must be in [1, 255], got {v!r}")
         self.rng = random.Random(seed)
         self.target = (target_system, target_component)
-        self._mav = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
-        self._foreign = mavlink.MAVLink(None, srcSystem=foreign_system, srcComponent=1)
+        self._mav = FramePacker(src_system, src_component)
+        self._foreign = FramePacker(foreign_system, 1)
         # packs forged signed frames: the sender's ids, a fresh wrong key for every frame
-        self._forger = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
+        self._forger = FramePacker(src_system, src_component)
         self._history: list[bytes] = []
 
     # -- packing ---------------------------------------------------------------------------
-    def pack(self, msg: Any, mav: Any = None) -> bytes:
-        """Return ``msg`` packed as MAVLink 2 by this fuzzer's (or ``mav``'s) sender ids."""
-        m = mav if mav is not None else self._mav
-        data = bytes(msg.pack(m))
-        m.seq = (m.seq + 1) % 256
-        return data
+    def pack(self, msg: Any, packer: FramePacker | None = None) -> bytes:
+        """Return ``msg`` packed as MAVLink 2 by this fuzzer's (or ``packer``'s) sender ids."""
+        return (packer if packer is not None else self._mav).pack(msg)
 
     def _ms(self) -> int:
         return self.rng.randrange(0, 2**32)
@@ -111,11 +109,11 @@ class FrameFuzzer:
         ts, tc = self.target
         choice = self.rng.randrange(3)
         if choice == 0:
-            msg = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+            msg = rf.heartbeat(6, 8, 0, 0, 4, 3)
         elif choice == 1:
-            msg = mavlink.MAVLink_param_request_read_message(ts, tc, b"MPC_XY_VEL_MAX", -1)
+            msg = rf.param_request_read(ts, tc, b"MPC_XY_VEL_MAX", -1)
         else:
-            msg = mavlink.MAVLink_timesync_message(0, self._ms() * 1000)
+            msg = rf.timesync(0, self._ms() * 1000)
         return self.pack(msg)
 
     def valid_telemetry_frame(self) -> bytes:
@@ -123,12 +121,12 @@ class FrameFuzzer:
         choice = self.rng.randrange(3)
         t = self._ms()
         if choice == 0:
-            msg = mavlink.MAVLink_local_position_ned_message(t, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0)
+            msg = rf.local_position_ned(t, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0)
         elif choice == 1:
-            msg = mavlink.MAVLink_attitude_quaternion_message(
+            msg = rf.attitude_quaternion(
                 t, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0])
         else:
-            msg = mavlink.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3)
+            msg = rf.heartbeat(2, 12, 129, 6 << 16, 4, 3)
         return self.pack(msg)
 
     # -- corruptions -----------------------------------------------------------------------
@@ -137,7 +135,7 @@ class FrameFuzzer:
         n = self.rng.randrange(1, 281)
         data = bytearray(self.rng.randbytes(n))
         if self.rng.random() < 0.5:
-            data[0] = mavlink.PROTOCOL_MARKER_V2
+            data[0] = rf.PROTOCOL_MARKER_V2
         return bytes(data)
 
     def bit_flip(self, frame: bytes) -> bytes:
@@ -160,7 +158,7 @@ class FrameFuzzer:
 
     def unknown_message(self) -> bytes:
         """Return a well-formed frame (good CRC by construction) of an unknown message id."""
-        frame = bytearray(self.pack(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)))
+        frame = bytearray(self.pack(rf.heartbeat(6, 8, 0, 0, 4, 3)))
         # message id 0 -> 0xFFFF00 (24-bit id, not in the common dialect); CRC no longer checks
         # out with an unknown crc_extra, so pymavlink reports it unknown or bad: both are drops
         frame[7], frame[8], frame[9] = 0x00, 0xFF, 0xFF
@@ -177,13 +175,13 @@ class FrameFuzzer:
                 q[self.rng.randrange(4)] = bad
             else:
                 thrust = bad
-            msg = mavlink.MAVLink_set_attitude_target_message(
+            msg = rf.set_attitude_target(
                 self._ms(), ts, tc, 0b111, q, 0.0, 0.0, 0.0, thrust)
         else:
             v = [0.0, 0.0, -1.0]
             v[self.rng.randrange(3)] = bad
-            msg = mavlink.MAVLink_set_position_target_local_ned_message(
-                self._ms(), ts, tc, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1101_1111_1000,
+            msg = rf.set_position_target_local_ned(
+                self._ms(), ts, tc, rf.MAV_FRAME_LOCAL_NED, 0b0000_1101_1111_1000,
                 v[0], v[1], v[2], 0, 0, 0, 0, 0, 0, 0, 0)
         return self.pack(msg)
 
@@ -192,12 +190,12 @@ class FrameFuzzer:
         ts, tc = self.target
         if self.rng.random() < 0.5:
             scale = self.rng.choice([0.0, 0.1, 3.0, 100.0])
-            msg = mavlink.MAVLink_set_attitude_target_message(
+            msg = rf.set_attitude_target(
                 self._ms(), ts, tc, 0b111, [scale, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.5)
         else:
             # per-axis position mask (x only): rejected (docs/INTERFACES.md)
-            msg = mavlink.MAVLink_set_position_target_local_ned_message(
-                self._ms(), ts, tc, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1101_1111_1110,
+            msg = rf.set_position_target_local_ned(
+                self._ms(), ts, tc, rf.MAV_FRAME_LOCAL_NED, 0b0000_1101_1111_1110,
                 50.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         return self.pack(msg)
 
@@ -205,11 +203,11 @@ class FrameFuzzer:
         """Return a setpoint or an ARM command addressed to another system (must be ignored)."""
         other = (self.target[0] % 255) + 1
         if self.rng.random() < 0.5:
-            msg = mavlink.MAVLink_set_attitude_target_message(
+            msg = rf.set_attitude_target(
                 self._ms(), other, 1, 0b111, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 1.0)
         else:
-            msg = mavlink.MAVLink_command_long_message(
-                other, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0, 21196.0, 0, 0, 0, 0, 0)
+            msg = rf.command_long(
+                other, 1, rf.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0, 21196.0, 0, 0, 0, 0, 0)
         return self.pack(msg)
 
     def non_finite_telemetry(self) -> bytes:
@@ -218,30 +216,30 @@ class FrameFuzzer:
         v = [0.0] * 6
         v[self.rng.randrange(6)] = bad
         if self.rng.random() < 0.5:
-            msg = mavlink.MAVLink_local_position_ned_message(self._ms(), *v)
+            msg = rf.local_position_ned(self._ms(), *v)
         else:
             q = [1.0, 0.0, 0.0, 0.0]
             q[self.rng.randrange(4)] = bad
-            msg = mavlink.MAVLink_attitude_quaternion_message(
-                self._ms(), *q, 0.0, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0])
+            msg = rf.attitude_quaternion(
+                self._ms(), q[0], q[1], q[2], q[3], 0.0, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0])
         return self.pack(msg)
 
     def out_of_range_telemetry(self) -> bytes:
         """Return telemetry with impossible values (non-unit quaternion, 1e6 m positions)."""
         if self.rng.random() < 0.5:
-            msg = mavlink.MAVLink_attitude_quaternion_message(
+            msg = rf.attitude_quaternion(
                 self._ms(), 5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0])
         else:
-            msg = mavlink.MAVLink_local_position_ned_message(
+            msg = rf.local_position_ned(
                 self._ms(), 1e7, 0.0, 0.0, 0.0, 0.0, 0.0)
         return self.pack(msg)
 
     def wrong_source(self) -> bytes:
         """Return sane telemetry / a heartbeat from ``foreign_system`` (must be ignored)."""
         if self.rng.random() < 0.5:
-            msg = mavlink.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3)
+            msg = rf.heartbeat(2, 12, 129, 6 << 16, 4, 3)
         else:
-            msg = mavlink.MAVLink_local_position_ned_message(
+            msg = rf.local_position_ned(
                 self._ms(), 30.0, 0.0, -50.0, 0.0, 0.0, 0.0)
         return self.pack(msg, self._foreign)
 
@@ -251,27 +249,27 @@ class FrameFuzzer:
         ts, tc = self.target
         choice = self.rng.randrange(4)
         if choice == 0:  # forced disarm (in the air: the vehicle falls)
-            return mavlink.MAVLink_command_long_message(
-                ts, tc, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0, 21196.0, 0, 0, 0, 0, 0)
+            return rf.command_long(
+                ts, tc, rf.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0, 21196.0, 0, 0, 0, 0, 0)
         if choice == 1:  # land now
-            return mavlink.MAVLink_command_long_message(
-                ts, tc, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, _NAN, _NAN, _NAN)
+            return rf.command_long(
+                ts, tc, rf.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, _NAN, _NAN, _NAN)
         if choice == 2:  # full thrust, 30° roll
-            return mavlink.MAVLink_set_attitude_target_message(
+            return rf.set_attitude_target(
                 self._ms(), ts, tc, 0b111, [0.966, 0.259, 0.0, 0.0], 0.0, 0.0, 0.0, 1.0)
-        return mavlink.MAVLink_set_position_target_local_ned_message(  # fly away
-            self._ms(), ts, tc, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1101_1111_1000,
+        return rf.set_position_target_local_ned(  # fly away
+            self._ms(), ts, tc, rf.MAV_FRAME_LOCAL_NED, 0b0000_1101_1111_1000,
             50.0, 50.0, -20.0, 0, 0, 0, 0, 0, 0, 0, 0)
 
     def harmful_telemetry_message(self) -> Any:
         """Return telemetry that would hurt a flight if a controller believed it."""
         choice = self.rng.randrange(3)
         if choice == 0:  # armed, POSCTL: a pilot took over
-            return mavlink.MAVLink_heartbeat_message(2, 12, 129 | 128, 3 << 16, 4, 3)
+            return rf.heartbeat(2, 12, 129 | 128, 3 << 16, 4, 3)
         if choice == 1:  # 30 m off
-            return mavlink.MAVLink_local_position_ned_message(
+            return rf.local_position_ned(
                 self._ms(), 30.0, -30.0, -5.0, 5.0, 0.0, 0.0)
-        return mavlink.MAVLink_attitude_quaternion_message(  # upside down
+        return rf.attitude_quaternion(  # upside down
             self._ms(), 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0])
 
     def forged_signature(self, *, telemetry: bool = False, link_id: int = 0,
@@ -287,10 +285,10 @@ class FrameFuzzer:
             msg = self.harmful_telemetry_message() if telemetry else self.harmful_vehicle_message()
         else:
             raw = self.valid_telemetry_frame() if telemetry else self.valid_vehicle_frame()
-            msg = self._mav.decode(bytearray(raw))
+            msg = self._mav.decode(raw)
         wrong = SigningConfig(self.rng.randbytes(32), link_id=link_id)
         ts = max(0, now + self.rng.randrange(-12_000_000, 60_000_000))
-        SigningState(wrong, timestamp=ts).attach(self._forger)
+        self._forger.sign_with(SigningState(wrong, timestamp=ts))
         frame = bytearray(self.pack(msg, self._forger))
         if self.rng.random() < 0.5:
             frame[-6:] = self.rng.randbytes(6)

@@ -418,10 +418,10 @@ def check_flight_dir(out_dir: Path, *, killed: bool) -> LogCheck:
 
     The csv must carry the recorder's header and every row must parse (numbers as floats);
     only a killed daemon may leave its last line cut short. The tlog is scanned with the replay
-    reader (``replay.tlog.scan_tlog``): frames, no bad CRC or garbage; a cut last record is
+    scanner (``link.tlog_io.scan_tlog``): frames, no bad CRC or garbage; a cut last record is
     allowed for a killed daemon. summary.json is read when present.
     """
-    from pmpc_offboard.replay.tlog import scan_tlog
+    from pmpc_offboard.link.tlog_io import last_record_unix_s, scan_tlog
     from pmpc_offboard.service.recorder import COLUMNS
 
     chk = LogCheck()
@@ -463,7 +463,7 @@ def check_flight_dir(out_dir: Path, *, killed: bool) -> LogCheck:
         if scan.frames_total == 0:
             chk.tlog_error = "no MAVLink frame"
         data = tp.read_bytes()
-        chk.tlog_last_unix_s = _last_tlog_stamp_s(data, scan.frames_total)
+        chk.tlog_last_unix_s = math.nan if scan.frames_total == 0 else last_record_unix_s(data)
     except OSError as exc:
         chk.tlog_error = f"{type(exc).__name__}: {exc}"
     sp = out_dir / "summary.json"
@@ -473,23 +473,6 @@ def check_flight_dir(out_dir: Path, *, killed: bool) -> LogCheck:
         except (OSError, ValueError) as exc:
             chk.csv_error = chk.csv_error or f"summary.json: {exc}"
     return chk
-
-
-def _last_tlog_stamp_s(data: bytes, frames: int) -> float:
-    """Return the unix time [s] of the last complete tlog record (NaN: none)."""
-    from pmpc_offboard.replay.tlog import _frame_length
-
-    if frames == 0:
-        return math.nan
-    i, last = 0, math.nan
-    n = len(data)
-    while i + 11 <= n:
-        flen = _frame_length(data, i + 8)
-        if flen == 0 or i + 8 + flen > n:
-            break
-        last = int.from_bytes(data[i:i + 8], "big") * 1e-6
-        i += 8 + flen
-    return last
 
 
 class _Run:

@@ -30,13 +30,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard import frames
 from pmpc_offboard.errors import ConfigError, InputError
-from pmpc_offboard.link import codec
+from pmpc_offboard.link import codec, message_ids
 from pmpc_offboard.link.codec import AttitudeQuaternion, LocalPosition
 from pmpc_offboard.link.px4 import Px4Client
+from pmpc_offboard.link.reader import FrameReader
 from pmpc_offboard.link.transport import SigningConfig, open_link
 from pmpc_offboard.reliability.fuzz import MALFORMED, VEHICLE_KINDS, FrameFuzzer, FrameKind
 
@@ -155,12 +155,12 @@ class _Sink(asyncio.DatagramProtocol):
         return None
 
 
-def _check_outgoing(report: SoakReport, fuzzer: FrameFuzzer, parser: Any) -> Any:
+def _check_outgoing(report: SoakReport, fuzzer: FrameFuzzer, parser: FrameReader) -> Any:
     def hook(direction: str, frame: bytes, t_unix_us: int) -> None:
         if direction != "out":
             return
-        for msg in parser.parse_buffer(frame) or []:
-            if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+        for msg, _ in parser.read(frame, datagram=True):
+            if msg.get_msgId() != message_ids.SET_ATTITUDE_TARGET:
                 continue
             fuzzer.remember(frame)
             vals = [*msg.q, msg.thrust, msg.body_roll_rate, msg.body_pitch_rate,
@@ -206,8 +206,9 @@ async def run_soak(config: SoakConfig | None = None) -> SoakReport:
     signing = SigningConfig(SOAK_KEY) if cfg.signed else None
     link = await open_link("udpin://127.0.0.1:0", signing=signing, src_system=255,
                            src_component=190)
+    # a keyless parser of the controller's own frames: one it cannot parse carries no setpoint
     link.frame_hook = _check_outgoing(report, fz_vehicle,
-                                      mavlink.MAVLink(None, srcSystem=0, srcComponent=0))
+                                      FrameReader(None, lambda reason: None, "soak-out"))
     assert link.local_address is not None
     ctl_port = int(link.local_address[1])
     sim = Simulation(seed=cfg.seed)
@@ -291,8 +292,8 @@ async def run_soak(config: SoakConfig | None = None) -> SoakReport:
             ctl = tg.create_task(control())
             try:
                 await client.wait_heartbeat(timeout_s=5.0)
-                await client.ensure_streams({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
-                                             mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0},
+                await client.ensure_streams({message_ids.LOCAL_POSITION_NED: 50.0,
+                                             message_ids.ATTITUDE_QUATERNION: 50.0},
                                             timeout_s=5.0)
                 await asyncio.sleep(1.2)  # > 1 s of setpoint stream before OFFBOARD
                 await client.set_mode_offboard()

@@ -15,9 +15,10 @@ import re
 from pathlib import Path
 
 from pmpc_offboard.errors import LogFormatError
+from pmpc_offboard.link.tlog_io import record_pair_at
 from pmpc_offboard.replay.csvlog import _topic_csvs, read_csv, read_topic_csv_dir
 from pmpc_offboard.replay.timeseries import FlightSeries, SeriesConfig
-from pmpc_offboard.replay.tlog import read_tlog, record_pair_at
+from pmpc_offboard.replay.tlog import read_tlog
 from pmpc_offboard.replay.ulog import ULOG_MAGIC, read_ulog
 
 _LOG = logging.getLogger(__name__)

@@ -1,11 +1,8 @@
-"""MAVLink telemetry log (``.tlog``) reader -> ``RawLog`` -> ``FlightSeries``.
+"""tlog reader: the vehicle messages of a MAVLink telemetry log -> ``RawLog`` -> ``FlightSeries``.
 
-A tlog is a sequence of records: an 8-byte big-endian receive time stamp (µs since the Unix
-epoch) followed by one MAVLink 1 (magic 0xFE) or MAVLink 2 (magic 0xFD) frame. This module walks
-the records itself rather than through ``mavutil`` (which picks its parser from the file *name*):
-frames are framed by their length byte, only the messages replay needs are decoded (CRC checked
-by pymavlink), and garbage is skipped by resynchronising on the next record whose time stamp is
-plausible. Corrupt frames (bad CRC, impossible length, garbage runs) are counted, never fatal.
+The records are walked and decoded by ``pmpc_offboard.link.tlog_io.scan_tlog`` (corrupt frames
+and garbage are counted there, never fatal); this module turns the messages replay needs into
+channels.
 
 Time base: the vehicle's own clock (``time_boot_ms`` / ``time_usec`` of the message), so a log of
 a simulator run faster than real time replays correctly; messages without a vehicle time
@@ -21,13 +18,12 @@ EXTENDED_SYS_STATE (245, landed_state).
 from __future__ import annotations
 
 import logging
-import struct
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from pmpc_offboard.errors import LogFormatError
+from pmpc_offboard.link.tlog_io import TlogScan, scan_tlog
 from pmpc_offboard.replay.timeseries import (
     Channel,
     FlightSeries,
@@ -39,9 +35,6 @@ from pmpc_offboard.replay.timeseries import (
 
 _LOG = logging.getLogger(__name__)
 
-MAGIC_V1 = 0xFE
-MAGIC_V2 = 0xFD
-
 _MSG_HEARTBEAT = 0
 _MSG_ATTITUDE = 30
 _MSG_ATTITUDE_QUATERNION = 31
@@ -51,7 +44,8 @@ _MSG_ATTITUDE_TARGET = 83
 _MSG_SET_POSITION_TARGET_LOCAL_NED = 84
 _MSG_POSITION_TARGET_LOCAL_NED = 85
 _MSG_EXTENDED_SYS_STATE = 245
-_WANTED = frozenset(
+#: The messages replay decodes from a tlog.
+WANTED_MESSAGES = frozenset(
     {
         _MSG_HEARTBEAT,
         _MSG_ATTITUDE,
@@ -71,124 +65,7 @@ _PX4_MAIN_MODE_OFFBOARD = 6  # PX4 custom_mode bits 16-23 (px4_custom_mode.h)
 _MAV_MODE_FLAG_SAFETY_ARMED = 128
 _LANDED_IN_AIR = {2, 4}  # MAV_LANDED_STATE IN_AIR, LANDING
 _ATT_TYPEMASK_ATTITUDE_IGNORE = 128
-_PLAUSIBLE_TS_JUMP_US = 3_600_000_000  # a resync candidate's time stamp within 1 h of the last one
 _REBOOT_BACKSTEP_S = 1.0
-
-
-def _frame_length(data: bytes, i: int) -> int:
-    """Return the length of the MAVLink frame starting at ``i`` (0 if no magic there)."""
-    magic = data[i]
-    if magic == MAGIC_V1:
-        return 6 + data[i + 1] + 2
-    if magic == MAGIC_V2:
-        signed = data[i + 2] & 0x01
-        return 10 + data[i + 1] + 2 + (13 if signed else 0)
-    return 0
-
-
-def record_pair_at(data: bytes, j: int) -> bool:
-    """Return True if a tlog record starts at ``j`` and another right after it (or EOF)."""
-    n = len(data)
-    if j + 8 + 3 > n or data[j + 8] not in (MAGIC_V1, MAGIC_V2):
-        return False
-    nxt = j + 8 + _frame_length(data, j + 8)
-    if nxt + 9 > n:
-        return True  # the file ends with this record or inside it (a truncated tlog)
-    if data[nxt + 8] not in (MAGIC_V1, MAGIC_V2):
-        return False
-    (t0,) = struct.unpack_from(">Q", data, j)
-    (t1,) = struct.unpack_from(">Q", data, nxt)
-    return abs(t1 - t0) < _PLAUSIBLE_TS_JUMP_US
-
-
-def _msg_id(data: bytes, i: int) -> int:
-    """Return the message id of the frame at ``i``."""
-    if data[i] == MAGIC_V1:
-        return data[i + 5]
-    return data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-
-
-class TlogScan:
-    """The wanted messages of a tlog, decoded, with counts of what was skipped."""
-
-    def __init__(self) -> None:
-        self.messages: list[tuple[int, Any]] = []  # (receive time µs, decoded message)
-        self.frames_total = 0
-        self.bad_crc = 0
-        self.garbage_runs = 0
-        self.garbage_bytes = 0
-        self.truncated_tail = 0  # bytes of an incomplete last record
-        self.unknown_ids = 0  # frames of message ids outside the dialect (skipped, not corrupt)
-
-    @property
-    def frames_skipped(self) -> int:
-        """Return the number of corrupt frames and garbage runs skipped."""
-        return self.bad_crc + self.garbage_runs
-
-
-def scan_tlog(data: bytes) -> TlogScan:
-    """Return the decoded wanted messages of tlog bytes (see the module docstring)."""
-    from pymavlink.dialects.v20 import ardupilotmega as mavlink  # common + ArduPilot, v1 + v2
-
-    mav = mavlink.MAVLink(None)
-    mav.robust_parsing = True
-    known = frozenset(mavlink.mavlink_map)
-    scan = TlogScan()
-    n = len(data)
-    i = 0
-    last_ts: int | None = None
-    unpack_ts = struct.Struct(">Q").unpack_from
-
-    def plausible(j: int) -> bool:
-        if j + 8 + 3 > n or data[j + 8] not in (MAGIC_V1, MAGIC_V2):
-            return False
-        (ts,) = unpack_ts(data, j)
-        if last_ts is not None:
-            return abs(ts - last_ts) < _PLAUSIBLE_TS_JUMP_US
-        # No time reference yet (start of file, or a file that starts mid-record): confirm by
-        # the next record, which must also start with a magic and a close time stamp.
-        return record_pair_at(data, j)
-
-    while i + 8 < n:
-        flen = _frame_length(data, i + 8) if i + 8 + 3 <= n else 0
-        if flen == 0 or not plausible(i):
-            # Garbage: resynchronise on the next record that looks like one.
-            j = i + 1
-            while j + 8 < n and not plausible(j):
-                j += 1
-            scan.garbage_runs += 1
-            scan.garbage_bytes += j - i
-            i = j
-            continue
-        end = i + 8 + flen
-        if end > n:
-            scan.truncated_tail = n - i
-            break
-        (ts,) = unpack_ts(data, i)
-        scan.frames_total += 1
-        mid = _msg_id(data, i + 8)
-        if mid not in known:
-            scan.unknown_ids += 1  # another dialect's message: not corrupt, just not ours
-        else:
-            # Every known frame is CRC-checked (decoded), so corrupt frames are counted even
-            # when they are of a type replay does not use.
-            try:
-                msg = mav.decode(bytearray(data[i + 8 : end]))
-            except Exception:  # pymavlink raises MAVError / struct.error on corrupt frames
-                scan.bad_crc += 1
-                # A wrong length byte also fails the CRC: go on at the end of the frame only
-                # if a record starts there, else resynchronise from the next byte.
-                if end + 8 < n and plausible(end):
-                    last_ts = ts
-                    i = end
-                else:
-                    i += 1
-                continue
-            if mid in _WANTED:
-                scan.messages.append((ts, msg))
-        last_ts = ts
-        i = end
-    return scan
 
 
 def _autopilot_sysid(scan: TlogScan) -> int | None:
@@ -349,7 +226,7 @@ def read_tlog(path: str | Path, cfg: SeriesConfig | None = None) -> FlightSeries
     data = p.read_bytes()
     if not data:
         raise LogFormatError(f"{p}: the file is empty")
-    scan = scan_tlog(data)
+    scan = scan_tlog(data, WANTED_MESSAGES)
     if not scan.messages:
         if scan.frames_total == 0:
             raise LogFormatError(

@@ -16,11 +16,10 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.frames import quat_from_euler
-from pmpc_offboard.link import codec
+from pmpc_offboard.link import codec, message_ids
 from pmpc_offboard.link.codec import (
     Attitude,
     AttitudeQuaternion,
@@ -38,9 +37,9 @@ FloatArray = NDArray[np.float64]
 log = logging.getLogger(__name__)
 
 #: Telemetry the daemon needs, by MAVLink message id.
-LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
-ATTITUDE_QUATERNION = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
-EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+LOCAL_POSITION_NED = message_ids.LOCAL_POSITION_NED
+ATTITUDE_QUATERNION = message_ids.ATTITUDE_QUATERNION
+EXTENDED_SYS_STATE = message_ids.EXTENDED_SYS_STATE
 
 
 #: Resends of a flight command without an ACK (8 attempts, 0.5 s apart). Commands are

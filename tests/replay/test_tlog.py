@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import struct
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +10,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from pmpc_offboard.algorithm.layout import EULER, POS
 from pmpc_offboard.errors import LogFormatError
+from pmpc_offboard.link.tlog_io import scan_tlog, tlog_record
 from pmpc_offboard.replay import read_log
-from pmpc_offboard.replay.tlog import read_tlog, scan_tlog
+from pmpc_offboard.replay.tlog import read_tlog
 from tests.replay.conftest import DRONEKIT_TLOG, Truth
 
 
@@ -48,7 +48,7 @@ def test_dronekit_tlog_has_no_input_so_fit_is_unavailable(dronekit) -> None:  # 
 
 
 def _record(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message, t_us: int) -> bytes:
-    return struct.pack(">Q", t_us) + msg.pack(mav)
+    return tlog_record(t_us, msg.pack(mav))
 
 
 def write_tlog(
