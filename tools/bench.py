@@ -1,4 +1,4 @@
-"""Run the issue #8 benchmarks: ``python tools/bench.py --out DIR [--quick] [--only ITEM,...]``.
+"""Run the benchmark suite: ``python tools/bench.py --out DIR [--quick] [--only ITEM,...]``.
 
 Thin wrapper of ``pmpc-offboard bench`` (``pmpc_offboard.bench.cli``); writes DIR/bench.json and
 DIR/bench.md.

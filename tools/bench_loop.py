@@ -3,7 +3,7 @@
     python tools/bench_loop.py --rates 50 100 --duration 40 --controller both
 
 The simulator runs as a separate real-time process (paper scenario), the learner trains in
-parallel. Targets (issue #5): p99 < 10 ms and misses < 0.5 % at 50 Hz on a 2-core machine.
+parallel. Targets: p99 < 10 ms and misses < 0.5 % at 50 Hz on a 2-core machine.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import logging
 import os
 from pathlib import Path
 
-from pmpc_offboard.service.bench import run
+from pmpc_offboard.bench.loop import run
 
 
 def main() -> int:

@@ -8,7 +8,6 @@ the benchmark code runs, not its numbers). Every result carries the machine and 
 
 from __future__ import annotations
 
-import importlib
 import json
 import logging
 import math
@@ -26,8 +25,6 @@ from pmpc_offboard.errors import ConfigError
 _LOG = logging.getLogger(__name__)
 
 ITEMS: Final = ("step_time", "tracking", "learning", "loop", "scaling")
-#: The daemon's loop benchmark (item 4): ``run(rates_hz, duration_s, step_in_thread)``.
-_LOOP_BENCH: Final = ("pmpc_offboard.service.bench", "run")
 
 Progress = Callable[[str, float], None]
 
@@ -109,7 +106,7 @@ def _scaling(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], st
 
 
 def loop_markdown(rows: Sequence[dict[str, Any]]) -> str:
-    """Return item 4 (``service.bench`` results, one per rate) as a markdown table."""
+    """Return item 4 (``bench.loop`` results, one per rate) as a markdown table."""
     lines = ["| rate (Hz) | ticks | tick latency p50 / p99 / max (ms) | MPC step p50 / p99 (ms) "
              "| deadline misses | steps over budget | learner updates "
              "| RMSE full / post-change / post-disturbance (m) | outcome |",
@@ -135,16 +132,13 @@ def loop_markdown(rows: Sequence[dict[str, Any]]) -> str:
 
 
 def _loop(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], str]:
-    try:
-        mod = importlib.import_module(_LOOP_BENCH[0])
-    except ImportError:
-        note = f"not run: the daemon's loop benchmark ({_LOOP_BENCH[0]}) is not available"
-        return {"skipped": note}, note + "\n"
+    from pmpc_offboard.bench.loop import run as run_loop  # imports the daemon: only when run
+
     rates = [50.0] if quick else [50.0, 100.0]
     duration_s = 1.0 if quick else 15.0
     if progress is not None:
         progress("loop (real time)", 0.0)
-    rows = list(getattr(mod, _LOOP_BENCH[1])(rates, duration_s, True))
+    rows = list(run_loop(rates, duration_s, True))
     if progress is not None:
         progress("loop (real time)", 1.0)
     text = ("Real-time loopback: the simulator in its own process (paper scenario, its clock "
@@ -222,7 +216,7 @@ def run_suite(
         sections.append(f"## {_TITLES[name]}\n\n{text}\n_wall time {clock() - t0:.1f} s_\n")
     result["wall_time_s"]["total"] = clock() - t_all
     md = [
-        "# pmpc-offboard benchmarks (issue #8)",
+        "# pmpc-offboard benchmarks",
         "",
         f"Machine: {machine_line(info)}",
         f"Mode: {'quick (CI: checks the code runs; numbers not meaningful)' if quick else 'full'};"

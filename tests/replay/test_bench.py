@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from pmpc_offboard.replay.bench import measure_read
+from pmpc_offboard.bench.replay_speed import measure_read
 from tests.replay.conftest import BROWNOUT_ULG, MOTOR_FAILURE_ULG
 
 

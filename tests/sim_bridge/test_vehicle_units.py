@@ -190,7 +190,7 @@ def test_impairments_are_seeded_and_do_what_they_say() -> None:
 
 @pytest.mark.timeout(30)
 async def test_bench_measures_real_time_pacing_and_cpu() -> None:
-    from sim_bridge.bench import run_bench
+    from pmpc_offboard.bench.vehicle import run_bench
 
     r = await run_bench(duration_s=1.0, speed=1.0)
     assert r.sim_speed == pytest.approx(1.0, rel=0.1)

@@ -1,12 +1,14 @@
-"""Replay throughput: how much faster than the flight a log is read and resampled (issue #6)."""
+"""Replay throughput benchmark: how much faster than its flight a log is read, resampled, fitted."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from pmpc_offboard.errors import LogFormatError
 from pmpc_offboard.replay.detect import read_log
 from pmpc_offboard.replay.fit import FitConfig, replay_fit
 
@@ -80,3 +82,44 @@ def measure_fit(path: str | Path, cfg: FitConfig | None = None, rate_hz: float =
         learned_nstep_error=float(res.summary["learned_nstep_error"]),
         nominal_nstep_error=float(res.summary["nominal_nstep_error"]),
     )
+
+
+#: [x real time] the replay reading target: a log is read and resampled this much faster than
+#: the flight it covers
+READ_SPEEDUP_TARGET = 20.0
+
+
+def replay_bench(
+    logs: Sequence[str | Path],
+    rate_hz: float = 50.0,
+    repeats: int = 3,
+    fit: bool = False,
+    emit: Callable[[str], None] = lambda line: None,
+) -> tuple[list[ReadTiming], list[FitTiming], bool]:
+    """Time reading (and with ``fit`` the replay fit of) every log; emit the tables as text.
+
+    Returns (read timings, fit timings, every read at least :data:`READ_SPEEDUP_TARGET` x real
+    time). A log that cannot be fitted (``LogFormatError``) gets a ``skipped`` row.
+    """
+    rows = [measure_read(p, rate_hz, repeats) for p in logs]
+    emit(f"{'log':34s} {'fmt':5s} {'flight s':>9s} {'air s':>7s} {'wall s':>7s} {'x real':>8s}")
+    for r in rows:
+        name = Path(r.path).name[:34]
+        emit(
+            f"{name:34s} {r.format:5s} {r.flight_s:9.1f} {r.airborne_s:7.1f} {r.wall_s:7.3f}"
+            f" {r.speedup:8.0f}"
+        )
+    fits: list[FitTiming] = []
+    if fit:
+        emit(f"\n{'fit':34s} {'flight s':>9s} {'wall s':>7s} {'x real':>7s} {'learned m':>10s}"
+             f" {'nominal m':>10s}")
+        for p in logs:
+            try:
+                f = measure_fit(p, rate_hz=rate_hz)
+            except LogFormatError as exc:
+                emit(f"{Path(p).name[:34]:34s} skipped: {str(exc)[-60:]}")
+                continue
+            fits.append(f)
+            emit(f"{Path(p).name[:34]:34s} {f.flight_s:9.1f} {f.wall_s:7.2f} {f.speedup:7.1f}"
+                 f" {f.learned_nstep_error:10.4f} {f.nominal_nstep_error:10.4f}")
+    return rows, fits, all(r.speedup >= READ_SPEEDUP_TARGET for r in rows)

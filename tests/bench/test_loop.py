@@ -1,4 +1,4 @@
-"""The loop benchmark (issue #5 "Measure"): a separate real-time simulator process, the daemon.
+"""The loop benchmark: a separate real-time simulator process, the daemon flying it over UDP.
 
 Real time on a shared machine: only the shape of the result and a sane flight are checked, never
 the timing figures (those are the benchmark's output, README "Performance").
@@ -11,7 +11,7 @@ import math
 
 import pytest
 
-from pmpc_offboard.service.bench import bench_loop
+from pmpc_offboard.bench.loop import bench_loop
 
 
 @pytest.mark.slow

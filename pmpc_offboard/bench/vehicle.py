@@ -1,10 +1,10 @@
-"""Benchmarks of the simulated vehicle (``tools/bench_vehicle.py``): CPU use and steps per second.
+"""Benchmark of the simulated vehicle (``tools/bench_vehicle.py``): CPU use and steps per second.
 
-Not part of the flight path. :func:`run_bench` starts a :class:`SimVehicle` with two UDP links,
-each feeding a counting sink (a blocking socket read in a thread, so a busy event loop cannot
-make the sink lose datagrams), and measures the process CPU time over wall time (the sinks' share
-is small: they only count). In lockstep the offboard link is a pymavlink client that answers each
-LOCAL_POSITION_NED with one setpoint.
+:func:`run_bench` starts a ``sim_bridge.vehicle.SimVehicle`` with two UDP links, each feeding a
+counting sink (a blocking socket read in a thread, so a busy event loop cannot make the sink lose
+datagrams), and measures the process CPU time over wall time (the sinks' share is small: they
+only count). In lockstep the offboard link is the simulator's test client
+(``sim_bridge.client.MavClient``), which answers each LOCAL_POSITION_NED with one setpoint.
 """
 
 from __future__ import annotations
@@ -15,15 +15,17 @@ import math
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import Any
 
-from pymavlink.dialects.v20 import common as mavlink
+from pmpc_offboard.link import codec
+from sim_bridge import streams as sid
+from sim_bridge.client import MavClient
+from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
-from . import streams as sid
-from .client import MavClient
-from .vehicle import LinkConfig, SimVehicle, VehicleConfig
-
+#: MAV_CMD_SET_MESSAGE_INTERVAL
+SET_MESSAGE_INTERVAL = 511
 #: Streams raised on both links for the benchmark (Hz): 50–100 Hz telemetry as a controller asks.
 BENCH_RATES_HZ = {
     sid.ATTITUDE: 100.0,
@@ -97,13 +99,11 @@ class _Sink:
             self.sock.close()
 
 
-def _rate_commands(mav: mavlink.MAVLink) -> list[bytes]:
-    out = []
-    for msg_id, hz in BENCH_RATES_HZ.items():
-        msg = mav.command_long_encode(1, 1, 511, 0, msg_id, 1e6 / hz, *[math.nan] * 5)
-        out.append(bytes(msg.pack(mav)))
-        mav.seq = (mav.seq + 1) % 256
-    return out
+def _rate_commands(client: MavClient) -> list[bytes]:
+    """Return SET_MESSAGE_INTERVAL commands for :data:`BENCH_RATES_HZ`, packed by ``client``."""
+    return [client.pack(codec.command_long(SET_MESSAGE_INTERVAL, (msg_id, 1e6 / hz,
+                                                                  *[math.nan] * 5)))
+            for msg_id, hz in BENCH_RATES_HZ.items()]
 
 
 async def run_bench(
@@ -126,10 +126,10 @@ async def run_bench(
                     await asyncio.sleep(0.01)
                 for sink in (sink_a, sink_b) if not lockstep else (sink_b,):
                     assert sink.remote is not None
-                    for data in _rate_commands(client.mav):
+                    for data in _rate_commands(client):
                         sink.sock.sendto(data, sink.remote)
                 if lockstep:
-                    for data in _rate_commands(client.mav):
+                    for data in _rate_commands(client):
                         client.send_bytes(data)
                 await asyncio.sleep(0.2)
                 sim0, steps0 = vehicle.simulation.t_s, vehicle.stats.physics_steps
@@ -137,9 +137,7 @@ async def run_bench(
                 rx0 = client.rx_datagrams + sink_a.count + sink_b.count
                 cpu0, wall0 = time.process_time(), time.perf_counter()
                 if lockstep:
-                    sp = client.mav.set_attitude_target_encode(
-                        0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.0
-                    )
+                    sp = codec.attitude_target_msg((1.0, 0.0, 0.0, 0.0), 0.0, time_boot_ms=0)
                     end = wall0 + duration_s
                     while time.perf_counter() < end:
                         client.drain()
@@ -160,3 +158,25 @@ async def run_bench(
                     telemetry_msgs_per_s=rx / wall,
                     physics_steps_per_cpu_s=steps / max(cpu, 1e-9),
                 )
+
+
+def run_vehicle_benchmarks(
+    duration_s: float,
+    speeds: Sequence[float],
+    lockstep: bool = True,
+    emit: Callable[[str], None] = lambda line: None,
+) -> list[BenchResult]:
+    """Run :func:`run_bench` at each of ``speeds`` and then (``lockstep``) in lockstep.
+
+    Each run gets its own event loop; ``emit`` receives each result's :meth:`BenchResult.line`
+    as soon as the run ends.
+    """
+    runs: list[dict[str, Any]] = [{"speed": float(s)} for s in speeds]
+    if lockstep:
+        runs.append({"lockstep": True})
+    out = []
+    for kw in runs:
+        r = asyncio.run(run_bench(duration_s, **kw))
+        emit(r.line())
+        out.append(r)
+    return out
