@@ -4,6 +4,7 @@
 gives the (S_{k-1}, U_{k-1}, S_k) pairs of eq. (7) as Alg. 3 would have stored them online.
 """
 
+from pmpc_offboard.replay.build import build_series
 from pmpc_offboard.replay.detect import detect_format, read_log
 from pmpc_offboard.replay.timeseries import (
     MODES,
@@ -12,7 +13,6 @@ from pmpc_offboard.replay.timeseries import (
     RawLog,
     Segment,
     SeriesConfig,
-    build_series,
 )
 
 __all__ = [

@@ -20,10 +20,10 @@ Two CSV shapes are read:
    Rows that do not parse (a line cut by a crash, wrong number of fields) are skipped and counted.
    The project's controller log (``u_sent_0..3`` columns) is not resampled when its ticks are
    one control period apart: its recorded tick times are the time base and its rows the
-   state as recorded (``timeseries.tick_grid``), so a replay sees exactly the transitions the
+   state as recorded (``ticks.tick_grid``), so a replay sees exactly the transitions the
    live experience pool stored; its ``input_delay_s`` column (real-time flights: when each
    row's input took effect) makes them the delayed transitions the pool stored
-   (``timeseries.tick_transitions``).
+   (``ticks.tick_transitions``).
 
 2. **PX4 per-topic CSVs** as written by ``ulog2csv`` (pyulog) and Flight Review:
    ``<log>_<topic>_<instance>.csv`` with ``timestamp`` [µs] and the topic's field names; they go
@@ -40,12 +40,12 @@ from pathlib import Path
 import numpy as np
 
 from pmpc_offboard.errors import LogFormatError
+from pmpc_offboard.replay.build import build_series
 from pmpc_offboard.replay.timeseries import (
     Channel,
     FlightSeries,
     RawLog,
     SeriesConfig,
-    build_series,
 )
 from pmpc_offboard.replay.ulog import topics_to_raw
 
@@ -229,7 +229,7 @@ def table_to_raw(
     u_sent = ch("u_sent")
     if u_sent is not None:
         # our controller log: one row per control tick; on the control grid its tick times
-        # are the time base as recorded (timeseries.tick_grid), so replayed transitions are
+        # are the time base as recorded (ticks.tick_grid), so replayed transitions are
         # the rows the live experience pool stored, bit for bit
         raw.tick_t_s = t
         if kinds is not None and len(kinds) == t.shape[0]:
@@ -238,7 +238,7 @@ def table_to_raw(
         d_col = cols.get("input_delay_s")
         if d_col is not None:
             # the delay with which each row's u_sent acted (real-time flights): the replay
-            # rebuilds the pool's delayed transitions from it (timeseries.tick_transitions)
+            # rebuilds the pool's delayed transitions from it (ticks.tick_transitions)
             raw.input_delay_s = Channel(t, vals[:, d_col], f"{Path(source).name}:input_delay_s")
     offb = _group(cols, "offboard")
     if u_sent is not None and offb is not None:

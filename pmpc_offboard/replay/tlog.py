@@ -24,12 +24,12 @@ import numpy as np
 
 from pmpc_offboard.errors import LogFormatError
 from pmpc_offboard.link.tlog_io import TlogScan, scan_tlog
+from pmpc_offboard.replay.build import build_series
 from pmpc_offboard.replay.timeseries import (
     Channel,
     FlightSeries,
     RawLog,
     SeriesConfig,
-    build_series,
     euler_from_quat_array,
 )
 

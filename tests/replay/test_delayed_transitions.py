@@ -3,7 +3,7 @@
 With an input delay d_k (``controller.csv``'s ``input_delay_s``) ``ParallelMPC.step`` stores
 (interp(S_{k-2}, S_{k-1}, alpha_{k-2}), U_{k-2}, interp(S_{k-1}, S_k, alpha_{k-1})) at tick k
 (Alg. 3 steps 7-12 at the instants the inputs took effect). The reader rebuilds exactly those
-from the rows (``timeseries.tick_transitions``, sharing ``parallel_mpc.interpolate_state``).
+from the rows (``ticks.tick_transitions``, sharing ``parallel_mpc.interpolate_state``).
 """
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ from pmpc_offboard.algorithm.references import Hover
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.replay import read_log
 from pmpc_offboard.replay.fit import FitConfig, replay_fit
-from pmpc_offboard.replay.timeseries import TIME_BASE_TICKS, tick_transitions
+from pmpc_offboard.replay.ticks import tick_transitions
+from pmpc_offboard.replay.timeseries import TIME_BASE_TICKS
 from pmpc_offboard.service.recorder import COLUMNS, ControllerLog, TickRecord
 
 DT = 0.02

@@ -14,11 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from pmpc_offboard.replay import read_log
-from pmpc_offboard.replay.timeseries import (
-    TIME_BASE_RESAMPLED,
-    TIME_BASE_TICKS,
-    tick_grid,
-)
+from pmpc_offboard.replay.ticks import tick_grid
+from pmpc_offboard.replay.timeseries import TIME_BASE_RESAMPLED, TIME_BASE_TICKS
 from pmpc_offboard.service.recorder import ControllerLog, TickRecord
 
 DT = 0.02

@@ -8,11 +8,11 @@ import pytest
 from pmpc_offboard.algorithm.layout import EULER, EULER_RATES, POS, VEL
 from pmpc_offboard.errors import InputError, LogFormatError
 from pmpc_offboard.frames import euler_from_quat, euler_rates_from_body_rates
+from pmpc_offboard.replay.build import build_series
 from pmpc_offboard.replay.timeseries import (
     Channel,
     RawLog,
     SeriesConfig,
-    build_series,
     euler_from_quat_array,
     euler_rates_from_body_rates_array,
 )

@@ -10,7 +10,7 @@ import pytest
 from pmpc_offboard.algorithm.layout import EULER_RATES, Z_D
 from pmpc_offboard.errors import LogFormatError
 from pmpc_offboard.replay import read_log
-from pmpc_offboard.replay.timeseries import build_series
+from pmpc_offboard.replay.build import build_series
 from pmpc_offboard.replay.ulog import read_ulog, topics_to_raw, ulog_truncated_at
 from tests.replay.conftest import BROWNOUT_ULG, MOTOR_FAILURE_ULG, SAMPLE_ULG
 
