@@ -12,7 +12,8 @@ import pytest
 
 from pmpc_offboard.algorithm.layout import POS
 from pmpc_offboard.algorithm.predictive_control import MPCStatus
-from pmpc_offboard.reliability.faults import FaultWindow, InProcessCase, run_inprocess_case
+from pmpc_offboard.reliability.faults.cases import InProcessCase, run_inprocess_case
+from pmpc_offboard.reliability.faults.clock import FaultWindow
 
 WINDOW = (FaultWindow(2.0, 2.6),)
 #: a fit every 10 ticks: the gate must drop a bad model within one training period (+1 tick)

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.predictive_control import MPCStatus
-from pmpc_offboard.reliability.faults import (
+from pmpc_offboard.reliability.faults.cases import (
     SLOW_BUDGET_S,
     SLOW_DELAY_S,
-    FaultWindow,
     InProcessCase,
-    QPFault,
     run_inprocess_case,
 )
+from pmpc_offboard.reliability.faults.clock import FaultWindow
+from pmpc_offboard.reliability.faults.qp import QPFault
 
 #: control period of the in-process runs [s] (50 Hz)
 PERIOD_S = 0.02
