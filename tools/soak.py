@@ -32,11 +32,8 @@ import math
 import sys
 import time
 
-from pmpc_offboard.reliability.faults import (
-    format_fault_table,
-    run_inprocess_case,
-    standard_cases,
-)
+from pmpc_offboard.reliability.faults.cases import run_inprocess_case, standard_cases
+from pmpc_offboard.reliability.faults.outcome import format_fault_table
 from pmpc_offboard.reliability.soak import SoakConfig, format_soak, run_soak
 
 
@@ -100,12 +97,12 @@ def main(argv: list[str] | None = None) -> int:
         from pathlib import Path
 
         from pmpc_offboard.errors import ConfigError
-        from pmpc_offboard.reliability.restarts import (
-            RestartSoakConfig,
+        from pmpc_offboard.reliability.restarts.report import (
             format_restart_row,
             format_restart_table,
-            run_restart_soak,
         )
+        from pmpc_offboard.reliability.restarts.runner import run_restart_soak
+        from pmpc_offboard.reliability.restarts.scenario import RestartSoakConfig
 
         try:
             rcfgs = [RestartSoakConfig(restarts=a.restarts, kind=kind.strip(), seed=a.seed,

@@ -19,22 +19,19 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import ConfigError
-from pmpc_offboard.reliability.restarts import (
+from pmpc_offboard.reliability.restarts.analysis import analyse_record
+from pmpc_offboard.reliability.restarts.command_tap import CommandTap
+from pmpc_offboard.reliability.restarts.flight_logs import check_flight_dir
+from pmpc_offboard.reliability.restarts.records import RestartRecord, RestartSoakReport, Sample
+from pmpc_offboard.reliability.restarts.report import format_restart_row, format_restart_table
+from pmpc_offboard.reliability.restarts.runner import run_restart_soak
+from pmpc_offboard.reliability.restarts.scenario import (
     ALREADY_ARMED,
     CMD_ARM_DISARM,
     CMD_TAKEOFF,
-    CommandTap,
     RestartKind,
-    RestartRecord,
     RestartSoakConfig,
-    RestartSoakReport,
-    Sample,
-    _analyse,
-    check_flight_dir,
     daemon_config_toml,
-    format_restart_row,
-    format_restart_table,
-    run_restart_soak,
 )
 from pmpc_offboard.service.recorder import COLUMNS
 
@@ -178,8 +175,8 @@ def _resume_run(tmp: Path, commands: list[tuple[float, int, float]], *,
 def test_a_clean_resumed_daemon_passes_and_an_arm_or_takeoff_is_flagged(tmp_path):
     # GIVEN a resumed daemon that only asked for streams and OFFBOARD (176)
     run, rec = _resume_run(tmp_path / "a", [(0.1, 511, 32.0), (1.0, 176, 129.0)])
-    _analyse(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
-             resume_expected=True)
+    analyse_record(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
+                   resume_expected=True)
     # THEN every expectation held; the switch moved the vehicle by 10 mm only
     assert rec.ok, rec.problems
     assert rec.offboard_entries == 1 and rec.arm_commands == 0
@@ -187,13 +184,13 @@ def test_a_clean_resumed_daemon_passes_and_an_arm_or_takeoff_is_flagged(tmp_path
     assert rec.failsafe == "offboard_loss"
     # GIVEN the same, but no failsafe after the kill (only the previous daemon's at the spawn)
     run, rec = _resume_run(tmp_path / "c", [(1.0, 176, 129.0)], failsafe_after_kill=False)
-    _analyse(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
-             resume_expected=True)
+    analyse_record(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
+                   resume_expected=True)
     assert "no offboard-loss failsafe after the kill" in rec.problems
     # GIVEN one that re-armed the airborne vehicle and sent a take-off
     run, rec = _resume_run(tmp_path / "b", [(0.5, CMD_ARM_DISARM, 1.0), (0.6, CMD_TAKEOFF, 0.0)])
-    _analyse(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
-             resume_expected=True)
+    analyse_record(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
+                   resume_expected=True)
     # THEN both are problems and the arm counts as an arm while armed
     text = "; ".join(rec.problems)
     assert "ARM command" in text and "take-off" in text and rec.arms_while_armed == 1
