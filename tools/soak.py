@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""Long reliability runs of issue #7: in-process fault suite, >= 100,000-frame loopback soak,
-repeated daemon restarts against one flying vehicle.
+"""Long reliability runs: in-process fault suite, >= 100,000-frame loopback soak, repeated
+daemon restarts against one flying vehicle.
 
     python tools/soak.py                       # everything (about 15-17 min on a laptop)
     python tools/soak.py --frames 100000 --rate 2000 --signed
@@ -21,20 +21,25 @@ must take the holding vehicle back (OFFBOARD, track again) without a second arm;
 lands (~13 s per daemon).
 
 Exit status 0 only if every run survived (no crash, no non-finite setpoint, no data lost).
+Thin over ``pmpc_offboard.reliability.suite``.
 """
 
 from __future__ import annotations
 
 import argparse
-import asyncio
 import logging
-import math
 import sys
-import time
+from pathlib import Path
 
-from pmpc_offboard.reliability.faults.cases import run_inprocess_case, standard_cases
-from pmpc_offboard.reliability.faults.outcome import format_fault_table
-from pmpc_offboard.reliability.soak import SoakConfig, format_soak, run_soak
+from pmpc_offboard.errors import ConfigError
+from pmpc_offboard.reliability.faults.cases import standard_cases
+from pmpc_offboard.reliability.soak import SoakConfig
+from pmpc_offboard.reliability.suite import (
+    fault_section,
+    fuzz_section,
+    link_fault_section,
+    restart_section,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,71 +67,20 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     ok = True
     if not a.skip_faults:
-        t0 = time.perf_counter()
-        outcomes = []
-        clean: dict[bool, float] = {}
-        for case in standard_cases(a.duration):
-            res = run_inprocess_case(case, clean.get(case.learning, math.nan))
-            if case.target == "none" and case.name.startswith("clean"):
-                clean[case.learning] = res.outcome.rmse_m
-            outcomes.append(res.outcome)
-            ok &= res.outcome.non_finite_setpoints == 0
-        print(f"in-process faults ({time.perf_counter() - t0:.0f} s):")
-        print("\n".join(format_fault_table(outcomes)))
-        print()
+        ok &= fault_section(standard_cases(a.duration), emit=print)
     if a.link_faults:
-        import tempfile
-        from pathlib import Path
-
-        from pmpc_offboard.reliability.daemon_faults import (
-            format_link_table,
-            run_link_fault,
-            standard_link_cases,
-        )
-
-        link_out = []
-        with tempfile.TemporaryDirectory() as tmp:
-            for i, lcase in enumerate(standard_link_cases(3.0)):
-                link_out.append(asyncio.run(run_link_fault(lcase, Path(tmp) / str(i))))
-        print("daemon link faults (3 s hover track; RMSE against the clean run):")
-        print("\n".join(format_link_table(link_out)))
-        print()
-        ok &= all(o.arm_events == 1 and o.offboard_entries == 1 and o.landed_disarmed
-                  for o in link_out)
+        ok &= link_fault_section(3.0, emit=print)
     if a.restarts > 0:
-        from pathlib import Path
-
-        from pmpc_offboard.errors import ConfigError
-        from pmpc_offboard.reliability.restarts.report import (
-            format_restart_row,
-            format_restart_table,
-        )
-        from pmpc_offboard.reliability.restarts.runner import run_restart_soak
-        from pmpc_offboard.reliability.restarts.scenario import RestartSoakConfig
-
         try:
-            rcfgs = [RestartSoakConfig(restarts=a.restarts, kind=kind.strip(), seed=a.seed,
-                                       scenario=a.restart_scenario)
-                     for kind in a.restart_kinds.split(",") if kind.strip()]
+            ok &= restart_section(a.restarts, a.restart_kinds.split(","), seed=a.seed,
+                                  scenario=a.restart_scenario,
+                                  out_dir=Path(a.restart_out) if a.restart_out else None,
+                                  emit=print)
         except ConfigError as exc:
             p.error(str(exc))
-        rows = []
-        for rcfg in rcfgs:
-            kind = str(rcfg.kind)
-            rdir = Path(a.restart_out) / kind if a.restart_out else None
-            rrep = asyncio.run(run_restart_soak(rcfg, rdir))
-            print("\n".join(format_restart_table(rrep)))
-            print()
-            rows.append(format_restart_row(rrep))
-            ok &= rrep.ok
-        print("daemon restart soak:")
-        print("\n".join(rows))
-        print()
     if not a.skip_soak:
-        rep = asyncio.run(run_soak(SoakConfig(frames=a.frames, rate_hz=a.rate, signed=a.signed,
-                                              seed=a.seed)))
-        print("\n".join(format_soak(rep)))
-        ok &= rep.survived
+        ok &= fuzz_section(SoakConfig(frames=a.frames, rate_hz=a.rate, signed=a.signed,
+                                      seed=a.seed), emit=print)
     print("\nRESULT:", "all survived" if ok else "FAILURES")
     return 0 if ok else 1
 
