@@ -1,1 +1,4 @@
-"""link layer of pmpc-offboard (see DESIGN.md)."""
+"""The MAVLink edge: transport, signing, codec, PX4 client, tlog records and unchecked test frames.
+
+With the simulator's own MAVLink front end, the only code that imports pymavlink.
+"""

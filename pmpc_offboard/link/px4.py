@@ -1,4 +1,4 @@
-"""The PX4 side of the MAVLink conversation (PX4_MAVLINK.md): heartbeat, streams, commands.
+"""The PX4 side of the MAVLink conversation: heartbeat, streams, commands (docs/px4-protocol.md).
 
 :class:`Px4Client` talks to one autopilot (``target_sysid``, component 1) over a
 :class:`~pmpc_offboard.link.transport.MavlinkLink`:
@@ -13,8 +13,9 @@
 - asks for stream rates (SET_MESSAGE_INTERVAL) and checks they arrive.
 
 Nothing starts in the constructor: the caller schedules :meth:`Px4Client.run` in its own
-``asyncio.TaskGroup`` (STYLE.md, anyio row), so no task leaks. The offboard control loop that
-feeds these setpoints implements the paper's Alg. 3 (Sec. 3.4) one layer up, in ``service/``.
+``asyncio.TaskGroup`` (structured concurrency: the group owns every task), so no task leaks.
+The offboard control loop that feeds these setpoints implements the paper's Alg. 3 (Sec. 3.4)
+one layer up, in ``service/``.
 """
 
 from __future__ import annotations
@@ -34,14 +35,12 @@ from pmpc_offboard.errors import InputError, VehicleError
 from pmpc_offboard.link import codec
 from pmpc_offboard.link.codec import (
     PX4_MODES,
-    CommandAck,
-    Heartbeat,
     Px4AutoSubMode,
     Px4MainMode,
-    Telemetry,
     px4_custom_mode,
     px4_mode_name,
 )
+from pmpc_offboard.link.decoding import CommandAck, Heartbeat, Telemetry, decode
 from pmpc_offboard.link.transport import DropReason, LinkClosed, MavlinkLink
 
 __all__ = [
@@ -311,7 +310,7 @@ class Px4Client:
             q.put_nowait(msg)
         now = self.now_s()
         self._arrivals[int(msg.get_msgId())].append(now)
-        dec = codec.decode(msg)
+        dec = decode(msg)
         if dec.reason is not None:
             self.link.stats.count_drop(dec.reason)
             _log.debug("dropped %s: %s (%s)", msg.get_type(), dec.reason, dec.field)
@@ -532,7 +531,7 @@ class Px4Client:
                                           (base, float(main), float(sub)), **kw)
 
     async def set_mode_offboard(self, **kw: Any) -> CommandResult:
-        """Switch to OFFBOARD (the setpoint stream must already run, PX4_MAVLINK.md)."""
+        """Switch to OFFBOARD (the setpoint stream must already run: docs/px4-protocol.md)."""
         return await self.set_mode("OFFBOARD", **kw)
 
     async def set_mode_hold(self, **kw: Any) -> CommandResult:

@@ -1,4 +1,4 @@
-"""Link faults through the daemon (issue #7 item 2): ``fly()`` over an :class:`ImpairedRelay`.
+"""Link faults through the daemon: ``fly()`` over an :class:`ImpairedRelay`, judged per impairment.
 
 :func:`run_link_fault` flies the built-in simulator (real time, so an outage is an outage of
 vehicle time too) through the relay, optionally starts an outage ``outage_at_s`` after the
@@ -159,7 +159,7 @@ async def run_link_fault(case: LinkFaultCase, out_dir: Path) -> LinkFaultOutcome
 
 
 def standard_link_cases(duration_s: float = 4.0) -> list[LinkFaultCase]:
-    """Return issue #7 item 2's impairments (plus the clean reference first)."""
+    """Return the standard impairments (loss, latency, reordering, outages), the clean run first."""
     return [
         LinkFaultCase("clean", duration_s=duration_s),
         LinkFaultCase("loss_10pct", LinkImpairment(loss=0.10), duration_s=duration_s),

@@ -1,4 +1,4 @@
-"""An impairing UDP relay between the simulator and the daemon (issue #7 item 2).
+"""An impairing UDP relay between the simulator and the daemon: loss, latency, reordering, outages.
 
 ``fly(..., sim_hooks=SimHooks(relay=relay.start))`` makes the built-in simulator send to the
 relay, which forwards to the daemon's port (and the daemon's replies back) through a seeded

@@ -1,4 +1,4 @@
-"""Loopback soak: a flying controller/vehicle pair under a flood of fuzzed frames (issue #7).
+"""Loopback soak: a flying controller/vehicle pair under a flood of fuzzed frames.
 
 :func:`run_soak` starts the built-in simulator (``sim_bridge.vehicle.SimVehicle``, hovering
 in AUTO.LOITER), connects a ``pmpc_offboard.link`` client over loopback UDP, engages OFFBOARD
@@ -34,7 +34,7 @@ import numpy as np
 from pmpc_offboard import frames
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.link import codec, message_ids
-from pmpc_offboard.link.codec import AttitudeQuaternion, LocalPosition
+from pmpc_offboard.link.decoding import AttitudeQuaternion, LocalPosition
 from pmpc_offboard.link.px4 import Px4Client
 from pmpc_offboard.link.reader import FrameReader
 from pmpc_offboard.link.transport import SigningConfig, open_link
@@ -59,7 +59,7 @@ class SoakConfig:
 
     #: bad datagrams in total (both ends together)
     frames: int = 100_000
-    #: [datagrams/s] total fuzz rate (≥ 10 × the 50 Hz setpoint stream, issue #7: a flood)
+    #: [datagrams/s] total fuzz rate (≥ 10 × the 50 Hz setpoint stream: a flood)
     rate_hz: float = 5000.0
     #: [s] flight before the fuzzing starts (OFFBOARD engaged)
     settle_s: float = 1.0
@@ -122,7 +122,7 @@ class SoakReport:
 
     @property
     def survived(self) -> bool:
-        """Return True if the pair flew through it (issue #7's 'expected')."""
+        """Return True if the pair flew through it: alive, OFFBOARD, no bad setpoint, no loss."""
         return (
             self.vehicle_failure is None
             and self.mode_end == "OFFBOARD"
@@ -336,7 +336,7 @@ async def run_soak(config: SoakConfig | None = None) -> SoakReport:
 
 
 def format_soak(report: SoakReport) -> list[str]:
-    """Return the soak's table as text lines (issue #7 item 7)."""
+    """Return the soak's table as text lines."""
     cfg = report.config
     lines = [
         f"soak: {report.frames_fuzzed} bad datagrams at {cfg.rate_hz:.0f}/s "

@@ -79,9 +79,9 @@ def restart_section(restarts: int, kinds: Sequence[str], *, seed: int, scenario:
         format_restart_table,
     )
     from pmpc_offboard.reliability.restarts.runner import run_restart_soak
-    from pmpc_offboard.reliability.restarts.scenario import RestartSoakConfig
+    from pmpc_offboard.reliability.restarts.scenario import RestartSoakConfig, restart_kind
 
-    rcfgs = [RestartSoakConfig(restarts=restarts, kind=kind.strip(), seed=seed,
+    rcfgs = [RestartSoakConfig(restarts=restarts, kind=restart_kind(kind.strip()), seed=seed,
                                scenario=scenario)
              for kind in kinds if kind.strip()]
     rows = []

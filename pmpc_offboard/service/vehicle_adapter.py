@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.frames import quat_from_euler
 from pmpc_offboard.link import codec, message_ids
-from pmpc_offboard.link.codec import (
+from pmpc_offboard.link.decoding import (
     Attitude,
     AttitudeQuaternion,
     ExtendedSysState,

@@ -53,7 +53,7 @@ def test_a_failing_item_is_recorded_and_gives_exit_1(tmp_path: Path,
 
 
 def test_quick_suite_runs_every_in_process_item(tmp_path: Path) -> None:
-    # the CI check of issue #8: the benchmark code runs (numbers are not checked); the loop item
+    # the CI check of the suite: the benchmark code runs (numbers are not checked); the loop item
     # flies in real time (> 20 s) and is covered by the slow test below
     only = tuple(i for i in suite.ITEMS if i != "loop")
     result = suite.run_suite(tmp_path, quick=True, only=only)

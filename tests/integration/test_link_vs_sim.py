@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.link import codec
-from pmpc_offboard.link.codec import (
+from pmpc_offboard.link.decoding import (
     AttitudeQuaternion,
     ExtendedSysState,
     LocalPosition,

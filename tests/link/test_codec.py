@@ -13,8 +13,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.frames import quat_from_euler
 from pmpc_offboard.link import codec
-from pmpc_offboard.link.codec import (
-    PX4_MODES,
+from pmpc_offboard.link.codec import PX4_MODES, TorqueScale, px4_custom_mode, px4_mode_name
+from pmpc_offboard.link.decoding import (
     Attitude,
     AttitudeQuaternion,
     AttitudeSetpoint,
@@ -27,11 +27,9 @@ from pmpc_offboard.link.codec import (
     PositionSetpoint,
     StatusText,
     SysStatus,
-    TorqueScale,
     TorqueSetpoint,
     decode,
-    px4_custom_mode,
-    px4_mode_name,
+    decode_torque_target,
 )
 from pmpc_offboard.link.transport import DropReason
 
@@ -232,7 +230,7 @@ def test_position_target_builds_the_mavsdk_type_masks() -> None:
 def test_torque_target_round_trips_the_papers_u(u1, u2, u3, u4) -> None:
     scale = TorqueScale()
     msg = codec.actuator_target_msg([u1, u2, u3, u4], scale, time_usec=123)
-    sp = codec.decode_torque_target(wire(msg), scale)
+    sp = decode_torque_target(wire(msg), scale)
     assert isinstance(sp, TorqueSetpoint)
     assert sp.u_torque == pytest.approx((u1, u2, u3, u4), abs=1e-5)
     assert sp.t_s == pytest.approx(123e-6)

@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import InputError, VehicleError
 from pmpc_offboard.link import codec
-from pmpc_offboard.link.codec import Heartbeat, LocalPosition
+from pmpc_offboard.link.decoding import Heartbeat, LocalPosition
 from pmpc_offboard.link.px4 import (
     CommandFailed,
     MavCmd,

@@ -1,4 +1,4 @@
-"""Issue #7 items 3 and 5 at the daemon: a stalled step and a full disk in the control loop.
+"""Faults at the daemon: a stalled step and a full disk in the control loop.
 
 The control loop runs against a 50 Hz wall-clocked telemetry source (as PX4 streams it).
 """

@@ -1,4 +1,4 @@
-"""Issue #7 item 4: a poisoned pool and a diverging network; the gate and the fallbacks hold.
+"""A poisoned pool and a diverging network: the gate and the fallbacks hold.
 
 The runs learn online (Alg. 3, first fit after 1 s, a fit every 0.2 s) on a vehicle carrying a
 30 % payload the nominal model does not know. The gate margin is permissive (3) so that a learned

@@ -1,4 +1,4 @@
-"""Issue #7 item 2: the daemon flies the built-in simulator through an impaired UDP link.
+"""Link faults: the daemon flies the built-in simulator through an impaired UDP link.
 
 Each flight is a real ``fly()`` (take-off, 3 s hover track, landing) in real time through
 :class:`ImpairedRelay`; the simulator's offboard-loss action is LAND. The table of all

@@ -1,4 +1,4 @@
-"""Issue #7 item 5: SIGKILL of the daemon mid-flight (a separate process), then a restart.
+"""SIGKILL of the daemon mid-flight (a separate process), then a restart.
 
 The vehicle is a ``SimVehicle`` in this process; the daemon is ``python -m
 pmpc_offboard.service --connect udpin://127.0.0.1:P --confirm-real-vehicle``. After the kill

@@ -1,4 +1,4 @@
-"""Issue #7 leftover: repeated daemon restarts against one flying vehicle.
+"""Repeated daemon restarts against one flying vehicle (the restart soak).
 
 Short CI versions of ``tools/soak.py --restarts K``: the SIGKILL soak with K = 3 runs by
 default (about 25 s wall), the graceful one (a whole take-off and landing per daemon, about

@@ -1,4 +1,4 @@
-"""Issue #7 items 1 and 6, short CI versions: a flying pair under a 10x flood of bad frames.
+"""Fuzzed-frame soak, short CI versions: a flying pair under a 10x flood of bad frames.
 
 The long version (>= 100,000 bad frames) is ``tools/soak.py``.
 """

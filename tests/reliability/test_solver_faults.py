@@ -1,4 +1,4 @@
-"""Issue #7 item 3: injected QP faults and over-budget solves fall back within the same tick."""
+"""Injected QP faults and over-budget solves fall back within the same tick."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue #6: a real-time flight's log replays the delayed transitions its live pool stored.
+"""A real-time flight's log replays the delayed transitions its live pool stored.
 
 With an input delay d_k (``controller.csv``'s ``input_delay_s``) ``ParallelMPC.step`` stores
 (interp(S_{k-2}, S_{k-1}, alpha_{k-2}), U_{k-2}, interp(S_{k-1}, S_k, alpha_{k-1})) at tick k

@@ -1,4 +1,4 @@
-"""Our own controller log replays on its recorded ticks, bit for bit (issue #6 item 2).
+"""Our own controller log replays on its recorded ticks, bit for bit.
 
 The recorder writes floats with ``repr`` (round trip); when the ticks are one control period
 apart the reader uses them as the time base as recorded, so the transitions it derives are the

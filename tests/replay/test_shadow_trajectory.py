@@ -1,4 +1,4 @@
-"""``replay LOG --mode shadow --trajectory NAME`` on a real PX4 log (issue #6, shadow item)."""
+"""``replay LOG --mode shadow --trajectory NAME`` on a real PX4 log."""
 
 from __future__ import annotations
 

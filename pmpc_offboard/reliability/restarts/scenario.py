@@ -103,7 +103,7 @@ class RestartSoakConfig:
     phase_timeout_s: float = 60.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "kind", _kind(self.kind))
+        object.__setattr__(self, "kind", restart_kind(self.kind))
         if not (isinstance(self.restarts, int) and 1 <= self.restarts <= 1000):
             raise ConfigError(f"restarts must be an int in [1, 1000], got {self.restarts!r}")
         for name in ("offboard_s", "kill_window_s", "observe_s", "phase_timeout_s"):
@@ -126,7 +126,8 @@ class RestartSoakConfig:
                               f"got {self.offboard_loss_action!r}")
 
 
-def _kind(v: Any) -> RestartKind:
+def restart_kind(v: Any) -> RestartKind:
+    """Return ``v`` as a :class:`RestartKind` (ConfigError naming the kinds if it is none)."""
     try:
         return RestartKind(v)
     except ValueError as exc:
