@@ -1,4 +1,4 @@
-"""``pmpc-offboard bench``: the issue #8 benchmarks (thin over ``bench.suite.run_suite``)."""
+"""``pmpc-offboard bench``: the benchmark suite, side by side (thin over ``suite.run_suite``)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 HELP = """\
-Run the benchmarks of issue #8 on this machine, side by side in one process, and write
+Run the benchmark suite on this machine, side by side in one process, and write
 DIR/bench.json and DIR/bench.md (the table the README quotes). Items: step_time (MPC step per
 solver: Clarabel, OSQP, CasADi+IPOPT NMPC), tracking (PMPC vs baselines on the same plant),
 learning (artificial-system variants after a dynamics change), loop (daemon tick latency),
@@ -20,8 +20,9 @@ EXIT_ITEM_FAILED = 1
 
 def register(subparsers: Any) -> None:
     """Add the ``bench`` subcommand to an ``argparse`` subparsers object."""
-    p = subparsers.add_parser("bench", help="run the benchmarks (issue #8)", description=HELP,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = subparsers.add_parser(
+        "bench", help="run the benchmark suite (solvers, tracking, learning, loop, scaling)",
+        description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("out/bench"), metavar="DIR",
                    help="output directory (default out/bench)")
     p.add_argument("--quick", action="store_true",

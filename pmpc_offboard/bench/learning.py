@@ -1,4 +1,4 @@
-"""Issue #8 item 3: how fast each artificial-system variant re-learns the dynamics after a change.
+"""Suite item 3 (learning): how fast each learner variant re-learns the dynamics after a change.
 
 Data: one closed-loop flight of the nominal MPC (5 % wrong parameters, like the paper's
 baseline) in the simulator through the lead's harness, with a scenario that changes the dynamics
@@ -61,7 +61,7 @@ PAPER_CHANGE_ONLY: Final[Mapping[str, Any]] = {
 
 
 def default_variants() -> dict[str, LearnerConfig]:
-    """Return the artificial-system variants compared (DESIGN.md "where the paper is silent")."""
+    """Return the artificial-system variants compared (docs/design.md, "Learner variants")."""
     return {
         "paper_gd_state": LearnerConfig.paper(),
         "lstsq_state": LearnerConfig(method="lstsq", target="state"),

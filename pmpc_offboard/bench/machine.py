@@ -1,4 +1,4 @@
-"""The machine and the versions every benchmark figure is measured on (issue #8)."""
+"""The machine and the versions every benchmark figure is measured on."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue #8 item 1: MPC step time per solver interface and horizon, over a real closed-loop flight.
+"""Suite item 1 (step_time): MPC step time per solver and horizon, over a real closed-loop flight.
 
 One flight per horizon N: the product (LTV-MPC, one persistent Clarabel solver updated in place)
 flies the simulator (``sim_bridge``: plant at 1 kHz, PX4-like autopilot, the chosen scenario)
@@ -210,7 +210,7 @@ def run_step_time_benchmark(
 
     ``result['horizons'][str(N)][solver]`` holds the percentiles, ``solved_fraction``,
     ``ratio_p50`` / ``ratio_p99`` (solver time / product time) and ``paired_ratio_median`` (median
-    over ticks of the per-tick ratio, robust to load changes); ``result['targets']`` the issue's
+    over ticks of the per-tick ratio, robust to load changes); ``result['targets']`` the
     targets (product ≥ 10× faster than the NMPC at N = 20, product p99 ≤ 10 ms).
     """
     cfg = config if config is not None else StepTimeConfig()

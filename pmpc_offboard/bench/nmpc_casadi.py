@@ -1,4 +1,4 @@
-"""CasADi + IPOPT multiple-shooting nonlinear MPC: the baseline of issue #8 (what do-mpc users run).
+"""CasADi + IPOPT multiple-shooting nonlinear MPC: the benchmarks' baseline (what do-mpc users run).
 
 Same problem as :class:`pmpc_offboard.algorithm.predictive_control.LinearTimeVaryingMPC` (paper
 eq. 19–25, Alg. 2), but the model is not linearised: the nominal model's equations (eq. 1 for the

@@ -1,4 +1,4 @@
-"""Issue #8 item 5: how MPC step time and learner cost grow with N, pool size 𝒩 and network width.
+"""Suite item 5 (scaling): how MPC step time and learner cost grow with N, pool size 𝒩, width.
 
 - MPC step time (linearise + build + solve, Clarabel, the product) against the horizon N, on the
   nominal model and on a learned model (lstsq, delta target) of each hidden width, flying the

@@ -1,4 +1,4 @@
-"""The issue #8 benchmark suite: run the items, write ``bench.json`` and ``bench.md``.
+"""The benchmark suite: run the items, write ``bench.json`` and ``bench.md``.
 
 Items (``--only`` names): ``step_time`` (1), ``tracking`` (2), ``learning`` (3), ``loop`` (4),
 ``scaling`` (5). ``quick=True`` runs each item on a tiny problem (seconds, for CI: it checks that

@@ -1,4 +1,4 @@
-"""Issue #8 item 2: tracking on the same plant, PMPC against the baselines and the CasADi NMPC.
+"""Suite item 2 (tracking): on the same plant, PMPC against the baselines and the CasADi NMPC.
 
 Every run goes through the lead's harness: controllers from ``experiment.reproduce``
 (``pmpc``, ``nominal_mpc``, ``oracle_mpc``, ``px4_cascade``, built with the same 5 %-wrong

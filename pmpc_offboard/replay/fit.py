@@ -49,7 +49,7 @@ class FitConfig:
     - ``eval_every``: errors are evaluated from the ticks of every ``eval_every``-th refit block
       (1 = every tick; larger is faster but samples few stretches of the flight);
     - ``warmup_transitions``: errors count once the pool has accepted this many (before that the
-      controller flies the nominal model, DESIGN.md);
+      controller flies the nominal model: a learned one is used only once it predicts better);
     - ``calibrate_nominal``: the nominal thrust map is scaled to the log's median airborne thrust;
     - ``learner``: residual target on that nominal, ridge 1e-2. Measured (20-step position error
       in m, brownout / motor-failure / SITL sample, prequential): nominal 0.046 / 0.128 / 0.146;
