@@ -7,10 +7,11 @@ period ``dt_s`` [s], the learner's configuration (``LearnerConfig`` fields), the
 parameters of eq. (1) a residual learner corrects (``QuadrotorParams`` fields), the learned
 model's version, the pool's first sequence number and the source it came from.
 
-No weights are stored: the learner is refitted on the pool when loaded (lstsq is a function of
-the pool, so the refit reproduces the saved model). ``replay --mode fit`` writes its final pool
-(``DIR/model.npz``), every flight its live pool at teardown (:data:`FLIGHT_CHECKPOINT`), and
-``fly --model`` / ``replay --mode shadow --model`` start from either.
+No weights are stored: the learner is refitted on the pool when loaded (a least-squares fit is a
+function of the pool, so with the default learner the refit reproduces the saved model).
+``replay --mode fit`` writes its final pool (``DIR/model.npz``), every flight its live pool at
+teardown (:data:`FLIGHT_CHECKPOINT`), and ``fly --model`` / ``replay --mode shadow --model``
+start from either. The format is described in docs/output-formats.md ("Model checkpoint").
 """
 
 from __future__ import annotations

@@ -1,6 +1,5 @@
 #!/usr/bin/env python3
-"""Long reliability runs: in-process fault suite, >= 100,000-frame loopback soak, repeated
-daemon restarts against one flying vehicle.
+"""Long reliability runs: fault table, link faults, restart soak and a fuzzed-frame loopback soak.
 
     python tools/soak.py                       # everything (about 15-17 min on a laptop)
     python tools/soak.py --frames 100000 --rate 2000 --signed
