@@ -118,11 +118,7 @@ def analyse_record(run: RunView, rec: RestartRecord, t1_s: float, t_stop_unix: f
             p.append("never tracked")
         _note_tracking_error(rec, rows, "")
         if rec.stopped_by == "terminated":
-            if rec.returncode != 0 or rec.outcome != "interrupted":
-                p.append(f"graceful stop ended with exit {rec.returncode}, outcome "
-                         f"{rec.outcome!r} ({rec.reason!r})")
-            if not rec.landed_disarmed_at_end:
-                p.append("not landed and disarmed after the graceful stop")
+            _check_graceful_stop(rec)
         if killed:
             _check_kill(cfg, rec, t_stop_unix)
 
@@ -134,6 +130,15 @@ def _note_tracking_error(rec: RestartRecord, rows: np.ndarray, when: str) -> Non
         rec.pos_error_max_m = float(rows.max())
     if not (math.isfinite(rec.pos_error_max_m) and rec.pos_error_max_m < MAX_RECOVERY_ERROR_M):
         rec.problems.append(f"tracking error {rec.pos_error_max_m:.2f} m{when}")
+
+
+def _check_graceful_stop(rec: RestartRecord) -> None:
+    """A SIGTERMed daemon: exit 0 with outcome ``interrupted``, the vehicle landed and disarmed."""
+    if rec.returncode != 0 or rec.outcome != "interrupted":
+        rec.problems.append(f"graceful stop ended with exit {rec.returncode}, outcome "
+                            f"{rec.outcome!r} ({rec.reason!r})")
+    if not rec.landed_disarmed_at_end:
+        rec.problems.append("not landed and disarmed after the graceful stop")
 
 
 def _check_kill(cfg: RestartSoakConfig, rec: RestartRecord, t_stop_unix: float) -> None:
@@ -182,11 +187,7 @@ def _analyse_resumed(run: RunView, rec: RestartRecord, win: list[Sample], rows: 
     if rec.stopped_by == "killed":
         _check_kill(run.cfg, rec, t_stop_unix)
     elif rec.stopped_by == "terminated":
-        if rec.returncode != 0 or rec.outcome != "interrupted":
-            p.append(f"graceful stop ended with exit {rec.returncode}, outcome "
-                     f"{rec.outcome!r} ({rec.reason!r})")
-        if not rec.landed_disarmed_at_end:
-            p.append("not landed and disarmed after the graceful stop")
+        _check_graceful_stop(rec)
     else:
         p.append(f"ended by itself ({rec.outcome!r}: {rec.reason!r}) instead of tracking on")
 
