@@ -1,4 +1,4 @@
-"""Issue #7 item 4: a poisoned pool and a diverging network; the gate and the fallbacks hold.
+"""A poisoned pool and a diverging network: the gate and the fallbacks hold.
 
 The runs learn online (Alg. 3, first fit after 1 s, a fit every 0.2 s) on a vehicle carrying a
 30 % payload the nominal model does not know. The gate margin is permissive (3) so that a learned
@@ -12,7 +12,8 @@ import pytest
 
 from pmpc_offboard.algorithm.layout import POS
 from pmpc_offboard.algorithm.predictive_control import MPCStatus
-from pmpc_offboard.reliability.faults import FaultWindow, InProcessCase, run_inprocess_case
+from pmpc_offboard.reliability.faults.cases import InProcessCase, run_inprocess_case
+from pmpc_offboard.reliability.faults.clock import FaultWindow
 
 WINDOW = (FaultWindow(2.0, 2.6),)
 #: a fit every 10 ticks: the gate must drop a bad model within one training period (+1 tick)
