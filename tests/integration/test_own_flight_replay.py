@@ -115,9 +115,10 @@ def realtime_flight(tmp_path_factory: pytest.TempPathFactory) -> FlightSummary:
     out = tmp_path_factory.mktemp("own_flight_rt")
     # a loaded machine may make steps late: that is part of what is replayed (held inputs,
     # broken chains), so the overrun abort is off and the flight need not end "ok". Without
-    # estimator noise: with it nearly every sample lies beyond RTI_TOLERANCE of the prediction
-    # and the step relinearises its first stage (measured under a load of 6.5 on 2 cores: 182
-    # refreshes and 226 of 300 steps over budget, leaving 50 transitions; 15 and 117 without)
+    # estimator noise (what is checked is the replay): with it most samples lie beyond
+    # RTI_TOLERANCE of the prediction and the step relinearises its first stage, which costs
+    # time (one flight under a load of 6.5 on 2 cores: 182 refreshes in 300 ticks, 50
+    # transitions left in the pool)
     res = asyncio.run(fly(_cfg(sim_time_mode="realtime", overrun_abort_fraction=2.0,
                                sim_sensor_noise="off"),
                           vehicle_uri=None, out_dir=out))
