@@ -14,7 +14,7 @@ from pmpc_offboard.experiment.reproduce import (
     _mpc_config,
     _new_sim,
     _reference,
-    run_experiment,
+    run_controller,
 )
 from pmpc_offboard.experiment.settings import plant_effects, with_limits, with_weights
 from sim_bridge.autopilot import AutopilotParams
@@ -83,14 +83,13 @@ def test_trajectory_params_from_the_file_or_the_flag(tmp_path):
         _cfg(["--trajectory-param", "2"])
 
 
-def test_the_papers_torque_setting_flies_on_the_paper_plant(tmp_path):
+def test_the_papers_torque_setting_flies_on_the_paper_plant():
     # GIVEN eq. (1) as the plant and the torque interface (the paper's setting, literally)
     cfg = ExperimentConfig(plant="paper", interface="torque", controllers=("oracle_mpc",),
-                           duration_s=6.0, scenario="nominal")
-    s = run_experiment(cfg, tmp_path)
-    m = s["controllers"]["oracle_mpc"]
+                           duration_s=5.6, scenario="nominal")
+    m = run_controller(cfg, "oracle_mpc").metrics
     # THEN the MPC on the plant's own model (eq. 1) converges onto the helix within 3 s and
-    # tracks it to the millimetre (measured: RMSE 0.3 mm over 5-15 s)
-    assert s["config"]["plant"] == "paper" and m["fallbacks"] == 0
+    # tracks it to the millimetre (measured over 15 s: RMSE 0.3 mm over 5-15 s)
+    assert m["fallbacks"] == 0 and not m["diverged"]
     assert m["convergence_time_s"] is not None and m["convergence_time_s"] < 3.5
     assert m["rmse_m"]["full"] < 0.01
