@@ -59,7 +59,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Final
 
 import numpy as np
@@ -220,6 +220,10 @@ class Airframe:
         return np.array([[d * ux, d * uy, -self.rotor_height_m] for ux, uy in _ROTOR_XY_UNIT])
 
 
+#: Names of ``Effects.named``: the full plant and the paper's eq. (1).
+PLANTS: Final = ("full", "paper")
+
+
 @dataclass(frozen=True)
 class Effects:
     """Which effects beyond eq. (1) the plant simulates (see the module docstring)."""
@@ -247,9 +251,29 @@ class Effects:
         )
 
     @classmethod
+    def paper(cls) -> Effects:
+        """Return eq. (1) in the air on the ground plane: the paper's plant, flyable end to end.
+
+        ``none()`` plus ``ground_contact``: the ground is a constraint (the vehicle rests on it
+        disarmed, take-off and landing work), not dynamics; in the air the derivative is eq. (1)
+        exactly. With the default ``Airframe`` the rotor speeds stay in the paper's
+        [110, 860] rad/s.
+        """
+        return replace(cls.none(), ground_contact=True)
+
+    @classmethod
     def all(cls) -> Effects:
         """Return every effect on (the realistic plant)."""
         return cls()
+
+    @classmethod
+    def named(cls, name: str) -> Effects:
+        """Return the plant called ``name`` (``PLANTS``): 'full' = all(), 'paper' = paper()."""
+        if name == "full":
+            return cls.all()
+        if name == "paper":
+            return cls.paper()
+        raise ConfigError(f"plant: unknown {name!r}; choose from {', '.join(PLANTS)}")
 
 
 @dataclass(frozen=True)

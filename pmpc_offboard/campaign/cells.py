@@ -36,7 +36,9 @@ CELL_SCHEMA: Final = "pmpc-offboard.campaign-cell/1"
 METRICS: Final[tuple[tuple[str, str, str], ...]] = (
     ("rmse_m.full", "RMSE full", "m"),
     ("rmse_m.pre_change", "RMSE pre-change", "m"),
+    ("rmse_m.change_transient", "RMSE change transient", "m"),
     ("rmse_m.post_change", "RMSE post-change", "m"),
+    ("rmse_m.disturbance_transient", "RMSE disturbance transient", "m"),
     ("rmse_m.post_disturbance", "RMSE post-disturbance", "m"),
     ("max_err_m", "max error", "m"),
     ("convergence_time_s", "convergence time", "s"),

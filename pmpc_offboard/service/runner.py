@@ -34,9 +34,18 @@ from typing import Any
 
 import numpy as np
 
-from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.artificial_system import (
+    LEARNER_PRESETS,
+    ArtificialSystem,
+    LearnerConfig,
+)
 from pmpc_offboard.algorithm.layout import Interface
-from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig, TrainingMode
+from pmpc_offboard.algorithm.parallel_mpc import (
+    ABLATIONS,
+    ParallelMPC,
+    PMPCConfig,
+    TrainingMode,
+)
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.checkpoint import FLIGHT_CHECKPOINT, save_flight_checkpoint
@@ -50,6 +59,7 @@ from pmpc_offboard.mission.path import Home
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.controller_process import ControllerProcess
 from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.flight_figures import tracking_figure
 from pmpc_offboard.service.mission_setup import (
     MISSION_TRAJECTORIES,
     MissionSetup,
@@ -187,12 +197,12 @@ def build_controller(
     parameters are ``cfg.vehicle`` (``QuadrotorParams`` fields; default the paper's airframe).
     On the simulator they are made ``cfg.sim_model_error_fraction`` off with ``cfg.seed``: the
     same construction as the in-process reproduction's ``pmpc`` controller, so the two compare.
-    The learner is ``LearnerConfig.product()`` unless ``cfg.pmpc["learner"]`` overrides fields.
+    The learner is ``LearnerConfig.product()`` unless ``cfg.pmpc["learner"]`` names another
+    preset or overrides fields (``LearnerConfig.from_table``).
     """
     dt = 1.0 / cfg.rate_hz
     nominal = build_nominal(cfg, model_params, is_simulator=is_simulator)
-    lcfg_table = {**vars(LearnerConfig.product()), **cfg.pmpc.get("learner", {})}
-    lcfg = dataclass_from_dict(LearnerConfig, lcfg_table, "pmpc.learner")
+    lcfg = LearnerConfig.from_table(cfg.pmpc.get("learner", {}), where="pmpc.learner")
     learner = ArtificialSystem(lcfg, interface=cfg.interface, dt_s=dt, nominal=nominal)
     pm = ParallelMPC(build_pmpc_config(cfg, is_simulator=is_simulator), nominal, learner, reference)
     if cfg.model_path:
@@ -442,6 +452,9 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "stale_hold_ticks": st.stale_hold_ticks,
         # lockstep: samples left unanswered because the simulator was a step ahead
         "lockstep_resyncs": st.lockstep_resyncs,
+        # safety events in time order (safety filter spans, stale holds, end of commanding...)
+        "events": flight.loop.events.as_list(),
+        "events_dropped": flight.loop.events.dropped,
         "resumed": report.resumed,
         "mission": flight.mission_info,
         "stale_limit_hit": report.stale_limit_hit,
@@ -456,7 +469,8 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         pos = np.array([r[1] for r in flight.loop.track_log])
         ref = np.array([r[2] for r in flight.loop.track_log])
         out.update(tracking_metrics(t, pos, ref, schedule))
-        out["figures"] = _figures(flight.out_dir, t, pos, ref, schedule)
+        fig = tracking_figure(flight.out_dir, t, pos, ref, schedule, out["events"])
+        out["figures"] = [fig] if fig else []
     else:
         out["rmse_m"] = {}
         out["figures"] = []
@@ -478,36 +492,6 @@ def _signing_summary(link: Any) -> dict[str, Any] | None:
     return None if state is None else state.summary()
 
 
-def _figures(out_dir: Path, t: np.ndarray, pos: np.ndarray, ref: np.ndarray,
-             schedule: PhaseSchedule) -> list[str]:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:  # pragma: no cover - matplotlib is a dependency
-        return []
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
-    axes[0].plot(ref[:, 1], ref[:, 0], "k--", label="reference")
-    axes[0].plot(pos[:, 1], pos[:, 0], "C0", label="vehicle")
-    axes[0].set_xlabel("east [m]")
-    axes[0].set_ylabel("north [m]")
-    axes[0].set_aspect("equal", adjustable="datalim")
-    axes[0].legend()
-    err = np.linalg.norm(pos - ref, axis=1)
-    axes[1].plot(t, err, "C0")
-    for ev in (schedule.change_t_s, schedule.disturbance_t_s):
-        if ev is not None:
-            axes[1].axvline(ev, color="r", ls=":")
-    axes[1].set_xlabel("trajectory time [s]")
-    axes[1].set_ylabel("position error [m]")
-    fig.tight_layout()
-    name = "tracking.png"
-    fig.savefig(out_dir / name, dpi=100)
-    plt.close(fig)
-    return [name]
-
-
 def _jsonable(v: Any) -> Any:
     if isinstance(v, dict):
         return {str(k): _jsonable(x) for k, x in v.items()}
@@ -525,7 +509,7 @@ async def _builtin_simulator(
     cfg: FlightConfig, daemon_port: int, hooks: SimHooks, signing: SigningConfig | None = None
 ) -> AsyncIterator[Any]:
     from sim_bridge.scenario import named_scenario
-    from sim_bridge.sim import Simulation
+    from sim_bridge.sim import SensorNoise, Simulation
     from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
     target = daemon_port
@@ -536,7 +520,9 @@ async def _builtin_simulator(
     links = [LinkConfig(f"udpout://127.0.0.1:{target}", "offboard", "onboard", sim_signing)]
     if hooks.gcs_port is not None:
         links.append(LinkConfig(f"udpout://127.0.0.1:{hooks.gcs_port}", "gcs", "normal"))
-    sim = Simulation(scenario=named_scenario(cfg.scenario, seed=cfg.seed), seed=cfg.seed)
+    noise = SensorNoise.preset(cfg.sim_sensor_noise, delay_s=cfg.sim_estimator_delay_s)
+    sim = Simulation(scenario=named_scenario(cfg.scenario, seed=cfg.seed), seed=cfg.seed,
+                     sensor_noise=noise)
     track_start = cfg.track_start_s if cfg.track_start_s is not None else 0.0
     sim.reset(None, scenario_start_s=track_start)
     lockstep = cfg.sim_time_mode == "lockstep"
@@ -686,6 +672,16 @@ def add_fly_arguments(p: Any) -> None:
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate (default 50 Hz)")
     p.add_argument("--scenario", help="built-in simulator scenario: paper (default), nominal, "
                                       "payload, rotor_loss, wind, battery")
+    p.add_argument("--learner", choices=list(LEARNER_PRESETS),
+                   help="the artificial system: product (default) or paper (eq. 6 state "
+                        "target, sigmoid features, gradient rule 10), or a benchmark variant")
+    p.add_argument("--ablate", metavar="LAYER,...",
+                   help=f"switch layers of the parallel MPC off: {','.join(ABLATIONS)} ('none': "
+                        "all on, the default)")
+    p.add_argument("--sensor-noise", choices=["px4", "off"],
+                   help="built-in simulator only: noise of the state estimate it reports, px4 "
+                        "(default: white noise of 1 sigma 2 cm, 5 cm/s, 0.5 deg, 0.02 rad/s, "
+                        "as SITL and real vehicles have) or off (the exact state)")
     p.add_argument("--out", default="flight", metavar="DIR",
                    help="output directory: summary.json, controller.csv, figures")
     p.add_argument("--console", action=argparse.BooleanOptionalAction, default=None,
@@ -720,6 +716,10 @@ def build_arg_parser() -> Any:
 def run_from_args(args: Any) -> FlightSummary:
     """Fly what parsed ``fly`` arguments describe (SIGINT/SIGTERM land); return the summary."""
     cfg = config_from_args(args)
+    # the learner and MPC tables are read when the flight is built: refuse bad ones before
+    # anything starts (ConfigError -> exit 2)
+    build_pmpc_config(cfg, is_simulator=args.connect is None)
+    LearnerConfig.from_table(cfg.pmpc.get("learner", {}), where="pmpc.learner")
     console = args.console if args.console is not None else sys.stderr.isatty()
     signing: SigningConfig | None = None
     key_file = getattr(args, "signing_key", None)
@@ -739,8 +739,18 @@ def config_from_args(args: Any) -> FlightConfig:
 
         doc = load_toml(args.config)
         base = FlightConfig.from_dict(doc.get("fly", doc))
+    pmpc = dict(base.pmpc)
+    if getattr(args, "learner", None):
+        learner = pmpc.get("learner")
+        pmpc["learner"] = ({**learner, "preset": args.learner} if isinstance(learner, dict)
+                           else args.learner)
+    if getattr(args, "ablate", None) is not None:
+        text = str(args.ablate).strip()
+        pmpc["ablate"] = ([] if text.lower() in ("", "none")
+                          else [n.strip() for n in text.split(",") if n.strip()])
     return flight_config_from_args(
         base,
+        pmpc=pmpc if pmpc != base.pmpc else None,
         trajectory=args.trajectory,
         plan_path=getattr(args, "plan", None),
         duration_s=args.duration,
@@ -750,6 +760,7 @@ def config_from_args(args: Any) -> FlightConfig:
         confirm_real_vehicle=True if args.confirm_real_vehicle else None,
         model_path=getattr(args, "model", None),
         resume_airborne=True if getattr(args, "resume_airborne", None) else None,
+        sim_sensor_noise=getattr(args, "sensor_noise", None),
     )
 
 

@@ -79,6 +79,102 @@ def test_cli_reports_bad_usage_with_exit_code_2(tmp_path, capsys):
     assert "controllers" in capsys.readouterr().err
 
 
+def _cfg(argv):
+    from pmpc_offboard.cli import build_parser
+    from pmpc_offboard.commands.reproduce import config_from_args
+
+    return config_from_args(build_parser().parse_args(["reproduce", *argv]))
+
+
+def test_toml_values_are_used_unless_a_flag_is_given(tmp_path):
+    # GIVEN an [experiment] table that sets every field the flags also set
+    toml = tmp_path / "exp.toml"
+    toml.write_text(
+        '[experiment]\nscenario = "nominal"\ntrajectory = "circle"\ninterface = "torque"\n'
+        'horizon = 12\nseed = 3\nduration_s = 7.0\ncontrollers = ["nominal_mpc"]\n')
+    # WHEN no flag is given THEN the file's values are used, not the CLI's defaults
+    cfg = _cfg(["--config", str(toml)])
+    assert (cfg.scenario, cfg.trajectory, cfg.interface.value, cfg.horizon, cfg.seed,
+            cfg.duration_s, cfg.controllers) == (
+        "nominal", "circle", "torque", 12, 3, 7.0, ("nominal_mpc",))
+    # WHEN flags are given THEN they win, field by field, and the rest still comes from the file
+    cfg = _cfg(["--config", str(toml), "--seed", "5", "--trajectory", "helix",
+                "--controllers", "pmpc,nominal_mpc"])
+    assert (cfg.seed, cfg.trajectory, cfg.controllers) == (5, "helix", ("pmpc", "nominal_mpc"))
+    assert (cfg.scenario, cfg.interface.value, cfg.horizon, cfg.duration_s) == (
+        "nominal", "torque", 12, 7.0)
+    # WHEN neither THEN ExperimentConfig's defaults (the paper's Sec. 4)
+    assert _cfg([]) == ExperimentConfig()
+
+
+def test_quick_keeps_the_files_values_it_does_not_set(tmp_path):
+    toml = tmp_path / "exp.toml"
+    toml.write_text('[experiment]\nseed = 4\nfrozen_training_s = 3.0\n')
+    cfg = _cfg(["--config", str(toml), "--quick"])
+    assert (cfg.seed, cfg.frozen_training_s, cfg.duration_s) == (4, 3.0, 16.0)
+    assert cfg.controllers == ("pmpc", "nominal_mpc")
+    assert _cfg(["--quick", "--duration", "9", "--controllers", "oracle_mpc"]).duration_s == 9.0
+
+
+def test_unknown_toml_key_is_a_config_error_naming_it(tmp_path):
+    toml = tmp_path / "exp.toml"
+    toml.write_text('[experiment]\nhorizn = 12\n')
+    with pytest.raises(ConfigError, match=r"experiment\.horizn"):
+        _cfg(["--config", str(toml)])
+
+
+def test_controllers_see_the_estimate_and_metrics_use_the_true_state():
+    from pmpc_offboard.algorithm.layout import Interface
+    from pmpc_offboard.algorithm.references import Hover
+    from pmpc_offboard.experiment.closed_loop import Command, run_closed_loop, start_in_offboard
+    from sim_bridge.sim import SensorNoise, Simulation
+
+    cfg = ExperimentConfig(sensor_noise="px4", estimator_delay_s=0.01)
+    assert cfg.noise() == SensorNoise.px4(delay_s=0.01)
+    sim = Simulation(seed=0, sensor_noise=cfg.noise())
+    start_in_offboard(sim, (0.0, 0.0, -1.0))
+    seen = []
+
+    class Spy:
+        name = "spy"
+
+        def step(self, t_s, state, sim_):
+            seen.append((state.copy(), sim_.estimate, sim_.state[:12]))
+            return Command(u=np.array([0.327, 0.0, 0.0, 0.0]))
+
+    rec = run_closed_loop(sim, Spy(), Hover((0.0, 0.0, -1.0)), Interface.ATTITUDE, 0.5)
+    assert all(np.array_equal(s, est) for s, est, _ in seen)
+    assert all(not np.array_equal(s, true) for s, _, true in seen)
+    np.testing.assert_array_equal(rec.state, np.array([true for _, _, true in seen]))
+    with pytest.raises(ConfigError, match="unknown preset"):
+        ExperimentConfig(sensor_noise="gps")
+
+
+def test_learner_and_ablate_come_from_flags_or_toml(tmp_path):
+    from pmpc_offboard.algorithm.artificial_system import LearnerConfig
+    from pmpc_offboard.algorithm.parallel_mpc import ModelSelection
+    from pmpc_offboard.experiment.reproduce import _new_sim, _reference, build_controllers
+    from sim_bridge.scenario import named_scenario
+
+    toml = tmp_path / "exp.toml"
+    toml.write_text('[experiment]\nablate = ["watchdog"]\nlearner = { preset = "rls" }\n')
+    cfg = _cfg(["--config", str(toml)])
+    assert cfg.ablate == ("watchdog",) and cfg.learner == LearnerConfig.preset("rls")
+    cfg = _cfg(["--config", str(toml), "--learner", "paper", "--ablate", "gate,trust_region"])
+    assert cfg.ablate == ("gate", "trust_region") and cfg.learner == LearnerConfig.paper()
+    assert _cfg(["--ablate", "none"]).ablate == ()
+    # THEN the pmpc controller is built with them
+    cfg = ExperimentConfig(controllers=("pmpc",), ablate=("gate", "watchdog"), learner="paper")
+    (ctl,) = build_controllers(cfg, _reference(cfg), _new_sim(cfg, named_scenario("paper")))
+    assert ctl.pmpc.config.ablate == frozenset({"gate", "watchdog"})
+    assert ctl.pmpc.config.model_selection is ModelSelection.GATE
+    assert ctl.pmpc.learner.config == LearnerConfig.paper()
+    with pytest.raises(ConfigError, match="unknown layer"):
+        ExperimentConfig(ablate=("gatee",))
+    with pytest.raises(ConfigError, match="unknown preset"):
+        ExperimentConfig(learner="best")
+
+
 def test_scenario_tables_and_overrides_build_the_run_scenario():
     from pmpc_offboard.experiment.reproduce import scenario_label, scenario_of
     from sim_bridge.scenario import Impulse
