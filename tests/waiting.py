@@ -1,0 +1,53 @@
+"""Wait for a condition with a timeout, so a slow machine makes a test slower, never red.
+
+``wait_until`` (blocking) and ``until`` (asyncio) poll ``predicate`` until it is true and raise
+``AssertionError`` naming what was awaited once ``timeout_s`` has passed. Use them instead of
+"send, sleep, assert": the wait ends as soon as the event happened, and the timeout is generous
+because only a broken product ever reaches it. ``until`` measures its deadline on the running
+loop's clock, so it works unchanged under :class:`tests.virtual_time.VirtualTimeLoop`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+
+#: [s] default timeout: far beyond any healthy wait, short enough to fail a broken test quickly.
+TIMEOUT_S = 20.0
+#: [s] default polling period.
+POLL_S = 0.005
+
+
+def _message(what: str | None, predicate: Callable[[], object], timeout_s: float) -> str:
+    name = what or getattr(predicate, "__name__", "the condition")
+    return f"timed out after {timeout_s:g} s waiting for {name}"
+
+
+def wait_until(
+    predicate: Callable[[], object],
+    timeout_s: float = TIMEOUT_S,
+    what: str | None = None,
+    poll_s: float = POLL_S,
+) -> None:
+    """Block until ``predicate()`` is true; AssertionError after ``timeout_s`` [s] of wall time."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(_message(what, predicate, timeout_s))
+        time.sleep(poll_s)
+
+
+async def until(
+    predicate: Callable[[], object],
+    timeout_s: float = TIMEOUT_S,
+    what: str | None = None,
+    poll_s: float = POLL_S,
+) -> None:
+    """Wait until ``predicate()`` is true; AssertionError after ``timeout_s`` [s] of loop time."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while not predicate():  # noqa: ASYNC110 (the products offer no event for most conditions)
+        if loop.time() > deadline:
+            raise AssertionError(_message(what, predicate, timeout_s))
+        await asyncio.sleep(poll_s)
