@@ -324,29 +324,35 @@ def _bench_flight(sim: Simulation, duration_s: float) -> None:
 
 
 def run_benchmark(
-    duration_s: float = 60.0, scenario: str = "nominal", seed: int = 0
+    duration_s: float = 60.0,
+    scenario: str = "nominal",
+    seed: int = 0,
+    *,
+    wall_clock: Callable[[], float] = time.perf_counter,
+    cpu_clock: Callable[[], float] = time.process_time,
 ) -> BenchReport:
     """Return the measured speed of simulating ``duration_s`` [s] of offboard flight in-process.
 
     The flight starts hovering and follows a circle of position setpoints in OFFBOARD; physics
     at 1 kHz (RK4, ``Effects.all()``) plus the full autopilot every step. A second,
     instrumented run splits the CPU time between ``autopilot.update`` and the plant step.
+    ``wall_clock`` and ``cpu_clock`` [s] are injectable (a test's fake clocks).
     """
     d = float(duration_s)
     if not (math.isfinite(d) and 0.0 < d <= 3600.0):
         raise ConfigError(f"duration_s: {duration_s!r} must be in (0, 3600] s")
     sim = Simulation(scenario=named_scenario(scenario, seed=seed), seed=seed)
     sim.reset(in_air=True)
-    w0, c0 = time.perf_counter(), time.process_time()
+    w0, c0 = wall_clock(), cpu_clock()
     _bench_flight(sim, d)
-    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    wall, cpu = wall_clock() - w0, cpu_clock() - c0
     steps = round(d / sim.physics_dt_s)
     # instrumented run: a shorter flight, timing the two halves of each step
     sim2 = Simulation(scenario=named_scenario(scenario, seed=seed), seed=seed)
     sim2.reset(in_air=True)
     acc = {"ap": 0.0, "plant": 0.0}
     ap_update, plant_step = sim2.autopilot.update, sim2.plant.step
-    clock = time.process_time
+    clock = cpu_clock
 
     def timed_update(*a: Any) -> Any:
         t0 = clock()

@@ -9,7 +9,7 @@ work (the selector is polled before the clock moves).
 ``run_in_executor`` runs the function inline, on the loop's thread, and completes its future
 after the virtual compute time the function declared with :func:`spend` (0 if none): a "step
 that takes 100 ms" is ``spend(0.1)``, not ``time.sleep(0.1)``. A busy wait (polling the clock
-with zero timeouts) sees 1 ms pass per 10,000 loop iterations, so it ends as it would in real
+with zero timeouts) sees 1 ms pass per 100 loop iterations, so it ends as it would in real
 time. Code under test must read the
 loop's clock (``clock=loop.time``, ``asyncio.get_running_loop().time()``), never
 ``time.monotonic``.
@@ -31,12 +31,12 @@ T = TypeVar("T")
 
 #: A busy wait (a task polling the clock with zero timeouts) would never see virtual time move:
 #: after this many loop iterations in a row without a wait, the clock moves ``_BUSY_QUANTUM_S``.
-_BUSY_ITERATIONS = 10_000
+_BUSY_ITERATIONS = 100
 _BUSY_QUANTUM_S = 1e-3
 
 
 class _FastForwardSelector(selectors.DefaultSelector):
-    """Poll the real selector; when nothing is ready, advance the loop's clock instead of blocking."""
+    """Poll the real selector; when nothing is ready, move the loop's clock instead of blocking."""
 
     def __init__(self) -> None:
         super().__init__()

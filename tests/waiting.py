@@ -47,7 +47,7 @@ async def until(
     """Wait until ``predicate()`` is true; AssertionError after ``timeout_s`` [s] of loop time."""
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout_s
-    while not predicate():  # noqa: ASYNC110 (the products offer no event for most conditions)
+    while not predicate():
         if loop.time() > deadline:
             raise AssertionError(_message(what, predicate, timeout_s))
         await asyncio.sleep(poll_s)

@@ -38,6 +38,8 @@ class LinkFaultCase:
     outage_at_s: float = 1.0
     #: [s] track length
     duration_s: float = 4.0
+    #: [Hz] control rate of the daemon
+    rate_hz: float = 50.0
     trajectory: str = "hover"
     #: learn online (the product default); False flies the nominal MPC, so the learner's
     #: flight-to-flight variance does not mask the link's effect on tracking
@@ -83,6 +85,7 @@ def _flight_config(case: LinkFaultCase) -> Any:
 
     params: dict[str, Any] = {"pos_ned_m": (0.0, 0.0, -1.0)} if case.trajectory == "hover" else {}
     return FlightConfig(
+        rate_hz=case.rate_hz,
         trajectory=case.trajectory,
         trajectory_params=params,
         duration_s=case.duration_s,

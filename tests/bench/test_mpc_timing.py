@@ -56,6 +56,24 @@ def test_short_flight_times_every_solver_on_the_same_ticks() -> None:
     for name in solvers[1:]:
         # shadows solve the same problem: their first inputs agree with the product's
         assert per[name]["u0_diff_to_product_p50"] < 0.05
-    assert "product_p99_le_10ms" not in r["targets"] or r["targets"]  # N=20 absent here
+    # N = 20 was not flown: no target is judged
+    assert r["targets"] == {"note": "N = 20 not measured"}
     table = markdown(r)
     assert table.count("\n") == 2 + len(solvers)
+
+
+@pytest.mark.parametrize(("ms_per_reading", "ok"), [(0.1, True), (11.0, False)])
+def test_the_p99_target_is_judged_on_the_product_at_n20(ms_per_reading: float, ok: bool) -> None:
+    # GIVEN a fake clock advancing ``ms_per_reading`` per reading: a timed solve lasts a whole
+    # number of readings, well under 10 ms at 0.1 ms each, over 10 ms at 11 ms each
+    ticks = itertools.count()
+    cfg = StepTimeConfig(horizons=(20,), duration_s=0.1, solvers=(PRODUCT,))
+    r = run_step_time_benchmark(cfg, clock=lambda: next(ticks) * ms_per_reading * 1e-3)
+    # THEN the target reports the product's p99 at N = 20 and judges it against 10 ms
+    prod = r["horizons"]["20"][PRODUCT]
+    readings = prod["p99_ms"] / ms_per_reading
+    assert prod["steps"] == 5 and readings >= 1.0 and readings == pytest.approx(round(readings))
+    target = r["targets"]["product_p99_le_10ms"]
+    assert target == {"measured_ms": prod["p99_ms"], "target_ms": 10.0, "ok": ok}
+    # AND without the NMPC flown there is no speed-up target to judge
+    assert set(r["targets"]) == {"product_p99_le_10ms"}

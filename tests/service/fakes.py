@@ -1,10 +1,14 @@
-"""Small fakes for the service tests: a PX4-like vehicle in-process and a controller."""
+"""Small fakes for the service tests: a PX4-like vehicle in-process and a controller.
+
+The fake vehicle reads the running loop's clock (``loop.time()``), so the tests run it on a
+virtual clock (tests/virtual_time.py) and get the same flight on an idle and on a busy machine.
+"""
 
 from __future__ import annotations
 
 import asyncio
 import math
-import time
+import random
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,6 +67,11 @@ class FakeVehicle:
     It publishes telemetry into the assembler/status every ``dt_s`` of vehicle time, takes
     commands like ``Px4Client`` (raising VehicleError on denial), applies offboard setpoints as a
     point mass and runs the offboard-loss failsafe (COM_OF_LOSS_T) to AUTO_LOITER.
+
+    The link can be impaired both ways: ``link_loss`` drops each telemetry sample and each
+    setpoint with that probability (seeded ``rng``), ``link_cut`` (vehicle time) drops all of
+    them (heartbeats included); ``telemetry_cut`` drops telemetry only. Dropped setpoints never
+    reach the vehicle.
     """
 
     assembler: StateAssembler
@@ -80,6 +89,12 @@ class FakeVehicle:
     sent: list[Sent] = field(default_factory=list)
     commands: list[str] = field(default_factory=list)
     telemetry_cut: tuple[float, float] | None = None
+    link_cut: tuple[float, float] | None = None
+    link_loss: float = 0.0
+    rng: random.Random = field(default_factory=lambda: random.Random(0))
+    #: setpoints and telemetry samples the impaired link dropped
+    setpoints_lost: int = 0
+    telemetry_lost: int = 0
     first_setpoint_t: float | None = None
     last_setpoint_t: float | None = None
     failsafe: str | None = None
@@ -88,11 +103,21 @@ class FakeVehicle:
     disarm_after_land_s: float = 0.5
     _landed_t: float | None = None
 
+    def _link_drops(self) -> bool:
+        cut = self.link_cut
+        if cut is not None and cut[0] <= self.t_s < cut[1]:
+            return True
+        return self.link_loss > 0.0 and self.rng.random() < self.link_loss
+
     # -- the SetpointSink ----------------------------------------------------------------
     def send_setpoint(self, u, interface, t_vehicle_s):
         assert interface is Interface.ATTITUDE
         assert np.all(np.isfinite(u))
-        self.sent.append(Sent(t_vehicle_s, time.monotonic(), self.mode, np.array(u)))
+        if self._link_drops():
+            self.setpoints_lost += 1
+            return
+        now = asyncio.get_running_loop().time()
+        self.sent.append(Sent(t_vehicle_s, now, self.mode, np.array(u)))
         if self.first_setpoint_t is None or (
             self.last_setpoint_t is not None and self.t_s - self.last_setpoint_t > 0.5
         ):
@@ -149,6 +174,13 @@ class FakeVehicle:
 
     # -- simulation ------------------------------------------------------------------------
     def _hb(self):
+        """Send a HEARTBEAT over the (possibly impaired) link."""
+        if self._link_drops():
+            self.telemetry_lost += 1
+            return
+        self._deliver_hb()
+
+    def _deliver_hb(self):
         self.status.on_heartbeat(self.mode, self.armed, self.t_s)
 
     def _physics(self, dt):
@@ -186,13 +218,16 @@ class FakeVehicle:
         self.pos = self.pos + self.vel * dt
 
     async def run(self, stop: asyncio.Event | None = None):
+        clock = asyncio.get_running_loop().time
         n = 0
         while stop is None or not stop.is_set():
             self.t_s = round(self.t_s + self.dt_s, 9)
             self._physics(self.dt_s)
             cut = self.telemetry_cut
-            if cut is None or not (cut[0] <= self.t_s < cut[1]):
-                rx = time.monotonic()
+            if self._link_drops():
+                self.telemetry_lost += 1
+            elif cut is None or not (cut[0] <= self.t_s < cut[1]):
+                rx = clock()
                 self.assembler.on_position(
                     PositionSample(self.t_s, self.pos.copy(), self.vel.copy(), rx)
                 )
@@ -202,14 +237,9 @@ class FakeVehicle:
                 if n % 10 == 0:
                     self.status.on_landed_state(self.landed_state)
                 if n % 25 == 0:
-                    self._hb()
+                    self._deliver_hb()
                 if self.notify is not None:
                     self.notify()
             n += 1
             await asyncio.sleep(self.dt_s / self.speed)
 
-
-async def until(pred, poll_s: float = 0.005) -> None:
-    """Wait until ``pred()`` is true (polling: the fakes have no events to wait on)."""
-    while not pred():  # noqa: ASYNC110
-        await asyncio.sleep(poll_s)

@@ -1,4 +1,8 @@
-"""State assembly, vehicle-time ticks (lockstep style), the recorder and FlightConfig."""
+"""State assembly, vehicle-time ticks (lockstep style), the recorder and FlightConfig.
+
+The control-loop tests run on a virtual clock (tests/virtual_time.py): a slow step declares its
+compute time, so what a step overlaps is the same on an idle and on a busy machine.
+"""
 
 from __future__ import annotations
 
@@ -18,8 +22,10 @@ from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import COLUMNS, ControllerLog
 from pmpc_offboard.service.safety import SafetyLimits
 from pmpc_offboard.service.state_assembly import AttitudeSample, PositionSample, StateAssembler
-from tests.service.fakes import FakeController, until
+from tests.service.fakes import FakeController
 from tests.service.test_supervisor import LineTrajectory
+from tests.virtual_time import spend, virtual_time
+from tests.waiting import until
 
 
 def test_assembler_builds_state_with_euler_rates_and_ages():
@@ -64,9 +70,7 @@ class LockstepSim:
         self.loop = None
 
     def publish(self):
-        import time
-
-        rx = time.monotonic()
+        rx = asyncio.get_running_loop().time()
         self.a.on_position(PositionSample(self.t, np.array([0, 0, -1.0]), np.zeros(3), rx))
         self.a.on_attitude(AttitudeSample(self.t, np.zeros(3), np.zeros(3), rx))
         self.loop.notify()
@@ -94,11 +98,13 @@ def _loop(assembler, sink, ctrl, rate_hz=50.0, recorder=None, step_in_thread=Fal
         step_in_thread=step_in_thread,
         time_scale=1.0,
         stale_limit_s=5.0,
+        clock=asyncio.get_running_loop().time,
     )
 
 
 @pytest.mark.parametrize("rate_hz,steps", [(50.0, 1), (100.0, 1), (50.0, 2), (50.0, 3)])
 @pytest.mark.timeout(30)
+@virtual_time
 async def test_loop_ticks_once_per_period_of_vehicle_time_in_lockstep(rate_hz, steps):
     # GIVEN a lockstep simulator (time advances only when a setpoint arrives)
     a = StateAssembler()
@@ -110,11 +116,7 @@ async def test_loop_ticks_once_per_period_of_vehicle_time_in_lockstep(rate_hz, s
     task = asyncio.create_task(loop.run())
     sim.publish()
     # WHEN it runs for 2 s of vehicle time
-    for _ in range(5000):
-        if sim.t >= 2.0:
-            break
-        await asyncio.sleep(0.001)
-    assert sim.t >= 2.0, (sim.t, loop._last_k, loop.stats, ctrl.calls, task)
+    await until(lambda: sim.t >= 2.0, what="2 s of vehicle time")
     task.cancel()
     with pytest.raises(asyncio.CancelledError):
         await task
@@ -158,6 +160,7 @@ class AheadLockstepSim(LockstepSim):
 
 @pytest.mark.parametrize("lockstep", [True, False])
 @pytest.mark.timeout(30)
+@virtual_time
 async def test_lockstep_loop_leaves_a_sample_unanswered_when_the_simulator_is_a_step_ahead(
     lockstep,
 ):
@@ -167,9 +170,7 @@ async def test_lockstep_loop_leaves_a_sample_unanswered_when_the_simulator_is_a_
 
     class SlowCtrl(FakeController):
         def step(self, x, t_s, u_applied=None, **_):
-            import time
-
-            time.sleep(0.01)
+            spend(0.01)
             return super().step(x, t_s)
 
     loop = _loop(a, sim, SlowCtrl(), step_in_thread=True)
@@ -178,7 +179,7 @@ async def test_lockstep_loop_leaves_a_sample_unanswered_when_the_simulator_is_a_
     loop.set_mode(LoopMode.TRACK)
     task = asyncio.create_task(loop.run())
     sim.publish()
-    await until(lambda: len(sim.sent) >= 40, 0.001)
+    await until(lambda: len(sim.sent) >= 40, what="40 setpoints")
     task.cancel()
     with pytest.raises(asyncio.CancelledError):
         await task
@@ -196,7 +197,10 @@ async def test_lockstep_loop_leaves_a_sample_unanswered_when_the_simulator_is_a_
 
 
 @pytest.mark.timeout(30)
+@virtual_time
 async def test_off_mode_sends_nothing_even_if_step_running(tmp_path):
+    # GIVEN a lockstep simulator and steps of 50 ms that the tick waits for (no budget: vehicle
+    # time waits for the setpoint, as in the built-in simulator's lockstep)
     a = StateAssembler()
     sim = LockstepSim(a)
     log_path = tmp_path / "controller.csv"
@@ -205,33 +209,42 @@ async def test_off_mode_sends_nothing_even_if_step_running(tmp_path):
 
     class SlowCtrl(FakeController):
         def step(self, x, t_s, u_applied=None, **_):
-            import time
-
-            time.sleep(0.05)
+            spend(0.05)
             return super().step(x, t_s)
 
-    loop = _loop(a, sim, SlowCtrl(), recorder=rec, step_in_thread=True)
+    ctrl = SlowCtrl()
+    loop = _loop(a, sim, ctrl, recorder=rec, step_in_thread=True)
+    loop.step_budget_s = None
     sim.loop = loop
-    loop.set_mode(LoopMode.TRACK)
-    task = asyncio.create_task(loop.run())
-    sim.publish()
-    await until(lambda: len(sim.sent) >= 3, 0.001)
-    await asyncio.sleep(0.01)  # a step is running now
-    n = len(sim.sent)
-    loop.stop_commanding("mode_exit")
-    loop.set_mode(LoopMode.TRACK)  # latched: ignored
-    await asyncio.sleep(0.15)
-    task.cancel()
-    with pytest.raises(asyncio.CancelledError):
-        await task
-    rec.close()
-    assert len(sim.sent) == n
+    try:
+        loop.set_mode(LoopMode.TRACK)
+        task = asyncio.create_task(loop.run())
+        sim.publish()
+        await until(lambda: len(sim.sent) >= 3, what="3 setpoints")
+        await asyncio.sleep(0.01)
+        assert ctrl.calls == len(sim.sent) + 1  # a step is running now
+        n = len(sim.sent)
+        # WHEN commanding stops while that step runs
+        loop.stop_commanding("mode_exit")
+        loop.set_mode(LoopMode.TRACK)  # latched: ignored
+        await asyncio.sleep(0.15)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+    finally:
+        rec.close()
+    # THEN its result is not sent, and nothing after it
+    assert len(sim.sent) == n and ctrl.calls == n + 1
     assert loop.mode is LoopMode.OFF and loop.off_reason == "mode_exit"
+    assert loop.stats.not_sent_ticks == 1
+    # AND the log has every sent tick, then that step's tick marked not sent (u_sent NaN)
     with log_path.open() as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == n and tuple(rows[0].keys()) == COLUMNS
-    assert float(rows[-1]["u_sent_0"]) == pytest.approx(0.4, abs=0.1)
-    assert rows[0]["kind"] == "track" and float(rows[0]["latency_ms"]) > 0.0
+    assert len(rows) == n + 1 and tuple(rows[0].keys()) == COLUMNS
+    assert [r["kind"] for r in rows] == ["track"] * n + ["not_sent"]
+    assert float(rows[-2]["u_sent_0"]) == pytest.approx(0.4, abs=0.1)
+    assert math.isnan(float(rows[-1]["u_sent_0"]))
+    assert float(rows[0]["latency_ms"]) == pytest.approx(50.0)  # the step's 50 ms
 
 
 def test_flight_config_from_dict_and_validation():

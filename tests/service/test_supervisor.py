@@ -1,4 +1,4 @@
-"""Supervisor + control loop against an in-process fake vehicle (4x real time)."""
+"""Supervisor + control loop against an in-process fake vehicle (4x real time, virtual clock)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,9 @@ from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.safety import SafetyLimits
 from pmpc_offboard.service.state_assembly import StateAssembler
 from pmpc_offboard.service.supervisor import Outcome, Phase, Supervisor, VehicleStatus
-from tests.service.fakes import FakeController, FakeVehicle, until
+from tests.service.fakes import FakeController, FakeVehicle
+from tests.virtual_time import spend, virtual_time
+from tests.waiting import until
 
 SPEED = 4.0
 
@@ -70,6 +72,7 @@ def build(is_simulator=True, step_in_thread=False, **over):
         stale_hold_periods=cfg.stale_hold_periods,
         stale_limit_s=cfg.stale_limit_s,
         time_scale=SPEED,
+        clock=asyncio.get_running_loop().time,
     )
     vehicle.notify = loop.notify
     sup = Supervisor(
@@ -103,6 +106,7 @@ async def fly(sup, loop, vehicle, during=None):
 
 
 @pytest.mark.timeout(60)
+@virtual_time
 async def test_full_flight_sequence_completes_and_lands():
     # GIVEN a fake PX4 vehicle WHEN the supervisor flies a 3 s track
     sup, loop, vehicle = build()
@@ -131,6 +135,7 @@ async def test_full_flight_sequence_completes_and_lands():
 
 
 @pytest.mark.timeout(60)
+@virtual_time
 async def test_operator_takeover_stops_setpoints_and_never_reenters():
     # GIVEN a flight WHEN a ground station switches the vehicle to AUTO_LOITER mid-track
     sup, loop, vehicle = build(duration_s=6.0)
@@ -156,6 +161,7 @@ async def test_operator_takeover_stops_setpoints_and_never_reenters():
 
 
 @pytest.mark.timeout(60)
+@virtual_time
 async def test_short_telemetry_cut_holds_then_resumes():
     # GIVEN a flight WHEN telemetry stops for 0.5 s during the track
     sup, loop, vehicle = build(duration_s=5.0)
@@ -177,6 +183,7 @@ async def test_short_telemetry_cut_holds_then_resumes():
 
 
 @pytest.mark.timeout(60)
+@virtual_time
 async def test_long_telemetry_cut_lets_px4_failsafe_act():
     # GIVEN a flight WHEN telemetry stops for 3 s
     sup, loop, vehicle = build(duration_s=8.0)
@@ -201,6 +208,7 @@ async def test_long_telemetry_cut_lets_px4_failsafe_act():
 
 
 @pytest.mark.timeout(60)
+@virtual_time
 async def test_stop_request_mid_track_lands_and_disarms():
     sup, loop, vehicle = build(duration_s=20.0)
 
@@ -217,6 +225,7 @@ async def test_stop_request_mid_track_lands_and_disarms():
 
 
 @pytest.mark.timeout(30)
+@virtual_time
 async def test_real_vehicle_needs_confirmation_to_arm():
     sup, loop, vehicle = build(is_simulator=False)
     report = await fly(sup, loop, vehicle)
@@ -227,6 +236,7 @@ async def test_real_vehicle_needs_confirmation_to_arm():
 
 
 @pytest.mark.timeout(60)
+@virtual_time
 async def test_step_exception_falls_back_to_hover_and_flight_goes_on():
     sup, loop, vehicle = build(duration_s=2.0)
     # GIVEN a controller whose step always raises
@@ -241,15 +251,14 @@ async def test_step_exception_falls_back_to_hover_and_flight_goes_on():
 
 
 @pytest.mark.timeout(60)
+@virtual_time
 async def test_overrun_lands_instead_of_flying_on_held_inputs():
     # GIVEN a step that takes 4 control periods (in its worker thread)
-    import time as _time
-
     sup, loop, vehicle = build(duration_s=20.0, step_in_thread=True)
 
     class Slow(FakeController):
         def step(self, x, t_s, u_applied=None, **_):
-            _time.sleep(4 * 0.02 / SPEED)
+            spend(4 * 0.02 / SPEED)
             return super().step(x, t_s)
 
     loop.controller = Slow(loop.plan)
@@ -276,6 +285,7 @@ def airborne(vehicle, mode="AUTO_LOITER", landed_state=2, vel=(0.0, 0.0, 0.0)):
 
 
 @pytest.mark.timeout(60)
+@virtual_time
 async def test_resume_takes_back_a_holding_vehicle_without_arming():
     # GIVEN a vehicle armed and holding (AUTO_LOITER) in the air, and a daemon with the flag
     sup, loop, vehicle = build(resume_airborne=True)
@@ -320,6 +330,7 @@ async def test_resume_takes_back_a_holding_vehicle_without_arming():
     ("AUTO_MISSION", 2, (0.0, 0.0, 0.0), "not a hold"),
     ("AUTO_LOITER", 1, (0.0, 0.0, 0.0), "on the ground"),
 ])
+@virtual_time
 async def test_resume_refuses_a_vehicle_px4_lands_returns_or_a_pilot_flies(
     mode, landed_state, vel, why
 ):
@@ -338,6 +349,7 @@ async def test_resume_refuses_a_vehicle_px4_lands_returns_or_a_pilot_flies(
 
 
 @pytest.mark.timeout(30)
+@virtual_time
 async def test_without_the_flag_an_airborne_vehicle_is_still_refused():
     sup, loop, vehicle = build()
     airborne(vehicle)
@@ -348,6 +360,7 @@ async def test_without_the_flag_an_airborne_vehicle_is_still_refused():
 
 
 @pytest.mark.timeout(60)
+@virtual_time
 async def test_resume_waits_for_px4_to_leave_offboard_after_the_old_daemon_died():
     # GIVEN a vehicle still in OFFBOARD: the dead daemon's last setpoint was just now
     sup, loop, vehicle = build(resume_airborne=True, duration_s=1.0)
@@ -364,6 +377,7 @@ async def test_resume_waits_for_px4_to_leave_offboard_after_the_old_daemon_died(
 
 
 @pytest.mark.timeout(30)
+@virtual_time
 async def test_resume_refuses_while_another_controller_streams_in_offboard():
     sup, loop, vehicle = build(resume_airborne=True)
     airborne(vehicle, "OFFBOARD")
@@ -381,6 +395,7 @@ async def test_resume_refuses_while_another_controller_streams_in_offboard():
 
 
 @pytest.mark.timeout(30)
+@virtual_time
 async def test_resume_checks_again_before_the_switch_and_leaves_an_rtl_alone():
     # GIVEN a resuming daemon WHEN PX4 starts a return (RTL) during the pre-stream
     sup, loop, vehicle = build(resume_airborne=True)
@@ -401,6 +416,7 @@ async def test_resume_checks_again_before_the_switch_and_leaves_an_rtl_alone():
 
 
 @pytest.mark.timeout(30)
+@virtual_time
 async def test_stop_before_the_vehicle_was_taken_back_leaves_it_in_hold():
     # GIVEN a resuming daemon WHEN a stop request comes during the pre-stream
     sup, loop, vehicle = build(resume_airborne=True)
@@ -417,6 +433,7 @@ async def test_stop_before_the_vehicle_was_taken_back_leaves_it_in_hold():
 
 
 @pytest.mark.timeout(60)
+@virtual_time
 async def test_with_the_flag_a_vehicle_on_the_ground_flies_a_normal_flight():
     sup, loop, vehicle = build(resume_airborne=True, duration_s=1.0)
     report = await fly(sup, loop, vehicle)

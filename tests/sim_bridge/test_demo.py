@@ -34,11 +34,32 @@ def test_main_demo_prints_and_returns_zero(capsys: pytest.CaptureFixture[str]) -
     assert "result: OK" in out and "waypoint 4" in out
 
 
-def test_benchmark_reports_speed() -> None:
-    r = run_benchmark(duration_s=0.5)
-    assert r.steps == 500 and r.wall_s > 0.0 and r.cpu_s > 0.0
-    assert r.autopilot_us > 0.0 and r.plant_us > 0.0
-    assert r.realtime_factor > 0.0
+class _Clock:
+    """A fake clock that advances ``step_s`` at every reading."""
+
+    def __init__(self, step_s: float) -> None:
+        self.step_s = step_s
+        self.readings = 0
+
+    def __call__(self) -> float:
+        self.readings += 1
+        return self.readings * self.step_s
+
+
+def test_benchmark_reports_what_its_clocks_measured() -> None:
+    # GIVEN fake clocks: the wall clock advances 0.25 s per reading, the CPU clock 1 µs
+    wall, cpu = _Clock(0.25), _Clock(1e-6)
+    r = run_benchmark(duration_s=0.5, wall_clock=wall, cpu_clock=cpu)
+    # THEN the clean run is timed by one pair of readings around it: 0.5 s of flight, 500
+    # steps at 1 kHz, in 0.25 s wall (2x real time) and 1 µs of CPU
+    assert (r.sim_s, r.steps) == (0.5, 500)
+    assert r.wall_s == pytest.approx(0.25) and r.cpu_s == pytest.approx(1e-6)
+    assert r.realtime_factor == pytest.approx(2.0) and r.step_us == pytest.approx(500.0)
+    assert r.realtime_factor_cpu == pytest.approx(5e5)
+    # AND the instrumented run times every autopilot update and every plant step (one reading
+    # pair of 1 µs each per physics step): 1 µs per step each, and nothing else is read
+    assert r.autopilot_us == pytest.approx(1.0) and r.plant_us == pytest.approx(1.0)
+    assert wall.readings == 2 and cpu.readings == 2 + 4 * 500
 
 
 @pytest.mark.slow
