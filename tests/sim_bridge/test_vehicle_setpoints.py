@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import math
 
 import pytest
@@ -10,6 +9,7 @@ import pytest
 from pmpc_offboard.frames import quat_from_euler
 from sim_bridge.autopilot import ActuatorTarget, AttitudeTarget, PositionTarget
 from sim_bridge.vehicle import TORQUE_FULL_SCALE
+from tests.waiting import until
 
 from .test_vehicle_protocol import ACCEPTED, vehicle_with_client
 
@@ -34,8 +34,15 @@ Q10 = [float(v) for v in quat_from_euler(math.radians(10.0), 0.0, 0.0)]
 )
 async def test_set_attitude_target_type_masks(mask: int, q: list[float], accepted: bool) -> None:
     async with vehicle_with_client() as (vehicle, client):
+        rx = vehicle.stats.rx
+        if mask & 64:
+            # GIVEN a thrust of 0.55 set by an earlier setpoint (bit 64 keeps the last thrust)
+            client.send(client.mav.set_attitude_target_encode(
+                0, 1, 1, mask & ~64, q, 0.1, 0.2, 0.3, 0.55))
+            await until(lambda: rx["SET_ATTITUDE_TARGET"] == 1, what="the first setpoint")
+        n = rx["SET_ATTITUDE_TARGET"]
         client.send(client.mav.set_attitude_target_encode(0, 1, 1, mask, q, 0.1, 0.2, 0.3, 0.4))
-        await asyncio.sleep(0.1)
+        await until(lambda: rx["SET_ATTITUDE_TARGET"] == n + 1, what="the setpoint")
         sp = vehicle.simulation.autopilot.offboard_setpoint
         if not accepted:
             assert sp is None
@@ -43,7 +50,7 @@ async def test_set_attitude_target_type_masks(mask: int, q: list[float], accepte
             return
         assert isinstance(sp, AttitudeTarget)
         assert sp.type_mask == mask
-        assert sp.thrust_norm == pytest.approx(0.4 if not mask & 64 else sp.thrust_norm)
+        assert sp.thrust_norm == pytest.approx(0.55 if mask & 64 else 0.4)
         for i, rate in enumerate((0.1, 0.2, 0.3)):
             if not mask & (1 << i):
                 assert sp.body_rates_frd_rad_s[i] == pytest.approx(rate)
@@ -52,8 +59,9 @@ async def test_set_attitude_target_type_masks(mask: int, q: list[float], accepte
         client.send(client.mav.set_attitude_target_encode(
             0, 1, 1, mask, nan_q, *[math.nan if mask & (1 << i) else 0.0 for i in range(3)],
             math.nan if mask & 64 else 0.4))
-        await asyncio.sleep(0.1)
+        await until(lambda: rx["SET_ATTITUDE_TARGET"] == n + 2, what="the NaN setpoint")
         assert vehicle.stats.drops.total() == 0
+        assert vehicle.simulation.autopilot.offboard_setpoint is not sp  # taken, not dropped
 
 
 @pytest.mark.parametrize(
@@ -70,7 +78,8 @@ async def test_set_position_target_type_masks(mask: int, parts: str) -> None:
     async with vehicle_with_client() as (vehicle, client):
         client.send(client.mav.set_position_target_local_ned_encode(
             0, 1, 1, 1, mask, 1.0, 2.0, -3.0, 0.1, 0.2, -0.3, 0.01, 0.02, -0.03, 0.5, 0.25))
-        await asyncio.sleep(0.1)
+        await until(lambda: vehicle.stats.rx["SET_POSITION_TARGET_LOCAL_NED"] == 1)
+        assert vehicle.stats.drops.total() == 0
         sp = vehicle.simulation.autopilot.offboard_setpoint
         assert isinstance(sp, PositionTarget)
         assert (sp.pos_ned_m == pytest.approx((1.0, 2.0, -3.0))) if parts[0] == "p" else (
@@ -92,53 +101,55 @@ async def test_set_position_target_we_do_not_model_is_rejected(frame: int, mask:
     async with vehicle_with_client() as (vehicle, client):
         client.send(client.mav.set_position_target_local_ned_encode(
             0, 1, 1, frame, mask, 1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0.0, 0.0))
-        await asyncio.sleep(0.1)
+        await until(lambda: vehicle.stats.rx["SET_POSITION_TARGET_LOCAL_NED"] == 1)
         assert vehicle.simulation.autopilot.offboard_setpoint is None
         assert vehicle.stats.drops["rejected_setpoint"] == 1
 
 
 async def test_actuator_control_target_drives_the_torque_interface() -> None:
-    async with vehicle_with_client(speed=2.0) as (vehicle, client):
+    # lockstep: each setpoint advances the simulation by 20 ms, so the stream is exactly as
+    # long in simulated time however slowly this machine answers (free run before any)
+    async with vehicle_with_client(speed=2.0, lockstep=True,
+                                   lockstep_stall_s=30.0) as (vehicle, client):
         sim = vehicle.simulation
+        rx = vehicle.stats.rx
         assert await client.command(400, 1) == ACCEPTED
         assert await client.command(22) == ACCEPTED
-        for _ in range(300):
-            if sim.autopilot.mode == "AUTO.LOITER":
-                break
-            await asyncio.sleep(0.02)
+        await until(lambda: sim.autopilot.mode == "AUTO.LOITER", what="the hold after take-off")
         u1 = sim.airframe.mass_kg * sim.airframe.gravity_m_s2
         # GIVEN a stream of U = [m g, 0, 0, 0] (hover force, no torque), normalised as on the
         # wire: PX4 group 0 [roll, pitch, yaw, thrust] over the full scale (U1 over 40 N)
         controls = [0.0, 0.0, 0.0, u1 / TORQUE_FULL_SCALE[0], 0.0, 0.0, 0.0, 0.0]
 
-        async def stream() -> None:
-            while True:
+        async def stream(periods: int) -> None:
+            for _ in range(periods):
+                n = rx["SET_ACTUATOR_CONTROL_TARGET"]
                 client.send(client.mav.set_actuator_control_target_encode(0, 0, 1, 1, controls))
-                await asyncio.sleep(0.02)
+                await until(lambda n=n: rx["SET_ACTUATOR_CONTROL_TARGET"] == n + 1)
 
-        task = asyncio.ensure_future(stream())
-        try:
-            await asyncio.sleep(0.8)  # > 1 s of simulated stream before OFFBOARD (speed 2)
-            z0 = float(sim.pos_ned_m[2])
-            # WHEN OFFBOARD is entered
-            assert await client.command(176, 129, 6, 0) == ACCEPTED
-            await asyncio.sleep(0.25)
-            # THEN the actuator target is what flies: it holds height roughly, level
-            sp = sim.autopilot.offboard_setpoint
-            assert isinstance(sp, ActuatorTarget)
-            assert sp.u_torque[0] == pytest.approx(u1, rel=1e-6)
-            assert sim.autopilot.mode == "OFFBOARD"
-            assert abs(float(sim.pos_ned_m[2]) - z0) < 0.5
-            assert max(abs(float(a)) for a in sim.euler_rad[:2]) < math.radians(10)
-        finally:
-            task.cancel()
+        t0 = sim.t_s
+        await stream(60)  # 1.2 s of simulated stream: PX4 wants > 1 s before OFFBOARD
+        assert sim.t_s == pytest.approx(t0 + 1.2, abs=1e-6)
+        z0 = float(sim.pos_ned_m[2])
+        # WHEN OFFBOARD is entered and the stream goes on for 0.5 s
+        assert await client.command(176, 129, 6, 0) == ACCEPTED
+        await stream(25)
+        # THEN the actuator target is what flies: it holds height roughly, level
+        sp = sim.autopilot.offboard_setpoint
+        assert isinstance(sp, ActuatorTarget)
+        assert sp.u_torque[0] == pytest.approx(u1, rel=1e-6)
+        assert sim.autopilot.mode == "OFFBOARD"
+        assert abs(float(sim.pos_ned_m[2]) - z0) < 0.5
+        assert max(abs(float(a)) for a in sim.euler_rad[:2]) < math.radians(10)
         # NaN in a control is dropped, not flown
+        n = rx["SET_ACTUATOR_CONTROL_TARGET"]
         client.send(client.mav.set_actuator_control_target_encode(
             0, 0, 1, 1, [math.nan] + [0.0] * 7))
         # and an out-of-range control (roll beyond ±1) is refused
         rejected = vehicle.stats.drops["rejected_setpoint"]
         client.send(client.mav.set_actuator_control_target_encode(
             0, 0, 1, 1, [1.5, 0.0, 0.0, 0.5] + [0.0] * 4))
-        await asyncio.sleep(0.1)
+        await until(lambda: rx["SET_ACTUATOR_CONTROL_TARGET"] == n + 2, what="both setpoints")
         assert vehicle.stats.drops["non_finite"] == 1
         assert vehicle.stats.drops["rejected_setpoint"] == rejected + 1
+        assert sim.autopilot.offboard_setpoint is sp  # still the last good one
