@@ -5,6 +5,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import time
+from collections import Counter
 from collections.abc import AsyncIterator
 from typing import Any
 
@@ -16,6 +18,7 @@ from sim_bridge.client import MavClient
 from sim_bridge.params import ParamType, decode_wire, encode_wire
 from sim_bridge.signing import SigningConfig, SigningMode
 from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from tests.waiting import until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
@@ -37,6 +40,21 @@ async def vehicle_with_client(
             yield vehicle, client
 
 
+async def sim_seconds(vehicle: SimVehicle, seconds: float) -> None:
+    """Wait until the simulation has advanced ``seconds`` [s] of simulated time from now."""
+    t_end = vehicle.simulation.t_s + seconds
+    await until(lambda: vehicle.simulation.t_s >= t_end, what=f"{seconds} s of simulated time")
+
+
+async def collect_sim(
+    vehicle: SimVehicle, seconds: float, *clients: MavClient
+) -> list[Counter[str]]:
+    """Return the messages each client received during the next ``seconds`` of simulated time."""
+    before = [Counter(c.counts) for c in clients]
+    await sim_seconds(vehicle, seconds)
+    return [c.counts - b for c, b in zip(clients, before, strict=True)]
+
+
 # ---------------------------------------------------------------- heartbeat and identity
 
 
@@ -52,12 +70,14 @@ async def test_heartbeat_is_px4_quadrotor_from_the_receiving_socket() -> None:
 
 
 async def test_arm_sends_a_heartbeat_at_once() -> None:
-    async with vehicle_with_client() as (_, client):
+    async with vehicle_with_client() as (vehicle, client):
         await client.recv("HEARTBEAT")
         client.drain()
         assert await client.command(400, 1) == ACCEPTED
+        t_ack = vehicle.simulation.t_s
         # the next HEARTBEAT shows the armed bit well before the 1 Hz one would be due
-        hb = await client.recv("HEARTBEAT", 0.3)
+        hb = await client.recv("HEARTBEAT")
+        assert vehicle.simulation.t_s - t_ack < 0.3
         assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
@@ -110,12 +130,9 @@ async def test_every_command_gets_the_ack_px4_gives(
     async with vehicle_with_client(speed=2.0) as (vehicle, client):
         for cmd, p in before:
             assert await client.command(cmd, *p) == ACCEPTED
-            if cmd == 22:  # wait until it is flying
-                for _ in range(100):
-                    if vehicle.simulation.autopilot.in_air:
-                        break
-                    await asyncio.sleep(0.02)
-                await asyncio.sleep(0.3)
+            if cmd == 22:  # wait until it is flying, and a little more
+                await until(lambda: vehicle.simulation.autopilot.in_air, what="in the air")
+                await sim_seconds(vehicle, 0.6)
         client.drain()
         acks_before = vehicle.stats.acks.total()
         assert await client.command(command, *params) == expected
@@ -130,6 +147,7 @@ async def test_commands_for_another_system_or_component_are_dropped_without_ack(
             await client.command(400, 1, target_system=7, timeout_s=0.5)
         with pytest.raises(TimeoutError):
             await client.command(400, 1, target_component=100, timeout_s=0.5)
+        await until(lambda: vehicle.stats.rx["COMMAND_LONG"] == 2, what="both commands")
         assert vehicle.stats.drops["wrong_target"] == 2
         assert not vehicle.simulation.autopilot.armed
         assert await client.command(400, 1, target_system=0, target_component=0) == ACCEPTED
@@ -146,15 +164,15 @@ async def test_command_int_is_dispatched_like_command_long() -> None:
 
 
 async def test_stream_rates_follow_set_message_interval_within_5_percent() -> None:
-    async with vehicle_with_client() as (_, client):
+    async with vehicle_with_client() as (vehicle, client):
         asked_hz = {sid.ATTITUDE: 100.0, sid.LOCAL_POSITION_NED: 50.0,
                     sid.ATTITUDE_QUATERNION: 25.0, sid.HIGHRES_IMU: 0.0}
         for msg_id, hz in asked_hz.items():
             interval = 1e6 / hz if hz > 0 else -1
             assert await client.command(511, msg_id, interval) == ACCEPTED
-        await asyncio.sleep(0.1)
+        await sim_seconds(vehicle, 0.1)  # what was sent at the old rates has arrived
         client.received.clear()
-        await asyncio.sleep(2.0)
+        await sim_seconds(vehicle, 2.0)
         msgs = [m for _, m in client.received]
         names = {sid.ATTITUDE: "ATTITUDE", sid.LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
                  sid.ATTITUDE_QUATERNION: "ATTITUDE_QUATERNION", sid.HIGHRES_IMU: "HIGHRES_IMU"}
@@ -169,8 +187,9 @@ async def test_stream_rates_follow_set_message_interval_within_5_percent() -> No
                 stamps = [m.time_usec // 1000 for m in mine]
             rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
             assert rate == pytest.approx(hz, rel=0.05), names[msg_id]
-            # and real time (wall clock) keeps up, more loosely on a shared machine
-            assert len(mine) == pytest.approx(2.0 * hz, rel=0.25), names[msg_id]
+            # and none is lost: 2 s of simulated time hold 2 s worth (give or take the one in
+            # flight at each end), however slowly the simulation ran on this machine
+            assert len(mine) == pytest.approx(2.0 * hz, abs=2), names[msg_id]
 
 
 async def test_each_peer_of_a_udpin_link_has_its_own_rates() -> None:
@@ -183,8 +202,9 @@ async def test_each_peer_of_a_udpin_link_has_its_own_rates() -> None:
             await a.recv("HEARTBEAT")
             await b.recv("HEARTBEAT")
             assert await a.command(511, sid.LOCAL_POSITION_NED, 20_000) == ACCEPTED
-            got_a, got_b = await asyncio.gather(a.collect(1.0), b.collect(1.0))
-            assert got_a["LOCAL_POSITION_NED"] >= 35
+            await sim_seconds(vehicle, 0.1)
+            got_a, got_b = await collect_sim(vehicle, 1.0, a, b)
+            assert got_a["LOCAL_POSITION_NED"] == pytest.approx(50, abs=2)  # 1 s at 50 Hz
             assert got_b["LOCAL_POSITION_NED"] == 0
             assert len(vehicle.peer_rates_hz(0)) == 2
 
@@ -250,11 +270,9 @@ async def test_telemetry_units_and_frames() -> None:
     async with vehicle_with_client(speed=2.0) as (vehicle, client):
         assert await client.command(400, 1) == ACCEPTED
         assert await client.command(22) == ACCEPTED
-        for _ in range(200):
-            if vehicle.simulation.autopilot.mode == "AUTO.LOITER":
-                break
-            await asyncio.sleep(0.02)
-        await asyncio.sleep(0.1)
+        await until(lambda: vehicle.simulation.autopilot.mode == "AUTO.LOITER",
+                    what="the hold after take-off")
+        await sim_seconds(vehicle, 0.2)
         client.drain()
         lp = await client.recv("LOCAL_POSITION_NED")
         gp = await client.recv("GLOBAL_POSITION_INT")
@@ -296,8 +314,8 @@ async def test_malformed_frames_are_dropped_and_counted_and_the_vehicle_flies_on
         client.send_bytes(b"\x00\x11\x22" + good)  # garbage, then a good frame in one datagram
         ack = await client.recv("COMMAND_ACK", 2.0, command=400)
         assert ack.result == ACCEPTED
-        await asyncio.sleep(0.1)
         d = vehicle.stats.drops
+        await until(lambda: d.total() >= 8, what="the 8 bad frames counted")
         assert d["bad_data"] == 2
         assert d["truncated"] == 1
         assert d["bad_crc"] == 1
@@ -316,7 +334,7 @@ async def test_rx_impairment_drops_are_counted() -> None:
     async with vehicle_with_client(rx_impairment=ImpairmentConfig(loss=1.0)) as (v, client):
         with pytest.raises(TimeoutError):
             await client.command(400, 1, timeout_s=0.3)
-        assert v.stats.drops["rx_impairment"] == 1
+        await until(lambda: v.stats.drops["rx_impairment"] == 1, what="the drop counted")
         assert not v.simulation.autopilot.armed
 
 
@@ -364,15 +382,19 @@ async def test_lockstep_advances_one_period_per_setpoint() -> None:
         assert await client.command(400, 1) == ACCEPTED
         assert await client.command(22) == ACCEPTED
         assert await client.command(511, sid.LOCAL_POSITION_NED, 20_000) == ACCEPTED
-        for _ in range(300):
-            if vehicle.simulation.autopilot.mode == "AUTO.LOITER":
-                break
-            await asyncio.sleep(0.02)
+        await until(lambda: vehicle.simulation.autopilot.mode == "AUTO.LOITER",
+                    what="the hold after take-off")
         sp = client.mav.set_position_target_local_ned_encode(
             0, 1, 1, 1, 0x9F8, 0.0, 0.0, -2.5, 0, 0, 0, 0, 0, 0, 0.0, 0)
         client.send(sp)
-        await asyncio.sleep(0.05)
+        await until(lambda: vehicle.stats.lockstep_steps == 1, what="the first lockstep step")
         t0 = vehicle.simulation.t_s
+
+        def first_burst_in() -> bool:
+            return any(m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms / 1e3 > t0 - 0.02
+                       for _, m in client.received)
+
+        await until(first_burst_in, what="the telemetry of the first step")
         # WHEN a controller answers each LOCAL_POSITION_NED with one setpoint, 100 times
         for k in range(100):
             client.drain()
@@ -390,8 +412,7 @@ async def test_lockstep_advances_one_period_per_setpoint() -> None:
         assert vehicle.simulation.t_s == pytest.approx(t0 + 2.0, abs=1e-6)
         assert vehicle.stats.lockstep_steps >= 101
         # AND when setpoints stop for lockstep_stall_s the sim free runs again
-        await asyncio.sleep(0.8)
-        assert vehicle.simulation.t_s > t0 + 2.5
+        await until(lambda: vehicle.simulation.t_s > t0 + 2.5, what="free run after the stall")
 
 
 async def test_tx_impairments_delay_duplicate_and_black_out() -> None:
@@ -410,10 +431,12 @@ async def test_tx_impairments_delay_duplicate_and_black_out() -> None:
     async with MavClient() as client:
         link = LinkConfig(f"udpout://127.0.0.1:{client.port}", "offboard", "onboard",
                           tx_impairment=ImpairmentConfig(outages_s=((0.0, 0.6),)))
+        t_before_open = time.monotonic()
         async with SimVehicle(VehicleConfig(links=(link,))):
-            await asyncio.sleep(0.4)
-            assert client.rx_datagrams == 0
-            await client.recv("HEARTBEAT", 2.0)
+            await client.recv("HEARTBEAT", 5.0)
+            # the first datagram came after the outage (the link opened after t_before_open)
+            first_rx = client.received[0][0]
+            assert first_rx - t_before_open >= 0.6
 
 
 async def _lockstep_flight() -> tuple[float, list[float]]:
@@ -452,7 +475,7 @@ async def test_a_simulation_failure_is_recorded_and_stops_heartbeats() -> None:
             return real_step()
 
         sim.step = broken_step  # type: ignore[method-assign]
-        await asyncio.sleep(0.6)
+        await until(lambda: vehicle.failure is not None, what="the simulation failure")
         assert isinstance(vehicle.failure, FloatingPointError)
         client.drain()
         with pytest.raises(TimeoutError):

@@ -24,6 +24,7 @@ from sim_bridge.signing import (
     signing_timestamp_now,
 )
 from sim_bridge.streams import StreamScheduler
+from tests.waiting import until
 
 # ---------------------------------------------------------------- URIs
 
@@ -67,10 +68,7 @@ async def test_udpin_replies_to_whoever_talks() -> None:
     try:
         # WHEN a client sends one datagram
         transport.sendto(b"hello", link.local_address)
-        for _ in range(100):
-            if got:
-                break
-            await asyncio.sleep(0.01)
+        await until(lambda: got, what="the datagram")
         # THEN the link saw it with the client's address, and can answer that address
         peer, data = got[0]
         assert data == b"hello"
@@ -91,10 +89,7 @@ async def test_tcpin_peer_per_connection() -> None:
         reader, writer = await asyncio.open_connection(*link.local_address)
         writer.write(b"abc")
         await writer.drain()
-        for _ in range(100):
-            if got:
-                break
-            await asyncio.sleep(0.01)
+        await until(lambda: got, what="the bytes")
         assert got[0][1] == b"abc" and got[0][0][0] == "tcp"
         link.send(got[0][0], b"xyz")
         assert await asyncio.wait_for(reader.readexactly(3), 2.0) == b"xyz"
@@ -253,15 +248,27 @@ def test_impairments_are_seeded_and_do_what_they_say() -> None:
 # ---------------------------------------------------------------- bench (library of tools/)
 
 
-@pytest.mark.timeout(30)
-async def test_bench_measures_real_time_pacing_and_cpu() -> None:
+@pytest.mark.timeout(60)
+async def test_bench_reports_pacing_and_cpu_consistently() -> None:
+    # The figures themselves (how fast this machine is) are tools/bench_vehicle.py's job; what
+    # holds on any machine, however loaded, is checked here.
+    import os
+
     from sim_bridge.bench import run_bench
 
     r = await run_bench(duration_s=1.0, speed=1.0)
-    assert r.sim_speed == pytest.approx(1.0, rel=0.1)
-    assert 0.0 < r.cpu_fraction < 1.5
-    assert r.telemetry_msgs_per_s > 300  # two links with 50–100 Hz streams
+    assert r.mode == "speed 1" and r.wall_s >= 1.0
+    # paced on the wall clock: never ahead of real time but for the backlog (at most 0.5 s)
+    # a loaded machine may make up for; it only ever falls behind
+    assert 0.0 < r.sim_speed <= 1.0 + (0.5 + 0.05) / r.wall_s
+    assert 0.0 < r.cpu_fraction <= os.cpu_count()
+    # physics at 1 kHz of simulated time, whatever the wall clock did
+    assert r.physics_steps_per_s == pytest.approx(1000.0 * r.sim_speed, rel=0.01)
+    assert r.physics_steps_per_cpu_s * r.cpu_fraction == pytest.approx(r.physics_steps_per_s)
+    assert r.telemetry_msgs_per_s > 0.0 and r.lockstep_steps_per_s == 0.0
     ls = await run_bench(duration_s=0.5, lockstep=True)
-    assert ls.lockstep_steps_per_s > 5
-    # each lockstep round trip advances 20 physics steps (0.02 s at 1 kHz)
-    assert ls.physics_steps_per_s == pytest.approx(20 * ls.lockstep_steps_per_s, rel=0.2)
+    assert ls.mode == "lockstep" and ls.lockstep_steps_per_s > 0.0
+    # each lockstep round trip advances 20 physics steps (0.02 s at 1 kHz); the simulation
+    # free runs only when a round trip stalls for 0.5 s, which adds steps
+    assert ls.physics_steps_per_s >= 20 * ls.lockstep_steps_per_s * (1 - 1e-9)
+    assert ls.physics_steps_per_s == pytest.approx(1000.0 * ls.sim_speed, rel=0.01)
