@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -28,14 +29,22 @@ class ReadTiming:
         return asdict(self)
 
 
-def measure_read(path: str | Path, rate_hz: float = 50.0, repeats: int = 3) -> ReadTiming:
-    """Return the best-of-``repeats`` timing of reading and resampling one log at ``rate_hz``."""
+def measure_read(
+    path: str | Path,
+    rate_hz: float = 50.0,
+    repeats: int = 3,
+    clock: Callable[[], float] = time.perf_counter,
+) -> ReadTiming:
+    """Return the best-of-``repeats`` timing of reading and resampling one log at ``rate_hz``.
+
+    ``clock`` [s] times each read (injectable: a test's fake clock).
+    """
     best = float("inf")
     series = None
     for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
+        t0 = clock()
         series = read_log(path, rate_hz=rate_hz)
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     assert series is not None
     return ReadTiming(
         path=str(path),
