@@ -44,10 +44,12 @@ async def flying_pair(
     lc = LinkConfig(f"udpout://127.0.0.1:{link.local_address[1]}", "offboard", "onboard",
                     signing=sim_signing,
                     tx_impairment=tx_impairment or ImpairmentConfig())
-    client = Px4Client(link)
     try:
         async with SimVehicle(VehicleConfig(links=(lc,), seed=3)) as veh, \
                 asyncio.TaskGroup() as tg:
+            # the client measures stream rates on the vehicle's clock: a slow machine slows the
+            # simulation and the measurement alike, so the rates are the vehicle's, exactly
+            client = Px4Client(link, clock=lambda: veh.simulation.t_s)
             task = tg.create_task(client.run())
             try:
                 yield client, veh
@@ -58,13 +60,23 @@ async def flying_pair(
         link.close()
 
 
-async def stream_setpoints(client: Px4Client, duration_s: float, thrust: float = 0.5) -> None:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + duration_s
-    while loop.time() < end:
+async def stream_setpoints(
+    client: Px4Client, veh: SimVehicle, duration_s: float, thrust: float = 0.5
+) -> None:
+    """Stream setpoints at ~50 Hz until the vehicle has received them for ``duration_s`` [s].
+
+    The duration is the vehicle's (simulated time from the first setpoint it counted), so a
+    slow machine streams for longer, never for less than PX4 asks before OFFBOARD.
+    """
+    rx = veh.stats.rx
+    first = rx["SET_ATTITUDE_TARGET"]
+    t_end: float | None = None
+    while t_end is None or veh.simulation.t_s < t_end:
         assert client.send(codec.attitude_target_msg(
             [1.0, 0.0, 0.0, 0.0], thrust, time_boot_ms=client.time_boot_ms()))
         await asyncio.sleep(0.02)
+        if t_end is None and rx["SET_ATTITUDE_TARGET"] > first:
+            t_end = veh.simulation.t_s + duration_s
 
 
 async def test_connect_stream_arm_takeoff_offboard_hold_land() -> None:
@@ -93,7 +105,7 @@ async def test_connect_stream_arm_takeoff_offboard_hold_land() -> None:
         assert odo.vel_ned_m_s == pytest.approx(lp.vel_ned_m_s, abs=0.3)
         assert odo.vel_ned_m_s[2] < -0.2  # climbing: NED down velocity is negative
         # WHEN setpoints stream for > 1 s, THEN OFFBOARD is accepted and shown
-        await stream_setpoints(client, 1.2)
+        await stream_setpoints(client, veh, 1.2)
         res = await client.set_mode_offboard()
         assert res.ok
         await client.wait_mode("OFFBOARD", timeout_s=2.0)
