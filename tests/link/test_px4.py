@@ -23,6 +23,7 @@ from pmpc_offboard.link.px4 import (
     VehicleTimeout,
 )
 from pmpc_offboard.link.transport import DropReason, MavlinkLink, open_link, parse_uri
+from tests.waiting import until
 
 LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
@@ -173,9 +174,9 @@ async def test_waits_for_the_autopilot_and_sends_its_own_heartbeat() -> None:
     async with rig() as (client, veh):
         hb = await client.wait_heartbeat(timeout_s=2.0)
         assert isinstance(hb, Heartbeat) and hb.mode == "AUTO_LOITER" and not hb.armed
-        await asyncio.sleep(0.05)
+        await until(lambda: any(m.get_type() == "HEARTBEAT" for m in veh.received),
+                    what="the companion heartbeat at the vehicle")
         hbs = [m for m in veh.received if m.get_type() == "HEARTBEAT"]
-        assert hbs, "the companion heartbeat must reach the vehicle"
         assert (hbs[0].type, hbs[0].autopilot) == (18, 8)
         assert (hbs[0].get_srcSystem(), hbs[0].get_srcComponent()) == (1, 191)
         assert client.heartbeat_age_s() is not None and client.heartbeat_age_s() < 1.0

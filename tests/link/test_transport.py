@@ -24,6 +24,7 @@ from pmpc_offboard.link.transport import (
     open_link,
     parse_uri,
 )
+from tests.waiting import until
 
 KEY = bytes(range(32))
 
@@ -132,8 +133,7 @@ async def test_udpin_receives_and_replies_to_the_last_valid_peer(raw_udp: socket
         raw_udp.sendto(frame(veh, 7), addr)
         msg = await link.recv(timeout_s=2.0)
         assert msg.get_type() == "LOCAL_POSITION_NED" and msg.time_boot_ms == 7
-        await asyncio.sleep(0.05)
-        assert link.stats.drops[DropReason.BAD_DATA] >= 1
+        await until(lambda: link.stats.drops[DropReason.BAD_DATA] >= 1, what="the garbage dropped")
         assert link.peer == raw_udp.getsockname()
         other.close()
         # THEN a reply goes to the vehicle socket, from the link's sysid/compid
@@ -403,15 +403,16 @@ async def test_udp_flood_of_mixed_garbage_and_frames_is_survived_and_counted(
                 sent_valid += 1
             if i % 200 == 0:
                 await asyncio.sleep(0)
-        await asyncio.sleep(0.2)
-        # THEN the link is alive, the queue stayed bounded, every frame is either queued or counted
         s = link.stats
+        await until(lambda: s.drops[DropReason.QUEUE_FULL] > 0, what="the receive queue full")
+        # THEN the link is alive, the queue stayed bounded, every frame is either queued or counted
         assert s.frames_in > 0 and s.drops[DropReason.QUEUE_FULL] > 0
         assert s.frames_in == len(drain(link)) + s.drops[DropReason.QUEUE_FULL]
         assert s.frames_in <= sent_valid
+        # AND a frame sent after the flood still arrives (behind what is left of the flood)
         raw_udp.sendto(frame(veh, 99_999), link.local_address)
-        m = await link.recv(timeout_s=2.0)
-        assert m.time_boot_ms == 99_999
+        while (m := await link.recv(timeout_s=5.0)).time_boot_ms != 99_999:
+            assert m.time_boot_ms < 3000
 
 
 async def test_tcpout_link_closes_when_the_server_goes_away() -> None:

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from pmpc_offboard.link.px4 import Px4Client
 from pmpc_offboard.link.transport import DropReason, MavlinkLink, parse_uri
 from pmpc_offboard.reliability.fuzz import MALFORMED, TELEMETRY_KINDS, FrameFuzzer, FrameKind
+from tests.waiting import until
 
 
 def _link() -> MavlinkLink:
@@ -107,12 +108,15 @@ async def test_an_intruder_frame_does_not_steal_the_udpin_peer():
         intruder, _ = await loop.create_datagram_endpoint(asyncio.DatagramProtocol,
                                                           local_addr=("127.0.0.1", 0))
         try:
-            vehicle.sendto(_autopilot_fuzzer().valid_telemetry_frame(), ("127.0.0.1", port))
-            await asyncio.sleep(0.05)
+            good = _autopilot_fuzzer().valid_telemetry_frame()
+            vehicle.sendto(good, ("127.0.0.1", port))
+            await until(lambda: link.stats.bytes_in == len(good), what="the vehicle's frame")
             v_addr = vehicle.get_extra_info("sockname")
             assert tuple(link.peer) == tuple(v_addr)
-            intruder.sendto(FrameFuzzer(2, src_system=42).wrong_source(), ("127.0.0.1", port))
-            await asyncio.sleep(0.05)
+            bad = FrameFuzzer(2, src_system=42).wrong_source()
+            intruder.sendto(bad, ("127.0.0.1", port))
+            await until(lambda: link.stats.bytes_in == len(good) + len(bad),
+                        what="the intruder's frame")
             assert tuple(link.peer) == tuple(v_addr)
         finally:
             vehicle.close()
