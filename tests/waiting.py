@@ -1,7 +1,8 @@
 """Wait for a condition with a timeout, so a slow machine makes a test slower, never red.
 
 ``wait_until`` (blocking) and ``until`` (asyncio) poll ``predicate`` until it is true and raise
-``AssertionError`` naming what was awaited once ``timeout_s`` has passed. Use them instead of
+``AssertionError`` naming what was awaited once ``timeout_s`` has passed (``what`` may be a
+function, called then, to describe the state the wait ended in). Use them instead of
 "send, sleep, assert": the wait ends as soon as the event happened, and the timeout is generous
 because only a broken product ever reaches it. ``until`` measures its deadline on the running
 loop's clock, so it works unchanged under :class:`tests.virtual_time.VirtualTimeLoop`.
@@ -19,15 +20,18 @@ TIMEOUT_S = 20.0
 POLL_S = 0.005
 
 
-def _message(what: str | None, predicate: Callable[[], object], timeout_s: float) -> str:
-    name = what or getattr(predicate, "__name__", "the condition")
-    return f"timed out after {timeout_s:g} s waiting for {name}"
+Description = str | Callable[[], str] | None
+
+
+def _message(what: Description, predicate: Callable[[], object], timeout_s: float) -> str:
+    name = what() if callable(what) else what
+    return f"timed out after {timeout_s:g} s waiting for {name or predicate.__name__}"
 
 
 def wait_until(
     predicate: Callable[[], object],
     timeout_s: float = TIMEOUT_S,
-    what: str | None = None,
+    what: Description = None,
     poll_s: float = POLL_S,
 ) -> None:
     """Block until ``predicate()`` is true; AssertionError after ``timeout_s`` [s] of wall time."""
@@ -41,7 +45,7 @@ def wait_until(
 async def until(
     predicate: Callable[[], object],
     timeout_s: float = TIMEOUT_S,
-    what: str | None = None,
+    what: Description = None,
     poll_s: float = POLL_S,
 ) -> None:
     """Wait until ``predicate()`` is true; AssertionError after ``timeout_s`` [s] of loop time."""

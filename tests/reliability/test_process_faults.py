@@ -10,18 +10,19 @@ from __future__ import annotations
 
 import asyncio
 import csv
+import json
 import math
 import os
 import signal
 import socket
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from pmpc_offboard.service.recorder import COLUMNS
 from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from tests.waiting import until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -40,12 +41,10 @@ async def _start_daemon(port: int, out: Path) -> asyncio.subprocess.Process:
         stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)
 
 
-async def _until(pred, timeout_s: float, what: str) -> None:
-    t_end = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > t_end:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.05)
+async def _sim_seconds(veh: SimVehicle, seconds: float) -> None:
+    """Wait until the simulated vehicle has flown ``seconds`` [s] more (its clock, not ours)."""
+    t_end = veh.simulation.t_s + seconds
+    await until(lambda: veh.simulation.t_s >= t_end, 60.0, f"{seconds} s of simulated time")
 
 
 def _read_rows(path: Path) -> list[dict[str, str]]:
@@ -67,8 +66,8 @@ async def test_sigkill_mid_flight_lands_by_failsafe_and_logs_stay_readable(tmp_p
         proc = await _start_daemon(port, out)
         try:
             # GIVEN the daemon flying the vehicle in OFFBOARD for 1.5 s
-            await _until(lambda: str(ap.mode) == "OFFBOARD", 60.0, "OFFBOARD")
-            await asyncio.sleep(1.5)
+            await until(lambda: str(ap.mode) == "OFFBOARD", 90.0, "OFFBOARD")
+            await _sim_seconds(veh, 1.5)
             assert proc.returncode is None
             # WHEN it is killed with SIGKILL (no clean-up at all)
             os.kill(proc.pid, signal.SIGKILL)
@@ -78,9 +77,13 @@ async def test_sigkill_mid_flight_lands_by_failsafe_and_logs_stay_readable(tmp_p
                 proc.kill()
                 await proc.wait()
         # THEN PX4's offboard-loss failsafe lands the vehicle and it disarms
-        await _until(lambda: ap.failsafe == "offboard_loss", 5.0, "the offboard-loss failsafe")
+        rx_at_kill = veh.stats.rx["SET_ATTITUDE_TARGET"]
+        await until(lambda: ap.failsafe == "offboard_loss", 30.0,
+                    lambda: f"the offboard-loss failsafe (mode {ap.mode}, t {ap.t_s:.2f} s, "
+                            f"{veh.stats.rx['SET_ATTITUDE_TARGET'] - rx_at_kill} setpoints "
+                            f"since the kill, failure {veh.failure!r})")
         assert str(ap.mode) in ("AUTO.LAND", "AUTO.LOITER")
-        await _until(lambda: not ap.armed and veh.simulation.on_ground, 40.0, "landed+disarmed")
+        await until(lambda: not ap.armed and veh.simulation.on_ground, 90.0, "landed+disarmed")
     assert proc.returncode == -signal.SIGKILL
     # AND the flight log is readable up to the kill: header + complete rows of finite setpoints
     rows = _read_rows(out / "controller.csv")
@@ -110,28 +113,32 @@ async def test_daemon_restart_mid_flight_does_not_arm_twice(tmp_path):
         counter = asyncio.create_task(count_arms())
         first = await _start_daemon(port, tmp_path / "first")
         try:
-            await _until(lambda: str(ap.mode) == "OFFBOARD", 60.0, "OFFBOARD")
-            await asyncio.sleep(1.0)
+            await until(lambda: str(ap.mode) == "OFFBOARD", 90.0, "OFFBOARD")
+            await _sim_seconds(veh, 1.0)
             os.kill(first.pid, signal.SIGKILL)
             await first.wait()
-            await _until(lambda: ap.failsafe == "offboard_loss", 5.0, "the failsafe")
+            await until(lambda: ap.failsafe == "offboard_loss", 30.0, "the failsafe")
             assert ap.armed and veh.simulation.autopilot.in_air
             # WHEN a new daemon is started against the hovering vehicle
             second = await _start_daemon(port, tmp_path / "second")
             try:
-                await asyncio.sleep(12.0)
+                # it finds the vehicle armed and refuses it (no --resume-airborne)
+                await asyncio.wait_for(second.wait(), 90.0)
             finally:
                 if second.returncode is None:
-                    second.send_signal(signal.SIGINT)
-                    try:
-                        await asyncio.wait_for(second.wait(), 30.0)
-                    except TimeoutError:
-                        second.kill()
-                        await second.wait()
+                    second.kill()
+                    await second.wait()
+            await _sim_seconds(veh, 0.5)  # anything it might have sent has arrived
         finally:
             counter.cancel()
             if first.returncode is None:
                 first.kill()
                 await first.wait()
-    # THEN the vehicle was armed exactly once (the restart did not disarm / re-arm it)
+    # THEN the second daemon refused the armed vehicle and ended with exit status 1
+    assert second.returncode == 1
+    summary = json.loads((tmp_path / "second" / "summary.json").read_text())
+    assert summary["outcome"] == "aborted" and "already armed" in summary["reason"]
+    assert summary["phases"][-1][1] == "aborted"
+    # AND the vehicle was armed exactly once, and holds in the air where the failsafe left it
     assert arms["n"] == 1
+    assert ap.armed and veh.simulation.autopilot.in_air and str(ap.mode) == "AUTO.LOITER"
