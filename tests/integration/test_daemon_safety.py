@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import csv
 import json
 import os
@@ -23,10 +22,16 @@ import pytest
 from pmpc_offboard.service.runner import Flight, SimHooks, fly
 from pmpc_offboard.service.supervisor import Outcome, Phase
 from tests.integration.test_daemon_flight import hover_config
-from tests.service.fakes import until
 from tests.service.loopback import CutRelay, GroundStation
+from tests.waiting import until
 
 pytestmark = pytest.mark.integration
+
+
+async def sim_seconds(vehicle, seconds: float) -> None:
+    """Wait until the simulated vehicle has flown ``seconds`` [s] more (its clock, not ours)."""
+    t_end = vehicle.simulation.t_s + seconds
+    await until(lambda: vehicle.simulation.t_s >= t_end, 60.0, f"{seconds} s of simulated time")
 
 
 @pytest.mark.timeout(120)
@@ -37,15 +42,17 @@ async def test_gcs_mode_switch_stops_setpoints_and_daemon_never_reenters(tmp_pat
     seen: dict = {}
 
     async def operator(flight: Flight) -> None:
-        await until(lambda: flight.supervisor.phase is Phase.TRACK)
-        await asyncio.sleep(1.0)
+        await until(lambda: flight.supervisor.phase is Phase.TRACK, 60.0, "the track")
         vehicle = sim_box["v"]
+        await sim_seconds(vehicle, 1.0)
         gcs.heartbeat()
         gcs.set_mode_hold()  # WHEN the ground station takes the vehicle to Hold
-        await until(lambda: gcs.mode not in ("OFFBOARD", "UNKNOWN"), 0.001)
+        await until(lambda: gcs.mode not in ("OFFBOARD", "UNKNOWN"), what="Hold", poll_s=0.001)
         seen["rx_at_switch"] = vehicle.stats.rx["SET_ATTITUDE_TARGET"]
         seen["sent_at_switch"] = flight.vehicle.setpoints_sent
-        await asyncio.sleep(1.5)
+        # the daemon saw it and stopped; 1 s of vehicle time later nothing more has come
+        await until(lambda: flight.loop.off_reason is not None, what="the daemon to stop")
+        await sim_seconds(vehicle, 1.0)
         seen["rx_later"] = vehicle.stats.rx["SET_ATTITUDE_TARGET"]
         seen["mode_later"] = gcs.mode
         gcs.land()  # the operator lands; the daemon only watches
@@ -72,15 +79,15 @@ async def test_half_second_telemetry_cut_holds_then_resumes_tracking(tmp_path):
     state: dict = {}
 
     async def cutter(flight: Flight) -> None:
-        await until(lambda: flight.supervisor.phase is Phase.TRACK)
-        await asyncio.sleep(0.5)
+        await until(lambda: flight.supervisor.phase is Phase.TRACK, 60.0, "the track")
+        await sim_seconds(state["vehicle"], 0.5)
         state["ticks_before"] = flight.loop.stats.track_ticks
         relay.cut(0.5)  # WHEN telemetry is lost for 0.5 s
-        await asyncio.sleep(0.5)
-        await until(lambda: not relay.cutting)
+        await until(lambda: not relay.cutting, what="the end of the cut")
         state["ticks_after_cut"] = flight.loop.stats.track_ticks
 
-    hooks = SimHooks(relay=relay.start, tasks=[cutter])
+    hooks = SimHooks(relay=relay.start, on_start=lambda v: state.setdefault("vehicle", v),
+                     tasks=[cutter])
     try:
         res = await fly(hover_config(duration_s=4.0), vehicle_uri=None, out_dir=tmp_path,
                         sim_hooks=hooks)
@@ -107,19 +114,20 @@ async def test_three_second_cut_lets_the_px4_failsafe_act_and_is_reported(tmp_pa
     state: dict = {}
 
     async def cutter(flight: Flight) -> None:
-        await until(lambda: flight.supervisor.phase is Phase.TRACK)
-        await asyncio.sleep(0.5)
+        await until(lambda: flight.supervisor.phase is Phase.TRACK, 60.0, "the track")
+        await sim_seconds(state["vehicle"], 0.5)
         relay.cut(3.0)  # WHEN telemetry is lost for 3 s
-        await until(lambda: not relay.cutting)
-        await until(lambda: gcs.mode not in ("OFFBOARD", "UNKNOWN"))
+        await until(lambda: not relay.cutting, what="the end of the cut")
+        await until(lambda: gcs.mode not in ("OFFBOARD", "UNKNOWN"), what="the failsafe mode")
         state["failsafe_mode"] = gcs.mode
         state["sent_after_cut"] = flight.vehicle.setpoints_sent
-        await asyncio.sleep(1.0)
+        await sim_seconds(state["vehicle"], 1.0)
         state["sent_later"] = flight.vehicle.setpoints_sent
         gcs.heartbeat()
         gcs.land()  # the operator lands after the failsafe
 
-    hooks = SimHooks(relay=relay.start, gcs_port=port, tasks=[cutter])
+    hooks = SimHooks(relay=relay.start, gcs_port=port,
+                     on_start=lambda v: state.setdefault("vehicle", v), tasks=[cutter])
     try:
         res = await fly(hover_config(duration_s=30.0, phase_timeout_s=10.0), vehicle_uri=None,
                         out_dir=tmp_path, sim_hooks=hooks)
