@@ -1,3 +1,4 @@
+import itertools
 import math
 import time
 
@@ -378,8 +379,12 @@ def test_more_sqp_iterations_converge_to_the_nonlinear_optimum() -> None:
 
 @pytest.mark.parametrize("iface", ["attitude", "rates", "torque"])
 def test_closed_loop_converges_towards_the_helix(iface: str) -> None:
-    # GIVEN the nominal model as plant and the MPC, 2 m off the helix (eq. 27)
-    report = benchmark_closed_loop(MPCConfig(interface=iface), steps=150)
+    # GIVEN the nominal model as plant and the MPC, 2 m off the helix (eq. 27), timed by a
+    # fake clock that advances 1 µs per reading (no solver time limit is ever hit on a busy
+    # machine, and the timings are exact)
+    readings = itertools.count()
+    report = benchmark_closed_loop(MPCConfig(interface=iface), steps=150,
+                                   time_fn=lambda: next(readings) * 1e-6)
     # THEN every step solves, nothing explodes and the soft limits hold closely
     assert report.solved_fraction == 1.0
     assert report.position_rms_m < 1.6  # still converging after 3 s: started 2 m off
@@ -388,7 +393,9 @@ def test_closed_loop_converges_towards_the_helix(iface: str) -> None:
     tol = 0.25 if iface == "torque" else 0.05
     assert report.velocity_excess_m_s < tol
     assert report.euler_rate_excess_rad_s < tol
-    assert report.total_ms_p50 > 0.0
+    # AND the step timings are the clock's: the linearisation and the QP solve inside the step
+    assert 0.0 < report.linearize_ms_p50 + report.solve_ms_p50 < report.total_ms_p50
+    assert report.total_ms_p50 == pytest.approx(report.total_ms_p99)  # no stall, no outlier
 
 
 @pytest.mark.slow

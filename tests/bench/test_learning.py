@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -55,10 +57,12 @@ def test_tiny_run_reports_every_variant() -> None:
     cfg = LearningBenchConfig(variants={"lstsq_delta": v["lstsq_delta"]}, scenario=scenario,
                               duration_s=3.5, change_t_s=1.5, holdout_s=0.5, update_every=20,
                               horizon=5, flight_horizon=5, threshold_m=10.0)
-    r = run_learning_benchmark(cfg)
+    # (a fake clock: every timed fit lasts the 2 ms between two readings)
+    readings = itertools.count()
+    r = run_learning_benchmark(cfg, clock=lambda: next(readings) * 2e-3)
     res = r["variants"]["lstsq_delta"]
     assert res["updates"] >= 1
-    assert res["fit_ms_p50"] > 0.0
+    assert res["fit_ms_p50"] == pytest.approx(2.0)
     # a 10 m threshold is reached at the first update
     assert res["samples_to_threshold"] == 20
     assert r["oracle_model_error_m"] < r["nominal_model_error_m"]

@@ -7,6 +7,7 @@ import itertools
 import json
 import math
 
+import numpy as np
 import pytest
 
 from pmpc_offboard.service.flight_config import FlightConfig
@@ -28,6 +29,14 @@ def hover_config(**over) -> FlightConfig:
     return FlightConfig(**base)
 
 
+def track_errors_m(rows: list[dict[str, str]]) -> np.ndarray:
+    """Return the position error [m] of every track row of a controller.csv."""
+    track = [r for r in rows if r["phase"] == "track" and r["kind"] == "track"]
+    pos = np.array([[float(r[k]) for k in ("x_n_m", "y_e_m", "z_d_m")] for r in track])
+    ref = np.array([[float(r[k]) for k in ("ref_x_n_m", "ref_y_e_m", "ref_z_d_m")] for r in track])
+    return np.linalg.norm(pos - ref, axis=1) if track else np.empty(0)
+
+
 @pytest.mark.timeout(120)
 async def test_short_flight_take_off_to_disarm_writes_complete_logs(tmp_path):
     # GIVEN the built-in simulator in lockstep and a 3 s hover track
@@ -42,9 +51,12 @@ async def test_short_flight_take_off_to_disarm_writes_complete_logs(tmp_path):
     # summary.json and the per-tick log are complete and consistent
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["outcome"] == "completed"
-    for key in ("rmse_m", "tick_latency_ms", "deadline_misses", "learner_updates", "fallbacks"):
-        assert key in summary
-    assert set(summary["tick_latency_ms"]) == {"p50", "p99", "max"}
+    lat = summary["tick_latency_ms"]
+    assert set(lat) == {"p50", "p99", "max"} and 0.0 < lat["p50"] <= lat["p99"] <= lat["max"]
+    assert 0 <= summary["deadline_misses"] <= summary["ticks"]
+    assert summary["learner_updates"] > 0 and summary["fallbacks"] == 0
+    # the summary's RMSE starts after the 5 s settle window, which a 3 s track never reaches
+    assert summary["rmse_m"]["full"] is None
     with (tmp_path / "controller.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == (summary["ticks"] + summary["stale_hold_ticks"]
@@ -52,8 +64,9 @@ async def test_short_flight_take_off_to_disarm_writes_complete_logs(tmp_path):
     track = [r for r in rows if r["phase"] == "track"]
     assert len(track) >= 0.9 * 3.0 * 50
     # hovering 1 m up: the tracking error stays small and setpoints are finite and in limits
-    assert summary["rmse_m"]["full"] is None or summary["rmse_m"]["full"] < 0.3
-    assert summary["max_err_m"] is None or summary["max_err_m"] < 0.5
+    err = track_errors_m(rows)
+    assert err.size == len(track) and float(np.sqrt(np.mean(err**2))) < 0.3
+    assert float(err.max()) < 0.5
     for r in rows:
         if r["kind"] == "not_sent":  # the step that ended after the switch off: nothing sent
             continue

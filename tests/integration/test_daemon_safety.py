@@ -17,11 +17,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pmpc_offboard.service.runner import Flight, SimHooks, fly
 from pmpc_offboard.service.supervisor import Outcome, Phase
-from tests.integration.test_daemon_flight import hover_config
+from tests.integration.test_daemon_flight import hover_config, track_errors_m
 from tests.service.loopback import CutRelay, GroundStation
 from tests.waiting import until
 
@@ -103,7 +104,9 @@ async def test_half_second_telemetry_cut_holds_then_resumes_tracking(tmp_path):
     assert modes.count("OFFBOARD") == 1
     assert modes[modes.index("OFFBOARD") + 1] == "AUTO_LAND"  # left OFFBOARD only to land
     assert s["track_ticks"] > state["ticks_after_cut"] + 20
-    assert s["rmse_m"]["full"] is None or s["rmse_m"]["full"] < 0.5
+    with (tmp_path / "controller.csv").open() as fh:
+        err = track_errors_m(list(csv.DictReader(fh)))
+    assert err.size > 100 and float(np.sqrt(np.mean(err**2))) < 0.5
 
 
 @pytest.mark.timeout(180)
