@@ -28,7 +28,9 @@ def _autopilot_fuzzer(seed: int = 0) -> FrameFuzzer:
 def test_random_datagrams_never_raise_and_never_leave_a_partial_frame(data):
     link = _link()
     n = link.feed(data, datagram=True)
-    assert n >= 0
+    # every valid frame is counted, and a datagram that holds none is counted as dropped
+    assert n == link.stats.frames_in
+    assert n > 0 or not data or link.stats.dropped > 0
     assert link._mav.buf_len() == 0
     # a good frame right after any garbage datagram is still parsed
     good = _autopilot_fuzzer().valid_telemetry_frame()
