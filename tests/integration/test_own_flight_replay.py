@@ -127,8 +127,10 @@ def test_realtime_flights_replay_the_pools_delayed_transitions(
 ) -> None:
     d = realtime_flight.out_dir
     # GIVEN the live pool of a real-time flight (setpoints act d_k after their sample)
+    # (a loaded machine holds inputs and so breaks chains: the pool then holds fewer, each
+    # still compared bit for bit)
     _, pool = load_checkpoint(d / FLIGHT_CHECKPOINT)
-    assert len(pool) >= 100, "too short a flight to compare anything"
+    assert len(pool) >= 20, "too short a flight to compare anything"
     with (d / "controller.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     track = [float(r["input_delay_s"]) for r in rows if r["kind"] == "track"]

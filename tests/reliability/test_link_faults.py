@@ -22,6 +22,7 @@ import pytest
 
 from pmpc_offboard.reliability.daemon_faults import LinkFaultCase, run_link_fault
 from pmpc_offboard.reliability.relay import LinkImpairment
+from tests.realtime import OVERRUN, skip_if_overrun
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -36,14 +37,13 @@ def _kept_its_control_rate(o, out_dir: Path) -> None:
     (module docstring). What must hold then is checked: the daemon handed the vehicle to
     PX4's landing cleanly (one arm, one OFFBOARD entry, no failsafe, landed and disarmed).
     """
-    if not (o.outcome == "aborted" and "overrun" in o.reason):
+    if not (o.outcome == "aborted" and OVERRUN in o.reason):
         return
     assert o.failsafe is None and o.offboard_entries == 1 and o.arm_events == 1, o
     assert "AUTO.LAND" in o.modes and o.landed_disarmed, o
     step_ms = json.loads((out_dir / "summary.json").read_text())["step_time_ms"]
-    pytest.skip(f"inconclusive on a loaded machine: {o.reason} (step p50 {step_ms['p50']:.0f} "
-                f"ms, p99 {step_ms['p99']:.0f} ms, period {1e3 / RATE_HZ:.0f} ms); the daemon "
-                "landed, as it must")
+    skip_if_overrun(o.reason, f"step p50 {step_ms['p50']:.0f} ms, p99 {step_ms['p99']:.0f} ms, "
+                              f"period {1e3 / RATE_HZ:.0f} ms")
 
 
 def _flew_through(o, max_error_m: float = 0.5) -> None:

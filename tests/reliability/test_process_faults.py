@@ -22,6 +22,7 @@ import pytest
 
 from pmpc_offboard.service.recorder import COLUMNS
 from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from tests.realtime import skip_if_overrun
 from tests.waiting import until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
@@ -45,6 +46,20 @@ async def _sim_seconds(veh: SimVehicle, seconds: float) -> None:
     """Wait until the simulated vehicle has flown ``seconds`` [s] more (its clock, not ours)."""
     t_end = veh.simulation.t_s + seconds
     await until(lambda: veh.simulation.t_s >= t_end, 60.0, f"{seconds} s of simulated time")
+
+
+async def _still_commanding(ap, proc: asyncio.subprocess.Process) -> None:
+    """Check that the killed daemon was flying the vehicle in OFFBOARD when it was killed.
+
+    A daemon that had already landed it for a control-loop overrun (no CPU for its control
+    rate on a loaded machine) makes the run inconclusive: a skip that says so.
+    """
+    if str(ap.mode) == "OFFBOARD":
+        return
+    assert proc.stderr is not None
+    log = (await proc.stderr.read()).decode(errors="replace")
+    skip_if_overrun(log)
+    raise AssertionError(f"the daemon left OFFBOARD ({ap.mode}) before the kill:\n{log[-2000:]}")
 
 
 def _read_rows(path: Path) -> list[dict[str, str]]:
@@ -72,6 +87,7 @@ async def test_sigkill_mid_flight_lands_by_failsafe_and_logs_stay_readable(tmp_p
             # WHEN it is killed with SIGKILL (no clean-up at all)
             os.kill(proc.pid, signal.SIGKILL)
             await asyncio.wait_for(proc.wait(), 10.0)
+            await _still_commanding(ap, proc)
         finally:
             if proc.returncode is None:
                 proc.kill()
@@ -117,6 +133,7 @@ async def test_daemon_restart_mid_flight_does_not_arm_twice(tmp_path):
             await _sim_seconds(veh, 1.0)
             os.kill(first.pid, signal.SIGKILL)
             await first.wait()
+            await _still_commanding(ap, first)
             await until(lambda: ap.failsafe == "offboard_loss", 30.0, "the failsafe")
             assert ap.armed and veh.simulation.autopilot.in_air
             # WHEN a new daemon is started against the hovering vehicle

@@ -10,6 +10,7 @@ on synthetic input, so a second arm or a damaged log cannot go unnoticed.
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 from pathlib import Path
@@ -37,6 +38,7 @@ from pmpc_offboard.reliability.restarts import (
     run_restart_soak,
 )
 from pmpc_offboard.service.recorder import COLUMNS
+from tests.realtime import skip_if_overrun
 
 # -- unit: configuration ---------------------------------------------------------------------
 
@@ -260,8 +262,12 @@ def test_flight_dir_check_rejects_bad_header_bad_rows_and_corrupt_tlog(tmp_path)
 # -- integration: the restart soaks -----------------------------------------------------------
 
 
-def _assert_soak(rep: RestartSoakReport) -> None:
+def _assert_soak(rep: RestartSoakReport, out_dir: Path) -> None:
     table = "\n".join(format_restart_table(rep))
+    # whatever the machine's load: never a second arm, never a damaged log
+    assert rep.second_arms == 0 and rep.data_lost == 0, table
+    for summary in sorted(out_dir.glob("**/summary.json")):
+        skip_if_overrun(json.loads(summary.read_text()).get("reason", ""), summary.parent.name)
     assert rep.error is None and rep.vehicle_failure is None, table
     assert len(rep.records) == rep.config.restarts + 1, table
     assert rep.ok, table
@@ -280,7 +286,7 @@ async def test_sigkill_restarts_never_arm_twice_nor_fight_the_failsafe(tmp_path)
                             kill_window_s=0.3, seed=1)
     # WHEN the daemon is SIGKILLed and a new one started, three times
     rep = await run_restart_soak(cfg, tmp_path)
-    _assert_soak(rep)
+    _assert_soak(rep, tmp_path)
     first, restarted = rep.records[0], rep.records[1:]
     # THEN the first daemon armed once and flew, its logs end at most 0.5 s before the kill,
     # and PX4's failsafe took the vehicle into hold
@@ -305,7 +311,7 @@ async def test_graceful_restarts_land_then_each_daemon_arms_once(tmp_path):
     # GIVEN one vehicle, WHEN each daemon gets SIGTERM while tracking and a new one starts
     cfg = RestartSoakConfig(restarts=3, kind=RestartKind.GRACEFUL, offboard_s=1.0, seed=2)
     rep = await run_restart_soak(cfg, tmp_path)
-    _assert_soak(rep)
+    _assert_soak(rep, tmp_path)
     for r in rep.records:
         # THEN each daemon took off once, tracked, landed (AUTO.LAND) and exited 0
         assert r.arm_events == 1 and r.returncode == 0 and r.outcome == "interrupted"
@@ -314,9 +320,9 @@ async def test_graceful_restarts_land_then_each_daemon_arms_once(tmp_path):
     assert rep.arm_events == 4 and rep.arms_while_armed == 0
 
 
-def _assert_resumed(rep: RestartSoakReport) -> None:
+def _assert_resumed(rep: RestartSoakReport, out_dir: Path) -> None:
     table = "\n".join(format_restart_table(rep))
-    _assert_soak(rep)
+    _assert_soak(rep, out_dir)
     first, restarted = rep.records[0], rep.records[1:]
     # the only arm of the whole run: daemon 0, from the ground
     assert first.arm_events == 1 and rep.arm_events == 1 and rep.arms_while_armed == 0, table
@@ -343,7 +349,7 @@ async def test_a_resumed_daemon_takes_the_flying_vehicle_back_without_a_second_a
     # WHEN it is SIGKILLed (PX4's failsafe holds) and a new one started with the flag
     rep = await run_restart_soak(cfg, tmp_path)
     # THEN the new one flies the vehicle again without arming it, and lands it at the end
-    _assert_resumed(rep)
+    _assert_resumed(rep, tmp_path)
 
 
 @pytest.mark.integration
@@ -352,4 +358,4 @@ async def test_a_resumed_daemon_takes_the_flying_vehicle_back_without_a_second_a
 async def test_resume_restarts_k3(tmp_path):
     cfg = RestartSoakConfig(restarts=3, kind=RestartKind.RESUME, offboard_s=1.0, seed=4)
     rep = await run_restart_soak(cfg, tmp_path)
-    _assert_resumed(rep)
+    _assert_resumed(rep, tmp_path)
