@@ -48,18 +48,19 @@ async def _sim_seconds(veh: SimVehicle, seconds: float) -> None:
     await until(lambda: veh.simulation.t_s >= t_end, 60.0, f"{seconds} s of simulated time")
 
 
-async def _still_commanding(ap, proc: asyncio.subprocess.Process) -> None:
+async def _was_commanding(mode_at_kill: str, proc: asyncio.subprocess.Process) -> None:
     """Check that the killed daemon was flying the vehicle in OFFBOARD when it was killed.
 
     A daemon that had already landed it for a control-loop overrun (no CPU for its control
     rate on a loaded machine) makes the run inconclusive: a skip that says so.
     """
-    if str(ap.mode) == "OFFBOARD":
+    if mode_at_kill == "OFFBOARD":
         return
     assert proc.stderr is not None
     log = (await proc.stderr.read()).decode(errors="replace")
     skip_if_overrun(log)
-    raise AssertionError(f"the daemon left OFFBOARD ({ap.mode}) before the kill:\n{log[-2000:]}")
+    raise AssertionError(f"the daemon left OFFBOARD ({mode_at_kill}) before the kill:\n"
+                         f"{log[-2000:]}")
 
 
 def _read_rows(path: Path) -> list[dict[str, str]]:
@@ -85,9 +86,10 @@ async def test_sigkill_mid_flight_lands_by_failsafe_and_logs_stay_readable(tmp_p
             await _sim_seconds(veh, 1.5)
             assert proc.returncode is None
             # WHEN it is killed with SIGKILL (no clean-up at all)
+            mode_at_kill = str(ap.mode)
             os.kill(proc.pid, signal.SIGKILL)
             await asyncio.wait_for(proc.wait(), 10.0)
-            await _still_commanding(ap, proc)
+            await _was_commanding(mode_at_kill, proc)
         finally:
             if proc.returncode is None:
                 proc.kill()
@@ -131,9 +133,10 @@ async def test_daemon_restart_mid_flight_does_not_arm_twice(tmp_path):
         try:
             await until(lambda: str(ap.mode) == "OFFBOARD", 90.0, "OFFBOARD")
             await _sim_seconds(veh, 1.0)
+            mode_at_kill = str(ap.mode)
             os.kill(first.pid, signal.SIGKILL)
             await first.wait()
-            await _still_commanding(ap, first)
+            await _was_commanding(mode_at_kill, first)
             await until(lambda: ap.failsafe == "offboard_loss", 30.0, "the failsafe")
             assert ap.armed and veh.simulation.autopilot.in_air
             # WHEN a new daemon is started against the hovering vehicle
