@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import socket
-import time
 
 import pytest
 
 from tests.virtual_time import VirtualTimeLoop, spend, virtual_time
-from tests.waiting import until, wait_until
+from tests.waiting import until
 
 
 @pytest.mark.timeout(30)  # a real hour of sleep would end here
@@ -97,10 +96,3 @@ async def test_until_returns_at_the_event_and_names_what_never_came():
     await until(lambda: flag["set"], 10.0)
     with pytest.raises(AssertionError, match=r"after 0\.05 s waiting for the state: 7"):
         await until(lambda: False, 0.05, lambda: f"the state: {3 + 4}")
-
-
-def test_wait_until_blocks_until_the_event():
-    t_end = time.monotonic() + 0.05
-    wait_until(lambda: time.monotonic() >= t_end, 10.0)
-    with pytest.raises(AssertionError, match="waiting for never"):
-        wait_until(lambda: False, 0.05, "never")

@@ -1,17 +1,16 @@
 """Wait for a condition with a timeout, so a slow machine makes a test slower, never red.
 
-``wait_until`` (blocking) and ``until`` (asyncio) poll ``predicate`` until it is true and raise
-``AssertionError`` naming what was awaited once ``timeout_s`` has passed (``what`` may be a
-function, called then, to describe the state the wait ended in). Use them instead of
-"send, sleep, assert": the wait ends as soon as the event happened, and the timeout is generous
-because only a broken product ever reaches it. ``until`` measures its deadline on the running
-loop's clock, so it works unchanged under :class:`tests.virtual_time.VirtualTimeLoop`.
+``until`` polls ``predicate`` until it is true and raises ``AssertionError`` naming what was
+awaited once ``timeout_s`` has passed (``what`` may be a function, called then, to describe the
+state the wait ended in). Use it instead of "send, sleep, assert": the wait ends as soon as the
+event happened, and the timeout is generous because only a broken product ever reaches it. The
+deadline is on the running loop's clock, so it works unchanged under
+:class:`tests.virtual_time.VirtualTimeLoop`.
 """
 
 from __future__ import annotations
 
 import asyncio
-import time
 from collections.abc import Callable
 
 #: [s] default timeout: far beyond any healthy wait, short enough to fail a broken test quickly.
@@ -26,20 +25,6 @@ Description = str | Callable[[], str] | None
 def _message(what: Description, predicate: Callable[[], object], timeout_s: float) -> str:
     name = what() if callable(what) else what
     return f"timed out after {timeout_s:g} s waiting for {name or predicate.__name__}"
-
-
-def wait_until(
-    predicate: Callable[[], object],
-    timeout_s: float = TIMEOUT_S,
-    what: Description = None,
-    poll_s: float = POLL_S,
-) -> None:
-    """Block until ``predicate()`` is true; AssertionError after ``timeout_s`` [s] of wall time."""
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(_message(what, predicate, timeout_s))
-        time.sleep(poll_s)
 
 
 async def until(

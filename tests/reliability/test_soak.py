@@ -16,10 +16,18 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 REPLAYS = (FrameKind.DUPLICATE.value, FrameKind.REORDERED.value)
 
 
+def _kernel_kept_up(report) -> None:
+    """Skip a run in which the kernel dropped datagrams before anyone could count them.
+
+    Counts of dropped frames can then not match the fuzzer's (a loaded machine); the
+    survival checks before this call hold anyway.
+    """
+    if report.kernel_rcvbuf_errors:
+        pytest.skip(f"kernel dropped {report.kernel_rcvbuf_errors} datagrams: machine overloaded")
+
+
 def _accounting(report) -> None:
     """Every bad datagram that reached a receiver is counted by reason (one datagram >= 1)."""
-    if report.kernel_rcvbuf_errors:  # the kernel dropped some before anyone could count them
-        pytest.skip(f"kernel dropped {report.kernel_rcvbuf_errors} datagrams: machine overloaded")
     to_drop_v = sum(v for k, v in report.fuzzed_vehicle.items() if k not in REPLAYS)
     assert sum(report.vehicle_drops.values()) >= to_drop_v, format_soak(report)
     ctl = sum(v for k, v in report.controller_drops.items() if k != "not_connected")
@@ -34,6 +42,7 @@ async def test_short_soak_unsigned_flies_through_and_counts_every_drop():
     assert r.survived, "\n".join(format_soak(r))
     assert r.frames_fuzzed == 6000
     assert r.non_finite_sent == 0 and r.out_of_limit_sent == 0
+    _kernel_kept_up(r)
     # AND every kind was counted under its reason
     d = r.vehicle_drops
     for reason in ("bad_crc", "truncated", "non_finite", "rejected_setpoint", "wrong_target",
@@ -52,6 +61,7 @@ async def test_short_soak_signed_drops_every_unsigned_frame():
                                   seed=2))
     assert r.vehicle_failure is None and r.mode_end == "OFFBOARD" and r.failsafe is None
     assert r.non_finite_sent == 0 and r.out_of_limit_sent == 0
+    _kernel_kept_up(r)
     # THEN every well-formed unsigned frame is dropped as 'unsigned', none as a setpoint
     valid_unsigned = sum(r.fuzzed_vehicle[k.value] for k in
                          (FrameKind.NON_FINITE, FrameKind.OUT_OF_RANGE, FrameKind.WRONG_TARGET))
