@@ -3,7 +3,8 @@
 The vehicle is a ``SimVehicle`` in this process; the daemon is ``python -m
 pmpc_offboard.service --connect udpin://127.0.0.1:P --confirm-real-vehicle``. After the kill
 the simulator's offboard-loss failsafe (COM_OBL_RC_ACT = 4: LAND) must land the vehicle, and
-the flight log must be readable up to the kill.
+the flight log must be readable up to the kill. The daemon flies at 25 Hz: what is tested is
+its process's life, and a 40 ms period leaves its steps room on a loaded machine.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def _free_udp_port() -> int:
 async def _start_daemon(port: int, out: Path) -> asyncio.subprocess.Process:
     return await asyncio.create_subprocess_exec(
         sys.executable, "-m", "pmpc_offboard.service", "--connect", f"udpin://127.0.0.1:{port}",
-        "--confirm-real-vehicle", "--trajectory", "hover", "--duration", "60",
+        "--confirm-real-vehicle", "--trajectory", "hover", "--duration", "60", "--rate", "25",
         "--scenario", "nominal", "--out", str(out), "-q",
         stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)
 
@@ -51,16 +52,15 @@ async def _sim_seconds(veh: SimVehicle, seconds: float) -> None:
 async def _was_commanding(mode_at_kill: str, proc: asyncio.subprocess.Process) -> None:
     """Check that the killed daemon was flying the vehicle in OFFBOARD when it was killed.
 
-    A daemon that had already landed it for a control-loop overrun (no CPU for its control
-    rate on a loaded machine) makes the run inconclusive: a skip that says so.
+    A daemon that had logged a control-loop overrun (no CPU for its control rate on a loaded
+    machine) lands the vehicle, perhaps with the LAND still on its way at the kill: the run is
+    inconclusive, a skip that says so.
     """
-    if mode_at_kill == "OFFBOARD":
-        return
     assert proc.stderr is not None
     log = (await proc.stderr.read()).decode(errors="replace")
     skip_if_overrun(log)
-    raise AssertionError(f"the daemon left OFFBOARD ({mode_at_kill}) before the kill:\n"
-                         f"{log[-2000:]}")
+    assert mode_at_kill == "OFFBOARD", (
+        f"the daemon left OFFBOARD ({mode_at_kill}) before the kill:\n{log[-2000:]}")
 
 
 def _read_rows(path: Path) -> list[dict[str, str]]:
@@ -137,7 +137,11 @@ async def test_daemon_restart_mid_flight_does_not_arm_twice(tmp_path):
             os.kill(first.pid, signal.SIGKILL)
             await first.wait()
             await _was_commanding(mode_at_kill, first)
-            await until(lambda: ap.failsafe == "offboard_loss", 30.0, "the failsafe")
+            rx_at_kill = veh.stats.rx["SET_ATTITUDE_TARGET"]
+            await until(lambda: ap.failsafe == "offboard_loss", 30.0,
+                        lambda: f"the failsafe (mode {ap.mode}, t {ap.t_s:.2f} s, "
+                                f"{veh.stats.rx['SET_ATTITUDE_TARGET'] - rx_at_kill} setpoints "
+                                f"since the kill, failure {veh.failure!r})")
             assert ap.armed and veh.simulation.autopilot.in_air
             # WHEN a new daemon is started against the hovering vehicle
             second = await _start_daemon(port, tmp_path / "second")
