@@ -13,10 +13,10 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from pmpc_offboard.link.signing import SigningConfig, SigningMode
 from sim_bridge import streams as sid
 from sim_bridge.client import MavClient
 from sim_bridge.params import ParamType, decode_wire, encode_wire
-from sim_bridge.signing import SigningConfig, SigningMode
 from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
 from tests.waiting import until
 
@@ -215,6 +215,10 @@ async def test_each_peer_of_a_udpin_link_has_its_own_rates() -> None:
 async def test_param_download_read_and_set_with_px4_encoding() -> None:
     async with vehicle_with_client() as (vehicle, client):
         client.send(client.mav.param_request_list_encode(1, 1))
+        # PX4 sends its parameter-cache hash first (index -1 on the uint16 wire, type UINT32)
+        first = await client.recv("PARAM_VALUE", 2.0)
+        assert (first.param_id, first.param_index, first.param_type) == ("_HASH_CHECK", 65535, 5)
+        assert first.param_count == vehicle.params.count
         got = {}
         while len(got) < vehicle.params.count:
             m = await client.recv("PARAM_VALUE", 2.0)
@@ -356,7 +360,7 @@ async def test_rx_impairment_drops_are_counted() -> None:
 async def test_signing_per_link(
     mode: SigningMode, client_key: bytes | None, acked: bool, reason: str | None
 ) -> None:
-    signing = SigningConfig(KEY, mode)
+    signing = SigningConfig.for_mode(KEY, mode)
     async with vehicle_with_client(client_key=KEY if acked and client_key else client_key,
                                    signing=signing) as (vehicle, client):
         hb = await client.recv("HEARTBEAT")
