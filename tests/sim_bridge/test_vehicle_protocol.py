@@ -380,7 +380,8 @@ async def test_signing_per_link(
 
 
 async def test_lockstep_advances_one_period_per_setpoint() -> None:
-    async with vehicle_with_client(lockstep=True, lockstep_dt_s=0.02, lockstep_stall_s=0.3,
+    # (a stall of 2 s: longer than any pause a loaded machine puts between two setpoints)
+    async with vehicle_with_client(lockstep=True, lockstep_dt_s=0.02, lockstep_stall_s=2.0,
                                    speed=2.0) as (vehicle, client):
         # free run before any setpoint: arming and take-off work
         assert await client.command(400, 1) == ACCEPTED
@@ -416,7 +417,7 @@ async def test_lockstep_advances_one_period_per_setpoint() -> None:
         assert vehicle.simulation.t_s == pytest.approx(t0 + 2.0, abs=1e-6)
         assert vehicle.stats.lockstep_steps >= 101
         # AND when setpoints stop for lockstep_stall_s the sim free runs again
-        await until(lambda: vehicle.simulation.t_s > t0 + 2.5, what="free run after the stall")
+        await until(lambda: vehicle.simulation.t_s > t0 + 2.5, 30.0, "free run after the stall")
 
 
 async def test_tx_impairments_delay_duplicate_and_black_out() -> None:
