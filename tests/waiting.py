@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable
+from typing import Any
 
 #: [s] default timeout: far beyond any healthy wait, short enough to fail a broken test quickly.
 TIMEOUT_S = 20.0
@@ -40,3 +41,15 @@ async def until(
         if loop.time() > deadline:
             raise AssertionError(_message(what, predicate, timeout_s))
         await asyncio.sleep(poll_s)
+
+
+async def sim_seconds(vehicle: Any, seconds: float, timeout_s: float = 60.0) -> None:
+    """Wait until a simulated vehicle has flown ``seconds`` [s] more of its own (simulated) time.
+
+    ``vehicle`` is a ``sim_bridge`` ``SimVehicle``; a loaded machine makes the wait longer in
+    wall time, never shorter in vehicle time.
+    """
+    t_end = vehicle.simulation.t_s + seconds
+    await until(lambda: vehicle.simulation.t_s >= t_end, timeout_s,
+                lambda: f"{seconds} s of simulated time (at {vehicle.simulation.t_s:.3f} s, "
+                        f"until {t_end:.3f} s)")

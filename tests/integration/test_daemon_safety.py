@@ -24,15 +24,9 @@ from pmpc_offboard.service.runner import Flight, SimHooks, fly
 from pmpc_offboard.service.supervisor import Outcome, Phase
 from tests.integration.test_daemon_flight import hover_config, track_errors_m
 from tests.service.loopback import CutRelay, GroundStation
-from tests.waiting import until
+from tests.waiting import sim_seconds, until
 
 pytestmark = pytest.mark.integration
-
-
-async def sim_seconds(vehicle, seconds: float) -> None:
-    """Wait until the simulated vehicle has flown ``seconds`` [s] more (its clock, not ours)."""
-    t_end = vehicle.simulation.t_s + seconds
-    await until(lambda: vehicle.simulation.t_s >= t_end, 60.0, f"{seconds} s of simulated time")
 
 
 @pytest.mark.timeout(120)

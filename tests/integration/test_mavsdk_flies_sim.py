@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim_bridge.client import MavClient
 from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
-from tests.waiting import until
+from tests.waiting import sim_seconds, until
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, Vehicle  # noqa: E402
@@ -45,12 +45,6 @@ async def _until(pred: Callable[[], Awaitable[bool]], timeout_s: float, what: st
             return
         await asyncio.sleep(0.05)
     raise AssertionError(f"timed out waiting for {what}")
-
-
-async def _sim_seconds(vehicle: SimVehicle, seconds: float) -> None:
-    """Wait until the simulation has advanced ``seconds`` [s] of simulated time from now."""
-    t_end = vehicle.simulation.t_s + seconds
-    await until(lambda: vehicle.simulation.t_s >= t_end, 60.0, f"{seconds} s of simulated time")
 
 
 async def _param_download(gcs: MavClient) -> dict[str, float]:
@@ -133,7 +127,7 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
                 # PX4 wants > 1 s of stream first (MAVSDK streams the setpoint by itself)
                 await until(lambda: vehicle.stats.rx["SET_POSITION_TARGET_LOCAL_NED"] > 0,
                             what="MAVSDK's setpoint stream")
-                await _sim_seconds(vehicle, 1.5)
+                await sim_seconds(vehicle, 1.5)
                 await offb.start()
                 await _until(lambda: _mode_is(tel, "OFFBOARD"), 5, "OFFBOARD")
 
@@ -150,7 +144,7 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
 
                 # WHEN it is given a 10° right roll at hover thrust
                 await offb.set_attitude(Attitude(10.0, 0.0, 0.0, hover))
-                await _sim_seconds(vehicle, 1.5)
+                await sim_seconds(vehicle, 1.5)
                 e = await tel.attitude_euler()
                 v = (await tel.position_velocity_ned()).velocity
                 # THEN it banks right and accelerates east (NED: +east), pitch and yaw stay level
@@ -172,7 +166,7 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
                 # WHEN it is given a +30 deg/s yaw rate at hover thrust for 2 s of sim time
                 yaw0 = (await tel.attitude_euler()).yaw_deg
                 await offb.set_attitude_rate(AttitudeRate(0.0, 0.0, 30.0, hover))
-                await _sim_seconds(vehicle, 2.0)
+                await sim_seconds(vehicle, 2.0)
                 yaw1 = (await tel.attitude_euler()).yaw_deg
                 w = await tel.attitude_angular_velocity_body()
                 # THEN the heading turns clockwise (yaw increases in NED) at about that rate
@@ -181,7 +175,7 @@ async def test_mavsdk_flies_the_simulator_and_a_gcs_downloads_params() -> None:
                 assert math.degrees(w.yaw_rad_s) == pytest.approx(30.0, abs=8.0)
                 await offb.set_position_ned(PositionNedYaw(p2.north_m, p2.east_m + 1.0,
                                                            p0.down_m, yaw1))
-                await _sim_seconds(vehicle, 0.5 * SPEED)
+                await sim_seconds(vehicle, 0.5 * SPEED)
 
                 # WHEN the controller stops sending (MAVSDK's link goes away)
                 gcs.drain()

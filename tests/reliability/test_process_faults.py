@@ -24,7 +24,7 @@ import pytest
 from pmpc_offboard.service.recorder import COLUMNS
 from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
 from tests.realtime import skip_if_overrun
-from tests.waiting import until
+from tests.waiting import sim_seconds, until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -41,12 +41,6 @@ async def _start_daemon(port: int, out: Path) -> asyncio.subprocess.Process:
         "--confirm-real-vehicle", "--trajectory", "hover", "--duration", "60", "--rate", "25",
         "--scenario", "nominal", "--out", str(out), "-q",
         stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)
-
-
-async def _sim_seconds(veh: SimVehicle, seconds: float) -> None:
-    """Wait until the simulated vehicle has flown ``seconds`` [s] more (its clock, not ours)."""
-    t_end = veh.simulation.t_s + seconds
-    await until(lambda: veh.simulation.t_s >= t_end, 60.0, f"{seconds} s of simulated time")
 
 
 async def _was_commanding(mode_at_kill: str, proc: asyncio.subprocess.Process) -> None:
@@ -83,7 +77,7 @@ async def test_sigkill_mid_flight_lands_by_failsafe_and_logs_stay_readable(tmp_p
         try:
             # GIVEN the daemon flying the vehicle in OFFBOARD for 1.5 s
             await until(lambda: str(ap.mode) == "OFFBOARD", 90.0, "OFFBOARD")
-            await _sim_seconds(veh, 1.5)
+            await sim_seconds(veh, 1.5)
             assert proc.returncode is None
             # WHEN it is killed with SIGKILL (no clean-up at all)
             mode_at_kill = str(ap.mode)
@@ -132,7 +126,7 @@ async def test_daemon_restart_mid_flight_does_not_arm_twice(tmp_path):
         first = await _start_daemon(port, tmp_path / "first")
         try:
             await until(lambda: str(ap.mode) == "OFFBOARD", 90.0, "OFFBOARD")
-            await _sim_seconds(veh, 1.0)
+            await sim_seconds(veh, 1.0)
             mode_at_kill = str(ap.mode)
             os.kill(first.pid, signal.SIGKILL)
             await first.wait()
@@ -152,7 +146,7 @@ async def test_daemon_restart_mid_flight_does_not_arm_twice(tmp_path):
                 if second.returncode is None:
                     second.kill()
                     await second.wait()
-            await _sim_seconds(veh, 0.5)  # anything it might have sent has arrived
+            await sim_seconds(veh, 0.5)  # anything it might have sent has arrived
         finally:
             counter.cancel()
             if first.returncode is None:

@@ -18,7 +18,7 @@ from sim_bridge import streams as sid
 from sim_bridge.client import MavClient
 from sim_bridge.params import ParamType, decode_wire, encode_wire
 from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
-from tests.waiting import until
+from tests.waiting import sim_seconds, until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
@@ -38,12 +38,6 @@ async def vehicle_with_client(
         async with SimVehicle(VehicleConfig(links=(link,), **cfg)) as vehicle:
             await client.recv("HEARTBEAT", 5.0)
             yield vehicle, client
-
-
-async def sim_seconds(vehicle: SimVehicle, seconds: float) -> None:
-    """Wait until the simulation has advanced ``seconds`` [s] of simulated time from now."""
-    t_end = vehicle.simulation.t_s + seconds
-    await until(lambda: vehicle.simulation.t_s >= t_end, what=f"{seconds} s of simulated time")
 
 
 async def collect_sim(
