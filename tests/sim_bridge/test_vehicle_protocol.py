@@ -271,6 +271,10 @@ async def test_telemetry_units_and_frames() -> None:
         await until(lambda: vehicle.simulation.autopilot.mode == "AUTO.LOITER",
                     what="the hold after take-off")
         await sim_seconds(vehicle, 0.2)
+        # catch up with what is still on its way from the climb, then read fresh messages only
+        t_settled_ms = vehicle.simulation.t_s * 1e3
+        while (await client.recv("LOCAL_POSITION_NED")).time_boot_ms < t_settled_ms:
+            pass
         client.drain()
         lp = await client.recv("LOCAL_POSITION_NED")
         gp = await client.recv("GLOBAL_POSITION_INT")
@@ -374,8 +378,8 @@ async def test_signing_per_link(
 
 
 async def test_lockstep_advances_one_period_per_setpoint() -> None:
-    # (a stall of 2 s: longer than any pause a loaded machine puts between two setpoints)
-    async with vehicle_with_client(lockstep=True, lockstep_dt_s=0.02, lockstep_stall_s=2.0,
+    # (a stall of 30 s: no pause a loaded machine puts between two setpoints lets it free run)
+    async with vehicle_with_client(lockstep=True, lockstep_dt_s=0.02, lockstep_stall_s=30.0,
                                    speed=2.0) as (vehicle, client):
         # free run before any setpoint: arming and take-off work
         assert await client.command(400, 1) == ACCEPTED
@@ -388,12 +392,9 @@ async def test_lockstep_advances_one_period_per_setpoint() -> None:
         client.send(sp)
         await until(lambda: vehicle.stats.lockstep_steps == 1, what="the first lockstep step")
         t0 = vehicle.simulation.t_s
-
-        def first_burst_in() -> bool:
-            return any(m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms / 1e3 > t0 - 0.02
-                       for _, m in client.received)
-
-        await until(first_burst_in, what="the telemetry of the first step")
+        # held now: everything the vehicle sent, the first step's telemetry included, arrives
+        await until(lambda: client.counts["LOCAL_POSITION_NED"]
+                    == vehicle.stats.tx["LOCAL_POSITION_NED"], what="the first step's telemetry")
         # WHEN a controller answers each LOCAL_POSITION_NED with one setpoint, 100 times
         for k in range(100):
             client.drain()
@@ -409,9 +410,19 @@ async def test_lockstep_advances_one_period_per_setpoint() -> None:
                 await asyncio.sleep(0.1)  # a slow controller: time waits for it
         # THEN simulated time advanced exactly 100 periods, whatever the wall clock did
         assert vehicle.simulation.t_s == pytest.approx(t0 + 2.0, abs=1e-6)
-        assert vehicle.stats.lockstep_steps >= 101
-        # AND when setpoints stop for lockstep_stall_s the sim free runs again
-        await until(lambda: vehicle.simulation.t_s > t0 + 2.5, 30.0, "free run after the stall")
+        assert vehicle.stats.lockstep_steps == 101
+
+
+async def test_lockstep_free_runs_again_when_setpoints_stop() -> None:
+    async with vehicle_with_client(lockstep=True, lockstep_stall_s=0.3,
+                                   speed=2.0) as (vehicle, client):
+        # GIVEN one lockstep step
+        client.send(client.mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0))
+        await until(lambda: vehicle.stats.lockstep_steps == 1, what="the lockstep step")
+        t1 = vehicle.simulation.t_s
+        # WHEN no setpoint follows for lockstep_stall_s, THEN the simulation runs on by itself
+        await until(lambda: vehicle.simulation.t_s > t1 + 0.5, what="the free run")
+        assert vehicle.stats.lockstep_steps == 1
 
 
 async def test_tx_impairments_delay_duplicate_and_black_out() -> None:
