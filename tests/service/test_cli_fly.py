@@ -21,9 +21,9 @@ def test_a_world_readable_signing_key_is_refused_before_anything_flies(tmp_path,
     key.chmod(0o644)
     # WHEN fly is asked to sign with it
     code = main(["fly", "--signing-key", str(key), "--out", str(tmp_path / "out")])
-    # THEN it stops with a clear message and a non-zero exit code, and never shows the key
+    # THEN it stops with a clear message and the bad-usage exit code, and never shows the key
     err = capsys.readouterr().err
-    assert code != 0
+    assert code == 2
     assert "chmod 600" in err
     assert key.read_bytes().hex() not in err
 
