@@ -12,7 +12,13 @@ loses 15 % thrust; at t = 20 s a 0.25 N push north acts for 0.5 s. Controllers:
   kept constant (the prior art the paper argues against);
 - ``oracle_mpc``: the same MPC on the plant's true parameters at every instant;
 - ``px4_cascade``: the reference as position/velocity/acceleration targets to the PX4-like
-  position controller.
+  position controller;
+- ``pmpc_paper``: the paper's Alg. 1–3 as written, its own learner and no product layer;
+  ``pmpc_paper_gated``: that learner behind the product's layers (``paper_method``).
+
+A run that diverges (position error above ``divergence_error_m``, ground contact, or a
+simulation that left its physical bounds) is recorded as such with the time it diverged
+(``metrics.divergence``) and fails every target it takes part in.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import logging
 import math
 import platform
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -49,26 +55,35 @@ from pmpc_offboard.experiment.closed_loop import (
     run_closed_loop,
     start_in_offboard,
 )
+from pmpc_offboard.experiment.paper_method import (
+    PAPER_CONTROLLERS,
+    FitLog,
+    paper_pmpc_config,
+)
 from pmpc_offboard.experiment.report import (
     RunRecord,
     plot_runs,
-    results_table,
     write_summary,
 )
+from pmpc_offboard.experiment.settings import plant_effects, with_limits, with_weights
+from pmpc_offboard.experiment.targets import evaluate_targets, results_md
 from pmpc_offboard.metrics import (
+    DIVERGENCE_ERROR_M,
     PhaseSchedule,
     constraint_violation,
+    divergence,
     percentiles_ms,
     tracking_metrics,
 )
 from sim_bridge.core.scenario import Scenario, named_scenario, scenario_from_dict
 from sim_bridge.core.scenario_overrides import override_scenario
-from sim_bridge.core.simulation import Simulation
+from sim_bridge.core.simulation import SensorNoise, Simulation
 
 FloatArray = np.ndarray
 log = logging.getLogger(__name__)
 
-CONTROLLERS = ("pmpc", "nominal_mpc", "frozen_nn_mpc", "oracle_mpc", "px4_cascade")
+CONTROLLERS = ("pmpc", "nominal_mpc", "frozen_nn_mpc", "oracle_mpc", "px4_cascade",
+               *PAPER_CONTROLLERS)
 
 
 @dataclass(frozen=True)
@@ -83,6 +98,9 @@ class ExperimentConfig:
     scenario_overrides: dict[str, Any] = field(default_factory=dict)
     #: reference name of ``references.reference_from_name`` ('helix' is eq. 27)
     trajectory: str = "helix"
+    #: keyword parameters of the reference (e.g. ``{"speed_m_s": 2.0}`` for a 2 m/s circle);
+    #: its centre (``pos_ned_m`` for 'hover') defaults to the start point
+    trajectory_params: dict[str, Any] = field(default_factory=dict)
     #: control interface: 'attitude' (the product), 'rates', or 'torque' (the paper's own setting)
     interface: Interface = Interface.ATTITUDE
     controllers: tuple[str, ...] = CONTROLLERS
@@ -97,14 +115,38 @@ class ExperimentConfig:
     model_error_fraction: float = 0.05
     #: MPC horizon N
     horizon: int = 20
+    #: velocity and Euler-rate limits (24)–(25) of every MPC: 'paper' (Sec. 4: 1 m/s, π/15 rad/s)
+    #: or 'airframe' (the simulated vehicle's PX4 limits; ``settings.with_limits``)
+    limits: str = "paper"
+    #: cost weights of every MPC: 'product' (the tuned defaults) or 'paper' (eq. 26 with the
+    #: roles of eq. 20: Q = 10·I on the input, R = I on the error; ``settings.with_weights``)
+    weights: str = "product"
+    #: the simulator's plant: 'full' (eq. 1 plus drag, flapping, hub force, motor lag, exact
+    #: rigid body) or 'paper' (eq. 1 only; ``settings.plant_effects``)
+    plant: str = "full"
+    #: [m] a run whose 3-D position error exceeds this has diverged (``metrics.divergence``)
+    divergence_error_m: float = DIVERGENCE_ERROR_M
     #: [s] length of the offline flight that trains the frozen network
     frozen_training_s: float = 30.0
     #: 𝒩, the experience-pool length of ``pmpc`` (Alg. 3 step 1)
     pool_capacity: int = PMPCConfig.pool_capacity
     #: ``pmpc`` retrains every k control ticks (Alg. 3 step 13)
     train_every_ticks: int = PMPCConfig.train_every_ticks
-    #: the learner of ``pmpc`` (and of ``frozen_nn_mpc``): ``LearnerConfig.product()``
-    learner: LearnerConfig = field(default_factory=LearnerConfig.product)
+    #: the learner of ``pmpc`` (and of ``frozen_nn_mpc``): a ``LearnerConfig``, a preset name of
+    #: ``LearnerConfig.preset`` ('product', 'paper'...) or a table of fields over a preset
+    learner: dict[str, Any] | str | LearnerConfig = field(default_factory=LearnerConfig.product)
+    #: layers of ``pmpc`` switched off (``parallel_mpc.ABLATIONS``: gate, transient_filter,
+    #: trust_region, watchdog, delay_compensation)
+    ablate: tuple[str, ...] = ()
+    #: the learner of ``pmpc_paper`` and ``pmpc_paper_gated``: the paper's (default), or a
+    #: table of fields over it (e.g. ``{target = "delta"}``) to find out what makes it fail
+    paper_learner: dict[str, Any] | str | LearnerConfig = "paper"
+    #: state-estimate noise the controllers (and the autopilot) see: 'off' (the true state, the
+    #: paper's setting) or 'px4' (``SensorNoise.px4``: 1 σ 2 cm, 5 cm/s, 0.5°, 0.02 rad/s white
+    #: noise, seeded by ``seed``); metrics are always on the true state
+    sensor_noise: str = "off"
+    #: [s] the state estimate lags the true state by this much (0..0.5)
+    estimator_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "interface", Interface(self.interface))
@@ -114,7 +156,7 @@ class ExperimentConfig:
                 f"controllers: unknown {unknown or 'empty list'}; "
                 f"choose from {', '.join(CONTROLLERS)}"
             )
-        for name in ("duration_s", "control_rate_hz", "frozen_training_s"):
+        for name in ("duration_s", "control_rate_hz", "frozen_training_s", "divergence_error_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"{name} must be > 0, got {v!r}")
@@ -127,7 +169,29 @@ class ExperimentConfig:
             raise ConfigError("scenario.seed: the experiment's seed seeds the scenario; "
                               "remove the scenario table's seed")
         scenario_of(self)  # a bad scenario, override or reference is a config error now,
-        _reference(self)  # not a failure mid-run
+        self.noise()  # not a failure mid-run; likewise sensor_noise, estimator_delay_s,
+        object.__setattr__(self, "trajectory_params", dict(self.trajectory_params))
+        _mpc_config(self)  # limits, weights,
+        plant_effects(self.plant)  # the plant,
+        _reference(self)  # the trajectory and its parameters
+        object.__setattr__(self, "learner", LearnerConfig.from_table(self.learner))
+        object.__setattr__(self, "paper_learner",
+                           LearnerConfig.from_table(self.paper_learner, default="paper",
+                                                    where="paper_learner"))
+        if isinstance(self.ablate, str):
+            raise ConfigError(f"ablate must be a list of layer names, got {self.ablate!r}")
+        ablate = PMPCConfig(ablate=frozenset(self.ablate)).ablate
+        object.__setattr__(self, "ablate", tuple(sorted(ablate)))
+
+    @property
+    def learner_config(self) -> LearnerConfig:
+        """Return ``learner`` as the ``LearnerConfig`` it is after validation."""
+        assert isinstance(self.learner, LearnerConfig)
+        return self.learner
+
+    def noise(self) -> SensorNoise:
+        """Return the simulator's ``SensorNoise`` of ``sensor_noise`` and ``estimator_delay_s``."""
+        return SensorNoise.preset(self.sensor_noise, delay_s=self.estimator_delay_s)
 
 
 def scenario_of(cfg: ExperimentConfig) -> Scenario:
@@ -150,13 +214,18 @@ def scenario_label(cfg: ExperimentConfig) -> str:
 
 def _reference(cfg: ExperimentConfig) -> Reference:
     center = (0.0, 0.0, -cfg.start_altitude_m)
-    if cfg.trajectory == "hover":
-        return reference_from_name("hover", pos_ned_m=center)
-    return reference_from_name(cfg.trajectory, center_ned_m=center)
+    params = dict(cfg.trajectory_params)
+    key = cfg.trajectory.strip().lower().replace("-", "").replace("_", "")
+    if key == "hover":
+        params.setdefault("pos_ned_m", center)
+    elif key in ("helix", "circle", "figure8"):
+        params.setdefault("center_ned_m", center)
+    return reference_from_name(cfg.trajectory, **params)
 
 
 def _mpc_config(cfg: ExperimentConfig) -> MPCConfig:
-    return MPCConfig(interface=cfg.interface, horizon=cfg.horizon)
+    mpc = MPCConfig(interface=cfg.interface, horizon=cfg.horizon)
+    return with_weights(with_limits(mpc, cfg.limits), cfg.weights)
 
 
 def _pmpc_config(cfg: ExperimentConfig, selection: ModelSelection, train: bool) -> PMPCConfig:
@@ -182,12 +251,21 @@ class MPCController:
         self.name = name
         self.pmpc = pmpc
         self._remodel = remodel
+        #: the learner's fits, when it learns online
+        self.fit_log: FitLog | None = None
+        if pmpc.learner is not None and pmpc.config.train_every_ticks > 0:
+            learner_cfg = getattr(pmpc.learner, "config", None)
+            if isinstance(learner_cfg, LearnerConfig):
+                self.fit_log = FitLog(learner_cfg)
+                pmpc.fit_observer = self.fit_log
 
     def step(self, t_s: float, state: FloatArray, sim: Simulation) -> Command:
         """Return the MPC's first input for experiment time ``t_s``."""
         if self._remodel is not None:
             self.pmpc.nominal = self._remodel(sim)
         cs = self.pmpc.step(state, t_s)
+        if self.fit_log is not None and cs.gate is not None:
+            self.fit_log.note_gate(cs.gate)
         return Command(
             u=cs.u,
             onestep_error_m=cs.onestep_pred_error_m,
@@ -199,7 +277,8 @@ class MPCController:
 
 
 def _new_sim(cfg: ExperimentConfig, scenario: Scenario) -> Simulation:
-    sim = Simulation(scenario=scenario, seed=cfg.seed)
+    sim = Simulation(effects=plant_effects(cfg.plant), scenario=scenario, seed=cfg.seed,
+                     sensor_noise=cfg.noise())
     start_in_offboard(sim, (0.0, 0.0, -cfg.start_altitude_m))
     return sim
 
@@ -210,7 +289,8 @@ def _train_frozen_learner(
     """Fly the unchanged vehicle under the nominal MPC and fit the network on that flight."""
     dt = 1.0 / cfg.control_rate_hz
     nominal = nominal_model(cfg.interface, model_params, dt)
-    learner = ArtificialSystem(cfg.learner, interface=cfg.interface, dt_s=dt, nominal=nominal)
+    learner = ArtificialSystem(cfg.learner_config, interface=cfg.interface, dt_s=dt,
+                               nominal=nominal)
     pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.NOMINAL, train=False), nominal, None,
                      reference)
     sim = _new_sim(cfg, named_scenario("nominal", seed=cfg.seed))
@@ -247,11 +327,20 @@ def build_controller(
     wrong = model_params_of(cfg, sim_for_params)
     nominal = nominal_model(cfg.interface, wrong, dt)
     if name == "pmpc":
-        learner = ArtificialSystem(cfg.learner, interface=cfg.interface, dt_s=dt,
+        learner = ArtificialSystem(cfg.learner_config, interface=cfg.interface, dt_s=dt,
                                    nominal=nominal)
-        pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.GATE, train=True), nominal,
-                         learner, reference)
+        pm = ParallelMPC(replace(_pmpc_config(cfg, ModelSelection.GATE, train=True),
+                                 ablate=frozenset(cfg.ablate)), nominal, learner, reference)
         return MPCController(name, pm)
+    if name in PAPER_CONTROLLERS:
+        gated = name == "pmpc_paper_gated"
+        assert isinstance(cfg.paper_learner, LearnerConfig)
+        learner = ArtificialSystem(cfg.paper_learner, interface=cfg.interface, dt_s=dt,
+                                   nominal=nominal)
+        pcfg = paper_pmpc_config(_pmpc_config(cfg, ModelSelection.GATE, train=True), gated)
+        if gated:  # the product's layers, as ``pmpc`` flies them (ablations included)
+            pcfg = replace(pcfg, ablate=frozenset(cfg.ablate))
+        return MPCController(name, ParallelMPC(pcfg, nominal, learner, reference))
     if name == "nominal_mpc":
         pm = ParallelMPC(_pmpc_config(cfg, ModelSelection.NOMINAL, train=False), nominal,
                          None, reference)
@@ -313,6 +402,14 @@ def run_metrics(
     m["fallbacks"] = rec.fallbacks
     m["learned_fraction"] = float(np.mean(rec.learned_in_use))
     m["model_versions"] = int(np.max(rec.model_version)) if rec.model_version.size else 0
+    pos_err = np.linalg.norm(rec.state[:, layout.POS] - rec.reference[:, layout.POS], axis=1)
+    m.update(divergence(rec.t_s, pos_err, rec.on_ground, cfg.divergence_error_m,
+                        rec.sim_failure))
+    m["sim_failure"] = rec.sim_failure
+    m["t_end_s"] = float(rec.t_s[-1]) if rec.t_s.size else 0.0
+    # NED: the altitude above the ground plane (z_d = 0) is -z_d
+    m["min_altitude_m"] = (float(-np.max(rec.state[:, layout.Z_D])) + 0.0  # no -0.0
+                           if rec.t_s.size else None)
     return m
 
 
@@ -344,6 +441,9 @@ def run_controller(
         if isinstance(ctl, MPCController):
             ctl.pmpc.close()
     rec.metrics = run_metrics(rec, schedule, cfg)
+    if isinstance(ctl, MPCController) and ctl.fit_log is not None:
+        rec.metrics["learner"] = ctl.fit_log.summary()
+        rec.metrics["counters"] = ctl.pmpc.counters()
     log.info("%s: rmse full %.3f m", name, rec.metrics["rmse_m"]["full"] or math.nan)
     return rec
 
@@ -352,94 +452,59 @@ def run_experiment(
     cfg: ExperimentConfig,
     out_dir: Path,
     progress: Callable[[str, float], None] | None = None,
+    *,
+    figures: bool = True,
+    save_runs: bool = True,
 ) -> dict[str, Any]:
     """Run every controller of ``cfg`` and write figures, ``results.md`` and ``summary.json``.
 
-    Returns the summary (also written to ``out_dir/summary.json``).
+    Returns the summary (also written to ``out_dir/summary.json``). ``figures`` False skips
+    the figures, ``save_runs`` False the time series (``runs.npz``): for many-seed studies.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     schedule = _schedule(scenario_of(cfg))
     runs = [run_controller(cfg, name, progress) for name in cfg.controllers]
     per = {rec.controller: rec.metrics for rec in runs}
     events = [e for e in (schedule.change_t_s, schedule.disturbance_t_s) if e is not None]
-    figures = plot_runs(out_dir, runs, events)
+    drawn = plot_runs(out_dir, runs, events) if figures else []
     summary: dict[str, Any] = {
         "config": asdict(cfg),  # Interface is a StrEnum: JSON writes its value
         "machine": machine_info(),
         "controllers": per,
         "targets": evaluate_targets(per),
-        "figures": [p.name for p in figures],
+        "figures": [p.name for p in drawn],
     }
     (out_dir / "results.md").write_text(_results_md(cfg, per, summary["targets"]))
     write_summary(out_dir, summary)
+    if not save_runs:
+        return summary
     np.savez_compressed(
         out_dir / "runs.npz",
         **{f"{r.controller}__{k}": getattr(r, k) for r in runs
            for k in ("t_s", "state", "reference", "u", "step_time_s", "mpc_time_s",
-                     "onestep_error_m")},
+                     "onestep_error_m", "on_ground", "learned_in_use")},
     )
     return summary
 
 
-def evaluate_targets(per: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """Return the issue #3 targets with measured ratios and pass/fail (None: not measurable)."""
-
-    def get(c: str, *keys: str) -> float | None:
-        v: Any = per.get(c)
-        for k in keys:
-            if not isinstance(v, dict):
-                return None
-            v = v.get(k)
-        return float(v) if isinstance(v, int | float) and math.isfinite(v) else None
-
-    def ratio(a: float | None, b: float | None) -> float | None:
-        return a / b if a is not None and b not in (None, 0.0) else None
-
-    t: dict[str, Any] = {}
-    pc = get("pmpc", "rmse_m", "post_change")
-    r = ratio(pc, get("nominal_mpc", "rmse_m", "post_change"))
-    t["post_change_vs_nominal"] = {"ratio": r, "target": 0.5, "ok": None if r is None else r <= 0.5}
-    fz = get("frozen_nn_mpc", "rmse_m", "post_change")
-    t["post_change_below_frozen"] = {"pmpc": pc, "frozen": fz,
-                                     "ok": None if pc is None or fz is None else pc < fz}
-    r = ratio(get("pmpc", "rmse_m", "full"), get("oracle_mpc", "rmse_m", "full"))
-    t["full_vs_oracle"] = {"ratio": r, "target": 1.3, "ok": None if r is None else r <= 1.3}
-    r = ratio(get("pmpc", "rmse_m", "post_disturbance"),
-              get("oracle_mpc", "rmse_m", "post_disturbance"))
-    t["post_disturbance_vs_oracle"] = {"ratio": r, "target": 1.5,
-                                       "ok": None if r is None else r <= 1.5}
-    conv = get("pmpc", "convergence_time_s")
-    t["convergence_s"] = {"value": conv, "target": 15.0, "ok": None if conv is None else conv <= 15}
-    for ev in ("change", "disturbance"):
-        v = get("pmpc", "recovery_time_s", ev)
-        t[f"recovery_{ev}_s"] = {"value": v, "target": 3.0, "ok": None if v is None else v <= 3.0}
-    p99 = get("pmpc", "step_time_ms", "p99")
-    t["step_p99_ms"] = {"value": p99, "target": 10.0, "ok": None if p99 is None else p99 <= 10}
-    return t
-
-
 def _results_md(cfg: ExperimentConfig, per: dict[str, dict[str, Any]],
                 targets: dict[str, Any]) -> str:
-    lines = [
-        f"# Reproduction of Qi et al. 2023, Sec. 4 — interface `{cfg.interface.value}`",
-        "",
-        f"Scenario `{scenario_label(cfg)}`, reference `{cfg.trajectory}`, {cfg.duration_s:g} s, "
+    header = f"# Reproduction of Qi et al. 2023, Sec. 4 — interface `{cfg.interface.value}`"
+    extra = "".join(f", {k}={v}" for k, v in cfg.trajectory_params.items())
+    settings = (
+        f"Scenario `{scenario_label(cfg)}`, reference `{cfg.trajectory}`{extra}, "
+        f"{cfg.duration_s:g} s, "
         f"seed {cfg.seed}, horizon N = {cfg.horizon}, controller {cfg.control_rate_hz:g} Hz, "
-        "physics 1 kHz. RMSE: true 3-D position error (m).",
-        "",
-        results_table(per),
-        "## Targets (issue #3)",
-        "",
-        "| target | measured | goal | met |",
-        "|---|---|---|---|",
-    ]
-    for name, t in targets.items():
-        measured = t.get("ratio", t.get("value", t.get("pmpc")))
-        goal = t.get("target", "< frozen")
-        ok = {True: "yes", False: "**no**", None: "—"}[t.get("ok")]
-        shown = "—" if measured is None else f"{measured:.3g}"
-        lines.append(f"| {name} | {shown} | {goal} | {ok} |")
-    return "\n".join(lines) + "\n"
+        f"physics 1 kHz; plant `{cfg.plant}`, limits `{cfg.limits}`, weights `{cfg.weights}`, "
+        f"sensor noise `{cfg.sensor_noise}`"
+        + (f" (estimator delay {cfg.estimator_delay_s:g} s)" if cfg.estimator_delay_s else "")
+        + (f", pmpc ablated: {', '.join(cfg.ablate)}" if cfg.ablate else "")
+        + ". RMSE: true 3-D position error (m); windows: full t >= 5 s, pre-change 5–10 s, "
+        "change transient 10–12 s, post-change 12–20 s, disturbance transient 20–23 s, "
+        "post-disturbance 23 s–end. Recovery: until the 1 s rolling error is back within "
+        "1.2x its level just before the event (— : never)."
+    )
+    return results_md(header, settings, per, targets)
 
 
 def machine_info() -> dict[str, Any]:

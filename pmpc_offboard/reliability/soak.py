@@ -1,4 +1,4 @@
-"""Loopback soak: a flying controller/vehicle pair under a flood of fuzzed frames (issue #7).
+"""Loopback soak: a flying controller/vehicle pair under a flood of fuzzed frames.
 
 :func:`run_soak` starts the built-in simulator (``sim_bridge.mavlink.vehicle.SimVehicle``, hovering
 in AUTO.LOITER), connects a ``pmpc_offboard.link`` client over loopback UDP, engages OFFBOARD
@@ -30,14 +30,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard import frames
 from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError, InputError
-from pmpc_offboard.link import codec
-from pmpc_offboard.link.codec import AttitudeQuaternion, LocalPosition
+from pmpc_offboard.link import codec, message_ids
+from pmpc_offboard.link.decoding import AttitudeQuaternion, LocalPosition
 from pmpc_offboard.link.px4 import Px4Client
+from pmpc_offboard.link.reader import FrameReader
 from pmpc_offboard.link.transport import SigningConfig, open_link
 from pmpc_offboard.reliability.fuzz import MALFORMED, VEHICLE_KINDS, FrameFuzzer, FrameKind
 
@@ -60,7 +60,7 @@ class SoakConfig:
 
     #: bad datagrams in total (both ends together)
     frames: int = 100_000
-    #: [datagrams/s] total fuzz rate (≥ 10 × the 50 Hz setpoint stream, issue #7: a flood)
+    #: [datagrams/s] total fuzz rate (≥ 10 × the 50 Hz setpoint stream: a flood)
     rate_hz: float = 5000.0
     #: [s] flight before the fuzzing starts (OFFBOARD engaged)
     settle_s: float = 1.0
@@ -123,7 +123,7 @@ class SoakReport:
 
     @property
     def survived(self) -> bool:
-        """Return True if the pair flew through it (issue #7's 'expected')."""
+        """Return True if the pair flew through it: alive, OFFBOARD, no bad setpoint, no loss."""
         return (
             self.vehicle_failure is None
             and self.mode_end == "OFFBOARD"
@@ -156,12 +156,12 @@ class _Sink(asyncio.DatagramProtocol):
         return None
 
 
-def _check_outgoing(report: SoakReport, fuzzer: FrameFuzzer, parser: Any) -> Any:
+def _check_outgoing(report: SoakReport, fuzzer: FrameFuzzer, parser: FrameReader) -> Any:
     def hook(direction: str, frame: bytes, t_unix_us: int) -> None:
         if direction != "out":
             return
-        for msg in parser.parse_buffer(frame) or []:
-            if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+        for msg, _ in parser.read(frame, datagram=True):
+            if msg.get_msgId() != message_ids.SET_ATTITUDE_TARGET:
                 continue
             fuzzer.remember(frame)
             vals = [*msg.q, msg.thrust, msg.body_roll_rate, msg.body_pitch_rate,
@@ -207,8 +207,9 @@ async def run_soak(config: SoakConfig | None = None) -> SoakReport:
     signing = SigningConfig(SOAK_KEY) if cfg.signed else None
     link = await open_link("udpin://127.0.0.1:0", signing=signing, src_system=255,
                            src_component=190)
+    # a keyless parser of the controller's own frames: one it cannot parse carries no setpoint
     link.frame_hook = _check_outgoing(report, fz_vehicle,
-                                      mavlink.MAVLink(None, srcSystem=0, srcComponent=0))
+                                      FrameReader(None, lambda reason: None, "soak-out"))
     assert link.local_address is not None
     ctl_port = int(link.local_address[1])
     sim = Simulation(seed=cfg.seed)
@@ -292,8 +293,8 @@ async def run_soak(config: SoakConfig | None = None) -> SoakReport:
             ctl = tg.create_task(control())
             try:
                 await client.wait_heartbeat(timeout_s=5.0)
-                await client.ensure_streams({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
-                                             mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0},
+                await client.ensure_streams({message_ids.LOCAL_POSITION_NED: 50.0,
+                                             message_ids.ATTITUDE_QUATERNION: 50.0},
                                             timeout_s=5.0)
                 await asyncio.sleep(1.2)  # > 1 s of setpoint stream before OFFBOARD
                 await client.set_mode_offboard()
@@ -336,7 +337,7 @@ async def run_soak(config: SoakConfig | None = None) -> SoakReport:
 
 
 def format_soak(report: SoakReport) -> list[str]:
-    """Return the soak's table as text lines (issue #7 item 7)."""
+    """Return the soak's table as text lines."""
     cfg = report.config
     lines = [
         f"soak: {report.frames_fuzzed} bad datagrams at {cfg.rate_hz:.0f}/s "

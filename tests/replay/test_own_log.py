@@ -1,4 +1,4 @@
-"""Our own controller log replays on its recorded ticks, bit for bit (issue #6 item 2).
+"""Our own controller log replays on its recorded ticks, bit for bit.
 
 The recorder writes floats with ``repr`` (round trip); when the ticks are one control period
 apart the reader uses them as the time base as recorded, so the transitions it derives are the
@@ -14,11 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from pmpc_offboard.replay import read_log
-from pmpc_offboard.replay.timeseries import (
-    TIME_BASE_RESAMPLED,
-    TIME_BASE_TICKS,
-    tick_grid,
-)
+from pmpc_offboard.replay.ticks import tick_grid
+from pmpc_offboard.replay.timeseries import TIME_BASE_RESAMPLED, TIME_BASE_TICKS
 from pmpc_offboard.service.recorder import ControllerLog, TickRecord
 
 DT = 0.02

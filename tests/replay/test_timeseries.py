@@ -7,11 +7,11 @@ import pytest
 
 from pmpc_offboard.algorithm.layout import EULER, EULER_RATES, POS, VEL
 from pmpc_offboard.errors import InputError, LogFormatError
+from pmpc_offboard.replay.build import build_series
 from pmpc_offboard.replay.timeseries import (
     Channel,
     RawLog,
     SeriesConfig,
-    build_series,
 )
 from tests.replay.conftest import Truth
 
