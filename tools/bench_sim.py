@@ -13,7 +13,7 @@ import argparse
 import sys
 
 from pmpc_offboard.bench.sim_speed import sim_speed
-from sim_bridge.scenario import SCENARIO_NAMES
+from sim_bridge.core.scenario import SCENARIO_NAMES
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,10 +1,10 @@
 """Benchmark of the simulated vehicle (``tools/bench_vehicle.py``): CPU use and steps per second.
 
-:func:`run_bench` starts a ``sim_bridge.vehicle.SimVehicle`` with two UDP links, each feeding a
-counting sink (a blocking socket read in a thread, so a busy event loop cannot make the sink lose
-datagrams), and measures the process CPU time over wall time (the sinks' share is small: they
-only count). In lockstep the offboard link is the simulator's test client
-(``sim_bridge.client.MavClient``), which answers each LOCAL_POSITION_NED with one setpoint.
+:func:`run_bench` starts a ``sim_bridge.mavlink.vehicle.SimVehicle`` with two UDP links, each
+feeding a counting sink (a blocking socket read in a thread, so a busy event loop cannot make the
+sink lose datagrams), and measures the process CPU time over wall time (the sinks' share is small:
+they only count). In lockstep the offboard link is the simulator's test client
+(``sim_bridge.mavlink.client.MavClient``), which answers each LOCAL_POSITION_NED with one setpoint.
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from pmpc_offboard.link import codec
-from sim_bridge import streams as sid
-from sim_bridge.client import MavClient
-from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.mavlink import streams as sid
+from sim_bridge.mavlink.client import MavClient
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 #: MAV_CMD_SET_MESSAGE_INTERVAL
 SET_MESSAGE_INTERVAL = 511

@@ -20,7 +20,6 @@ from pymavlink.dialects.v20 import common as mavlink
 from pmpc_offboard.frames import rotation_from_quat
 from pmpc_offboard.link.codec import (
     MAV_FRAME_LOCAL_NED,
-    MAV_MODE_FLAG_SAFETY_ARMED,
     MAX_POSITION_M,
     MAX_RATE_RAD_S,
     MAX_SPEED_M_S,
@@ -28,9 +27,9 @@ from pmpc_offboard.link.codec import (
     Quat,
     TorqueScale,
     Vec3,
-    px4_mode_name,
 )
 from pmpc_offboard.link.drops import DropReason
+from pmpc_offboard.px4_modes import MAV_MODE_FLAG_SAFETY_ARMED, px4_mode_name
 
 
 # -- typed telemetry --------------------------------------------------------------------------

@@ -26,6 +26,7 @@ from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.link import raw_frames as rf
 from pmpc_offboard.link.raw_frames import FramePacker
 from pmpc_offboard.link.signing import SigningConfig, SigningState
+from pmpc_offboard.px4_modes import FORCE_ARM_DISARM_MAGIC
 
 
 class FrameKind(StrEnum):
@@ -207,7 +208,8 @@ class FrameFuzzer:
                 self._ms(), other, 1, 0b111, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 1.0)
         else:
             msg = rf.command_long(
-                other, 1, rf.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0, 21196.0, 0, 0, 0, 0, 0)
+                other, 1, rf.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0,
+                float(FORCE_ARM_DISARM_MAGIC), 0, 0, 0, 0, 0)
         return self.pack(msg)
 
     def non_finite_telemetry(self) -> bytes:
@@ -250,7 +252,8 @@ class FrameFuzzer:
         choice = self.rng.randrange(4)
         if choice == 0:  # forced disarm (in the air: the vehicle falls)
             return rf.command_long(
-                ts, tc, rf.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0, 21196.0, 0, 0, 0, 0, 0)
+                ts, tc, rf.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0,
+                float(FORCE_ARM_DISARM_MAGIC), 0, 0, 0, 0, 0)
         if choice == 1:  # land now
             return rf.command_long(
                 ts, tc, rf.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, _NAN, _NAN, _NAN)

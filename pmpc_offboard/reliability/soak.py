@@ -1,6 +1,6 @@
 """Loopback soak: a flying controller/vehicle pair under a flood of fuzzed frames.
 
-:func:`run_soak` starts the built-in simulator (``sim_bridge.vehicle.SimVehicle``, hovering
+:func:`run_soak` starts the built-in simulator (``sim_bridge.mavlink.vehicle.SimVehicle``, hovering
 in AUTO.LOITER), connects a ``pmpc_offboard.link`` client over loopback UDP, engages OFFBOARD
 with a small position-hold controller at 50 Hz (SET_ATTITUDE_TARGET), and meanwhile throws
 :mod:`fuzz` datagrams at both ends at ``rate_hz`` (each end gets half):
@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from pmpc_offboard import frames
+from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.link import codec, message_ids
 from pmpc_offboard.link.decoding import AttitudeQuaternion, LocalPosition
@@ -187,17 +188,17 @@ def hold_setpoint(pos_ned_m: Any, vel_ned_m_s: Any, hover_thrust: float) -> tupl
     e = np.asarray(HOLD_NED_M) - np.asarray(pos_ned_m, dtype=float)
     v = np.asarray(vel_ned_m_s, dtype=float)
     a = 1.5 * e - 1.8 * v  # [m/s²] desired acceleration, NED
-    pitch = float(np.clip(-a[0] / 9.81, -TILT_MAX_RAD, TILT_MAX_RAD))
-    roll = float(np.clip(a[1] / 9.81, -TILT_MAX_RAD, TILT_MAX_RAD))
-    thrust = float(np.clip(hover_thrust * (1.0 - a[2] / 9.81), 0.1, 0.9))
+    pitch = float(np.clip(-a[0] / GRAVITY_M_S2, -TILT_MAX_RAD, TILT_MAX_RAD))
+    roll = float(np.clip(a[1] / GRAVITY_M_S2, -TILT_MAX_RAD, TILT_MAX_RAD))
+    thrust = float(np.clip(hover_thrust * (1.0 - a[2] / GRAVITY_M_S2), 0.1, 0.9))
     return frames.quat_from_euler(roll, pitch, 0.0), thrust
 
 
 async def run_soak(config: SoakConfig | None = None) -> SoakReport:
     """Fly the pair, fuzz both ends, and return the :class:`SoakReport` (module docstring)."""
-    from sim_bridge import physics
-    from sim_bridge.sim import Simulation
-    from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+    from sim_bridge.core import physics
+    from sim_bridge.core.simulation import Simulation
+    from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
     cfg = config if config is not None else SoakConfig()
     report = SoakReport(cfg)

@@ -40,6 +40,7 @@ import numpy as np
 
 from pmpc_offboard.algorithm.layout import NU, NX, POS
 from pmpc_offboard.errors import LogFormatError
+from pmpc_offboard.frames import euler_from_quat_array, euler_rates_from_body_rates_array
 from pmpc_offboard.replay.resample import (
     fresh,
     interp_hermite,
@@ -60,8 +61,6 @@ from pmpc_offboard.replay.timeseries import (
     FlightSeries,
     RawLog,
     SeriesConfig,
-    euler_from_quat_array,
-    euler_rates_from_body_rates_array,
 )
 
 _LOG = logging.getLogger(__name__)

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from pmpc_offboard.frames import wrap_angle
 from pmpc_offboard.replay.ticks import TICK_GRID_TOL_S
-from pmpc_offboard.replay.timeseries import BoolArray, Channel, FloatArray, SeriesConfig, wrap_pi
+from pmpc_offboard.replay.timeseries import BoolArray, Channel, FloatArray, SeriesConfig
 
 
 def interp_linear(ch: Channel, t: FloatArray, angle_cols: tuple[int, ...] = ()) -> FloatArray:
@@ -30,7 +31,7 @@ def interp_linear(ch: Channel, t: FloatArray, angle_cols: tuple[int, ...] = ()) 
         if j in angle_cols:
             vc = np.unwrap(vc)
         v = np.interp(t, tc, vc)
-        out[:, j] = wrap_pi(v) if j in angle_cols else v
+        out[:, j] = wrap_angle(v) if j in angle_cols else v
     out[~inside] = np.nan
     return out
 

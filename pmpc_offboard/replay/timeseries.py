@@ -5,7 +5,7 @@ per quantity, each on its own time stamps (topics come at 2-250 Hz).
 ``pmpc_offboard.replay.build.build_series`` turns it into a :class:`FlightSeries`: state and
 commanded input on one time base, cut into :class:`Segment` s, from which
 ``FlightSeries.transitions`` gives the (S_{k-1}, U_{k-1}, S_k) pairs of eq. (7) as Alg. 3 would
-have stored them online. The vectorised frame conversions the readers share are here too.
+have stored them online. The frame conversions the readers share are ``pmpc_offboard.frames``'s.
 
 Pure numpy: no file access here (the readers do that at the edge).
 """
@@ -297,41 +297,3 @@ class FlightSeries:
             f" {self.unavailable.get(mode, '?')}."
             f" Modes still possible with this log: {remain}."
         )
-
-
-# --------------------------------------------------------------------------------------------
-# Vectorised frame maths (same formulas as pmpc_offboard.frames, which works on one vector).
-
-
-def euler_from_quat_array(q_wxyz: FloatArray) -> FloatArray:
-    """Return (n, 3) ZYX Euler angles [roll, pitch, yaw] in rad of (n, 4) quaternions [w,x,y,z]."""
-    q = np.asarray(q_wxyz, dtype=float)
-    norm = np.linalg.norm(q, axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        q = q / norm
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.stack([roll, pitch, yaw], axis=1)
-
-
-def euler_rates_from_body_rates_array(
-    euler_rad: FloatArray, rates_frd_rad_s: FloatArray
-) -> FloatArray:
-    """Return (n, 3) ZYX Euler-angle rates in rad/s from (n, 3) angles and FRD body rates [p,q,r].
-
-    Vectorised ``frames.euler_rates_from_body_rates`` (the kinematics behind V_a of eq. (1)).
-    """
-    roll, pitch = euler_rad[:, 0], euler_rad[:, 1]
-    p, q, r = rates_frd_rad_s[:, 0], rates_frd_rad_s[:, 1], rates_frd_rad_s[:, 2]
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp = np.cos(pitch)
-    tp = np.tan(pitch)
-    cp = np.where(np.abs(cp) > 1e-6, cp, np.copysign(1e-6, cp))
-    return np.stack([p + (q * sr + r * cr) * tp, q * cr - r * sr, (q * sr + r * cr) / cp], axis=1)
-
-
-def wrap_pi(a: FloatArray) -> FloatArray:
-    """Return angles wrapped to [-π, π) in rad."""
-    return np.asarray((a + math.pi) % (2.0 * math.pi) - math.pi)

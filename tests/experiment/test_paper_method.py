@@ -27,7 +27,7 @@ from pmpc_offboard.experiment.reproduce import (
     run_experiment,
 )
 from pmpc_offboard.experiment.targets import evaluate_targets
-from sim_bridge.scenario import named_scenario
+from sim_bridge.core.scenario import named_scenario
 
 
 def test_pmpc_paper_is_alg_3_without_any_product_layer():

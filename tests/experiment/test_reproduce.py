@@ -127,7 +127,7 @@ def test_controllers_see_the_estimate_and_metrics_use_the_true_state():
     from pmpc_offboard.algorithm.layout import Interface
     from pmpc_offboard.algorithm.references import Hover
     from pmpc_offboard.experiment.closed_loop import Command, run_closed_loop, start_in_offboard
-    from sim_bridge.sim import SensorNoise, Simulation
+    from sim_bridge.core.simulation import SensorNoise, Simulation
 
     cfg = ExperimentConfig(sensor_noise="px4", estimator_delay_s=0.01)
     assert cfg.noise() == SensorNoise.px4(delay_s=0.01)
@@ -154,7 +154,7 @@ def test_learner_and_ablate_come_from_flags_or_toml(tmp_path):
     from pmpc_offboard.algorithm.artificial_system import LearnerConfig
     from pmpc_offboard.algorithm.parallel_mpc import ModelSelection
     from pmpc_offboard.experiment.reproduce import _new_sim, _reference, build_controllers
-    from sim_bridge.scenario import named_scenario
+    from sim_bridge.core.scenario import named_scenario
 
     toml = tmp_path / "exp.toml"
     toml.write_text('[experiment]\nablate = ["watchdog"]\nlearner = { preset = "rls" }\n')
@@ -177,7 +177,7 @@ def test_learner_and_ablate_come_from_flags_or_toml(tmp_path):
 
 def test_scenario_tables_and_overrides_build_the_run_scenario():
     from pmpc_offboard.experiment.reproduce import scenario_label, scenario_of
-    from sim_bridge.scenario import Impulse
+    from sim_bridge.core.scenario import Impulse
 
     cfg = ExperimentConfig(scenario={"base": "paper", "name": "mine"}, seed=4,
                            scenario_overrides={"impulse.duration_s": 1.0, "change.t_s": 8.0})

@@ -17,9 +17,9 @@ from pmpc_offboard.experiment.reproduce import (
     run_controller,
 )
 from pmpc_offboard.experiment.settings import plant_effects, with_limits, with_weights
-from sim_bridge.autopilot import AutopilotParams
-from sim_bridge.physics import Effects
-from sim_bridge.scenario import named_scenario
+from sim_bridge.core.autopilot.params import AutopilotParams
+from sim_bridge.core.physics import Effects
+from sim_bridge.core.scenario import named_scenario
 
 
 def _cfg(argv):

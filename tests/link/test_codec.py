@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.frames import quat_from_euler
 from pmpc_offboard.link import codec
-from pmpc_offboard.link.codec import PX4_MODES, TorqueScale, px4_custom_mode, px4_mode_name
+from pmpc_offboard.link.codec import TorqueScale
 from pmpc_offboard.link.decoding import (
     Attitude,
     AttitudeQuaternion,
@@ -32,6 +32,7 @@ from pmpc_offboard.link.decoding import (
     decode_torque_target,
 )
 from pmpc_offboard.link.transport import DropReason
+from pmpc_offboard.px4_modes import PX4_MODES, px4_custom_mode, px4_mode_name
 
 any_float = st.floats(allow_nan=True, allow_infinity=True, width=32)
 finite32 = st.floats(-1e3, 1e3, allow_nan=False, width=32)

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from pmpc_offboard.service.recorder import COLUMNS
-from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 from tests.realtime import skip_if_overrun
 from tests.waiting import sim_seconds, until
 

@@ -7,8 +7,8 @@ import math
 import pytest
 
 from pmpc_offboard.frames import quat_from_euler
-from sim_bridge.autopilot import ActuatorTarget, AttitudeTarget, PositionTarget
-from sim_bridge.vehicle import TORQUE_FULL_SCALE
+from sim_bridge.core.autopilot.setpoints import ActuatorTarget, AttitudeTarget, PositionTarget
+from sim_bridge.mavlink.setpoint_intake import TORQUE_FULL_SCALE
 from tests.waiting import until
 
 from .test_vehicle_protocol import ACCEPTED, vehicle_with_client

@@ -1,7 +1,8 @@
-"""The commands a simulated vehicle receives, recorded by wrapping its ``command_result`` handler.
+"""The commands a simulated vehicle receives, recorded as its command observer.
 
-The wrapper calls the vehicle's own handler and notes each command with the vehicle time, the
-wall time and, for MAV_CMD_COMPONENT_ARM_DISARM, the armed state before and after.
+The vehicle shows each command it ran (``sim_bridge.mavlink.commands.CommandEvent``); the tap
+notes it with the vehicle time, the wall time and, for MAV_CMD_COMPONENT_ARM_DISARM, the armed
+state before and after.
 """
 
 from __future__ import annotations
@@ -15,28 +16,23 @@ from pmpc_offboard.reliability.restarts.scenario import CMD_ARM_DISARM
 
 
 class CommandTap:
-    """Record every COMMAND_LONG/INT a ``SimVehicle`` handles (wraps ``command_result``)."""
+    """Record every COMMAND_LONG/INT a ``SimVehicle`` runs (its command observer)."""
 
     def __init__(self, vehicle: Any) -> None:
         self.vehicle = vehicle
-        self._inner = vehicle.command_result
         #: [(vehicle time s, MAV_CMD)] of every command, in order, and their wall times
         self.commands: list[tuple[float, int]] = []
         self.commands_wall_s: list[float] = []
         self.arm_commands: list[ArmCommand] = []
-        vehicle.command_result = self._tap
+        vehicle.command_observer = self._observe
 
-    def _tap(self, command: int, p: tuple[float, ...], peer: Any = None) -> Any:
-        sim = self.vehicle.simulation
-        t = float(sim.t_s)
-        before = bool(sim.autopilot.armed)
-        out = self._inner(command, p, peer)
-        self.commands.append((t, int(command)))
+    def _observe(self, ev: Any) -> None:
+        """Record one ``CommandEvent``; returning None keeps the vehicle's result."""
+        self.commands.append((ev.t_s, ev.command))
         self.commands_wall_s.append(time.monotonic())
-        if int(command) == CMD_ARM_DISARM and math.isfinite(p[0]):
-            self.arm_commands.append(ArmCommand(t, round(p[0]) == 1, before,
-                                                bool(sim.autopilot.armed), int(out[0])))
-        return out
+        if ev.command == CMD_ARM_DISARM and math.isfinite(ev.params[0]):
+            self.arm_commands.append(ArmCommand(ev.t_s, round(ev.params[0]) == 1,
+                                                ev.armed_before, ev.armed_after, ev.result))
 
     def first_command_after(self, t_s: float) -> float | None:
         """Return the vehicle time of the first command received at or after ``t_s``."""

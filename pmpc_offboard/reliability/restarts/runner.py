@@ -200,9 +200,9 @@ async def run_restart_soak(config: RestartSoakConfig | None = None,
     if out_dir is None:
         with tempfile.TemporaryDirectory(prefix="pmpc-restarts-") as tmp:
             return await run_restart_soak(cfg, Path(tmp))
-    from sim_bridge.scenario import named_scenario
-    from sim_bridge.sim import Simulation
-    from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+    from sim_bridge.core.scenario import named_scenario
+    from sim_bridge.core.simulation import Simulation
+    from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
