@@ -33,12 +33,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.layout import EULER, EULER_RATES, NX, POS, VEL
+from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError, InputError
 
 FloatArray = NDArray[np.float64]
 
-#: [m/s²] gravity used by the attitude map (paper Sec. 4: 9.8 m/s²)
-GRAVITY_M_S2 = 9.8
 #: [s] half step of the central difference giving the roll/pitch rates
 _RATE_STEP_S = 1e-3
 #: [m/s] below this horizontal speed 'tangent' yaw falls back to ``yaw_rad``
@@ -208,7 +207,7 @@ class Helix(_Trajectory):
     """The paper's target trajectory, eq. (27), in NED with a configurable start altitude.
 
     Eq. (27) is written in the paper's z-up frame (x = 2 cos 0.05πt, y = 2 sin 0.05πt,
-    z = 0.2 t); the frame map to NED (``sim_bridge.physics.paper_to_ned_state``: x = x_p,
+    z = 0.2 t); the frame map to NED (``sim_bridge.core.physics.paper_to_ned_state``: x = x_p,
     y = −y_p, z = −z_p) gives x_n = c_n + r cos(ωt + φ₀), y_e = c_e − r sin(ωt + φ₀),
     z_d = z₀ − c·t: a circle of radius r = 2 m at ω = 0.05π rad/s (one turn in 40 s),
     counter-clockwise seen from above (north, then west), climbing at c = 0.2 m/s (z_d

@@ -1,4 +1,4 @@
-"""Issue #8 item 3: how fast each artificial-system variant re-learns the dynamics after a change.
+"""Suite item 3 (learning): how fast each learner variant re-learns the dynamics after a change.
 
 Data: one closed-loop flight of the nominal MPC (5 % wrong parameters, like the paper's
 baseline) in the simulator through the lead's harness, with a scenario that changes the dynamics
@@ -40,8 +40,8 @@ from pmpc_offboard.experiment.closed_loop import (
     run_closed_loop,
     start_in_offboard,
 )
-from sim_bridge.scenario import Scenario, named_scenario, scenario_from_dict
-from sim_bridge.sim import Simulation
+from sim_bridge.core.scenario import Scenario, named_scenario, scenario_from_dict
+from sim_bridge.core.simulation import Simulation
 
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)
@@ -61,7 +61,7 @@ PAPER_CHANGE_ONLY: Final[Mapping[str, Any]] = {
 
 
 def default_variants() -> dict[str, LearnerConfig]:
-    """Return the artificial-system variants compared (DESIGN.md "where the paper is silent")."""
+    """Return the artificial-system variants compared (docs/design.md, "Learner variants")."""
     return {
         # the paper's rule (10) and state target on the product's feature map (linear Φ);
         # ``LearnerConfig.paper()`` is the paper's network as written (raw T_k, sigmoid Φ)

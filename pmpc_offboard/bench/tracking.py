@@ -1,4 +1,4 @@
-"""Issue #8 item 2: tracking on the same plant, PMPC against the baselines and the CasADi NMPC.
+"""Suite item 2 (tracking): on the same plant, PMPC against the baselines and the CasADi NMPC.
 
 Every run goes through the lead's harness: controllers from ``experiment.reproduce``
 (``pmpc``, ``nominal_mpc``, ``oracle_mpc``, ``px4_cascade``, built with the same 5 %-wrong
@@ -40,8 +40,8 @@ from pmpc_offboard.experiment.reproduce import (
     build_controllers,
     run_metrics,
 )
-from sim_bridge.scenario import named_scenario
-from sim_bridge.sim import Simulation
+from sim_bridge.core.scenario import named_scenario
+from sim_bridge.core.simulation import Simulation
 
 FloatArray = NDArray[np.float64]
 _LOG = logging.getLogger(__name__)

@@ -7,8 +7,8 @@ Limits (the MPC's soft constraints (24)–(25) on NED velocity and Euler rates):
 
 - ``paper``: Sec. 4 — |v| ≤ 1 m/s on each axis, |η̇| ≤ π/15 rad/s on each Euler rate;
 - ``airframe``: what the simulated vehicle is configured to fly, from the PX4 parameters of its
-  autopilot (``sim_bridge.autopilot.AutopilotParams``): horizontal speed ``MPC_XY_VEL_MAX``,
-  climb ``MPC_Z_VEL_MAX_UP`` and descent ``MPC_Z_VEL_MAX_DN``, roll/pitch rate
+  autopilot (``sim_bridge.core.autopilot.params.AutopilotParams``): horizontal speed
+  ``MPC_XY_VEL_MAX``, climb ``MPC_Z_VEL_MAX_UP`` and descent ``MPC_Z_VEL_MAX_DN``, roll/pitch rate
   ``MC_ROLLRATE_MAX``/``MC_PITCHRATE_MAX``, yaw rate ``MC_YAWRATE_MAX`` (3 m/s, 2 m/s up,
   1.5 m/s down, 220°/s, 220°/s, 100°/s by default). The paper's limits bound trajectories
   faster than 1 m/s (the 2 m/s circle and figure-8) before any learning can matter.
@@ -23,7 +23,7 @@ Weights (the cost (20)–(21)):
   like the others (eq. (21) has no terminal cost). The input term stays on (u − u_trim)/σ (a
   penalty on U itself would penalise the thrust that holds the vehicle up).
 
-Plant (the simulator's physics, ``sim_bridge.physics.Effects``):
+Plant (the simulator's physics, ``sim_bridge.core.physics.Effects``):
 
 - ``full``: eq. (1) plus what it leaves out (motor lag, body drag, blade flapping, hub force,
   the exact rigid-body and gyroscopic terms) — ``Effects.all()``;
@@ -38,8 +38,8 @@ from typing import Final
 
 from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.errors import ConfigError
-from sim_bridge.autopilot import AutopilotParams
-from sim_bridge.physics import PLANTS, Effects
+from sim_bridge.core.autopilot.params import AutopilotParams
+from sim_bridge.core.physics import PLANTS, Effects
 
 LIMITS: Final = ("paper", "airframe")
 WEIGHTS: Final = ("product", "paper")

@@ -1,4 +1,4 @@
-"""The PX4 side of the MAVLink conversation (PX4_MAVLINK.md): heartbeat, streams, commands.
+"""The PX4 side of the MAVLink conversation: heartbeat, streams, commands (docs/px4-protocol.md).
 
 :class:`Px4Client` talks to one autopilot (``target_sysid``, component 1) over a
 :class:`~pmpc_offboard.link.transport.MavlinkLink`:
@@ -13,8 +13,9 @@
 - asks for stream rates (SET_MESSAGE_INTERVAL) and checks they arrive.
 
 Nothing starts in the constructor: the caller schedules :meth:`Px4Client.run` in its own
-``asyncio.TaskGroup`` (STYLE.md, anyio row), so no task leaks. The offboard control loop that
-feeds these setpoints implements the paper's Alg. 3 (Sec. 3.4) one layer up, in ``service/``.
+``asyncio.TaskGroup`` (structured concurrency: the group owns every task), so no task leaks.
+The offboard control loop that feeds these setpoints implements the paper's Alg. 3 (Sec. 3.4)
+one layer up, in ``service/``.
 """
 
 from __future__ import annotations
@@ -32,32 +33,24 @@ from typing import Any, Final, TypeVar
 
 from pmpc_offboard.errors import InputError, VehicleError
 from pmpc_offboard.link import codec
-from pmpc_offboard.link.codec import (
-    PX4_MODES,
-    CommandAck,
-    Heartbeat,
-    Px4AutoSubMode,
-    Px4MainMode,
-    Telemetry,
-    px4_custom_mode,
-    px4_mode_name,
-)
+from pmpc_offboard.link.decoding import CommandAck, Heartbeat, Telemetry, decode
 from pmpc_offboard.link.transport import DropReason, LinkClosed, MavlinkLink
+from pmpc_offboard.px4_modes import (
+    FORCE_ARM_DISARM_MAGIC,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    PX4_MODES,
+)
 
 __all__ = [
-    "PX4_MODES",
     "CommandFailed",
     "CommandResult",
     "MavCmd",
     "MavResult",
-    "Px4AutoSubMode",
     "Px4Client",
-    "Px4MainMode",
     "StreamError",
     "Subscription",
     "VehicleTimeout",
-    "px4_custom_mode",
-    "px4_mode_name",
 ]
 
 _log = logging.getLogger(__name__)
@@ -68,8 +61,6 @@ T = TypeVar("T")
 AUTOPILOT_COMPID: Final = 1
 #: [s] an older telemetry sample within this window is a reordered datagram, not a reboot.
 REORDER_WINDOW_S: Final = 5.0
-#: MAV_CMD_COMPONENT_ARM_DISARM param2 magic that forces a disarm (in air too).
-FORCE_DISARM_MAGIC: Final = 21196.0
 
 
 class MavCmd(IntEnum):
@@ -311,7 +302,7 @@ class Px4Client:
             q.put_nowait(msg)
         now = self.now_s()
         self._arrivals[int(msg.get_msgId())].append(now)
-        dec = codec.decode(msg)
+        dec = decode(msg)
         if dec.reason is not None:
             self.link.stats.count_drop(dec.reason)
             _log.debug("dropped %s: %s (%s)", msg.get_type(), dec.reason, dec.field)
@@ -516,8 +507,8 @@ class Px4Client:
         return await self.command_checked("arm", MavCmd.COMPONENT_ARM_DISARM, (1.0,), **kw)
 
     async def disarm(self, force: bool = False, **kw: Any) -> CommandResult:
-        """Disarm (400 [0]; ``force`` adds 21196, which PX4 honours in the air too)."""
-        params = (0.0, FORCE_DISARM_MAGIC) if force else (0.0,)
+        """Disarm (400 [0]; ``force`` adds PX4's force magic, honoured in the air too)."""
+        params = (0.0, float(FORCE_ARM_DISARM_MAGIC)) if force else (0.0,)
         return await self.command_checked("disarm", MavCmd.COMPONENT_ARM_DISARM, params, **kw)
 
     async def set_mode(self, mode: str, **kw: Any) -> CommandResult:
@@ -526,13 +517,13 @@ class Px4Client:
             raise InputError(f"unknown PX4 mode {mode!r} (one of {sorted(PX4_MODES)})")
         main, sub = PX4_MODES[mode]
         armed = self.heartbeat is not None and self.heartbeat.armed
-        base = float(codec.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                     | (codec.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0))
+        base = float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                     | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0))
         return await self.command_checked(f"set mode {mode}", MavCmd.DO_SET_MODE,
                                           (base, float(main), float(sub)), **kw)
 
     async def set_mode_offboard(self, **kw: Any) -> CommandResult:
-        """Switch to OFFBOARD (the setpoint stream must already run, PX4_MAVLINK.md)."""
+        """Switch to OFFBOARD (the setpoint stream must already run: docs/px4-protocol.md)."""
         return await self.set_mode("OFFBOARD", **kw)
 
     async def set_mode_hold(self, **kw: Any) -> CommandResult:

@@ -1,4 +1,4 @@
-"""Link faults through the daemon (issue #7 item 2): ``fly()`` over an :class:`ImpairedRelay`.
+"""Link faults through the daemon: ``fly()`` over an :class:`ImpairedRelay`, judged per impairment.
 
 :func:`run_link_fault` flies the built-in simulator (real time, so an outage is an outage of
 vehicle time too) through the relay, optionally starts an outage ``outage_at_s`` after the
@@ -38,6 +38,8 @@ class LinkFaultCase:
     outage_at_s: float = 1.0
     #: [s] track length
     duration_s: float = 4.0
+    #: [Hz] control rate of the daemon
+    rate_hz: float = 50.0
     trajectory: str = "hover"
     #: learn online (the product default); False flies the nominal MPC, so the learner's
     #: flight-to-flight variance does not mask the link's effect on tracking
@@ -83,6 +85,7 @@ def _flight_config(case: LinkFaultCase) -> Any:
 
     params: dict[str, Any] = {"pos_ned_m": (0.0, 0.0, -1.0)} if case.trajectory == "hover" else {}
     return FlightConfig(
+        rate_hz=case.rate_hz,
         trajectory=case.trajectory,
         trajectory_params=params,
         duration_s=case.duration_s,
@@ -159,7 +162,7 @@ async def run_link_fault(case: LinkFaultCase, out_dir: Path) -> LinkFaultOutcome
 
 
 def standard_link_cases(duration_s: float = 4.0) -> list[LinkFaultCase]:
-    """Return issue #7 item 2's impairments (plus the clean reference first)."""
+    """Return the standard impairments (loss, latency, reordering, outages), the clean run first."""
     return [
         LinkFaultCase("clean", duration_s=duration_s),
         LinkFaultCase("loss_10pct", LinkImpairment(loss=0.10), duration_s=duration_s),

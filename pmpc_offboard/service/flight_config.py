@@ -226,7 +226,9 @@ class FlightConfig:
             raise ConfigError(
                 f"sim_time_mode must be lockstep|realtime, got {self.sim_time_mode!r}"
             )
-        from sim_bridge.sim import SensorNoise  # validates the preset name and the delay
+        from sim_bridge.core.simulation import (
+            SensorNoise,  # validates the preset name and the delay
+        )
 
         SensorNoise.preset(self.sim_sensor_noise, delay_s=self.sim_estimator_delay_s)
         if not 0.1 <= self.sim_speed <= 100.0:

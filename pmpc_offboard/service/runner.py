@@ -8,7 +8,7 @@ and its step runs in a dedicated single thread, so neither blocks the event loop
 supervisor is done (or fails) the group is cancelled, the logs are flushed and
 ``out_dir/summary.json`` is written.
 
-``vehicle_uri=None`` starts the built-in simulator (``sim_bridge.vehicle.SimVehicle``) on free
+``vehicle_uri=None`` starts the built-in simulator (``sim_bridge.mavlink.vehicle``) on free
 loopback ports and flies it; its scenario clock starts at ``track_start_s`` so the flight and the
 in-process reproduction see the same events at the same trajectory times. With a signing key the
 simulator's offboard link uses the same key, strict, like a vehicle provisioned with it.
@@ -48,6 +48,7 @@ from pmpc_offboard.algorithm.parallel_mpc import (
 )
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
+from pmpc_offboard.checkpoint import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.config import dataclass_from_dict
 from pmpc_offboard.errors import ConfigError, LinkError, PmpcError, VehicleError
 from pmpc_offboard.link.px4 import Px4Client
@@ -55,7 +56,6 @@ from pmpc_offboard.link.signing import KEY_ENV_VAR, SigningConfig
 from pmpc_offboard.link.transport import MavlinkLink, open_link
 from pmpc_offboard.metrics import PhaseSchedule, percentiles_ms, tracking_metrics
 from pmpc_offboard.mission.path import Home
-from pmpc_offboard.replay.fit import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.controller_process import ControllerProcess
 from pmpc_offboard.service.flight_config import FlightConfig
@@ -125,7 +125,7 @@ class SimHooks:
     on_start: Callable[[Any], None] | None = None
     #: extra coroutine functions run in the flight's task group: f(flight) -> None.
     tasks: list[Callable[[Flight], Awaitable[None]]] = field(default_factory=list)
-    #: the simulator's scenario (``sim_bridge.scenario.Scenario``: events of a test or a
+    #: the simulator's scenario (``sim_bridge.core.scenario.Scenario``: events of a test or a
     #: campaign) instead of the named ``FlightConfig.scenario``.
     scenario: Any = None
 
@@ -232,7 +232,7 @@ def build_controller(
     learner = ArtificialSystem(lcfg, interface=cfg.interface, dt_s=dt, nominal=nominal)
     pm = ParallelMPC(build_pmpc_config(cfg, is_simulator=is_simulator), nominal, learner, reference)
     if cfg.model_path:
-        from pmpc_offboard.replay.fit import load_checkpoint
+        from pmpc_offboard.checkpoint import load_checkpoint
 
         _, snap = load_checkpoint(cfg.model_path)
         gate = pm.warm_start(snap)
@@ -433,7 +433,7 @@ def schedule_for(cfg: FlightConfig, is_simulator: bool) -> PhaseSchedule:
     """Return the metric phases of a flight: the scenario's events on the built-in simulator."""
     if not is_simulator:
         return PhaseSchedule(change_t_s=None, disturbance_t_s=None)
-    from sim_bridge.scenario import named_scenario
+    from sim_bridge.core.scenario import named_scenario
 
     sc = named_scenario(cfg.scenario, seed=cfg.seed)
     change = list(getattr(sc, "change_times_s", ()))
@@ -557,9 +557,9 @@ def _jsonable(v: Any) -> Any:
 async def _builtin_simulator(
     cfg: FlightConfig, daemon_port: int, hooks: SimHooks, signing: SigningConfig | None = None
 ) -> AsyncIterator[Any]:
-    from sim_bridge.scenario import named_scenario
-    from sim_bridge.sim import SensorNoise, Simulation
-    from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+    from sim_bridge.core.scenario import named_scenario
+    from sim_bridge.core.simulation import SensorNoise, Simulation
+    from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
     target = daemon_port
     if hooks.relay is not None:

@@ -13,12 +13,12 @@ import json
 import numpy as np
 import pytest
 
+from pmpc_offboard.checkpoint import load_checkpoint
 from pmpc_offboard.commands.fly import _exit_code
-from pmpc_offboard.replay.fit import load_checkpoint
 from pmpc_offboard.service.runner import SimHooks, fly
 from pmpc_offboard.service.supervisor import Outcome
-from sim_bridge.physics import Airframe, TrueParams
-from sim_bridge.scenario import Impulse, Scenario
+from sim_bridge.core.physics import Airframe, TrueParams
+from sim_bridge.core.scenario import Impulse, Scenario
 from tests.integration.test_daemon_flight import hover_config
 
 pytestmark = pytest.mark.integration

@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import InputError, VehicleError
 from pmpc_offboard.link import codec
-from pmpc_offboard.link.codec import Heartbeat, LocalPosition
+from pmpc_offboard.link.decoding import Heartbeat, LocalPosition
 from pmpc_offboard.link.px4 import (
     CommandFailed,
     MavCmd,
@@ -23,6 +23,8 @@ from pmpc_offboard.link.px4 import (
     VehicleTimeout,
 )
 from pmpc_offboard.link.transport import DropReason, MavlinkLink, open_link, parse_uri
+from pmpc_offboard.px4_modes import px4_custom_mode
+from tests.waiting import until
 
 LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
@@ -45,7 +47,7 @@ class FakeVehicle(asyncio.DatagramProtocol):
         self.commands: list[tuple[int, int]] = []  # (command, confirmation)
         self.received: list[Any] = []
         self.armed = False
-        self.custom_mode = codec.px4_custom_mode(4, 3)
+        self.custom_mode = px4_custom_mode(4, 3)
         self.last_setpoint_s = -math.inf
         self.max_rate_hz = max_rate_hz
         self.streams: dict[int, asyncio.Task[None]] = {}
@@ -110,7 +112,7 @@ class FakeVehicle(asyncio.DatagramProtocol):
             if main == 6 and loop.time() - self.last_setpoint_s > 0.5:
                 self.ack(176, 2)  # PX4: no recent setpoint -> denied
                 return
-            self.custom_mode = codec.px4_custom_mode(main, sub)
+            self.custom_mode = px4_custom_mode(main, sub)
             self.ack(176, 0)
             self.heartbeat()
         elif m.command == 511:
@@ -173,9 +175,9 @@ async def test_waits_for_the_autopilot_and_sends_its_own_heartbeat() -> None:
     async with rig() as (client, veh):
         hb = await client.wait_heartbeat(timeout_s=2.0)
         assert isinstance(hb, Heartbeat) and hb.mode == "AUTO_LOITER" and not hb.armed
-        await asyncio.sleep(0.05)
+        await until(lambda: any(m.get_type() == "HEARTBEAT" for m in veh.received),
+                    what="the companion heartbeat at the vehicle")
         hbs = [m for m in veh.received if m.get_type() == "HEARTBEAT"]
-        assert hbs, "the companion heartbeat must reach the vehicle"
         assert (hbs[0].type, hbs[0].autopilot) == (18, 8)
         assert (hbs[0].get_srcSystem(), hbs[0].get_srcComponent()) == (1, 191)
         assert client.heartbeat_age_s() is not None and client.heartbeat_age_s() < 1.0

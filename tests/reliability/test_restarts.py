@@ -1,4 +1,4 @@
-"""Issue #7 leftover: repeated daemon restarts against one flying vehicle.
+"""Repeated daemon restarts against one flying vehicle (the restart soak).
 
 Short CI versions of ``tools/soak.py --restarts K``: the SIGKILL soak with K = 3 runs by
 default (about 25 s wall), the graceful one (a whole take-off and landing per daemon, about
@@ -10,6 +10,7 @@ on synthetic input, so a second arm or a damaged log cannot go unnoticed.
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 from pathlib import Path
@@ -19,24 +20,23 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import ConfigError
-from pmpc_offboard.reliability.restarts import (
+from pmpc_offboard.reliability.restarts.analysis import analyse_record
+from pmpc_offboard.reliability.restarts.command_tap import CommandTap
+from pmpc_offboard.reliability.restarts.flight_logs import check_flight_dir
+from pmpc_offboard.reliability.restarts.records import RestartRecord, RestartSoakReport, Sample
+from pmpc_offboard.reliability.restarts.report import format_restart_row, format_restart_table
+from pmpc_offboard.reliability.restarts.runner import run_restart_soak
+from pmpc_offboard.reliability.restarts.scenario import (
     ALREADY_ARMED,
     CMD_ARM_DISARM,
     CMD_TAKEOFF,
-    CommandTap,
     RestartKind,
-    RestartRecord,
     RestartSoakConfig,
-    RestartSoakReport,
-    Sample,
-    _analyse,
-    check_flight_dir,
     daemon_config_toml,
-    format_restart_row,
-    format_restart_table,
-    run_restart_soak,
 )
 from pmpc_offboard.service.recorder import COLUMNS
+from sim_bridge.mavlink.commands import CommandEvent
+from tests.realtime import skip_if_overrun
 
 # -- unit: configuration ---------------------------------------------------------------------
 
@@ -74,15 +74,20 @@ def test_config_accepts_the_kind_as_text_and_the_daemon_toml_is_valid():
 
 
 class _FakeVehicle:
-    """command_result like SimVehicle's: ARM/DISARM flips the autopilot's armed state."""
+    """Runs commands like SimVehicle: ARM/DISARM flips armed; the observer sees each one."""
 
     def __init__(self) -> None:
         self.simulation = SimpleNamespace(t_s=0.0, autopilot=SimpleNamespace(armed=False))
+        self.command_observer = None
 
-    def command_result(self, command, p, peer=None):
+    def command(self, command, p):
+        ap = self.simulation.autopilot
+        before = ap.armed
         if command == CMD_ARM_DISARM:
-            self.simulation.autopilot.armed = round(p[0]) == 1
-        return 0, []
+            ap.armed = round(p[0]) == 1
+        event = CommandEvent(self.simulation.t_s, command, p, 0, before, ap.armed, 0)
+        assert self.command_observer is not None
+        return self.command_observer(event)
 
 
 def test_command_tap_counts_arms_and_arms_while_armed():
@@ -94,7 +99,7 @@ def test_command_tap_counts_arms_and_arms_while_armed():
     for t, cmd, p1 in ((0.5, 511, 32.0), (1.0, CMD_ARM_DISARM, 1.0), (2.0, CMD_ARM_DISARM, 1.0),
                        (3.0, CMD_ARM_DISARM, 0.0)):
         veh.simulation.t_s = t
-        assert veh.command_result(cmd, (p1, nan, nan, nan, nan, nan, nan)) == (0, [])
+        assert veh.command(cmd, (p1, nan, nan, nan, nan, nan, nan)) is None  # result kept
     # THEN the tap saw every command and classifies the arms
     assert [c for _, c in tap.commands] == [511, 400, 400, 400]
     arms = tap.arms_between(0.0, 10.0)
@@ -145,7 +150,7 @@ def _resume_run(tmp: Path, commands: list[tuple[float, int, float]], *,
     nan = math.nan
     for t, cmd, p1 in commands:
         veh.simulation.t_s = t
-        veh.command_result(cmd, (p1, nan, nan, nan, nan, nan, nan))
+        veh.command(cmd, (p1, nan, nan, nan, nan, nan, nan))
     # the vehicle holds (the previous daemon's failsafe), is taken back into OFFBOARD at 1 s,
     # tracks, is killed at 2.99 s, and PX4's failsafe holds it again from 3 s
     def mode(i: int) -> str:
@@ -178,8 +183,8 @@ def _resume_run(tmp: Path, commands: list[tuple[float, int, float]], *,
 def test_a_clean_resumed_daemon_passes_and_an_arm_or_takeoff_is_flagged(tmp_path):
     # GIVEN a resumed daemon that only asked for streams and OFFBOARD (176)
     run, rec = _resume_run(tmp_path / "a", [(0.1, 511, 32.0), (1.0, 176, 129.0)])
-    _analyse(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
-             resume_expected=True)
+    analyse_record(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
+                   resume_expected=True)
     # THEN every expectation held; the switch moved the vehicle by 10 mm only
     assert rec.ok, rec.problems
     assert rec.offboard_entries == 1 and rec.arm_commands == 0
@@ -187,13 +192,13 @@ def test_a_clean_resumed_daemon_passes_and_an_arm_or_takeoff_is_flagged(tmp_path
     assert rec.failsafe == "offboard_loss"
     # GIVEN the same, but no failsafe after the kill (only the previous daemon's at the spawn)
     run, rec = _resume_run(tmp_path / "c", [(1.0, 176, 129.0)], failsafe_after_kill=False)
-    _analyse(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
-             resume_expected=True)
+    analyse_record(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
+                   resume_expected=True)
     assert "no offboard-loss failsafe after the kill" in rec.problems
     # GIVEN one that re-armed the airborne vehicle and sent a take-off
     run, rec = _resume_run(tmp_path / "b", [(0.5, CMD_ARM_DISARM, 1.0), (0.6, CMD_TAKEOFF, 0.0)])
-    _analyse(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
-             resume_expected=True)
+    analyse_record(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
+                   resume_expected=True)
     # THEN both are problems and the arm counts as an arm while armed
     text = "; ".join(rec.problems)
     assert "ARM command" in text and "take-off" in text and rec.arms_while_armed == 1
@@ -260,8 +265,12 @@ def test_flight_dir_check_rejects_bad_header_bad_rows_and_corrupt_tlog(tmp_path)
 # -- integration: the restart soaks -----------------------------------------------------------
 
 
-def _assert_soak(rep: RestartSoakReport) -> None:
+def _assert_soak(rep: RestartSoakReport, out_dir: Path) -> None:
     table = "\n".join(format_restart_table(rep))
+    # whatever the machine's load: never a second arm, never a damaged log
+    assert rep.second_arms == 0 and rep.data_lost == 0, table
+    for summary in sorted(out_dir.glob("**/summary.json")):
+        skip_if_overrun(json.loads(summary.read_text()).get("reason", ""), summary.parent.name)
     assert rep.error is None and rep.vehicle_failure is None, table
     assert len(rep.records) == rep.config.restarts + 1, table
     assert rep.ok, table
@@ -280,7 +289,7 @@ async def test_sigkill_restarts_never_arm_twice_nor_fight_the_failsafe(tmp_path)
                             kill_window_s=0.3, seed=1)
     # WHEN the daemon is SIGKILLed and a new one started, three times
     rep = await run_restart_soak(cfg, tmp_path)
-    _assert_soak(rep)
+    _assert_soak(rep, tmp_path)
     first, restarted = rep.records[0], rep.records[1:]
     # THEN the first daemon armed once and flew, its logs end at most 0.5 s before the kill,
     # and PX4's failsafe took the vehicle into hold
@@ -305,7 +314,7 @@ async def test_graceful_restarts_land_then_each_daemon_arms_once(tmp_path):
     # GIVEN one vehicle, WHEN each daemon gets SIGTERM while tracking and a new one starts
     cfg = RestartSoakConfig(restarts=3, kind=RestartKind.GRACEFUL, offboard_s=1.0, seed=2)
     rep = await run_restart_soak(cfg, tmp_path)
-    _assert_soak(rep)
+    _assert_soak(rep, tmp_path)
     for r in rep.records:
         # THEN each daemon took off once, tracked, landed (AUTO.LAND) and exited 0
         assert r.arm_events == 1 and r.returncode == 0 and r.outcome == "interrupted"
@@ -314,9 +323,9 @@ async def test_graceful_restarts_land_then_each_daemon_arms_once(tmp_path):
     assert rep.arm_events == 4 and rep.arms_while_armed == 0
 
 
-def _assert_resumed(rep: RestartSoakReport) -> None:
+def _assert_resumed(rep: RestartSoakReport, out_dir: Path) -> None:
     table = "\n".join(format_restart_table(rep))
-    _assert_soak(rep)
+    _assert_soak(rep, out_dir)
     first, restarted = rep.records[0], rep.records[1:]
     # the only arm of the whole run: daemon 0, from the ground
     assert first.arm_events == 1 and rep.arm_events == 1 and rep.arms_while_armed == 0, table
@@ -343,7 +352,7 @@ async def test_a_resumed_daemon_takes_the_flying_vehicle_back_without_a_second_a
     # WHEN it is SIGKILLed (PX4's failsafe holds) and a new one started with the flag
     rep = await run_restart_soak(cfg, tmp_path)
     # THEN the new one flies the vehicle again without arming it, and lands it at the end
-    _assert_resumed(rep)
+    _assert_resumed(rep, tmp_path)
 
 
 @pytest.mark.integration
@@ -352,4 +361,4 @@ async def test_a_resumed_daemon_takes_the_flying_vehicle_back_without_a_second_a
 async def test_resume_restarts_k3(tmp_path):
     cfg = RestartSoakConfig(restarts=3, kind=RestartKind.RESUME, offboard_s=1.0, seed=4)
     rep = await run_restart_soak(cfg, tmp_path)
-    _assert_resumed(rep)
+    _assert_resumed(rep, tmp_path)

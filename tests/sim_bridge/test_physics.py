@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import ast
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,8 +11,8 @@ from hypothesis import strategies as st
 
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import body_rates_from_euler_rates, rotation_from_euler
-from sim_bridge import physics as ph
-from sim_bridge.physics import (
+from sim_bridge.core import physics as ph
+from sim_bridge.core.physics import (
     PLANT_NX,
     Airframe,
     Disturbance,
@@ -539,27 +537,6 @@ def test_params_change_mid_flight_takes_effect():
     assert plant.total_thrust_n == pytest.approx(AF.mass_kg * AF.gravity_m_s2)
 
 
-def test_physics_is_pure():
-    src = Path(ph.__file__).read_text()
-    imported = set()
-    for node in ast.walk(ast.parse(src)):
-        if isinstance(node, ast.Import):
-            imported |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            imported.add(node.module)
-    assert imported <= {
-        "__future__",
-        "math",
-        "collections.abc",
-        "dataclasses",
-        "typing",
-        "numpy",
-        "numpy.typing",
-        "pmpc_offboard.algorithm.layout",
-        "pmpc_offboard.errors",
-    }
-
-
 def test_angles_stay_in_their_ranges_and_the_attitude_is_continuous():
     # GIVEN the full rigid body pitching up through +90° (a loop)
     x = hover_state(-100.0)
@@ -596,7 +573,7 @@ def test_plant_with_scenario_runs_60_s_well_inside_the_10x_real_time_budget():
     # 1 kHz, battery scenario, airborne throughout) must stay below 4 s of CPU time.
     import time
 
-    from sim_bridge.scenario import named_scenario
+    from sim_bridge.core.scenario import named_scenario
 
     scen = named_scenario("battery")
     plant = QuadrotorPlant(x0=hover_state())

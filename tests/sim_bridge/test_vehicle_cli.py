@@ -9,8 +9,8 @@ import pytest
 
 from pmpc_offboard.link.signing import SigningMode
 from sim_bridge.cli import build_config, build_parser, build_scenario, main
-from sim_bridge.client import MavClient
-from sim_bridge.vehicle import LinkConfig, SimVehicle, VehicleConfig
+from sim_bridge.mavlink.client import MavClient
+from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
 
 def test_default_links_are_px4_sitl_ports() -> None:
@@ -93,7 +93,7 @@ def test_scenario_from_a_toml_file(tmp_path: Path) -> None:
 
 def test_sensor_noise_flags_build_the_simulations_estimator() -> None:
     from sim_bridge.cli import build_simulation
-    from sim_bridge.sim import SensorNoise
+    from sim_bridge.core.simulation import SensorNoise
 
     sim = build_simulation(build_parser().parse_args(["run"]))
     assert sim.sensor_noise == SensorNoise() and not sim.sensor_noise.enabled
@@ -108,7 +108,7 @@ def test_telemetry_reports_the_noisy_estimate_not_the_true_state() -> None:
     import numpy as np
 
     from pmpc_offboard.frames import euler_from_quat
-    from sim_bridge.sim import SensorNoise, Simulation
+    from sim_bridge.core.simulation import SensorNoise, Simulation
 
     sim = Simulation(sensor_noise=SensorNoise.px4(), seed=1)
     sim.reset(in_air=True)
@@ -124,7 +124,7 @@ def test_telemetry_reports_the_noisy_estimate_not_the_true_state() -> None:
 
 def test_plant_flag_builds_the_papers_eq1_plant() -> None:
     from sim_bridge.cli import build_simulation
-    from sim_bridge.physics import Effects
+    from sim_bridge.core.physics import Effects
 
     assert build_simulation(build_parser().parse_args(["run"])).effects == Effects.all()
     sim = build_simulation(build_parser().parse_args(["run", "--plant", "paper"]))
