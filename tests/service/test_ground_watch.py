@@ -20,7 +20,9 @@ from pmpc_offboard.service.hover_thrust import (
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.safety import SafetyLimits
 from pmpc_offboard.service.state_assembly import AttitudeSample, PositionSample, StateAssembler
-from tests.service.fakes import FakeStep, until
+from tests.service.fakes import FakeStep
+from tests.virtual_time import virtual_time
+from tests.waiting import until
 from tests.service.test_supervisor import LineTrajectory
 
 
@@ -156,6 +158,7 @@ class _RecordingController:
         return FakeStep(u=np.array([0.2, 0.0, 0.0, 0.0]))
 
 
+@virtual_time
 async def test_the_control_loop_flags_ground_samples_and_raises_the_safety_event() -> None:
     # GIVEN the control loop tracking a vehicle that sinks 1 cm per tick from 0.5 m
     a = StateAssembler()
@@ -168,7 +171,8 @@ async def test_the_control_loop_flags_ground_samples_and_raises_the_safety_event
                        interface=Interface.ATTITUDE, period_s=0.02,
                        hover_thrust_fn=lambda x: 0.4, step_in_thread=False, stale_limit_s=5.0,
                        ground_watch=GroundWatch(), landed_state_fn=lambda: 2,
-                       hover_estimator=HoverThrustEstimator())
+                       hover_estimator=HoverThrustEstimator(),
+                       clock=asyncio.get_running_loop().time)
     sim.loop = loop
     loop.set_mode(LoopMode.TRACK)
     task = asyncio.create_task(loop.run())
