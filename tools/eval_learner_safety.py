@@ -58,6 +58,7 @@ from pmpc_offboard.algorithm.experience_pool import PoolSnapshot  # noqa: E402
 from pmpc_offboard.algorithm.layout import Interface  # noqa: E402
 from pmpc_offboard.algorithm.model_supervisor import SupervisorConfig  # noqa: E402
 from pmpc_offboard.algorithm.parallel_mpc import GateConfig, GateReport  # noqa: E402
+from pmpc_offboard.algorithm.prior_band import PriorBandConfig  # noqa: E402
 from pmpc_offboard.experiment.closed_loop import run_closed_loop  # noqa: E402
 from pmpc_offboard.experiment.reproduce import (  # noqa: E402
     ExperimentConfig,
@@ -80,7 +81,8 @@ LIMITS = ("paper", "airframe")
 CONTROLLERS = ("pmpc", "nominal_mpc")
 #: the diagnose study: PMPC judged by the one-step gate alone
 UNGUARDED = {"gate": GateConfig(input_gain_bounds=((0.0, math.inf),) * 4, passes_to_fly=1),
-             "supervisor": SupervisorConfig(enabled=False)}
+             "supervisor": SupervisorConfig(enabled=False),
+             "prior_band": PriorBandConfig(enabled=False)}
 #: steps of the open-loop predictions compared in the diagnose study (the MPC's horizon)
 ROLLOUT_STEPS = 20
 MATRIX_S = 40.0

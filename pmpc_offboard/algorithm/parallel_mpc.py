@@ -80,6 +80,7 @@ from pmpc_offboard.algorithm.predictive_control import (
     state_deviation,
     within_rti_tolerance,
 )
+from pmpc_offboard.algorithm.prior_band import PriorBand, PriorBandConfig
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, nominal_model
 from pmpc_offboard.algorithm.references import Reference
 from pmpc_offboard.algorithm.transient_filter import (
@@ -121,8 +122,10 @@ MAX_DELAY_FRACTION: Final = 0.95
 #: 'transient_filter' (every transition enters the pool), 'trust_region' (the learned model
 #: is used whatever the state), 'watchdog' (no in-flight revocation), 'delay_compensation'
 #: (inputs taken to act at the sample instants, whatever ``input_delay_s`` says)
+#: 'prior_band' (the learned model's inputs are sent as planned, without the shadow nominal MPC
+#: and the band about its plan: ``prior_band``)
 ABLATIONS: Final = ("gate", "transient_filter", "trust_region", "watchdog",
-                    "delay_compensation")
+                    "delay_compensation", "prior_band")
 
 
 def interpolate_state(a: FloatArray, b: FloatArray, alpha: float) -> FloatArray:
@@ -270,6 +273,9 @@ class PMPCConfig:
     #: closed-loop supervisor of the learned model (``model_supervisor``): hands it back when it
     #: tracks worse than the nominal model did, and holds it off
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    #: band about the nominal plan's inputs within which a learned model's inputs are sent
+    #: (``prior_band``: a shadow nominal MPC runs while the learned model flies)
+    prior_band: PriorBandConfig = field(default_factory=PriorBandConfig)
     #: [m] transitions with a state below this height count as ground contact: within 5 σ of
     #: a 2 cm estimator noise of the ground a landing gear may touch it, and the rotors work in
     #: ground effect (the altitude floor the MPC keeps is 0.3 m)
@@ -297,6 +303,9 @@ class PMPCConfig:
             raise ConfigError(f"mpc must be an MPCConfig, got {type(self.mpc).__name__}")
         if not isinstance(self.gate, GateConfig):
             raise ConfigError(f"gate must be a GateConfig, got {type(self.gate).__name__}")
+        if not isinstance(self.prior_band, PriorBandConfig):
+            raise ConfigError("prior_band must be a PriorBandConfig, got "
+                              f"{type(self.prior_band).__name__}")
         if not isinstance(self.supervisor, SupervisorConfig):
             raise ConfigError("supervisor must be a SupervisorConfig, got "
                               f"{type(self.supervisor).__name__}")
@@ -537,6 +546,19 @@ class ParallelMPC:
         self.learner = learner
         self.reference = reference
         self.mpc = LinearTimeVaryingMPC(cfg.mpc)
+        #: the prior band's shadow: the nominal MPC planning alongside a learned model
+        band_on = (cfg.prior_band.enabled and "prior_band" not in cfg.ablate
+                   and learner is not None and cfg.model_selection is ModelSelection.GATE)
+        self.shadow_mpc = LinearTimeVaryingMPC(cfg.mpc) if band_on else None
+        assert cfg.mpc.u_min is not None and cfg.mpc.u_max is not None
+        assert cfg.mpc.input_scale is not None
+        self.prior_band = PriorBand(cfg.prior_band, cfg.mpc.u_min, cfg.mpc.u_max,
+                                    cfg.mpc.input_scale)
+        #: the shadow planned the last tick (its stored plan is the one to shift)
+        self._shadow_warm = False
+        #: the shadow's input for the tick it was planned for: (vehicle time s, U (4,))
+        self._shadow_u: tuple[float, FloatArray] | None = None
+        self._band_revoked = False
         self.pool = ExperiencePool(cfg.pool_capacity, NX, NU)
         self._gain_bounds = (cfg.gate.input_gain_bounds
                              or default_input_gain_bounds(cfg.mpc.interface))
@@ -648,6 +670,8 @@ class ParallelMPC:
             "revocations": self.revocations,
             "supervisor_revocations": self.supervisor.revocations,
             "supervisor_held_ticks": self.supervisor.held_ticks,
+            "band_clipped_ticks": self.prior_band.clipped_ticks,
+            "band_revocations": self.prior_band.revocations,
             "prediction_failures": self.prediction_failures,
             "preparations_unused": self.mpc.preparations_unused,
             "first_stage_refreshes": self.mpc.first_stage_refreshes,
@@ -1162,11 +1186,16 @@ class ParallelMPC:
             dtype=float,
         )
         res = self.mpc.solve(x0, targets, model, u_prev)  # Alg. 3 steps 14–16
-        self._prev = (x, res.u0.copy(), t_s)
+        u0 = res.u0
+        if source is ModelSource.LEARNED:
+            u0 = self._banded(x0, targets, u_prev, res, t_s)
+        else:
+            self._shadow_warm = False
+        self._prev = (x, u0.copy(), t_s)
         self._prev_model = model
         self._prev_alpha = alpha
         return ControlStep(
-            u=res.u0,
+            u=u0,
             status=res.status,
             model_source=source,
             model_version=version,
@@ -1176,6 +1205,64 @@ class ParallelMPC:
             t_s=t_s,
             gate=pub.gate,
         )
+
+    def _banded(self, x0: FloatArray, targets: FloatArray, u_prev: FloatArray | None,
+                res: MPCResult, t_s: float) -> FloatArray:
+        """Return the learned plan's u_0 clipped into the prior band (``prior_band``).
+
+        The band's centre is the shadow nominal MPC's input for this tick, planned in the last
+        preparation from the predicted state (:meth:`_plan_shadow`); without one (no
+        preparation ran) the shadow solves here, from the measured state. Without a solved
+        shadow plan the learned input is sent as planned.
+        """
+        if self.shadow_mpc is None or res.status is not MPCStatus.SOLVED:
+            return res.u0
+        planned, self._shadow_u = self._shadow_u, None
+        if planned is not None and abs(planned[0] - t_s) <= _TICK_TOLERANCE * self.dt_s:
+            u_nom: FloatArray | None = planned[1]
+        else:
+            u_nom = self._solve_shadow(x0, targets, u_prev)
+        if u_nom is None:
+            return res.u0
+        u, _ = self.prior_band.apply(res.u0, u_nom)
+        if self.prior_band.should_revoke():
+            self._band_revoked = True
+        return u
+
+    def _solve_shadow(self, x0: FloatArray, targets: FloatArray,
+                      u_prev: FloatArray | None) -> FloatArray | None:
+        """Solve the shadow nominal MPC; return its u_0 (4,), or None if it did not solve."""
+        shadow = self.shadow_mpc
+        assert shadow is not None
+        if not self._shadow_warm:
+            shadow.reset()  # its stored plan is from before the nominal model last flew
+        nom = shadow.solve(x0, targets, self.nominal, u_prev)
+        self._shadow_warm = nom.status is MPCStatus.SOLVED
+        return nom.u0.copy() if self._shadow_warm else None
+
+    def _plan_shadow(self, x_pred: FloatArray | None, nxt: _NextTick) -> None:
+        """Preparation phase: plan the next tick's band centre with the nominal model.
+
+        From the state the learned plan predicts for the next sample, against the next tick's
+        targets (shifted by this tick's input delay), with the input just sent as u_prev.
+        """
+        self._shadow_u = None
+        if (self.shadow_mpc is None or nxt.source is not ModelSource.LEARNED
+                or x_pred is None or self._prev is None):
+            return
+        _, u_sent, t_prev = self._prev
+        t_next = t_prev + self.dt_s
+        delay = self._prev_alpha * self.dt_s
+        n = self.config.mpc.horizon
+        try:
+            targets = np.asarray(self.reference.target_states(
+                t_next + delay + self.dt_s * np.arange(1, n + 1)), dtype=float)
+        except Exception:  # the reference is the caller's: the feedback plans the shadow
+            _LOG.exception("prior band: reference unavailable in the preparation")
+            return
+        u_nom = self._solve_shadow(np.asarray(x_pred, dtype=float), targets, u_sent)
+        if u_nom is not None:
+            self._shadow_u = (t_next, u_nom)
 
     def _delay_prediction(
         self, x: FloatArray, u_held: FloatArray, model: DiscreteModel, nxt: _NextTick,
@@ -1272,6 +1359,13 @@ class ParallelMPC:
         if self._left_domain or self._watch_revoked:
             self.supervisor.dwell(t_s)
             self._watch_revoked = False
+        if self._band_revoked:  # clipped on most ticks: it wants what the prior would not do
+            self._band_revoked = False
+            self.supervisor.hold(t_s, "its inputs were clipped into the prior band on most "
+                                      "ticks")
+            if self._published.model is not None:
+                self._published = replace(self._published, model=None)
+            return
         if self.transient_filter.quarantined:
             return  # a push or a change under way: the tracking error is not the model's
         try:
@@ -1310,6 +1404,7 @@ class ParallelMPC:
         self._next = nxt
         if x_pred is not None:
             self.mpc.prepare_next(x_pred, nxt.model)
+        self._plan_shadow(x_pred, nxt)
 
 
 def nominal_parallel_mpc(

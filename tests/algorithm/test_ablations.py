@@ -41,7 +41,7 @@ def test_names_are_validated_and_read_from_toml() -> None:
     cfg = dataclass_from_dict(PMPCConfig, {"ablate": ["trust_region", "transient_filter"]})
     assert cfg.ablate == frozenset({"trust_region", "transient_filter"})
     assert set(ABLATIONS) == {"gate", "transient_filter", "trust_region", "watchdog",
-                              "delay_compensation"}
+                              "delay_compensation", "prior_band"}
 
 
 def test_without_the_gate_a_worse_learned_model_is_flown() -> None:

@@ -16,6 +16,7 @@ from pmpc_offboard.algorithm.layout import NX, Interface
 from pmpc_offboard.algorithm.model_supervisor import SupervisorConfig
 from pmpc_offboard.algorithm.parallel_mpc import GateConfig, ParallelMPC, PMPCConfig
 from pmpc_offboard.algorithm.predictive_control import MPCConfig
+from pmpc_offboard.algorithm.prior_band import PriorBandConfig
 from pmpc_offboard.algorithm.quadrotor import nominal_model
 from pmpc_offboard.algorithm.references import Hover
 from pmpc_offboard.errors import InputError
@@ -186,9 +187,10 @@ def test_the_learner_keeps_the_helix_after_a_hover_only_with_delay_compensation(
     # ... and without it the biased learned input gains lose it (measured 0.86-2.4 m with seeds
     # 1 and 3-8; seed 2 happened to track, 0.018 m: the failure depends on the delay sequence;
     # seed 3 is used) when nothing but the one-step gate judges the learned model and the MPC
-    # has no altitude floor (measured on this code: 1.74 m) ...
+    # has no altitude floor and no prior band (measured on this code: 1.74 m) ...
     unguarded = {"gate": GateConfig(input_gain_bounds=((0.0, math.inf),) * 4, passes_to_fly=1),
-                 "supervisor": SupervisorConfig(enabled=False)}
+                 "supervisor": SupervisorConfig(enabled=False),
+                 "prior_band": PriorBandConfig(enabled=False)}
     assert _fly_hold_then_helix(compensate=False, mpc={"altitude_floor_m": None},
                                 **unguarded) > 0.5
     # ... while the product's learner-safety layers keep the biased model from losing it

@@ -1,4 +1,4 @@
-"""Learner safety in the pure core: the pool's ground guard and the closed-loop supervisor."""
+"""Learner safety in the pure core: the pool's ground guard, the supervisor, the prior band."""
 
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ from pmpc_offboard.algorithm.parallel_mpc import (
     input_gain_ratios,
 )
 from pmpc_offboard.algorithm.predictive_control import MPCConfig
+from pmpc_offboard.algorithm.prior_band import PriorBand, PriorBandConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Helix, Hover
 from pmpc_offboard.errors import ConfigError
@@ -197,17 +198,19 @@ class WeakInputModel:
 
 
 OPEN_GAIN_TEST = GateConfig(input_gain_bounds=((0.0, math.inf),) * 4, passes_to_fly=1)
+#: the prior band off: the layers below are tested on their own
+NO_BAND = PriorBandConfig(enabled=False)
 
 
 def _fly_helix(
     supervisor: SupervisorConfig, gate: GateConfig = OPEN_GAIN_TEST, factor: float = 0.3,
-    steps: int = 400,
+    steps: int = 400, band: PriorBandConfig = NO_BAND,
 ) -> tuple[ParallelMPC, list[float]]:
     truth = QuadrotorParams()
     plant = nominal_model("attitude", dataclasses.replace(truth, mass_kg=truth.mass_kg * 1.3))
     ref = Helix(center_ned_m=(0.0, 0.0, -1.0))
     cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=10,
-                     min_train_samples=40, supervisor=supervisor, gate=gate)
+                     min_train_samples=40, supervisor=supervisor, gate=gate, prior_band=band)
     pmpc = ParallelMPC(cfg, nominal_model("attitude"),
                        OracleLearner(WeakInputModel(plant, factor)), ref)
     x = np.zeros(NX)
@@ -300,3 +303,71 @@ def test_the_gate_hands_over_only_after_consecutive_passing_fits(passes, flies) 
     # THEN with a hysteresis of two or more the alternating learner never flies
     assert used is flies
     assert pmpc.last_gate is not None and pmpc.last_gate.consecutive_passes <= 1
+
+
+# -- the prior band ---------------------------------------------------------------------------
+
+def _band(**kw) -> PriorBand:
+    return PriorBand(PriorBandConfig(**kw), (0.0, -1.0, -1.0, -1.0), (1.0, 1.0, 1.0, 1.0),
+                     (0.5, 1.0, 1.0, 1.0))
+
+
+def test_the_band_clips_each_input_to_its_half_width_about_the_nominal_input() -> None:
+    # GIVEN a band of 10 % of each input's range (thrust 0..1: 0.1; the others -1..1: 0.2)
+    band = _band(window_ticks=4)
+    np.testing.assert_allclose(band.half_width, [0.1, 0.2, 0.2, 0.2])
+    nominal = np.array([0.5, 0.0, 0.1, 0.0])
+    # WHEN the learned input lies within the band THEN it is sent unchanged
+    u, clipped = band.apply(np.array([0.58, -0.15, 0.25, 0.0]), nominal)
+    np.testing.assert_allclose(u, [0.58, -0.15, 0.25, 0.0])
+    assert not clipped
+    # WHEN it lies beyond THEN only the inputs beyond are clipped, and within eq. 23's bounds
+    u, clipped = band.apply(np.array([0.05, 0.9, 0.1, -0.5]), nominal)
+    np.testing.assert_allclose(u, [0.4, 0.2, 0.1, -0.2])
+    assert clipped and band.clipped_ticks == 1
+    u, _ = band.apply(np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.95, 0.0, 0.0, 0.0]))
+    assert u[0] == 1.0
+
+
+def test_a_model_clipped_on_most_ticks_of_a_full_window_is_revoked_once() -> None:
+    band = _band(window_ticks=4, revoke_fraction=0.5)
+    nominal = np.zeros(4)
+    far, near = np.array([0.9, 0, 0, 0]), np.array([0.05, 0, 0, 0])
+    band.apply(far, nominal)
+    band.apply(far, nominal)
+    band.apply(far, nominal)
+    assert not band.should_revoke()  # the window is not full yet
+    band.apply(near, nominal)
+    assert band.should_revoke() and band.revocations == 1
+    assert not band.should_revoke()  # the window restarted
+    for u in (far, near, far, near):  # half the ticks: not more than half
+        band.apply(u, nominal)
+    assert not band.should_revoke()
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"fraction": (0.1, 0.1, 0.1)}, "fraction"),
+    ({"fraction": (0.0, 0.1, 0.1, 0.1)}, "fraction"),
+    ({"window_ticks": 0}, "window_ticks"),
+    ({"revoke_fraction": 1.5}, "revoke_fraction"),
+    ({"enabled": 1}, "enabled"),
+])
+def test_band_config_is_validated(kw: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        PriorBandConfig(**kw)
+
+
+def test_the_band_keeps_a_model_wrong_for_planning_from_flying_worse_than_the_prior() -> None:
+    # GIVEN the exact-but-weak learned model (0.3 x the input gains) on the heavier vehicle,
+    # with the gate's gain test open and the supervisor off: only the band can catch it
+    off, err_off = _fly_helix(SupervisorConfig(enabled=False))
+    on, err_on = _fly_helix(SupervisorConfig(enabled=False), band=PriorBandConfig())
+    # THEN without the band its plans' inputs fly and the tracking degrades; with the band
+    # they are clipped about the nominal MPC's, the model is handed back for it, and the
+    # tracking stays at the nominal MPC's level
+    assert off.counters()["band_clipped_ticks"] == 0
+    assert on.counters()["band_clipped_ticks"] > 0
+    assert on.counters()["band_revocations"] >= 1
+    late_on, late_off = float(np.mean(err_on[-50:])), float(np.mean(err_off[-50:]))
+    assert late_off > 0.2
+    assert late_on < 0.5 * late_off
