@@ -20,6 +20,10 @@ PX4-like autopilot, the controllers at 50 Hz, the paper scenario unless stated):
     nominal model along the newest flown transitions (the states and the inputs the MPC's plans
     produced), and the learned input gains. Which of them tells the failing runs apart.
 
+The matrix is also three campaign files (``docs/results/learner_safety/campaign/matrix_*.toml``,
+one per trajectory, run by ``pmpc-offboard campaign``); ``campaign-summary ROOT`` writes the same
+summary from their cells (ROOT/summary.md, ROOT/summary.json).
+
 Every run appends one JSON line to ``OUT/runs.jsonl`` as it finishes; a study run again skips the
 runs already there (resumable). ``summary`` writes ``OUT/summary.md`` and ``OUT/summary.json``
 from the lines. Every run is an ``ExperimentConfig`` of ``reproduce`` (what the campaign
@@ -417,9 +421,36 @@ def summarize_diagnose(lines: list[dict[str, Any]]) -> tuple[dict[str, Any], lis
     return out, md
 
 
-def summarize(out: Path) -> None:
-    """Write ``summary.md`` and ``summary.json`` from ``out/runs.jsonl``."""
-    lines = list(_lines(out))
+def campaign_lines(root: Path) -> list[dict[str, Any]]:
+    """Return the matrix study's lines from the campaign cells under ``root``.
+
+    ``root`` holds one campaign directory per trajectory (``matrix_<name>/cells/*.json``,
+    the campaign files next to them); a finished cell becomes a line of the study's format.
+    """
+    names = {("helix", ()): "helix", ("circle", (("speed_m_s", 2.0),)): "circle2",
+             ("figure8", (("peak_speed_m_s", 2.0),)): "figure8"}
+    lines = []
+    for path in sorted(root.glob("matrix_*/cells/*.json")):
+        cell = json.loads(path.read_text())
+        if cell.get("status") != "ok":
+            continue
+        cfg, summ = cell["config"], cell["summary"]
+        params = tuple(sorted((cfg.get("trajectory_params") or {}).items()))
+        traj = names.get((cfg["trajectory"], params), cfg["trajectory"])
+        job = {"study": "matrix", "trajectory": traj, "limits": cfg["limits"],
+               "interface": cfg["interface"], "noise": cfg["sensor_noise"] != "off",
+               "seed": int(cfg["seed"]), "controller": cell["controller"]}
+        lines.append({"key": path.stem, "job": job, "rmse_m": summ["rmse_m"],
+                      "min_height_m": summ["min_altitude_m"],
+                      "learned_fraction": summ["learned_fraction"],
+                      "diverged": summ.get("diverged", False)})
+    return lines
+
+
+def summarize(out: Path, lines: list[dict[str, Any]] | None = None,
+              cmd: str | None = None) -> None:
+    """Write ``summary.md`` and ``summary.json`` from ``out/runs.jsonl`` (or ``lines``)."""
+    lines = list(_lines(out)) if lines is None else lines
     study = lines[0]["job"]["study"] if lines else "matrix"
     if study == "matrix":
         figures, md = summarize_matrix(lines)
@@ -428,6 +459,24 @@ def summarize(out: Path) -> None:
                 "Post-change RMSE ratio PMPC / nominal MPC per seed (target ≤ 1.05 on every "
                 "seed; helix mean ≤ 0.5); lowest height of PMPC minus the nominal MPC's on the "
                 "same seed (target ≥ −0.1 m).", ""]
+        runs_ok = sum(c["seeds_within_1_05"] for c in figures.values())
+        runs_all = sum(c["seeds"] for c in figures.values())
+        height_bad = [name for name, c in figures.items() if not c["height_ok"]]
+        ratio_bad = [name for name, c in figures.items()
+                     if c["seeds_within_1_05"] < c["seeds"]]
+        helix_bad = [name for name, c in figures.items()
+                     if name.startswith("helix/") and c["mean_ratio"] > 0.5]
+        figures = {"cells": figures, "verdict": {
+            "runs_within_1_05": runs_ok, "runs": runs_all,
+            "cells_with_a_seed_above_1_05": ratio_bad,
+            "cells_with_pmpc_lower_than_nominal_minus_0_1_m": height_bad,
+            "helix_cells_with_mean_ratio_above_0_5": helix_bad}}
+        head += [f"Verdict: {runs_ok} of {runs_all} paired runs within 1.05 x the nominal "
+                 f"MPC's post-change RMSE; cells with a seed above: "
+                 f"{', '.join(ratio_bad) or 'none'}; cells where PMPC came more than 0.1 m "
+                 f"closer to the ground than the nominal MPC: {', '.join(height_bad) or 'none'}; "
+                 f"helix cells whose mean ratio is above 0.5: {', '.join(helix_bad) or 'none'}.",
+                 ""]
         tail = ["", "Helix mean ratio per cell: "
                 + ", ".join(f"{c['mean_ratio']:.2f}" for c in helix)]
     elif study == "diagnose":
@@ -446,8 +495,8 @@ def summarize(out: Path) -> None:
                 "duration s, direction), a mass step x1.3 or rotor 1 at 85 % at the time given. "
                 "A push must not be taken as a dynamics change; a lasting change must.", ""]
         tail = []
-    cmd = f"python tools/eval_learner_safety.py {study} --out {out}"
-    text = "\n".join([*head, *md, *tail, "", f"Produced by `{cmd}` (then `summary`)."]) + "\n"
+    cmd = cmd or f"python tools/eval_learner_safety.py {study} --out {out}"
+    text = "\n".join([*head, *md, *tail, "", f"Produced by `{cmd}`."]) + "\n"
     (out / "summary.md").write_text(text)
     (out / "summary.json").write_text(json.dumps(figures, indent=1, sort_keys=True))
     print(text)
@@ -471,9 +520,18 @@ def main(argv: list[str] | None = None) -> int:
             s.add_argument("--noise", choices=("both", "off", "on"), default="both")
     s = sub.add_parser("summary")
     s.add_argument("out", type=Path)
+    s = sub.add_parser("campaign-summary",
+                       help="the matrix study's summary from campaign cells (ROOT/matrix_*)")
+    s.add_argument("root", type=Path)
     args = p.parse_args(argv)
     if args.cmd == "summary":
         summarize(args.out)
+        return 0
+    if args.cmd == "campaign-summary":
+        summarize(args.root, campaign_lines(args.root),
+                  cmd="pmpc-offboard campaign --config ROOT/matrix_T.toml --out ROOT/matrix_T "
+                      "--workers 2` for T in helix, circle2, figure8, then `python "
+                      f"tools/eval_learner_safety.py campaign-summary {args.root}")
         return 0
     seeds = seeds_from(args.seeds)
     if args.cmd == "matrix":
