@@ -58,8 +58,10 @@ def paper_pmpc_config(base: PMPCConfig, gated: bool) -> PMPCConfig:
         held = max(g.min_holdout, round(g.holdout_fraction * base.pool_capacity))
         return replace(schedule, model_selection=ModelSelection.GATE, ablate=frozenset(),
                        min_train_samples=base.pool_capacity - held)
+    # Alg. 3 stores every transition: no ground guard of the pool either (the MPC, and with it
+    # its altitude floor, is the run's, as for every controller)
     return replace(schedule, model_selection=ModelSelection.LEARNED,
-                   ablate=frozenset(ABLATIONS))
+                   ablate=frozenset(ABLATIONS), pool_ground_guard=False)
 
 
 class FitLog:

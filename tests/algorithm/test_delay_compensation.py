@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.layout import NX, Interface
-from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig
+from pmpc_offboard.algorithm.model_supervisor import SupervisorConfig
+from pmpc_offboard.algorithm.parallel_mpc import GateConfig, ParallelMPC, PMPCConfig
 from pmpc_offboard.algorithm.predictive_control import MPCConfig
+from pmpc_offboard.algorithm.prior_band import PriorBandConfig
 from pmpc_offboard.algorithm.quadrotor import nominal_model
 from pmpc_offboard.algorithm.references import Hover
 from pmpc_offboard.errors import InputError
@@ -123,9 +125,12 @@ def test_delays_beyond_the_period_are_clipped():
     assert pm._prev_alpha == pytest.approx(0.95)
 
 
-def _fly_hold_then_helix(compensate: bool, seed: int = 3) -> float:
+def _fly_hold_then_helix(compensate: bool, seed: int = 3, mpc: dict | None = None,
+                         **pmpc: object) -> float:
     """Hover 4 s, then the helix, vehicle 30 % heavier with a weak rotor from t = 0, setpoints
-    acting 5-12 ms after their samples; return the worst position error over the last 2 s [m]."""
+    acting 5-12 ms after their samples; return the worst position error over the last 2 s [m].
+
+    ``mpc``, ``pmpc``: ``MPCConfig`` and ``PMPCConfig`` fields replacing the defaults."""
     from pmpc_offboard.experiment import reproduce as R
     from pmpc_offboard.experiment.closed_loop import Command, apply_command
     from sim_bridge.core.physics import Airframe
@@ -136,7 +141,8 @@ def _fly_hold_then_helix(compensate: bool, seed: int = 3) -> float:
                                   RotorEfficiencyChange(t_s=0.0, rotor=1, efficiency=0.85)],
                         seed=0, nominal=TrueParams.nominal(Airframe()))
 
-    cfg = R.ExperimentConfig(duration_s=10.0, controllers=("pmpc",), model_error_fraction=0.0)
+    cfg = R.ExperimentConfig(duration_s=10.0, controllers=("pmpc",), model_error_fraction=0.0,
+                             pmpc_overrides=pmpc, mpc_overrides=mpc or {})
     helix = R._reference(cfg)
     hold_s = 4.0
 
@@ -180,8 +186,17 @@ def test_the_learner_keeps_the_helix_after_a_hover_only_with_delay_compensation(
     assert _fly_hold_then_helix(compensate=True) < 0.2
     # ... and without it the biased learned input gains lose it (measured 0.86-2.4 m with seeds
     # 1 and 3-8; seed 2 happened to track, 0.018 m: the failure depends on the delay sequence;
-    # seed 3 is used)
-    assert _fly_hold_then_helix(compensate=False) > 0.5
+    # seed 3 is used) when nothing but the one-step gate judges the learned model and the MPC
+    # has no altitude floor and no prior band (measured on this code: 1.74 m) ...
+    unguarded = {"gate": GateConfig(input_gain_bounds=((0.0, math.inf),) * 4, passes_to_fly=1),
+                 "supervisor": SupervisorConfig(enabled=False),
+                 "prior_band": PriorBandConfig(enabled=False)}
+    assert _fly_hold_then_helix(compensate=False, mpc={"altitude_floor_m": None},
+                                **unguarded) > 0.5
+    # ... while the product's learner-safety layers keep the biased model from losing it
+    # (measured 0.080 m; 0.021 m with the floor alone: the floor's descent margin keeps the
+    # biased model from the descents in which it lost the helix)
+    assert _fly_hold_then_helix(compensate=False) < 0.2
 
 
 def test_zero_delay_is_bit_identical_to_no_delay_argument():
