@@ -28,7 +28,7 @@ from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerC
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
-from pmpc_offboard.errors import LogFormatError
+from pmpc_offboard.errors import ConfigError, LogFormatError
 
 _LOG = logging.getLogger(__name__)
 
@@ -135,7 +135,10 @@ def load_checkpoint(path: str | Path) -> tuple[ArtificialSystem, PoolSnapshot]:
     lc = {k: v for k, v in meta["learner"].items() if k in known}
     if "mlp_hidden" in lc:
         lc["mlp_hidden"] = tuple(lc["mlp_hidden"])
-    lcfg = LearnerConfig(**lc)
+    try:
+        lcfg = LearnerConfig(**lc)
+    except ConfigError as exc:  # e.g. an MLP checkpoint without torch (the [mlp] extra)
+        raise ConfigError(f"{p}: {exc}") from exc
     iface = Interface(meta["interface"])
     dt_s = float(meta["dt_s"])
     nominal = None

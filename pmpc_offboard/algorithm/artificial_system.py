@@ -14,7 +14,8 @@ This module offers the paper's form and better variants, selected by ``LearnerCo
                   form (ridge-regularised normal equations) over the whole pool;
     ``rls``       recursive least squares with forgetting (information form), O(p²) per new
                   transition;
-    ``mlp_adam``  a full 2x64 tanh MLP trained with Adam in torch (all layers trained).
+    ``mlp_adam``  a full 2x64 tanh MLP trained with Adam in torch (all layers trained; torch is
+                  the optional ``[mlp]`` extra).
 ``target``
     ``state``     predict S_{k+1} itself (the paper's eq. 6);
     ``delta``     predict the normalised change S_{k+1} − S_k (angles wrapped);
@@ -63,9 +64,10 @@ from pmpc_offboard.algorithm.layout import (
     Interface,
 )
 from pmpc_offboard.algorithm.learner_conditioning import Conditioning, conditioning
+from pmpc_offboard.algorithm.optional_torch import MLP_NEEDS_TORCH, require_torch, torch_available
 from pmpc_offboard.errors import ConfigError, InputError, PmpcError
 
-if TYPE_CHECKING:  # torch is imported only when an MLP is trained (it takes seconds to load)
+if TYPE_CHECKING:  # torch (the optional [mlp] extra) is imported only when an MLP is trained
     import torch
 
 FloatArray = NDArray[np.float64]
@@ -156,6 +158,8 @@ class LearnerConfig:
 
         if self.method not in METHODS:
             raise bad("method", f"must be one of {METHODS}")
+        if self.method == "mlp_adam" and not torch_available():
+            raise ConfigError(f"LearnerConfig.method: {MLP_NEEDS_TORCH}")
         if self.target not in TARGETS:
             raise bad("target", f"must be one of {TARGETS}")
         if self.features not in FEATURES:
@@ -194,8 +198,8 @@ class LearnerConfig:
     def product(cls, **overrides: object) -> LearnerConfig:
         """Return the configuration the product flies (lstsq, residual target, ridge 1e-2).
 
-        Measured best on the paper scenario (README, "Choosing the learner"); a residual needs
-        the nominal model passed to ``ArtificialSystem``.
+        Why this learner: docs/design.md ("The learner"); a residual needs the nominal model
+        passed to ``ArtificialSystem``.
         """
         kw: dict[str, object] = {"target": "residual", "ridge": 1e-2}
         kw.update(overrides)
@@ -230,7 +234,8 @@ class LearnerConfig:
 
         'product': :meth:`product`; 'paper': :meth:`paper`; 'lstsq_delta': the closed-form
         solve on the state change, no nominal model; 'rls': the product's with recursive least
-        squares; 'mlp': a 2x64 tanh MLP trained with Adam on the state change.
+        squares; 'mlp': a 2x64 tanh MLP trained with Adam on the state change (needs torch,
+        the optional ``[mlp]`` extra: ConfigError naming it otherwise).
         """
         kw: dict[str, object]
         if name == "product":
@@ -1030,6 +1035,7 @@ class ArtificialSystem:
         net: _RandomFeatureNet | _MlpNet
         if self.config.method == "mlp_adam":
             assert self._mlp is not None
+            require_torch()
             import torch
 
             lin = [m for m in self._mlp.net if isinstance(m, torch.nn.Linear)]
@@ -1180,6 +1186,7 @@ class ArtificialSystem:
         """Full MLP, all layers trained with Adam on minibatches; stop test (11) on the params."""
         cfg = self.config
         zn, yn = self._normalised(z, y, refresh=False)
+        require_torch()
         import torch
 
         prev_threads = torch.get_num_threads()

@@ -1,17 +1,17 @@
 """Suite item 3 (learning): how fast each learner variant re-learns the dynamics after a change.
 
 Data: one closed-loop flight of the nominal MPC (5 % wrong parameters, like the paper's
-baseline) in the simulator through the lead's harness, with a scenario that changes the dynamics
-at ``change_t_s`` (default ``PAPER_CHANGE_ONLY``: mass +30 % and rotor 1 −15 % at 10 s). The
-transitions (S_{k−1}, U_{k−1}, S_k) of that flight are replayed in order into an experience pool
-of capacity 𝒩 (eq. 7, Alg. 3 steps 7–12). After the change, every ``update_every`` new
-transitions, each variant is fitted on the pool snapshot (Alg. 3 step 13: eq. 8–11 or the
-alternatives) with the same work budget, and its ``horizon``-step open-loop position error is
-measured on a held-out segment at the end of the flight (never in a pool). Reported per variant:
-the error curve, the time and data after the change needed to reach the threshold, and the
-compute per update. The threshold is ``threshold_factor`` × the same error of the *oracle*
-nominal model (eq. 1 + inner loop with the plant's true post-change parameters) unless given
-in metres.
+baseline) in the simulator through the reproduction's closed-loop harness
+(``experiment/closed_loop.py``), with a scenario that changes the dynamics at ``change_t_s``
+(default ``PAPER_CHANGE_ONLY``: mass +30 % and rotor 1 −15 % at 10 s). The transitions (S_{k−1},
+U_{k−1}, S_k) of that flight are replayed in order into an experience pool of capacity 𝒩 (eq. 7,
+Alg. 3 steps 7–12). After the change, every ``update_every`` new transitions, each variant is
+fitted on the pool snapshot (Alg. 3 step 13: eq. 8–11 or the alternatives) with the same work
+budget, and its ``horizon``-step open-loop position error is measured on a held-out segment at
+the end of the flight (never in a pool). Reported per variant: the error curve, the time and
+data after the change needed to reach the threshold, and the compute per update. The threshold
+is ``threshold_factor`` × the same error of the *oracle* nominal model (eq. 1 + inner loop with
+the plant's true post-change parameters) unless given in metres.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
 from pmpc_offboard.algorithm.layout import ANGLE_INDICES, POS, Interface
+from pmpc_offboard.algorithm.optional_torch import MLP_NEEDS_TORCH, torch_available
 from pmpc_offboard.algorithm.predictive_control import LinearTimeVaryingMPC, MPCConfig, MPCStatus
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
@@ -61,8 +62,12 @@ PAPER_CHANGE_ONLY: Final[Mapping[str, Any]] = {
 
 
 def default_variants() -> dict[str, LearnerConfig]:
-    """Return the artificial-system variants compared (docs/design.md, "Learner variants")."""
-    return {
+    """Return the artificial-system variants compared (docs/design.md, "Learner variants").
+
+    The MLP variant is included only when torch (the optional ``[mlp]`` extra) is installed;
+    the result's ``not_run`` names it otherwise.
+    """
+    variants = {
         # the paper's rule (10) and state target on the product's feature map (linear Φ);
         # ``LearnerConfig.paper()`` is the paper's network as written (raw T_k, sigmoid Φ)
         "paper_gd_state": LearnerConfig(method="paper_gd", target="state", linear_skip=False,
@@ -71,8 +76,17 @@ def default_variants() -> dict[str, LearnerConfig]:
         "lstsq_delta": LearnerConfig(method="lstsq", target="delta"),
         "lstsq_residual": LearnerConfig(method="lstsq", target="residual"),
         "rls_delta": LearnerConfig(method="rls", target="delta"),
-        "mlp_delta": LearnerConfig(method="mlp_adam", target="delta"),
     }
+    if torch_available():
+        variants["mlp_delta"] = LearnerConfig(method="mlp_adam", target="delta")
+    return variants
+
+
+def not_run_variants(variants: Mapping[str, LearnerConfig]) -> dict[str, str]:
+    """Return the standard variants missing from ``variants`` for want of torch, and why."""
+    if torch_available() or "mlp_delta" in variants:
+        return {}
+    return {"mlp_delta": MLP_NEEDS_TORCH}
 
 
 @dataclass(frozen=True)
@@ -227,6 +241,7 @@ def run_learning_benchmark(
         "oracle_model_error_m": err_oracle,
         "threshold_m": threshold,
         "variants": {},
+        "not_run": not_run_variants(cfg.variants),
     }
     ends = list(range(c + cfg.update_every, h0, cfg.update_every))
     for vi, (name, lcfg) in enumerate(cfg.variants.items()):
@@ -295,4 +310,6 @@ def markdown(result: dict[str, Any]) -> str:
             f"{_f(v['samples_to_threshold'])} | {_f(v['final_error_m'])} | {_f(v['best_error_m'])} "
             f"| {_f(v['fit_ms_p50'])} | {_f(v['fit_ms_max'])} |"
         )
+    for name, why in result.get("not_run", {}).items():
+        lines += ["", f"Not run: {name} ({why})."]
     return "\n".join(lines) + "\n"

@@ -21,7 +21,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, Final
 
 import numpy as np
@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
 from pmpc_offboard.algorithm.layout import NU, NX, Interface
+from pmpc_offboard.algorithm.optional_torch import MLP_NEEDS_TORCH, torch_available
 from pmpc_offboard.algorithm.predictive_control import MPCConfig, benchmark_closed_loop
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, input_bounds, nominal_model
 from pmpc_offboard.errors import ConfigError
@@ -39,6 +40,12 @@ _LOG = logging.getLogger(__name__)
 
 #: [Hz] the control rates whose budgets are checked.
 RATES_HZ: Final = (50.0, 100.0)
+
+
+def default_methods() -> tuple[str, ...]:
+    """Return the learner methods swept: all four, the MLP only when torch is installed."""
+    base = ("paper_gd", "lstsq", "rls")
+    return (*base, "mlp_adam") if torch_available() else base
 
 
 @dataclass(frozen=True)
@@ -55,7 +62,7 @@ class ScalingConfig:
     #: hidden widths of the learner sweep (and of the learned-model MPC sweep at N = 20)
     widths: tuple[int, ...] = (16, 32, 64, 128, 256)
     #: learner methods swept
-    methods: tuple[str, ...] = ("paper_gd", "lstsq", "rls", "mlp_adam")
+    methods: tuple[str, ...] = field(default_factory=default_methods)
     #: work budget per fit (PMPCConfig.train_budget)
     budget: int = 200
     #: fits timed per point (median reported)
@@ -223,6 +230,8 @@ def run_scaling_benchmark(
         "fit_ms_vs_pool_size": fit_pool,
         "fit_ms_vs_width": fit_width,
         "breaks": breaks,
+        "not_run": ({} if torch_available() or "mlp_adam" in cfg.methods
+                    else {"mlp_adam": MLP_NEEDS_TORCH}),
     }
 
 
@@ -259,4 +268,6 @@ def markdown(result: dict[str, Any]) -> str:
                      f"{_f(b['mpc_horizon_breaks_at'])}, learned-model width = "
                      f"{_f(b['learned_mpc_width_breaks_at'])}; update {b['update_budget_ms']:.0f} "
                      f"ms -> fit pool {b['fit_pool_breaks_at']}, width {b['fit_width_breaks_at']}")
+    for name, why in result.get("not_run", {}).items():
+        lines += ["", f"Not run: {name} ({why})."]
     return "\n".join(lines) + "\n"

@@ -15,6 +15,7 @@ import queue
 import signal
 from typing import Any, Final, Protocol
 
+from pmpc_offboard.algorithm.optional_torch import torch_available
 from pmpc_offboard.campaign.cells import CellFn, CellTask, execute_cell, failed_record, run_cell
 from pmpc_offboard.errors import ConfigError
 
@@ -72,11 +73,12 @@ class LocalEngine:
         """Spawn the worker processes."""
         for k, v in THREAD_ENV.items():
             os.environ.setdefault(k, v)
-        # forkserver: workers fork from a server that has imported the harness and torch once
-        # (no threads there, unlike this process), so a new worker starts in milliseconds
-        # instead of importing them again (~4 s each, measured)
+        # forkserver: workers fork from a server that has imported the harness (and torch, the
+        # optional [mlp] extra, when installed) once, with no threads there, unlike this
+        # process; a new worker then starts in milliseconds instead of importing them again
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["pmpc_offboard.campaign.cells", "torch"])
+        preload = ["pmpc_offboard.campaign.cells"] + (["torch"] if torch_available() else [])
+        ctx.set_forkserver_preload(preload)
         self._pool = ctx.Pool(self.workers, initializer=_init_local_worker)
 
     def submit(self, task: CellTask) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -22,10 +23,17 @@ from pmpc_offboard.algorithm.artificial_system import (
 )
 from pmpc_offboard.algorithm.experience_pool import ExperiencePool, PoolSnapshot
 from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.algorithm.optional_torch import torch_available
 from pmpc_offboard.errors import ConfigError, InputError, PmpcError
 
 G = 9.81
 DT = 0.02
+
+
+def mlp_config(**fields: object) -> LearnerConfig:
+    """Return an MLP learner's config; skips the test without torch (the [mlp] extra)."""
+    pytest.importorskip("torch")
+    return LearnerConfig(method="mlp_adam", **fields)  # type: ignore[arg-type]
 
 
 # ------------------------------------------------------------------------------------------
@@ -347,7 +355,8 @@ def test_translation_invariance_generalises_to_unseen_positions(train: PoolSnaps
 def test_delta_target_beats_the_papers_state_target(
     train: PoolSnapshot, test_set: PoolSnapshot
 ) -> None:
-    # Same paper rule (eq. 10) and budget: predicting the change learns far faster (DESIGN.md)
+    # Same paper rule (eq. 10) and budget: predicting the change learns far faster (the state
+    # target must first re-learn S_{k+1} ≈ S_k: docs/design.md, "The paper's method")
     budget = 300
     paper = ArtificialSystem(LearnerConfig.paper(max_iterations=budget))
     delta = ArtificialSystem(LearnerConfig.paper(max_iterations=budget, target="delta"))
@@ -371,7 +380,7 @@ def test_closed_form_solve_beats_gradient_descent(
 
 
 def test_mlp_adam_learns_the_plant(train: PoolSnapshot, test_set: PoolSnapshot) -> None:
-    sys_ = ArtificialSystem(LearnerConfig(method="mlp_adam", max_iterations=300))
+    sys_ = ArtificialSystem(mlp_config(max_iterations=300))
     r = sys_.fit(train)
     assert r.iterations == 300 and math.isfinite(r.train_error)
     err = sys_.model().prediction_error(test_set)
@@ -428,24 +437,25 @@ def test_trim_input_of_a_learned_model_is_the_hover_input(train: PoolSnapshot) -
 
 
 @pytest.mark.parametrize(
-    ("cfg", "interface"),
+    ("make_cfg", "interface"),
     [
-        (LearnerConfig(), Interface.ATTITUDE),
-        (LearnerConfig(method="rls"), Interface.ATTITUDE),
-        (LearnerConfig.paper(max_iterations=20), Interface.ATTITUDE),
-        (LearnerConfig(method="mlp_adam", max_iterations=30), Interface.ATTITUDE),
-        (LearnerConfig(target="residual"), Interface.ATTITUDE),
-        (LearnerConfig(thrust_features=False), Interface.RATES),
-        (LearnerConfig(features="raw", target="state"), Interface.TORQUE),
-        (LearnerConfig(features="raw", target="state", phi="sigmoid", linear_skip=False),
+        (lambda: LearnerConfig(), Interface.ATTITUDE),
+        (lambda: LearnerConfig(method="rls"), Interface.ATTITUDE),
+        (lambda: LearnerConfig.paper(max_iterations=20), Interface.ATTITUDE),
+        (lambda: mlp_config(max_iterations=30), Interface.ATTITUDE),
+        (lambda: LearnerConfig(target="residual"), Interface.ATTITUDE),
+        (lambda: LearnerConfig(thrust_features=False), Interface.RATES),
+        (lambda: LearnerConfig(features="raw", target="state"), Interface.TORQUE),
+        (lambda: LearnerConfig(features="raw", target="state", phi="sigmoid", linear_skip=False),
          Interface.TORQUE),
     ],
     ids=["lstsq", "rls", "paper", "mlp", "residual", "rates-no-thrust-feat", "raw-state",
          "sigmoid-phi"],
 )
 def test_batched_jacobians_match_finite_differences(
-    cfg: LearnerConfig, interface: Interface, train: PoolSnapshot
+    make_cfg: Callable[[], LearnerConfig], interface: Interface, train: PoolSnapshot
 ) -> None:
+    cfg = make_cfg()
     nominal = _WrongNominal() if cfg.target == "residual" else None
     sys_ = ArtificialSystem(cfg, interface=interface, nominal=nominal)
     sys_.fit(PoolSnapshot(train.s[:400], train.u[:400], train.s_next[:400]))
@@ -574,18 +584,19 @@ def test_versions_increase_and_published_models_are_immutable(train: PoolSnapsho
 
 
 @pytest.mark.parametrize(
-    "cfg",
+    "make_cfg",
     [
-        LearnerConfig(),
-        LearnerConfig(method="rls"),
-        LearnerConfig(method="mlp_adam", max_iterations=20),
-        LearnerConfig.paper(max_iterations=20),
+        lambda: LearnerConfig(),
+        lambda: LearnerConfig(method="rls"),
+        lambda: mlp_config(max_iterations=20),
+        lambda: LearnerConfig.paper(max_iterations=20),
     ],
     ids=["lstsq", "rls", "mlp", "paper"],
 )
 def test_same_data_and_seed_give_the_same_weights_bit_for_bit(
-    cfg: LearnerConfig, train: PoolSnapshot
+    make_cfg: Callable[[], LearnerConfig], train: PoolSnapshot
 ) -> None:
+    cfg = make_cfg()
     snap = PoolSnapshot(train.s[:300], train.u[:300], train.s_next[:300])
     preds = []
     for _ in range(2):
@@ -718,9 +729,10 @@ def test_variant_comparison_on_a_flight(caplog: pytest.LogCaptureFixture) -> Non
         "lstsq delta, no thrust features": LearnerConfig(thrust_features=False),
         "lstsq delta": LearnerConfig(),
         "rls delta": LearnerConfig(method="rls"),
-        "mlp_adam delta (1000 steps)": LearnerConfig(method="mlp_adam", max_iterations=1000),
         "lstsq residual": LearnerConfig(target="residual"),
     }
+    if torch_available():  # the MLP is the optional [mlp] extra; the checks below do not need it
+        variants["mlp_adam delta (1000 steps)"] = mlp_config(max_iterations=1000)
     pos20: dict[str, float] = {}
     for name, cfg in variants.items():
         sys_ = ArtificialSystem(cfg, nominal=_WrongNominal() if cfg.target == "residual" else None)

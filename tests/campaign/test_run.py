@@ -64,7 +64,7 @@ def test_local_campaign_writes_every_cell_and_the_report(local_campaign):
     assert len(cells) == 4 and all(r["status"] == "ok" for r in cells.values())
     rec = next(iter(cells.values()))
     assert rec["engine"] == "local" and rec["wall_s"] > 0 and rec["host"]
-    assert rec["versions"]["torch"] and rec["versions"]["pmpc_offboard"]
+    assert "torch" in rec["versions"] and rec["versions"]["pmpc_offboard"]
     assert (out / "campaign.md").stat().st_size > 500
     rep = json.loads((out / "campaign.json").read_text())
     assert rep["cells"] == {"planned": 4, "ok": 4, "failed": 0, "pending": 0, "diverged": 0}
