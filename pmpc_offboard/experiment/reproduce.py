@@ -26,7 +26,7 @@ from __future__ import annotations
 import logging
 import math
 import platform
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -75,6 +75,7 @@ from pmpc_offboard.metrics import (
     percentiles_ms,
     tracking_metrics,
 )
+from sim_bridge.core.autopilot.modes import LandedState
 from sim_bridge.core.scenario import Scenario, named_scenario, scenario_from_dict
 from sim_bridge.core.scenario_overrides import override_scenario
 from sim_bridge.core.simulation import SensorNoise, Simulation
@@ -147,6 +148,12 @@ class ExperimentConfig:
     sensor_noise: str = "off"
     #: [s] the state estimate lags the true state by this much (0..0.5)
     estimator_delay_s: float = 0.0
+    #: ``MPCConfig`` fields replacing those of ``limits`` and ``weights`` for every MPC (e.g.
+    #: ``{"altitude_floor_m": None}``: the paper's problem without the altitude floor)
+    mpc_overrides: Mapping[str, Any] = field(default_factory=dict)
+    #: ``PMPCConfig`` fields replacing the defaults for every MPC controller (e.g. a safety
+    #: layer switched off: ``{"pool_ground_guard": False}``)
+    pmpc_overrides: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "interface", Interface(self.interface))
@@ -182,6 +189,10 @@ class ExperimentConfig:
             raise ConfigError(f"ablate must be a list of layer names, got {self.ablate!r}")
         ablate = PMPCConfig(ablate=frozenset(self.ablate)).ablate
         object.__setattr__(self, "ablate", tuple(sorted(ablate)))
+        try:
+            PMPCConfig(mpc=_mpc_config(self), **dict(self.pmpc_overrides))
+        except TypeError as exc:
+            raise ConfigError(f"mpc_overrides / pmpc_overrides: {exc}") from exc
 
     @property
     def learner_config(self) -> LearnerConfig:
@@ -225,16 +236,21 @@ def _reference(cfg: ExperimentConfig) -> Reference:
 
 def _mpc_config(cfg: ExperimentConfig) -> MPCConfig:
     mpc = MPCConfig(interface=cfg.interface, horizon=cfg.horizon)
-    return with_weights(with_limits(mpc, cfg.limits), cfg.weights)
+    return replace(with_weights(with_limits(mpc, cfg.limits), cfg.weights),
+                   **dict(cfg.mpc_overrides))
 
 
 def _pmpc_config(cfg: ExperimentConfig, selection: ModelSelection, train: bool) -> PMPCConfig:
+    base: dict[str, Any] = {
+        "min_train_samples": min(PMPCConfig().min_train_samples, cfg.pool_capacity // 2),
+        **dict(cfg.pmpc_overrides),
+    }
     return PMPCConfig(
         mpc=_mpc_config(cfg),
         model_selection=selection,
         pool_capacity=cfg.pool_capacity,
-        min_train_samples=min(PMPCConfig().min_train_samples, cfg.pool_capacity // 2),
         train_every_ticks=cfg.train_every_ticks if train else 0,
+        **base,
     )
 
 
@@ -260,10 +276,15 @@ class MPCController:
                 pmpc.fit_observer = self.fit_log
 
     def step(self, t_s: float, state: FloatArray, sim: Simulation) -> Command:
-        """Return the MPC's first input for experiment time ``t_s``."""
+        """Return the MPC's first input for experiment time ``t_s``.
+
+        The autopilot's land detector is passed on as the daemon passes PX4's
+        (EXTENDED_SYS_STATE): a sample on the ground never enters the pool.
+        """
         if self._remodel is not None:
             self.pmpc.nominal = self._remodel(sim)
-        cs = self.pmpc.step(state, t_s)
+        cs = self.pmpc.step(state, t_s,
+                            ground_contact=sim.landed_state is LandedState.ON_GROUND)
         if self.fit_log is not None and cs.gate is not None:
             self.fit_log.note_gate(cs.gate)
         return Command(

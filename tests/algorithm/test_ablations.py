@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.layout import NX
-from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS, ModelSource, ParallelMPC, PMPCConfig
+from pmpc_offboard.algorithm.parallel_mpc import (
+    ABLATIONS,
+    GateConfig,
+    ModelSource,
+    ParallelMPC,
+    PMPCConfig,
+)
 from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Hover
@@ -14,8 +20,9 @@ from pmpc_offboard.config import dataclass_from_dict
 from pmpc_offboard.errors import ConfigError
 from tests.algorithm.test_parallel_mpc import OracleLearner, _fly, _fly_with_push, _heavy_plant
 
+#: hand-over after one passing fit (the product waits for three: ``GateConfig.passes_to_fly``)
 FAST = PMPCConfig(mpc=MPCConfig(horizon=8), pool_capacity=300, train_every_ticks=10,
-                  min_train_samples=40)
+                  min_train_samples=40, gate=GateConfig(passes_to_fly=1))
 
 
 def _wrong_model():
