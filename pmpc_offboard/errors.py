@@ -1,4 +1,4 @@
-"""Project exceptions. Expected flight outcomes are statuses, not exceptions (see DESIGN.md)."""
+"""Project exceptions. Expected flight outcomes are statuses, not exceptions (docs/design.md)."""
 
 
 class PmpcError(Exception):

@@ -9,7 +9,7 @@ the map):
 with positions in m, velocities in m/s (NED), Euler angles in rad and *Euler-angle rates*
 (φ̇, θ̇, ψ̇) in rad/s: the paper's V_a, not body rates (``pmpc_offboard.frames`` converts).
 
-Inputs depend on the control interface (DESIGN.md, Control interfaces):
+Inputs depend on the control interface (docs/design.md, "Control interfaces"):
 
 - ``attitude``: [thrust_norm (0..1), roll_sp_rad, pitch_sp_rad, yaw_sp_rad]
 - ``rates``:    [thrust_norm (0..1), p_sp_rad_s, q_sp_rad_s, r_sp_rad_s] (FRD body rates)
@@ -47,7 +47,7 @@ STATE_NAMES: Final = (
 
 
 class Interface(StrEnum):
-    """Control interface between the MPC and the vehicle (DESIGN.md, Control interfaces)."""
+    """Control interface between the MPC and the vehicle (docs/design.md, "Control interfaces")."""
 
     ATTITUDE = "attitude"
     RATES = "rates"

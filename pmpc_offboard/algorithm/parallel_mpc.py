@@ -16,7 +16,7 @@ One :meth:`ParallelMPC.step` per control tick:
 3. run the MPC (Alg. 2, ``predictive_control``) on the last *published* model and return the
    first input (Alg. 3 steps 14–17).
 
-The gate (DESIGN.md): the MPC starts on the nominal model and hands over to the learned one only
+The gate (docs/design.md): the MPC starts on the nominal model and hands over to the learned one
 when, after a fit, the learned model's one-step prediction error on held-out transitions (the
 newest ``holdout_fraction`` of the pool, never trained on in that fit) is below ``margin`` times
 the nominal model's error on the same transitions. The gate is re-evaluated after every fit, so
@@ -155,7 +155,7 @@ class TrainingMode(StrEnum):
 class ModelSelection(StrEnum):
     """How the MPC's model is chosen."""
 
-    #: held-out gate (default, DESIGN.md)
+    #: held-out gate (default, docs/design.md)
     GATE = "gate"
     #: always the nominal model (the 'nominal MPC' and 'oracle MPC' baselines)
     NOMINAL = "nominal"
@@ -182,7 +182,7 @@ class Learner(Protocol):
 
 @dataclass(frozen=True)
 class GateConfig:
-    """Hand-over gate from the nominal to the learned model (DESIGN.md)."""
+    """Hand-over gate from the nominal to the learned model (docs/design.md)."""
 
     #: newest fraction of the pool held out of each fit and used to validate it
     holdout_fraction: float = 0.1

@@ -18,7 +18,7 @@ programming:
             s ≥ 0
 
    with e_k = x_k − S^d_k (angles wrapped about the linearisation point). This is the cost
-   (20)–(21) with two documented changes (DESIGN.md): the input term penalises the deviation from
+   (20)–(21) with two changes (docs/design.md): the input term penalises the deviation from
    the trim (hover) input plus the input rate, not U itself (which would penalise the thrust needed
    to hover), and the tracking sum runs over the predicted states x_1..x_N (e_0 is fixed by the
    measured state and does not change the minimiser). The L1 slack weight ρ₁ is an exact penalty
@@ -149,7 +149,7 @@ def within_rti_tolerance(deviation: FloatArray) -> bool:
 
 
 class MPCStatus(StrEnum):
-    """Outcome of one MPC step (a value, not an exception: STYLE.md principle 4)."""
+    """Outcome of one MPC step (a value, not an exception: an infeasible QP is expected)."""
 
     #: The QP was solved; u0 is its first input.
     SOLVED = "solved"

@@ -1,4 +1,4 @@
-"""``pmpc-offboard fly`` and ``pmpc-offboard demo``: the offboard daemon (issue #5)."""
+"""``pmpc-offboard fly`` and ``pmpc-offboard demo``: the offboard daemon."""
 
 from __future__ import annotations
 

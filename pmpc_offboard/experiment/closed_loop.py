@@ -136,7 +136,7 @@ def start_in_offboard(
     """Reset ``sim`` hovering at ``start_ned_m`` and engage OFFBOARD after a pre-roll.
 
     The pre-roll streams hover attitude setpoints at 50 Hz for ``pre_roll_s`` (PX4 needs > 1 s of
-    stream before it accepts OFFBOARD, PX4_MAVLINK.md); the scenario's clock starts when
+    stream before it accepts OFFBOARD: docs/px4-protocol.md); the scenario's clock starts when
     OFFBOARD engages, which is experiment time t = 0 (``experiment_time_s``).
     """
     x0 = np.zeros(physics.PLANT_NX)

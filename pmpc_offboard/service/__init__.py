@@ -1,1 +1,1 @@
-"""service layer of pmpc-offboard (see DESIGN.md)."""
+"""service layer of pmpc-offboard (docs/design.md)."""

@@ -234,7 +234,7 @@ class ControlLoop:
         self.overrun_fraction = overrun_fraction
         self.overrun_window = overrun_window
         #: [s] wall-clock budget of a step run in the worker thread: ``step_budget_fraction`` of
-        #: the period (issue #7 item 3: a late step is replaced within its tick, so the stream
+        #: the period (a late step is replaced within its tick, so the stream
         #: never has a gap longer than one period). None: wait for it (the simulator's
         #: lockstep, where vehicle time waits for the setpoint).
         self.step_budget_s = (None if step_budget_fraction is None
@@ -545,7 +545,7 @@ class ControlLoop:
 
         The vehicle already flies this setpoint, so nothing changes physically (and the pool's
         record of the applied input stays true); the stream just never goes silent for longer
-        than one period (issue #7 item 3).
+        than one period.
         """
         assert self._last_sent_u is not None
         self.stats.keepalives += 1
@@ -589,7 +589,7 @@ class ControlLoop:
                 res = await self._run_step(x.copy(), t, contact)
                 u_raw = np.asarray(res.u, dtype=float)
             except _StepLate as late:
-                # Solver over budget: fall back within this tick (issue #7 item 3) to the last
+                # Solver over budget: fall back within this tick to the last
                 # plan's input for now (the setpoint sent if none, hover before any); the late
                 # result is dropped when it comes.
                 self.stats.step_overruns += 1

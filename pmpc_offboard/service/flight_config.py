@@ -29,7 +29,7 @@ def _finite(name: str, value: float) -> None:
 
 @dataclass(frozen=True)
 class FlightConfig:
-    """One flight of the offboard daemon (issue #5 items 2–4); SI units, NED frame."""
+    """One flight of the offboard daemon; SI units, NED frame."""
 
     #: [Hz] control rate, ticks clocked by vehicle time (50 default, 100 possible).
     rate_hz: float = 50.0
@@ -90,7 +90,7 @@ class FlightConfig:
     land_at_end: bool = True
     #: must be True to arm anything that is not the built-in simulator.
     confirm_real_vehicle: bool = False
-    #: opt-in resume path (issue #7 item 2, a daemon restarted mid-flight): a vehicle found
+    #: opt-in resume path (a daemon restarted mid-flight): a vehicle found
     #: armed and in the air in PX4's Hold (AUTO_LOITER) is taken back without an ARM or a
     #: take-off (pre-stream holding the current position, OFFBOARD, hold, approach, track,
     #: land); refused in AUTO_LAND/AUTO_RTL, while landing or descending, in a pilot's mode.

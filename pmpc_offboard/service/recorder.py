@@ -1,6 +1,6 @@
 """The per-tick controller log: one CSV row per control tick, flushed per row (crash-safe).
 
-Kept a separate class so the log issue can add recorders (tlog, ULog-like) beside it. Columns are
+Kept a separate class so other recorders (tlog, ULog-like) sit beside it. Columns are
 stable and named with units (``pandas.read_csv`` reads the file as is); ``nan`` marks an absent
 value.
 """
@@ -173,7 +173,7 @@ class ControllerLog:
 
 
 class TlogRecorder:
-    """The raw MAVLink link, both directions, as a standard ``.tlog`` (issue #6 item 1).
+    """The raw MAVLink link, both directions, as a standard ``.tlog`` (docs/px4-protocol.md).
 
     Each frame is written as an 8-byte big-endian timestamp (µs since the Unix epoch) followed
     by the frame's bytes, the format pymavlink's ``mavlogfile``, MAVExplorer and QGroundControl

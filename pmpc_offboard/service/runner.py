@@ -88,7 +88,7 @@ SIM_TRACK_START_S = 8.0
 #: Environment variable holding the MAVLink 2 signing key (hex or passphrase).
 SIGNING_KEY_ENV = KEY_ENV_VAR
 #: Fraction of the control period a step may take before the previous setpoint is resent in its
-#: place (issue #7 item 3: no gap in the stream longer than one period).
+#: place (no gap in the stream longer than one period).
 STEP_BUDGET_FRACTION = 0.8
 #: Ticks between a snapshot's hand-over to the learner worker and the adoption of its fit in the
 #: built-in simulator's lockstep (``build_pmpc_config``). Close to real time at 50 Hz, where a

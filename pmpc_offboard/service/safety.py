@@ -1,7 +1,7 @@
 """The safety filter applied to EVERY outgoing setpoint: NaN guard, geofence, tilt, rate, thrust.
 
 Pure functions (numpy only). The filter never raises on flight data: a non-finite setpoint or
-state becomes a level hover setpoint and a flag, so no NaN ever reaches the wire (issue #5 item 3).
+state becomes a level hover setpoint and a flag, so no NaN ever reaches the wire.
 
 Geometry (attitude interface). The collective thrust acts along the body's −z axis, so the unit
 thrust direction in NED is ``n = −R(φ, θ, ψ)·e3`` (R: FRD body -> NED world, ``frames``). The

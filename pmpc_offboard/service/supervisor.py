@@ -4,7 +4,7 @@ connect -> wait for telemetry -> pre-stream setpoints (> 1 s) -> arm -> take off
 -> OFFBOARD -> approach the reference start -> track for the configured duration -> land ->
 disarm -> summary.
 
-Safety (issue #5 item 3):
+Safety:
 
 - the vehicle leaves OFFBOARD while we command it (pilot or ground station took over, or PX4's
   failsafe): the heartbeat handler stops the control loop *synchronously* (so no further setpoint
@@ -23,7 +23,7 @@ Safety (issue #5 item 3):
 
 A vehicle found **armed** is refused ("already armed: land and disarm it first", outcome
 ``aborted``, exit 1) unless ``resume_airborne`` (``fly --resume-airborne``) is set. Then the
-**resume path** (issue #7 item 2, a daemon restarted mid-flight) takes back a vehicle that is
+**resume path** (a daemon restarted mid-flight) takes back a vehicle that is
 armed, in the air (MAV_LANDED_STATE 2) and in PX4's Hold:
 
 connect -> wait for telemetry and the landed state -> resume checks -> pre-stream level hover

@@ -466,7 +466,7 @@ def test_closed_loop_converges_towards_the_helix(iface: str) -> None:
 
 @pytest.mark.slow
 def test_benchmark_timing_budget() -> None:
-    # Issue #3 target: p99 <= 10 ms at N = 20. Timed in thread CPU time: the 2-core box is
+    # The MPC step target: p99 <= 10 ms at N = 20. Timed in thread CPU time: the 2-core box is
     # shared, wall time measures the neighbours (tools/bench_mpc.py --clock wall for that)
     report = benchmark_closed_loop(steps=500, time_fn=time.thread_time)
     assert report.solved_fraction == 1.0

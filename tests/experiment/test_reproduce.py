@@ -1,4 +1,4 @@
-"""The paper's experiment in process (issue #3): a --quick run in CI, through the real CLI."""
+"""The paper's experiment in process: a --quick run in CI, through the real CLI."""
 
 import json
 

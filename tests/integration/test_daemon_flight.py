@@ -97,7 +97,7 @@ async def test_short_flight_take_off_to_disarm_writes_complete_logs(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 async def test_helix_paper_scenario_matches_the_in_process_reproduction(tmp_path):
-    """Issue #5: post-change RMSE within 1.5x of the reproduction; misses <= 1 %; learner ran."""
+    """Post-change RMSE within 1.5x of the reproduction; misses <= 1 %; learner ran."""
     from pmpc_offboard.experiment.reproduce import ExperimentConfig, run_experiment
 
     cfg = FlightConfig(duration_s=40.0, scenario="paper", seed=0, sim_time_mode="lockstep")

@@ -1,5 +1,5 @@
 """A real MAVLink client flies the simulator: MAVSDK 4.x (asyncio API) on the offboard link and a
-pymavlink ground station on the GCS link at the same time, over loopback UDP (issue #4)."""
+pymavlink ground station on the GCS link at the same time, over loopback UDP."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue #6: our own flight, recorded, then replayed: the replay sees what the live pool saw.
+"""Our own flight, recorded, then replayed: the replay sees what the live pool saw.
 
 One short lockstep flight of the built-in simulator (module fixture, ~15 s) is shared by:
 the checkpoint it leaves (``DIR/model.ckpt``, the live experience pool), the replay reader's

@@ -1,4 +1,4 @@
-"""Issue #6: a checkpoint from `replay --mode fit` of our own flight warm-starts `fly`."""
+"""A checkpoint from `replay --mode fit` of our own flight warm-starts `fly`."""
 
 from __future__ import annotations
 

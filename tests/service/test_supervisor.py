@@ -270,7 +270,7 @@ async def test_overrun_lands_instead_of_flying_on_held_inputs():
     assert loop.stats.skipped_boundaries + loop.stats.step_overruns > 25
 
 
-# -- the resume path (issue #7 item 2: a daemon restarted mid-flight) ------------------------
+# -- the resume path (a daemon restarted mid-flight) ------------------------
 
 HOLD_NED_M = (0.9, 0.1, -1.2)
 

@@ -62,7 +62,7 @@ def _enter_offboard_attitude(sim: Simulation) -> None:
 
 # ----------------------------------------------------------------------------- modes and params
 def test_px4_custom_mode_encoding_round_trips() -> None:
-    # GIVEN PX4's main/sub mode numbers (PX4_MAVLINK.md)
+    # GIVEN PX4's main/sub mode numbers (docs/px4-protocol.md)
     assert FlightMode.POSCTL.px4_custom_mode == 3 << 16
     assert FlightMode.OFFBOARD.px4_custom_mode == 6 << 16
     assert FlightMode.AUTO_LOITER.px4_custom_mode == (4 << 16) | (3 << 24)
