@@ -47,7 +47,7 @@ COMMAND_MODULES: tuple[str, ...] = (
 EPILOG = """\
 exit codes: 0 success, 1 run failed, 2 bad usage/config, 3 link error or no vehicle,
             4 vehicle refused a command / safety stop, 5 unreadable flight log
-See README.md for the quick start and the meaning of every output file."""
+README.md has the quick start, docs/output-formats.md every output file."""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -200,3 +200,18 @@ def test_a_changed_figure_fails_the_check(check, figure):
     changed = re.sub(r"(\d)(?=[^\d]*$)", lambda m: str((int(m.group(1)) + 1) % 10), figure)
     with pytest.raises(AssertionError):
         check(text.replace(figure, changed))
+
+
+def test_the_readme_toml_is_a_valid_flight_config():
+    import tomllib
+
+    from pmpc_offboard.service.flight_config import FlightConfig
+    from pmpc_offboard.service.runner import build_nominal, build_pmpc_config, build_reference
+
+    body = _section(_readme(), "Flying PX4 SITL or a real vehicle")
+    table = tomllib.loads(re.search(r"```toml\n(.+?)\n```", body, re.S).group(1))
+    cfg = FlightConfig.from_dict(table["fly"])  # a bad key or value is a ConfigError
+    assert cfg.trajectory == "circle" and cfg.duration_s == 30.0
+    assert build_pmpc_config(cfg, is_simulator=False).pool_capacity == 250
+    build_nominal(cfg, is_simulator=False)  # [fly.vehicle] holds QuadrotorParams fields
+    build_reference(cfg)

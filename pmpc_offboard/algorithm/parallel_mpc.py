@@ -37,7 +37,7 @@ in use and of the nominal model on the newest transition (which no published mod
 sends the MPC back to the nominal model as soon as the learned one predicts worse (``revocations``
 counts it); the next fit that passes the gate hands over again.
 
-Two further guards keep the learned model honest where Alg. 3 is silent (measured in the README):
+Two further guards keep the learned model honest where Alg. 3 is silent (measured: docs/design.md):
 
 - the *transient filter* (``transient_filter``) holds back transitions whose one-step error
   jumps far above the recent level; if the jump is over soon (a push, a gust) they never reach
@@ -241,7 +241,7 @@ class PMPCConfig:
     #: the predictive control (Alg. 2)
     mpc: MPCConfig = field(default_factory=MPCConfig)
     #: 𝒩, the experience-pool length (Alg. 3 step 1): 5 s at 50 Hz (measured against 10 s on the
-    #: paper scenario: the shorter pool follows a dynamics change faster, README)
+    #: paper scenario: the shorter pool follows a dynamics change faster, CHANGELOG.md)
     pool_capacity: int = 250
     #: train every k control ticks (Alg. 3 step 13); 0 = never train (frozen model)
     train_every_ticks: int = 10
@@ -1050,7 +1050,7 @@ class ParallelMPC:
         tick later), and the MPC plans from the state predicted for t_k + d under the input
         still applied, against targets shifted by d (eq. 19 from the right initial state).
         A delay the model ignores biases the learned input gains (measured: a 5–12 ms delay
-        made the learned model lose the helix after a hover; README). Larger values are
+        made the learned model lose the helix after a hover; docs/design.md). Larger values are
         clipped to 0.95 dt. ``applied_delay_s`` [s]: the delay with which ``u_applied``
         actually took effect after the previous sample, when it differs from that step's
         ``input_delay_s`` (a setpoint sent late, at the step's budget); None: as expected.
@@ -1295,7 +1295,7 @@ class ParallelMPC:
         real-time iteration's preparation, ``LinearTimeVaryingMPC.prepare_next``) and about the
         predicted next sample for the delay compensation. The next :meth:`step` then learns
         its transition, which the watchdog needs before the model plans again, and only
-        completes and solves the QP (measured: README "Performance"). Called by :meth:`step`
+        completes and solves the QP (measured: docs/performance.md). Called by :meth:`step`
         itself unless ``defer_preparation``; a preparation the owner skipped is run at the
         next step's start.
         """

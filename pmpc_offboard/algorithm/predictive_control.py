@@ -132,7 +132,7 @@ TERMINAL_COSTS: Final = ("lqr", "scaled")
 #: longer stands for relinearising, and the first stage is linearised again at the measured state
 #: (measured on the paper helix: p99 of the deviation 0.6 mm, 0.06 m/s, 0.4 mrad, 0.03 rad/s; on
 #: a 2 m/s figure-8 beyond the velocity limit, p50 0.09–0.27 m/s and 0.1–0.2 rad/s, where the
-#: prepared steps tracked worse: README "Design decisions").
+#: prepared steps tracked worse: CHANGELOG.md).
 RTI_TOLERANCE: Final = np.array([0.01] * 3 + [0.1] * 3 + [0.01] * 3 + [0.1] * 3)
 
 

@@ -8,7 +8,7 @@ from typing import Any
 
 HELP = """\
 Run the benchmark suite on this machine, side by side in one process, and write
-DIR/bench.json and DIR/bench.md (the table the README quotes). Items: step_time (MPC step per
+DIR/bench.json and DIR/bench.md (docs/performance.md quotes it). Items: step_time (MPC step per
 solver: Clarabel, OSQP, CasADi+IPOPT NMPC), tracking (PMPC vs baselines on the same plant),
 learning (artificial-system variants after a dynamics change), loop (daemon tick latency),
 scaling (horizon, pool size, network width). Needs the bench extra: pip install -e '.[bench]'."""

@@ -11,7 +11,7 @@ from pmpc_offboard.algorithm.layout import Interface
 HELP = """\
 Reproduce the experiment of Qi et al. 2023, Sec. 4, in process (no MAVLink): the simulator's plant
 (1 kHz) and PX4-like autopilot with the controllers at 50 Hz on the same scenario and reference.
-Writes DIR/summary.json (schema in README.md), DIR/results.md and the figures fig3_tracks_3d.png,
+Writes DIR/summary.json (docs/output-formats.md), DIR/results.md and the figures fig3_tracks_3d.png,
 fig4_states.png, fig5_errors.png, model_error_and_step_time.png (cf. the paper's Figs. 3-5)."""
 
 

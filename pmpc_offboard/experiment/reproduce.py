@@ -405,7 +405,7 @@ def _schedule(scenario: Scenario) -> PhaseSchedule:
 def run_metrics(
     rec: RunRecord, schedule: PhaseSchedule, cfg: ExperimentConfig
 ) -> dict[str, Any]:
-    """Return the per-controller figures of ``summary.json`` (README: summary schema)."""
+    """Return the per-controller figures of ``summary.json`` (docs/output-formats.md)."""
     m = tracking_metrics(rec.t_s, rec.state[:, layout.POS], rec.reference[:, layout.POS],
                          schedule)
     mpc_cfg = _mpc_config(cfg)

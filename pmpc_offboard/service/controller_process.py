@@ -4,8 +4,8 @@ In one process the control step (≈ 6–8 ms of CPU per tick: linearisation, QP
 in a worker thread and competes for the interpreter lock with the event loop (telemetry
 parsing, recording, the console) and the learner's thread (measured with the simulator in the
 same process: a step's wall time was 1.4x its CPU time at p50 and 3x at p90). On an idle 2-core
-machine with the simulator in its own process the two placements measured alike (README
-"Performance"). Here ``ParallelMPC`` (its
+machine with the simulator in its own process the two placements measured alike
+(docs/performance.md). Here ``ParallelMPC`` (its
 pool and learner thread included) lives in a child interpreter (``python -m`` this module,
 connected by a socket pair); the daemon calls :meth:`ControllerProcess.step` from its step
 thread, which blocks on the socket (the lock is released while it waits). The child replies

@@ -103,19 +103,19 @@ class FlightConfig:
     #: measured receive -> send latency plus this much [s] after its telemetry sample
     #: (telemetry and setpoint transport, the autopilot picking it up). ``delay_compensation``
     #: False: plan and learn as if setpoints acted at the sample instants (measured: a 5–12 ms
-    #: delay then biases the learned input gains; README). Never used in lockstep.
+    #: delay then biases the learned input gains; docs/design.md). Never used in lockstep.
     transport_delay_s: float = 0.002
     delay_compensation: bool = True
     #: run the parallel MPC (pool and learner included) in a child process in real time, so the
     #: step does not share an interpreter lock with the event loop (``controller_process.py``;
-    #: README "Performance" has both placements measured). Lockstep flights keep it in a thread.
+    #: docs/performance.md has both placements measured). Lockstep flights keep it in a thread.
     controller_process: bool = True
     #: [s] wall-clock watchdog: a control tick taking longer than this is logged as a stall.
     watchdog_stall_s: float = 0.5
     #: abort (land) when more than this fraction of the last 50 tick boundaries was lost to steps
     #: over budget while tracking (the step cannot keep the rate; > 1 disables). Measured with
     #: the abort off: at 100 Hz on a 2-core machine 36 % of PMPC's steps ran over budget and the
-    #: vehicle diverged after the push; at 50 Hz about 1 % do (README "Performance").
+    #: vehicle diverged after the push; at 50 Hz about 1 % do (docs/performance.md).
     overrun_abort_fraction: float = 0.25
     #: [s] timeouts of the supervisor's phases (wall/vehicle time, see Supervisor).
     connect_timeout_s: float = 15.0
