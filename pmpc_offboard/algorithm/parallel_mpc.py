@@ -16,7 +16,7 @@ One :meth:`ParallelMPC.step` per control tick:
 3. run the MPC (Alg. 2, ``predictive_control``) on the last *published* model and return the
    first input (Alg. 3 steps 14–17).
 
-The gate (DESIGN.md): the MPC starts on the nominal model and hands over to the learned one only
+The gate (docs/design.md): the MPC starts on the nominal model and hands over to the learned one
 when, after a fit, the learned model's one-step prediction error on held-out transitions (the
 newest ``holdout_fraction`` of the pool, never trained on in that fit) is below ``margin`` times
 the nominal model's error on the same transitions. The gate is re-evaluated after every fit, so
@@ -37,7 +37,7 @@ in use and of the nominal model on the newest transition (which no published mod
 sends the MPC back to the nominal model as soon as the learned one predicts worse (``revocations``
 counts it); the next fit that passes the gate hands over again.
 
-Two further guards keep the learned model honest where Alg. 3 is silent (measured in the README):
+Two further guards keep the learned model honest where Alg. 3 is silent (measured: docs/design.md):
 
 - the *transient filter* (``transient_filter``) holds back transitions whose one-step error
   jumps far above the recent level; if the jump is over soon (a push, a gust) they never reach
@@ -158,7 +158,7 @@ class TrainingMode(StrEnum):
 class ModelSelection(StrEnum):
     """How the MPC's model is chosen."""
 
-    #: held-out gate (default, DESIGN.md)
+    #: held-out gate (default, docs/design.md)
     GATE = "gate"
     #: always the nominal model (the 'nominal MPC' and 'oracle MPC' baselines)
     NOMINAL = "nominal"
@@ -185,7 +185,7 @@ class Learner(Protocol):
 
 @dataclass(frozen=True)
 class GateConfig:
-    """Hand-over gate from the nominal to the learned model (DESIGN.md)."""
+    """Hand-over gate from the nominal to the learned model (docs/design.md)."""
 
     #: newest fraction of the pool held out of each fit and used to validate it
     holdout_fraction: float = 0.1
@@ -244,7 +244,7 @@ class PMPCConfig:
     #: the predictive control (Alg. 2)
     mpc: MPCConfig = field(default_factory=MPCConfig)
     #: 𝒩, the experience-pool length (Alg. 3 step 1): 5 s at 50 Hz (measured against 10 s on the
-    #: paper scenario: the shorter pool follows a dynamics change faster, README)
+    #: paper scenario: the shorter pool follows a dynamics change faster, CHANGELOG.md)
     pool_capacity: int = 250
     #: train every k control ticks (Alg. 3 step 13); 0 = never train (frozen model)
     train_every_ticks: int = 10
@@ -1074,7 +1074,7 @@ class ParallelMPC:
         tick later), and the MPC plans from the state predicted for t_k + d under the input
         still applied, against targets shifted by d (eq. 19 from the right initial state).
         A delay the model ignores biases the learned input gains (measured: a 5–12 ms delay
-        made the learned model lose the helix after a hover; README). Larger values are
+        made the learned model lose the helix after a hover; docs/design.md). Larger values are
         clipped to 0.95 dt. ``applied_delay_s`` [s]: the delay with which ``u_applied``
         actually took effect after the previous sample, when it differs from that step's
         ``input_delay_s`` (a setpoint sent late, at the step's budget); None: as expected.
@@ -1389,7 +1389,7 @@ class ParallelMPC:
         real-time iteration's preparation, ``LinearTimeVaryingMPC.prepare_next``) and about the
         predicted next sample for the delay compensation. The next :meth:`step` then learns
         its transition, which the watchdog needs before the model plans again, and only
-        completes and solves the QP (measured: README "Performance"). Called by :meth:`step`
+        completes and solves the QP (measured: docs/performance.md). Called by :meth:`step`
         itself unless ``defer_preparation``; a preparation the owner skipped is run at the
         next step's start.
         """

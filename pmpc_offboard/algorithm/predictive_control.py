@@ -18,7 +18,7 @@ programming:
             s ≥ 0
 
    with e_k = x_k − S^d_k (angles wrapped about the linearisation point). This is the cost
-   (20)–(21) with two documented changes (DESIGN.md): the input term penalises the deviation from
+   (20)–(21) with two changes (docs/design.md): the input term penalises the deviation from
    the trim (hover) input plus the input rate, not U itself (which would penalise the thrust needed
    to hover), and the tracking sum runs over the predicted states x_1..x_N (e_0 is fixed by the
    measured state and does not change the minimiser). The L1 slack weight ρ₁ is an exact penalty
@@ -132,7 +132,7 @@ TERMINAL_COSTS: Final = ("lqr", "scaled")
 #: longer stands for relinearising, and the first stage is linearised again at the measured state
 #: (measured on the paper helix: p99 of the deviation 0.6 mm, 0.06 m/s, 0.4 mrad, 0.03 rad/s; on
 #: a 2 m/s figure-8 beyond the velocity limit, p50 0.09–0.27 m/s and 0.1–0.2 rad/s, where the
-#: prepared steps tracked worse: README "Design decisions").
+#: prepared steps tracked worse: CHANGELOG.md).
 RTI_TOLERANCE: Final = np.array([0.01] * 3 + [0.1] * 3 + [0.01] * 3 + [0.1] * 3)
 
 
@@ -149,7 +149,7 @@ def within_rti_tolerance(deviation: FloatArray) -> bool:
 
 
 class MPCStatus(StrEnum):
-    """Outcome of one MPC step (a value, not an exception: STYLE.md principle 4)."""
+    """Outcome of one MPC step (a value, not an exception: an infeasible QP is expected)."""
 
     #: The QP was solved; u0 is its first input.
     SOLVED = "solved"
