@@ -1,9 +1,10 @@
 """The pure cores import no I/O: no asyncio, sockets, threads, clocks, processes, files or MAVLink.
 
 Every module of the simulator's core (``sim_bridge/core``, found by walking the package, so a new
-module is checked without editing this file) and of ``pmpc_offboard/algorithm``. The algorithm's
-list does not yet forbid ``threading`` and ``time``: its learner worker thread and solve timing
-still live there.
+module is checked without editing this file) and of ``pmpc_offboard/algorithm``. The learner's
+thread lives outside the algorithm (``pmpc_offboard/learning``, behind ``FitRunner``); the
+one clock the algorithm still names is the MPC's default solve timer (``time_fn``, injected by
+every caller that needs reproducible timing), allowed in that module alone.
 """
 
 import ast
@@ -18,7 +19,9 @@ SIM_CORE = sorted((ROOT / "sim_bridge" / "core").rglob("*.py"))
 #: Imports that do I/O, wait, read a clock or speak MAVLink.
 _IO = {"asyncio", "socket", "selectors", "subprocess", "multiprocessing", "pymavlink", "mavsdk",
        "pmpc_offboard.link", "pmpc_offboard.service", "sim_bridge.mavlink"}
-ALGORITHM_FORBIDDEN = _IO
+ALGORITHM_FORBIDDEN = _IO | {"threading", "concurrent", "time", "pmpc_offboard.learning"}
+#: per module, the forbidden names it may still import, and why (module docstring)
+ALGORITHM_EXCEPTIONS = {"predictive_control.py": {"time"}}
 SIM_CORE_FORBIDDEN = _IO | {
     "threading", "concurrent", "time", "os", "io", "pathlib", "shutil", "tempfile",
     # the core is the bottom layer: nothing above it
@@ -88,7 +91,7 @@ def test_simulator_core_module_does_no_io(path: pathlib.Path) -> None:
 
 @pytest.mark.parametrize("path", ALGORITHM, ids=lambda p: p.name)
 def test_algorithm_module_does_no_io(path: pathlib.Path) -> None:
-    bad = _forbidden(path, ALGORITHM_FORBIDDEN)
+    bad = _forbidden(path, ALGORITHM_FORBIDDEN) - ALGORITHM_EXCEPTIONS.get(path.name, set())
     assert not bad, f"{path.name} imports {bad}"
     assert not _opens_files(path), f"{path.name} opens files"
 
@@ -112,5 +115,8 @@ def test_the_checks_catch_what_they_forbid(tmp_path: pathlib.Path) -> None:
     # THEN each is caught by the simulator core's checks
     for name in ("clock.py", "thread.py", "edge.py"):
         assert _forbidden(tmp_path / name, SIM_CORE_FORBIDDEN), name
+    # AND the clock and the thread by the algorithm's
+    for name in ("clock.py", "thread.py"):
+        assert _forbidden(tmp_path / name, ALGORITHM_FORBIDDEN), name
     for name in ("files.py", "opens.py"):
         assert _opens_files(tmp_path / name), name

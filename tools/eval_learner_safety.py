@@ -59,9 +59,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot  # noqa: E402
+from pmpc_offboard.algorithm.gate import GateConfig, GateReport  # noqa: E402
 from pmpc_offboard.algorithm.layout import Interface  # noqa: E402
 from pmpc_offboard.algorithm.model_supervisor import SupervisorConfig  # noqa: E402
-from pmpc_offboard.algorithm.parallel_mpc import GateConfig, GateReport  # noqa: E402
 from pmpc_offboard.algorithm.prior_band import PriorBandConfig  # noqa: E402
 from pmpc_offboard.experiment.closed_loop import run_closed_loop  # noqa: E402
 from pmpc_offboard.experiment.reproduce import (  # noqa: E402

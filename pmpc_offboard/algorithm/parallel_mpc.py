@@ -7,12 +7,14 @@ One :meth:`ParallelMPC.step` per control tick:
 2. let the learner train on the pool (Alg. 3 step 13), either
    - ``mode='sync'``: in the calling thread every ``train_every_ticks`` ticks with a fixed
      ``train_budget`` (bit-for-bit reproducible: what the in-process experiments use), or
-   - ``mode='worker'``: in a ``threading.Thread`` fed with pool snapshots every
-     ``train_every_ticks`` ticks; it publishes immutable model snapshots that the control thread
-     picks up atomically (training never blocks a tick). With ``adopt_after_ticks`` = k > 0
-     the fit of the snapshot handed over at tick n is adopted at tick n + k exactly, the step
-     waiting for it if it is still running: for virtual time (the simulator's lockstep), where
-     waiting costs no vehicle time and the flight becomes reproducible;
+   - ``mode='worker'``: by the ``FitRunner`` the caller passes (``fit_runner``, e.g.
+     ``pmpc_offboard.learning.worker.ThreadedFitRunner``: a thread), fed with pool snapshots
+     every ``train_every_ticks`` ticks; the control thread collects the immutable model
+     snapshots it produces in the preparation phase (training never blocks a tick). With
+     ``adopt_after_ticks`` = k > 0 the fit of the snapshot handed over at tick n is adopted at
+     tick n + k exactly, the step waiting for it if it is still running: for virtual time (the
+     simulator's lockstep), where waiting costs no vehicle time and the flight becomes
+     reproducible;
 3. run the MPC (Alg. 2, ``predictive_control``) on the last *published* model and return the
    first input (Alg. 3 steps 14–17).
 
@@ -59,7 +61,6 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
@@ -68,7 +69,19 @@ from typing import Final, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pmpc_offboard.algorithm.delay_compensation import MAX_DELAY_FRACTION, interpolate_state
 from pmpc_offboard.algorithm.experience_pool import ExperiencePool, PoolSnapshot
+from pmpc_offboard.algorithm.fit_runner import FitRunner
+from pmpc_offboard.algorithm.gate import (
+    GAIN_POINTS,
+    GateConfig,
+    GateReport,
+    default_input_gain_bounds,
+    gains_within,
+    gate_error,
+    input_gain_deviation,
+    input_gain_ratios,
+)
 from pmpc_offboard.algorithm.layout import ANGLE_INDICES, NU, NX, POS, Interface
 from pmpc_offboard.algorithm.model_supervisor import ModelSupervisor, SupervisorConfig
 from pmpc_offboard.algorithm.predictive_control import (
@@ -88,35 +101,21 @@ from pmpc_offboard.algorithm.transient_filter import (
     TransientFilterConfig,
     velocity_residual,
 )
+from pmpc_offboard.algorithm.trust_region import in_domain, training_domain
 from pmpc_offboard.errors import ConfigError, InputError
-from pmpc_offboard.frames import wrap_angle
 
 FloatArray = NDArray[np.float64]
 
 _LOG = logging.getLogger(__name__)
 
 _ANGLES: Final = np.array(ANGLE_INDICES)
-#: Floor of the per-component standard deviation of the one-step state change in the gate error:
-#: position 0.1 mm, velocity 1 mm/s, angles 0.1 mrad, Euler rates 1 mrad/s (a component that
-#: barely changes, e.g. a constant climb rate, must not turn a tiny error into a huge ratio).
-_GATE_STD_FLOOR: Final = np.array([1e-4] * 3 + [1e-3] * 3 + [1e-4] * 3 + [1e-3] * 3)
 #: In-flight watchdog: error scales per component (m, m/s, rad, rad/s: a 50 Hz one-step error
 #: of this size counts 1), EWMA weight, and ticks before it may revoke.
 _WATCH_SCALE: Final = np.array([1e-3] * 3 + [1e-2] * 3 + [1e-3] * 3 + [1e-2] * 3)
 _WATCH_ALPHA: Final = 0.1
 _WATCH_MIN_TICKS: Final = 5
-#: Newest held-out points on which the input Jacobians are compared.
-_GAIN_POINTS: Final = 10
-#: Trust region of a learned model: the state components checked (velocity, roll, pitch, Euler
-#: rates; not position or yaw, which the features leave out), the fraction of the training range
-#: added on each side, and a floor per component (m/s, rad, rad/s) for narrow data.
-_DOMAIN_IDX: Final = np.array([3, 4, 5, 6, 7, 9, 10, 11])
-_DOMAIN_MARGIN: Final = 0.25
-_DOMAIN_FLOOR: Final = np.array([0.1, 0.1, 0.1, 0.03, 0.03, 0.05, 0.05, 0.05])
 #: A tick farther than this fraction of dt_s from the expected time breaks the transition chain.
 _TICK_TOLERANCE: Final = 0.25
-#: largest input delay handled, in control periods (beyond: clipped)
-MAX_DELAY_FRACTION: Final = 0.95
 #: the product's layers beyond Alg. 3 that ``PMPCConfig.ablate`` can switch off, one guard each:
 #: 'gate' (the held-out hand-over test: the learned model is used once a fit exists),
 #: 'transient_filter' (every transition enters the pool), 'trust_region' (the learned model
@@ -126,19 +125,6 @@ MAX_DELAY_FRACTION: Final = 0.95
 #: and the band about its plan: ``prior_band``)
 ABLATIONS: Final = ("gate", "transient_filter", "trust_region", "watchdog",
                     "delay_compensation", "prior_band")
-
-
-def interpolate_state(a: FloatArray, b: FloatArray, alpha: float) -> FloatArray:
-    """Return the state alpha of the way from a to b (12,); Euler angles along the short arc.
-
-    The delayed transitions of ``ParallelMPC.step`` (Alg. 3 steps 7-12 at the instants the
-    inputs took effect) and the replay of a real-time flight (``replay.timeseries``) share it.
-    """
-    d = b - a
-    d[_ANGLES] = wrap_angle(d[_ANGLES])
-    out = np.asarray(a + alpha * d)
-    out[_ANGLES] = wrap_angle(out[_ANGLES])  # like a measured state (the arc may cross ±π)
-    return out
 
 
 class ModelSource(StrEnum):
@@ -181,60 +167,6 @@ class Learner(Protocol):
     def model(self) -> DiscreteModel:
         """Return the last published (immutable) model."""
         ...
-
-
-@dataclass(frozen=True)
-class GateConfig:
-    """Hand-over gate from the nominal to the learned model (docs/design.md)."""
-
-    #: newest fraction of the pool held out of each fit and used to validate it
-    holdout_fraction: float = 0.1
-    #: the learned model is used when its held-out error < margin × the nominal model's
-    margin: float = 0.9
-    #: fewest held-out transitions for a gate decision (fewer: the decision stays as it was)
-    min_holdout: int = 20
-    #: hysteresis: a learned model flies only once this many consecutive fits passed every
-    #: test (it included); one failure starts the count again. Measured on the 2 m/s circle
-    #: with the paper's limits, where the learner is never good: single passes between failures
-    #: flew the learned model on 4 % of the ticks and lowered the lowest height by 0.12-0.15 m
-    passes_to_fly: int = 3
-    #: largest relative deviation ‖B_learned − B_nominal‖_F / ‖B_nominal‖_F of the input
-    #: Jacobian on the newest held-out points: a model whose input gains left the physics prior
-    #: this far (e.g. extrapolating to inputs it never saw) is not handed to the MPC, however
-    #: well it predicts one step ahead (measured: it makes the MPC command thrust 0.8 in hover)
-    max_input_gain_deviation: float = 2.0
-    #: per input (layout order), the (low, high) bounds of the learned gain along the nominal
-    #: model's input direction, median over the newest held-out points (:func:`input_gain_ratios`).
-    #: None: ``default_input_gain_bounds`` of the interface
-    input_gain_bounds: tuple[tuple[float, float], ...] | None = None
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.holdout_fraction) and 0.0 < self.holdout_fraction < 1.0):
-            raise ConfigError(f"gate.holdout_fraction must be in (0, 1), got "
-                              f"{self.holdout_fraction!r}")
-        if not (math.isfinite(self.margin) and self.margin > 0.0):
-            raise ConfigError(f"gate.margin must be finite and > 0, got {self.margin!r}")
-        if not (isinstance(self.min_holdout, int) and self.min_holdout >= 1):
-            raise ConfigError(f"gate.min_holdout must be an integer >= 1, got {self.min_holdout!r}")
-        if isinstance(self.passes_to_fly, bool) or not (
-                isinstance(self.passes_to_fly, int) and self.passes_to_fly >= 1):
-            raise ConfigError(f"gate.passes_to_fly must be an integer >= 1, got "
-                              f"{self.passes_to_fly!r}")
-        dev = self.max_input_gain_deviation
-        if not (math.isfinite(dev) and dev > 0.0):
-            raise ConfigError(f"gate.max_input_gain_deviation must be finite and > 0, got {dev!r}")
-        bounds = self.input_gain_bounds
-        if bounds is not None:
-            try:
-                pairs = tuple((float(lo), float(hi)) for lo, hi in bounds)
-            except (TypeError, ValueError) as exc:
-                raise ConfigError(f"gate.input_gain_bounds must be {NU} (low, high) pairs, got "
-                                  f"{bounds!r}") from exc
-            if len(pairs) != NU or any(not (0.0 <= lo < hi) or math.isnan(hi)
-                                       for lo, hi in pairs):
-                raise ConfigError(f"gate.input_gain_bounds must be {NU} pairs with "
-                                  f"0 <= low < high, got {bounds!r}")
-            object.__setattr__(self, "input_gain_bounds", pairs)
 
 
 @dataclass(frozen=True)
@@ -346,28 +278,6 @@ class PMPCConfig:
 
 
 @dataclass(frozen=True)
-class GateReport:
-    """Outcome of one gate evaluation (after a fit)."""
-
-    #: version of the learned model evaluated
-    version: int
-    #: gate error (module docstring) of the learned model on the held-out transitions
-    learned_error: float
-    #: gate error of the nominal model on the same transitions
-    nominal_error: float
-    #: number of held-out transitions
-    n_holdout: int
-    #: whether the learned model flies: every test below passed, ``passes_to_fly`` fits running
-    use_learned: bool
-    #: median relative deviation of the learned input Jacobian from the nominal one
-    input_gain_deviation: float = math.nan
-    #: per input, the learned gain along the nominal model's direction (``input_gain_ratios``)
-    input_gains: tuple[float, ...] = ()
-    #: consecutive fits that passed every test, this one included (``passes_to_fly``)
-    consecutive_passes: int = 0
-
-
-@dataclass(frozen=True)
 class _Published:
     """Immutable hand-over record: swapped atomically (one reference assignment)."""
 
@@ -402,23 +312,6 @@ class _NextTick:
     delay: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None
 
 
-def _in_domain(pub: _Published, x: FloatArray) -> bool:
-    """Return True if state x (12,) lies in the trust region of the published model."""
-    if pub.domain is None:
-        return True
-    lo, hi = pub.domain
-    xd = x[_DOMAIN_IDX]
-    return bool(np.all(xd >= lo) and np.all(xd <= hi))
-
-
-def _training_domain(snap: PoolSnapshot) -> tuple[FloatArray, FloatArray]:
-    """Return the widened range of the trust-region components over a training snapshot."""
-    states = np.concatenate([snap.s[:, _DOMAIN_IDX], snap.s_next[:, _DOMAIN_IDX]])
-    lo, hi = states.min(axis=0), states.max(axis=0)
-    pad = _DOMAIN_MARGIN * (hi - lo) + _DOMAIN_FLOOR
-    return lo - pad, hi + pad
-
-
 @dataclass(frozen=True)
 class ControlStep:
     """What one tick produced: the setpoint and how it came about."""
@@ -444,72 +337,6 @@ class ControlStep:
     gate: GateReport | None = None
 
 
-def gate_error(model: DiscreteModel, holdout: PoolSnapshot) -> float:
-    """Return Σ_i MSE_i / var_i of the one-step predictions on held-out transitions (unitless)."""
-    pred = np.asarray(model.predict(holdout.s, holdout.u), dtype=float)
-    err = pred - holdout.s_next
-    change = holdout.s_next - holdout.s
-    for a in (err, change):
-        a[:, _ANGLES] = (a[:, _ANGLES] + math.pi) % (2.0 * math.pi) - math.pi
-    var = np.maximum(change.var(axis=0), _GATE_STD_FLOOR**2)
-    value = float(np.sum(np.mean(err * err, axis=0) / var))
-    return value if math.isfinite(value) else math.inf
-
-
-def input_gain_deviation(
-    model: DiscreteModel, nominal: DiscreteModel, s: FloatArray, u: FloatArray
-) -> float:
-    """Return the median of ‖B_model − B_nominal‖_F / ‖B_nominal‖_F over the points (s, u)."""
-    _, _, b_m = model.linearize(s, u)
-    _, _, b_n = nominal.linearize(s, u)
-    num = np.linalg.norm(np.asarray(b_m) - np.asarray(b_n), axis=(1, 2))
-    den = np.maximum(np.linalg.norm(np.asarray(b_n), axis=(1, 2)), 1e-12)
-    value = float(np.median(num / den))
-    return value if math.isfinite(value) else math.inf
-
-
-def default_input_gain_bounds(interface: Interface) -> tuple[tuple[float, float], ...]:
-    """Return the gate's default bounds on each input's learned/nominal gain ratio.
-
-    A gain the learner underestimates makes the MPC command larger inputs than the vehicle
-    needs (module docstring). Collective thrust and, with ``torque``, the torques: 0.5–2, a
-    payload or a thrust loss of up to a factor 2 (the paper's change is 1/1.3 on the thrust
-    gain); the upper bound matters for the torques (measured on the paper scenario: learned
-    yaw-torque gains of 2.3–3.6 x the nominal's came with the runs that lost the attitude on
-    the 2 m/s circle and figure-8, 1.2–2.0 with the helix). Attitude and body-rate set-points:
-    0.75–1.5; PX4's inner loops make the vehicle's response to them independent of its mass
-    and inertia, so a learned gain far from the nominal one is the learner's error (or the
-    autopilot saturating), not the vehicle's.
-    """
-    wide = (0.5, 2.0)
-    if Interface(interface) is Interface.TORQUE:
-        return (wide,) * NU
-    return (wide, *((0.75, 1.5),) * (NU - 1))
-
-
-def input_gain_ratios(
-    model: DiscreteModel, nominal: DiscreteModel, s: FloatArray, u: FloatArray
-) -> FloatArray:
-    """Return per input j the median over the points (s, u) of ⟨B_m e_j, B_n e_j⟩ / ‖B_n e_j‖².
-
-    The learned input gain along the nominal model's direction (1: as the physics prior;
-    0.5: half as strong; negative: reversed), shape (nu,); NaN where undefined.
-    """
-    _, _, b_m = model.linearize(s, u)
-    _, _, b_n = nominal.linearize(s, u)
-    bm, bn = np.asarray(b_m, dtype=float), np.asarray(b_n, dtype=float)
-    den = np.sum(bn * bn, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = np.where(den > 1e-18, np.sum(bm * bn, axis=1) / den, np.nan)
-    return np.asarray(np.median(ratio, axis=0))
-
-
-def _gains_within(gains: FloatArray, bounds: tuple[tuple[float, float], ...]) -> bool:
-    """Return True if every finite gain lies within its bounds (a NaN input: no evidence)."""
-    return all(not math.isfinite(g) or lo <= g <= hi
-               for g, (lo, hi) in zip(gains.tolist(), bounds, strict=True))
-
-
 def _slice(snap: PoolSnapshot, start: int, stop: int) -> PoolSnapshot:
     return PoolSnapshot(
         snap.s[start:stop], snap.u[start:stop], snap.s_next[start:stop], snap.first_seq + start
@@ -531,6 +358,7 @@ class ParallelMPC:
         nominal_model: DiscreteModel,
         learner: Learner | None,
         reference: Reference,
+        fit_runner: FitRunner[_Published] | None = None,
     ) -> None:
         self.config = cfg = config if config is not None else PMPCConfig()
         if Interface(nominal_model.interface) is not cfg.mpc.interface:
@@ -621,17 +449,8 @@ class ParallelMPC:
                                 FloatArray | None, FloatArray | None, DiscreteModel | None,
                                 FloatArray | None] | None = None
         self._next: _NextTick | None = None
-        # worker machinery
-        self._lock = threading.Lock()
-        self._wake = threading.Condition(self._lock)
-        self._pending: PoolSnapshot | None = None
-        self._stop = False
-        #: ``adopt_after_ticks`` > 0: the tick at which the fit in progress is adopted, its
-        #: result (None: nothing to publish) and whether the worker has finished it
+        #: ``adopt_after_ticks`` > 0: the tick at which the fit in progress is adopted
         self._adopt_at: int | None = None
-        self._fit_result: _Published | None = None
-        self._fit_done = False
-        self._thread: threading.Thread | None = None
         #: the last exception a fit raised (the MPC keeps flying on the last published model)
         self.training_error: BaseException | None = None
         #: called after every gated fit, in the thread that fitted, with (vehicle time s of the
@@ -639,23 +458,19 @@ class ParallelMPC:
         #: for studies of the gate (``tools/eval_learner_safety.py diagnose``); None: nothing
         self.gate_observer: Callable[[float, PoolSnapshot, DiscreteModel, GateReport | None],
                                     None] | None = None
+        self._runner: FitRunner[_Published] | None = None
         if cfg.mode is TrainingMode.WORKER and learner is not None and cfg.train_every_ticks > 0:
-            self._thread = threading.Thread(
-                target=self._worker_loop, name="pmpc-learner", daemon=True
-            )
-            self._thread.start()
+            if fit_runner is None:
+                raise ConfigError("mode 'worker' trains away from the tick: pass a fit runner "
+                                  "(pmpc_offboard.learning.worker.ThreadedFitRunner), or use "
+                                  "mode 'sync'")
+            self._runner = fit_runner
 
     # -- lifecycle ---------------------------------------------------------------------------
     def close(self, timeout_s: float | None = 30.0) -> None:
-        """Stop and join the training worker (no-op in sync mode)."""
-        with self._lock:
-            self._stop = True
-            self._wake.notify_all()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-            if self._thread.is_alive():
-                _LOG.warning("learner worker did not stop within %s s", timeout_s)
-            self._thread = None
+        """Stop the fit runner (no-op in sync mode)."""
+        if self._runner is not None:
+            self._runner.close(timeout_s)
 
     def counters(self) -> dict[str, int]:
         """Return what happened to the transitions and models so far (summary.json)."""
@@ -738,19 +553,19 @@ class ParallelMPC:
         if cfg.model_selection is ModelSelection.NOMINAL:
             return _Published(None, version, None, candidate=model)
         domain = (None if "trust_region" in cfg.ablate
-                  else _training_domain(_slice(snap, 0, n_train)))
+                  else training_domain(_slice(snap, 0, n_train)))
         if not use_gate:  # ablated: every fit is flown, nothing held out
             return _Published(model, version, None, domain, self.mpc.prepare(model),
                               candidate=model)
         hold = _slice(snap, n_train, n)
         e_learned = gate_error(model, hold)
         e_nominal = gate_error(self.nominal, hold)
-        newest = slice(max(0, len(hold) - _GAIN_POINTS), len(hold))
+        newest = slice(max(0, len(hold) - GAIN_POINTS), len(hold))
         dev = input_gain_deviation(model, self.nominal, hold.s[newest], hold.u[newest])
         gains = input_gain_ratios(model, self.nominal, hold.s[newest], hold.u[newest])
         passed = (e_learned < cfg.gate.margin * e_nominal
                   and dev <= cfg.gate.max_input_gain_deviation
-                  and _gains_within(gains, self._gain_bounds))
+                  and gains_within(gains, self._gain_bounds))
         self._gate_passes = self._gate_passes + 1 if passed else 0
         use = passed and (once or self._gate_passes >= cfg.gate.passes_to_fly)
         gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use), dev,
@@ -773,34 +588,23 @@ class ParallelMPC:
             self.training_error = exc
             return None
 
-    def _worker_loop(self) -> None:
-        while True:
-            with self._lock:
-                while self._pending is None and not self._stop:
-                    self._wake.wait()
-                if self._stop:
-                    return
-                snap, self._pending = self._pending, None
-            pub = self._guarded_fit(snap) if snap is not None else None
-            if self.config.adopt_after_ticks > 0:
-                with self._lock:  # handed back; the control thread adopts it on its tick
-                    self._fit_result, self._fit_done = pub, True
-                    self._wake.notify_all()
-            elif pub is not None:
-                self._published = pub  # one reference assignment: atomic under the GIL
-
     def _adopt_due_fit(self) -> None:
-        """``adopt_after_ticks`` > 0: publish the fit in progress if its tick has come.
+        """Publish what the fit runner finished (worker mode).
 
-        Waits for the worker if it is still fitting (virtual time only: module docstring).
+        ``adopt_after_ticks`` = k > 0: the fit handed over at tick n is published at tick
+        n + k exactly, waiting for it if it is still running (virtual time only: module
+        docstring); 0: whatever fit finished since the last tick.
         """
-        if self._adopt_at is None or self._ticks < self._adopt_at:
+        runner = self._runner
+        if runner is None:
             return
-        with self._lock:
-            while not self._fit_done and self._thread is not None and self._thread.is_alive():
-                self._wake.wait(1.0)
-            pub, self._fit_result = self._fit_result, None
+        if self.config.adopt_after_ticks > 0:
+            if self._adopt_at is None or self._ticks < self._adopt_at:
+                return
             self._adopt_at = None
+            _, pub = runner.collect(wait=True)
+        else:
+            _, pub = runner.collect(wait=False)
         if pub is not None:
             self._published = pub
 
@@ -814,17 +618,14 @@ class ParallelMPC:
         ):
             return
         snap = self.pool.snapshot()
-        if cfg.mode is TrainingMode.SYNC:
+        if self._runner is None:
             pub = self._guarded_fit(snap)
             if pub is not None:
                 self._published = pub
         else:
-            with self._lock:
-                self._pending = snap  # the newest snapshot wins if the worker is busy
-                if cfg.adopt_after_ticks > 0:
-                    self._adopt_at = self._ticks + cfg.adopt_after_ticks
-                    self._fit_done = False
-                self._wake.notify_all()
+            self._runner.submit(snap, self._guarded_fit)  # the newest snapshot wins
+            if cfg.adopt_after_ticks > 0:
+                self._adopt_at = self._ticks + cfg.adopt_after_ticks
 
     # -- control -----------------------------------------------------------------------------
     @property
@@ -1165,7 +966,7 @@ class ParallelMPC:
             # revoked by the watchdog just now (or a fit since the preparation failed the gate)
             pub = self._published
             source, version, model = ModelSource.NOMINAL, 0, self.nominal
-        if source is ModelSource.LEARNED and not _in_domain(pub, x):
+        if source is ModelSource.LEARNED and not in_domain(pub.domain, x):
             out_of_domain = True
             source, version, model = ModelSource.NOMINAL, 0, self.nominal
         if out_of_domain:
@@ -1308,7 +1109,7 @@ class ParallelMPC:
                 and "watchdog" not in self.config.ablate
                 and not self.supervisor.allows_learned(t_s))
         if pub.model is not None and not held and (
-                x_expected is None or _in_domain(pub, x_expected)):
+                x_expected is None or in_domain(pub.domain, x_expected)):
             source, version, model = ModelSource.LEARNED, pub.version, pub.model
         else:
             # outside the data the learned model was fitted on, or held off by the

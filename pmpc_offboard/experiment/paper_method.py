@@ -30,12 +30,8 @@ from typing import Any, Final
 import numpy as np
 
 from pmpc_offboard.algorithm.artificial_system import FitReport, LearnerConfig
-from pmpc_offboard.algorithm.parallel_mpc import (
-    ABLATIONS,
-    GateReport,
-    ModelSelection,
-    PMPCConfig,
-)
+from pmpc_offboard.algorithm.gate import GateReport
+from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS, ModelSelection, PMPCConfig
 
 #: The controllers of this module.
 PAPER_CONTROLLERS: Final = ("pmpc_paper", "pmpc_paper_gated")
@@ -96,7 +92,7 @@ class FitLog:
         S_{k+1} = S_k) and ``gram_condition`` {first, p50, max}, ``excited_directions`` p50.
         ``first`` is the first fit's (before any flight on the learned model). Under the
         gate: ``gate`` {``evaluations``, ``passed``, ``learned_error``, ``nominal_error``
-        (p50 of the gate errors, ``parallel_mpc.gate_error``)}.
+        (p50 of the gate errors, ``gate.gate_error``)}.
         """
         r = self.reports
         cfg = self.learner

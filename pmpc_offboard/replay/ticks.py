@@ -15,8 +15,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pmpc_offboard.algorithm.delay_compensation import MAX_DELAY_FRACTION, interpolate_state
 from pmpc_offboard.algorithm.layout import NU, NX
-from pmpc_offboard.algorithm.parallel_mpc import MAX_DELAY_FRACTION, interpolate_state
 from pmpc_offboard.errors import InputError
 
 FloatArray = NDArray[np.float64]
@@ -84,7 +84,7 @@ def tick_transitions(
       alpha_{k-2} = 0): (S_{k-1}, U_{k-1}, S_k);
     - else, for k >= 2: the transition between the instants U_{k-2} and U_{k-1} took effect,
       (interp(S_{k-2}, S_{k-1}, alpha_{k-2}), U_{k-2}, interp(S_{k-1}, S_k, alpha_{k-1}))
-      (``parallel_mpc.interpolate_state``: Euler angles along the short arc);
+      (``delay_compensation.interpolate_state``: Euler angles along the short arc);
     - else (k = 1 with a delay, or an unknown NaN delay): a NaN row (nothing stored).
 
     Rows with a NaN state or input come out NaN where used (the pool rejects them).

@@ -51,6 +51,7 @@ from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.checkpoint import FLIGHT_CHECKPOINT, save_flight_checkpoint
 from pmpc_offboard.config import dataclass_from_dict
 from pmpc_offboard.errors import ConfigError, LinkError, PmpcError, VehicleError
+from pmpc_offboard.learning.worker import ThreadedFitRunner
 from pmpc_offboard.link.px4 import Px4Client
 from pmpc_offboard.link.signing import KEY_ENV_VAR, SigningConfig
 from pmpc_offboard.link.transport import MavlinkLink, open_link
@@ -230,7 +231,10 @@ def build_controller(
     nominal = build_nominal(cfg, model_params, is_simulator=is_simulator)
     lcfg = LearnerConfig.from_table(cfg.pmpc.get("learner", {}), where="pmpc.learner")
     learner = ArtificialSystem(lcfg, interface=cfg.interface, dt_s=dt, nominal=nominal)
-    pm = ParallelMPC(build_pmpc_config(cfg, is_simulator=is_simulator), nominal, learner, reference)
+    pcfg = build_pmpc_config(cfg, is_simulator=is_simulator)
+    runner: ThreadedFitRunner[Any] | None = (
+        ThreadedFitRunner() if pcfg.mode is TrainingMode.WORKER else None)
+    pm = ParallelMPC(pcfg, nominal, learner, reference, fit_runner=runner)
     if cfg.model_path:
         from pmpc_offboard.checkpoint import load_checkpoint
 

@@ -5,14 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from pmpc_offboard.algorithm.gate import GateConfig
 from pmpc_offboard.algorithm.layout import NX
-from pmpc_offboard.algorithm.parallel_mpc import (
-    ABLATIONS,
-    GateConfig,
-    ModelSource,
-    ParallelMPC,
-    PMPCConfig,
-)
+from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS, ModelSource, ParallelMPC, PMPCConfig
 from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Hover

@@ -12,9 +12,10 @@ import math
 import numpy as np
 import pytest
 
+from pmpc_offboard.algorithm.gate import GateConfig
 from pmpc_offboard.algorithm.layout import NX, Interface
 from pmpc_offboard.algorithm.model_supervisor import SupervisorConfig
-from pmpc_offboard.algorithm.parallel_mpc import GateConfig, ParallelMPC, PMPCConfig
+from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig
 from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.algorithm.prior_band import PriorBandConfig
 from pmpc_offboard.algorithm.quadrotor import nominal_model

@@ -9,16 +9,10 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.experience_pool import ExperiencePool
+from pmpc_offboard.algorithm.gate import GateConfig, default_input_gain_bounds, input_gain_ratios
 from pmpc_offboard.algorithm.layout import NX, Interface
 from pmpc_offboard.algorithm.model_supervisor import ModelSupervisor, SupervisorConfig
-from pmpc_offboard.algorithm.parallel_mpc import (
-    GateConfig,
-    ModelSource,
-    ParallelMPC,
-    PMPCConfig,
-    default_input_gain_bounds,
-    input_gain_ratios,
-)
+from pmpc_offboard.algorithm.parallel_mpc import ModelSource, ParallelMPC, PMPCConfig
 from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.algorithm.prior_band import PriorBand, PriorBandConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model

@@ -7,21 +7,21 @@ import pytest
 
 from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
+from pmpc_offboard.algorithm.gate import GateConfig, gate_error
 from pmpc_offboard.algorithm.layout import NX, YAW, Interface
 from pmpc_offboard.algorithm.parallel_mpc import (
-    GateConfig,
     ModelSelection,
     ModelSource,
     ParallelMPC,
     PMPCConfig,
     TrainingMode,
     TransientFilterConfig,
-    gate_error,
 )
 from pmpc_offboard.algorithm.predictive_control import MPCConfig, MPCStatus
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Helix, Hover
 from pmpc_offboard.errors import ConfigError, InputError
+from pmpc_offboard.learning.worker import ThreadedFitRunner
 
 FAST_MPC = MPCConfig(horizon=8)
 #: the gate's hand-over after a single passing fit (the product waits for three in a row:
@@ -184,7 +184,8 @@ def test_worker_mode_trains_in_a_thread_and_publishes() -> None:
         min_train_samples=40,
         mode=TrainingMode.WORKER,
     )
-    with ParallelMPC(cfg, nominal_model("attitude"), learner, Hover()) as pmpc:
+    runner = ThreadedFitRunner()
+    with ParallelMPC(cfg, nominal_model("attitude"), learner, Hover(), runner) as pmpc:
         x = np.zeros(NX)
         source = ModelSource.NOMINAL
         for k in range(400):
@@ -193,7 +194,7 @@ def test_worker_mode_trains_in_a_thread_and_publishes() -> None:
             source = st.model_source
             if source is ModelSource.LEARNED:
                 break
-        thread = pmpc._thread
+        thread = runner.thread
         assert thread is not None and thread.is_alive()
     # THEN a fit ran in the worker thread, its model was used, and close() joined the thread
     assert source is ModelSource.LEARNED
@@ -225,7 +226,8 @@ def test_worker_adopts_each_fit_exactly_k_ticks_after_its_hand_over(delay_s) -> 
     cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=200, train_every_ticks=10,
                      min_train_samples=40, mode=TrainingMode.WORKER, adopt_after_ticks=3,
                      gate=ONE_FIT)
-    with ParallelMPC(cfg, nominal_model("attitude"), learner, Hover()) as pmpc:
+    with ParallelMPC(cfg, nominal_model("attitude"), learner, Hover(),
+                     ThreadedFitRunner()) as pmpc:
         steps = _fly(pmpc, plant, 100)
     # the first step that planned with each version (the watchdog may send single ticks back
     # to the nominal model in between)
@@ -248,7 +250,7 @@ def test_worker_with_fixed_adoption_is_reproducible_bit_for_bit() -> None:
                                    dt_s=0.02, nominal=nominal)
         cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=150, train_every_ticks=10,
                          min_train_samples=40, mode=TrainingMode.WORKER, adopt_after_ticks=2)
-        with ParallelMPC(cfg, nominal, learner, Hover()) as pmpc:
+        with ParallelMPC(cfg, nominal, learner, Hover(), ThreadedFitRunner()) as pmpc:
             return _fly(pmpc, _heavy_plant(), 100)
 
     a, b = run(), run()

@@ -6,13 +6,9 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.artificial_system import FitReport, LearnerConfig
+from pmpc_offboard.algorithm.gate import GateReport
 from pmpc_offboard.algorithm.learner_conditioning import Conditioning
-from pmpc_offboard.algorithm.parallel_mpc import (
-    ABLATIONS,
-    GateReport,
-    ModelSelection,
-    PMPCConfig,
-)
+from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS, ModelSelection, PMPCConfig
 from pmpc_offboard.experiment.paper_method import (
     ITERATIONS_PER_TICK,
     FitLog,

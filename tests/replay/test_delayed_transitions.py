@@ -3,7 +3,7 @@
 With an input delay d_k (``controller.csv``'s ``input_delay_s``) ``ParallelMPC.step`` stores
 (interp(S_{k-2}, S_{k-1}, alpha_{k-2}), U_{k-2}, interp(S_{k-1}, S_k, alpha_{k-1})) at tick k
 (Alg. 3 steps 7-12 at the instants the inputs took effect). The reader rebuilds exactly those
-from the rows (``ticks.tick_transitions``, sharing ``parallel_mpc.interpolate_state``).
+from the rows (``ticks.tick_transitions``, sharing ``delay_compensation.interpolate_state``).
 """
 
 from __future__ import annotations
@@ -14,13 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pmpc_offboard.algorithm.delay_compensation import MAX_DELAY_FRACTION, interpolate_state
 from pmpc_offboard.algorithm.layout import Interface
-from pmpc_offboard.algorithm.parallel_mpc import (
-    MAX_DELAY_FRACTION,
-    PMPCConfig,
-    interpolate_state,
-    nominal_parallel_mpc,
-)
+from pmpc_offboard.algorithm.parallel_mpc import PMPCConfig, nominal_parallel_mpc
 from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.algorithm.references import Hover
 from pmpc_offboard.errors import InputError

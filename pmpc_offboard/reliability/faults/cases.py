@@ -82,8 +82,9 @@ def run_inprocess_case(case: InProcessCase, clean_rmse_m: float = math.nan) -> I
     1 s, every 0.2 s) so a learned model can be in use within a short CI run.
     """
     from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
+    from pmpc_offboard.algorithm.gate import GateConfig
     from pmpc_offboard.algorithm.layout import Interface
-    from pmpc_offboard.algorithm.parallel_mpc import GateConfig, ModelSelection, PMPCConfig
+    from pmpc_offboard.algorithm.parallel_mpc import ModelSelection, PMPCConfig
     from pmpc_offboard.algorithm.predictive_control import MPCConfig
     from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
     from pmpc_offboard.algorithm.references import reference_from_name

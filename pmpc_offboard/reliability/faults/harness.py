@@ -38,7 +38,7 @@ class FaultLog:
     source: list[str] = field(default_factory=list)
     #: fault active this tick
     active: list[bool] = field(default_factory=list)
-    #: the last gate evaluation (parallel_mpc.GateReport) at this tick, or None
+    #: the last gate evaluation (gate.GateReport) at this tick, or None
     gate: list[Any] = field(default_factory=list)
     counts: Counter[str] = field(default_factory=Counter)
 
