@@ -1,12 +1,14 @@
-"""``pmpc-offboard``: the command-line entry point.
+"""``pmpc-offboard``: the command-line entry point (the subcommands live in ``commands/``).
 
-Exit codes (documented in ``--help`` and the README):
+Exit codes (one mapping for every subcommand, ``commands/exit_codes.py``; documented in
+``--help`` and the README):
 
 - 0  success (also after a Ctrl-C that ended in a clean landing)
-- 1  the run failed (the vehicle did not complete the flight, a run raised)
+- 1  the run failed or was aborted (the vehicle did not complete the flight, a run raised)
 - 2  bad usage or configuration (the message names the option or key)
 - 3  link error (URI, port, serial device) or no vehicle answered
-- 4  the vehicle refused a command (arming, mode switch) or a safety check stopped the run
+- 4  the vehicle refused a command (arming, mode switch), a pilot or PX4's failsafe took over,
+  or a safety check stopped the run
 - 5  a flight log could not be read (replay)
 """
 
@@ -26,28 +28,29 @@ import sys
 from collections.abc import Sequence
 
 from pmpc_offboard import __version__
-from pmpc_offboard.errors import ConfigError, InputError, LinkError, LogFormatError, VehicleError
-
-EXIT_OK = 0
-EXIT_FAILURE = 1
-EXIT_USAGE = 2
-EXIT_LINK = 3
-EXIT_VEHICLE = 4
-EXIT_LOG = 5
+from pmpc_offboard.commands.exit_codes import (
+    EXIT_CODES_HELP,
+    EXIT_FAILURE,
+    EXIT_LINK,
+    EXIT_LOG,
+    EXIT_OK,
+    EXIT_USAGE,
+    EXIT_VEHICLE,
+    run_command,
+)
 
 #: Modules that provide ``register(subparsers)``; only subcommands that really work are listed.
 COMMAND_MODULES: tuple[str, ...] = (
     "pmpc_offboard.commands.fly",
     "pmpc_offboard.commands.reproduce",
     "pmpc_offboard.commands.campaign",
-    "pmpc_offboard.replay.cli",
-    "pmpc_offboard.bench.cli",
+    "pmpc_offboard.commands.replay",
+    "pmpc_offboard.commands.bench",
 )
 
-EPILOG = """\
-exit codes: 0 success, 1 run failed, 2 bad usage/config, 3 link error or no vehicle,
-            4 vehicle refused a command / safety stop, 5 unreadable flight log
-See README.md for the quick start and the meaning of every output file."""
+EPILOG = f"""\
+{EXIT_CODES_HELP}
+See README.md for the quick start and docs/output-formats.md for every output file."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -84,20 +87,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE
-    try:
-        return int(args.func(args))
-    except (ConfigError, InputError) as exc:
-        print(f"pmpc-offboard: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except LinkError as exc:
-        print(f"pmpc-offboard: link error: {exc}", file=sys.stderr)
-        return EXIT_LINK
-    except VehicleError as exc:
-        print(f"pmpc-offboard: vehicle error: {exc}", file=sys.stderr)
-        return EXIT_VEHICLE
-    except LogFormatError as exc:
-        print(f"pmpc-offboard: log error: {exc}", file=sys.stderr)
-        return EXIT_LOG
+    return run_command(args.func, args)
+
+__all__ = ["EXIT_FAILURE", "EXIT_LINK", "EXIT_LOG", "EXIT_OK", "EXIT_USAGE", "EXIT_VEHICLE",
+           "build_parser", "main"]
 
 
 if __name__ == "__main__":

@@ -18,8 +18,8 @@ from pmpc_offboard.checkpoint import (
     load_checkpoint,
     save_flight_checkpoint,
 )
+from pmpc_offboard.service.controller_setup import build_controller, build_reference
 from pmpc_offboard.service.flight_config import FlightConfig
-from pmpc_offboard.service.runner import build_controller, build_reference
 
 
 @pytest.fixture

@@ -1,6 +1,6 @@
 """Run the benchmark suite: ``python tools/bench.py --out DIR [--quick] [--only ITEM,...]``.
 
-Thin wrapper of ``pmpc-offboard bench`` (``pmpc_offboard.bench.cli``); writes DIR/bench.json and
+Thin wrapper of ``pmpc-offboard bench`` (``pmpc_offboard.commands.bench``); writes DIR/bench.json and
 DIR/bench.md.
 """
 
@@ -10,7 +10,7 @@ import argparse
 import logging
 import sys
 
-from pmpc_offboard.bench import cli
+from pmpc_offboard.commands import bench as cli
 
 
 def main(argv: list[str] | None = None) -> int:

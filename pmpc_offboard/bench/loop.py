@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from pmpc_offboard.service.flight_config import FlightConfig
-from pmpc_offboard.service.runner import fly, schedule_for
+from pmpc_offboard.service.flight_summary import schedule_for
+from pmpc_offboard.service.runner import fly
 
 log = logging.getLogger(__name__)
 

@@ -11,8 +11,12 @@ from pmpc_offboard.algorithm.layout import Interface
 HELP = """\
 Reproduce the experiment of Qi et al. 2023, Sec. 4, in process (no MAVLink): the simulator's plant
 (1 kHz) and PX4-like autopilot with the controllers at 50 Hz on the same scenario and reference.
-Writes DIR/summary.json (schema in README.md), DIR/results.md and the figures fig3_tracks_3d.png,
-fig4_states.png, fig5_errors.png, model_error_and_step_time.png (cf. the paper's Figs. 3-5)."""
+Writes DIR/summary.json (schema in docs/output-formats.md), DIR/results.md and the figures
+fig3_tracks_3d.png, fig4_states.png, fig5_errors.png, model_error_and_step_time.png (cf. the
+paper's Figs. 3-5).
+
+exit codes: 0 every controller ran (a diverged run is reported, not fatal), 2 bad option or
+config."""
 
 
 def register(sub: Any) -> None:

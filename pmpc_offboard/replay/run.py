@@ -184,20 +184,15 @@ def trajectory_spec(
 ) -> TrajectorySpec:
     """Return the trajectory ``fly --trajectory NAME [--config F.toml]`` would fly, for shadow.
 
-    Built exactly as ``fly`` builds it (``service.runner.build_reference``: the ``[fly]`` table's
-    ``trajectory_params`` and ``takeoff_alt_m`` apply, the helix is centred at the take-off
-    altitude). Raises ``ConfigError`` for an unknown name or bad parameters.
+    Built exactly as ``fly`` builds it (``service.controller_setup.build_reference``: the
+    ``[fly]`` table's ``trajectory_params`` and ``takeoff_alt_m`` apply, the helix is centred at
+    the take-off altitude). Raises ``ConfigError`` for an unknown name or bad parameters.
     """
+    from pmpc_offboard.service.controller_setup import build_reference
     from pmpc_offboard.service.flight_config import FlightConfig
-    from pmpc_offboard.service.runner import build_reference, flight_config_from_args
 
-    base = FlightConfig()
-    if config_path is not None:
-        from pmpc_offboard.config import load_toml
-
-        doc = load_toml(config_path)
-        base = FlightConfig.from_dict(doc.get("fly", doc))
-    cfg = flight_config_from_args(base, trajectory=name)
+    base = FlightConfig() if config_path is None else FlightConfig.from_toml(config_path)
+    cfg = base.with_given(trajectory=name)
     return TrajectorySpec(name=cfg.trajectory, reference=build_reference(cfg), t0_s=t0_s,
                           anchor=anchor)  # fmt: skip
 

@@ -1,7 +1,7 @@
-"""``python -m pmpc_offboard.service``: one flight (the options of ``pmpc-offboard fly``)."""
+"""``python -m pmpc_offboard.service``: one flight (``pmpc-offboard fly``'s options and codes)."""
 
 import sys
 
-from pmpc_offboard.service.runner import main
+from pmpc_offboard.commands.fly import service_main
 
-sys.exit(main())
+sys.exit(service_main())

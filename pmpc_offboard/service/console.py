@@ -1,19 +1,58 @@
 """The live console view (rich): phase, mode, tracking error, solve time, model, progress.
 
-Optional (``fly(..., console=True)``); refreshed at 4 Hz from the flight's objects, read only.
+Optional (``fly(..., console=True)`` runs it in the flight's task group); refreshed at 4 Hz from
+the flight's objects, read only, through the ``FlightView`` protocol (the console does not know
+the flight's class).
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
-if TYPE_CHECKING:
-    from pmpc_offboard.service.runner import Flight
+from pmpc_offboard.service.control_loop import ControlLoop
+from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.plan import FlightPlan
+from pmpc_offboard.service.state_assembly import StateAssembler
+from pmpc_offboard.service.supervisor import Supervisor, VehicleStatus
 
 
-def status_rows(flight: Flight) -> list[tuple[str, str]]:
+class FlightView(Protocol):
+    """What the console reads of a flight (``service.flight.Flight`` is one)."""
+
+    @property
+    def cfg(self) -> FlightConfig:
+        """The flight's configuration (its tracking duration)."""
+        ...
+
+    @property
+    def loop(self) -> ControlLoop:
+        """The control loop (last step, statistics, tracking error)."""
+        ...
+
+    @property
+    def supervisor(self) -> Supervisor:
+        """The supervisor (its phase)."""
+        ...
+
+    @property
+    def status(self) -> VehicleStatus:
+        """The vehicle's mode and arming state."""
+        ...
+
+    @property
+    def assembler(self) -> StateAssembler:
+        """The state assembly (vehicle time)."""
+        ...
+
+    @property
+    def plan(self) -> FlightPlan:
+        """The flight plan (trajectory time of a vehicle time)."""
+        ...
+
+
+def status_rows(flight: FlightView) -> list[tuple[str, str]]:
     """Return (label, value) rows describing the flight now (pure, testable)."""
     loop = flight.loop
     step: Any = loop.last_step
@@ -34,7 +73,7 @@ def status_rows(flight: Flight) -> list[tuple[str, str]]:
     ]
 
 
-def track_progress(flight: Flight) -> float:
+def track_progress(flight: FlightView) -> float:
     """Return the fraction 0..1 of the trajectory flown."""
     t = flight.plan.trajectory_time_s(flight.assembler.vehicle_time_s)
     if t is None or not math.isfinite(t):
@@ -42,7 +81,7 @@ def track_progress(flight: Flight) -> float:
     return float(min(max(t / flight.cfg.duration_s, 0.0), 1.0))
 
 
-async def run_console(flight: Flight, refresh_s: float = 0.25) -> None:
+async def run_console(flight: FlightView, refresh_s: float = 0.25) -> None:
     """Show the live view until cancelled."""
     from rich.console import Group
     from rich.live import Live

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from pmpc_offboard.algorithm.layout import Interface
-from pmpc_offboard.config import dataclass_from_dict
+from pmpc_offboard.config import dataclass_from_dict, load_toml
 from pmpc_offboard.errors import ConfigError
 
 #: Allowed values of :attr:`FlightConfig.takeoff`.
@@ -269,8 +269,21 @@ class FlightConfig:
         """Return a FlightConfig from a plain (TOML) table; ConfigError names a bad key."""
         return dataclass_from_dict(cls, d)
 
-    def with_overrides(self, **changes: Any) -> FlightConfig:
-        """Return a copy with some fields replaced (validated again)."""
-        from dataclasses import replace
+    @classmethod
+    def from_toml(cls, path: str | Path) -> FlightConfig:
+        """Return the FlightConfig of a TOML file's ``[fly]`` table (or of its top level)."""
+        doc = load_toml(path)
+        return cls.from_dict(doc.get("fly", doc))
 
-        return replace(self, **changes)
+    def with_given(self, **changes: Any) -> FlightConfig:
+        """Return a copy with the ``changes`` that are not None (flags not given) applied.
+
+        ``interface`` may be given by name; an unknown field is a ConfigError naming it.
+        """
+        given = {k: v for k, v in changes.items() if v is not None}
+        if "interface" in given:
+            given["interface"] = Interface(given["interface"])
+        try:
+            return replace(self, **given)
+        except TypeError as exc:
+            raise ConfigError(str(exc)) from exc

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from pmpc_offboard.bench import cli, suite
+from pmpc_offboard.bench import suite
+from pmpc_offboard.commands import bench as cli
+from pmpc_offboard.commands.exit_codes import EXIT_FAILURE, EXIT_OK
 from pmpc_offboard.errors import ConfigError
 
 
@@ -30,7 +32,7 @@ def test_cli_quick_subset_writes_json_and_markdown(tmp_path: Path) -> None:
     args = _parser().parse_args(["bench", "--quick", "--only", "scaling",
                                  "--out", str(tmp_path)])
     # WHEN the handler runs THEN it succeeds and writes both files naming the machine
-    assert args.func(args) == cli.EXIT_OK
+    assert args.func(args) == EXIT_OK
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["quick"] is True
     assert set(data["items"]) == {"scaling"}
@@ -47,7 +49,7 @@ def test_a_failing_item_is_recorded_and_gives_exit_1(tmp_path: Path,
 
     monkeypatch.setitem(suite._RUNNERS, "loop", boom)
     args = _parser().parse_args(["bench", "--quick", "--only", "loop", "--out", str(tmp_path)])
-    assert args.func(args) == cli.EXIT_ITEM_FAILED
+    assert args.func(args) == EXIT_FAILURE
     data = json.loads((tmp_path / "bench.json").read_text())
     assert "broken item" in data["errors"]["loop"]
 

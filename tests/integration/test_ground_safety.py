@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.checkpoint import load_checkpoint
-from pmpc_offboard.commands.fly import _exit_code
+from pmpc_offboard.commands.exit_codes import exit_code_of_outcome
 from pmpc_offboard.service.runner import SimHooks, fly
 from pmpc_offboard.service.supervisor import Outcome
 from sim_bridge.core.physics import Airframe, TrueParams
@@ -34,7 +34,7 @@ async def test_a_push_into_the_ground_is_a_safety_stop_that_lands(tmp_path):
                     sim_hooks=SimHooks(scenario=scenario))
     # THEN the flight ends as a safety stop: the floor breach is reported and it landed
     assert res.outcome is Outcome.SAFETY_STOP, res.reason
-    assert _exit_code(str(res.outcome)) == 4
+    assert exit_code_of_outcome(res.outcome) == 4
     assert "altitude_floor_breach" in res.reason
     summary = json.loads((tmp_path / "summary.json").read_text())
     safety = summary["safety"]

@@ -24,8 +24,9 @@ from pmpc_offboard.checkpoint import FLIGHT_CHECKPOINT, load_checkpoint
 from pmpc_offboard.replay.detect import read_log
 from pmpc_offboard.replay.run import run_replay
 from pmpc_offboard.replay.timeseries import TIME_BASE_TICKS
+from pmpc_offboard.service.controller_setup import build_controller, build_reference
 from pmpc_offboard.service.flight_config import FlightConfig
-from pmpc_offboard.service.runner import FlightSummary, build_controller, build_reference, fly
+from pmpc_offboard.service.runner import FlightSummary, fly
 
 pytestmark = pytest.mark.integration
 

@@ -30,8 +30,9 @@ from pmpc_offboard.link.signing import (
     signing_timestamp_now,
 )
 from pmpc_offboard.reliability.fuzz import FrameFuzzer
+from pmpc_offboard.service.flight import Flight
 from pmpc_offboard.service.flight_config import FlightConfig
-from pmpc_offboard.service.runner import Flight, SimHooks, fly
+from pmpc_offboard.service.runner import SimHooks, fly
 from sim_bridge import cli as sim_cli
 from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 

@@ -19,14 +19,6 @@ from tests.replay.conftest import DRONEKIT_TLOG, SAMPLE_ULG
 FAST_FIT = FitConfig(fit_every=25, eval_every=4)
 
 
-@pytest.fixture
-def replay_cli(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The top-level CLI with the replay subcommand registered (as the lead will register it)."""
-    if "pmpc_offboard.replay.cli" not in cli.COMMAND_MODULES:
-        mods = (*cli.COMMAND_MODULES, "pmpc_offboard.replay.cli")
-        monkeypatch.setattr(cli, "COMMAND_MODULES", mods)
-
-
 def test_fit_mode_writes_summary_and_a_loadable_checkpoint(tmp_path: Path) -> None:
     summary = run_replay(SAMPLE_ULG, "fit", tmp_path, fit_cfg=FAST_FIT)
     on_disk = json.loads((tmp_path / "summary.json").read_text())
@@ -72,7 +64,7 @@ def test_report_on_a_log_without_input_still_works(tmp_path: Path) -> None:
 
 
 def test_cli_empty_file_is_a_message_and_exit_5(
-    replay_cli: None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     empty = tmp_path / "empty.ulg"
     empty.write_bytes(b"")
@@ -83,7 +75,7 @@ def test_cli_empty_file_is_a_message_and_exit_5(
 
 
 def test_cli_truncated_log_is_a_message_and_exit_5(
-    replay_cli: None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     cut = tmp_path / "cut.tlog"
     cut.write_bytes(DRONEKIT_TLOG.read_bytes()[:5000])  # a few frames, no position yet

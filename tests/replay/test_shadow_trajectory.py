@@ -89,11 +89,8 @@ def test_trajectory_options_are_validated(tmp_path: Path) -> None:
 
 
 def test_cli_shadow_with_a_trajectory(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    if "pmpc_offboard.replay.cli" not in cli.COMMAND_MODULES:
-        monkeypatch.setattr(cli, "COMMAND_MODULES", (*cli.COMMAND_MODULES,
-                                                     "pmpc_offboard.replay.cli"))  # fmt: skip
     out = tmp_path / "o"
     code = cli.main(["replay", str(SAMPLE_ULG), "--mode", "shadow", "--trajectory", "hover",
                      "--anchor", "origin", "--trajectory-t0", "1710773370.0",

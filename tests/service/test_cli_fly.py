@@ -36,7 +36,8 @@ def test_bad_config_file_is_a_usage_error(tmp_path, capsys):
 
 
 def test_the_built_in_simulator_has_px4_like_estimator_noise_unless_turned_off(tmp_path, capsys):
-    from pmpc_offboard.service.runner import build_arg_parser, config_from_args
+    from pmpc_offboard.commands.fly import build_service_parser as build_arg_parser
+    from pmpc_offboard.commands.fly import config_from_args
 
     assert config_from_args(build_arg_parser().parse_args([])).sim_sensor_noise == "px4"
     off = config_from_args(build_arg_parser().parse_args(["--sensor-noise", "off"]))
@@ -49,7 +50,9 @@ def test_the_built_in_simulator_has_px4_like_estimator_noise_unless_turned_off(t
 
 def test_learner_and_ablate_flags_and_toml_reach_the_parallel_mpc(tmp_path, capsys):
     from pmpc_offboard.algorithm.artificial_system import LearnerConfig
-    from pmpc_offboard.service.runner import build_arg_parser, build_pmpc_config, config_from_args
+    from pmpc_offboard.commands.fly import build_service_parser as build_arg_parser
+    from pmpc_offboard.commands.fly import config_from_args
+    from pmpc_offboard.service.controller_setup import build_pmpc_config
 
     def cfg_of(argv):
         return config_from_args(build_arg_parser().parse_args(argv))

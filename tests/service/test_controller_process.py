@@ -14,9 +14,13 @@ from pmpc_offboard.algorithm.layout import NX
 from pmpc_offboard.checkpoint import load_checkpoint
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.service.controller_process import ControllerProcess, ControllerProcessError
+from pmpc_offboard.service.controller_setup import (
+    build_controller,
+    build_reference,
+    safety_limits,
+)
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.plan import FlightPlan
-from pmpc_offboard.service.runner import build_controller, build_reference, safety_limits
 
 
 def _plan(cfg: FlightConfig) -> FlightPlan:

@@ -9,17 +9,17 @@ import pytest
 
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.algorithm.parallel_mpc import TrainingMode
+from pmpc_offboard.commands.fly import build_service_parser as build_arg_parser
+from pmpc_offboard.commands.fly import config_from_args
 from pmpc_offboard.errors import ConfigError
-from pmpc_offboard.service.flight_config import FlightConfig
-from pmpc_offboard.service.plan import FlightPlan
-from pmpc_offboard.service.runner import (
-    build_arg_parser,
+from pmpc_offboard.service.controller_setup import (
     build_controller,
     build_pmpc_config,
     build_reference,
-    config_from_args,
     safety_limits,
 )
+from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.plan import FlightPlan
 
 
 def test_cli_flags_override_the_toml_table(tmp_path):

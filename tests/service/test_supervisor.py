@@ -442,8 +442,9 @@ async def test_with_the_flag_a_vehicle_on_the_ground_flies_a_normal_flight():
 
 
 def test_resume_airborne_config_and_flag():
+    from pmpc_offboard.commands.fly import build_service_parser as build_arg_parser
+    from pmpc_offboard.commands.fly import config_from_args
     from pmpc_offboard.errors import ConfigError
-    from pmpc_offboard.service.runner import build_arg_parser, config_from_args
 
     assert FlightConfig().resume_airborne is False
     assert FlightConfig.from_dict({"resume_airborne": True}).resume_airborne is True

@@ -1,8 +1,6 @@
 """``pmpc-offboard replay``: argparse front end of ``replay.run.run_replay`` (thin).
 
-Registered like the other subcommands: add ``"pmpc_offboard.replay.cli"`` to
-``pmpc_offboard.cli.COMMAND_MODULES``. A ``LogFormatError`` propagates to the top-level CLI,
-which prints it and exits with code 5.
+A ``LogFormatError`` propagates to the top-level CLI, which prints it and exits with code 5.
 """
 
 from __future__ import annotations
@@ -31,7 +29,10 @@ segment (logs that record the flight mode), else the start of the first airborne
 --trajectory-t0; --anchor start (default) translates the trajectory so its start is the logged
 position at that instant, --anchor origin keeps it where fly flies it. Only ticks from
 trajectory time 0 on are solved. summary.json: "reference" = "trajectory:NAME" (or
-"log_setpoints"), "alignment" = {t0_s, t0_rule, anchor, offset_ned_m}."""
+"log_setpoints"), "alignment" = {t0_s, t0_rule, anchor, offset_ned_m}.
+
+exit codes: 0 replayed, 2 bad option or config, 5 the log cannot be read or lacks what the mode
+needs."""
 
 
 def register(sub: Any) -> None:

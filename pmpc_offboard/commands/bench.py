@@ -6,16 +6,16 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from pmpc_offboard.commands.exit_codes import EXIT_FAILURE, EXIT_OK
+
 HELP = """\
 Run the benchmark suite on this machine, side by side in one process, and write
 DIR/bench.json and DIR/bench.md (the table the README quotes). Items: step_time (MPC step per
 solver: Clarabel, OSQP, CasADi+IPOPT NMPC), tracking (PMPC vs baselines on the same plant),
 learning (artificial-system variants after a dynamics change), loop (daemon tick latency),
-scaling (horizon, pool size, network width). Needs the bench extra: pip install -e '.[bench]'."""
+scaling (horizon, pool size, network width). Needs the bench extra: pip install -e '.[bench]'.
 
-#: exit codes: 0 every item ran, 1 an item failed (its error is in bench.json)
-EXIT_OK = 0
-EXIT_ITEM_FAILED = 1
+exit codes: 0 every item ran, 1 an item failed (its error is in DIR/bench.json)."""
 
 
 def register(subparsers: Any) -> None:
@@ -57,4 +57,4 @@ def run(args: argparse.Namespace) -> int:
                   f"({result['wall_time_s']['total']:.1f} s)")
     for name, err in result["errors"].items():
         console.print(f"[red]item {name} failed: {err}")
-    return EXIT_ITEM_FAILED if result["errors"] else EXIT_OK
+    return EXIT_FAILURE if result["errors"] else EXIT_OK
