@@ -1,7 +1,7 @@
 """Run the benchmark suite: ``python tools/bench.py --out DIR [--quick] [--only ITEM,...]``.
 
-Thin wrapper of ``pmpc-offboard bench`` (``pmpc_offboard.commands.bench``); writes DIR/bench.json and
-DIR/bench.md.
+Thin wrapper of ``pmpc-offboard bench`` (``pmpc_offboard.commands.bench``); writes
+DIR/bench.json and DIR/bench.md.
 """
 
 from __future__ import annotations

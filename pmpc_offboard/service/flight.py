@@ -34,7 +34,6 @@ from pmpc_offboard.service.controller_setup import (
     build_nominal,
     build_reference,
     check_reference_above_floor,
-    safety_limits,
 )
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.ground_watch import GroundWatch, GroundWatchConfig
@@ -77,7 +76,7 @@ class Flight:
         self.is_simulator = is_simulator
         self.assembler = StateAssembler()
         self.status = VehicleStatus()
-        self.limits = mission.limits if mission is not None else safety_limits(cfg)
+        self.limits = mission.limits if mission is not None else cfg.safety
         self.reference: Reference = (mission.reference if mission is not None
                                      else build_reference(cfg))
         if mission is None:
@@ -129,7 +128,7 @@ class Flight:
                                if cfg.delay_compensation and not lockstep else None),
             lockstep=lockstep,
             ground_watch=GroundWatch(GroundWatchConfig(
-                altitude_floor_m=cfg.altitude_floor_m,
+                altitude_floor_m=cfg.safety.altitude_floor_m,
                 breach_margin_m=cfg.floor_breach_margin_m)),
             landed_state_fn=lambda: self.status.landed_state,
             hover_estimator=HoverThrustEstimator(),

@@ -17,9 +17,17 @@ from typing import Any
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.config import dataclass_from_dict, load_toml
 from pmpc_offboard.errors import ConfigError
+from pmpc_offboard.service.safety import SafetyLimits
 
 #: Allowed values of :attr:`FlightConfig.takeoff`.
 TAKEOFF_MODES = ("px4",)
+#: ``[fly]`` keys of the safety limits -> their key in ``[fly.safety]`` (``SafetyLimits``).
+MOVED_TO_SAFETY = {
+    "tilt_max_rad": "tilt_max_rad", "thrust_min_norm": "thrust_min_norm",
+    "thrust_max_norm": "thrust_max_norm", "rate_max_rad_s": "rate_max_rad_s",
+    "geofence_min_ned_m": "geofence_min_ned_m", "geofence_max_ned_m": "geofence_max_ned_m",
+    "geofence_brake_m_s2": "brake_m_s2", "altitude_floor_m": "altitude_floor_m",
+}
 
 
 def _finite(name: str, value: float) -> None:
@@ -29,7 +37,7 @@ def _finite(name: str, value: float) -> None:
 
 @dataclass(frozen=True)
 class FlightConfig:
-    """One flight of the offboard daemon (issue #5 items 2–4); SI units, NED frame."""
+    """One flight of the offboard daemon; SI units, NED frame."""
 
     #: [Hz] control rate, ticks clocked by vehicle time (50 default, 100 possible).
     rate_hz: float = 50.0
@@ -48,24 +56,16 @@ class FlightConfig:
     scenario: str = "paper"
     #: seed of the simulator scenario and the learner.
     seed: int = 0
-    #: [rad] maximum tilt of any attitude setpoint (PX4 MPC_TILTMAX_AIR is 45°; we stay lower).
-    tilt_max_rad: float = math.radians(35.0)
-    #: [-] normalised collective thrust limits of every setpoint (0..1).
-    thrust_min_norm: float = 0.05
-    thrust_max_norm: float = 0.9
-    #: [rad/s] body-rate limit of ``rates`` setpoints (and the tilt-recovery gain's output).
-    rate_max_rad_s: float = 2.0
-    #: [m] geofence box, NED, relative to the vehicle's local origin: min and max corners.
-    geofence_min_ned_m: tuple[float, float, float] = (-10.0, -10.0, -12.0)
-    geofence_max_ned_m: tuple[float, float, float] = (10.0, 10.0, 0.5)
-    #: [m/s²] horizontal braking acceleration assumed by the geofence's stopping distance.
-    geofence_brake_m_s2: float = 2.0
-    #: [m] altitude floor above the take-off ground (PX4's local origin): the MPC keeps every
-    #: predicted state above it (a soft constraint), the safety filter never lets the vehicle
-    #: descend near it, and a breach (``floor_breach_margin_m`` below it) or ground contact in
-    #: flight is a safety stop (land, exit status 4). None: no floor (ground contact is still a
-    #: safety stop). Must lie below the take-off height and the reference.
-    altitude_floor_m: float | None = 0.3
+    #: the limits no outgoing setpoint crosses (TOML table ``[fly.safety]``, ``SafetyLimits``
+    #: fields): tilt (35°; PX4 MPC_TILTMAX_AIR is 45°, we stay lower), normalised thrust range,
+    #: body-rate norm, the geofence box (NED, relative to the local origin) and its braking
+    #: acceleration, and the altitude floor ``altitude_floor_m`` [m] above the take-off ground
+    #: (PX4's local origin, 0.3 m): the MPC keeps every predicted state above it (a soft
+    #: constraint), the safety filter never lets the vehicle descend near it, and a breach
+    #: (``floor_breach_margin_m`` below it) or ground contact in flight is a safety stop (land,
+    #: exit status 4). None: no floor (ground contact is still a safety stop). The floor must lie
+    #: below 0.8 x the take-off height and below the reference.
+    safety: SafetyLimits = field(default_factory=SafetyLimits)
     #: [m] how far below the altitude floor the vehicle may dip before it is a breach.
     floor_breach_margin_m: float = 0.1
     #: stale state: after this many control periods without fresh telemetry -> hold setpoint.
@@ -90,7 +90,7 @@ class FlightConfig:
     land_at_end: bool = True
     #: must be True to arm anything that is not the built-in simulator.
     confirm_real_vehicle: bool = False
-    #: opt-in resume path (issue #7 item 2, a daemon restarted mid-flight): a vehicle found
+    #: opt-in resume path (a daemon restarted mid-flight): a vehicle found
     #: armed and in the air in PX4's Hold (AUTO_LOITER) is taken back without an ARM or a
     #: take-off (pre-stream holding the current position, OFFBOARD, hold, approach, track,
     #: land); refused in AUTO_LAND/AUTO_RTL, while landing or descending, in a pilot's mode.
@@ -147,10 +147,9 @@ class FlightConfig:
     def __post_init__(self) -> None:
         """Validate every field; ConfigError names the first bad one."""
         for name in (
-            "rate_hz", "duration_s", "tilt_max_rad", "thrust_min_norm", "thrust_max_norm",
-            "rate_max_rad_s", "geofence_brake_m_s2", "stale_limit_s", "prestream_s",
-            "takeoff_alt_m", "approach_speed_m_s", "watchdog_stall_s", "connect_timeout_s",
-            "phase_timeout_s", "sim_speed", "overrun_abort_fraction",
+            "rate_hz", "duration_s", "stale_limit_s", "prestream_s", "takeoff_alt_m",
+            "approach_speed_m_s", "watchdog_stall_s", "connect_timeout_s", "phase_timeout_s",
+            "sim_speed", "overrun_abort_fraction",
         ):
             _finite(name, float(getattr(self, name)))
         if not isinstance(self.interface, Interface):
@@ -167,35 +166,14 @@ class FlightConfig:
             raise ConfigError(f"rate_hz must be in [1, 250], got {self.rate_hz}")
         if self.duration_s <= 0.0:
             raise ConfigError(f"duration_s must be > 0, got {self.duration_s}")
-        if not 0.0 < self.tilt_max_rad < math.radians(80.0):
-            raise ConfigError(f"tilt_max_rad must be in (0, 80°), got {self.tilt_max_rad}")
-        if not 0.0 <= self.thrust_min_norm < self.thrust_max_norm <= 1.0:
+        if not isinstance(self.safety, SafetyLimits):
+            raise ConfigError("safety must be a table of SafetyLimits fields")
+        lo, hi = self.safety.geofence_min_ned_m, self.safety.geofence_max_ned_m
+        floor = self.safety.altitude_floor_m
+        if floor is not None and floor >= 0.8 * self.takeoff_alt_m:
             raise ConfigError(
-                "thrust_min_norm/thrust_max_norm must satisfy 0 <= min < max <= 1, got "
-                f"{self.thrust_min_norm}, {self.thrust_max_norm}"
-            )
-        if self.rate_max_rad_s <= 0.0:
-            raise ConfigError(f"rate_max_rad_s must be > 0, got {self.rate_max_rad_s}")
-        lo, hi = self.geofence_min_ned_m, self.geofence_max_ned_m
-        if len(lo) != 3 or len(hi) != 3:
-            raise ConfigError("geofence_min_ned_m/geofence_max_ned_m must have 3 values each")
-        for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
-            _finite(f"geofence_min_ned_m[{i}]", float(a))
-            _finite(f"geofence_max_ned_m[{i}]", float(b))
-            if not a < b:
-                raise ConfigError(f"geofence_min_ned_m[{i}] must be < geofence_max_ned_m[{i}]")
-        if self.geofence_brake_m_s2 <= 0.0:
-            raise ConfigError("geofence_brake_m_s2 must be > 0")
-        floor = self.altitude_floor_m
-        if floor is not None:
-            if isinstance(floor, bool) or not isinstance(floor, int | float) or not (
-                    math.isfinite(floor) and floor >= 0.0):
-                raise ConfigError(f"altitude_floor_m must be None or a height >= 0 m, got "
-                                  f"{floor!r}")
-            if floor >= 0.8 * self.takeoff_alt_m:
-                raise ConfigError(
-                    f"altitude_floor_m ({floor} m) must be below 0.8 x takeoff_alt_m "
-                    f"({0.8 * self.takeoff_alt_m:.2f} m): OFFBOARD starts from that height")
+                f"safety.altitude_floor_m ({floor} m) must be below 0.8 x takeoff_alt_m "
+                f"({0.8 * self.takeoff_alt_m:.2f} m): OFFBOARD starts from that height")
         if not (math.isfinite(self.floor_breach_margin_m)
                 and 0.0 < self.floor_breach_margin_m <= 1.0):
             raise ConfigError(f"floor_breach_margin_m must be in (0, 1] m, got "
@@ -266,7 +244,15 @@ class FlightConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> FlightConfig:
-        """Return a FlightConfig from a plain (TOML) table; ConfigError names a bad key."""
+        """Return a FlightConfig from a plain (TOML) table; ConfigError names a bad key.
+
+        A safety limit written at the top of the table (where it was once read) is refused with
+        the key it belongs under (``[fly.safety]``), so no limit is silently ignored.
+        """
+        moved = [k for k in d if k in MOVED_TO_SAFETY]
+        if moved:
+            names = ", ".join(f"{k} -> safety.{MOVED_TO_SAFETY[k]}" for k in moved)
+            raise ConfigError(f"fly: safety limits go in the [fly.safety] table: {names}")
         return dataclass_from_dict(cls, d)
 
     @classmethod

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Any
@@ -38,7 +39,7 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
         "phases": [[t if math.isfinite(t) else None, p] for t, p in report.phases],
         "mode_changes": [[t if math.isfinite(t) else None, m]
                          for t, m in flight.status.mode_changes],
-        "config": jsonable(flight.cfg.__dict__),
+        "config": jsonable(dataclasses.asdict(flight.cfg)),
         "rate_hz": flight.cfg.rate_hz,
         "interface": str(flight.cfg.interface),
         "ticks": st.ticks,

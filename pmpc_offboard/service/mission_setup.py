@@ -97,7 +97,7 @@ def build_mission(cfg: FlightConfig, plan: Plan, home: Home,
     box = fence_box(plan.fence, home, required, (lo[0], lo[1]), (hi[0], hi[1]))
     fenced = dataclasses.replace(limits, geofence_min_ned_m=(box[0], box[1], lo[2]),
                                  geofence_max_ned_m=(box[2], box[3], hi[2]))
-    tilt = min(cfg.tilt_max_rad, _mpc_tilt(mpc))
+    tilt = min(limits.tilt_max_rad, _mpc_tilt(mpc))
     plimits = path_limits(mpc.velocity_min_m_s, mpc.velocity_max_m_s, mpc.euler_rate_max_rad_s,
                           tilt)
     ref = PathReference(tuple(points), start, 0.0, plimits)

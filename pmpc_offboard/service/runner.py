@@ -32,7 +32,7 @@ from pmpc_offboard.link.transport import MavlinkLink, open_link
 from pmpc_offboard.metrics import PhaseSchedule
 from pmpc_offboard.mission.path import Home
 from pmpc_offboard.service.console import run_console
-from pmpc_offboard.service.controller_setup import build_pmpc_config, safety_limits
+from pmpc_offboard.service.controller_setup import build_pmpc_config
 from pmpc_offboard.service.flight import Flight, FlightTask
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.flight_figures import tracking_figure
@@ -186,7 +186,7 @@ async def fly(
                     h = vehicle.config.home
                     sim_home = Home(h.lat_deg, h.lon_deg, h.alt_m, (0.0, 0.0, 0.0))
                 plan_, home = await fetch_vehicle_plan(client, cfg, plan, sim_home)
-                mission = build_mission(cfg, plan_, home, safety_limits(cfg),
+                mission = build_mission(cfg, plan_, home, cfg.safety,
                                         build_pmpc_config(cfg, is_simulator=is_sim).mpc)
                 cfg = replace(cfg, duration_s=mission.duration_s)
             flight = Flight(cfg, client, out_dir=out_dir, is_simulator=is_sim,

@@ -59,7 +59,7 @@ class SafetyFlag(IntFlag):
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    """Limits no outgoing setpoint crosses (FlightConfig gives them)."""
+    """Limits no outgoing setpoint crosses: ``FlightConfig.safety``, TOML table ``[fly.safety]``."""
 
     #: [rad] maximum tilt of the thrust axis from vertical.
     tilt_max_rad: float = math.radians(35.0)
@@ -78,8 +78,9 @@ class SafetyLimits:
     #: [-] vertical geofence: thrust factor relative to hover (cap when high, floor when low).
     vertical_thrust_factor: float = 0.25
     #: [m] altitude floor above the NED origin (the take-off ground): near it no setpoint lets
-    #: the vehicle descend (module docstring). None: no floor.
-    altitude_floor_m: float | None = None
+    #: the vehicle descend (module docstring); the MPC plans above it and the ground watch
+    #: stops a flight that breaches it (``FlightConfig``). None: no floor (Python API only).
+    altitude_floor_m: float | None = 0.3
     #: [m/s] the floor stops acting once the vehicle climbs back at least this fast.
     floor_climb_m_s: float = 0.2
 
@@ -107,7 +108,8 @@ class SafetyLimits:
         if not 0.0 < self.vertical_thrust_factor < 1.0:
             raise ConfigError("vertical_thrust_factor must be in (0, 1)")
         floor = self.altitude_floor_m
-        if floor is not None and not (math.isfinite(floor) and 0.0 <= floor <= 100.0):
+        if floor is not None and (isinstance(floor, bool) or not isinstance(floor, int | float)
+                                  or not (math.isfinite(floor) and 0.0 <= floor <= 100.0)):
             raise ConfigError(f"altitude_floor_m must be None or in [0, 100] m, got {floor!r}")
         if not (math.isfinite(self.floor_climb_m_s) and self.floor_climb_m_s >= 0.0):
             raise ConfigError(f"floor_climb_m_s must be finite and >= 0, got "

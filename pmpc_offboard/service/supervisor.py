@@ -513,7 +513,7 @@ class Supervisor:
         if sink > RESUME_MAX_SINK_M_S:
             return f"the vehicle is descending at {sink:.2f} m/s"
         pos = np.asarray(x[POS], dtype=float)
-        floor = self.config.altitude_floor_m
+        floor = self.config.safety.altitude_floor_m
         if floor is not None and -float(pos[2]) < floor:
             return (f"the vehicle is {-float(pos[2]):.2f} m above the take-off ground, below "
                     f"the altitude floor ({floor:.2f} m)")

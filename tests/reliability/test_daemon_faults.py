@@ -80,7 +80,7 @@ async def _telemetry(a: StateAssembler, loop: ControlLoop, until_s: float) -> No
 
 
 def _control_loop(ctrl, sink, recorder=None) -> tuple[ControlLoop, StateAssembler]:
-    limits = SafetyLimits()
+    limits = SafetyLimits(altitude_floor_m=None)
     plan = FlightPlan(Hover((0.0, 0.0, -1.0)), limits)
     plan.hold([0.0, 0.0, -1.0], 0.0)
     a = StateAssembler()

@@ -17,14 +17,13 @@ from pmpc_offboard.service.controller_process import ControllerProcess, Controll
 from pmpc_offboard.service.controller_setup import (
     build_controller,
     build_reference,
-    safety_limits,
 )
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.plan import FlightPlan
 
 
 def _plan(cfg: FlightConfig) -> FlightPlan:
-    plan = FlightPlan(build_reference(cfg), safety_limits(cfg))
+    plan = FlightPlan(build_reference(cfg), cfg.safety)
     plan.hold([0.0, 0.0, -1.0], 0.0)
     return plan
 

@@ -16,10 +16,10 @@ from pmpc_offboard.service.controller_setup import (
     build_controller,
     build_pmpc_config,
     build_reference,
-    safety_limits,
 )
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.plan import FlightPlan
+from pmpc_offboard.service.safety import SafetyLimits
 
 
 def test_cli_flags_override_the_toml_table(tmp_path):
@@ -41,7 +41,7 @@ def test_controller_is_built_in_worker_mode_on_the_flight_plan():
     cfg = FlightConfig(pmpc={"pool_capacity": 300, "mpc": {"horizon": 8}})
     pc = build_pmpc_config(cfg)
     assert pc.mode is TrainingMode.WORKER and pc.pool_capacity == 300 and pc.mpc.horizon == 8
-    plan = FlightPlan(build_reference(cfg), safety_limits(cfg))
+    plan = FlightPlan(build_reference(cfg), cfg.safety)
     plan.hold([0.0, 0.0, -1.0], 0.0)
     pm, nominal = build_controller(cfg, plan)
     try:
@@ -78,8 +78,9 @@ def test_helix_reference_starts_two_metres_north_of_the_take_off_point():
 
 
 def test_plan_segments_and_geofence_clamp():
-    cfg = FlightConfig(geofence_min_ned_m=(-1.0, -1.0, -3.0), geofence_max_ned_m=(1.5, 1.0, 0.5))
-    plan = FlightPlan(build_reference(FlightConfig()), safety_limits(cfg), margin_m=0.2)
+    cfg = FlightConfig(safety=SafetyLimits(geofence_min_ned_m=(-1.0, -1.0, -3.0),
+                                           geofence_max_ned_m=(1.5, 1.0, 0.5)))
+    plan = FlightPlan(build_reference(FlightConfig()), cfg.safety, margin_m=0.2)
     dur = plan.approach(10.0, [0.0, 0.0, -1.0], 0.0, 0.5)
     # the helix start (2, 0, -1) lies outside this fence: the approach ends at the fence margin
     assert dur == pytest.approx(1.3 / 0.5)
@@ -103,7 +104,7 @@ def test_console_rows_and_progress_from_flight_objects():
     from pmpc_offboard.service.state_assembly import StateAssembler
     from pmpc_offboard.service.supervisor import Phase, VehicleStatus
 
-    plan = FlightPlan(build_reference(FlightConfig()), safety_limits(FlightConfig()))
+    plan = FlightPlan(build_reference(FlightConfig()), FlightConfig().safety)
     plan.track(8.0)
     assembler = StateAssembler()
     from pmpc_offboard.service.state_assembly import PositionSample

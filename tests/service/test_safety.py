@@ -27,6 +27,7 @@ LIMITS = SafetyLimits(
     rate_max_rad_s=1.5,
     geofence_min_ned_m=(-5.0, -4.0, -6.0),
     geofence_max_ned_m=(5.0, 4.0, 0.5),
+    altitude_floor_m=None,
 )
 
 wild = st.one_of(

@@ -82,7 +82,7 @@ class LockstepSim:
 
 
 def _loop(assembler, sink, ctrl, rate_hz=50.0, recorder=None, step_in_thread=False):
-    limits = SafetyLimits()
+    limits = SafetyLimits(altitude_floor_m=None)
     plan = FlightPlan(LineTrajectory(), limits)
     plan.hold([0, 0, -1.0], 0.0)
     return ControlLoop(
@@ -250,17 +250,28 @@ async def test_off_mode_sends_nothing_even_if_step_running(tmp_path):
 def test_flight_config_from_dict_and_validation():
     cfg = FlightConfig.from_dict(
         {"rate_hz": 100, "interface": "rates", "trajectory": "helix", "duration_s": 20,
-         "geofence_min_ned_m": [-5, -5, -8], "pmpc": {"pool_capacity": 300}}
+         "safety": {"geofence_min_ned_m": [-5, -5, -8]}, "pmpc": {"pool_capacity": 300}}
     )
     assert cfg.rate_hz == 100.0 and cfg.interface is Interface.RATES
     assert cfg.period_s == 0.01 and cfg.pmpc == {"pool_capacity": 300}
+    # the [fly.safety] table is the SafetyLimits the filter applies; unset limits keep their
+    # defaults (the 0.3 m altitude floor among them)
+    assert cfg.safety == SafetyLimits(geofence_min_ned_m=(-5.0, -5.0, -8.0))
+    assert cfg.safety.altitude_floor_m == 0.3
     for bad, field in [
         ({"rate_hz": 0}, "rate_hz"),
         ({"interface": "torque"}, "interface"),
         ({"interface": "banana"}, "interface"),
-        ({"tilt_max_rad": math.nan}, "tilt_max_rad"),
-        ({"thrust_min_norm": 0.9, "thrust_max_norm": 0.5}, "thrust"),
-        ({"geofence_min_ned_m": [0, 0, 0], "geofence_max_ned_m": [0, 1, 1]}, "geofence"),
+        ({"safety": {"tilt_max_rad": math.nan}}, "safety: tilt_max_rad"),
+        ({"safety": {"thrust_min_norm": 0.9, "thrust_max_norm": 0.5}}, "safety: thrust"),
+        ({"safety": {"geofence_min_ned_m": [0, 0, 0], "geofence_max_ned_m": [0, 1, 1]}},
+         "safety: geofence"),
+        ({"safety": {"altitude_floor_m": 0.9}}, "safety.altitude_floor_m .* below 0.8"),
+        ({"safety": {"nonsense": 1}}, "safety.nonsense"),
+        # a limit at the top of the [fly] table names the key it belongs under
+        ({"tilt_max_rad": 0.4}, r"\[fly.safety\] table: tilt_max_rad -> safety.tilt_max_rad"),
+        ({"geofence_brake_m_s2": 3.0}, "geofence_brake_m_s2 -> safety.brake_m_s2"),
+        ({"altitude_floor_m": 0.5}, "altitude_floor_m -> safety.altitude_floor_m"),
         ({"prestream_s": 0.5}, "prestream_s"),
         ({"track_start_s": -1.0}, "track_start_s"),
         ({"nonsense": 1}, "nonsense"),

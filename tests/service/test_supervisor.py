@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 
 import numpy as np
@@ -12,7 +13,6 @@ from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.plan import FlightPlan
-from pmpc_offboard.service.safety import SafetyLimits
 from pmpc_offboard.service.state_assembly import StateAssembler
 from pmpc_offboard.service.supervisor import Outcome, Phase, Supervisor, VehicleStatus
 from tests.service.fakes import FakeController, FakeVehicle
@@ -50,13 +50,8 @@ def build(is_simulator=True, step_in_thread=False, **over):
     assembler = StateAssembler()
     status = VehicleStatus()
     vehicle = FakeVehicle(assembler, status, speed=SPEED)
-    limits = SafetyLimits(
-        tilt_max_rad=cfg.tilt_max_rad,
-        thrust_min_norm=cfg.thrust_min_norm,
-        thrust_max_norm=cfg.thrust_max_norm,
-        geofence_min_ned_m=cfg.geofence_min_ned_m,
-        geofence_max_ned_m=cfg.geofence_max_ned_m,
-    )
+    # the flight's limits without the altitude floor (these flights start on the ground)
+    limits = dataclasses.replace(cfg.safety, altitude_floor_m=None)
     plan = FlightPlan(LineTrajectory(), limits)
     ctrl = FakeController(plan)
     loop = ControlLoop(
