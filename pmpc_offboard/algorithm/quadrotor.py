@@ -64,7 +64,7 @@ DEFAULT_DT_S: Final = 0.02
 class DiscreteModel(Protocol):
     """A model one control period ``dt_s`` ahead: S_{k+1} = F(S_k, U_k) (paper eq. 3, 5, 19).
 
-    Implemented by the nominal models here and by ``artificial_system.LearnedModel``. Batched:
+    Implemented by the nominal models here and by ``learned_model.LearnedModel``. Batched:
     ``x`` is (B, 12) in the ``layout.py`` order, ``u`` is (B, 4) in the interface's input order.
     """
 

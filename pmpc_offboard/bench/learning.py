@@ -26,9 +26,10 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
 from pmpc_offboard.algorithm.layout import ANGLE_INDICES, POS, Interface
+from pmpc_offboard.algorithm.learner_config import LearnerConfig
 from pmpc_offboard.algorithm.predictive_control import LinearTimeVaryingMPC, MPCConfig, MPCStatus
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name

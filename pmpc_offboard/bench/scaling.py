@@ -27,9 +27,10 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
 from pmpc_offboard.algorithm.layout import NU, NX, Interface
+from pmpc_offboard.algorithm.learner_config import LearnerConfig
 from pmpc_offboard.algorithm.predictive_control import MPCConfig, benchmark_closed_loop
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, input_bounds, nominal_model
 from pmpc_offboard.errors import ConfigError

@@ -58,7 +58,7 @@ def register(sub: Any) -> None:
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     """Add the ``fly`` options to an argparse parser (the CLI subcommand and ``-m service``)."""
-    from pmpc_offboard.algorithm.artificial_system import LEARNER_PRESETS
+    from pmpc_offboard.algorithm.learner_config import LEARNER_PRESETS
     from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS
 
     p.add_argument("--connect", metavar="URI",
@@ -154,7 +154,7 @@ def fly_from_args(args: argparse.Namespace) -> Any:
     """Fly what parsed ``fly`` arguments describe (SIGINT/SIGTERM land); return the summary."""
     import asyncio
 
-    from pmpc_offboard.algorithm.artificial_system import LearnerConfig
+    from pmpc_offboard.algorithm.learner_config import LearnerConfig
     from pmpc_offboard.service.controller_setup import build_pmpc_config
     from pmpc_offboard.service.runner import fly
 

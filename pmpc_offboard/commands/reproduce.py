@@ -21,7 +21,7 @@ config."""
 
 def register(sub: Any) -> None:
     """Add the ``reproduce`` subcommand."""
-    from pmpc_offboard.algorithm.artificial_system import LEARNER_PRESETS
+    from pmpc_offboard.algorithm.learner_config import LEARNER_PRESETS
     from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS
     from pmpc_offboard.experiment.reproduce import CONTROLLERS
 

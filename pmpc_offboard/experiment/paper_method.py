@@ -29,7 +29,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from pmpc_offboard.algorithm.artificial_system import FitReport, LearnerConfig
+from pmpc_offboard.algorithm.learner_config import FitReport, LearnerConfig
 from pmpc_offboard.algorithm.parallel_mpc import (
     ABLATIONS,
     GateReport,

@@ -34,8 +34,9 @@ from typing import Any
 import numpy as np
 
 from pmpc_offboard.algorithm import layout
-from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
 from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.algorithm.learner_config import LearnerConfig
 from pmpc_offboard.algorithm.parallel_mpc import (
     ModelSelection,
     ModelSource,

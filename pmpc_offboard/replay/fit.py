@@ -29,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
 from pmpc_offboard.algorithm.experience_pool import ExperiencePool, PoolSnapshot
 from pmpc_offboard.algorithm.layout import NU, NX, POS, Interface
+from pmpc_offboard.algorithm.learner_config import LearnerConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.checkpoint import write_checkpoint
 from pmpc_offboard.errors import ConfigError, LogFormatError

@@ -8,14 +8,14 @@ from typing import Any
 
 import numpy as np
 
-from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
+from pmpc_offboard.algorithm.learner_config import LearnerConfig
 from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig, TrainingMode
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.config import dataclass_from_dict
 from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.service.flight_config import FlightConfig
-from pmpc_offboard.service.safety import SafetyLimits
 
 log = logging.getLogger(__name__)
 
@@ -26,26 +26,12 @@ log = logging.getLogger(__name__)
 LOCKSTEP_ADOPT_AFTER_TICKS = 2
 
 
-def safety_limits(cfg: FlightConfig) -> SafetyLimits:
-    """Return the safety filter's limits from a FlightConfig."""
-    return SafetyLimits(
-        tilt_max_rad=cfg.tilt_max_rad,
-        thrust_min_norm=cfg.thrust_min_norm,
-        thrust_max_norm=cfg.thrust_max_norm,
-        rate_max_rad_s=cfg.rate_max_rad_s,
-        geofence_min_ned_m=cfg.geofence_min_ned_m,
-        geofence_max_ned_m=cfg.geofence_max_ned_m,
-        brake_m_s2=cfg.geofence_brake_m_s2,
-        altitude_floor_m=cfg.altitude_floor_m,
-    )
-
-
 def check_reference_above_floor(cfg: FlightConfig, reference: Reference) -> None:
     """Raise ConfigError if the reference goes below the altitude floor within the flight.
 
     Sampled every 50 ms over the tracking duration; heights above the NED origin (z up).
     """
-    floor = cfg.altitude_floor_m
+    floor = cfg.safety.altitude_floor_m
     if floor is None:
         return
     t = np.arange(0.0, cfg.duration_s + 1e-9, 0.05)
@@ -53,8 +39,8 @@ def check_reference_above_floor(cfg: FlightConfig, reference: Reference) -> None
     if lowest < floor:
         raise ConfigError(
             f"trajectory {cfg.trajectory!r} goes down to {lowest:.2f} m above the take-off "
-            f"ground, below altitude_floor_m ({floor} m): raise the trajectory "
-            "(trajectory_params) or lower altitude_floor_m")
+            f"ground, below safety.altitude_floor_m ({floor} m): raise the trajectory "
+            "(trajectory_params) or lower safety.altitude_floor_m")
 
 
 def build_reference(cfg: FlightConfig) -> Reference:
@@ -77,10 +63,11 @@ def build_pmpc_config(cfg: FlightConfig, *, is_simulator: bool = True) -> PMPCCo
     table = dict(cfg.pmpc)
     table.pop("learner", None)
     if "altitude_floor_m" in dict(table.get("mpc", {})):
-        raise ConfigError("pmpc.mpc.altitude_floor_m: set the flight's altitude_floor_m instead "
+        raise ConfigError("pmpc.mpc.altitude_floor_m: set the flight's safety.altitude_floor_m "
                           "(the MPC, the safety filter and the ground watch share it)")
     base = dataclass_from_dict(PMPCConfig, table, "pmpc") if table else PMPCConfig()
-    mpc = replace(base.mpc, interface=cfg.interface, altitude_floor_m=cfg.altitude_floor_m)
+    mpc = replace(base.mpc, interface=cfg.interface,
+                  altitude_floor_m=cfg.safety.altitude_floor_m)
     out = replace(base, mpc=mpc, mode=TrainingMode.WORKER)
     lockstep = is_simulator and cfg.sim_time_mode == "lockstep"
     if not lockstep and out.adopt_after_ticks > 0:

@@ -10,9 +10,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pmpc_offboard.algorithm.artificial_system import (
-    ArtificialSystem,
-    LearnerConfig,
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
+from pmpc_offboard.algorithm.experience_pool import ExperiencePool, PoolSnapshot
+from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.algorithm.learner_config import LearnerConfig
+from pmpc_offboard.algorithm.learning_law import (
     learning_rate_bound,
     lyapunov_function,
     paper_update,
@@ -20,8 +22,6 @@ from pmpc_offboard.algorithm.artificial_system import (
     sigmoid_feature_bound,
     stop_test_value,
 )
-from pmpc_offboard.algorithm.experience_pool import ExperiencePool, PoolSnapshot
-from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.errors import ConfigError, InputError, PmpcError
 
 G = 9.81

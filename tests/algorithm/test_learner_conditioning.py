@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
 from pmpc_offboard.algorithm.learner_conditioning import conditioning
+from pmpc_offboard.algorithm.learner_config import LearnerConfig
 
 
 def test_condition_number_optimum_and_hold_on_known_features():

@@ -5,9 +5,10 @@ import threading
 import numpy as np
 import pytest
 
-from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
 from pmpc_offboard.algorithm.layout import NX, YAW, Interface
+from pmpc_offboard.algorithm.learner_config import LearnerConfig
 from pmpc_offboard.algorithm.parallel_mpc import (
     GateConfig,
     ModelSelection,

@@ -12,8 +12,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
 from pmpc_offboard.algorithm.layout import NX
+from pmpc_offboard.algorithm.learner_config import LearnerConfig
 from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig
 from pmpc_offboard.algorithm.predictive_control import (
     RTI_TOLERANCE,

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from pmpc_offboard.algorithm.artificial_system import FitReport, LearnerConfig
 from pmpc_offboard.algorithm.learner_conditioning import Conditioning
+from pmpc_offboard.algorithm.learner_config import FitReport, LearnerConfig
 from pmpc_offboard.algorithm.parallel_mpc import (
     ABLATIONS,
     GateReport,

@@ -49,7 +49,7 @@ def test_the_built_in_simulator_has_px4_like_estimator_noise_unless_turned_off(t
 
 
 def test_learner_and_ablate_flags_and_toml_reach_the_parallel_mpc(tmp_path, capsys):
-    from pmpc_offboard.algorithm.artificial_system import LearnerConfig
+    from pmpc_offboard.algorithm.learner_config import LearnerConfig
     from pmpc_offboard.commands.fly import build_service_parser as build_arg_parser
     from pmpc_offboard.commands.fly import config_from_args
     from pmpc_offboard.service.controller_setup import build_pmpc_config
