@@ -1,9 +1,9 @@
 """The pure cores import no I/O: no asyncio, sockets, threads, clocks, processes, files or MAVLink.
 
-Every module of the simulator's core (``sim_bridge/core``, found by walking the package, so a new
-module is checked without editing this file) and of ``pmpc_offboard/algorithm``. The algorithm's
-list does not yet forbid ``threading`` and ``time``: its learner worker thread and solve timing
-still live there.
+Every module of the simulator's core (``sim_bridge/core``) and of ``pmpc_offboard/algorithm``,
+found by walking the packages, so a new module is checked without editing this file. The
+algorithm has named exemptions (``ALGORITHM_EXEMPT``), each one still needed, so a stale one
+fails too.
 """
 
 import ast
@@ -12,13 +12,24 @@ import pathlib
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-ALGORITHM = sorted((ROOT / "pmpc_offboard" / "algorithm").glob("*.py"))
+ALGORITHM = sorted((ROOT / "pmpc_offboard" / "algorithm").rglob("*.py"))
 SIM_CORE = sorted((ROOT / "sim_bridge" / "core").rglob("*.py"))
 
 #: Imports that do I/O, wait, read a clock or speak MAVLink.
 _IO = {"asyncio", "socket", "selectors", "subprocess", "multiprocessing", "pymavlink", "mavsdk",
        "pmpc_offboard.link", "pmpc_offboard.service", "sim_bridge.mavlink"}
-ALGORITHM_FORBIDDEN = _IO
+#: threads, clocks and files on top of ``_IO`` (the algorithm is steppable: its caller owns time;
+#: ``io`` stays allowed for in-memory text, ``io.open`` is caught as opening a file)
+ALGORITHM_FORBIDDEN = _IO | {"threading", "concurrent", "time", "os", "pathlib", "shutil",
+                             "tempfile"}
+#: (module, import) the algorithm may still make, with why; nothing else
+ALGORITHM_EXEMPT = {
+    # the learner's worker thread (``mode='worker'``) lives beside the parallel MPC for now
+    ("parallel_mpc.py", "threading"),
+    # the default clock of the MPC's solve timing (``time_fn=time.perf_counter``), until the
+    # solver's module takes its clock from the caller like everything else here
+    ("predictive_control.py", "time"),
+}
 SIM_CORE_FORBIDDEN = _IO | {
     "threading", "concurrent", "time", "os", "io", "pathlib", "shutil", "tempfile",
     # the core is the bottom layer: nothing above it
@@ -86,11 +97,31 @@ def test_simulator_core_module_does_no_io(path: pathlib.Path) -> None:
     assert not others, f"{path.name} imports {others}, not on the core's list"
 
 
-@pytest.mark.parametrize("path", ALGORITHM, ids=lambda p: p.name)
+def _algorithm_name(path: pathlib.Path) -> str:
+    return path.relative_to(ROOT / "pmpc_offboard" / "algorithm").as_posix()
+
+
+def test_the_algorithm_is_found() -> None:
+    names = {_algorithm_name(p) for p in ALGORITHM}
+    assert {"artificial_system.py", "parallel_mpc.py", "learning_law.py", "quadrotor.py"} <= names
+
+
+@pytest.mark.parametrize("path", ALGORITHM, ids=_algorithm_name)
 def test_algorithm_module_does_no_io(path: pathlib.Path) -> None:
-    bad = _forbidden(path, ALGORITHM_FORBIDDEN)
-    assert not bad, f"{path.name} imports {bad}"
-    assert not _opens_files(path), f"{path.name} opens files"
+    name = _algorithm_name(path)
+    bad = {n for n in _forbidden(path, ALGORITHM_FORBIDDEN)
+           if (name, n.split(".")[0]) not in ALGORITHM_EXEMPT}
+    assert not bad, f"{name} imports {bad}"
+    assert not _opens_files(path), f"{name} opens files"
+
+
+def test_every_algorithm_exemption_is_still_needed() -> None:
+    # an exemption whose import is gone must be deleted (it would let the import come back)
+    by_name = {_algorithm_name(p): p for p in ALGORITHM}
+    for name, module in sorted(ALGORITHM_EXEMPT):
+        assert name in by_name, f"exempt {name} does not exist"
+        used = {n.split(".")[0] for n in _forbidden(by_name[name], ALGORITHM_FORBIDDEN)}
+        assert module in used, f"{name} no longer imports {module}: delete its exemption"
 
 
 def test_algorithm_never_imports_the_simulator() -> None:
@@ -109,8 +140,9 @@ def test_the_checks_catch_what_they_forbid(tmp_path: pathlib.Path) -> None:
     }
     for name, src in cases.items():
         (tmp_path / name).write_text(src, encoding="utf-8")
-    # THEN each is caught by the simulator core's checks
+    # THEN each is caught by the simulator core's checks and the algorithm's
     for name in ("clock.py", "thread.py", "edge.py"):
         assert _forbidden(tmp_path / name, SIM_CORE_FORBIDDEN), name
+        assert _forbidden(tmp_path / name, ALGORITHM_FORBIDDEN), name
     for name in ("files.py", "opens.py"):
         assert _opens_files(tmp_path / name), name
