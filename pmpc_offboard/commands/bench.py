@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from pmpc_offboard.commands.console_progress import progress_bars
 from pmpc_offboard.commands.exit_codes import EXIT_FAILURE, EXIT_OK
 
 HELP = """\
@@ -35,23 +36,13 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the suite with a rich progress bar; return 0, or 1 if an item failed."""
     from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from pmpc_offboard.bench.suite import parse_only, run_suite
 
     only = parse_only(args.only)
     console = Console(stderr=True)
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
-                  TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
-                  console=console, transient=False) as prog:
-        tasks: dict[str, Any] = {}
-
-        def progress(label: str, frac: float) -> None:
-            key = label.split(" ", 1)[0]
-            if key not in tasks:
-                tasks[key] = prog.add_task(label, total=1.0)
-            prog.update(tasks[key], completed=min(max(frac, 0.0), 1.0), description=label)
-
+    # one bar per item: its labels start with the item's name
+    with progress_bars(console, key=lambda label: label.split(" ", 1)[0]) as progress:
         result = run_suite(args.out, quick=args.quick, only=only, progress=progress)
     console.print(f"wrote {args.out / 'bench.json'} and {args.out / 'bench.md'} "
                   f"({result['wall_time_s']['total']:.1f} s)")

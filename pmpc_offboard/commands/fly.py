@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from pmpc_offboard.commands.console_progress import names_from_arg
 from pmpc_offboard.commands.exit_codes import EXIT_CODES_HELP, exit_code_of_outcome, run_command
 
 FLY_HELP = """\
@@ -120,9 +121,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         pmpc["learner"] = ({**learner, "preset": args.learner} if isinstance(learner, dict)
                            else args.learner)
     if getattr(args, "ablate", None) is not None:
-        text = str(args.ablate).strip()
-        pmpc["ablate"] = ([] if text.lower() in ("", "none")
-                          else [n.strip() for n in text.split(",") if n.strip()])
+        pmpc["ablate"] = list(names_from_arg(str(args.ablate)))
     return base.with_given(
         pmpc=pmpc if pmpc != base.pmpc else None,
         trajectory=args.trajectory,

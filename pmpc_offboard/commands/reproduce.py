@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.commands.console_progress import names_from_arg, progress_bars
 
 HELP = """\
 Reproduce the experiment of Qi et al. 2023, Sec. 4, in process (no MAVLink): the simulator's plant
@@ -136,35 +137,16 @@ def param_from_arg(text: str) -> tuple[str, Any]:
     return key.strip(), parsed
 
 
-def names_from_arg(text: str) -> tuple[str, ...]:
-    """Return the names of a comma-separated list ('none' or '' for none)."""
-    if text.strip().lower() in ("", "none"):
-        return ()
-    return tuple(n.strip() for n in text.split(",") if n.strip())
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the experiment with a rich progress bar; return 0."""
     from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from pmpc_offboard.experiment.reproduce import run_experiment
 
     cfg = config_from_args(args)
     console = Console(stderr=True)
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
-                  TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
-                  console=console, transient=False) as prog:
-        tasks: dict[str, Any] = {}
-
-        def progress(name: str, frac: float) -> None:
-            if name not in tasks:
-                tasks[name] = prog.add_task(name, total=1.0)
-            prog.update(tasks[name], completed=frac)
-
+    with progress_bars(console, complete_at_end=True) as progress:
         summary = run_experiment(cfg, args.out, progress)
-        for t in tasks.values():
-            prog.update(t, completed=1.0)
     console.print((args.out / "results.md").read_text())
     n_fig = len(summary["figures"])
     console.print(f"wrote {args.out}/summary.json, results.md and {n_fig} figures")
