@@ -124,3 +124,21 @@ def test_console_rows_and_progress_from_flight_objects():
     assert rows["phase"] == "track" and rows["mode"].startswith("OFFBOARD")
     assert "learned v7" in rows["model"] and "4.00 ms" in rows["solve time"]
     assert track_progress(flight) == pytest.approx(10.0 / 40.0)
+
+
+def test_the_console_knows_no_flight_class_and_the_runner_no_arguments():
+    # the console reads a FlightView protocol; the runner neither parses nor draws
+    import ast
+    from pathlib import Path
+
+    import pmpc_offboard.service as service
+
+    def imports(name: str) -> set[str]:
+        tree = ast.parse((Path(service.__file__).parent / name).read_text())
+        return {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module} | {
+            a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+
+    assert not {"pmpc_offboard.service.runner", "pmpc_offboard.service.flight"} & imports(
+        "console.py")
+    assert not {"argparse", "matplotlib"} & imports("runner.py")
+    assert "argparse" not in imports("flight.py") | imports("flight_summary.py")
