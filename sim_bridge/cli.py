@@ -22,7 +22,7 @@ from typing import Any
 
 from pmpc_offboard.errors import ConfigError, LinkError
 from pmpc_offboard.link.signing import SigningConfig, SigningMode, load_key
-from sim_bridge.core.physics import PLANTS, Effects
+from sim_bridge.core.airframe import PLANTS, Effects
 from sim_bridge.core.simulation import SENSOR_NOISE_PRESETS
 from sim_bridge.mavlink.impairments import ImpairmentConfig
 from sim_bridge.mavlink.telemetry import HomeConfig

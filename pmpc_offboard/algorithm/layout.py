@@ -1,7 +1,7 @@
 """One source of truth for the index of every component of the state and input vectors.
 
 The state is the paper's 12-vector S of eq. (1), expressed in the NED world frame with ZYX Euler
-angles of the FRD body frame (the paper writes it z-up; ``sim_bridge.core.physics`` documents
+angles of the FRD body frame (the paper writes it z-up; ``sim_bridge.core.paper_frame`` documents
 the map):
 
     S = [x_n, y_e, z_d, vx_n, vy_e, vz_d, roll, pitch, yaw, roll_rate, pitch_rate, yaw_rate]

@@ -207,7 +207,7 @@ class Helix(_Trajectory):
     """The paper's target trajectory, eq. (27), in NED with a configurable start altitude.
 
     Eq. (27) is written in the paper's z-up frame (x = 2 cos 0.05πt, y = 2 sin 0.05πt,
-    z = 0.2 t); the frame map to NED (``sim_bridge.core.physics.paper_to_ned_state``: x = x_p,
+    z = 0.2 t); the frame map to NED (``sim_bridge.core.paper_frame.paper_to_ned_state``: x = x_p,
     y = −y_p, z = −z_p) gives x_n = c_n + r cos(ωt + φ₀), y_e = c_e − r sin(ωt + φ₀),
     z_d = z₀ − c·t: a circle of radius r = 2 m at ω = 0.05π rad/s (one turn in 40 s),
     counter-clockwise seen from above (north, then west), climbing at c = 0.2 m/s (z_d

@@ -27,7 +27,7 @@ from pmpc_offboard.algorithm.quadrotor import QuadrotorParams
 from pmpc_offboard.algorithm.references import Reference, ReferenceSample
 from pmpc_offboard.errors import InputError, PmpcError
 from pmpc_offboard.experiment.report import RunRecord
-from sim_bridge.core import physics
+from sim_bridge.core import airframe, rotor_maps
 from sim_bridge.core.autopilot.modes import FlightMode
 from sim_bridge.core.simulation import Simulation
 
@@ -139,11 +139,11 @@ def start_in_offboard(
     stream before it accepts OFFBOARD, PX4_MAVLINK.md); the scenario's clock starts when
     OFFBOARD engages, which is experiment time t = 0 (``experiment_time_s``).
     """
-    x0 = np.zeros(physics.PLANT_NX)
+    x0 = np.zeros(airframe.PLANT_NX)
     x0[layout.POS] = start_ned_m
-    x0[12:] = physics.hover_omega_rad_s(sim.airframe, sim.scenario.params_at(0.0))
+    x0[12:] = rotor_maps.hover_omega_rad_s(sim.airframe, sim.scenario.params_at(0.0))
     sim.reset(x0, in_air=True, scenario_start_s=pre_roll_s)
-    hover = physics.hover_thrust_norm(sim.airframe, sim.scenario.params_at(0.0))
+    hover = rotor_maps.hover_thrust_norm(sim.airframe, sim.scenario.params_at(0.0))
     q = frames.quat_from_euler(0.0, 0.0, 0.0)
     period = 0.02
     while sim.t_s < pre_roll_s - 1e-9:

@@ -23,7 +23,7 @@ Weights (the cost (20)–(21)):
   like the others (eq. (21) has no terminal cost). The input term stays on (u − u_trim)/σ (a
   penalty on U itself would penalise the thrust that holds the vehicle up).
 
-Plant (the simulator's physics, ``sim_bridge.core.physics.Effects``):
+Plant (the simulator's physics, ``sim_bridge.core.airframe.Effects``):
 
 - ``full``: eq. (1) plus what it leaves out (motor lag, body drag, blade flapping, hub force,
   the exact rigid-body and gyroscopic terms) — ``Effects.all()``;
@@ -38,8 +38,8 @@ from typing import Final
 
 from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.errors import ConfigError
+from sim_bridge.core.airframe import PLANTS, Effects
 from sim_bridge.core.autopilot.params import AutopilotParams
-from sim_bridge.core.physics import PLANTS, Effects
 
 LIMITS: Final = ("paper", "airframe")
 WEIGHTS: Final = ("product", "paper")

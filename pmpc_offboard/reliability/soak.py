@@ -196,7 +196,7 @@ def hold_setpoint(pos_ned_m: Any, vel_ned_m_s: Any, hover_thrust: float) -> tupl
 
 async def run_soak(config: SoakConfig | None = None) -> SoakReport:
     """Fly the pair, fuzz both ends, and return the :class:`SoakReport` (module docstring)."""
-    from sim_bridge.core import physics
+    from sim_bridge.core import airframe, rotor_maps
     from sim_bridge.core.simulation import Simulation
     from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 
@@ -213,11 +213,11 @@ async def run_soak(config: SoakConfig | None = None) -> SoakReport:
     assert link.local_address is not None
     ctl_port = int(link.local_address[1])
     sim = Simulation(seed=cfg.seed)
-    x0 = np.zeros(physics.PLANT_NX)
+    x0 = np.zeros(airframe.PLANT_NX)
     x0[0:3] = HOLD_NED_M
-    x0[12:] = physics.hover_omega_rad_s(sim.airframe)
+    x0[12:] = rotor_maps.hover_omega_rad_s(sim.airframe)
     sim.reset(x0, in_air=True)
-    hover = physics.hover_thrust_norm(sim.airframe)
+    hover = rotor_maps.hover_thrust_norm(sim.airframe)
     lc = LinkConfig(f"udpout://127.0.0.1:{ctl_port}", "offboard", "onboard",
                     signing=SigningConfig(SOAK_KEY) if cfg.signed else None)
     client = Px4Client(link)

@@ -45,11 +45,10 @@ leaves out and Sec. 2.3 names:
 Ω_R sign: here Ω_R = Σ s_i ω_i is the FRD-z component of the summed rotor angular velocity
 (s = −1 for CCW rotors 1, 2; +1 for CW rotors 3, 4). The paper's Ω_R (z up) is its negative.
 
-The one z-up -> NED map (``paper_to_ned_state`` / ``paper_to_frd_inputs``): the paper's world and
-body frames (z up, body FLU) are turned 180° about x into NED / FRD: x = x_p, y = −y_p, z = −z_p,
-φ = φ_p, θ = −θ_p, ψ = −ψ_p, and U1 = U1_p, U2 = U2_p, U3 = −U3_p, U4 = −U4_p, Ω_R = −Ω_R,p.
-Eq. (1) keeps its form under this map (the tests check it literally). The paper's nomenclature
-table swaps the words roll and pitch; we follow its equations: φ about x, θ about y, ψ about z.
+The paper's z-up frames map to NED/FRD in ``paper_frame`` (the one place); the input maps
+(rotor commands, speeds, torque inputs, hover) are ``rotor_maps``; the vehicle's description is
+``airframe``. The paper's nomenclature table swaps the words roll and pitch; we follow its
+equations: φ about x, θ about y, ψ about z.
 
 Integration: fixed-step classical RK4 (default 1 kHz). The derivative is written with ``math`` on
 Python floats for speed; numpy arrays are the public face. Pure: no I/O, no clock.
@@ -59,304 +58,34 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field
 from typing import Any, Final
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.layout import NX
-from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError, InputError
+from sim_bridge.core.airframe import (
+    NO_DISTURBANCE,
+    PLANT_NX,
+    Airframe,
+    Disturbance,
+    Effects,
+    TrueParams,
+    Vec3,
+    Vec4,
+    as_vec,
+    omega_max_eff,
+)
 
 FloatArray = NDArray[np.float64]
-Vec3 = tuple[float, float, float]
-Vec4 = tuple[float, float, float, float]
-
-#: Length of the plant state: S (12) + rotor speeds ω_1..ω_4.
-PLANT_NX: Final = NX + 4
-#: Slice of the rotor speeds [rad/s] in the plant state.
-OMEGA: Final = slice(NX, NX + 4)
-N_ROTORS: Final = 4
-#: Sign of each rotor's spin along FRD z (PX4 quad-X: 1, 2 CCW -> −1; 3, 4 CW -> +1).
-ROTOR_SPIN_FRD_Z: Final = (-1.0, -1.0, 1.0, 1.0)
-#: Unit rotor positions in FRD (multiplied by L/√2): 1 FR, 2 RL, 3 FL, 4 RR.
-_ROTOR_XY_UNIT: Final = ((1.0, 1.0), (-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0))
-
-#: Paper-frame (z up, FLU) <-> NED/FRD sign map of S (it is its own inverse).
-_STATE_SIGN_PAPER: Final = np.array([1.0, -1.0, -1.0] * 4)
-_INPUT_SIGN_PAPER: Final = np.array([1.0, 1.0, -1.0, -1.0])
 
 # Divergence guards: a state beyond these is a blown-up simulation, never a flight.
 _MAX_SPEED_M_S: Final = 1.0e3
 _MAX_RATE_RAD_S: Final = 1.0e3
 _MAX_POS_M: Final = 1.0e6
 _MIN_COS_PITCH: Final = 1.0e-4
-_ZERO9: Final = (0.0,) * 9
-
-
-def _check_finite(name: str, values: Sequence[float], exc: type[Exception] = InputError) -> None:
-    for i, v in enumerate(values):
-        if not math.isfinite(v):
-            raise exc(f"{name}[{i}] = {v!r} is not finite")
-
-
-def _vec(
-    name: str, value: ArrayLike, n: int, exc: type[Exception] = InputError
-) -> tuple[float, ...]:
-    if type(value) is tuple and len(value) == n and all(type(v) is float for v in value):
-        _check_finite(name, value, exc)  # fast path: the common case in a 1 kHz loop
-        return value
-    try:
-        arr = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as err:
-        raise exc(f"{name} must be {n} numbers, got {value!r}") from err
-    if arr.size != n:
-        raise exc(f"{name} must have {n} elements, got {arr.size}")
-    out = tuple(float(v) for v in arr)
-    _check_finite(name, out, exc)
-    return out
-
-
-@dataclass(frozen=True)
-class Airframe:
-    """Fixed vehicle description; defaults are the paper's (Sec. 4) plus documented extras."""
-
-    #: [kg] nominal mass m (Sec. 4).
-    mass_kg: float = 6.98e-2
-    #: [kg m²] principal moments (I_x, I_y, I_z) about FRD axes (Sec. 4).
-    inertia_kg_m2: Vec3 = (3.4e-3, 3.4e-3, 3.4e-3)
-    #: [m] rotor-to-centre distance L (Sec. 4).
-    arm_length_m: float = 0.117
-    #: [kg m²] rotor (propeller + motor bell) inertia J_R (Sec. 4).
-    rotor_inertia_kg_m2: float = 1.302e-6
-    #: [m/s²] gravity g (Sec. 4).
-    gravity_m_s2: float = GRAVITY_M_S2
-    #: [rad/s] rotor-speed limits (Sec. 4: [110, 860]).
-    omega_min_rad_s: float = 110.0
-    omega_max_rad_s: float = 860.0
-    #: [rad/s] design hover speed at the nominal mass; fixes k_f (see ``k_thrust``).
-    hover_omega_design_rad_s: float = 500.0
-    #: [m] κ = k_m / k_f, rotor drag torque per newton of thrust.
-    torque_thrust_ratio_m: float = 0.016
-    #: [s] first-order motor time constant τ_m.
-    motor_time_constant_s: float = 0.02
-    # Extra-effect coefficients (small, as on a ~70 g airframe): at 1 m/s air speed and hover
-    # rotor speeds, body drag ≈ 0.016 N, blade flapping ≈ 0.008 N and hub force ≈ 0.004 N, i.e.
-    # together ≈ 4 % of the weight.
-    #: [N/(m/s)] linear body drag per FRD axis.
-    drag_linear_n_s_m: Vec3 = (0.010, 0.010, 0.015)
-    #: [N/(m/s)²] quadratic body drag per FRD axis (½ ρ C_d A).
-    drag_quadratic_n_s2_m2: Vec3 = (0.006, 0.006, 0.018)
-    #: [N/((m/s)(rad/s))] blade-flapping (rotor drag) coefficient k_flap, times Σω_i.
-    flapping_coeff: float = 4.0e-6
-    #: [N/((m/s)(rad/s))] hub (H-) force coefficient k_hub per rotor, times ω_i.
-    hub_coeff: float = 2.0e-6
-    #: [m] height of the rotor plane above the centre of mass (lever of in-plane rotor forces).
-    rotor_height_m: float = 0.02
-    #: [m] NED down coordinate of the ground plane.
-    ground_z_ned_m: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("inertia_kg_m2", "drag_linear_n_s_m", "drag_quadratic_n_s2_m2"):
-            object.__setattr__(self, name, _vec(name, getattr(self, name), 3, ConfigError))
-        positive = (
-            "mass_kg", "arm_length_m", "gravity_m_s2", "omega_min_rad_s", "omega_max_rad_s",
-            "hover_omega_design_rad_s", "torque_thrust_ratio_m", "motor_time_constant_s",
-        )
-        for name in positive:
-            v = float(getattr(self, name))
-            if not (math.isfinite(v) and v > 0.0):
-                raise ConfigError(f"Airframe.{name} must be finite and > 0, got {v!r}")
-            object.__setattr__(self, name, v)
-        nonneg = ("rotor_inertia_kg_m2", "flapping_coeff", "hub_coeff", "rotor_height_m")
-        for name in nonneg:
-            v = float(getattr(self, name))
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ConfigError(f"Airframe.{name} must be finite and >= 0, got {v!r}")
-            object.__setattr__(self, name, v)
-        if not math.isfinite(self.ground_z_ned_m):
-            raise ConfigError(
-                f"Airframe.ground_z_ned_m must be finite, got {self.ground_z_ned_m!r}"
-            )
-        if any(v <= 0.0 for v in self.inertia_kg_m2):
-            raise ConfigError(f"Airframe.inertia_kg_m2 must be > 0, got {self.inertia_kg_m2}")
-        if any(v < 0.0 for v in self.drag_linear_n_s_m + self.drag_quadratic_n_s2_m2):
-            raise ConfigError("Airframe drag coefficients must be >= 0")
-        if not self.omega_min_rad_s < self.hover_omega_design_rad_s < self.omega_max_rad_s:
-            raise ConfigError(
-                "Airframe.hover_omega_design_rad_s must lie inside (omega_min_rad_s, "
-                f"omega_max_rad_s), got {self.hover_omega_design_rad_s}"
-            )
-
-    @property
-    def k_thrust(self) -> float:
-        """Return k_f [N/(rad/s)²] = m g / (4 ω_hover²): hover at the design speed."""
-        return self.mass_kg * self.gravity_m_s2 / (4.0 * self.hover_omega_design_rad_s**2)
-
-    @property
-    def k_torque(self) -> float:
-        """Return k_m [N m/(rad/s)²] = κ k_f, the rotor drag-torque coefficient."""
-        return self.torque_thrust_ratio_m * self.k_thrust
-
-    @property
-    def thrust_min_n(self) -> float:
-        """Return the collective thrust [N] of four rotors at ω_min."""
-        return 4.0 * self.k_thrust * self.omega_min_rad_s**2
-
-    @property
-    def thrust_max_n(self) -> float:
-        """Return the collective thrust [N] of four rotors at ω_max (full battery)."""
-        return 4.0 * self.k_thrust * self.omega_max_rad_s**2
-
-    @property
-    def thrust_to_weight(self) -> float:
-        """Return the maximum thrust-to-weight ratio at the nominal mass (≈ 2.96)."""
-        return self.thrust_max_n / (self.mass_kg * self.gravity_m_s2)
-
-    @property
-    def rotor_positions_frd_m(self) -> FloatArray:
-        """Return the (4, 3) rotor hub positions [m] in FRD, PX4 order, rotor plane included."""
-        d = self.arm_length_m / math.sqrt(2.0)
-        return np.array([[d * ux, d * uy, -self.rotor_height_m] for ux, uy in _ROTOR_XY_UNIT])
-
-
-#: Names of ``Effects.named``: the full plant and the paper's eq. (1).
-PLANTS: Final = ("full", "paper")
-
-
-@dataclass(frozen=True)
-class Effects:
-    """Which effects beyond eq. (1) the plant simulates (see the module docstring)."""
-
-    rotor_dynamics: bool = True
-    aero_drag: bool = True
-    blade_flapping: bool = True
-    hub_force: bool = True
-    #: eq. (1)'s own J_R·Ω_R coupling: on in ``none()`` too, because eq. (1) contains it.
-    rotor_gyroscopic: bool = True
-    full_rigid_body: bool = True
-    ground_contact: bool = True
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            if not isinstance(getattr(self, f.name), bool):
-                raise ConfigError(f"Effects.{f.name} must be a bool, got {getattr(self, f.name)!r}")
-
-    @classmethod
-    def none(cls) -> Effects:
-        """Return the effects set that makes the plant eq. (1) exactly."""
-        return cls(
-            rotor_dynamics=False, aero_drag=False, blade_flapping=False, hub_force=False,
-            rotor_gyroscopic=True, full_rigid_body=False, ground_contact=False,
-        )
-
-    @classmethod
-    def paper(cls) -> Effects:
-        """Return eq. (1) in the air on the ground plane: the paper's plant, flyable end to end.
-
-        ``none()`` plus ``ground_contact``: the ground is a constraint (the vehicle rests on it
-        disarmed, take-off and landing work), not dynamics; in the air the derivative is eq. (1)
-        exactly. With the default ``Airframe`` the rotor speeds stay in the paper's
-        [110, 860] rad/s.
-        """
-        return replace(cls.none(), ground_contact=True)
-
-    @classmethod
-    def all(cls) -> Effects:
-        """Return every effect on (the realistic plant)."""
-        return cls()
-
-    @classmethod
-    def named(cls, name: str) -> Effects:
-        """Return the plant called ``name`` (``PLANTS``): 'full' = all(), 'paper' = paper()."""
-        if name == "full":
-            return cls.all()
-        if name == "paper":
-            return cls.paper()
-        raise ConfigError(f"plant: unknown {name!r}; choose from {', '.join(PLANTS)}")
-
-
-@dataclass(frozen=True)
-class TrueParams:
-    """What a scenario may change in flight: the true dynamics the controller does not know."""
-
-    #: [kg] true mass (payload included).
-    mass_kg: float = 6.98e-2
-    #: [kg m²] true principal moments (I_x, I_y, I_z).
-    inertia_kg_m2: Vec3 = (3.4e-3, 3.4e-3, 3.4e-3)
-    #: [m] centre-of-gravity offset from the geometric centre, FRD.
-    cog_offset_frd_m: Vec3 = (0.0, 0.0, 0.0)
-    #: [-] thrust (and drag-torque) efficiency of rotors 1..4, in [0, 1].
-    rotor_efficiency: Vec4 = (1.0, 1.0, 1.0, 1.0)
-    #: [-] battery voltage / full voltage, in (0, 1]: scales the reachable rotor speed.
-    battery_scale: float = 1.0
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "inertia_kg_m2", _vec("inertia_kg_m2", self.inertia_kg_m2, 3))
-        object.__setattr__(
-            self, "cog_offset_frd_m", _vec("cog_offset_frd_m", self.cog_offset_frd_m, 3)
-        )
-        object.__setattr__(
-            self, "rotor_efficiency", _vec("rotor_efficiency", self.rotor_efficiency, 4)
-        )
-        m = float(self.mass_kg)
-        if not (math.isfinite(m) and m > 0.0):
-            raise InputError(f"TrueParams.mass_kg must be finite and > 0, got {m!r}")
-        object.__setattr__(self, "mass_kg", m)
-        if any(v <= 0.0 for v in self.inertia_kg_m2):
-            raise InputError(f"TrueParams.inertia_kg_m2 must be > 0, got {self.inertia_kg_m2}")
-        if any(abs(v) > 0.5 for v in self.cog_offset_frd_m):
-            raise InputError(f"TrueParams.cog_offset_frd_m beyond 0.5 m: {self.cog_offset_frd_m}")
-        if any(not 0.0 <= v <= 1.0 for v in self.rotor_efficiency):
-            raise InputError(
-                f"TrueParams.rotor_efficiency must be in [0, 1], got {self.rotor_efficiency}"
-            )
-        b = float(self.battery_scale)
-        if not (math.isfinite(b) and 0.0 < b <= 1.0):
-            raise InputError(f"TrueParams.battery_scale must be in (0, 1], got {b!r}")
-        object.__setattr__(self, "battery_scale", b)
-
-    @classmethod
-    def nominal(cls, airframe: Airframe | None = None) -> TrueParams:
-        """Return the true parameters equal to the airframe's nominal ones."""
-        af = airframe if airframe is not None else Airframe()
-        return cls(mass_kg=af.mass_kg, inertia_kg_m2=af.inertia_kg_m2)
-
-
-@dataclass(frozen=True)
-class Disturbance:
-    """External disturbances acting on the plant at one instant."""
-
-    #: [N] external force in NED (e.g. a push or a tether), at the centre of mass.
-    force_ned_n: Vec3 = (0.0, 0.0, 0.0)
-    #: [N m] external torque in FRD.
-    torque_frd_n_m: Vec3 = (0.0, 0.0, 0.0)
-    #: [m/s] wind (air velocity over ground) in NED; acts through the drag effects only.
-    wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
-
-    def __post_init__(self) -> None:
-        for name in ("force_ned_n", "torque_frd_n_m", "wind_ned_m_s"):
-            object.__setattr__(self, name, _vec(name, getattr(self, name), 3))
-        self._set_flat()
-
-    def _set_flat(self) -> None:
-        flat = self.force_ned_n + self.torque_frd_n_m + self.wind_ned_m_s
-        # the derivative's view: None when nothing acts (skips the work)
-        object.__setattr__(self, "_flat", None if flat == _ZERO9 else flat)
-
-    @classmethod
-    def unchecked(cls, force_ned_n: Vec3, torque_frd_n_m: Vec3, wind_ned_m_s: Vec3) -> Disturbance:
-        """Return a disturbance without validation, for values finite by construction (fast)."""
-        d = object.__new__(cls)
-        object.__setattr__(d, "force_ned_n", force_ned_n)
-        object.__setattr__(d, "torque_frd_n_m", torque_frd_n_m)
-        object.__setattr__(d, "wind_ned_m_s", wind_ned_m_s)
-        d._set_flat()
-        return d
-
-
-NO_DISTURBANCE: Final = Disturbance()
 
 
 @dataclass(frozen=True, slots=True)
@@ -392,10 +121,6 @@ class _Model:
     flat: tuple[Any, ...] = field(default=())
 
 
-def _omega_max_eff(airframe: Airframe, params: TrueParams) -> float:
-    return max(airframe.omega_min_rad_s, airframe.omega_max_rad_s * params.battery_scale)
-
-
 def _compile(airframe: Airframe, params: TrueParams, effects: Effects) -> _Model:
     d = airframe.arm_length_m / math.sqrt(2.0)
     cx, cy, cz = params.cog_offset_frd_m
@@ -416,7 +141,7 @@ def _compile(airframe: Airframe, params: TrueParams, effects: Effects) -> _Model
         kappa=airframe.torque_thrust_ratio_m,
         tau_m=airframe.motor_time_constant_s,
         w_min=airframe.omega_min_rad_s,
-        w_max=_omega_max_eff(airframe, params),
+        w_max=omega_max_eff(airframe, params),
         dl=airframe.drag_linear_n_s_m,
         dq=airframe.drag_quadratic_n_s2_m2,
         k_flap=airframe.flapping_coeff,
@@ -578,7 +303,7 @@ def _dist_flat(d: Disturbance) -> tuple[float, ...] | None:
 
 
 def _as_state(name: str, x: ArrayLike) -> list[float]:
-    return list(_vec(name, x, PLANT_NX))
+    return list(as_vec(name, x, PLANT_NX))
 
 
 def derivative(
@@ -603,7 +328,7 @@ def derivative(
     dist = disturbance if disturbance is not None else NO_DISTURBANCE
     x = _as_state("x16", x16)
     c = _compile(af, pr, ef)
-    wc = _clip_commands(_vec("omega_cmd_rad_s", omega_cmd_rad_s, 4), af, c)
+    wc = _clip_commands(as_vec("omega_cmd_rad_s", omega_cmd_rad_s, 4), af, c)
     if ef.full_rigid_body and abs(math.cos(x[7])) < _MIN_COS_PITCH:
         raise InputError(f"x16 pitch {x[7]!r} rad is at ±90°: Euler-rate state is singular")
     return np.array(_rhs(x, wc, c.flat, _dist_flat(dist)))
@@ -871,151 +596,3 @@ def _rk4(
         a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
         for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)  # noqa: B905
     ]
-
-
-# -- input maps ----------------------------------------------------------------------------
-def rotor_commands_to_speeds(
-    u01: ArrayLike, airframe: Airframe | None = None, params: TrueParams | None = None
-) -> FloatArray:
-    """Return rotor speed commands [rad/s] for normalised rotor commands u_i ∈ [0, 1].
-
-    ω_cmd,i = sqrt(ω_min² + u_i (ω_max_eff² − ω_min²)), ω_max_eff = ω_max · battery_scale, so
-    each rotor's thrust is affine in u_i (PX4 THR_MDL_FAC = 1): T_i = T_min + u_i (T_max − T_min).
-    The battery scale is the *true* one (the ESC sees the real voltage), so hover u drifts.
-    """
-    af = airframe if airframe is not None else Airframe()
-    pr = params if params is not None else TrueParams.nominal(af)
-    u = _vec("u01", u01, 4)
-    w_min2 = af.omega_min_rad_s**2
-    w_max2 = _omega_max_eff(af, pr) ** 2
-    out = np.empty(4)
-    for i, v in enumerate(u):
-        if not -1e-9 <= v <= 1.0 + 1e-9:
-            raise InputError(f"u01[{i}] = {v!r} outside [0, 1]")
-        out[i] = math.sqrt(w_min2 + _clip(v, 0.0, 1.0) * (w_max2 - w_min2))
-    return out
-
-
-def speeds_to_rotor_commands(
-    omega_rad_s: ArrayLike, airframe: Airframe | None = None, params: TrueParams | None = None
-) -> FloatArray:
-    """Return normalised rotor commands u_i ∈ [0, 1] giving speeds [rad/s] (inverse, clipped)."""
-    af = airframe if airframe is not None else Airframe()
-    pr = params if params is not None else TrueParams.nominal(af)
-    w = np.asarray(_vec("omega_rad_s", omega_rad_s, 4))
-    w_min2 = af.omega_min_rad_s**2
-    w_max2 = _omega_max_eff(af, pr) ** 2
-    if w_max2 <= w_min2:
-        return np.ones(4)
-    return np.asarray(np.clip((w * w - w_min2) / (w_max2 - w_min2), 0.0, 1.0))
-
-
-def allocation_matrix(
-    airframe: Airframe | None = None, params: TrueParams | None = None
-) -> FloatArray:
-    """Return M (4x4) with [U1, U2, U3, U4] = M @ T, T the rotor thrusts [N] (PX4 order).
-
-    U1 = Σ T_i, U2 = τ_x / L, U3 = τ_y / L, U4 = τ_z (drag torque κ T_i against each rotor's
-    spin); with ``params`` the arms are measured from the true centre of gravity.
-    """
-    af = airframe if airframe is not None else Airframe()
-    cx, cy = (params.cog_offset_frd_m[0], params.cog_offset_frd_m[1]) if params else (0.0, 0.0)
-    d = af.arm_length_m / math.sqrt(2.0)
-    L = af.arm_length_m
-    m = np.empty((4, 4))
-    for i, (ux, uy) in enumerate(_ROTOR_XY_UNIT):
-        m[0, i] = 1.0
-        m[1, i] = -(d * uy - cy) / L
-        m[2, i] = (d * ux - cx) / L
-        m[3, i] = -ROTOR_SPIN_FRD_Z[i] * af.torque_thrust_ratio_m
-    return m
-
-
-def torque_inputs_from_rotor_speeds(
-    omega_rad_s: ArrayLike, airframe: Airframe | None = None, params: TrueParams | None = None
-) -> FloatArray:
-    """Return [U1_N, U2_N, U3_N, U4_N_m] produced by rotor speeds [rad/s] (eq. (1) inputs, FRD)."""
-    af = airframe if airframe is not None else Airframe()
-    pr = params if params is not None else TrueParams.nominal(af)
-    w = np.asarray(_vec("omega_rad_s", omega_rad_s, 4))
-    thrusts = af.k_thrust * np.asarray(pr.rotor_efficiency) * w * w
-    return np.asarray(allocation_matrix(af, pr if params is not None else None) @ thrusts)
-
-
-def torque_inputs_to_rotor_speeds(
-    u_torque: ArrayLike, airframe: Airframe | None = None, params: TrueParams | None = None
-) -> FloatArray:
-    """Return rotor speed commands [rad/s] realising [U1_N, U2_N, U3_N, U4_N_m], clipped to limits.
-
-    Solves [U1, U2, U3, U4] = M T for the rotor thrusts (``allocation_matrix``), then
-    ω_i = sqrt(T_i / (k_f e_i)) saturated to [ω_min, ω_max · battery_scale]. ``params`` None
-    allocates with the nominal vehicle (what a real controller knows); pass the true parameters
-    for an oracle allocation (true efficiency, centre of gravity and battery).
-    """
-    af = airframe if airframe is not None else Airframe()
-    u = np.asarray(_vec("u_torque", u_torque, 4))
-    pr = params if params is not None else TrueParams.nominal(af)
-    thrusts = np.linalg.solve(allocation_matrix(af, params), u)
-    w_max = _omega_max_eff(af, pr)
-    out = np.empty(4)
-    for i in range(4):
-        k = af.k_thrust * pr.rotor_efficiency[i]
-        t = float(thrusts[i])
-        # A dead rotor (e_i = 0) cannot deliver: ask it for everything or nothing.
-        dead = w_max if t > 0.0 else af.omega_min_rad_s
-        w = math.sqrt(max(t, 0.0) / k) if k > 0.0 else dead
-        out[i] = _clip(w, af.omega_min_rad_s, w_max)
-    return out
-
-
-def hover_omega_rad_s(airframe: Airframe | None = None, params: TrueParams | None = None) -> float:
-    """Return the equal rotor speed [rad/s] that balances the true weight (mean efficiency)."""
-    af = airframe if airframe is not None else Airframe()
-    pr = params if params is not None else TrueParams.nominal(af)
-    e = sum(pr.rotor_efficiency) / 4.0
-    if e <= 0.0:
-        raise InputError("hover_omega_rad_s: every rotor has zero efficiency")
-    return math.sqrt(pr.mass_kg * af.gravity_m_s2 / (4.0 * af.k_thrust * e))
-
-
-def hover_thrust_norm(airframe: Airframe | None = None, params: TrueParams | None = None) -> float:
-    """Return the collective normalised thrust (mean u_i) that hovers the true vehicle (≈ 0.327)."""
-    af = airframe if airframe is not None else Airframe()
-    pr = params if params is not None else TrueParams.nominal(af)
-    w = hover_omega_rad_s(af, pr)
-    w_min2 = af.omega_min_rad_s**2
-    return (w * w - w_min2) / (_omega_max_eff(af, pr) ** 2 - w_min2)
-
-
-# -- the one z-up (paper) <-> NED map ------------------------------------------------------
-def paper_to_ned_state(s_paper: ArrayLike) -> FloatArray:
-    """Return S (…, 12) in NED/FRD from the paper's z-up state of eq. (1).
-
-    The paper's frames are turned 180° about x: x = x_p, y = −y_p, z = −z_p, φ = φ_p,
-    θ = −θ_p, ψ = −ψ_p (and likewise for the rates). The map is its own inverse.
-    """
-    s = np.asarray(s_paper, dtype=float)
-    if s.shape[-1] != NX:
-        raise InputError(f"s_paper must end in {NX} components, got shape {s.shape}")
-    return np.asarray(s * _STATE_SIGN_PAPER)
-
-
-def ned_to_paper_state(s_ned: ArrayLike) -> FloatArray:
-    """Return the paper's z-up state (…, 12) from S in NED/FRD (self-inverse map)."""
-    return paper_to_ned_state(s_ned)
-
-
-def paper_to_frd_inputs(u_paper: ArrayLike) -> FloatArray:
-    """Return [U1, U2, U3, U4] (FRD) from the paper's z-up inputs: U3 = −U3_p, U4 = −U4_p.
-
-    Also maps back (self-inverse). The rotor momentum maps as Ω_R = −Ω_R,p.
-    """
-    u = np.asarray(u_paper, dtype=float)
-    if u.shape[-1] != 4:
-        raise InputError(f"u_paper must end in 4 components, got shape {u.shape}")
-    return np.asarray(u * _INPUT_SIGN_PAPER)
-
-
-def frd_to_paper_inputs(u_frd: ArrayLike) -> FloatArray:
-    """Return the paper's z-up inputs from FRD [U1, U2, U3, U4] (self-inverse map)."""
-    return paper_to_frd_inputs(u_frd)

@@ -6,7 +6,7 @@ t = 10 s the mass rises by 30 % (payload) and rotor 1 loses 15 % thrust, at t = 
 along north acts for 0.5 s.
 
 A ``Scenario`` is pure and steppable. ``conditions(t_s)`` returns the true parameters
-(``physics.TrueParams``) and the disturbance (``physics.Disturbance``) at time t; it is
+(``airframe.TrueParams``) and the disturbance (``airframe.Disturbance``) at time t; it is
 deterministic for a given seed. The only state is the battery, advanced explicitly by
 ``step_battery(dt_s, total_thrust_n)``; its loaded voltage sets ``TrueParams.battery_scale``,
 which lowers the reachable rotor speed, so the hover thrust drifts as on a real vehicle.
@@ -29,7 +29,7 @@ from typing import Any, Final
 import numpy as np
 
 from pmpc_offboard.errors import ConfigError, InputError
-from sim_bridge.core.physics import NO_DISTURBANCE, Airframe, Disturbance, TrueParams
+from sim_bridge.core.airframe import NO_DISTURBANCE, Airframe, Disturbance, TrueParams
 
 Vec3 = tuple[float, float, float]
 

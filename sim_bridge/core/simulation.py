@@ -24,18 +24,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.errors import ConfigError, InputError
+from sim_bridge.core.airframe import NO_DISTURBANCE, Airframe, Disturbance, Effects, TrueParams
 from sim_bridge.core.autopilot.modes import FlightMode, LandedState
 from sim_bridge.core.autopilot.params import AutopilotParams
 from sim_bridge.core.autopilot.stack import Autopilot
-from sim_bridge.core.physics import (
-    NO_DISTURBANCE,
-    Airframe,
-    Disturbance,
-    Effects,
-    QuadrotorPlant,
-    TrueParams,
-    hover_omega_rad_s,
-)
+from sim_bridge.core.physics import QuadrotorPlant
+from sim_bridge.core.rotor_maps import hover_omega_rad_s
 from sim_bridge.core.scenario import Impulse, Scenario
 
 FloatArray = NDArray[np.float64]

@@ -23,7 +23,7 @@ from pmpc_offboard.algorithm.references import (
 from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import rotation_from_euler, wrap_angle
-from sim_bridge.core.physics import paper_to_ned_state
+from sim_bridge.core.paper_frame import paper_to_ned_state
 
 WAYPOINTS = (
     Waypoint(0.0, (0.0, 0.0, -1.0), 0.0),

@@ -17,8 +17,8 @@ from pmpc_offboard.experiment.reproduce import (
     run_controller,
 )
 from pmpc_offboard.experiment.settings import plant_effects, with_limits, with_weights
+from sim_bridge.core.airframe import Effects
 from sim_bridge.core.autopilot.params import AutopilotParams
-from sim_bridge.core.physics import Effects
 from sim_bridge.core.scenario import named_scenario
 
 

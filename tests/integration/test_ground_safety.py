@@ -17,7 +17,7 @@ from pmpc_offboard.checkpoint import load_checkpoint
 from pmpc_offboard.commands.exit_codes import exit_code_of_outcome
 from pmpc_offboard.service.runner import SimHooks, fly
 from pmpc_offboard.service.supervisor import Outcome
-from sim_bridge.core.physics import Airframe, TrueParams
+from sim_bridge.core.airframe import Airframe, TrueParams
 from sim_bridge.core.scenario import Impulse, Scenario
 from tests.integration.test_daemon_flight import hover_config
 

@@ -12,16 +12,12 @@ from hypothesis import strategies as st
 
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import quat_from_euler
+from sim_bridge.core.airframe import Airframe, TrueParams
 from sim_bridge.core.autopilot.control_allocation import AllocationModel, EscMap, Mixer
 from sim_bridge.core.autopilot.modes import CommandResult, FlightMode, LandedState
 from sim_bridge.core.autopilot.params import AutopilotParams
 from sim_bridge.core.autopilot.stack import Autopilot
-from sim_bridge.core.physics import (
-    Airframe,
-    TrueParams,
-    rotor_commands_to_speeds,
-    torque_inputs_from_rotor_speeds,
-)
+from sim_bridge.core.rotor_maps import rotor_commands_to_speeds, torque_inputs_from_rotor_speeds
 from sim_bridge.core.scenario import Scenario, Wind
 from sim_bridge.core.simulation import Simulation
 

@@ -11,15 +11,11 @@ from hypothesis import strategies as st
 
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import body_rates_from_euler_rates, rotation_from_euler
-from sim_bridge.core import physics as ph
-from sim_bridge.core.physics import (
-    PLANT_NX,
-    Airframe,
-    Disturbance,
-    Effects,
-    QuadrotorPlant,
-    TrueParams,
-    derivative,
+from sim_bridge.core import paper_frame as pf
+from sim_bridge.core import rotor_maps
+from sim_bridge.core.airframe import PLANT_NX, Airframe, Disturbance, Effects, TrueParams
+from sim_bridge.core.physics import QuadrotorPlant, derivative
+from sim_bridge.core.rotor_maps import (
     rotor_commands_to_speeds,
     torque_inputs_from_rotor_speeds,
     torque_inputs_to_rotor_speeds,
@@ -113,9 +109,9 @@ def test_plant_derivative_is_eq1_exactly_at_random_states():
         np.testing.assert_allclose(got[:12], SIGN * want_p, rtol=1e-10, atol=1e-10)
         np.testing.assert_array_equal(got[12:], 0.0)
         # and the module's documented maps agree with the derivation
-        np.testing.assert_array_equal(ph.paper_to_ned_state(SIGN * s_ned), s_ned)
+        np.testing.assert_array_equal(pf.paper_to_ned_state(SIGN * s_ned), s_ned)
         u_frd = torque_inputs_from_rotor_speeds(w, AF)
-        np.testing.assert_allclose(ph.paper_to_frd_inputs(u_p), u_frd, rtol=1e-12)
+        np.testing.assert_allclose(pf.paper_to_frd_inputs(u_p), u_frd, rtol=1e-12)
 
 
 def test_paper_map_is_a_rotation_of_pi_about_x():
@@ -126,13 +122,13 @@ def test_paper_map_is_a_rotation_of_pi_about_x():
         e_p = rng.uniform(-1.3, 1.3, 3)
         s_p = np.zeros(12)
         s_p[6:9] = e_p
-        e_n = ph.paper_to_ned_state(s_p)[6:9]
+        e_n = pf.paper_to_ned_state(s_p)[6:9]
         np.testing.assert_allclose(
             rotation_from_euler(*e_n), rx @ rotation_from_euler(*e_p) @ rx, atol=1e-12
         )
-        np.testing.assert_array_equal(ph.ned_to_paper_state(ph.paper_to_ned_state(s_p)), s_p)
+        np.testing.assert_array_equal(pf.ned_to_paper_state(pf.paper_to_ned_state(s_p)), s_p)
     u = np.array([1.0, 2.0, 3.0, 4.0])
-    np.testing.assert_array_equal(ph.frd_to_paper_inputs(ph.paper_to_frd_inputs(u)), u)
+    np.testing.assert_array_equal(pf.frd_to_paper_inputs(pf.paper_to_frd_inputs(u)), u)
 
 
 def test_full_rigid_body_matches_euler_equations_on_body_rates():
@@ -437,8 +433,8 @@ def test_external_disturbance_force_and_torque():
 def test_thrust_design_figures():
     assert AF.k_thrust == pytest.approx(6.98e-2 * 9.8 / (4 * 500.0**2))
     assert AF.thrust_to_weight == pytest.approx(2.958, abs=1e-3)
-    assert ph.hover_thrust_norm(AF) == pytest.approx(0.327, abs=1e-3)
-    assert ph.hover_omega_rad_s(AF) == pytest.approx(500.0)
+    assert rotor_maps.hover_thrust_norm(AF) == pytest.approx(0.327, abs=1e-3)
+    assert rotor_maps.hover_omega_rad_s(AF) == pytest.approx(500.0)
 
 
 def test_rotor_commands_give_affine_thrust_and_respect_battery():
@@ -450,8 +446,8 @@ def test_rotor_commands_give_affine_thrust_and_respect_battery():
     np.testing.assert_allclose(thrust, t_min + u * (t_max - t_min), rtol=1e-12)
     low = TrueParams(battery_scale=0.9)
     assert rotor_commands_to_speeds([1, 1, 1, 1], AF, low)[0] == pytest.approx(774.0)
-    np.testing.assert_allclose(ph.speeds_to_rotor_commands(w, AF), u, atol=1e-12)
-    assert ph.hover_thrust_norm(AF, low) > ph.hover_thrust_norm(AF)
+    np.testing.assert_allclose(rotor_maps.speeds_to_rotor_commands(w, AF), u, atol=1e-12)
+    assert rotor_maps.hover_thrust_norm(AF, low) > rotor_maps.hover_thrust_norm(AF)
 
 
 @settings(max_examples=30, deadline=None, derandomize=True)

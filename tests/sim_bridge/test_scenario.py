@@ -10,17 +10,9 @@ import pytest
 
 from pmpc_offboard.errors import ConfigError, InputError
 from sim_bridge.core import scenario as sc
-from sim_bridge.core.physics import (
-    PLANT_NX,
-    Airframe,
-    Disturbance,
-    Effects,
-    QuadrotorPlant,
-    TrueParams,
-    derivative,
-    hover_thrust_norm,
-    rotor_commands_to_speeds,
-)
+from sim_bridge.core.airframe import PLANT_NX, Airframe, Disturbance, Effects, TrueParams
+from sim_bridge.core.physics import QuadrotorPlant, derivative
+from sim_bridge.core.rotor_maps import hover_thrust_norm, rotor_commands_to_speeds
 from sim_bridge.core.scenario import (
     SCENARIO_NAMES,
     Battery,

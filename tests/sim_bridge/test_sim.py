@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.errors import ConfigError, InputError
+from sim_bridge.core.airframe import Airframe, Effects
 from sim_bridge.core.autopilot.modes import CommandResult, FlightMode, LandedState
-from sim_bridge.core.physics import Airframe, Effects
 from sim_bridge.core.scenario import Impulse, Scenario, named_scenario
 from sim_bridge.core.simulation import NOMINAL_CELL_VOLTAGE_V, SensorNoise, Simulation
 

@@ -124,7 +124,7 @@ def test_telemetry_reports_the_noisy_estimate_not_the_true_state() -> None:
 
 def test_plant_flag_builds_the_papers_eq1_plant() -> None:
     from sim_bridge.cli import build_simulation
-    from sim_bridge.core.physics import Effects
+    from sim_bridge.core.airframe import Effects
 
     assert build_simulation(build_parser().parse_args(["run"])).effects == Effects.all()
     sim = build_simulation(build_parser().parse_args(["run", "--plant", "paper"]))

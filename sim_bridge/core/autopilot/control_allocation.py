@@ -23,7 +23,7 @@ from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError
 
 if TYPE_CHECKING:
-    from sim_bridge.core.physics import Airframe, TrueParams
+    from sim_bridge.core.airframe import Airframe, TrueParams
 
 __all__ = ["AllocationModel", "EscMap", "Mixer"]
 
@@ -77,7 +77,7 @@ class AllocationModel:
 
     @staticmethod
     def from_airframe(airframe: Airframe) -> AllocationModel:
-        """Return the nominal allocation model of a ``sim_bridge.core.physics.Airframe``.
+        """Return the nominal allocation model of a ``sim_bridge.core.airframe.Airframe``.
 
         Rotors sit at (±L/√2, ±L/√2) in FRD (physics module docstring), so both moment arms are
         L/√2; the drag torque per newton is κ = ``torque_thrust_ratio_m``.
@@ -198,7 +198,7 @@ class Mixer:
 class EscMap:
     """The ESC map from normalised rotor commands to rotor speeds, cached per true-params object.
 
-    Same map as ``physics.rotor_commands_to_speeds`` (ω_i = sqrt(ω_min² + u_i (ω_max_eff² −
+    Same map as ``rotor_maps.rotor_commands_to_speeds`` (ω_i = sqrt(ω_min² + u_i (ω_max_eff² −
     ω_min²)), ω_max_eff = max(ω_min, ω_max · battery_scale)), inlined because it runs at 1 kHz;
     tests check the two agree.
     """

@@ -16,13 +16,13 @@ at the physics rate (1 kHz) and must cost a few tens of microseconds per step.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import Quat, Vec3, body_rates_from_euler_rates_f, quat_from_euler_f
+from sim_bridge.core.airframe import Airframe, TrueParams
 from sim_bridge.core.autopilot.attitude_control import AttitudeControl
 from sim_bridge.core.autopilot.commander import Commander
 from sim_bridge.core.autopilot.control_allocation import AllocationModel, EscMap, Mixer
@@ -44,9 +44,7 @@ from sim_bridge.core.autopilot.setpoints import (
     AttitudeTarget,
     PositionTarget,
 )
-
-if TYPE_CHECKING:
-    from sim_bridge.core.physics import Airframe, TrueParams
+from sim_bridge.core.rotor_maps import torque_inputs_to_rotor_speeds
 
 __all__ = ["Autopilot"]
 
@@ -70,12 +68,9 @@ class Autopilot:
         *,
         allocation: AllocationModel | None = None,
     ) -> None:
-        """Build an autopilot for ``airframe`` (default: the paper's, ``physics.Airframe()``)."""
-        from sim_bridge.core import physics
-
-        self._physics = physics
-        self._airframe: Airframe = airframe if airframe is not None else physics.Airframe()
-        self._nominal_params: TrueParams = physics.TrueParams.nominal(self._airframe)
+        """Build an autopilot for ``airframe`` (default: the paper's, ``Airframe()``)."""
+        self._airframe: Airframe = airframe if airframe is not None else Airframe()
+        self._nominal_params: TrueParams = TrueParams.nominal(self._airframe)
         self.allocation = (
             allocation if allocation is not None else AllocationModel.from_airframe(self._airframe)
         )
@@ -384,7 +379,7 @@ class Autopilot:
     def set_actuator_target(self, t_s: float, u_torque: ArrayLike) -> None:
         """Set U1 [N], U2 [N], U3 [N], U4 [N m] of eq. (1) (torque interface).
 
-        Turned into rotor speeds by ``physics.torque_inputs_to_rotor_speeds`` with the nominal
+        Turned into rotor speeds by ``rotor_maps.torque_inputs_to_rotor_speeds`` with the nominal
         airframe, bypassing the inner loops; only used while OFFBOARD and armed. U1 must be in
         [0, 2·4·T_max]; the allocation clips what the rotors cannot do.
         """
@@ -497,7 +492,7 @@ class Autopilot:
         if act is not self._act_key or esc is not self._act_esc:
             # allocate once per setpoint (nominal vehicle, what a real controller knows);
             # the battery caps the reachable speed
-            omega = np.asarray(self._physics.torque_inputs_to_rotor_speeds(
+            omega = np.asarray(torque_inputs_to_rotor_speeds(
                 np.asarray(act.u_torque), self._airframe, None), dtype=float)
             np.minimum(omega, self._esc.omega_max(esc), out=omega)
             self._act_omega = omega
