@@ -124,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
 def build_scenario(args: argparse.Namespace) -> Any:
     """Return the ``sim_bridge.core.scenario.Scenario`` selected by --scenario / --wind / --seed."""
     from sim_bridge.core import scenario as sc
+    from sim_bridge.core.environment import Wind
 
     spec = str(args.scenario)
     if spec.endswith(".toml"):
@@ -142,7 +143,7 @@ def build_scenario(args: argparse.Namespace) -> Any:
         g = float(args.gust)
         if not (math.isfinite(g) and g >= 0.0):
             raise ConfigError(f"--gust: {g} must be >= 0")
-        wind = sc.Wind(mean_ned_m_s=mean, gust_rms_m_s=(g, g, g / 3.0))
+        wind = Wind(mean_ned_m_s=mean, gust_rms_m_s=(g, g, g / 3.0))
         scenario = sc.Scenario(scenario.name, scenario.events, wind=wind,
                                battery=scenario.battery, seed=scenario.seed,
                                nominal=scenario.nominal)

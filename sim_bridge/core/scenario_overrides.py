@@ -24,7 +24,8 @@ from collections.abc import Mapping
 from typing import Any, Final
 
 from pmpc_offboard.errors import ConfigError
-from sim_bridge.core.scenario import _CHANGE_TYPES, _EVENT_TYPES, Event, Scenario
+from sim_bridge.core.scenario import Scenario
+from sim_bridge.core.scenario_events import CHANGE_TYPES, EVENT_TYPES, Event
 
 _KEY: Final = re.compile(r"^(?P<what>[a-z_]+)(?:\[(?P<index>\d+)\])?\.(?P<field>[a-z_]+)$")
 
@@ -73,9 +74,9 @@ def override_scenario(scenario: Scenario, overrides: Mapping[str, Any]) -> Scena
         if what == "change":
             if field != "t_s" or index is not None:
                 raise ConfigError(f"scenario override {key!r}: 'change' takes only 't_s'")
-            picked = [i for i, e in enumerate(events) if isinstance(e, _CHANGE_TYPES)]
-        elif what in _EVENT_TYPES:
-            picked = [i for i, e in enumerate(events) if isinstance(e, _EVENT_TYPES[what])]
+            picked = [i for i, e in enumerate(events) if isinstance(e, CHANGE_TYPES)]
+        elif what in EVENT_TYPES:
+            picked = [i for i, e in enumerate(events) if isinstance(e, EVENT_TYPES[what])]
             if index is not None:
                 k = int(index)
                 if k >= len(picked):
@@ -83,7 +84,7 @@ def override_scenario(scenario: Scenario, overrides: Mapping[str, Any]) -> Scena
                                       f"has {len(picked)} {what} event(s)")
                 picked = [picked[k]]
         else:
-            choices = ", ".join([*sorted(_EVENT_TYPES), "change", "wind", "battery"])
+            choices = ", ".join([*sorted(EVENT_TYPES), "change", "wind", "battery"])
             raise ConfigError(f"scenario override {key!r}: {what!r} unknown; choose from "
                               f"{choices}")
         if not picked:

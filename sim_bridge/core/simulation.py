@@ -30,7 +30,8 @@ from sim_bridge.core.autopilot.params import AutopilotParams
 from sim_bridge.core.autopilot.stack import Autopilot
 from sim_bridge.core.physics import QuadrotorPlant
 from sim_bridge.core.rotor_maps import hover_omega_rad_s
-from sim_bridge.core.scenario import Impulse, Scenario
+from sim_bridge.core.scenario import Scenario
+from sim_bridge.core.scenario_events import Impulse
 
 FloatArray = NDArray[np.float64]
 

@@ -132,8 +132,9 @@ def _fly_hold_then_helix(compensate: bool, seed: int = 3, mpc: dict | None = Non
     ``mpc``, ``pmpc``: ``MPCConfig`` and ``PMPCConfig`` fields replacing the defaults."""
     from pmpc_offboard.experiment import reproduce as R
     from pmpc_offboard.experiment.closed_loop import Command, apply_command
-    from sim_bridge.core.airframe import Airframe
-    from sim_bridge.core.scenario import MassChange, RotorEfficiencyChange, Scenario, TrueParams
+    from sim_bridge.core.airframe import Airframe, TrueParams
+    from sim_bridge.core.scenario import Scenario
+    from sim_bridge.core.scenario_events import MassChange, RotorEfficiencyChange
 
     def scenario() -> Scenario:
         return Scenario("early", [MassChange(t_s=0.0, factor=1.3),

@@ -177,7 +177,7 @@ def test_learner_and_ablate_come_from_flags_or_toml(tmp_path):
 
 def test_scenario_tables_and_overrides_build_the_run_scenario():
     from pmpc_offboard.experiment.reproduce import scenario_label, scenario_of
-    from sim_bridge.core.scenario import Impulse
+    from sim_bridge.core.scenario_events import Impulse
 
     cfg = ExperimentConfig(scenario={"base": "paper", "name": "mine"}, seed=4,
                            scenario_overrides={"impulse.duration_s": 1.0, "change.t_s": 8.0})

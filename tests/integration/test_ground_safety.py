@@ -18,7 +18,8 @@ from pmpc_offboard.commands.exit_codes import exit_code_of_outcome
 from pmpc_offboard.service.runner import SimHooks, fly
 from pmpc_offboard.service.supervisor import Outcome
 from sim_bridge.core.airframe import Airframe, TrueParams
-from sim_bridge.core.scenario import Impulse, Scenario
+from sim_bridge.core.scenario import Scenario
+from sim_bridge.core.scenario_events import Impulse
 from tests.integration.test_daemon_flight import hover_config
 
 pytestmark = pytest.mark.integration

@@ -17,8 +17,9 @@ from sim_bridge.core.autopilot.control_allocation import AllocationModel, EscMap
 from sim_bridge.core.autopilot.modes import CommandResult, FlightMode, LandedState
 from sim_bridge.core.autopilot.params import AutopilotParams
 from sim_bridge.core.autopilot.stack import Autopilot
+from sim_bridge.core.environment import Wind
 from sim_bridge.core.rotor_maps import rotor_commands_to_speeds, torque_inputs_from_rotor_speeds
-from sim_bridge.core.scenario import Scenario, Wind
+from sim_bridge.core.scenario import Scenario
 from sim_bridge.core.simulation import Simulation
 
 OMEGA_MIN, OMEGA_MAX = 110.0, 860.0

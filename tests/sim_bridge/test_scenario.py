@@ -11,20 +11,16 @@ import pytest
 from pmpc_offboard.errors import ConfigError, InputError
 from sim_bridge.core import scenario as sc
 from sim_bridge.core.airframe import PLANT_NX, Airframe, Disturbance, Effects, TrueParams
+from sim_bridge.core.environment import Battery, Wind
 from sim_bridge.core.physics import QuadrotorPlant, derivative
 from sim_bridge.core.rotor_maps import hover_thrust_norm, rotor_commands_to_speeds
-from sim_bridge.core.scenario import (
-    SCENARIO_NAMES,
-    Battery,
+from sim_bridge.core.scenario import SCENARIO_NAMES, Scenario, named_scenario, scenario_from_dict
+from sim_bridge.core.scenario_events import (
     CogShift,
     Impulse,
     InertiaChange,
     MassChange,
     RotorEfficiencyChange,
-    Scenario,
-    Wind,
-    named_scenario,
-    scenario_from_dict,
 )
 
 AF = Airframe()

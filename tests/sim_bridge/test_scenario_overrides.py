@@ -3,7 +3,8 @@
 import pytest
 
 from pmpc_offboard.errors import ConfigError
-from sim_bridge.core.scenario import Impulse, MassChange, RotorEfficiencyChange, named_scenario
+from sim_bridge.core.scenario import named_scenario
+from sim_bridge.core.scenario_events import Impulse, MassChange, RotorEfficiencyChange
 from sim_bridge.core.scenario_overrides import override_scenario
 
 

@@ -10,7 +10,8 @@ import pytest
 from pmpc_offboard.errors import ConfigError, InputError
 from sim_bridge.core.airframe import Airframe, Effects
 from sim_bridge.core.autopilot.modes import CommandResult, FlightMode, LandedState
-from sim_bridge.core.scenario import Impulse, Scenario, named_scenario
+from sim_bridge.core.scenario import Scenario, named_scenario
+from sim_bridge.core.scenario_events import Impulse
 from sim_bridge.core.simulation import NOMINAL_CELL_VOLTAGE_V, SensorNoise, Simulation
 
 G = Airframe().gravity_m_s2

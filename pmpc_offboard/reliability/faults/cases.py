@@ -88,7 +88,8 @@ def run_inprocess_case(case: InProcessCase, clean_rmse_m: float = math.nan) -> I
     from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
     from pmpc_offboard.algorithm.references import reference_from_name
     from pmpc_offboard.experiment.closed_loop import run_closed_loop, start_in_offboard
-    from sim_bridge.core.scenario import MassChange, Scenario
+    from sim_bridge.core.scenario import Scenario
+    from sim_bridge.core.scenario_events import MassChange
     from sim_bridge.core.simulation import Simulation
 
     iface = Interface.ATTITUDE
