@@ -54,7 +54,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from pmpc_offboard.link.signing import DROP_CHECKS, Check, SigningState
 from pmpc_offboard.px4_modes import px4_mode_numbers
 from sim_bridge.core.mission_store import MissionStore
-from sim_bridge.core.navigator import Navigator, NavigatorParams
+from sim_bridge.core.navigator import Navigator
+from sim_bridge.core.navigator_params import NavigatorParams
 from sim_bridge.core.param_store import ParamStore
 from sim_bridge.core.simulation import Simulation
 from sim_bridge.mavlink import ftp, param_protocol, setpoint_intake

@@ -14,7 +14,8 @@ from pmpc_offboard.geodesy import LocalFrame
 from sim_bridge.core.autopilot.modes import FlightMode, LandedState
 from sim_bridge.core.geofence import Zone, inside_fence, point_in_polygon, zones_from_items
 from sim_bridge.core.mission_store import Frame, MissionItem, MissionStore, MissionType
-from sim_bridge.core.navigator import Navigator, NavigatorParams
+from sim_bridge.core.navigator import Navigator
+from sim_bridge.core.navigator_params import NavigatorParams
 from sim_bridge.core.simulation import Simulation
 
 FRAME = LocalFrame(47.397742, 8.545594, 488.0)
