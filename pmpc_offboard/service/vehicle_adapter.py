@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.frames import quat_from_euler
 from pmpc_offboard.link import codec, message_ids
+from pmpc_offboard.link.command_results import StreamError
 from pmpc_offboard.link.decoding import (
     Attitude,
     AttitudeQuaternion,
@@ -28,7 +29,7 @@ from pmpc_offboard.link.decoding import (
     LocalPosition,
     Odometry,
 )
-from pmpc_offboard.link.px4 import Px4Client, StreamError
+from pmpc_offboard.link.px4 import Px4Client
 from pmpc_offboard.service.state_assembly import AttitudeSample, PositionSample, StateAssembler
 from pmpc_offboard.service.supervisor import VehicleStatus
 
