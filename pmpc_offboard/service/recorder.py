@@ -1,7 +1,7 @@
 """The per-tick controller log: one CSV row per control tick, flushed per row (crash-safe).
 
-Kept a separate class so the log issue can add recorders (tlog, ULog-like) beside it. Columns are
-stable and named with units (``pandas.read_csv`` reads the file as is); ``nan`` marks an absent
+The flight's other recorder, the raw MAVLink ``.tlog`` (``TlogRecorder``), sits beside it. Columns
+are stable and named with units (``pandas.read_csv`` reads the file as is); ``nan`` marks an absent
 value.
 """
 

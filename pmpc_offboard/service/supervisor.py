@@ -74,8 +74,9 @@ import numpy as np
 
 from pmpc_offboard.algorithm.layout import POS, VEL, YAW
 from pmpc_offboard.errors import VehicleError
-from pmpc_offboard.service.control_loop import ControlLoop, LoopMode
+from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.loop_types import LoopMode
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.safety import clamp_to_geofence
 from pmpc_offboard.service.state_assembly import StateAssembler

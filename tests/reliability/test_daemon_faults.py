@@ -17,7 +17,8 @@ import pytest
 
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.algorithm.references import Hover
-from pmpc_offboard.service.control_loop import ControlLoop, LoopMode
+from pmpc_offboard.service.control_loop import ControlLoop
+from pmpc_offboard.service.loop_types import LoopMode
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import ControllerLog
 from pmpc_offboard.service.safety import SafetyLimits

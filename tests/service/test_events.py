@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.metrics import PhaseSchedule
-from pmpc_offboard.service.control_loop import LoopMode
 from pmpc_offboard.service.events import EventLog
 from pmpc_offboard.service.flight_figures import tracking_figure
+from pmpc_offboard.service.loop_types import LoopMode
 from pmpc_offboard.service.state_assembly import StateAssembler
 from tests.service.fakes import FakeController, FakeStep
 from tests.service.test_state_and_loop import LockstepSim, _loop

@@ -100,7 +100,7 @@ def test_console_rows_and_progress_from_flight_objects():
     from types import SimpleNamespace
 
     from pmpc_offboard.service.console import status_rows, track_progress
-    from pmpc_offboard.service.control_loop import LoopStats
+    from pmpc_offboard.service.loop_types import LoopStats
     from pmpc_offboard.service.state_assembly import StateAssembler
     from pmpc_offboard.service.supervisor import Phase, VehicleStatus
 

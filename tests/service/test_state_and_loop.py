@@ -16,8 +16,9 @@ import pytest
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.frames import body_rates_from_euler_rates, quat_from_euler
-from pmpc_offboard.service.control_loop import ControlLoop, LoopMode
+from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.loop_types import LoopMode
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import COLUMNS, ControllerLog
 from pmpc_offboard.service.safety import SafetyLimits
