@@ -42,10 +42,10 @@ from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.experiment.closed_loop import (
     Command,
-    nominal_params_of,
     run_closed_loop,
     start_in_offboard,
 )
+from pmpc_offboard.sim_airframe import nominal_params_of
 from sim_bridge.core.scenario import named_scenario
 from sim_bridge.core.simulation import Simulation
 

@@ -29,7 +29,6 @@ from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.experiment.closed_loop import (
     Command,
     Controller,
-    nominal_params_of,
     run_closed_loop,
 )
 from pmpc_offboard.experiment.reproduce import (
@@ -40,6 +39,7 @@ from pmpc_offboard.experiment.reproduce import (
     build_controllers,
     run_metrics,
 )
+from pmpc_offboard.sim_airframe import nominal_params_of
 from sim_bridge.core.scenario import named_scenario
 from sim_bridge.core.simulation import Simulation
 

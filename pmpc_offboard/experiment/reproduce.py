@@ -51,7 +51,6 @@ from pmpc_offboard.experiment.closed_loop import (
     CascadeController,
     Command,
     Controller,
-    nominal_params_of,
     oracle_params,
     run_closed_loop,
     start_in_offboard,
@@ -76,6 +75,7 @@ from pmpc_offboard.metrics import (
     percentiles_ms,
     tracking_metrics,
 )
+from pmpc_offboard.sim_airframe import nominal_params_of
 from sim_bridge.core.autopilot.modes import LandedState
 from sim_bridge.core.scenario import Scenario, named_scenario, scenario_from_dict
 from sim_bridge.core.scenario_overrides import override_scenario

@@ -46,6 +46,7 @@ from pmpc_offboard.service.mission_setup import (
 )
 from pmpc_offboard.service.recorder import TlogRecorder
 from pmpc_offboard.service.supervisor import Outcome
+from pmpc_offboard.sim_airframe import nominal_params_of
 
 log = logging.getLogger(__name__)
 
@@ -171,8 +172,6 @@ async def fly(
             home_alt: float | None = None
             params: QuadrotorParams | None = None
             if is_sim:
-                from pmpc_offboard.experiment.closed_loop import nominal_params_of
-
                 assert link.local_address is not None
                 vehicle = await stack.enter_async_context(
                     _builtin_simulator(cfg, int(link.local_address[1]), hooks, signing))
