@@ -8,10 +8,15 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pmpc_offboard.commands.console_progress import names_from_arg
 from pmpc_offboard.commands.exit_codes import EXIT_CODES_HELP, exit_code_of_outcome, run_command
+
+if TYPE_CHECKING:  # the daemon's modules load when a flight starts, not for --help
+    from pmpc_offboard.link.signing import SigningConfig
+    from pmpc_offboard.service.flight_config import FlightConfig
+    from pmpc_offboard.service.runner import FlightSummary
 
 FLY_HELP = """\
 Fly a multicopter offboard with the Parallel MPC over MAVLink. The daemon connects, waits for a
@@ -110,7 +115,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                         "digits or a passphrase); or set PMPC_MAVLINK_KEY. Without --connect "
                         "the built-in simulator uses the same key. The key is never logged")
 
-def config_from_args(args: argparse.Namespace) -> Any:
+def config_from_args(args: argparse.Namespace) -> FlightConfig:
     """Return the FlightConfig of parsed ``fly`` arguments (TOML ``[fly]`` table, then flags)."""
     from pmpc_offboard.service.flight_config import FlightConfig
 
@@ -137,7 +142,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
     )
 
 
-def signing_from_args(args: argparse.Namespace) -> Any:
+def signing_from_args(args: argparse.Namespace) -> SigningConfig | None:
     """Return the SigningConfig of ``--signing-key`` or ``PMPC_MAVLINK_KEY`` (None: unsigned)."""
     from pmpc_offboard.link.signing import KEY_ENV_VAR, SigningConfig
 
@@ -149,7 +154,7 @@ def signing_from_args(args: argparse.Namespace) -> Any:
     return None
 
 
-def fly_from_args(args: argparse.Namespace) -> Any:
+def fly_from_args(args: argparse.Namespace) -> FlightSummary:
     """Fly what parsed ``fly`` arguments describe (SIGINT/SIGTERM land); return the summary."""
     import asyncio
 
