@@ -206,7 +206,11 @@ def test_the_readme_toml_is_a_valid_flight_config():
     import tomllib
 
     from pmpc_offboard.service.flight_config import FlightConfig
-    from pmpc_offboard.service.runner import build_nominal, build_pmpc_config, build_reference
+    from pmpc_offboard.service.controller_setup import (
+        build_nominal,
+        build_pmpc_config,
+        build_reference,
+    )
 
     body = _section(_readme(), "Flying PX4 SITL or a real vehicle")
     table = tomllib.loads(re.search(r"```toml\n(.+?)\n```", body, re.S).group(1))

@@ -26,9 +26,10 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
+from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
 from pmpc_offboard.algorithm.layout import ANGLE_INDICES, POS, Interface
+from pmpc_offboard.algorithm.learner_config import LearnerConfig
 from pmpc_offboard.algorithm.optional_torch import MLP_NEEDS_TORCH, torch_available
 from pmpc_offboard.algorithm.predictive_control import LinearTimeVaryingMPC, MPCConfig, MPCStatus
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, nominal_model
@@ -36,11 +37,11 @@ from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.experiment.closed_loop import (
     Command,
-    nominal_params_of,
     oracle_params,
     run_closed_loop,
     start_in_offboard,
 )
+from pmpc_offboard.sim_airframe import nominal_params_of
 from sim_bridge.core.scenario import Scenario, named_scenario, scenario_from_dict
 from sim_bridge.core.simulation import Simulation
 

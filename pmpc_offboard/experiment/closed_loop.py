@@ -27,7 +27,7 @@ from pmpc_offboard.algorithm.quadrotor import QuadrotorParams
 from pmpc_offboard.algorithm.references import Reference, ReferenceSample
 from pmpc_offboard.errors import InputError, PmpcError
 from pmpc_offboard.experiment.report import RunRecord
-from sim_bridge.core import physics
+from sim_bridge.core import airframe, rotor_maps
 from sim_bridge.core.autopilot.modes import FlightMode
 from sim_bridge.core.simulation import Simulation
 
@@ -95,20 +95,6 @@ def oracle_params(sim: Simulation, base: QuadrotorParams | None = None) -> Quadr
     )
 
 
-def nominal_params_of(sim: Simulation) -> QuadrotorParams:
-    """Return the model parameters of the unchanged airframe (before any scenario event)."""
-    af = sim.airframe
-    return QuadrotorParams(
-        mass_kg=af.mass_kg,
-        inertia_kg_m2=af.inertia_kg_m2,
-        rotor_inertia_kg_m2=af.rotor_inertia_kg_m2,
-        arm_length_m=af.arm_length_m,
-        gravity_m_s2=af.gravity_m_s2,
-        thrust_min_n=4.0 * af.k_thrust * af.omega_min_rad_s**2,
-        thrust_max_n=4.0 * af.k_thrust * af.omega_max_rad_s**2,
-    )
-
-
 def apply_command(sim: Simulation, t_sim_s: float, interface: Interface, cmd: Command) -> None:
     """Send a command to the simulated autopilot as the MAVLink front end would."""
     ap = sim.autopilot
@@ -139,11 +125,11 @@ def start_in_offboard(
     stream before it accepts OFFBOARD: docs/px4-protocol.md); the scenario's clock starts when
     OFFBOARD engages, which is experiment time t = 0 (``experiment_time_s``).
     """
-    x0 = np.zeros(physics.PLANT_NX)
+    x0 = np.zeros(airframe.PLANT_NX)
     x0[layout.POS] = start_ned_m
-    x0[12:] = physics.hover_omega_rad_s(sim.airframe, sim.scenario.params_at(0.0))
+    x0[12:] = rotor_maps.hover_omega_rad_s(sim.airframe, sim.scenario.params_at(0.0))
     sim.reset(x0, in_air=True, scenario_start_s=pre_roll_s)
-    hover = physics.hover_thrust_norm(sim.airframe, sim.scenario.params_at(0.0))
+    hover = rotor_maps.hover_thrust_norm(sim.airframe, sim.scenario.params_at(0.0))
     q = frames.quat_from_euler(0.0, 0.0, 0.0)
     period = 0.02
     while sim.t_s < pre_roll_s - 1e-9:

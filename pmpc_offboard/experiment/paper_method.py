@@ -29,8 +29,8 @@ from typing import Any, Final
 
 import numpy as np
 
-from pmpc_offboard.algorithm.artificial_system import FitReport, LearnerConfig
 from pmpc_offboard.algorithm.gate import GateReport
+from pmpc_offboard.algorithm.learner_config import FitReport, LearnerConfig
 from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS, ModelSelection, PMPCConfig
 
 #: The controllers of this module.

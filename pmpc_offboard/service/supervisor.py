@@ -74,8 +74,9 @@ import numpy as np
 
 from pmpc_offboard.algorithm.layout import POS, VEL, YAW
 from pmpc_offboard.errors import VehicleError
-from pmpc_offboard.service.control_loop import ControlLoop, LoopMode
+from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.loop_types import LoopMode
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.safety import clamp_to_geofence
 from pmpc_offboard.service.state_assembly import StateAssembler
@@ -513,7 +514,7 @@ class Supervisor:
         if sink > RESUME_MAX_SINK_M_S:
             return f"the vehicle is descending at {sink:.2f} m/s"
         pos = np.asarray(x[POS], dtype=float)
-        floor = self.config.altitude_floor_m
+        floor = self.config.safety.altitude_floor_m
         if floor is not None and -float(pos[2]) < floor:
             return (f"the vehicle is {-float(pos[2]):.2f} m above the take-off ground, below "
                     f"the altitude floor ({floor:.2f} m)")

@@ -17,7 +17,8 @@ import pytest
 
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.algorithm.references import Hover
-from pmpc_offboard.service.control_loop import ControlLoop, LoopMode
+from pmpc_offboard.service.control_loop import ControlLoop
+from pmpc_offboard.service.loop_types import LoopMode
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import ControllerLog
 from pmpc_offboard.service.safety import SafetyLimits
@@ -80,7 +81,7 @@ async def _telemetry(a: StateAssembler, loop: ControlLoop, until_s: float) -> No
 
 
 def _control_loop(ctrl, sink, recorder=None) -> tuple[ControlLoop, StateAssembler]:
-    limits = SafetyLimits()
+    limits = SafetyLimits(altitude_floor_m=None)
     plan = FlightPlan(Hover((0.0, 0.0, -1.0)), limits)
     plan.hold([0.0, 0.0, -1.0], 0.0)
     a = StateAssembler()

@@ -14,13 +14,16 @@ from pmpc_offboard.algorithm.layout import NX
 from pmpc_offboard.checkpoint import load_checkpoint
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.service.controller_process import ControllerProcess, ControllerProcessError
+from pmpc_offboard.service.controller_setup import (
+    build_controller,
+    build_reference,
+)
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.plan import FlightPlan
-from pmpc_offboard.service.runner import build_controller, build_reference, safety_limits
 
 
 def _plan(cfg: FlightConfig) -> FlightPlan:
-    plan = FlightPlan(build_reference(cfg), safety_limits(cfg))
+    plan = FlightPlan(build_reference(cfg), cfg.safety)
     plan.hold([0.0, 0.0, -1.0], 0.0)
     return plan
 

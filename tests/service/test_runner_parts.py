@@ -9,17 +9,17 @@ import pytest
 
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.algorithm.parallel_mpc import TrainingMode
+from pmpc_offboard.commands.fly import build_service_parser as build_arg_parser
+from pmpc_offboard.commands.fly import config_from_args
 from pmpc_offboard.errors import ConfigError
-from pmpc_offboard.service.flight_config import FlightConfig
-from pmpc_offboard.service.plan import FlightPlan
-from pmpc_offboard.service.runner import (
-    build_arg_parser,
+from pmpc_offboard.service.controller_setup import (
     build_controller,
     build_pmpc_config,
     build_reference,
-    config_from_args,
-    safety_limits,
 )
+from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.plan import FlightPlan
+from pmpc_offboard.service.safety import SafetyLimits
 
 
 def test_cli_flags_override_the_toml_table(tmp_path):
@@ -41,7 +41,7 @@ def test_controller_is_built_in_worker_mode_on_the_flight_plan():
     cfg = FlightConfig(pmpc={"pool_capacity": 300, "mpc": {"horizon": 8}})
     pc = build_pmpc_config(cfg)
     assert pc.mode is TrainingMode.WORKER and pc.pool_capacity == 300 and pc.mpc.horizon == 8
-    plan = FlightPlan(build_reference(cfg), safety_limits(cfg))
+    plan = FlightPlan(build_reference(cfg), cfg.safety)
     plan.hold([0.0, 0.0, -1.0], 0.0)
     pm, nominal = build_controller(cfg, plan)
     try:
@@ -78,8 +78,9 @@ def test_helix_reference_starts_two_metres_north_of_the_take_off_point():
 
 
 def test_plan_segments_and_geofence_clamp():
-    cfg = FlightConfig(geofence_min_ned_m=(-1.0, -1.0, -3.0), geofence_max_ned_m=(1.5, 1.0, 0.5))
-    plan = FlightPlan(build_reference(FlightConfig()), safety_limits(cfg), margin_m=0.2)
+    cfg = FlightConfig(safety=SafetyLimits(geofence_min_ned_m=(-1.0, -1.0, -3.0),
+                                           geofence_max_ned_m=(1.5, 1.0, 0.5)))
+    plan = FlightPlan(build_reference(FlightConfig()), cfg.safety, margin_m=0.2)
     dur = plan.approach(10.0, [0.0, 0.0, -1.0], 0.0, 0.5)
     # the helix start (2, 0, -1) lies outside this fence: the approach ends at the fence margin
     assert dur == pytest.approx(1.3 / 0.5)
@@ -99,11 +100,11 @@ def test_console_rows_and_progress_from_flight_objects():
     from types import SimpleNamespace
 
     from pmpc_offboard.service.console import status_rows, track_progress
-    from pmpc_offboard.service.control_loop import LoopStats
+    from pmpc_offboard.service.loop_types import LoopStats
     from pmpc_offboard.service.state_assembly import StateAssembler
     from pmpc_offboard.service.supervisor import Phase, VehicleStatus
 
-    plan = FlightPlan(build_reference(FlightConfig()), safety_limits(FlightConfig()))
+    plan = FlightPlan(build_reference(FlightConfig()), FlightConfig().safety)
     plan.track(8.0)
     assembler = StateAssembler()
     from pmpc_offboard.service.state_assembly import PositionSample
@@ -123,3 +124,21 @@ def test_console_rows_and_progress_from_flight_objects():
     assert rows["phase"] == "track" and rows["mode"].startswith("OFFBOARD")
     assert "learned v7" in rows["model"] and "4.00 ms" in rows["solve time"]
     assert track_progress(flight) == pytest.approx(10.0 / 40.0)
+
+
+def test_the_console_knows_no_flight_class_and_the_runner_no_arguments():
+    # the console reads a FlightView protocol; the runner neither parses nor draws
+    import ast
+    from pathlib import Path
+
+    import pmpc_offboard.service as service
+
+    def imports(name: str) -> set[str]:
+        tree = ast.parse((Path(service.__file__).parent / name).read_text())
+        return {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module} | {
+            a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+
+    assert not {"pmpc_offboard.service.runner", "pmpc_offboard.service.flight"} & imports(
+        "console.py")
+    assert not {"argparse", "matplotlib"} & imports("runner.py")
+    assert "argparse" not in imports("flight.py") | imports("flight_summary.py")

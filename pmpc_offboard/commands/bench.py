@@ -6,16 +6,17 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from pmpc_offboard.commands.console_progress import progress_bars
+from pmpc_offboard.commands.exit_codes import EXIT_FAILURE, EXIT_OK
+
 HELP = """\
 Run the benchmark suite on this machine, side by side in one process, and write
 DIR/bench.json and DIR/bench.md (docs/performance.md quotes it). Items: step_time (MPC step per
 solver: Clarabel, OSQP, CasADi+IPOPT NMPC), tracking (PMPC vs baselines on the same plant),
 learning (artificial-system variants after a dynamics change), loop (daemon tick latency),
-scaling (horizon, pool size, network width). Needs the bench extra: pip install -e '.[bench]'."""
+scaling (horizon, pool size, network width). Needs the bench extra: pip install -e '.[bench]'.
 
-#: exit codes: 0 every item ran, 1 an item failed (its error is in bench.json)
-EXIT_OK = 0
-EXIT_ITEM_FAILED = 1
+exit codes: 0 every item ran, 1 an item failed (its error is in DIR/bench.json)."""
 
 
 def register(subparsers: Any) -> None:
@@ -35,26 +36,16 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the suite with a rich progress bar; return 0, or 1 if an item failed."""
     from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from pmpc_offboard.bench.suite import parse_only, run_suite
 
     only = parse_only(args.only)
     console = Console(stderr=True)
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
-                  TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
-                  console=console, transient=False) as prog:
-        tasks: dict[str, Any] = {}
-
-        def progress(label: str, frac: float) -> None:
-            key = label.split(" ", 1)[0]
-            if key not in tasks:
-                tasks[key] = prog.add_task(label, total=1.0)
-            prog.update(tasks[key], completed=min(max(frac, 0.0), 1.0), description=label)
-
+    # one bar per item: its labels start with the item's name
+    with progress_bars(console, key=lambda label: label.split(" ", 1)[0]) as progress:
         result = run_suite(args.out, quick=args.quick, only=only, progress=progress)
     console.print(f"wrote {args.out / 'bench.json'} and {args.out / 'bench.md'} "
                   f"({result['wall_time_s']['total']:.1f} s)")
     for name, err in result["errors"].items():
         console.print(f"[red]item {name} failed: {err}")
-    return EXIT_ITEM_FAILED if result["errors"] else EXIT_OK
+    return EXIT_FAILURE if result["errors"] else EXIT_OK
