@@ -13,7 +13,8 @@ import dataclasses
 import json
 import time
 
-from pmpc_offboard.algorithm.predictive_control import MPCConfig, benchmark_closed_loop
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
+from pmpc_offboard.bench.mpc_closed_loop import benchmark_closed_loop
 
 
 def main() -> None:

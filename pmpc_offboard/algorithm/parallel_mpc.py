@@ -13,7 +13,7 @@ One :meth:`ParallelMPC.step` per control tick:
      the fit of the snapshot handed over at tick n is adopted at tick n + k exactly, the step
      waiting for it if it is still running: for virtual time (the simulator's lockstep), where
      waiting costs no vehicle time and the flight becomes reproducible;
-3. run the MPC (Alg. 2, ``predictive_control``) on the last *published* model and return the
+3. run the MPC (Alg. 2, ``ltv_mpc``) on the last *published* model and return the
    first input (Alg. 3 steps 14–17).
 
 The gate (DESIGN.md): the MPC starts on the nominal model and hands over to the learned one only
@@ -70,18 +70,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.experience_pool import ExperiencePool, PoolSnapshot
 from pmpc_offboard.algorithm.layout import ANGLE_INDICES, NU, NX, POS, Interface
+from pmpc_offboard.algorithm.ltv_mpc import LinearTimeVaryingMPC
 from pmpc_offboard.algorithm.model_supervisor import ModelSupervisor, SupervisorConfig
-from pmpc_offboard.algorithm.predictive_control import (
-    LinearTimeVaryingMPC,
-    MPCConfig,
-    MPCResult,
-    MPCStatus,
-    PreparedModel,
-    state_deviation,
-    within_rti_tolerance,
-)
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
+from pmpc_offboard.algorithm.mpc_result import MPCResult, MPCStatus
+from pmpc_offboard.algorithm.qp_backends import QPBackend
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, nominal_model
 from pmpc_offboard.algorithm.references import Reference
+from pmpc_offboard.algorithm.rti import PreparedModel, state_deviation, within_rti_tolerance
 from pmpc_offboard.algorithm.transient_filter import (
     TransientFilter,
     TransientFilterConfig,
@@ -513,7 +509,8 @@ class ParallelMPC:
     ``ParallelMPC(config, nominal_model, learner, reference)``: ``nominal_model`` is the prior
     (:func:`quadrotor.nominal_model`, perturbed or not, or the true model for the oracle
     baseline); ``learner`` an ``ArtificialSystem`` (None: nominal MPC only); ``reference`` gives
-    the targets S^d. Call :meth:`close` (or use ``with``) to stop a worker.
+    the targets S^d; ``qp_backend`` the MPC's QP solver (None: the one ``config.mpc``
+    selects). Call :meth:`close` (or use ``with``) to stop a worker.
     """
 
     def __init__(
@@ -522,6 +519,7 @@ class ParallelMPC:
         nominal_model: DiscreteModel,
         learner: Learner | None,
         reference: Reference,
+        qp_backend: QPBackend | None = None,
     ) -> None:
         self.config = cfg = config if config is not None else PMPCConfig()
         if Interface(nominal_model.interface) is not cfg.mpc.interface:
@@ -536,7 +534,7 @@ class ParallelMPC:
         self.nominal = nominal_model
         self.learner = learner
         self.reference = reference
-        self.mpc = LinearTimeVaryingMPC(cfg.mpc)
+        self.mpc = LinearTimeVaryingMPC(cfg.mpc, backend=qp_backend)
         self.pool = ExperiencePool(cfg.pool_capacity, NX, NU)
         self._gain_bounds = (cfg.gate.input_gain_bounds
                              or default_input_gain_bounds(cfg.mpc.interface))

@@ -29,7 +29,9 @@ from numpy.typing import NDArray
 from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
 from pmpc_offboard.algorithm.layout import ANGLE_INDICES, POS, Interface
-from pmpc_offboard.algorithm.predictive_control import LinearTimeVaryingMPC, MPCConfig, MPCStatus
+from pmpc_offboard.algorithm.ltv_mpc import LinearTimeVaryingMPC
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
+from pmpc_offboard.algorithm.mpc_result import MPCStatus
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.errors import ConfigError

@@ -31,12 +31,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pmpc_offboard.algorithm.layout import Interface
-from pmpc_offboard.algorithm.predictive_control import (
-    LinearTimeVaryingMPC,
-    MPCConfig,
-    MPCResult,
-    MPCStatus,
-)
+from pmpc_offboard.algorithm.ltv_mpc import LinearTimeVaryingMPC
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
+from pmpc_offboard.algorithm.mpc_result import MPCResult, MPCStatus
 from pmpc_offboard.algorithm.quadrotor import nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.errors import ConfigError

@@ -1,6 +1,6 @@
 """CasADi + IPOPT multiple-shooting nonlinear MPC: the benchmarks' baseline (what do-mpc users run).
 
-Same problem as :class:`pmpc_offboard.algorithm.predictive_control.LinearTimeVaryingMPC` (paper
+Same problem as :class:`pmpc_offboard.algorithm.ltv_mpc.LinearTimeVaryingMPC` (paper
 eq. 19–25, Alg. 2), but the model is not linearised: the nominal model's equations (eq. 1 for the
 ``torque`` interface, the PX4-like inner-loop models for ``attitude`` / ``rates``, see
 ``quadrotor.py``) are written symbolically in CasADi, integrated with the same RK4 (same
@@ -37,12 +37,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.layout import ANGLE_INDICES, EULER_RATES, NU, NX, VEL, YAW, Interface
-from pmpc_offboard.algorithm.predictive_control import (
-    LinearTimeVaryingMPC,
-    MPCConfig,
-    MPCResult,
-    MPCStatus,
-)
+from pmpc_offboard.algorithm.ltv_mpc import LinearTimeVaryingMPC
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
+from pmpc_offboard.algorithm.mpc_result import MPCResult, MPCStatus
 from pmpc_offboard.algorithm.quadrotor import (
     AttitudeLoopModel,
     NominalModel,

@@ -2,7 +2,7 @@
 
 - MPC step time (linearise + build + solve, Clarabel, the product) against the horizon N, on the
   nominal model and on a learned model (lstsq, delta target) of each hidden width, flying the
-  helix (eq. 27) in closed loop on that same model (``predictive_control.benchmark_closed_loop``);
+  helix (eq. 27) in closed loop on that same model (``mpc_closed_loop.benchmark_closed_loop``);
 - learner cost: one ``ArtificialSystem.fit`` (the update of Alg. 3 step 13, eq. 8–11 or the
   alternatives) against 𝒩 and the hidden width, per method, with the same work budget.
 
@@ -30,8 +30,9 @@ from numpy.typing import NDArray
 from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
 from pmpc_offboard.algorithm.layout import NU, NX, Interface
-from pmpc_offboard.algorithm.predictive_control import MPCConfig, benchmark_closed_loop
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel, input_bounds, nominal_model
+from pmpc_offboard.bench.mpc_closed_loop import benchmark_closed_loop
 from pmpc_offboard.errors import ConfigError
 
 FloatArray = NDArray[np.float64]

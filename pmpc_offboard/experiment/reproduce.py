@@ -36,13 +36,14 @@ import numpy as np
 from pmpc_offboard.algorithm import layout
 from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
 from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
+from pmpc_offboard.algorithm.mpc_result import MPCStatus
 from pmpc_offboard.algorithm.parallel_mpc import (
     ModelSelection,
     ModelSource,
     ParallelMPC,
     PMPCConfig,
 )
-from pmpc_offboard.algorithm.predictive_control import MPCConfig, MPCStatus
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, input_bounds, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.errors import ConfigError

@@ -15,7 +15,7 @@ Limits (the MPC's soft constraints (24)–(25) on NED velocity and Euler rates):
 
 Weights (the cost (20)–(21)):
 
-- ``product``: ``predictive_control.DEFAULT_*``: tracking R = diag(10, 10, 50 on position,
+- ``product``: ``mpc_config.DEFAULT_*``: tracking R = diag(10, 10, 50 on position,
   2 on velocity, 0.1 roll/pitch, 1 yaw, 0.1 on Euler rates), input Q = I on (u − u_trim)/σ,
   input-rate weight 10·I on (u_k − u_{k−1})/σ, and the LQR cost-to-go as terminal cost;
 - ``paper``: eq. (26) read with eq. (20)'s roles, Γ = UᵀQU + eᵀRe: Q = 10·I on the input,
@@ -36,7 +36,7 @@ import math
 from dataclasses import replace
 from typing import Final
 
-from pmpc_offboard.algorithm.predictive_control import MPCConfig
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.errors import ConfigError
 from sim_bridge.core.autopilot.params import AutopilotParams
 from sim_bridge.core.physics import PLANTS, Effects

@@ -32,7 +32,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.algorithm.layout import NX, POS, VEL, YAW, Interface
-from pmpc_offboard.algorithm.predictive_control import LinearTimeVaryingMPC, MPCConfig
+from pmpc_offboard.algorithm.ltv_mpc import LinearTimeVaryingMPC
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Reference, ReferenceSample
 from pmpc_offboard.errors import ConfigError, LogFormatError

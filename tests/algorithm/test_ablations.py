@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.layout import NX
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.parallel_mpc import (
     ABLATIONS,
     GateConfig,
@@ -13,7 +14,6 @@ from pmpc_offboard.algorithm.parallel_mpc import (
     ParallelMPC,
     PMPCConfig,
 )
-from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Hover
 from pmpc_offboard.config import dataclass_from_dict

@@ -14,8 +14,8 @@ import pytest
 
 from pmpc_offboard.algorithm.layout import NX, Interface
 from pmpc_offboard.algorithm.model_supervisor import SupervisorConfig
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.parallel_mpc import GateConfig, ParallelMPC, PMPCConfig
-from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.algorithm.quadrotor import nominal_model
 from pmpc_offboard.algorithm.references import Hover
 from pmpc_offboard.errors import InputError

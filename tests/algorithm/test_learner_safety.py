@@ -11,6 +11,7 @@ import pytest
 from pmpc_offboard.algorithm.experience_pool import ExperiencePool
 from pmpc_offboard.algorithm.layout import NX, Interface
 from pmpc_offboard.algorithm.model_supervisor import ModelSupervisor, SupervisorConfig
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.parallel_mpc import (
     GateConfig,
     ModelSource,
@@ -19,7 +20,6 @@ from pmpc_offboard.algorithm.parallel_mpc import (
     default_input_gain_bounds,
     input_gain_ratios,
 )
-from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Helix, Hover
 from pmpc_offboard.errors import ConfigError

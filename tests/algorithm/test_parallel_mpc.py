@@ -8,6 +8,8 @@ import pytest
 from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
 from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
 from pmpc_offboard.algorithm.layout import NX, YAW, Interface
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
+from pmpc_offboard.algorithm.mpc_result import MPCStatus
 from pmpc_offboard.algorithm.parallel_mpc import (
     GateConfig,
     ModelSelection,
@@ -18,7 +20,6 @@ from pmpc_offboard.algorithm.parallel_mpc import (
     TransientFilterConfig,
     gate_error,
 )
-from pmpc_offboard.algorithm.predictive_control import MPCConfig, MPCStatus
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Helix, Hover
 from pmpc_offboard.errors import ConfigError, InputError

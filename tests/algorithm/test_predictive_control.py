@@ -6,13 +6,11 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.layout import NU, NX, PITCH, ROLL_RATE, VX, YAW, Interface
-from pmpc_offboard.algorithm.predictive_control import (
-    LinearTimeVaryingMPC,
-    MPCConfig,
-    MPCStatus,
-    benchmark_closed_loop,
-)
+from pmpc_offboard.algorithm.ltv_mpc import LinearTimeVaryingMPC
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
+from pmpc_offboard.algorithm.mpc_result import MPCStatus
 from pmpc_offboard.algorithm.quadrotor import input_bounds, nominal_model
+from pmpc_offboard.bench.mpc_closed_loop import benchmark_closed_loop
 from pmpc_offboard.errors import ConfigError, InputError
 
 DT = 0.02

@@ -14,15 +14,13 @@ import pytest
 
 from pmpc_offboard.algorithm.artificial_system import ArtificialSystem, LearnerConfig
 from pmpc_offboard.algorithm.layout import NX
+from pmpc_offboard.algorithm.ltv_mpc import LinearTimeVaryingMPC
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
+from pmpc_offboard.algorithm.mpc_result import MPCStatus
 from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig
-from pmpc_offboard.algorithm.predictive_control import (
-    RTI_TOLERANCE,
-    LinearTimeVaryingMPC,
-    MPCConfig,
-    MPCStatus,
-)
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Helix
+from pmpc_offboard.algorithm.rti import RTI_TOLERANCE
 
 DT = 0.02
 HELIX = Helix(center_ned_m=(0.0, 0.0, -1.0))

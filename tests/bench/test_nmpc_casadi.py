@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.layout import Interface
-from pmpc_offboard.algorithm.predictive_control import LinearTimeVaryingMPC, MPCConfig, MPCStatus
+from pmpc_offboard.algorithm.ltv_mpc import LinearTimeVaryingMPC
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
+from pmpc_offboard.algorithm.mpc_result import MPCStatus
 from pmpc_offboard.algorithm.quadrotor import nominal_model
 from pmpc_offboard.algorithm.references import Helix, Hover
 from pmpc_offboard.errors import ConfigError, InputError

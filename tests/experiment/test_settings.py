@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from pmpc_offboard.algorithm.predictive_control import MPCConfig
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.references import Circle, Figure8
 from pmpc_offboard.cli import build_parser
 from pmpc_offboard.commands.reproduce import config_from_args

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from pmpc_offboard.algorithm.predictive_control import MPCStatus
+from pmpc_offboard.algorithm.mpc_result import MPCStatus
 from pmpc_offboard.reliability.faults.cases import (
     SLOW_BUDGET_S,
     SLOW_DELAY_S,

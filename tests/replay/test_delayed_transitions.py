@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.parallel_mpc import (
     MAX_DELAY_FRACTION,
     PMPCConfig,
     interpolate_state,
     nominal_parallel_mpc,
 )
-from pmpc_offboard.algorithm.predictive_control import MPCConfig
 from pmpc_offboard.algorithm.references import Hover
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.replay import read_log

@@ -21,9 +21,9 @@ from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.safety import SafetyLimits
 from pmpc_offboard.service.state_assembly import AttitudeSample, PositionSample, StateAssembler
 from tests.service.fakes import FakeStep
+from tests.service.test_supervisor import LineTrajectory
 from tests.virtual_time import virtual_time
 from tests.waiting import until
-from tests.service.test_supervisor import LineTrajectory
 
 
 def _at(height_m: float, v_down: float = 0.0) -> np.ndarray:

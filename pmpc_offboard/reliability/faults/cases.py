@@ -15,7 +15,7 @@ from pmpc_offboard.reliability.faults.clock import FaultClock, FaultWindow
 from pmpc_offboard.reliability.faults.harness import FaultInjectingController, FaultLog
 from pmpc_offboard.reliability.faults.models import FaultyLearner, FaultyModel, ModelFault
 from pmpc_offboard.reliability.faults.outcome import FaultOutcome, fault_outcome
-from pmpc_offboard.reliability.faults.qp import FaultyQP, QPFault, inject_qp_faults
+from pmpc_offboard.reliability.faults.qp import FaultyQPBackend, QPFault, faulty_backend
 from pmpc_offboard.reliability.faults.state import StateFault, StatePoison
 
 
@@ -83,8 +83,8 @@ def run_inprocess_case(case: InProcessCase, clean_rmse_m: float = math.nan) -> I
     """
     from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
     from pmpc_offboard.algorithm.layout import Interface
+    from pmpc_offboard.algorithm.mpc_config import MPCConfig
     from pmpc_offboard.algorithm.parallel_mpc import GateConfig, ModelSelection, PMPCConfig
-    from pmpc_offboard.algorithm.predictive_control import MPCConfig
     from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
     from pmpc_offboard.algorithm.references import reference_from_name
     from pmpc_offboard.experiment.closed_loop import run_closed_loop, start_in_offboard
@@ -119,12 +119,13 @@ def run_inprocess_case(case: InProcessCase, clean_rmse_m: float = math.nan) -> I
         gate=GateConfig(min_holdout=10, margin=case.gate_margin, **gate_extra),
         model_selection=ModelSelection.GATE if learner is not None else ModelSelection.NOMINAL,
     )
-    pm = ParallelMPC(cfg, nominal, learner, ref)
+    fq: FaultyQPBackend | None = None
+    if case.target == "qp":
+        fq = faulty_backend(cfg.mpc, clock, case.windows, case.kind, delay_s=case.delay_s)
+    pm = ParallelMPC(cfg, nominal, learner, ref, qp_backend=fq)
     injected: Callable[[], int]
-    fq: FaultyQP | None = None
     poison: StatePoison | None = None
     if case.target == "qp":
-        fq = inject_qp_faults(pm, clock, case.windows, case.kind, delay_s=case.delay_s)
         injected = lambda: fq.faults_injected if fq is not None else 0  # noqa: E731
     elif case.target == "state":
         poison = StatePoison(clock, case.windows, case.kind, seed=case.seed)
@@ -134,8 +135,7 @@ def run_inprocess_case(case: InProcessCase, clean_rmse_m: float = math.nan) -> I
                                else learner.faults_injected)
     else:
         injected = lambda: 0  # noqa: E731
-    ctl = FaultInjectingController(case.name, pm, clock, poison=poison, windows=case.windows,
-                                   before_step=(fq.ensure_installed,) if fq is not None else ())
+    ctl = FaultInjectingController(case.name, pm, clock, poison=poison, windows=case.windows)
     scenario = (Scenario("payload_at_0", events=(MassChange(0.0, case.mass_factor),))
                 if case.mass_factor != 1.0 else None)
     sim = Simulation(scenario=scenario, seed=case.seed)
@@ -144,8 +144,6 @@ def run_inprocess_case(case: InProcessCase, clean_rmse_m: float = math.nan) -> I
     try:
         rec = run_closed_loop(sim, ctl, ref, iface, case.duration_s)
     finally:
-        if fq is not None:
-            fq.remove()
         pm.close()
     windows = case.windows or (FaultWindow(0.0, case.duration_s),)
     out = fault_outcome(case.name, rec, ctl.log, windows, injected(), clean_rmse_m)

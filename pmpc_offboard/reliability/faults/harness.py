@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -16,8 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pmpc_offboard.algorithm.layout import NU
+from pmpc_offboard.algorithm.mpc_result import MPCStatus
 from pmpc_offboard.algorithm.parallel_mpc import ModelSource, ParallelMPC
-from pmpc_offboard.algorithm.predictive_control import MPCStatus
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.reliability.faults.clock import FaultClock, FaultWindow
 from pmpc_offboard.reliability.faults.state import StatePoison
@@ -65,19 +65,13 @@ class FaultInjectingController:
         *,
         poison: StatePoison | None = None,
         windows: Sequence[FaultWindow] = (),
-        before_step: Sequence[Callable[[], None]] = (),
     ) -> None:
-        """Wrap ``pmpc``; ``windows`` mark the log's ``active`` column.
-
-        ``before_step``: callables run at the start of each tick (e.g.
-        :meth:`FaultyQP.ensure_installed`).
-        """
+        """Wrap ``pmpc``; ``windows`` mark the log's ``active`` column."""
         self.name = name
         self.pmpc = pmpc
         self.clock = clock
         self.poison = poison
         self.windows = tuple(windows) or (poison.windows if poison is not None else ())
-        self.before_step = tuple(before_step)
         self.log = FaultLog()
 
     def step(self, t_s: float, state: FloatArray, sim: Any) -> Any:
@@ -85,8 +79,6 @@ class FaultInjectingController:
         from pmpc_offboard.experiment.closed_loop import Command
 
         self.clock.advance(t_s)
-        for hook in self.before_step:
-            hook()
         x = self.poison.apply(state) if self.poison is not None else np.array(state, dtype=float)
         status = ""
         source = ""

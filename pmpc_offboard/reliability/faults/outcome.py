@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pmpc_offboard.algorithm.layout import POS
-from pmpc_offboard.algorithm.predictive_control import MPCStatus
+from pmpc_offboard.algorithm.mpc_result import MPCStatus
 from pmpc_offboard.reliability.faults.clock import FaultWindow
 from pmpc_offboard.reliability.faults.harness import FaultLog
 

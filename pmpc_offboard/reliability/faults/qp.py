@@ -1,29 +1,25 @@
 """QP solver faults: the MPC's QP reported infeasible, failed, NaN, raising or over its budget.
 
-:class:`FaultyQP` / :func:`inject_qp_faults` act on the MPC's QP (paper eq. 19–25, Alg. 2 step
-3) by reaching into ``LinearTimeVaryingMPC``: its private persistent solver adapter
-(``_persistent``) is wrapped in place and the ``predictive_control.solve_problem`` module global
-(the qpsolvers path) is replaced; :meth:`FaultyQP.remove` restores both. This module is the only
-place that patches the algorithm's solver: when the MPC takes its QP backend as a parameter,
-a faulty backend replaces it. No clock except the optional ``SLOW`` delay, which calls an
-injected ``sleep``.
+:class:`FaultyQPBackend` is a QP backend (``algorithm.qp_backends.base.QPBackend``) that wraps
+the real one and corrupts its answers while a fault window is active (paper eq. 19–25, Alg. 2
+step 3); it is handed to the MPC like any backend (``LinearTimeVaryingMPC(backend=...)``,
+``ParallelMPC(..., qp_backend=...)``), so nothing in the algorithm is patched. No clock except the
+optional ``SLOW`` delay, which calls an injected ``sleep``.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from enum import StrEnum
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from pmpc_offboard.algorithm import predictive_control
-from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC
-from pmpc_offboard.algorithm.predictive_control import LinearTimeVaryingMPC
+from pmpc_offboard.algorithm.mpc_config import MPCConfig
+from pmpc_offboard.algorithm.qp_backends import QPBackend, QPProblem, QPSolution, make_backend
+from pmpc_offboard.algorithm.qp_layout import QPLayout
 from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.reliability.faults.clock import (
     FaultClock,
@@ -58,134 +54,79 @@ _QP_STATUS = {
 }
 
 
-class FaultyQP:
-    """Injects QP faults into one ``LinearTimeVaryingMPC`` (both of its solver paths).
+class FaultyQPBackend:
+    """A QP backend that corrupts the wrapped backend's answers inside the fault windows.
 
-    The persistent Clarabel adapter is wrapped in place; the qpsolvers path (``persistent_solver
-    =False``) is wrapped through the module's ``solve_problem``. :meth:`remove` restores both.
     ``faults_injected`` counts corrupted solves and ``solves`` all solves seen.
     """
 
     def __init__(
         self,
-        mpc: LinearTimeVaryingMPC,
+        inner: QPBackend,
         clock: FaultClock,
         windows: FaultWindow | Sequence[FaultWindow],
         kind: QPFault | str,
         *,
         delay_s: float = 0.0,
+        time_limit_s: float | None = None,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
-        """Install the fault on ``mpc`` (see class docstring)."""
+        """Wrap ``inner``; ``time_limit_s`` is the MPC's solver budget (for ``SLOW``)."""
         if not (math.isfinite(delay_s) and delay_s >= 0):
             raise ConfigError(f"delay_s must be finite and >= 0, got {delay_s!r}")
-        self.mpc = mpc
+        self.inner = inner
+        self.name = f"faulty_{inner.name}"
         self.clock = clock
         self.windows = as_windows(windows)
         self.kind = QPFault(kind)
         self.delay_s = float(delay_s)
+        self.time_limit_s = time_limit_s
         self._sleep = sleep
         self.faults_injected = 0
         self.solves = 0
-        self._inner = mpc._persistent
-        self._orig_solve_problem = predictive_control.solve_problem
-        if self._inner is not None:
-            mpc._persistent = self  # type: ignore[assignment]
-        else:
-            predictive_control.solve_problem = self._solve_problem  # type: ignore[assignment]
-
-    def ensure_installed(self) -> None:
-        """Re-wrap the MPC's adapter if it replaced it (it does after the solver raised)."""
-        cur = self.mpc._persistent
-        if self._inner is not None and cur is not self and cur is not None:
-            self._inner = cur
-            self.mpc._persistent = self  # type: ignore[assignment]
-
-    def remove(self) -> None:
-        """Restore the MPC's own solver."""
-        if self._inner is not None and self.mpc._persistent is self:
-            self.mpc._persistent = self._inner
-        if predictive_control.solve_problem is self._solve_problem:
-            predictive_control.solve_problem = self._orig_solve_problem
 
     def _budget_exceeded(self) -> bool:
-        lim = self.mpc.config.solver_time_limit_s
+        lim = self.time_limit_s
         return lim is not None and self.delay_s > lim
 
-    def load_constraints(self, layout: Any, m_data: FloatArray) -> None:
-        """Pass the preparation's constraint data on to the wrapped solver (no fault here)."""
-        assert self._inner is not None
-        self._inner.load_constraints(layout, m_data)
+    def reset(self) -> None:
+        """Reset the wrapped backend (the MPC does after a raise)."""
+        self.inner.reset()
 
-    # persistent path: the _ClarabelQP.solve signature
-    def solve(self, layout: Any, p_data: FloatArray, q: FloatArray, m_data: FloatArray,
-              rhs: FloatArray) -> tuple[FloatArray | None, str, int, float]:
-        """Return (z, status, iterations, objective) like ``_ClarabelQP.solve``, faulty if on."""
+    def load_constraints(self, layout: QPLayout, m_data: FloatArray) -> None:
+        """Pass the preparation's constraint data on to the wrapped backend (no fault here)."""
+        self.inner.load_constraints(layout, m_data)
+
+    def solve(self, problem: QPProblem) -> QPSolution:
+        """Return the wrapped backend's solution, corrupted while a window is active."""
         self.solves += 1
-        assert self._inner is not None
         if not self.clock.active(self.windows):
-            return self._inner.solve(layout, p_data, q, m_data, rhs)
+            return self.inner.solve(problem)
         self.faults_injected += 1
         if self.kind is QPFault.RAISE:
             raise InjectedFault(f"injected QP fault at t={self.clock.t_s:.3f} s")
         if self.kind is QPFault.SLOW:
             self._sleep(self.delay_s)
-            z, status, iters, obj = self._inner.solve(layout, p_data, q, m_data, rhs)
+            sol = self.inner.solve(problem)
             if self._budget_exceeded():
-                return z, "MaxTime", iters, obj
-            return z, status, iters, obj
-        z, _, iters, obj = self._inner.solve(layout, p_data, q, m_data, rhs)
-        if self.kind is QPFault.NAN:
-            return np.full_like(z, math.nan) if z is not None else None, "Solved", iters, obj
-        return z, _QP_STATUS[self.kind], iters, math.nan
-
-    # qpsolvers path
-    def _solve_problem(self, problem: Any, solver: str, **kw: Any) -> Any:
-        self.solves += 1
-        if not self.clock.active(self.windows):
-            return self._orig_solve_problem(problem, solver=solver, **kw)
-        self.faults_injected += 1
-        if self.kind is QPFault.RAISE:
-            raise InjectedFault(f"injected QP fault at t={self.clock.t_s:.3f} s")
-        if self.kind is QPFault.SLOW:
-            self._sleep(self.delay_s)
-        sol = self._orig_solve_problem(problem, solver=solver, **kw)
-        if self.kind is QPFault.SLOW and not self._budget_exceeded():
+                return QPSolution(sol.z, "MaxTime", False, sol.iterations, sol.objective)
             return sol
+        sol = self.inner.solve(problem)
         if self.kind is QPFault.NAN:
-            sol.x = np.full_like(sol.x, math.nan) if sol.x is not None else None
-            return sol
-        sol.found = False
-        sol.extras = {"status": "MaxTime" if self.kind is QPFault.SLOW
-                      else _QP_STATUS[self.kind]}
-        return sol
+            z = np.full_like(sol.z, math.nan) if sol.z is not None else None
+            return QPSolution(z, "Solved", True, sol.iterations, sol.objective)
+        return QPSolution(sol.z, _QP_STATUS[self.kind], False, sol.iterations, math.nan)
 
 
-def inject_qp_faults(
-    pmpc: ParallelMPC | LinearTimeVaryingMPC,
+def faulty_backend(
+    config: MPCConfig,
     clock: FaultClock,
     windows: FaultWindow | Sequence[FaultWindow],
     kind: QPFault | str,
     *,
     delay_s: float = 0.0,
     sleep: Callable[[float], None] = time.sleep,
-) -> FaultyQP:
-    """Install a :class:`FaultyQP` on a ParallelMPC's (or an LTV-MPC's) solver and return it."""
-    mpc = pmpc.mpc if isinstance(pmpc, ParallelMPC) else pmpc
-    return FaultyQP(mpc, clock, windows, kind, delay_s=delay_s, sleep=sleep)
-
-
-@contextmanager
-def qp_faults(
-    pmpc: ParallelMPC | LinearTimeVaryingMPC,
-    clock: FaultClock,
-    windows: FaultWindow | Sequence[FaultWindow],
-    kind: QPFault | str,
-    **kw: Any,
-) -> Iterator[FaultyQP]:
-    """Context manager form of :func:`inject_qp_faults` (removed on exit)."""
-    fq = inject_qp_faults(pmpc, clock, windows, kind, **kw)
-    try:
-        yield fq
-    finally:
-        fq.remove()
+) -> FaultyQPBackend:
+    """Return a :class:`FaultyQPBackend` around the backend ``config`` selects."""
+    return FaultyQPBackend(make_backend(config), clock, windows, kind, delay_s=delay_s,
+                           time_limit_s=config.solver_time_limit_s, sleep=sleep)
