@@ -471,8 +471,11 @@ class LinearTimeVaryingMPC:
             + np.sum(qp.wq * u_trim**2)
             + np.sum(qp.wr * u_first**2)
         )
+        # primal guess: the inputs and the states (f_k) of the linearisation trajectory, i.e.
+        # the previous plan shifted by one step; no slack
+        z_guess = np.concatenate([u_bar.ravel(), f.ravel(), np.zeros(qp.nz - qp.is_)])
         problem = QPProblem(qp, p_data, q, m_data, np.concatenate([beq.ravel(), qp.h]), a, b,
-                            p_terminal)
+                            p_terminal, z_guess)
         try:
             sol = self._backend.solve(problem)
         except Exception as exc:  # solver failures are an outcome, not a crash

@@ -18,6 +18,10 @@ from pmpc_offboard.algorithm.quadrotor import input_bounds
 from pmpc_offboard.errors import ConfigError
 
 TERMINAL_COSTS: Final = ("lqr", "scaled")
+#: QP backends ``MPCConfig.solver`` selects (``qp_backends.make_backend``): 'clarabel' (the
+#: reference, persistent), 'piqp' (persistent, sparse), and fresh solves through qpsolvers of
+#: 'osqp', 'proxqp', 'highs', 'daqp' (benchmark candidates).
+SOLVERS: Final = ("clarabel", "piqp", "osqp", "proxqp", "highs", "daqp")
 
 def _tuple_of(name: str, value: Any, n: int, allow_inf: bool = False) -> tuple[float, ...]:
     try:
@@ -114,9 +118,11 @@ class MPCConfig:
     solver_tol: float = 1.0e-5
     #: [s] Clarabel time limit; None = no limit (in-process runs stay machine-independent).
     solver_time_limit_s: float | None = None
-    #: QP backend through qpsolvers: "clarabel" (the product) or "osqp" (benchmark baseline,
-    #: the ``bench`` extra). For OSQP, ``solver_max_iter`` is raised to at least 4000 (ADMM needs
-    #: far more, cheaper, iterations) and ``solver_tol`` is its eps_abs/eps_rel.
+    #: QP backend (``SOLVERS``, ``qp_backends``): "clarabel" (the reference and default),
+    #: "piqp", or a candidate solved afresh through qpsolvers ("osqp", "proxqp", "highs",
+    #: "daqp", warm-started from the shifted plan where the solver takes one). For OSQP,
+    #: ``solver_max_iter`` is raised to at least 4000 (ADMM needs far more, cheaper, iterations)
+    #: and ``solver_tol`` is its eps_abs/eps_rel.
     solver: str = "clarabel"
     #: With Clarabel: keep one solver and update its data in place each step (skips the
     #: per-solve set-up; the constraint pattern follows the model's structural sparsity). False:
@@ -190,8 +196,8 @@ class MPCConfig:
                 raise ConfigError(f"{name} must be an integer >= 1, got {v!r}")
         if not (math.isfinite(self.solver_tol) and 0.0 < self.solver_tol < 1.0):
             raise ConfigError(f"solver_tol must be in (0, 1), got {self.solver_tol!r}")
-        if self.solver not in ("clarabel", "osqp"):
-            raise ConfigError(f"solver must be 'clarabel' or 'osqp', got {self.solver!r}")
+        if self.solver not in SOLVERS:
+            raise ConfigError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         lim = self.solver_time_limit_s
         if lim is not None and not (math.isfinite(lim) and lim > 0.0):
             raise ConfigError(f"solver_time_limit_s must be > 0 or None, got {lim!r}")

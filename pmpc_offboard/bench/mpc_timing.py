@@ -6,14 +6,19 @@ along the reference through the lead's harness (``experiment.closed_loop.run_clo
 At every control tick the *same* problem (measured state, targets, previous applied input) is
 also solved, in shadow, by
 
+- ``clarabel_exact``: the same LTV-MPC with Clarabel far below the product's tolerance (1e-10):
+  the QP's solution, against which every solver's first input is compared (``u0_diff_to_exact``),
+- ``piqp``: the same LTV-MPC with the persistent PIQP backend (``MPCConfig.solver='piqp'``),
 - ``clarabel_qpsolvers``: the same LTV-MPC with a fresh Clarabel solve through qpsolvers per step
   (``MPCConfig.persistent_solver=False``),
-- ``osqp``: the same LTV-MPC with OSQP through qpsolvers (``MPCConfig.solver='osqp'``), and
+- ``osqp``, ``proxqp``, ``highs``, ``daqp``: the same LTV-MPC with that solver through qpsolvers
+  (``MPCConfig.solver=...``; OSQP, ProxQP and DAQP warm-started from the shifted plan), and
 - ``casadi_ipopt``: the CasADi + IPOPT multiple-shooting NMPC (``nmpc_casadi``) on the same
   nominal model equations, horizon, weights and constraints,
 
-each warm-started from its own previous solution. The order of the solvers rotates every tick
-(interleaved), so the machine's load affects them alike and the *ratios* are measured in one run.
+each linearised about (or warm-started from) its own previous solution. The order of the solvers
+rotates every tick (interleaved), so the machine's load affects them alike and the *ratios* are
+measured in one run.
 A step is the whole ``solve`` call (linearise + build + solve for the LTV-MPC; guess + IPOPT for
 the NMPC), timed with the injected clock.
 """
@@ -51,7 +56,13 @@ _LOG = logging.getLogger(__name__)
 
 #: The product's solver interface (the one every ratio is taken against).
 PRODUCT: Final = "clarabel"
-SOLVERS: Final = ("clarabel", "clarabel_qpsolvers", "osqp", "casadi_ipopt")
+SOLVERS: Final = ("clarabel", "clarabel_exact", "piqp", "clarabel_qpsolvers", "osqp", "proxqp",
+                  "highs", "daqp", "casadi_ipopt")
+#: The reference of the exactness check: Clarabel solved far below the product's tolerance.
+EXACT: Final = "clarabel_exact"
+#: [s] step-time targets of the LTV-MPC at N = 20 (cold step: linearise + build + solve)
+STEP_P50_TARGET_MS: Final = 1.0
+STEP_P99_TARGET_MS: Final = 2.0
 
 
 @dataclass(frozen=True)
@@ -95,8 +106,9 @@ def available_solvers() -> tuple[str, ...]:
     """Return the solver interfaces whose packages are installed (the product always is)."""
     import importlib.util
 
-    needs = {"clarabel": "clarabel", "clarabel_qpsolvers": "clarabel", "osqp": "osqp",
-             "casadi_ipopt": "casadi"}
+    needs = {"clarabel": "clarabel", "clarabel_exact": "clarabel", "piqp": "piqp",
+             "clarabel_qpsolvers": "clarabel", "osqp": "osqp", "proxqp": "proxsuite",
+             "highs": "highspy", "daqp": "daqp", "casadi_ipopt": "casadi"}
     return tuple(s for s in SOLVERS if importlib.util.find_spec(needs[s]) is not None)
 
 
@@ -126,15 +138,11 @@ class _Solver:
 
             self._nmpc = CasadiNMPC(cfg, model, time_fn=clock)
         else:
-            if name == "osqp":
-                try:
-                    import osqp  # noqa: F401
-                except ImportError as exc:  # pragma: no cover - environment
-                    raise ConfigError("the OSQP baseline needs osqp: pip install -e '.[bench]'"
-                                      ) from exc
-            over: dict[str, Any] = (
-                {"solver": "clarabel", "persistent_solver": False} if name == "clarabel_qpsolvers"
-                else {"solver": name})
+            over: dict[str, Any] = {"solver": name}
+            if name == "clarabel_qpsolvers":
+                over = {"solver": "clarabel", "persistent_solver": False}
+            elif name == EXACT:
+                over = {"solver": "clarabel", "solver_tol": 1e-10, "solver_max_iter": 200}
             solver_cfg = MPCConfig(**{**_cfg_dict(cfg), **over})
             self._ltv = LinearTimeVaryingMPC(solver_cfg, time_fn=clock)
 
@@ -175,6 +183,9 @@ class ShadowController:
         self.iterations: dict[str, list[int]] = {s.name: [] for s in solvers}
         #: largest |u0 − u0_product| per tick, per shadow solver (agreement check)
         self.u0_diff: dict[str, list[float]] = {s.name: [] for s in solvers[1:]}
+        #: largest |u0 − u0_exact| per tick, per solver (exactness check; with ``EXACT`` run)
+        self.u0_diff_exact: dict[str, list[float]] = {s.name: [] for s in solvers
+                                                      if s.name != EXACT}
 
     def step(self, t_s: float, state: FloatArray, sim: Simulation) -> Command:
         """Return the product's first input; record every solver's step time."""
@@ -191,6 +202,11 @@ class ShadowController:
         product = results[self._solvers[0].name]
         for s in self._solvers[1:]:
             self.u0_diff[s.name].append(float(np.max(np.abs(results[s.name].u0 - product.u0))))
+        exact = results.get(EXACT)
+        if exact is not None and exact.status is MPCStatus.SOLVED:
+            for name in self.u0_diff_exact:
+                self.u0_diff_exact[name].append(float(np.max(np.abs(results[name].u0
+                                                                    - exact.u0))))
         self._u_prev = product.u0.copy()
         self._tick += 1
         return Command(u=product.u0, fallback=product.status is not MPCStatus.SOLVED,
@@ -251,6 +267,9 @@ def run_step_time_benchmark(
                 d = np.asarray(ctl.u0_diff[name])
                 pct["u0_diff_to_product_max"] = float(d.max()) if d.size else math.nan
                 pct["u0_diff_to_product_p50"] = float(np.median(d)) if d.size else math.nan
+            if EXACT in cfg.solvers and name in ctl.u0_diff_exact:
+                d = np.asarray(ctl.u0_diff_exact[name])
+                pct["u0_diff_to_exact_max"] = float(d.max()) if d.size else math.nan
             per[name] = pct
         out["horizons"][str(n)] = per
         _LOG.info("item 1 N=%d: %s", n, {k: round(v["p50_ms"], 2) for k, v in per.items()
@@ -272,6 +291,21 @@ def _targets(out: dict[str, Any]) -> dict[str, Any]:
         r = n20["casadi_ipopt"]["paired_ratio_median"]
         t["product_10x_faster_than_nmpc_n20"] = {"measured_ratio": r, "target_ratio": 10.0,
                                                  "ok": bool(r >= 10.0)}
+    # the millisecond step: per LTV-MPC backend, p50 / p99 at N = 20 and the speed-up over the
+    # NMPC in this run (absolute figures depend on the machine and its load: see bench.json)
+    for name, m in n20.items():
+        if not isinstance(m, dict) or name in ("casadi_ipopt", "flight_rmse_m"):
+            continue
+        entry: dict[str, Any] = {
+            "p50_ms": m["p50_ms"], "p99_ms": m["p99_ms"],
+            "p50_le_1ms": bool(m["p50_ms"] <= STEP_P50_TARGET_MS),
+            "p99_le_2ms": bool(m["p99_ms"] <= STEP_P99_TARGET_MS),
+        }
+        if "casadi_ipopt" in n20:
+            entry["nmpc_over_this_p50"] = n20["casadi_ipopt"]["p50_ms"] / m["p50_ms"]
+        if "u0_diff_to_exact_max" in m:
+            entry["u0_within_1e-6_of_exact"] = bool(m["u0_diff_to_exact_max"] <= 1e-6)
+        t.setdefault("millisecond_step_n20", {})[name] = entry
     return t
 
 
@@ -279,16 +313,18 @@ def markdown(result: dict[str, Any]) -> str:
     """Return item 1 as a markdown table (ms; ratios are solver / product)."""
     lines = [
         "| N | solver | p50 (ms) | p99 (ms) | max (ms) | ratio p50 | ratio p99 | paired ratio "
-        "| solved | max |Δu0| |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| solved | max |Δu0| to product | max |Δu0| to exact |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for n, per in result["horizons"].items():
         for name in result["config"]["solvers"]:
             m = per[name]
             diff = m.get("u0_diff_to_product_max")
+            dex = m.get("u0_diff_to_exact_max")
             lines.append(
                 f"| {n} | {name} | {m['p50_ms']:.2f} | {m['p99_ms']:.2f} | {m['max_ms']:.2f} | "
                 f"{m['ratio_p50']:.2f} | {m['ratio_p99']:.2f} | {m['paired_ratio_median']:.2f} | "
-                f"{m['solved_fraction']:.3f} | {'—' if diff is None else f'{diff:.3g}'} |"
+                f"{m['solved_fraction']:.3f} | {'—' if diff is None else f'{diff:.3g}'} | "
+                f"{'—' if dex is None else f'{dex:.3g}'} |"
             )
     return "\n".join(lines) + "\n"

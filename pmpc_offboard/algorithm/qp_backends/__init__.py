@@ -18,6 +18,10 @@ def make_backend(cfg: MPCConfig) -> QPBackend:
         from pmpc_offboard.algorithm.qp_backends.clarabel import ClarabelBackend
 
         return ClarabelBackend.from_config(cfg)
+    if cfg.solver == "piqp":
+        from pmpc_offboard.algorithm.qp_backends.piqp import PiqpBackend
+
+        return PiqpBackend.from_config(cfg)
     from pmpc_offboard.algorithm.qp_backends.qpsolvers_backend import QpsolversBackend
 
     return QpsolversBackend.from_config(cfg)

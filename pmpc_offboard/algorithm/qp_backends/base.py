@@ -54,6 +54,12 @@ class QPProblem:
         p.data = self.p_data
         return p
 
+    def objective(self, z: FloatArray) -> float:
+        """Return ½ zᵀ P z + qᵀ z (P given by its upper triangle)."""
+        p = self.p_matrix()
+        pz = p @ z + p.T @ z - p.diagonal() * z
+        return float(0.5 * z @ pz + self.q @ z)
+
     def m_matrix(self) -> sp.csc_matrix:
         """Return M = [A_eq; G] (CSC) with this QP's data."""
         m = self.layout.M.copy()
