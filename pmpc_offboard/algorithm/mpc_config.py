@@ -19,9 +19,10 @@ from pmpc_offboard.errors import ConfigError
 
 TERMINAL_COSTS: Final = ("lqr", "scaled")
 #: QP backends ``MPCConfig.solver`` selects (``qp_backends.make_backend``): 'clarabel' (the
-#: reference, persistent), 'piqp' (persistent, sparse), and fresh solves through qpsolvers of
+#: reference, persistent), 'condensed_daqp' (inputs only, active set, exact), 'piqp' (persistent,
+#: sparse), and fresh solves through qpsolvers of
 #: 'osqp', 'proxqp', 'highs', 'daqp' (benchmark candidates).
-SOLVERS: Final = ("clarabel", "piqp", "osqp", "proxqp", "highs", "daqp")
+SOLVERS: Final = ("clarabel", "condensed_daqp", "piqp", "osqp", "proxqp", "highs", "daqp")
 
 def _tuple_of(name: str, value: Any, n: int, allow_inf: bool = False) -> tuple[float, ...]:
     try:
@@ -119,10 +120,10 @@ class MPCConfig:
     #: [s] Clarabel time limit; None = no limit (in-process runs stay machine-independent).
     solver_time_limit_s: float | None = None
     #: QP backend (``SOLVERS``, ``qp_backends``): "clarabel" (the reference and default),
-    #: "piqp", or a candidate solved afresh through qpsolvers ("osqp", "proxqp", "highs",
-    #: "daqp", warm-started from the shifted plan where the solver takes one). For OSQP,
-    #: ``solver_max_iter`` is raised to at least 4000 (ADMM needs far more, cheaper, iterations)
-    #: and ``solver_tol`` is its eps_abs/eps_rel.
+    #: "condensed_daqp", "piqp", or a candidate solved afresh through qpsolvers ("osqp",
+    #: "proxqp", "highs", "daqp", warm-started from the shifted plan where the solver takes
+    #: one). For OSQP, ``solver_max_iter`` is raised to at least 4000 (ADMM needs far more,
+    #: cheaper, iterations) and ``solver_tol`` is its eps_abs/eps_rel.
     solver: str = "clarabel"
     #: With Clarabel: keep one solver and update its data in place each step (skips the
     #: per-solve set-up; the constraint pattern follows the model's structural sparsity). False:

@@ -23,8 +23,9 @@ from pmpc_offboard.experiment.closed_loop import (
 from sim_bridge.core.scenario import named_scenario
 from sim_bridge.core.simulation import Simulation
 
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("piqp") is None,
-                                reason="piqp not installed")
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("piqp") is None or importlib.util.find_spec("daqp") is None,
+    reason="piqp/daqp not installed")
 N = 20
 DT = 0.02
 
@@ -47,8 +48,9 @@ class _Recorder:
         return Command(u=res.u0)
 
 
+@pytest.mark.parametrize("solver", ["condensed_daqp", "piqp"])
 @pytest.mark.parametrize("interface", [Interface.ATTITUDE, Interface.TORQUE])
-def test_piqp_inputs_equal_exact_clarabel_on_a_recorded_flight(interface):
+def test_inputs_equal_exact_clarabel_on_a_recorded_flight(interface, solver):
     # GIVEN the states, targets and previous inputs of a closed-loop flight of the product MPC
     # on the simulator (paper scenario, helix from 2 m off: limits active, then tracking)
     sim = Simulation(scenario=named_scenario("paper", seed=0), seed=0)
@@ -58,14 +60,14 @@ def test_piqp_inputs_equal_exact_clarabel_on_a_recorded_flight(interface):
     model = nominal_model(interface, nominal_params_of(sim), DT)
     rec = _Recorder(LinearTimeVaryingMPC(MPCConfig(interface=interface)), model, reference)
     run_closed_loop(sim, rec, reference, interface, 2.0)
-    # WHEN the MPC with the PIQP backend and the MPC with Clarabel solved to 1e-12 with
+    # WHEN the MPC with the backend and the MPC with Clarabel solved to 1e-12 with
     # iterative refinement (the reference) replay the flight, each linearising about its own
     # previous plan
     settings = clarabel_settings(MPCConfig(solver_tol=1e-12, solver_max_iter=300))
     settings["iterative_refinement_enable"] = True
     exact = LinearTimeVaryingMPC(MPCConfig(interface=interface),
                                  backend=ClarabelBackend(settings))
-    fast = LinearTimeVaryingMPC(MPCConfig(interface=interface, solver="piqp"))
+    fast = LinearTimeVaryingMPC(MPCConfig(interface=interface, solver=solver))
     diffs = []
     for x, targets, u_prev in rec.ticks:
         want = exact.solve(x, targets, model, u_prev)

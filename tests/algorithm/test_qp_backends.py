@@ -20,8 +20,8 @@ from pmpc_offboard.algorithm.references import Helix
 from pmpc_offboard.errors import ConfigError
 
 N = 8
-NEEDS = {"piqp": "piqp", "osqp": "osqp", "proxqp": "proxsuite", "highs": "highspy",
-         "daqp": "daqp"}
+NEEDS = {"condensed_daqp": "daqp", "piqp": "piqp", "osqp": "osqp", "proxqp": "proxsuite",
+         "highs": "highspy", "daqp": "daqp"}
 CANDIDATES = [s for s, mod in NEEDS.items() if importlib.util.find_spec(mod) is not None]
 
 
@@ -73,6 +73,27 @@ def test_backend_solves_random_feasible_qps_like_clarabel(layout, name):
         assert got.z is not None
         np.testing.assert_allclose(got.z[: layout.is_], want.z[: layout.is_], atol=1e-5)
         assert math.isclose(got.objective, want.objective, rel_tol=1e-6, abs_tol=1e-6)
+
+
+def test_condensed_backend_gives_slacks_where_the_limits_cannot_hold(layout):
+    # GIVEN a QP whose targets lie far beyond the velocity limits from a state that violates
+    # them (the soft rows cannot all hold: some slacks are positive at the optimum)
+    problem = _random_problem(layout, np.random.default_rng(11))
+    q = problem.q.copy()
+    q[layout.ix : layout.is_] *= 200.0
+    rhs = problem.rhs.copy()
+    rhs[: layout.n_eq] *= 20.0
+    hard = QPProblem(layout, problem.p_data, q, problem.m_data, rhs, problem.a, problem.b,
+                     problem.p_terminal)
+    want = _reference().solve(hard)
+    assert want.solved and want.z is not None and want.z[layout.is_ :].max() > 1e-3
+    # WHEN the condensed backend solves it
+    backend = _backend("condensed_daqp")
+    got = backend.solve(hard)
+    # THEN it matches the reference, slacks included, on its own path (not the fallback's)
+    assert got.solved and got.z is not None
+    np.testing.assert_allclose(got.z, want.z, atol=1e-5)
+    assert backend.fast_solves == 1 and backend.fallback_solves == 0
 
 
 @pytest.mark.parametrize("name", ["clarabel", *CANDIDATES])
@@ -138,6 +159,7 @@ def test_injected_backend_failure_falls_back_without_patching(fail):
 def test_unknown_solver_and_unenforceable_budget_are_config_errors():
     with pytest.raises(ConfigError, match="solver must be one of"):
         MPCConfig(solver="cplex")
-    if "piqp" in CANDIDATES:
-        with pytest.raises(ConfigError, match="no time limit"):
-            make_backend(MPCConfig(solver="piqp", solver_time_limit_s=0.01))
+    for name in ("piqp", "condensed_daqp", "daqp"):
+        if name in CANDIDATES:
+            with pytest.raises(ConfigError, match="no time limit"):
+                make_backend(MPCConfig(solver=name, solver_time_limit_s=0.01))

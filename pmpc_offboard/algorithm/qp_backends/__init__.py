@@ -18,6 +18,10 @@ def make_backend(cfg: MPCConfig) -> QPBackend:
         from pmpc_offboard.algorithm.qp_backends.clarabel import ClarabelBackend
 
         return ClarabelBackend.from_config(cfg)
+    if cfg.solver == "condensed_daqp":
+        from pmpc_offboard.algorithm.qp_backends.condensed_daqp import CondensedDaqpBackend
+
+        return CondensedDaqpBackend.from_config(cfg)
     if cfg.solver == "piqp":
         from pmpc_offboard.algorithm.qp_backends.piqp import PiqpBackend
 
