@@ -29,7 +29,37 @@ def register(subparsers: Any) -> None:
                    help="tiny problems (seconds): checks the benchmark code runs, for CI")
     p.add_argument("--only", default=None, metavar="ITEM,...",
                    help="comma-separated subset of step_time,tracking,learning,loop,scaling")
+    p.add_argument("--horizons", default=None, metavar="N,...",
+                   help="step_time: the MPC horizons to fly (default 10,20,40)")
+    p.add_argument("--interface", default=None, choices=["attitude", "rates", "torque"],
+                   help="step_time: the control interface (default attitude)")
+    p.add_argument("--load", default="idle", choices=["idle", "busy-core"],
+                   help="loop: busy-core runs one busy process on another CPU meanwhile")
+    p.add_argument("--one-core", action="store_true",
+                   help="loop: pin the daemon, its controller process and the simulator to one "
+                        "CPU")
     p.set_defaults(func=run)
+
+
+def step_time_config(horizons: str | None, interface: str | None) -> Any:
+    """Return item 1's ``StepTimeConfig`` from ``--horizons`` / ``--interface`` (None: default).
+
+    Raises ConfigError (exit 2) on a malformed horizon list.
+    """
+    from pmpc_offboard.bench.mpc_timing import StepTimeConfig
+    from pmpc_offboard.errors import ConfigError
+
+    if horizons is None and interface is None:
+        return None
+    kw: dict[str, Any] = {}
+    if horizons is not None:
+        try:
+            kw["horizons"] = tuple(int(h) for h in horizons.split(",") if h.strip())
+        except ValueError as exc:
+            raise ConfigError(f"--horizons must be integers like 10,20, got {horizons!r}") from exc
+    if interface is not None:
+        kw["interface"] = interface
+    return StepTimeConfig(**kw)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,6 +70,12 @@ def run(args: argparse.Namespace) -> int:
     from pmpc_offboard.bench.suite import parse_only, run_suite
 
     only = parse_only(args.only)
+    step_time = step_time_config(args.horizons, args.interface)
+    if args.one_core and args.load != "idle":
+        from pmpc_offboard.errors import ConfigError
+
+        raise ConfigError("--one-core and --load busy-core are separate conditions: give one")
+    loop_load = "one-core" if args.one_core else args.load
     console = Console(stderr=True)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                   TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
@@ -52,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
                 tasks[key] = prog.add_task(label, total=1.0)
             prog.update(tasks[key], completed=min(max(frac, 0.0), 1.0), description=label)
 
-        result = run_suite(args.out, quick=args.quick, only=only, progress=progress)
+        result = run_suite(args.out, quick=args.quick, only=only, progress=progress,
+                           step_time=step_time, loop_load=loop_load)
     console.print(f"wrote {args.out / 'bench.json'} and {args.out / 'bench.md'} "
                   f"({result['wall_time_s']['total']:.1f} s)")
     for name, err in result["errors"].items():

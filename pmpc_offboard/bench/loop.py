@@ -18,6 +18,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from pmpc_offboard.bench.load import load_condition
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.runner import fly, schedule_for
 
@@ -116,14 +117,25 @@ async def bench_loop(
 def run(
     rates_hz: list[float], duration_s: float, step_in_thread: bool,
     controller_process: bool | None = True, keep_dir: Path | None = None,
+    load: str = "idle",
 ) -> list[dict[str, Any]]:
-    """Run :func:`bench_loop` for each rate, one after the other.
+    """Run :func:`bench_loop` for each rate, one after the other, under a load condition.
 
     ``controller_process`` None: each rate twice, the controller in a child process and in the
     daemon's own step thread (the ratio of one run on one machine). ``keep_dir``: keep each
     flight's directory (summary, controller.csv, tlog) under it, named by rate and placement;
-    None: temporary.
+    None: temporary. ``load``: ``load.LOAD_CONDITIONS`` (idle, busy-core, one-core), held for
+    all the flights; each result names it.
     """
+    with load_condition(load) as info:
+        rows = _run(rates_hz, duration_s, step_in_thread, controller_process, keep_dir)
+    return [{**r, "load": info} for r in rows]
+
+
+def _run(
+    rates_hz: list[float], duration_s: float, step_in_thread: bool,
+    controller_process: bool | None, keep_dir: Path | None,
+) -> list[dict[str, Any]]:
     modes = [True, False] if controller_process is None else [controller_process]
 
     def flight_dir(rate: float, process: bool) -> Path | None:

@@ -47,6 +47,16 @@ class BenchmarkReport:
     velocity_excess_m_s: float
     #: [rad/s] largest Euler-rate excess over (25) of the flown trajectory
     euler_rate_excess_rad_s: float
+    #: QP backend (``MPCConfig.solver``)
+    solver: str = "clarabel"
+    #: the real-time iteration ran: each step was prepared after the previous one, so
+    #: ``total_ms_*`` are the feedback phase (completion + solve) of the prepared steps
+    real_time_iteration: bool = False
+    #: fraction of steps that used their preparation
+    prepared_fraction: float = 0.0
+    #: [ms] the preparation phase (off the tick: after the setpoint went out)
+    preparation_ms_p50: float = math.nan
+    preparation_ms_p99: float = math.nan
 
 
 def benchmark_closed_loop(
@@ -56,11 +66,15 @@ def benchmark_closed_loop(
     start_offset_ned_m: tuple[float, float, float] = (2.0, 0.0, 0.0),
     model: DiscreteModel | None = None,
     time_fn: Callable[[], float] = time.perf_counter,
+    real_time_iteration: bool = False,
 ) -> BenchmarkReport:
     """Return p50/p99 step timings of the MPC flying the helix (eq. 27) on a model in closed loop.
 
     The plant is the prediction model itself (nominal by default), started at rest
-    ``start_offset_ned_m`` away from the helix's first point. ``tools/bench_mpc.py`` wraps this.
+    ``start_offset_ned_m`` away from the helix's first point. With ``real_time_iteration``
+    each step is prepared (``prepare_next`` from the predicted state) after the previous one,
+    as the daemon does, and the step times are the feedback phase (Alg. 2 steps 5–6).
+    ``tools/bench_mpc.py`` wraps this.
     """
     cfg = config if config is not None else MPCConfig()
     if not (isinstance(steps, int) and steps >= 2):
@@ -72,8 +86,9 @@ def benchmark_closed_loop(
     x = np.zeros(NX)
     x[:3] = ref.target_states([0.0])[0, :3] + np.asarray(start_offset_ned_m, dtype=float)
     u_prev: FloatArray | None = None
-    tot, lin, sol, err = [], [], [], []
+    tot, lin, sol, err, prep = [], [], [], [], []
     solved = 0
+    prepared = 0
     v_exc = 0.0
     r_exc = 0.0
     soft_lo = np.r_[cfg.velocity_min_m_s, cfg.euler_rate_min_rad_s]
@@ -82,12 +97,18 @@ def benchmark_closed_loop(
         t_s = k * mdl.dt_s
         targets = ref.target_states(t_s + mdl.dt_s * np.arange(1, n + 1))
         res = mpc.solve(x, targets, mdl, u_prev)
+        prepared += res.prepared
+        if res.prepared:
+            prep.append(res.preparation_time_s)
         tot.append(res.total_time_s)
         lin.append(res.linearize_time_s)
         sol.append(res.solve_time_s)
         solved += res.status is MPCStatus.SOLVED
         u_prev = res.u0
         x = np.asarray(mdl.predict(x[None], res.u0[None]), dtype=float)[0]
+        x_pred = mpc.predicted_state()
+        if real_time_iteration and x_pred is not None:
+            mpc.prepare_next(x_pred, mdl)
         over = np.maximum(np.maximum(x[SOFT_INDICES] - soft_hi, soft_lo - x[SOFT_INDICES]), 0.0)
         v_exc = max(v_exc, float(over[:3].max()))
         r_exc = max(r_exc, float(over[3:].max()))
@@ -95,7 +116,7 @@ def benchmark_closed_loop(
             err.append(float(np.sum((x[:3] - ref.target_states([t_s + mdl.dt_s])[0, :3]) ** 2)))
 
     def pct(v: list[float], q: float) -> float:
-        return float(np.percentile(np.asarray(v) * 1e3, q))
+        return float(np.percentile(np.asarray(v) * 1e3, q)) if v else math.nan
 
     return BenchmarkReport(
         steps=steps,
@@ -111,4 +132,9 @@ def benchmark_closed_loop(
         position_rms_m=math.sqrt(float(np.mean(err))),
         velocity_excess_m_s=v_exc,
         euler_rate_excess_rad_s=r_exc,
+        solver=cfg.solver,
+        real_time_iteration=real_time_iteration,
+        prepared_fraction=prepared / steps,
+        preparation_ms_p50=pct(prep, 50),
+        preparation_ms_p99=pct(prep, 99),
     )

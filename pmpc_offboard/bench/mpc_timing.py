@@ -8,6 +8,7 @@ also solved, in shadow, by
 
 - ``clarabel_exact``: the same LTV-MPC with Clarabel far below the product's tolerance (1e-10):
   the QP's solution, against which every solver's first input is compared (``u0_diff_to_exact``),
+- ``condensed_daqp``: the same LTV-MPC with the condensed active-set backend,
 - ``piqp``: the same LTV-MPC with the persistent PIQP backend (``MPCConfig.solver='piqp'``),
 - ``clarabel_qpsolvers``: the same LTV-MPC with a fresh Clarabel solve through qpsolvers per step
   (``MPCConfig.persistent_solver=False``),
@@ -56,8 +57,8 @@ _LOG = logging.getLogger(__name__)
 
 #: The product's solver interface (the one every ratio is taken against).
 PRODUCT: Final = "clarabel"
-SOLVERS: Final = ("clarabel", "clarabel_exact", "piqp", "clarabel_qpsolvers", "osqp", "proxqp",
-                  "highs", "daqp", "casadi_ipopt")
+SOLVERS: Final = ("clarabel", "clarabel_exact", "condensed_daqp", "piqp", "clarabel_qpsolvers",
+                  "osqp", "proxqp", "highs", "daqp", "casadi_ipopt")
 #: The reference of the exactness check: Clarabel solved far below the product's tolerance.
 EXACT: Final = "clarabel_exact"
 #: [s] step-time targets of the LTV-MPC at N = 20 (cold step: linearise + build + solve)
@@ -106,7 +107,8 @@ def available_solvers() -> tuple[str, ...]:
     """Return the solver interfaces whose packages are installed (the product always is)."""
     import importlib.util
 
-    needs = {"clarabel": "clarabel", "clarabel_exact": "clarabel", "piqp": "piqp",
+    needs = {"clarabel": "clarabel", "clarabel_exact": "clarabel", "condensed_daqp": "daqp",
+             "piqp": "piqp",
              "clarabel_qpsolvers": "clarabel", "osqp": "osqp", "proxqp": "proxsuite",
              "highs": "highspy", "daqp": "daqp", "casadi_ipopt": "casadi"}
     return tuple(s for s in SOLVERS if importlib.util.find_spec(needs[s]) is not None)

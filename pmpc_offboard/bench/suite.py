@@ -13,6 +13,8 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Any, Final
 
@@ -52,10 +54,15 @@ QUICK_SCENARIO: Final = {
 _MISSING_NOTE: Final = "not installed: pip install -e '.[bench]'"
 
 
-def _step_time(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], str]:
+def _step_time(quick: bool, progress: Progress | None,
+               config: mpc_timing.StepTimeConfig | None = None) -> tuple[dict[str, Any], str]:
     solvers = mpc_timing.available_solvers()
-    cfg = (mpc_timing.StepTimeConfig(horizons=(10,), duration_s=0.6, solvers=solvers) if quick
-           else mpc_timing.StepTimeConfig(solvers=solvers))
+    if config is not None:
+        cfg = replace(config, solvers=tuple(s for s in config.solvers if s in solvers))
+    elif quick:
+        cfg = mpc_timing.StepTimeConfig(horizons=(10,), duration_s=0.6, solvers=solvers)
+    else:
+        cfg = mpc_timing.StepTimeConfig(solvers=solvers)
     r = mpc_timing.run_step_time_benchmark(cfg, progress=progress)
     missing = [s for s in mpc_timing.SOLVERS if s not in solvers]
     text = mpc_timing.markdown(r)
@@ -131,22 +138,23 @@ def loop_markdown(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _loop(quick: bool, progress: Progress | None) -> tuple[dict[str, Any], str]:
+def _loop(quick: bool, progress: Progress | None, load: str = "idle"
+          ) -> tuple[dict[str, Any], str]:
     from pmpc_offboard.bench.loop import run as run_loop  # imports the daemon: only when run
 
     rates = [50.0] if quick else [50.0, 100.0]
     duration_s = 1.0 if quick else 15.0
     if progress is not None:
         progress("loop (real time)", 0.0)
-    rows = list(run_loop(rates, duration_s, True))
+    rows = list(run_loop(rates, duration_s, True, load=load))
     if progress is not None:
         progress("loop (real time)", 1.0)
     text = ("Real-time loopback: the simulator in its own process (paper scenario, its clock "
             "started with the tracking), the daemon over UDP with the parallel MPC in its "
             "controller process and the learner training in its worker thread; "
-            f"{duration_s:g} s tracking per rate.\n\n"
+            f"{duration_s:g} s tracking per rate; load condition: {load}.\n\n"
             + loop_markdown(rows))
-    return {"rates_hz": rates, "duration_s": duration_s, "results": rows}, text
+    return {"rates_hz": rates, "duration_s": duration_s, "load": load, "results": rows}, text
 
 
 _RUNNERS: Final[dict[str, Callable[[bool, Progress | None], tuple[dict[str, Any], str]]]] = {
@@ -186,8 +194,14 @@ def run_suite(
     only: Sequence[str] = ITEMS,
     progress: Progress | None = None,
     clock: Callable[[], float] = time.perf_counter,
+    step_time: mpc_timing.StepTimeConfig | None = None,
+    loop_load: str = "idle",
 ) -> dict[str, Any]:
     """Run the chosen items, write ``out_dir/bench.json`` and ``out_dir/bench.md``; return the data.
+
+    ``step_time``: item 1's configuration (horizons, interface, ...) instead of the default
+    (its solvers are reduced to the installed ones). ``loop_load``: the loop item's load
+    condition (``load.LOAD_CONDITIONS``: idle, busy-core, one-core).
 
     An item that raises is recorded as ``{"error": ...}`` and the others still run; the caller
     decides the exit code from ``result['errors']``.
@@ -206,7 +220,12 @@ def run_suite(
             continue
         t0 = clock()
         try:
-            data, text = _RUNNERS[name](quick, progress)
+            runner = _RUNNERS[name]
+            if name == "step_time" and step_time is not None:
+                runner = partial(_step_time, config=step_time)
+            elif name == "loop" and loop_load != "idle":
+                runner = partial(_loop, load=loop_load)
+            data, text = runner(quick, progress)
         except Exception as exc:  # one broken item must not hide the others' numbers
             _LOG.exception("bench item %s failed", name)
             data, text = {"error": f"{type(exc).__name__}: {exc}"}, f"failed: {exc}\n"

@@ -70,3 +70,11 @@ def test_full_quick_suite_runs(tmp_path: Path) -> None:
     assert not result["errors"], result["errors"]
     assert set(result["items"]) == set(suite.ITEMS)
     assert (tmp_path / "bench.json").is_file()
+
+
+def test_step_time_options_select_horizons_and_interface() -> None:
+    assert cli.step_time_config(None, None) is None
+    cfg = cli.step_time_config("20", "torque")
+    assert cfg.horizons == (20,) and cfg.interface.value == "torque"
+    with pytest.raises(ConfigError, match="--horizons"):
+        cli.step_time_config("20,x", None)
