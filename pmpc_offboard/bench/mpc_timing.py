@@ -6,8 +6,9 @@ along the reference through the lead's harness (``experiment.closed_loop.run_clo
 At every control tick the *same* problem (measured state, targets, previous applied input) is
 also solved, in shadow, by
 
-- ``clarabel_exact``: the same LTV-MPC with Clarabel far below the product's tolerance (1e-10):
-  the QP's solution, against which every solver's first input is compared (``u0_diff_to_exact``),
+- ``clarabel_exact``: the same LTV-MPC with Clarabel far below the product's tolerance (1e-12,
+  iterative refinement on): the QP's solution, against which every solver's first input is
+  compared (``u0_diff_to_exact``),
 - ``condensed_daqp``: the same LTV-MPC with the condensed active-set backend,
 - ``piqp``: the same LTV-MPC with the persistent PIQP backend (``MPCConfig.solver='piqp'``),
 - ``clarabel_qpsolvers``: the same LTV-MPC with a fresh Clarabel solve through qpsolvers per step
@@ -40,6 +41,7 @@ from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.algorithm.ltv_mpc import LinearTimeVaryingMPC
 from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.mpc_result import MPCResult, MPCStatus
+from pmpc_offboard.algorithm.qp_backends.clarabel import ClarabelBackend, clarabel_settings
 from pmpc_offboard.algorithm.quadrotor import nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.errors import ConfigError
@@ -144,9 +146,14 @@ class _Solver:
             if name == "clarabel_qpsolvers":
                 over = {"solver": "clarabel", "persistent_solver": False}
             elif name == EXACT:
-                over = {"solver": "clarabel", "solver_tol": 1e-10, "solver_max_iter": 200}
+                over = {"solver": "clarabel", "solver_tol": 1e-12, "solver_max_iter": 300}
             solver_cfg = MPCConfig(**{**_cfg_dict(cfg), **over})
-            self._ltv = LinearTimeVaryingMPC(solver_cfg, time_fn=clock)
+            backend = None
+            if name == EXACT:  # with iterative refinement of the KKT solves (off in the product)
+                settings = clarabel_settings(solver_cfg)
+                settings["iterative_refinement_enable"] = True
+                backend = ClarabelBackend(settings)
+            self._ltv = LinearTimeVaryingMPC(solver_cfg, time_fn=clock, backend=backend)
 
     def solve(self, x: FloatArray, targets: FloatArray, u_prev: FloatArray | None) -> MPCResult:
         if self._ltv is not None:
