@@ -18,7 +18,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from pmpc_offboard.bench.load import load_condition
+from pmpc_offboard.bench.load import load_condition, stop_process
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.runner import fly, schedule_for
 
@@ -103,12 +103,7 @@ async def bench_loop(
             "keepalives": s.get("keepalives"),
         }
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc)
         if tmp is not None:
             with contextlib.suppress(OSError):
                 tmp.cleanup()
