@@ -48,11 +48,12 @@ class _Recorder:
         return Command(u=res.u0)
 
 
-@pytest.mark.parametrize("solver", ["condensed_daqp", "piqp"])
-@pytest.mark.parametrize("interface", [Interface.ATTITUDE, Interface.TORQUE])
-def test_inputs_equal_exact_clarabel_on_a_recorded_flight(interface, solver):
-    # GIVEN the states, targets and previous inputs of a closed-loop flight of the product MPC
-    # on the simulator (paper scenario, helix from 2 m off: limits active, then tracking)
+@pytest.fixture(scope="module", params=[Interface.ATTITUDE, Interface.TORQUE],
+                ids=["attitude", "torque"])
+def flight(request):
+    """The states, targets and previous inputs of a closed-loop flight of the product MPC on
+    the simulator (paper scenario, helix from 2 m off: limits active, then tracking)."""
+    interface = request.param
     sim = Simulation(scenario=named_scenario("paper", seed=0), seed=0)
     center = (0.0, 0.0, -1.0)
     start_in_offboard(sim, (2.0, 0.0, -1.0))
@@ -60,16 +61,22 @@ def test_inputs_equal_exact_clarabel_on_a_recorded_flight(interface, solver):
     model = nominal_model(interface, nominal_params_of(sim), DT)
     rec = _Recorder(LinearTimeVaryingMPC(MPCConfig(interface=interface)), model, reference)
     run_closed_loop(sim, rec, reference, interface, 2.0)
-    # WHEN the MPC with the backend and the MPC with Clarabel solved to 1e-12 with
-    # iterative refinement (the reference) replay the flight, each linearising about its own
-    # previous plan
+    return interface, model, rec.ticks
+
+
+@pytest.mark.parametrize("solver", ["condensed_daqp", "piqp"])
+def test_inputs_equal_exact_clarabel_on_a_recorded_flight(flight, solver):
+    # GIVEN a recorded closed-loop flight of the product MPC
+    interface, model, ticks = flight
+    # WHEN the MPC with the backend and the MPC with Clarabel solved to 1e-12 with iterative
+    # refinement (the reference) replay the flight, each linearising about its own previous plan
     settings = clarabel_settings(MPCConfig(solver_tol=1e-12, solver_max_iter=300))
     settings["iterative_refinement_enable"] = True
     exact = LinearTimeVaryingMPC(MPCConfig(interface=interface),
                                  backend=ClarabelBackend(settings))
     fast = LinearTimeVaryingMPC(MPCConfig(interface=interface, solver=solver))
     diffs = []
-    for x, targets, u_prev in rec.ticks:
+    for x, targets, u_prev in ticks:
         want = exact.solve(x, targets, model, u_prev)
         got = fast.solve(x, targets, model, u_prev)
         assert want.status is MPCStatus.SOLVED and got.status is MPCStatus.SOLVED
