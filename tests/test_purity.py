@@ -26,7 +26,7 @@ ALGORITHM_FORBIDDEN = _IO | {"threading", "concurrent", "time", "os", "pathlib",
 ALGORITHM_EXEMPT = {
     # the default clock of the MPC's solve timing (``time_fn=time.perf_counter``), until the
     # solver's module takes its clock from the caller like everything else here
-    ("predictive_control.py", "time"),
+    ("ltv_mpc.py", "time"),
 }
 SIM_CORE_FORBIDDEN = _IO | {
     "threading", "concurrent", "time", "os", "io", "pathlib", "shutil", "tempfile",

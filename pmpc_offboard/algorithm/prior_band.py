@@ -95,7 +95,7 @@ class PriorBand:
     @property
     def half_width(self) -> FloatArray:
         """Return δ (4,), in the inputs' units."""
-        return self._half_width.copy()
+        return np.array(self._half_width, dtype=np.float64)
 
     def apply(self, u_learned: FloatArray, u_nominal: FloatArray) -> tuple[FloatArray, bool]:
         """Return (the input to send (4,), whether it was clipped) for one learned tick."""
