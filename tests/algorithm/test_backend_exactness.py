@@ -14,12 +14,8 @@ from pmpc_offboard.algorithm.mpc_result import MPCStatus
 from pmpc_offboard.algorithm.qp_backends.clarabel import ClarabelBackend, clarabel_settings
 from pmpc_offboard.algorithm.quadrotor import nominal_model
 from pmpc_offboard.algorithm.references import reference_from_name
-from pmpc_offboard.experiment.closed_loop import (
-    Command,
-    nominal_params_of,
-    run_closed_loop,
-    start_in_offboard,
-)
+from pmpc_offboard.experiment.closed_loop import Command, run_closed_loop, start_in_offboard
+from pmpc_offboard.sim_airframe import nominal_params_of
 from sim_bridge.core.scenario import named_scenario
 from sim_bridge.core.simulation import Simulation
 
