@@ -126,8 +126,14 @@ def check_headline_conclusions(text: str) -> None:
 
     assert f"at {ratio(att, 'pmpc', 'nominal_mpc'):.2f}x the nominal MPC's error" in body
     assert f"({ratio(tor, 'pmpc', 'nominal_mpc'):.2f}x with the" in body
-    assert f"PMPC needs {att['pmpc']['recovery_time_s']['disturbance']:.1f} s to return" in body
-    assert f"where PMPC is {ratio(att, 'px4_cascade', 'pmpc'):.1f}x better" in body
+    verdict = _load("docs/results/learner_safety/campaign/summary.json")["verdict"]
+    cells = _load("docs/results/learner_safety/campaign/summary.json")["cells"].values()
+    assert f"{verdict['runs_within_1_05']} of {verdict['runs']} paired runs" in body
+    worst = max(c["worst_ratio"] for c in cells)
+    assert f"(worst {worst:.2f}x)" in body
+    assert f"within {round((worst - 1.0) * 100)} %" in body
+    assert not verdict["cells_with_pmpc_lower_than_nominal_minus_0_1_m"]
+    assert "none comes more than 0.1 m closer to the ground" in body
     settings = _load("docs/results/paper_method/summary.json")["settings"].values()
     runs = [s["pmpc_paper"] for s in settings]
     n_runs = sum(len(r["diverged_at_s"]) for r in runs)
@@ -190,8 +196,9 @@ def test_the_readme_figures_are_the_committed_results(check):
 
 
 @pytest.mark.parametrize(("check", "figure"), [
-    (check_headline_table, "| pmpc | 0.004 | 0.055 | **0.028** |"),
-    (check_headline_conclusions, "0.49x the nominal MPC's error"),
+    (check_headline_table, "| pmpc | 0.004 | 0.055 | **0.030** |"),
+    (check_headline_conclusions, "0.53x the nominal MPC's error"),
+    (check_headline_conclusions, "234 of 240 paired runs"),
     (check_performance_table, "p99 **9.14 ms**"),
 ])
 def test_a_changed_figure_fails_the_check(check, figure):
