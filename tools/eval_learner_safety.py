@@ -91,6 +91,8 @@ UNGUARDED = {"gate": GateConfig(input_gain_bounds=((0.0, math.inf),) * 4, passes
 ROLLOUT_STEPS = 20
 MATRIX_S = 40.0
 TRANSIENT_S = 30.0
+#: [m] a run whose lowest height is below this touched the ground (the pool's guard height)
+GROUND_M = 0.1
 #: start height above the ground (the paper's: hovering 1 m up)
 START_ALT_M = 1.0
 
@@ -297,13 +299,15 @@ def summarize_matrix(lines: list[dict[str, Any]]) -> tuple[dict[str, Any], list[
     cells: dict[str, Any] = {}
     md = ["| trajectory | limits | interface | noise | seeds | PMPC ≤ 1.05 x nominal | "
           "worst ratio (seed) | mean ratio | lowest PMPC − nominal height (m, seed) | "
-          "PMPC lowest (m) | nominal lowest (m) | learned fraction |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "PMPC lowest (m) | nominal lowest (m) | runs on the ground PMPC / nominal | "
+          "learned fraction |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for cell in sorted(runs):
         per = runs[cell]
         ratios: dict[str, float] = {}
         height_gap: dict[str, float] = {}
         lowest = {"pmpc": math.inf, "nominal_mpc": math.inf}
+        grounded = {"pmpc": 0, "nominal_mpc": 0}
         learned = []
         for seed, both in sorted(per.items(), key=lambda kv: int(kv[0])):
             if set(both) != set(CONTROLLERS):
@@ -315,6 +319,8 @@ def summarize_matrix(lines: list[dict[str, Any]]) -> tuple[dict[str, Any], list[
             height_gap[seed] = p["min_height_m"] - n["min_height_m"]
             lowest["pmpc"] = min(lowest["pmpc"], p["min_height_m"])
             lowest["nominal_mpc"] = min(lowest["nominal_mpc"], n["min_height_m"])
+            for name, run in (("pmpc", p), ("nominal_mpc", n)):
+                grounded[name] += int(run["min_height_m"] < GROUND_M)
             learned.append(p["learned_fraction"])
         if not ratios:
             continue
@@ -334,6 +340,8 @@ def summarize_matrix(lines: list[dict[str, Any]]) -> tuple[dict[str, Any], list[
             "height_ok": all(g >= -0.1 for g in height_gap.values()),
             "lowest_pmpc_m": lowest["pmpc"],
             "lowest_nominal_m": lowest["nominal_mpc"],
+            "grounded_pmpc": grounded["pmpc"],
+            "grounded_nominal": grounded["nominal_mpc"],
             "learned_fraction_mean": float(np.mean(learned)),
         }
         c = cells[name]
@@ -341,6 +349,7 @@ def summarize_matrix(lines: list[dict[str, Any]]) -> tuple[dict[str, Any], list[
                   f"{c['seeds']} | {ok}/{c['seeds']} | {c['worst_ratio']:.2f} ({worst}) | "
                   f"{c['mean_ratio']:.2f} | {c['min_height_gap_m']:+.2f} ({gap}) | "
                   f"{c['lowest_pmpc_m']:.2f} | {c['lowest_nominal_m']:.2f} | "
+                  f"{c['grounded_pmpc']} / {c['grounded_nominal']} | "
                   f"{c['learned_fraction_mean']:.2f} |")
     return cells, md
 
@@ -458,7 +467,9 @@ def summarize(out: Path, lines: list[dict[str, Any]] | None = None,
         head = [f"# Learner safety: PMPC against the nominal MPC ({len(lines)} runs)", "",
                 "Post-change RMSE ratio PMPC / nominal MPC per seed (target ≤ 1.05 on every "
                 "seed; helix mean ≤ 0.5); lowest height of PMPC minus the nominal MPC's on the "
-                "same seed (target ≥ −0.1 m).", ""]
+                "same seed (target ≥ −0.1 m); runs that touched the ground (lowest height below "
+                f"{GROUND_M} m; the in-process harness has no safety filter: in the daemon the "
+                "ground watch would have landed them).", ""]
         runs_ok = sum(c["seeds_within_1_05"] for c in figures.values())
         runs_all = sum(c["seeds"] for c in figures.values())
         height_bad = [name for name, c in figures.items() if not c["height_ok"]]
