@@ -65,7 +65,7 @@ def register(sub: Any) -> None:
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     """Add the ``fly`` options to an argparse parser (the CLI subcommand and ``-m service``)."""
     from pmpc_offboard.algorithm.learner_config import LEARNER_PRESETS
-    from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS
+    from pmpc_offboard.algorithm.pmpc_config import ABLATIONS
 
     p.add_argument("--connect", metavar="URI",
                    help="vehicle link: udpin://0.0.0.0:14540 (PX4 SITL), udpout://H:P, "

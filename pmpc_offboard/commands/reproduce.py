@@ -23,7 +23,7 @@ config."""
 def register(sub: Any) -> None:
     """Add the ``reproduce`` subcommand."""
     from pmpc_offboard.algorithm.learner_config import LEARNER_PRESETS
-    from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS
+    from pmpc_offboard.algorithm.pmpc_config import ABLATIONS
     from pmpc_offboard.experiment.reproduce import CONTROLLERS
 
     p = sub.add_parser("reproduce", help="run the paper's experiment in process",

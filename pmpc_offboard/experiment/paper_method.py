@@ -31,7 +31,7 @@ import numpy as np
 
 from pmpc_offboard.algorithm.gate import GateReport
 from pmpc_offboard.algorithm.learner_config import FitReport, LearnerConfig
-from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS, ModelSelection, PMPCConfig
+from pmpc_offboard.algorithm.pmpc_config import ABLATIONS, ModelSelection, PMPCConfig
 
 #: The controllers of this module.
 PAPER_CONTROLLERS: Final = ("pmpc_paper", "pmpc_paper_gated")

@@ -39,12 +39,8 @@ from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.algorithm.learner_config import LearnerConfig
 from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.mpc_result import MPCStatus
-from pmpc_offboard.algorithm.parallel_mpc import (
-    ModelSelection,
-    ModelSource,
-    ParallelMPC,
-    PMPCConfig,
-)
+from pmpc_offboard.algorithm.parallel_mpc import ModelSource, ParallelMPC
+from pmpc_offboard.algorithm.pmpc_config import ModelSelection, PMPCConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, input_bounds, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.errors import ConfigError
@@ -138,7 +134,7 @@ class ExperimentConfig:
     #: the learner of ``pmpc`` (and of ``frozen_nn_mpc``): a ``LearnerConfig``, a preset name of
     #: ``LearnerConfig.preset`` ('product', 'paper'...) or a table of fields over a preset
     learner: dict[str, Any] | str | LearnerConfig = field(default_factory=LearnerConfig.product)
-    #: layers of ``pmpc`` switched off (``parallel_mpc.ABLATIONS``: gate, transient_filter,
+    #: layers of ``pmpc`` switched off (``pmpc_config.ABLATIONS``: gate, transient_filter,
     #: trust_region, watchdog, delay_compensation)
     ablate: tuple[str, ...] = ()
     #: the learner of ``pmpc_paper`` and ``pmpc_paper_gated``: the paper's (default), or a

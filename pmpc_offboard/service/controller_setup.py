@@ -10,7 +10,8 @@ import numpy as np
 
 from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
 from pmpc_offboard.algorithm.learner_config import LearnerConfig
-from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig, TrainingMode
+from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC
+from pmpc_offboard.algorithm.pmpc_config import PMPCConfig, TrainingMode
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name
 from pmpc_offboard.config import dataclass_from_dict

@@ -8,7 +8,8 @@ import pytest
 from pmpc_offboard.algorithm.gate import GateConfig
 from pmpc_offboard.algorithm.layout import NX
 from pmpc_offboard.algorithm.mpc_config import MPCConfig
-from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS, ModelSource, ParallelMPC, PMPCConfig
+from pmpc_offboard.algorithm.parallel_mpc import ModelSource, ParallelMPC
+from pmpc_offboard.algorithm.pmpc_config import ABLATIONS, PMPCConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Hover
 from pmpc_offboard.config import dataclass_from_dict

@@ -16,7 +16,8 @@ from pmpc_offboard.algorithm.gate import GateConfig
 from pmpc_offboard.algorithm.layout import NX, Interface
 from pmpc_offboard.algorithm.model_supervisor import SupervisorConfig
 from pmpc_offboard.algorithm.mpc_config import MPCConfig
-from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig
+from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC
+from pmpc_offboard.algorithm.pmpc_config import PMPCConfig
 from pmpc_offboard.algorithm.prior_band import PriorBandConfig
 from pmpc_offboard.algorithm.quadrotor import nominal_model
 from pmpc_offboard.algorithm.references import Hover

@@ -12,16 +12,11 @@ from pmpc_offboard.algorithm.layout import NX, YAW, Interface
 from pmpc_offboard.algorithm.learner_config import LearnerConfig
 from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.mpc_result import MPCStatus
-from pmpc_offboard.algorithm.parallel_mpc import (
-    ModelSelection,
-    ModelSource,
-    ParallelMPC,
-    PMPCConfig,
-    TrainingMode,
-    TransientFilterConfig,
-)
+from pmpc_offboard.algorithm.parallel_mpc import ModelSource, ParallelMPC
+from pmpc_offboard.algorithm.pmpc_config import ModelSelection, PMPCConfig, TrainingMode
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Helix, Hover
+from pmpc_offboard.algorithm.transient_filter import TransientFilterConfig
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.learning.worker import ThreadedFitRunner
 

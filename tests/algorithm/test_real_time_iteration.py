@@ -18,7 +18,8 @@ from pmpc_offboard.algorithm.learner_config import LearnerConfig
 from pmpc_offboard.algorithm.ltv_mpc import LinearTimeVaryingMPC
 from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.mpc_result import MPCStatus
-from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC, PMPCConfig
+from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC
+from pmpc_offboard.algorithm.pmpc_config import PMPCConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Helix
 from pmpc_offboard.algorithm.rti import RTI_TOLERANCE

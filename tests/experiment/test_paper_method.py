@@ -8,7 +8,7 @@ import pytest
 from pmpc_offboard.algorithm.gate import GateReport
 from pmpc_offboard.algorithm.learner_conditioning import Conditioning
 from pmpc_offboard.algorithm.learner_config import FitReport, LearnerConfig
-from pmpc_offboard.algorithm.parallel_mpc import ABLATIONS, ModelSelection, PMPCConfig
+from pmpc_offboard.algorithm.pmpc_config import ABLATIONS, ModelSelection, PMPCConfig
 from pmpc_offboard.experiment.paper_method import (
     ITERATIONS_PER_TICK,
     FitLog,

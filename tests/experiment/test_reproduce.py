@@ -153,7 +153,7 @@ def test_controllers_see_the_estimate_and_metrics_use_the_true_state():
 
 def test_learner_and_ablate_come_from_flags_or_toml(tmp_path):
     from pmpc_offboard.algorithm.learner_config import LearnerConfig
-    from pmpc_offboard.algorithm.parallel_mpc import ModelSelection
+    from pmpc_offboard.algorithm.pmpc_config import ModelSelection
     from pmpc_offboard.experiment.reproduce import _new_sim, _reference, build_controllers
     from sim_bridge.core.scenario import named_scenario
 

@@ -17,7 +17,8 @@ import pytest
 from pmpc_offboard.algorithm.delay_compensation import MAX_DELAY_FRACTION, interpolate_state
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.algorithm.mpc_config import MPCConfig
-from pmpc_offboard.algorithm.parallel_mpc import PMPCConfig, nominal_parallel_mpc
+from pmpc_offboard.algorithm.parallel_mpc import nominal_parallel_mpc
+from pmpc_offboard.algorithm.pmpc_config import PMPCConfig
 from pmpc_offboard.algorithm.references import Hover
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.replay import read_log

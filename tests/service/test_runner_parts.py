@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.layout import Interface
-from pmpc_offboard.algorithm.parallel_mpc import TrainingMode
+from pmpc_offboard.algorithm.pmpc_config import TrainingMode
 from pmpc_offboard.commands.fly import build_service_parser as build_arg_parser
 from pmpc_offboard.commands.fly import config_from_args
 from pmpc_offboard.errors import ConfigError

@@ -85,7 +85,7 @@ def run_inprocess_case(case: InProcessCase, clean_rmse_m: float = math.nan) -> I
     from pmpc_offboard.algorithm.gate import GateConfig
     from pmpc_offboard.algorithm.layout import Interface
     from pmpc_offboard.algorithm.mpc_config import MPCConfig
-    from pmpc_offboard.algorithm.parallel_mpc import ModelSelection, PMPCConfig
+    from pmpc_offboard.algorithm.pmpc_config import ModelSelection, PMPCConfig
     from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
     from pmpc_offboard.algorithm.references import reference_from_name
     from pmpc_offboard.experiment.closed_loop import run_closed_loop, start_in_offboard
