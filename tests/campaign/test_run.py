@@ -182,8 +182,10 @@ def test_ctrl_c_loses_at_most_the_cells_in_flight_and_resume_reruns_nothing_fini
         controllers = ["px4_cascade"]
         seeds = {start = 0, stop = 6}
         [experiment]
-        duration_s = 2.0
+        duration_s = 10.0
     """))
+    # cells of about a second each: 2 s ones finished all six between two polls of a
+    # finished-cell count on an idle machine, before the interrupt could land
     (tmp_path / "resume.py").write_text(RESUME)
     out_dir = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
