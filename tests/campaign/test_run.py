@@ -176,23 +176,28 @@ def _wait_for(predicate, timeout_s, what):
         time.sleep(0.05)
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_loses_at_most_the_cells_in_flight_and_resume_reruns_nothing_finished(tmp_path):
     (tmp_path / "c.toml").write_text(textwrap.dedent("""
         [campaign]
         controllers = ["px4_cascade"]
         seeds = {start = 0, stop = 6}
         [experiment]
-        duration_s = 10.0
+        duration_s = 2.0
     """))
-    # cells of about a second each: 2 s ones finished all six between two polls of a
-    # finished-cell count on an idle machine, before the interrupt could land
     (tmp_path / "resume.py").write_text(RESUME)
     out_dir = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     cli = [sys.executable, "-m", "pmpc_offboard.cli", "campaign", "--config",
            str(tmp_path / "c.toml"), "--out", str(out_dir), "--workers", "1"]
     # a new session: the signal goes to the CLI and its pool, as Ctrl-C in a terminal does
-    proc = subprocess.Popen(cli, env=env, stderr=subprocess.PIPE, start_new_session=True)
+    # with Ctrl-C's default action even when this test runs in a background job (a shell starts
+    # those with SIGINT ignored, and a child inherits that)
+    proc = subprocess.Popen(cli, env=env, stderr=subprocess.PIPE, start_new_session=True,
+                            preexec_fn=_default_sigint)
     try:
         _wait_for(lambda: len(list((out_dir / "cells").glob("*.json"))) >= 2, 120,
                   "two finished cells")
