@@ -33,7 +33,7 @@ limits ``limits='airframe'`` (``experiment.settings.with_limits``).
 
     python tools/eval_learner_safety.py matrix --seeds 0-9 --workers 2 \\
         --out docs/results/learner_safety/matrix
-    python tools/eval_learner_safety.py transients --seeds 0-2 --workers 2 \\
+    python tools/eval_learner_safety.py transients --seeds 0-1 --workers 2 \\
         --out docs/results/learner_safety/transients
     python tools/eval_learner_safety.py summary docs/results/learner_safety/matrix
 """
@@ -506,7 +506,9 @@ def summarize(out: Path, lines: list[dict[str, Any]] | None = None,
                 "duration s, direction), a mass step x1.3 or rotor 1 at 85 % at the time given. "
                 "A push must not be taken as a dynamics change; a lasting change must.", ""]
         tail = []
-    cmd = cmd or f"python tools/eval_learner_safety.py {study} --out {out}"
+    seeds = sorted({int(ln["job"]["seed"]) for ln in lines})
+    cmd = cmd or (f"python tools/eval_learner_safety.py {study} --seeds "
+                  f"{','.join(map(str, seeds))} --out {out}")
     text = "\n".join([*head, *md, *tail, "", f"Produced by `{cmd}`."]) + "\n"
     (out / "summary.md").write_text(text)
     (out / "summary.json").write_text(json.dumps(figures, indent=1, sort_keys=True))

@@ -837,7 +837,6 @@ class ParallelMPC:
             self.out_of_domain_ticks += 1
         self._left_domain = out_of_domain
         self._last_source = source
-        n = self.config.mpc.horizon
         delay = alpha * self.dt_s
         x0 = x
         if alpha > 0.0 and u_prev is not None:
@@ -846,10 +845,7 @@ class ParallelMPC:
             ahead = self._delay_prediction(x, u_prev, model, nxt, t_s)
             if ahead is not None and np.all(np.isfinite(ahead)):
                 x0 = interpolate_state(x, ahead, alpha)
-        targets = np.asarray(
-            self.reference.target_states(t_s + delay + self.dt_s * np.arange(1, n + 1)),
-            dtype=float,
-        )
+        targets = self._horizon_targets(t_s, delay)
         res = self.mpc.solve(x0, targets, model, u_prev)  # Alg. 3 steps 14–16
         u0 = res.u0
         if source is ModelSource.LEARNED:
@@ -905,6 +901,13 @@ class ParallelMPC:
         self._shadow_warm = nom.status is MPCStatus.SOLVED
         return nom.u0.copy() if self._shadow_warm else None
 
+    def _horizon_targets(self, t_s: float, delay_s: float) -> FloatArray:
+        """Return S^d (N, 12) for x_1..x_N at ``t_s`` [s], the inputs acting ``delay_s`` late."""
+        n = self.config.mpc.horizon
+        return np.asarray(
+            self.reference.target_states(t_s + delay_s + self.dt_s * np.arange(1, n + 1)),
+            dtype=float)
+
     def _plan_shadow(self, x_pred: FloatArray | None, nxt: _NextTick) -> None:
         """Preparation phase: plan the next tick's band centre with the nominal model.
 
@@ -917,11 +920,8 @@ class ParallelMPC:
             return
         _, u_sent, t_prev = self._prev
         t_next = t_prev + self.dt_s
-        delay = self._prev_alpha * self.dt_s
-        n = self.config.mpc.horizon
         try:
-            targets = np.asarray(self.reference.target_states(
-                t_next + delay + self.dt_s * np.arange(1, n + 1)), dtype=float)
+            targets = self._horizon_targets(t_next, self._prev_alpha * self.dt_s)
         except Exception:  # the reference is the caller's: the feedback plans the shadow
             _LOG.exception("prior band: reference unavailable in the preparation")
             return
