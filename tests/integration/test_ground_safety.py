@@ -2,8 +2,11 @@
 
 A 2 N downward push (three times the 70 g vehicle's weight, more than its thrust can hold)
 acts while the daemon tracks a hover 1 m up: the MPC's altitude floor and the safety filter
-cannot keep it up, the ground watch reports the breach of the floor, and the daemon lands and
-reports a safety stop (exit status 4) with no ground sample in the experience pool.
+cannot keep it up, the ground watch reports the breach of the floor (or, when the vehicle falls
+through the 0.2-0.1 m band between two ticks, the ground contact that follows it), and the
+daemon lands and reports a safety stop (exit status 4) with no ground sample in the experience
+pool. Which of the two comes first depends on where the ticks fall on a 3-5 m/s fall, and that
+depends on when the learner thread's fits land (wall clock): both are the same safety stop.
 """
 
 from __future__ import annotations
@@ -33,15 +36,15 @@ async def test_a_push_into_the_ground_is_a_safety_stop_that_lands(tmp_path):
     cfg = hover_config(duration_s=10.0, track_start_s=8.0)
     res = await fly(cfg, vehicle_uri=None, out_dir=tmp_path,
                     sim_hooks=SimHooks(scenario=scenario))
-    # THEN the flight ends as a safety stop: the floor breach is reported and it landed
+    # THEN the flight ends as a safety stop: the first ground event is reported and it landed
     assert res.outcome is Outcome.SAFETY_STOP, res.reason
     assert exit_code_of_outcome(res.outcome) == 4
-    assert "altitude_floor_breach" in res.reason
     summary = json.loads((tmp_path / "summary.json").read_text())
     safety = summary["safety"]
     assert summary["outcome"] == "safety_stop" and safety["safety_stop"] is True
     (event,) = safety["events"]
-    assert event["kind"] == "altitude_floor_breach"
+    assert event["kind"] in ("altitude_floor_breach", "ground_contact")
+    assert event["kind"] in res.reason
     assert event["height_m"] < 0.3 - 0.1
     assert 9.5 <= event["t_s"] <= 12.5  # during the push (vehicle time; tracking from 8 s)
     assert safety["ticks_below_floor"] >= 1
