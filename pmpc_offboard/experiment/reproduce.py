@@ -37,9 +37,10 @@ from pmpc_offboard.algorithm import layout
 from pmpc_offboard.algorithm.artificial_system import ArtificialSystem
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.algorithm.learner_config import LearnerConfig
+from pmpc_offboard.algorithm.model_handover import ModelSource
 from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.mpc_result import MPCStatus
-from pmpc_offboard.algorithm.parallel_mpc import ModelSource, ParallelMPC
+from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC
 from pmpc_offboard.algorithm.pmpc_config import ModelSelection, PMPCConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, input_bounds, nominal_model
 from pmpc_offboard.algorithm.references import Reference, reference_from_name

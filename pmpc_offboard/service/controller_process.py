@@ -32,7 +32,8 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
-from pmpc_offboard.algorithm.parallel_mpc import ControlStep, ModelSource, ParallelMPC
+from pmpc_offboard.algorithm.model_handover import ModelSource
+from pmpc_offboard.algorithm.parallel_mpc import ControlStep, ParallelMPC
 from pmpc_offboard.errors import PmpcError
 from pmpc_offboard.service.plan import FlightPlan
 

@@ -7,8 +7,9 @@ import pytest
 
 from pmpc_offboard.algorithm.gate import GateConfig
 from pmpc_offboard.algorithm.layout import NX
+from pmpc_offboard.algorithm.model_handover import ModelSource
 from pmpc_offboard.algorithm.mpc_config import MPCConfig
-from pmpc_offboard.algorithm.parallel_mpc import ModelSource, ParallelMPC
+from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC
 from pmpc_offboard.algorithm.pmpc_config import ABLATIONS, PMPCConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Hover
@@ -56,15 +57,15 @@ def test_without_the_gate_a_worse_learned_model_is_flown() -> None:
     assert open_[50:] == [ModelSource.LEARNED] * 30
     # AND with only the gate ablated the watchdog still revokes it in flight
     pm, only_gate = fly(("gate",))
-    assert pm.revocations >= 1 and ModelSource.LEARNED in only_gate[50:]
+    assert pm.counters()["revocations"] >= 1 and ModelSource.LEARNED in only_gate[50:]
 
 
 def test_without_the_transient_filter_a_push_enters_the_pool() -> None:
     cfg = dataclasses.replace(FAST, train_every_ticks=0, min_train_samples=30)
-    assert _fly_with_push(cfg, range(100, 115)).transients_dropped > 0
+    assert _fly_with_push(cfg, range(100, 115)).counters()["transients_dropped"] > 0
     off = _fly_with_push(dataclasses.replace(cfg, ablate=frozenset({"transient_filter"})),
                          range(100, 115))
-    assert off.transients_dropped == 0 and len(off.pool) == 199
+    assert off.counters()["transients_dropped"] == 0 and len(off.pool) == 199
 
 
 def test_without_the_trust_region_the_learned_model_plans_anywhere() -> None:
@@ -73,11 +74,11 @@ def test_without_the_trust_region_the_learned_model_plans_anywhere() -> None:
         cfg = dataclasses.replace(FAST, ablate=frozenset(ablate))
         pm = ParallelMPC(cfg, nominal_model("attitude"), OracleLearner(plant), Hover())
         assert _fly(pm, plant, 90)[-1].model_source is ModelSource.LEARNED
-        before = pm.out_of_domain_ticks
+        before = pm.counters()["out_of_domain_ticks"]
         x = np.zeros(NX)
         x[2], x[3] = -1.0, 2.0  # 2 m/s north: never seen in the hover data
         assert pm.step(x, 90 * 0.02).model_source is expected
-        assert pm.out_of_domain_ticks == before + (0 if ablate else 1)
+        assert pm.counters()["out_of_domain_ticks"] == before + (0 if ablate else 1)
         assert before == 0 or not ablate
 
 
@@ -95,7 +96,7 @@ def test_without_the_watchdog_a_learned_model_is_not_revoked_in_flight() -> None
         for k in range(110):
             st = pm.step(x, k * 0.02)
             x = (light if k < 70 else heavy).predict(x[None], st.u[None])[0]
-        return pm.revocations, st.model_source
+        return pm.counters()["revocations"], st.model_source
 
     assert revocations(())[0] >= 1
     assert revocations(("watchdog",)) == (0, ModelSource.LEARNED)

@@ -97,7 +97,7 @@ def test_a_gap_breaks_the_delayed_chain_too():
         pm.step(x, t, input_delay_s=0.01, applied_delay_s=0.01)
     # transitions only inside the regular runs: ticks 0-2 give one, ticks 3-5 give one
     assert len(pm.pool) == 2
-    assert pm.skipped_transitions == 1
+    assert pm.counters()["skipped_transitions"] == 1
 
 
 def test_delay_compensation_plans_from_the_state_the_input_will_act_on():
@@ -124,7 +124,7 @@ def test_bad_delays_are_rejected_naming_the_argument(bad):
 def test_delays_beyond_the_period_are_clipped():
     pm = _pmpc()
     pm.step(np.zeros(NX), 0.0, input_delay_s=0.5)
-    assert pm._prev_alpha == pytest.approx(0.95)
+    assert pm.chain.alpha == pytest.approx(0.95)
 
 
 def _fly_hold_then_helix(compensate: bool, seed: int = 3, mpc: dict | None = None,

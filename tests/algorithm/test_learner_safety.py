@@ -11,9 +11,10 @@ import pytest
 from pmpc_offboard.algorithm.experience_pool import ExperiencePool
 from pmpc_offboard.algorithm.gate import GateConfig, default_input_gain_bounds, input_gain_ratios
 from pmpc_offboard.algorithm.layout import NX, Interface
+from pmpc_offboard.algorithm.model_handover import ModelSource
 from pmpc_offboard.algorithm.model_supervisor import ModelSupervisor, SupervisorConfig
 from pmpc_offboard.algorithm.mpc_config import MPCConfig
-from pmpc_offboard.algorithm.parallel_mpc import ModelSource, ParallelMPC
+from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC
 from pmpc_offboard.algorithm.pmpc_config import PMPCConfig
 from pmpc_offboard.algorithm.prior_band import PriorBand, PriorBandConfig
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model

@@ -10,9 +10,10 @@ from pmpc_offboard.algorithm.experience_pool import PoolSnapshot
 from pmpc_offboard.algorithm.gate import GateConfig, gate_error
 from pmpc_offboard.algorithm.layout import NX, YAW, Interface
 from pmpc_offboard.algorithm.learner_config import LearnerConfig
+from pmpc_offboard.algorithm.model_handover import ModelSource
 from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.mpc_result import MPCStatus
-from pmpc_offboard.algorithm.parallel_mpc import ModelSource, ParallelMPC
+from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC
 from pmpc_offboard.algorithm.pmpc_config import ModelSelection, PMPCConfig, TrainingMode
 from pmpc_offboard.algorithm.quadrotor import QuadrotorParams, nominal_model
 from pmpc_offboard.algorithm.references import Helix, Hover
@@ -142,7 +143,7 @@ def test_watchdog_revokes_a_learned_model_that_goes_wrong_in_flight() -> None:
     # THEN the learned model flies after the fit at tick 60 and is revoked soon after the
     # change, long before the next fit (tick 120)
     assert sources[65] is ModelSource.LEARNED
-    assert pmpc.revocations >= 1
+    assert pmpc.counters()["revocations"] >= 1
     assert sources[-1] is ModelSource.NOMINAL
     assert ModelSource.NOMINAL in sources[72:85]
 
@@ -330,7 +331,7 @@ def test_tick_gaps_break_the_transition_chain() -> None:
     assert len(pmpc.pool) == 1
     pmpc.step(x(5), 0.10)  # 4 ticks later: the input applied in between is unknown
     assert len(pmpc.pool) == 1
-    assert pmpc.skipped_transitions == 1
+    assert pmpc.counters()["skipped_transitions"] == 1
     st = pmpc.step(x(6), 0.12)
     assert st.pool_size == 2
     assert st.status is MPCStatus.SOLVED
@@ -345,7 +346,7 @@ def test_a_frozen_state_estimate_is_never_learned_from() -> None:
         pmpc.step(x, 0.02 * k)
     # THEN no transition reaches the pool, and each refusal is counted
     assert len(pmpc.pool) == 0
-    assert pmpc.frozen_rejected == 4
+    assert pmpc.counters()["frozen_rejected"] == 4
 
 
 def test_a_model_whose_prediction_raises_does_not_stop_the_step() -> None:
@@ -358,7 +359,7 @@ def test_a_model_whose_prediction_raises_does_not_stop_the_step() -> None:
     x = np.zeros(NX)
     x[2] = -1.0
     pmpc.step(x, 0.0)
-    pmpc._prev_model = Broken(nominal_model("attitude"), 1)
+    pmpc.chain.model = Broken(nominal_model("attitude"), 1)
     x2 = x.copy()
     x2[5] = 0.01
     # WHEN the next step measures the one-step error
@@ -366,7 +367,7 @@ def test_a_model_whose_prediction_raises_does_not_stop_the_step() -> None:
     # THEN the step still returns a finite setpoint; the failure is counted, the error unknown
     assert np.all(np.isfinite(st.u))
     assert math.isnan(st.onestep_pred_error_m)
-    assert pmpc.prediction_failures == 1
+    assert pmpc.counters()["prediction_failures"] == 1
 
 
 def test_gate_error_is_zero_for_the_true_model() -> None:
@@ -454,9 +455,9 @@ def test_transient_filter_keeps_a_short_push_out_of_the_pool() -> None:
     cfg = PMPCConfig(mpc=FAST_MPC, pool_capacity=300, train_every_ticks=0, min_train_samples=30)
     pmpc = _fly_with_push(cfg, range(100, 115))
     # THEN the push's transitions were quarantined and dropped, not learned from
-    assert 10 <= pmpc.transients_dropped <= 16
-    assert pmpc.changes_admitted == 0
-    assert len(pmpc.pool) == 199 - pmpc.transients_dropped
+    assert 10 <= pmpc.counters()["transients_dropped"] <= 16
+    assert pmpc.counters()["changes_admitted"] == 0
+    assert len(pmpc.pool) == 199 - pmpc.counters()["transients_dropped"]
     # AND with the filter off every transition is stored (Alg. 3 as written)
     off = dataclasses.replace(cfg, transient_filter=TransientFilterConfig(enabled=False))
     assert len(_fly_with_push(off, range(100, 115)).pool) == 199
@@ -468,8 +469,8 @@ def test_transient_filter_admits_a_lasting_change_and_forgets_the_old_dynamics()
     pmpc = _fly_with_push(cfg, range(100, 101), plant_after=_heavy_plant())
     # THEN after persist_s the outliers count as a dynamics change: they and all later
     # transitions are learned, and the transitions from before the change are forgotten
-    assert pmpc.changes_admitted == 1
-    assert pmpc.transients_dropped == 0
+    assert pmpc.counters()["changes_admitted"] == 1
+    assert pmpc.counters()["transients_dropped"] == 0
     assert len(pmpc.pool) <= 100
     keep = dataclasses.replace(
         cfg, transient_filter=TransientFilterConfig(forget_on_change=False))
@@ -484,14 +485,14 @@ def test_learned_model_is_not_trusted_outside_the_states_it_was_fitted_on() -> N
     pmpc = ParallelMPC(cfg, nominal_model("attitude"), OracleLearner(plant), Hover())
     steps = _fly(pmpc, plant, 90)
     assert steps[-1].model_source is ModelSource.LEARNED
-    before = pmpc.out_of_domain_ticks
+    before = pmpc.counters()["out_of_domain_ticks"]
     # WHEN the state leaves that domain (2 m/s north, never seen)
     x = np.zeros(NX)
     x[2], x[3] = -1.0, 2.0
     st = pmpc.step(x, 90 * 0.02)
     # THEN the MPC plans with the nominal model for that tick, and counts it
     assert st.model_source is ModelSource.NOMINAL
-    assert pmpc.out_of_domain_ticks == before + 1
+    assert pmpc.counters()["out_of_domain_ticks"] == before + 1
 
 
 def test_transient_filter_config_rejects_bad_values() -> None:

@@ -96,7 +96,7 @@ def test_outlier_transitions_are_kept_out_of_the_pool(clean):
     jump = np.linalg.norm(snap.s_next[:, POS] - snap.s[:, POS], axis=1)
     # THEN none reaches the pool (the transient filter drops them) ...
     assert float(jump.max()) < 1.0  # 1 m in 20 ms = 50 m/s: impossible for this airframe
-    assert pm.transients_dropped > 0
+    assert pm.counters()["transients_dropped"] > 0
     assert res.outcome.worst_error_during_m < 0.5
 
 

@@ -16,8 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pmpc_offboard.algorithm.layout import NU
+from pmpc_offboard.algorithm.model_handover import ModelSource
 from pmpc_offboard.algorithm.mpc_result import MPCStatus
-from pmpc_offboard.algorithm.parallel_mpc import ModelSource, ParallelMPC
+from pmpc_offboard.algorithm.parallel_mpc import ParallelMPC
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.reliability.faults.clock import FaultClock, FaultWindow
 from pmpc_offboard.reliability.faults.state import StatePoison
