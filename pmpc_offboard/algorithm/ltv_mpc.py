@@ -4,8 +4,10 @@ Each :meth:`LinearTimeVaryingMPC.solve` is one real-time iteration (RTI) of sequ
 programming:
 
 1. linearise the model (the artificial system, eq. 19) along the previous solution shifted by one
-   step: one batched ``model.linearize`` call on the N points (x̄_k, ū_k), k = 0..N−1;
-2. build the QP of :mod:`~pmpc_offboard.algorithm.qp_layout` (the cost (20)–(21), the
+   step (:mod:`~pmpc_offboard.algorithm.mpc_plan`): one batched ``model.linearize`` call on the
+   N points (x̄_k, ū_k), k = 0..N−1;
+2. build the QP of :mod:`~pmpc_offboard.algorithm.qp_layout`
+   (:mod:`~pmpc_offboard.algorithm.qp_assembly`: the cost (20)–(21), the
    linearised dynamics, the hard input bounds (23), the soft velocity and Euler-rate limits
    (24)–(25) and the soft altitude floor), with e_k = x_k − S^d_k (angles wrapped about the
    linearisation point). This is the cost (20)–(21) with two documented changes
@@ -47,46 +49,38 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Final
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pmpc_offboard.algorithm.layout import ANGLE_INDICES, NU, NX, YAW, Interface
+from pmpc_offboard.algorithm.layout import NU, NX, YAW
 from pmpc_offboard.algorithm.mpc_config import MPCConfig
+from pmpc_offboard.algorithm.mpc_plan import StoredPlan
 from pmpc_offboard.algorithm.mpc_result import MPCResult, MPCStatus
-from pmpc_offboard.algorithm.qp_backends import QPBackend, QPProblem, make_backend
-from pmpc_offboard.algorithm.qp_layout import SOFT_INDICES, QPLayout
-from pmpc_offboard.algorithm.quadrotor import DiscreteModel, nominal_model
+from pmpc_offboard.algorithm.qp_assembly import QPAssembler
+from pmpc_offboard.algorithm.qp_backends import QPBackend, make_backend
+from pmpc_offboard.algorithm.qp_layout import SOFT_INDICES
+from pmpc_offboard.algorithm.quadrotor import DiscreteModel
 from pmpc_offboard.algorithm.rti import (
     Preparation,
     PreparedModel,
     model_key,
-    remember,
     state_deviation,
     within_rti_tolerance,
 )
-from pmpc_offboard.algorithm.terminal_cost import lqr_terminal, rotated_terminal
-from pmpc_offboard.errors import InputError
 
 FloatArray = NDArray[np.float64]
 
 _LOG = logging.getLogger(__name__)
-_ANGLES: Final = np.array(ANGLE_INDICES)
-
-
-def _check_finite(name: str, a: FloatArray) -> None:
-    if not np.all(np.isfinite(a)):
-        bad = np.argwhere(~np.isfinite(a))
-        raise InputError(f"{name} must be finite; non-finite entries at {bad[:4].tolist()}")
-
 
 
 class LinearTimeVaryingMPC:
     """LTV-MPC over N steps solved by RTI/SQP with a QP backend (paper eq. 19–25, Alg. 2).
 
     Stateful only in the warm start: it keeps the last plan to linearise about (shifted) and to
-    fall back on. Not thread-safe; one instance per control loop.
+    fall back on (:class:`~pmpc_offboard.algorithm.mpc_plan.StoredPlan`); the QP of each step is
+    built by a :class:`~pmpc_offboard.algorithm.qp_assembly.QPAssembler`. Not thread-safe; one
+    instance per control loop.
     """
 
     def __init__(
@@ -98,19 +92,9 @@ class LinearTimeVaryingMPC:
         """``backend``: the QP solver (None: :func:`qp_backends.make_backend` of the config)."""
         self.config = config if config is not None else MPCConfig()
         self._time_fn = time_fn
-        self._qp = QPLayout(self.config)
-        self._plan_u: FloatArray | None = None
-        self._plan_x: FloatArray | None = None
-        #: ticks since the stored plan was solved (0 = solved on the last call)
-        self._plan_age = 0
-        #: 'lqr' terminal P0 (at yaw 0) per model key, newest last (a few: the nominal model and
-        #: the learned versions the gate alternates with must not each cost a DARE per switch)
-        self._terminal: dict[object, FloatArray] = {}
+        self._assembly = QPAssembler(self.config)
+        self._plan = StoredPlan(self.config.horizon, self.config.interface)
         self._backend: QPBackend = backend if backend is not None else make_backend(self.config)
-        #: keys of the models whose Jacobian sparsity is in the QP's constraint pattern
-        self._probed: dict[object, None] = {}
-        #: bumped whenever the stored plan changes (a preparation shifted from it goes stale)
-        self._plan_serial = 0
         #: the next step's preparation phase (:meth:`prepare_next`), if any
         self._prepared: Preparation | None = None
         #: preparations made but not used (model, plan or pattern changed): those steps
@@ -120,42 +104,6 @@ class LinearTimeVaryingMPC:
         #: only their first stage was linearised again (:meth:`_refresh_first_stage`)
         self.first_stage_refreshes = 0
 
-    def _probe_pattern(self, model: DiscreteModel, x_bar: FloatArray, u_bar: FloatArray) -> None:
-        """Set the QP pattern to the Jacobians' structural sparsity (seeded random probe).
-
-        Each solve still widens the pattern if an entry outside it is non-zero, so the QP is
-        exact whatever the probe missed.
-        """
-        a_mask, b_mask = self._sparsity(model, x_bar[:3], u_bar[:3])
-        self._add_pattern(model_key(model), a_mask, b_mask)
-
-    def _sparsity(
-        self, model: DiscreteModel, x_pts: FloatArray, u_pts: FloatArray
-    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-        """Return the structural masks of A and B probed about 3 points (reads config only)."""
-        rng = np.random.default_rng(0)
-        assert self.config.input_scale is not None
-        xs = x_pts + 0.1 * rng.standard_normal((3, NX))
-        us = u_pts + 0.1 * np.asarray(self.config.input_scale) * rng.standard_normal((3, NU))
-        try:
-            _, a, b = (np.asarray(v, dtype=float) for v in model.linearize(xs, us))
-            a_mask = np.any(a != 0.0, axis=0) | ~np.isfinite(a).all(axis=0)
-            b_mask = np.any(b != 0.0, axis=0) | ~np.isfinite(b).all(axis=0)
-        except Exception:
-            _LOG.exception("Jacobian sparsity probe failed; using a dense pattern")
-            a_mask = np.ones((NX, NX), dtype=bool)
-            b_mask = np.ones((NX, NU), dtype=bool)
-        return a_mask, b_mask
-
-    def _add_pattern(
-        self, key: object, a_mask: NDArray[np.bool_], b_mask: NDArray[np.bool_]
-    ) -> None:
-        qp = self._qp
-        if self._probed:  # later models: grow only (no pattern churn)
-            a_mask, b_mask = a_mask | qp.a_mask, b_mask | qp.b_mask
-        qp.set_pattern(a_mask, b_mask)
-        remember(self._probed, key, None)
-
     def prepare(self, model: DiscreteModel) -> PreparedModel:
         """Compute what a solve needs per model, away from the control tick.
 
@@ -164,22 +112,23 @@ class LinearTimeVaryingMPC:
         every few ticks would put that on the tick. This reads only the configuration (safe to
         call from the learner's thread); hand the result to :meth:`adopt` on the control thread.
         """
-        x_h = np.zeros((3, NX))
-        try:
-            u_h = np.tile(np.asarray(model.trim_input(x_h[0]), dtype=float).reshape(NU), (3, 1))
-        except Exception:
-            u_h = np.zeros((3, NU))
-        a_mask, b_mask = self._sparsity(model, x_h, u_h)
-        p0 = (lqr_terminal(model, self.config.state_weights, self._qp)
-              if self.config.terminal_cost == "lqr" else None)
-        return PreparedModel(model_key(model), p0, a_mask, b_mask)
+        return self._assembly.prepare(model)
 
     def adopt(self, prepared: PreparedModel) -> None:
         """Install a :meth:`prepare` result (control thread; cheap: caches and a mask union)."""
-        if prepared.terminal_p0 is not None:
-            remember(self._terminal, prepared.key, prepared.terminal_p0)
-        if prepared.key not in self._probed:
-            self._add_pattern(prepared.key, prepared.a_mask, prepared.b_mask)
+        self._assembly.adopt(prepared)
+
+    def terminal_weight(self, model: DiscreteModel, yaw_rad: float) -> FloatArray:
+        """Return the terminal weight (12, 12) on e_N for a model at reference yaw (rad).
+
+        'lqr': P(ψ) = Tᵀ P0 T with T rotating the north/east position and velocity errors by
+        −ψ (the models are yaw-equivariant); P0 is cached per model.
+        """
+        return self._assembly.terminal_weight(model, yaw_rad)
+
+    def hover_input(self, x0: FloatArray, model: DiscreteModel) -> FloatArray:
+        """Return the model's trim input at x0, clipped to the bounds (nominal if not finite)."""
+        return self._assembly.hover_input(x0, model)
 
     @property
     def horizon(self) -> int:
@@ -193,10 +142,7 @@ class LinearTimeVaryingMPC:
 
     def reset(self) -> None:
         """Forget the stored plan (next solve starts cold from the trim input)."""
-        self._plan_u = None
-        self._plan_x = None
-        self._plan_age = 0
-        self._plan_serial += 1
+        self._plan.reset()
         self._prepared = None
 
     def last_plan(self) -> FloatArray | None:
@@ -204,9 +150,7 @@ class LinearTimeVaryingMPC:
 
         None when there is none or the last step fell back (the plan is then a shifted one).
         """
-        if self._plan_x is None or self._plan_age != 0:
-            return None
-        return self._plan_x
+        return self._plan.last()
 
     def predicted_state(self) -> FloatArray | None:
         """Return the state (12,) the last plan predicts one step on (x_1), or None."""
@@ -225,7 +169,7 @@ class LinearTimeVaryingMPC:
         same model and plan.
         """
         self._prepared = None
-        if self._plan_u is None or self._plan_x is None:
+        if not self._plan.exists:
             return False
         x = np.asarray(x0_pred, dtype=float)
         if x.shape != (NX,) or not np.all(np.isfinite(x)):
@@ -236,14 +180,14 @@ class LinearTimeVaryingMPC:
         except Exception:
             _LOG.exception("preparation: initial guess failed (the next step linearises)")
             return False
-        lin = self._linearize(model, x_bar, u_bar)
+        lin = self._assembly.linearize(model, x_bar, u_bar)
         if lin is None:
             return False
         f, a, b = lin
-        m_data, beq = self._structure(model, x_bar, u_bar, a, b)
-        self._backend.load_constraints(self._qp, m_data)
+        m_data, beq = self._assembly.structure(model, x_bar, u_bar, a, b)
+        self._backend.load_constraints(self._assembly.qp, m_data)
         self._prepared = Preparation(
-            model_key(model), self._plan_serial, self._qp.pattern_version, x_bar, u_bar,
+            model_key(model), self._plan.serial, self._assembly.qp.pattern_version, x_bar, u_bar,
             f, a, b, m_data, beq, self._time_fn() - t0,
         )
         return True
@@ -261,8 +205,8 @@ class LinearTimeVaryingMPC:
         if prep is None:
             return None, None
         if (
-            prep.plan_serial != self._plan_serial
-            or prep.pattern_version != self._qp.pattern_version
+            prep.plan_serial != self._plan.serial
+            or prep.pattern_version != self._assembly.qp.pattern_version
             or prep.key != model_key(model)
         ):
             self.preparations_unused += 1
@@ -287,92 +231,25 @@ class LinearTimeVaryingMPC:
         step's but for the wrap of the angles, for one model evaluation instead of N. None if
         the model fails there (the step then linearises itself).
         """
-        lin = self._linearize(model, x0[None], prep.u_bar[:1])
+        lin = self._assembly.linearize(model, x0[None], prep.u_bar[:1])
         if lin is None:
             return None
         f, a, b = prep.f.copy(), prep.a.copy(), prep.b.copy()
         f[0], a[0], b[0] = lin[0][0], lin[1][0], lin[2][0]
         x_bar = prep.x_bar.copy()
         x_bar[0] = x0
-        m_data, beq = self._structure(model, x_bar, prep.u_bar, a, b)
-        return replace(prep, pattern_version=self._qp.pattern_version, x_bar=x_bar, f=f, a=a,
-                       b=b, m_data=m_data, beq_jac=beq)
-
-    def terminal_weight(self, model: DiscreteModel, yaw_rad: float) -> FloatArray:
-        """Return the terminal weight (12, 12) on e_N for a model at reference yaw (rad).
-
-        'lqr': P(ψ) = Tᵀ P0 T with T rotating the north/east position and velocity errors by
-        −ψ (the models are yaw-equivariant); P0 is cached per model object.
-        """
-        if self.config.terminal_cost == "scaled":
-            return self._qp.p_scaled
-        key = model_key(model)
-        p0 = self._terminal.get(key)
-        if p0 is None:
-            p0 = lqr_terminal(model, self.config.state_weights, self._qp)
-            remember(self._terminal, key, p0)
-        return rotated_terminal(p0, yaw_rad)
-
-    # ------------------------------------------------------------------------------------
-    def _validate(
-        self, x0: ArrayLike, x_ref: ArrayLike, model: DiscreteModel, u_prev: ArrayLike | None
-    ) -> tuple[FloatArray, FloatArray, FloatArray | None]:
-        n = self.config.horizon
-        x = np.asarray(x0, dtype=float)
-        if x.shape != (NX,):
-            raise InputError(f"x0 must have shape ({NX},), got {x.shape}")
-        _check_finite("x0", x)
-        ref = np.asarray(x_ref, dtype=float)
-        if ref.shape == (n + 1, NX):
-            ref = ref[1:]
-        if ref.shape != (n, NX):
-            raise InputError(
-                f"x_ref must have shape ({n}, {NX}) or ({n + 1}, {NX}), got {ref.shape}"
-            )
-        _check_finite("x_ref", ref)
-        up: FloatArray | None = None
-        if u_prev is not None:
-            up = np.asarray(u_prev, dtype=float)
-            if up.shape != (NU,):
-                raise InputError(f"u_prev must have shape ({NU},), got {up.shape}")
-            _check_finite("u_prev", up)
-        if Interface(model.interface) is not self.config.interface:
-            raise InputError(
-                f"model.interface {model.interface!r} does not match the MPC's "
-                f"{self.config.interface.value!r}"
-            )
-        return x, ref, up
-
-    def hover_input(self, x0: FloatArray, model: DiscreteModel) -> FloatArray:
-        """Return the model's trim input at x0, clipped to the bounds (nominal if not finite)."""
-        qp = self._qp
-        try:
-            u = np.asarray(model.trim_input(x0), dtype=float).reshape(NU)
-        except Exception:  # a broken learned model must not take the fallback down with it
-            _LOG.exception("model.trim_input failed; using the nominal hover input")
-            u = np.full(NU, np.nan)
-        if not np.all(np.isfinite(u)):
-            x_safe = np.where(np.isfinite(x0), x0, 0.0)
-            u = nominal_model(self.config.interface).trim_input(x_safe)
-        return np.asarray(np.clip(u, qp.u_lo, qp.u_hi), dtype=np.float64)
+        m_data, beq = self._assembly.structure(model, x_bar, prep.u_bar, a, b)
+        return replace(prep, pattern_version=self._assembly.qp.pattern_version, x_bar=x_bar,
+                       f=f, a=a, b=b, m_data=m_data, beq_jac=beq)
 
     def _initial_guess(
         self, x0: FloatArray, model: DiscreteModel
     ) -> tuple[FloatArray, FloatArray]:
         """Return the linearisation trajectory (x̄ (N,12), ū (N,4)): the shifted plan, else trim."""
+        shifted = self._plan.shifted(x0)
+        if shifted is not None:
+            return shifted
         n = self.config.horizon
-        if self._plan_u is not None and self._plan_x is not None and self._plan_age < n - 1:
-            s = self._plan_age + 1
-            u_bar = np.vstack([self._plan_u[s:], np.repeat(self._plan_u[-1:], s, axis=0)])
-            x_tail = np.vstack([self._plan_x[s + 1 :], np.repeat(self._plan_x[-1:], s, axis=0)])
-            x_bar = np.vstack([x0[None], x_tail[: n - 1]])
-            # keep the angles continuous with the measured state (it is wrapped, the plan is not)
-            d = x_bar[1:, _ANGLES] - x0[_ANGLES]
-            x_bar[1:, _ANGLES] = x0[_ANGLES] + (d + np.pi) % (2.0 * np.pi) - np.pi
-            if self.config.interface is Interface.ATTITUDE:
-                du = u_bar[:, 3] - x0[YAW]
-                u_bar[:, 3] = x0[YAW] + (du + np.pi) % (2.0 * np.pi) - np.pi
-            return x_bar, u_bar
         u_trim = self.hover_input(x0, model)
         u_bar = np.tile(u_trim, (n, 1))
         x_bar = np.empty((n, NX))
@@ -382,40 +259,6 @@ class LinearTimeVaryingMPC:
             xk = np.asarray(model.predict(xk, u_trim[None]), dtype=float).reshape(1, NX)
             x_bar[k] = xk[0]
         return x_bar, u_bar
-
-    def _linearize(
-        self, model: DiscreteModel, x_bar: FloatArray, u_bar: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
-        """Return (f (N,12), A (N,12,12), B (N,12,4)) of eq. (19) at (x̄, ū), or None.
-
-        None if the model raised (logged) or returned mis-shaped or non-finite values.
-        """
-        n = len(x_bar)
-        try:
-            f, a, b = (np.asarray(v, dtype=float) for v in model.linearize(x_bar, u_bar))
-        except Exception:
-            _LOG.exception("model.linearize failed")
-            return None
-        ok = (f.shape == (n, NX) and a.shape == (n, NX, NX) and b.shape == (n, NX, NU)
-              and all(bool(np.isfinite(v).all()) for v in (f, a, b)))
-        return (f, a, b) if ok else None
-
-    def _structure(
-        self, model: DiscreteModel, x_bar: FloatArray, u_bar: FloatArray, a: FloatArray,
-        b: FloatArray,
-    ) -> tuple[FloatArray, FloatArray]:
-        """Return (M data, the Jacobian terms of b_eq (N, 12)) of the QP linearised at (x̄, ū).
-
-        The terms are −A_k x̄_k − B_k ū_k (k ≥ 1) and −B_0 ū_0; ``_solve_qp`` adds f_k and the
-        initial-state term A_0 (x_0 − x̄_0).
-        """
-        qp = self._qp
-        beq = -np.einsum("kij,kj->ki", b, u_bar)
-        beq[1:] -= np.einsum("kij,kj->ki", a[1:], x_bar[1:])
-        if model_key(model) not in self._probed:
-            self._probe_pattern(model, x_bar, u_bar)
-        qp.widen_pattern(a, b)
-        return qp.constraint_data(a, b), beq
 
     def _solve_qp(
         self,
@@ -432,50 +275,11 @@ class LinearTimeVaryingMPC:
         m_data: FloatArray,
         beq_jac: FloatArray,
     ) -> tuple[FloatArray | None, str, int, float]:
-        qp = self._qp
-        n = self.config.horizon
-        # angles of the targets wrapped about the predicted linearisation point
-        anchor = f
-        ref_adj = ref.copy()
-        d = ref[:, _ANGLES] - anchor[:, _ANGLES]
-        ref_adj[:, _ANGLES] = anchor[:, _ANGLES] + (d + np.pi) % (2.0 * np.pi) - np.pi
-        # one trim per solve (a learned model's trim may be an iterative solve): level hover is
-        # translation-invariant; with the attitude interface its yaw set-point follows S^d_k
-        try:
-            trim = np.asarray(model.trim_input(ref_adj[0]), dtype=float).reshape(NU)
-        except Exception:  # a broken model's trim is a fallback, like its linearisation
-            _LOG.exception("model.trim_input failed")
-            return None, "model.trim_input failed", 0, math.nan
-        u_trim = np.tile(trim, (n, 1))
-        if self.config.interface is Interface.ATTITUDE:
-            u_trim[:, 3] += ref_adj[:, YAW] - ref_adj[0, YAW]
-        if not np.all(np.isfinite(u_trim)):
-            return None, "non-finite trim input", 0, math.nan
-        q = np.zeros(qp.nz)
-        q_u = -2.0 * qp.wq * u_trim
-        u_first = u_prev if u_prev is not None else u_bar[0]
-        q_u[0] += -2.0 * qp.wr * u_first
-        q[: qp.ix] = q_u.ravel()
-        q_x = -2.0 * qp.r_stage * ref_adj
-        q_x[-1] = -2.0 * (p_terminal @ ref_adj[-1])
-        q[qp.ix : qp.is_] = q_x.ravel()
-        q[qp.is_ :] = qp.q_slack
-        # b_k = f_k − A_k x̄_k − B_k ū_k (k ≥ 1); b_0 = f_0 − B_0 ū_0 + A_0 (x_0 − x̄_0): the
-        # measured x_0 enters linearly (x̄_0 = x_0 unless the QP was prepared about a prediction)
-        beq = f + beq_jac
-        beq[0] += a[0] @ state_deviation(x0, x_bar[0])
-        p_data = qp.hessian_data(p_terminal)
-        const = float(
-            np.sum(qp.r_stage[:-1] * ref_adj[:-1] ** 2)
-            + ref_adj[-1] @ p_terminal @ ref_adj[-1]
-            + np.sum(qp.wq * u_trim**2)
-            + np.sum(qp.wr * u_first**2)
-        )
-        # primal guess: the inputs and the states (f_k) of the linearisation trajectory, i.e.
-        # the previous plan shifted by one step; no slack
-        z_guess = np.concatenate([u_bar.ravel(), f.ravel(), np.zeros(qp.nz - qp.is_)])
-        problem = QPProblem(qp, p_data, q, m_data, np.concatenate([beq.ravel(), qp.h]), a, b,
-                            p_terminal, z_guess)
+        """Assemble and solve one QP; return (z or None, solver status, iterations, cost)."""
+        problem, const, why = self._assembly.problem(
+            x0, ref, x_bar, u_bar, f, a, b, model, u_prev, p_terminal, m_data, beq_jac)
+        if problem is None:
+            return None, why, 0, math.nan
         try:
             sol = self._backend.solve(problem)
         except Exception as exc:  # solver failures are an outcome, not a crash
@@ -503,10 +307,10 @@ class LinearTimeVaryingMPC:
         trouble and non-finite model outputs give a fallback status, never an exception.
         """
         t_start = self._time_fn()
-        x, ref, up = self._validate(x0, x_ref, model, u_prev)
+        x, ref, up = self._assembly.validate(x0, x_ref, model, u_prev)
         cfg = self.config
         n = cfg.horizon
-        qp = self._qp
+        qp = self._assembly.qp
         lin_time = 0.0
         qp_time = 0.0
         prep, refresh_s = self._take_preparation(model, x)
@@ -521,7 +325,7 @@ class LinearTimeVaryingMPC:
                 _LOG.exception("initial guess failed (model.predict)")
                 x_bar = np.tile(x, (n, 1))
                 u_bar = np.tile(self.hover_input(x, model), (n, 1))
-        p_terminal = self.terminal_weight(model, float(ref[-1, YAW]))
+        p_terminal = self._assembly.terminal_weight(model, float(ref[-1, YAW]))
         z: FloatArray | None = None
         solver_status = ""
         solver_iters = 0
@@ -533,7 +337,7 @@ class LinearTimeVaryingMPC:
                 f, a, b = prep.f, prep.a, prep.b
                 m_data, beq_jac = prep.m_data, prep.beq_jac
             else:
-                lin = self._linearize(model, x_bar, u_bar)
+                lin = self._assembly.linearize(model, x_bar, u_bar)
                 t1 = self._time_fn()
                 lin_time += t1 - t0
                 if lin is None:
@@ -541,7 +345,7 @@ class LinearTimeVaryingMPC:
                     z = None
                     break
                 f, a, b = lin
-                m_data, beq_jac = self._structure(model, x_bar, u_bar, a, b)
+                m_data, beq_jac = self._assembly.structure(model, x_bar, u_bar, a, b)
             z_new, solver_status, solver_iters, cost = self._solve_qp(
                 x, ref, x_bar, u_bar, f, a, b, model, up, p_terminal, m_data, beq_jac
             )
@@ -570,8 +374,7 @@ class LinearTimeVaryingMPC:
             }
             if qp.n_soft > SOFT_INDICES.size:
                 violation["altitude_floor_m"] = float(over[:, 6:].max())
-            self._plan_u, self._plan_x, self._plan_age = u_plan, x_plan, 0
-            self._plan_serial += 1
+            self._plan.store(u_plan, x_plan)
             return MPCResult(
                 u0=u_plan[0].copy(),
                 status=MPCStatus.SOLVED,
@@ -601,14 +404,11 @@ class LinearTimeVaryingMPC:
         iterations: int,
         solver_status: str,
     ) -> MPCResult:
+        """Return the step when no QP solved: the shifted previous plan, else a hover input."""
         n = self.config.horizon
-        if self._plan_u is not None and self._plan_x is not None and self._plan_age < n - 1:
-            self._plan_age += 1
-            self._plan_serial += 1
-            s = self._plan_age
-            u_plan = np.vstack([self._plan_u[s:], np.repeat(self._plan_u[-1:], s, axis=0)])
-            x_plan = np.vstack([x[None], self._plan_x[s + 1 :],
-                                np.repeat(self._plan_x[-1:], s, axis=0)])
+        shifted = self._plan.fall_back(x)
+        if shifted is not None:
+            u_plan, x_plan = shifted
             status = MPCStatus.FALLBACK_PREVIOUS
         else:
             self.reset()
