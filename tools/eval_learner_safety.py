@@ -216,7 +216,7 @@ def run_job(job: Job) -> dict[str, Any]:
         "learned_fraction": m["learned_fraction"],
         "fallbacks": m["fallbacks"],
         "counters": ctl.pmpc.counters(),
-        "filter_events": [list(e) for e in ctl.pmpc.filter_events],
+        "filter_events": [list(e) for e in ctl.pmpc.feeder.transient_filter.events],
         "fits": fit_log.fits,
         "cpu_s": cpu_s,
     }

@@ -104,11 +104,6 @@ def test_total_step_time_is_bounded_by_the_budget_even_if_the_solver_stalls():
     assert float(np.max(res.record.step_time_s[active])) < SLOW_BUDGET_S
 
 
-_RAISING_MODEL_BUG = (
-    "ParallelMPC.step calls self._prev_model.predict() for the one-step error (parallel_mpc.py, "
-    "'pred = np.asarray(self._prev_model.predict(...))') with no guard: a model that raises "
-    "(a broken learned model) makes step() raise instead of falling back"
-)
 
 
 @pytest.mark.parametrize("kind", ["nan", "inf", "raise"])
