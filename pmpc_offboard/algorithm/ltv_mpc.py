@@ -58,7 +58,7 @@ from pmpc_offboard.algorithm.mpc_config import MPCConfig
 from pmpc_offboard.algorithm.mpc_plan import StoredPlan
 from pmpc_offboard.algorithm.mpc_result import MPCResult, MPCStatus
 from pmpc_offboard.algorithm.qp_assembly import QPAssembler
-from pmpc_offboard.algorithm.qp_backends import QPBackend, make_backend
+from pmpc_offboard.algorithm.qp_backends import QPBackend, QPProblem, make_backend
 from pmpc_offboard.algorithm.qp_layout import SOFT_INDICES
 from pmpc_offboard.algorithm.quadrotor import DiscreteModel
 from pmpc_offboard.algorithm.rti import (
@@ -261,23 +261,12 @@ class LinearTimeVaryingMPC:
         return x_bar, u_bar
 
     def _solve_qp(
-        self,
-        x0: FloatArray,
-        ref: FloatArray,
-        x_bar: FloatArray,
-        u_bar: FloatArray,
-        f: FloatArray,
-        a: FloatArray,
-        b: FloatArray,
-        model: DiscreteModel,
-        u_prev: FloatArray | None,
-        p_terminal: FloatArray,
-        m_data: FloatArray,
-        beq_jac: FloatArray,
+        self, problem: QPProblem | None, const: float, why: str
     ) -> tuple[FloatArray | None, str, int, float]:
-        """Assemble and solve one QP; return (z or None, solver status, iterations, cost)."""
-        problem, const, why = self._assembly.problem(
-            x0, ref, x_bar, u_bar, f, a, b, model, u_prev, p_terminal, m_data, beq_jac)
+        """Return (z or None, solver status, iterations, cost) of an assembled QP.
+
+        The arguments are ``QPAssembler.problem``'s result (problem None: ``why`` it is none).
+        """
         if problem is None:
             return None, why, 0, math.nan
         try:
@@ -346,9 +335,8 @@ class LinearTimeVaryingMPC:
                     break
                 f, a, b = lin
                 m_data, beq_jac = self._assembly.structure(model, x_bar, u_bar, a, b)
-            z_new, solver_status, solver_iters, cost = self._solve_qp(
-                x, ref, x_bar, u_bar, f, a, b, model, up, p_terminal, m_data, beq_jac
-            )
+            z_new, solver_status, solver_iters, cost = self._solve_qp(*self._assembly.problem(
+                x, ref, x_bar, u_bar, f, a, b, model, up, p_terminal, m_data, beq_jac))
             qp_time += self._time_fn() - t1
             iterations += 1
             if z_new is None:
