@@ -15,7 +15,11 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pmpc_offboard.algorithm.delay_compensation import MAX_DELAY_FRACTION, interpolate_state
+from pmpc_offboard.algorithm.delay_compensation import (
+    MAX_DELAY_FRACTION,
+    TICK_TOLERANCE,
+    interpolate_state,
+)
 from pmpc_offboard.algorithm.layout import NU, NX
 from pmpc_offboard.errors import InputError
 
@@ -24,8 +28,8 @@ FloatArray = NDArray[np.float64]
 #: [s] time-stamp match of a recorded row and a time-base point (float rounding of a CSV).
 TICK_GRID_TOL_S = 1e-6
 #: a recorded tick gap within this fraction of a period of m periods counts as m periods
-#: (``parallel_mpc._TICK_TOLERANCE``: the pool chains such ticks into transitions).
-TICK_JITTER = 0.25
+#: (the tolerance with which ``ParallelMPC`` chains ticks into transitions).
+TICK_JITTER = TICK_TOLERANCE
 #: fraction of the tick gaps that must be one period for the tick time base to be used.
 TICK_GRID_MIN_FRACTION = 0.9
 
