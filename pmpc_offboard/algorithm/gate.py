@@ -5,7 +5,7 @@ After every fit the learned model is judged on the newest held-out transitions o
 Jacobian against the physics prior's (:func:`input_gain_deviation`, :func:`input_gain_ratios`):
 the MPC acts through ∂F/∂U, which one-step errors on data of narrow excitation barely check.
 ``ParallelMPC`` flies the learned model only after ``GateConfig.passes_to_fly`` consecutive
-fits passed every test. Pure functions and frozen configuration; no state.
+fits passed every test (:func:`hysteresis`). Pure functions and frozen configuration; no state.
 """
 
 from __future__ import annotations
@@ -173,3 +173,23 @@ def gains_within(gains: FloatArray, bounds: tuple[tuple[float, float], ...]) -> 
     """Return True if every finite gain lies within its bounds (a NaN input: no evidence)."""
     return all(not math.isfinite(g) or lo <= g <= hi
                for g, (lo, hi) in zip(gains.tolist(), bounds, strict=True))
+
+
+def hysteresis(passed: bool, consecutive: int, passes_to_fly: int, *,
+               once: bool = False) -> tuple[int, bool]:
+    """Return (consecutive passes, fly the learned model) after a fit that ``passed`` or not.
+
+    ``consecutive``: the passes in a row before this fit. A failure starts the count again and
+    flies the nominal model; a pass flies the learned model once the count reaches
+    ``passes_to_fly`` (``GateConfig``). ``once``: a warm start, one fit on a whole earlier
+    flight judged on its own: passing, it flies at once and stands for ``passes_to_fly``
+    passes, so the online fits that follow keep a learned model flying while they pass (as
+    after ``passes_to_fly`` online passes) instead of handing back to the nominal model
+    until they have counted up again.
+    """
+    if not passed:
+        return 0, False
+    count = consecutive + 1
+    if once:
+        count = max(count, passes_to_fly)
+    return count, count >= passes_to_fly
