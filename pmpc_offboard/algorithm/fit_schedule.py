@@ -45,6 +45,7 @@ from pmpc_offboard.algorithm.gate import (
     default_input_gain_bounds,
     gains_within,
     gate_error,
+    hysteresis,
     input_gain_deviation,
     input_gain_ratios,
 )
@@ -166,8 +167,8 @@ class FitScheduler:
         passed = (e_learned < cfg.gate.margin * e_nominal
                   and dev <= cfg.gate.max_input_gain_deviation
                   and gains_within(gains, self._gain_bounds))
-        self._gate_passes = self._gate_passes + 1 if passed else 0
-        use = passed and (once or self._gate_passes >= cfg.gate.passes_to_fly)
+        self._gate_passes, use = hysteresis(passed, self._gate_passes, cfg.gate.passes_to_fly,
+                                            once=once)
         gate = GateReport(version, e_learned, e_nominal, len(hold), bool(use), dev,
                           tuple(float(g) for g in gains), self._gate_passes)
         _LOG.debug("gate v%d: learned %.4g vs nominal %.4g -> %s", version, e_learned,
