@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from pmpc_offboard.errors import ConfigError, PmpcError
-from sim_bridge.core.autopilot.modes import CommandResult, FlightMode
+from pmpc_offboard.mavlink_enums import MavResult
+from sim_bridge.core.autopilot.modes import FlightMode
 from sim_bridge.core.scenario import SCENARIO_NAMES, named_scenario
 from sim_bridge.core.simulation import Simulation
 
@@ -175,7 +176,7 @@ def run_demo(
     t0 = sim.t_s
     r_arm = ap.arm(sim.t_s)
     r_tko = ap.takeoff(sim.t_s, _TAKEOFF_ALT_M)
-    ok = r_arm is CommandResult.ACCEPTED and r_tko is CommandResult.ACCEPTED
+    ok = r_arm is MavResult.ACCEPTED and r_tko is MavResult.ACCEPTED
     ok = ok and rec.fly(15.0, until=lambda s: s.mode is FlightMode.AUTO_LOITER)
     phase("take-off", t0, ok, f"arm {r_arm.name}, take-off {r_tko.name}, "
           f"height {-sim.state[2]:.2f} m")
@@ -194,7 +195,7 @@ def run_demo(
     here = tuple(float(v) for v in sim.state[:3])
     rec.fly(1.2, lambda t: ap.set_position_target_ned(t, here))
     r_off = ap.set_mode(sim.t_s, FlightMode.OFFBOARD)
-    phase("offboard", t0, r_off is CommandResult.ACCEPTED,
+    phase("offboard", t0, r_off is MavResult.ACCEPTED,
           f"20 Hz setpoint stream for 1.2 s, OFFBOARD {r_off.name}")
     leg_s = max(3.0, d / len(targets))
     errors: list[float] = []
@@ -216,7 +217,7 @@ def run_demo(
     r_land = ap.land(sim.t_s)
     disarmed = rec.fly(30.0, until=lambda s: not s.armed)
     landed = bool(sim.on_ground and ap.landed_state.name == "ON_GROUND")
-    phase("land", t0, r_land is CommandResult.ACCEPTED and disarmed and landed,
+    phase("land", t0, r_land is MavResult.ACCEPTED and disarmed and landed,
           f"land {r_land.name}, landed {landed}, auto-disarmed {disarmed}")
     x = sim.state
     return DemoReport(

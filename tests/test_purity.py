@@ -42,8 +42,12 @@ SIM_CORE_ALLOWED = {
     "functools", "itertools", "logging", "math", "numbers", "operator", "re", "struct", "typing",
     "zlib", "numpy", "numpy.typing", "pmpc_offboard.algorithm.layout", "pmpc_offboard.constants",
     "pmpc_offboard.errors", "pmpc_offboard.frames", "pmpc_offboard.geodesy",
-    "pmpc_offboard.px4_modes",
+    "pmpc_offboard.px4_modes", "pmpc_offboard.mavlink_enums",
 }
+#: The shared wire-number modules the core imports; they import nothing but these.
+SHARED_WIRE_MODULES = [ROOT / "pmpc_offboard" / "px4_modes.py",
+                       ROOT / "pmpc_offboard" / "mavlink_enums.py"]
+_SHARED_WIRE_ALLOWED = {"__future__", "enum", "typing", "pmpc_offboard.errors"}
 
 
 def _imports(path: pathlib.Path) -> set[str]:
@@ -93,6 +97,15 @@ def test_simulator_core_module_does_no_io(path: pathlib.Path) -> None:
     others = {m for m in modules if m not in SIM_CORE_ALLOWED and m != "sim_bridge.core"
               and not m.startswith("sim_bridge.core.")}
     assert not others, f"{path.name} imports {others}, not on the core's list"
+
+
+@pytest.mark.parametrize("path", SHARED_WIRE_MODULES, ids=lambda p: p.name)
+def test_shared_wire_modules_are_pure(path: pathlib.Path) -> None:
+    # the simulator's core and the daemon take MAVLink's and PX4's numbers from these
+    bad = {n for n in _imports(path)
+           if not any(n == a or n.startswith(a + ".") for a in _SHARED_WIRE_ALLOWED)}
+    assert not bad, f"{path.name} imports {bad}"
+    assert not _opens_files(path), f"{path.name} opens files"
 
 
 def _algorithm_name(path: pathlib.Path) -> str:

@@ -64,6 +64,7 @@ from pmpc_offboard.experiment.report import (
 )
 from pmpc_offboard.experiment.settings import plant_effects, with_limits, with_weights
 from pmpc_offboard.experiment.targets import evaluate_targets, results_md
+from pmpc_offboard.mavlink_enums import MavLandedState
 from pmpc_offboard.metrics import (
     DIVERGENCE_ERROR_M,
     PhaseSchedule,
@@ -73,7 +74,6 @@ from pmpc_offboard.metrics import (
     tracking_metrics,
 )
 from pmpc_offboard.sim_airframe import nominal_params_of
-from sim_bridge.core.autopilot.modes import LandedState
 from sim_bridge.core.scenario import Scenario, named_scenario, scenario_from_dict
 from sim_bridge.core.scenario_overrides import override_scenario
 from sim_bridge.core.simulation import SensorNoise, Simulation
@@ -282,7 +282,7 @@ class MPCController:
         if self._remodel is not None:
             self.pmpc.nominal = self._remodel(sim)
         cs = self.pmpc.step(state, t_s,
-                            ground_contact=sim.landed_state is LandedState.ON_GROUND)
+                            ground_contact=sim.landed_state is MavLandedState.ON_GROUND)
         if self.fit_log is not None and cs.gate is not None:
             self.fit_log.note_gate(cs.gate)
         return Command(

@@ -26,6 +26,13 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import InputError
+from pmpc_offboard.mavlink_enums import (
+    ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+    MavAutopilot,
+    MavFrame,
+    MavState,
+    MavType,
+)
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -42,11 +49,6 @@ QUAT_NORM_TOL: Final = 0.05
 #: [rad/s] |body rate setpoint| the encoder accepts.
 MAX_RATE_SETPOINT_RAD_S: Final = 20.0
 
-# -- MAVLink identities (PX4's modes and mode flags: ``pmpc_offboard.px4_modes``) ------------
-MAV_TYPE_ONBOARD_CONTROLLER: Final = 18
-MAV_AUTOPILOT_INVALID: Final = 8
-MAV_AUTOPILOT_PX4: Final = 12
-MAV_STATE_ACTIVE: Final = 4
 
 
 
@@ -70,9 +72,6 @@ class TorqueScale:
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0.0):
                 raise InputError(f"TorqueScale.{name} must be finite and > 0, got {v!r}")
 
-
-#: MAV_FRAME_LOCAL_NED (SET_POSITION_TARGET_LOCAL_NED, ODOMETRY).
-MAV_FRAME_LOCAL_NED: Final = 1
 
 
 # -- encoders ---------------------------------------------------------------------------------
@@ -160,8 +159,8 @@ def rates_target_msg(
     thrust = _in(thrust_norm, "thrust_norm", 0.0, 1.0)
     ts, tc = _target(target_system, target_component)
     return mavlink.MAVLink_set_attitude_target_message(
-        _boot_ms(time_boot_ms), ts, tc, 128, [1.0, 0.0, 0.0, 0.0], rates[0], rates[1], rates[2],
-        thrust)
+        _boot_ms(time_boot_ms), ts, tc, ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+        [1.0, 0.0, 0.0, 0.0], rates[0], rates[1], rates[2], thrust)
 
 
 def position_target_msg(
@@ -206,8 +205,8 @@ def position_target_msg(
     ts, tc = _target(target_system, target_component)
     (x, y, z), (vx, vy, vz), (ax, ay, az) = parts
     return mavlink.MAVLink_set_position_target_local_ned_message(
-        _boot_ms(time_boot_ms), ts, tc, MAV_FRAME_LOCAL_NED, mask, x, y, z, vx, vy, vz, ax, ay, az,
-        yaw, yaw_rate)
+        _boot_ms(time_boot_ms), ts, tc, int(MavFrame.LOCAL_NED), mask, x, y, z, vx, vy, vz,
+        ax, ay, az, yaw, yaw_rate)
 
 
 def actuator_target_msg(
@@ -263,9 +262,9 @@ def command_long(
 
 
 def heartbeat_msg(
-    mav_type: int = MAV_TYPE_ONBOARD_CONTROLLER,
-    autopilot: int = MAV_AUTOPILOT_INVALID,
-    system_status: int = MAV_STATE_ACTIVE,
+    mav_type: int = MavType.ONBOARD_CONTROLLER,
+    autopilot: int = MavAutopilot.INVALID,
+    system_status: int = MavState.ACTIVE,
 ) -> Any:
     """Return the companion computer's HEARTBEAT (0): onboard controller, no autopilot."""
     return mavlink.MAVLink_heartbeat_message(int(mav_type), int(autopilot), 0, 0,

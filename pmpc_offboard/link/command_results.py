@@ -1,54 +1,20 @@
-"""MAV_CMD ids, COMMAND_ACK results, and the errors of a command or stream the vehicle refused."""
+"""A command's outcome (its COMMAND_ACK or none) and the errors of a refused command or stream."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from enum import IntEnum
 
 from pmpc_offboard.errors import VehicleError
+from pmpc_offboard.mavlink_enums import MavCmd, MavResult
 
 __all__ = [
     "CommandFailed",
     "CommandResult",
-    "MavCmd",
-    "MavResult",
     "StreamError",
     "VehicleTimeout",
     "command_name",
 ]
-
-
-class MavCmd(IntEnum):
-    """MAV_CMD ids used here."""
-
-    NAV_LAND = 21
-    NAV_TAKEOFF = 22
-    DO_SET_MODE = 176
-    COMPONENT_ARM_DISARM = 400
-    SET_MESSAGE_INTERVAL = 511
-    REQUEST_MESSAGE = 512
-
-
-class MavResult(IntEnum):
-    """MAV_RESULT of a COMMAND_ACK, plus ``NO_ACK`` (-1) when none came before the timeout."""
-
-    NO_ACK = -1
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-    IN_PROGRESS = 5
-    CANCELLED = 6
-
-    @classmethod
-    def of(cls, value: int) -> MavResult:
-        """Return the member of ``value``, or FAILED for a value this dialect does not define."""
-        try:
-            return cls(value)
-        except ValueError:
-            return cls.FAILED
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.frames import rotation_from_quat
 from pmpc_offboard.link.codec import (
-    MAV_FRAME_LOCAL_NED,
     MAX_POSITION_M,
     MAX_RATE_RAD_S,
     MAX_SPEED_M_S,
@@ -29,6 +28,11 @@ from pmpc_offboard.link.codec import (
     Vec3,
 )
 from pmpc_offboard.link.drops import DropReason
+from pmpc_offboard.mavlink_enums import (
+    AIRBORNE_LANDED_STATES,
+    ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+    MavFrame,
+)
 from pmpc_offboard.px4_modes import MAV_MODE_FLAG_SAFETY_ARMED, px4_mode_name
 
 
@@ -88,13 +92,13 @@ class Odometry:
 class ExtendedSysState:
     """EXTENDED_SYS_STATE (245)."""
 
-    landed_state: int  #: MAV_LANDED_STATE: 0 undefined, 1 on ground, 2 in air, 3 takeoff, 4 landing
+    landed_state: int  #: MAV_LANDED_STATE (``mavlink_enums.MavLandedState``)
     vtol_state: int
 
     @property
     def in_air(self) -> bool:
         """Return True in air, taking off or landing."""
-        return self.landed_state in (2, 3, 4)
+        return self.landed_state in AIRBORNE_LANDED_STATES
 
 
 @dataclass(frozen=True)
@@ -239,8 +243,6 @@ def _ms(t_ms: Any) -> float:
     return int(t_ms) * 1e-3
 
 
-# MAV_FRAME of an ODOMETRY's body-frame velocity.
-_FRAME_BODY_FRD: Final = 12
 _UINT16_MAX: Final = 0xFFFF
 
 
@@ -281,16 +283,16 @@ def _decode_attitude_quaternion(m: Any) -> AttitudeQuaternion:
 
 
 def _decode_odometry(m: Any) -> Odometry:
-    if int(m.frame_id) != MAV_FRAME_LOCAL_NED:  # LOCAL_FRD etc. have no known heading: refuse
+    if int(m.frame_id) != MavFrame.LOCAL_NED:  # LOCAL_FRD etc. have no known heading: refuse
         raise _Reject(DropReason.UNSUPPORTED_FRAME, f"frame_id {int(m.frame_id)}")
     q = _quat(m.q, "q_wxyz")
     vel = _v3((m.vx, m.vy, m.vz), "vel", MAX_SPEED_M_S)
     child = int(m.child_frame_id)
-    if child == _FRAME_BODY_FRD:  # PX4 sends body-frame velocity: rotate FRD -> NED
+    if child == MavFrame.BODY_FRD:  # PX4 sends body-frame velocity: rotate FRD -> NED
         r = rotation_from_quat(q)
         v = r @ np.asarray(vel)
         vel = (float(v[0]), float(v[1]), float(v[2]))
-    elif child != MAV_FRAME_LOCAL_NED:
+    elif child != MavFrame.LOCAL_NED:
         raise _Reject(DropReason.UNSUPPORTED_FRAME, f"child_frame_id {child}")
     return Odometry(
         t_s=int(m.time_usec) * 1e-6,
@@ -360,7 +362,7 @@ def _decode_statustext(m: Any) -> StatusText:
 
 def _decode_attitude_target(m: Any) -> AttitudeSetpoint:
     mask = int(m.type_mask)
-    q = None if mask & 128 else _quat(m.q, "q_wxyz")
+    q = None if mask & ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE else _quat(m.q, "q_wxyz")
     rates: list[float | None] = []
     for bit, name, v in ((1, "body_roll_rate", m.body_roll_rate),
                          (2, "body_pitch_rate", m.body_pitch_rate),
@@ -379,7 +381,7 @@ def _decode_attitude_target(m: Any) -> AttitudeSetpoint:
 
 
 def _decode_position_target(m: Any) -> PositionSetpoint:
-    if int(m.coordinate_frame) != MAV_FRAME_LOCAL_NED:
+    if int(m.coordinate_frame) != MavFrame.LOCAL_NED:
         raise _Reject(DropReason.UNSUPPORTED_FRAME, f"coordinate_frame {int(m.coordinate_frame)}")
     mask = int(m.type_mask)
     pos = None if mask & 0x7 == 0x7 else _v3((m.x, m.y, m.z), "pos_ned_m", MAX_POSITION_M)

@@ -17,6 +17,7 @@ from typing import Any, Final
 
 from pmpc_offboard.errors import VehicleError
 from pmpc_offboard.link.px4 import Px4Client
+from pmpc_offboard.mavlink_enums import MavCmd
 from pmpc_offboard.mission import items as mi
 from pmpc_offboard.mission.items import FRAME_MISSION, FenceZone, MissionItem
 from pmpc_offboard.mission.path import Home
@@ -30,7 +31,6 @@ FENCE: Final = 1
 RALLY: Final = 2
 _INT_FRAMES: Final = frozenset({5, 6})
 _HOME_POSITION_ID: Final = 242
-_REQUEST_MESSAGE: Final = 512
 _MAV = mavlink.MAVLink(None)
 
 
@@ -126,7 +126,7 @@ async def fetch_home(client: Px4Client, *, timeout_s: float = 1.0, retries: int 
     with client.listen("HOME_POSITION") as q:
         for _ in range(retries + 1):
             client.send(_MAV.command_long_encode(client.target_sysid, client.target_compid,
-                                                 _REQUEST_MESSAGE, 0, _HOME_POSITION_ID,
+                                                 int(MavCmd.REQUEST_MESSAGE), 0, _HOME_POSITION_ID,
                                                  0, 0, 0, 0, 0, 0))
             try:
                 m = await _recv(q, "HOME_POSITION", timeout_s)

@@ -34,13 +34,12 @@ from pmpc_offboard.link import codec
 from pmpc_offboard.link.command_results import (
     CommandFailed,
     CommandResult,
-    MavCmd,
-    MavResult,
     StreamError,
     VehicleTimeout,
 )
 from pmpc_offboard.link.decoding import CommandAck, Heartbeat, Telemetry, decode
 from pmpc_offboard.link.transport import DropReason, LinkClosed, MavlinkLink
+from pmpc_offboard.mavlink_enums import MavCmd, MavResult
 from pmpc_offboard.px4_modes import (
     FORCE_ARM_DISARM_MAGIC,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,

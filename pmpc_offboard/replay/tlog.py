@@ -25,6 +25,12 @@ import numpy as np
 from pmpc_offboard.errors import LogFormatError
 from pmpc_offboard.frames import euler_from_quat_array
 from pmpc_offboard.link.tlog_io import TlogScan, scan_tlog
+from pmpc_offboard.mavlink_enums import (
+    ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+    MavAutopilot,
+    MavLandedState,
+    MavType,
+)
 from pmpc_offboard.px4_modes import MAV_MODE_FLAG_SAFETY_ARMED, Px4MainMode, px4_mode_numbers
 from pmpc_offboard.replay.build import build_series
 from pmpc_offboard.replay.timeseries import (
@@ -59,11 +65,8 @@ WANTED_MESSAGES = frozenset(
         _MSG_EXTENDED_SYS_STATE,
     }
 )
-_MAV_TYPE_GCS = 6
-_MAV_AUTOPILOT_INVALID = 8
-_MAV_AUTOPILOT_PX4 = 12
-_LANDED_IN_AIR = {2, 4}  # MAV_LANDED_STATE IN_AIR, LANDING
-_ATT_TYPEMASK_ATTITUDE_IGNORE = 128
+#: landed states the ``air`` channel counts as airborne (taking off does not count)
+_LANDED_IN_AIR = frozenset({MavLandedState.IN_AIR, MavLandedState.LANDING})
 _REBOOT_BACKSTEP_S = 1.0
 
 
@@ -72,8 +75,8 @@ def _autopilot_sysid(scan: TlogScan) -> int | None:
     for _, m in scan.messages:
         if (
             m.get_msgId() == _MSG_HEARTBEAT
-            and m.type != _MAV_TYPE_GCS
-            and m.autopilot != _MAV_AUTOPILOT_INVALID
+            and m.type != MavType.GCS
+            and m.autopilot != MavAutopilot.INVALID
         ):
             return int(m.get_srcSystem())
     return None
@@ -134,15 +137,15 @@ def tlog_to_raw(scan: TlogScan, source: str) -> RawLog:
             continue
         if mid == _MSG_HEARTBEAT:
             if (
-                m.type == _MAV_TYPE_GCS
-                or m.autopilot == _MAV_AUTOPILOT_INVALID
+                m.type == MavType.GCS
+                or m.autopilot == MavAutopilot.INVALID
                 or t_vehicle is None
             ):
                 continue
             rows["armed"].append(
                 [t_vehicle, float(bool(m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED))]
             )
-            if m.autopilot == _MAV_AUTOPILOT_PX4:
+            if m.autopilot == MavAutopilot.PX4:
                 main_mode, _ = px4_mode_numbers(int(m.custom_mode))
                 rows["offb"].append([t_vehicle, float(main_mode == Px4MainMode.OFFBOARD)])
             continue
@@ -171,7 +174,7 @@ def tlog_to_raw(scan: TlogScan, source: str) -> RawLog:
         elif mid in (_MSG_ATTITUDE_TARGET, _MSG_SET_ATTITUDE_TARGET):
             pre = "s_" if sent else ""
             rows[pre + "thr"].append([t, m.thrust])
-            if m.type_mask & _ATT_TYPEMASK_ATTITUDE_IGNORE:
+            if m.type_mask & ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
                 rows[pre + "ratesp"].append(
                     [t, m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate]
                 )

@@ -26,11 +26,9 @@ from numpy.typing import NDArray
 
 from pmpc_offboard.algorithm.layout import POS, VEL
 from pmpc_offboard.errors import ConfigError
+from pmpc_offboard.mavlink_enums import MavLandedState
 
 FloatArray = NDArray[np.float64]
-
-#: MAV_LANDED_STATE_ON_GROUND
-LANDED_ON_GROUND = 1
 
 
 class GroundEvent(StrEnum):
@@ -91,14 +89,14 @@ class GroundWatch:
         cfg = self.config
         height = -float(x[POS][2])
         if not math.isfinite(height):
-            return GroundObservation(contact=landed_state == LANDED_ON_GROUND)
+            return GroundObservation(contact=landed_state == MavLandedState.ON_GROUND)
         self.ticks += 1
         self.min_height_m = height if math.isnan(self.min_height_m) else min(
             self.min_height_m, height)
         floor = cfg.altitude_floor_m
         if floor is not None and height < floor:
             self.ticks_below_floor += 1
-        contact = landed_state == LANDED_ON_GROUND or height < cfg.contact_height_m
+        contact = landed_state == MavLandedState.ON_GROUND or height < cfg.contact_height_m
         event: GroundEvent | None = None
         if contact:
             self.contact_ticks += 1

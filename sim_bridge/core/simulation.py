@@ -24,8 +24,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.errors import ConfigError, InputError
+from pmpc_offboard.mavlink_enums import MavLandedState
 from sim_bridge.core.airframe import NO_DISTURBANCE, Airframe, Disturbance, Effects, TrueParams
-from sim_bridge.core.autopilot.modes import FlightMode, LandedState
+from sim_bridge.core.autopilot.modes import FlightMode
 from sim_bridge.core.autopilot.params import AutopilotParams
 from sim_bridge.core.autopilot.stack import Autopilot
 from sim_bridge.core.physics import QuadrotorPlant
@@ -402,7 +403,7 @@ class Simulation:
         return float(self.scenario.battery_soc)
 
     @property
-    def landed_state(self) -> LandedState:
+    def landed_state(self) -> MavLandedState:
         """Return the autopilot's land-detector state (EXTENDED_SYS_STATE.landed_state)."""
         return self.autopilot.landed_state
 

@@ -18,8 +18,9 @@ from typing import Any, Final
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import InputError
+from pmpc_offboard.mavlink_enums import MavResult
 from pmpc_offboard.px4_modes import FORCE_ARM_DISARM_MAGIC, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-from sim_bridge.core.autopilot.modes import CommandResult, FlightMode
+from sim_bridge.core.autopilot.modes import FlightMode
 from sim_bridge.core.mission_store import MissionStore, MissionType
 from sim_bridge.core.simulation import Simulation
 from sim_bridge.mavlink.peers import Peer
@@ -28,11 +29,11 @@ from sim_bridge.mavlink.telemetry import TelemetryEncoder, VehicleSnapshot
 __all__ = ["CommandEvent", "CommandHandler", "CommandObserver", "transition"]
 
 _MESSAGE_INTERVAL_ID: Final = mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL
-_ACCEPTED: Final = int(CommandResult.ACCEPTED)
-_TEMPORARILY_REJECTED: Final = int(CommandResult.TEMPORARILY_REJECTED)
-_DENIED: Final = int(CommandResult.DENIED)
-_UNSUPPORTED: Final = int(CommandResult.UNSUPPORTED)
-_FAILED: Final = int(CommandResult.FAILED)
+_ACCEPTED: Final = int(MavResult.ACCEPTED)
+_TEMPORARILY_REJECTED: Final = int(MavResult.TEMPORARILY_REJECTED)
+_DENIED: Final = int(MavResult.DENIED)
+_UNSUPPORTED: Final = int(MavResult.UNSUPPORTED)
+_FAILED: Final = int(MavResult.FAILED)
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pmpc_offboard.frames import body_rates_from_euler_rates, quat_from_euler
+from pmpc_offboard.mavlink_enums import MavState
 from sim_bridge.core.autopilot.modes import FlightMode
 from sim_bridge.core.autopilot.stack import Autopilot
 from sim_bridge.core.navigator import Navigator
@@ -25,10 +26,6 @@ FloatArray = NDArray[np.float64]
 
 #: POSITION_TARGET_TYPEMASK: everything ignored.
 _POS_IGNORE_ALL: Final = 0x0FFF & ~0x0200
-#: MAV_STATE: standby, active, critical.
-_MAV_STATE_STANDBY: Final = 3
-_MAV_STATE_ACTIVE: Final = 4
-_MAV_STATE_CRITICAL: Final = 5
 
 
 def build_snapshot(sim: Simulation, navigator: Navigator) -> VehicleSnapshot:
@@ -41,8 +38,8 @@ def build_snapshot(sim: Simulation, navigator: Navigator) -> VehicleSnapshot:
     att = _attitude_target_fields(ap)
     pos = _position_target_fields(ap)
     batt = _battery_fields(sim)
-    status = (_MAV_STATE_CRITICAL if ap.failsafe
-              else _MAV_STATE_ACTIVE if ap.armed else _MAV_STATE_STANDBY)
+    status = int(MavState.CRITICAL if ap.failsafe
+                 else MavState.ACTIVE if ap.armed else MavState.STANDBY)
     return VehicleSnapshot(
         t_s=float(sim.t_s),
         pos_ned_m=x[0:3].copy(),

@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.link import codec
-from pmpc_offboard.link.command_results import CommandFailed, MavResult, VehicleTimeout
+from pmpc_offboard.link.command_results import CommandFailed, VehicleTimeout
 from pmpc_offboard.link.decoding import (
     AttitudeQuaternion,
     ExtendedSysState,
@@ -23,6 +23,7 @@ from pmpc_offboard.link.decoding import (
 )
 from pmpc_offboard.link.px4 import Px4Client
 from pmpc_offboard.link.transport import DropReason, SigningConfig, open_link
+from pmpc_offboard.mavlink_enums import MavResult
 from sim_bridge.mavlink.impairments import ImpairmentConfig
 from sim_bridge.mavlink.vehicle import LinkConfig, SimVehicle, VehicleConfig
 

@@ -15,14 +15,13 @@ from pmpc_offboard.errors import InputError, VehicleError
 from pmpc_offboard.link import codec
 from pmpc_offboard.link.command_results import (
     CommandFailed,
-    MavCmd,
-    MavResult,
     StreamError,
     VehicleTimeout,
 )
 from pmpc_offboard.link.decoding import Heartbeat, LocalPosition
 from pmpc_offboard.link.px4 import Px4Client
 from pmpc_offboard.link.transport import DropReason, MavlinkLink, open_link, parse_uri
+from pmpc_offboard.mavlink_enums import MavCmd, MavResult
 from pmpc_offboard.px4_modes import px4_custom_mode
 from tests.waiting import until
 

@@ -12,9 +12,10 @@ from hypothesis import strategies as st
 
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import quat_from_euler
+from pmpc_offboard.mavlink_enums import MavLandedState, MavResult
 from sim_bridge.core.airframe import Airframe, TrueParams
 from sim_bridge.core.autopilot.control_allocation import AllocationModel, EscMap, Mixer
-from sim_bridge.core.autopilot.modes import CommandResult, FlightMode, LandedState
+from sim_bridge.core.autopilot.modes import FlightMode
 from sim_bridge.core.autopilot.params import AutopilotParams
 from sim_bridge.core.autopilot.stack import Autopilot
 from sim_bridge.core.environment import Wind
@@ -54,7 +55,7 @@ def _attitude_sender(sim: Simulation, q: np.ndarray) -> Callable[[float], None]:
 
 def _enter_offboard_attitude(sim: Simulation) -> None:
     _stream(sim, _attitude_sender(sim, quat_from_euler(0.0, 0.0, 0.0)), 1.2)
-    assert sim.autopilot.set_mode(sim.t_s, FlightMode.OFFBOARD) is CommandResult.ACCEPTED
+    assert sim.autopilot.set_mode(sim.t_s, FlightMode.OFFBOARD) is MavResult.ACCEPTED
 
 
 # ----------------------------------------------------------------------------- modes and params
@@ -188,26 +189,26 @@ def test_offboard_denied_without_a_prior_stream() -> None:
     sim = _hover_sim()
     ap = sim.autopilot
     # GIVEN no setpoint at all THEN OFFBOARD is denied
-    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is CommandResult.DENIED
+    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is MavResult.DENIED
     send = _attitude_sender(sim, quat_from_euler(0.0, 0.0, 0.0))
     # GIVEN a stream that has run only 0.5 s THEN still denied (needs > 1 s)
     _stream(sim, send, 0.5)
-    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is CommandResult.DENIED
+    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is MavResult.DENIED
     # GIVEN a 1 Hz stream for 3 s (not > 2 Hz) THEN denied
     for _ in range(3):
         send(sim.t_s)
         sim.advance(1.0)
     send(sim.t_s)
-    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is CommandResult.DENIED
+    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is MavResult.DENIED
     # GIVEN a 20 Hz stream for 1.2 s that then stopped 0.6 s ago THEN denied
     _stream(sim, send, 1.2)
     sim.advance(0.6)
-    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is CommandResult.DENIED
+    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is MavResult.DENIED
     assert ap.mode is FlightMode.AUTO_LOITER
     # GIVEN a live 20 Hz stream for 1.2 s THEN accepted
     _stream(sim, send, 1.2)
     assert ap.offboard_stream_ok
-    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is CommandResult.ACCEPTED
+    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is MavResult.ACCEPTED
     assert ap.mode is FlightMode.OFFBOARD
 
 
@@ -241,13 +242,13 @@ def test_stream_loss_triggers_failsafe_after_com_of_loss_t(
 def test_disarm_denied_in_air_unless_forced() -> None:
     sim = _hover_sim()
     ap = sim.autopilot
-    assert ap.in_air and ap.landed_state is LandedState.IN_AIR
-    assert ap.disarm(sim.t_s) is CommandResult.DENIED
+    assert ap.in_air and ap.landed_state is MavLandedState.IN_AIR
+    assert ap.disarm(sim.t_s) is MavResult.DENIED
     assert ap.armed
-    assert ap.disarm(sim.t_s, force=True) is CommandResult.ACCEPTED
+    assert ap.disarm(sim.t_s, force=True) is MavResult.ACCEPTED
     assert not ap.armed
     # a disarmed vehicle falls and the land detector sees it land
-    assert sim.advance_until(lambda s: s.autopilot.landed_state is LandedState.ON_GROUND, 5.0)
+    assert sim.advance_until(lambda s: s.autopilot.landed_state is MavLandedState.ON_GROUND, 5.0)
 
 
 def test_arming_rules() -> None:
@@ -255,17 +256,17 @@ def test_arming_rules() -> None:
     ap = sim.autopilot
     sim.advance(0.05)
     # GIVEN OFFBOARD cannot even be selected without setpoints; LAND mode forbids arming
-    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is CommandResult.DENIED
-    assert ap.land(sim.t_s) is CommandResult.ACCEPTED
-    assert ap.arm(sim.t_s) is CommandResult.DENIED
-    assert ap.set_mode(sim.t_s, FlightMode.POSCTL) is CommandResult.ACCEPTED
-    assert ap.return_to_launch(sim.t_s) is CommandResult.DENIED  # not armed
-    assert ap.arm(sim.t_s) is CommandResult.ACCEPTED
+    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is MavResult.DENIED
+    assert ap.land(sim.t_s) is MavResult.ACCEPTED
+    assert ap.arm(sim.t_s) is MavResult.DENIED
+    assert ap.set_mode(sim.t_s, FlightMode.POSCTL) is MavResult.ACCEPTED
+    assert ap.return_to_launch(sim.t_s) is MavResult.DENIED  # not armed
+    assert ap.arm(sim.t_s) is MavResult.ACCEPTED
     assert ap.home_ned_m == pytest.approx((0.0, 0.0, 0.0))
     # armed on the ground and idle: rotors at ω_min
     sim.advance(0.5)
     np.testing.assert_allclose(ap.omega_cmd_rad_s, OMEGA_MIN)
-    assert ap.landed_state is LandedState.ON_GROUND
+    assert ap.landed_state is MavLandedState.ON_GROUND
     # GIVEN no take-off THEN auto-disarm after COM_DISARM_PRFLT (10 s)
     sim.advance(10.0)
     assert not ap.armed
@@ -276,20 +277,20 @@ def test_takeoff_land_and_auto_disarm() -> None:
     ap = sim.autopilot
     sim.advance(0.05)
     # GIVEN take-off selected while disarmed THEN it starts at arming (as PX4)
-    assert ap.takeoff(sim.t_s, 2.0) is CommandResult.ACCEPTED
+    assert ap.takeoff(sim.t_s, 2.0) is MavResult.ACCEPTED
     assert ap.mode is FlightMode.AUTO_TAKEOFF and not ap.armed
-    assert ap.arm(sim.t_s) is CommandResult.ACCEPTED
-    assert ap.landed_state is LandedState.TAKEOFF
+    assert ap.arm(sim.t_s) is MavResult.ACCEPTED
+    assert ap.landed_state is MavLandedState.TAKEOFF
     assert sim.advance_until(lambda s: s.mode is FlightMode.AUTO_LOITER, 10.0)
-    assert ap.landed_state is LandedState.IN_AIR
+    assert ap.landed_state is MavLandedState.IN_AIR
     sim.advance(1.0)
     assert sim.state[2] == pytest.approx(-2.0, abs=0.1)  # NED: 2 m above home
     # WHEN landing THEN it descends, detects the landing and disarms after COM_DISARM_LAND
-    assert ap.land(sim.t_s) is CommandResult.ACCEPTED
+    assert ap.land(sim.t_s) is MavResult.ACCEPTED
     sim.advance(0.5)
-    assert ap.landed_state is LandedState.LANDING
+    assert ap.landed_state is MavLandedState.LANDING
     assert sim.state[5] == pytest.approx(AutopilotParams().MPC_LAND_SPEED, abs=0.15)
-    assert sim.advance_until(lambda s: s.autopilot.landed_state is LandedState.ON_GROUND, 8.0)
+    assert sim.advance_until(lambda s: s.autopilot.landed_state is MavLandedState.ON_GROUND, 8.0)
     t_landed = sim.t_s
     assert ap.armed
     assert sim.advance_until(lambda s: not s.armed, 3.0)
@@ -310,7 +311,7 @@ def test_return_to_launch_goes_home_and_lands() -> None:
     ap.reset(sim.t_s, x0, in_air=True, home_ned_m=(0.0, 0.0, 0.0))
     assert ap.home_ned_m == (0.0, 0.0, 0.0)
     ap.set_params(AutopilotParams(RTL_RETURN_ALT=3.0))
-    assert ap.return_to_launch(sim.t_s) is CommandResult.ACCEPTED
+    assert ap.return_to_launch(sim.t_s) is MavResult.ACCEPTED
     # THEN it climbs to RTL_RETURN_ALT first
     sim.advance(2.0)
     assert sim.state[2] < -2.7
@@ -379,7 +380,7 @@ def test_ned_signs_of_position_control() -> None:
     target = p0 + np.array([2.0, 1.0, -1.0])
     send = lambda t: ap.set_position_target_ned(t, target)  # noqa: E731
     _stream(sim, send, 1.2)
-    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is CommandResult.ACCEPTED
+    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is MavResult.ACCEPTED
     _stream(sim, send, 0.3)
     # THEN it pitches nose down (θ < 0) to go north and rolls right (φ > 0) to go east
     x = sim.state
@@ -418,7 +419,7 @@ def test_torque_interface_bypasses_inner_loops() -> None:
     sim.advance(0.1)
     assert ap.mode is FlightMode.AUTO_LOITER
     _stream(sim, lambda t: ap.set_actuator_target(t, u), 1.2)
-    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is CommandResult.ACCEPTED
+    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is MavResult.ACCEPTED
     sim.advance(0.02)
     np.testing.assert_allclose(ap.omega_cmd_rad_s, 500.0, rtol=1e-6)  # hover speed by design
     # a roll torque U2 > 0 rolls right (FRD)
@@ -454,7 +455,7 @@ def test_rotor_speeds_never_leave_limits() -> None:
 
         fly(2.5, send)
         if ap.mode is not FlightMode.OFFBOARD:
-            assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is CommandResult.ACCEPTED
+            assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is MavResult.ACCEPTED
     fly(1.0, lambda t: ap.set_attitude_target(t, None, (20.0, -20.0, 10.0), 0.95, 128))
     fly(0.5, lambda t: ap.set_attitude_target(t, None, (-20.0, 20.0, -10.0), 0.02, 128))
     c, s = np.array(cmds), np.array(speeds)

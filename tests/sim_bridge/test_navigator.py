@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.geodesy import LocalFrame
-from sim_bridge.core.autopilot.modes import FlightMode, LandedState
+from pmpc_offboard.mavlink_enums import MavLandedState
+from sim_bridge.core.autopilot.modes import FlightMode
 from sim_bridge.core.geofence import Zone, inside_fence, point_in_polygon, zones_from_items
 from sim_bridge.core.mission_store import Frame, MissionItem, MissionStore, MissionType
 from sim_bridge.core.navigator import Navigator
@@ -102,7 +103,7 @@ def test_takeoff_waypoints_radius_hold_heading_and_land() -> None:
     xe = f.log[-1][1]
     assert math.hypot(xe[0], xe[1] - 4.0) < 0.5 and abs(xe[2]) < 0.1
     assert f.nav.progress().mission_state == 5  # COMPLETE
-    assert f.ap.mode is FlightMode.AUTO_MISSION and f.ap.landed_state is LandedState.ON_GROUND
+    assert f.ap.mode is FlightMode.AUTO_MISSION and f.ap.landed_state is MavLandedState.ON_GROUND
 
 
 def test_do_change_speed_sets_the_leg_speed_and_minus_one_restores_cruise() -> None:

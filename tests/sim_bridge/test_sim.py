@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.errors import ConfigError, InputError
+from pmpc_offboard.mavlink_enums import MavLandedState, MavResult
 from sim_bridge.core.airframe import Airframe, Effects
-from sim_bridge.core.autopilot.modes import CommandResult, FlightMode, LandedState
+from sim_bridge.core.autopilot.modes import FlightMode
 from sim_bridge.core.scenario import Scenario, named_scenario
 from sim_bridge.core.scenario_events import Impulse
 from sim_bridge.core.simulation import NOMINAL_CELL_VOLTAGE_V, SensorNoise, Simulation
@@ -20,7 +21,7 @@ G = Airframe().gravity_m_s2
 def test_starts_disarmed_on_the_ground_and_steps_time() -> None:
     sim = Simulation()
     assert sim.t_s == 0.0 and not sim.armed and sim.mode is FlightMode.POSCTL
-    assert sim.landed_state is LandedState.ON_GROUND and sim.on_ground
+    assert sim.landed_state is MavLandedState.ON_GROUND and sim.on_ground
     sim.advance(0.25)
     assert sim.t_s == pytest.approx(0.25)
     assert sim.plant.t_s == pytest.approx(0.25)
@@ -114,7 +115,7 @@ def test_body_rates_getter_matches_frames() -> None:
 def test_advance_until() -> None:
     sim = Simulation()
     sim.advance(0.05)
-    assert sim.autopilot.arm(sim.t_s) is CommandResult.ACCEPTED
+    assert sim.autopilot.arm(sim.t_s) is MavResult.ACCEPTED
     sim.autopilot.takeoff(sim.t_s, 1.0)
     assert sim.advance_until(lambda s: s.state[2] < -0.5, 5.0)
     assert not sim.advance_until(lambda s: s.state[2] < -50.0, 0.2)
@@ -142,7 +143,7 @@ def test_eq1_plant_with_torque_interface() -> None:
     for _ in range(30):
         ap.set_actuator_target(sim.t_s, u)
         sim.advance(0.05)
-    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is CommandResult.ACCEPTED
+    assert ap.set_mode(sim.t_s, FlightMode.OFFBOARD) is MavResult.ACCEPTED
     v0 = sim.state[3:6].copy()
     for _ in range(20):
         ap.set_actuator_target(sim.t_s, u)

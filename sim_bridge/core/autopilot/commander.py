@@ -7,7 +7,7 @@ life" rules (``offboard``): OFFBOARD needs a setpoint stream > 2 Hz for > 1 s, a
 COM_OF_LOSS_T is the failsafe COM_OBL_RC_ACT. AUTO.MISSION flies an attached navigator's
 setpoints (``navigator_hooks``), whose requests (hold, RTL, land, termination) it applies.
 
-Requests return a ``CommandResult`` (an expected outcome, not an exception).
+Requests return a ``MavResult`` (an expected outcome, not an exception).
 """
 
 from __future__ import annotations
@@ -18,9 +18,10 @@ from collections.abc import Callable
 
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.frames import Vec3
+from pmpc_offboard.mavlink_enums import MavLandedState, MavResult
 from sim_bridge.core.autopilot.flight_tasks import FlightTasks
 from sim_bridge.core.autopilot.land_detector import LandDetector
-from sim_bridge.core.autopilot.modes import OBL_ACTIONS, CommandResult, FlightMode, LandedState
+from sim_bridge.core.autopilot.modes import OBL_ACTIONS, FlightMode
 from sim_bridge.core.autopilot.navigator_hooks import NavigatorHook, NavInput, SetpointKind
 from sim_bridge.core.autopilot.offboard import OffboardKind, OffboardSetpoints
 from sim_bridge.core.autopilot.params import AutopilotParams
@@ -77,23 +78,23 @@ class Commander:
         return self.navigator is not None and self.navigator.mission_available()
 
     # ------------------------------------------------------------------ requests
-    def arm(self, t: float, force: bool, s: list[float] | None) -> CommandResult:
+    def arm(self, t: float, force: bool, s: list[float] | None) -> MavResult:
         """Arm at ``t`` [s]; home is set here. See ``Autopilot.arm``."""
         if self.armed:
-            return CommandResult.ACCEPTED
+            return MavResult.ACCEPTED
         if not force:
             if self.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL):
                 _LOG.info("arming denied: not in a mode that allows arming (%s)", self.mode)
-                return CommandResult.DENIED
+                return MavResult.DENIED
             if self.mode is FlightMode.OFFBOARD and not self._offboard.stream_ok(t):
                 _LOG.info("arming denied: OFFBOARD without offboard setpoints")
-                return CommandResult.DENIED
+                return MavResult.DENIED
             if self.mode is FlightMode.AUTO_MISSION and not self.mission_available():
                 _LOG.info("arming denied: AUTO.MISSION without a valid mission")
-                return CommandResult.DENIED
+                return MavResult.DENIED
             if s is not None and math.cos(s[6]) * math.cos(s[7]) < 0.5:
                 _LOG.info("arming denied: vehicle tilted")
-                return CommandResult.DENIED
+                return MavResult.DENIED
         self.armed = True
         self.armed_t_s = t
         self.failsafe = None
@@ -108,46 +109,46 @@ class Commander:
         if self.mode is FlightMode.AUTO_TAKEOFF:
             self._start_takeoff(self._takeoff_alt_m, s)
         _LOG.info("armed at t=%.3f s in %s", t, self.mode)
-        return CommandResult.ACCEPTED
+        return MavResult.ACCEPTED
 
-    def disarm(self, t: float, force: bool) -> CommandResult:
+    def disarm(self, t: float, force: bool) -> MavResult:
         """Disarm at ``t`` [s]; DENIED in the air unless ``force``."""
         if not self.armed:
-            return CommandResult.ACCEPTED
+            return MavResult.ACCEPTED
         if self._land.in_air and not force:
             _LOG.info("disarm denied: vehicle in the air")
-            return CommandResult.DENIED
+            return MavResult.DENIED
         self._disarm(t, "commanded" + (" (forced)" if force else ""))
-        return CommandResult.ACCEPTED
+        return MavResult.ACCEPTED
 
-    def set_mode(self, t: float, mode: FlightMode, s: list[float] | None) -> CommandResult:
+    def set_mode(self, t: float, mode: FlightMode, s: list[float] | None) -> MavResult:
         """Switch to ``mode`` at ``t`` [s]; OFFBOARD needs a live setpoint stream."""
         if mode is FlightMode.OFFBOARD:
             if not self._offboard.stream_ok(t):
                 _LOG.info("OFFBOARD denied: no setpoint stream > 2 Hz for > 1 s")
-                return CommandResult.DENIED
+                return MavResult.DENIED
             if self.mode is not FlightMode.OFFBOARD:
                 self._enter_offboard(s)
             self.failsafe = None
-            return CommandResult.ACCEPTED
+            return MavResult.ACCEPTED
         if mode is FlightMode.AUTO_TAKEOFF:
             return self.takeoff(t, None, s)
         if mode is FlightMode.AUTO_MISSION:
             if not self.mission_available():
                 _LOG.info("AUTO.MISSION denied: no valid mission")
-                return CommandResult.DENIED
+                return MavResult.DENIED
             self.failsafe = None
             self.mode = FlightMode.AUTO_MISSION
-            return CommandResult.ACCEPTED
+            return MavResult.ACCEPTED
         if mode is FlightMode.AUTO_LAND:
             return self.land(s)
         if mode is FlightMode.AUTO_RTL:
             return self.return_to_launch(s)
         self._enter_hold(mode, s)
         self.failsafe = None
-        return CommandResult.ACCEPTED
+        return MavResult.ACCEPTED
 
-    def takeoff(self, t: float, alt_m: float | None, s: list[float] | None) -> CommandResult:
+    def takeoff(self, t: float, alt_m: float | None, s: list[float] | None) -> MavResult:
         """Select AUTO.TAKEOFF to ``alt_m`` [m] above home (None/NaN: MIS_TAKEOFF_ALT).
 
         Disarmed, the take-off starts at arming (as PX4).
@@ -163,27 +164,27 @@ class Commander:
         self.mode = FlightMode.AUTO_TAKEOFF
         if self.armed:
             self._start_takeoff(self._takeoff_alt_m, s)
-        return CommandResult.ACCEPTED
+        return MavResult.ACCEPTED
 
-    def land(self, s: list[float] | None) -> CommandResult:
+    def land(self, s: list[float] | None) -> MavResult:
         """Land where the vehicle is."""
         self.failsafe = None
         self._enter_land(s)
-        return CommandResult.ACCEPTED
+        return MavResult.ACCEPTED
 
-    def return_to_launch(self, s: list[float] | None) -> CommandResult:
+    def return_to_launch(self, s: list[float] | None) -> MavResult:
         """Return home; DENIED when disarmed or on the ground."""
         if not self.armed or not self._land.in_air or self.home is None:
-            return CommandResult.DENIED
+            return MavResult.DENIED
         self.failsafe = None
         self._enter_rtl(s)
-        return CommandResult.ACCEPTED
+        return MavResult.ACCEPTED
 
     def takeoff_complete(self, t: float) -> None:
         """The take-off height is reached: hold there (AUTO.LOITER)."""
         self.mode = FlightMode.AUTO_LOITER
-        if self._land.landed_state is LandedState.TAKEOFF:
-            self._land.landed_state = LandedState.IN_AIR
+        if self._land.landed_state is MavLandedState.TAKEOFF:
+            self._land.landed_state = MavLandedState.IN_AIR
         _LOG.info("take-off complete at t=%.3f s, loiter", t)
 
     # ------------------------------------------------------------------ the step
@@ -214,7 +215,7 @@ class Commander:
         # auto-disarm before take-off
         if (
             p.COM_DISARM_PRFLT > 0.0
-            and land.landed_state is LandedState.ON_GROUND
+            and land.landed_state is MavLandedState.ON_GROUND
             and self.mode is not FlightMode.AUTO_TAKEOFF
             and t - max(self.armed_t_s, land.landed_t_s) > p.COM_DISARM_PRFLT
             and land.landed_t_s <= self.armed_t_s
@@ -224,7 +225,7 @@ class Commander:
         # auto-disarm after landing
         if (
             p.COM_DISARM_LAND > 0.0
-            and land.landed_state is LandedState.ON_GROUND
+            and land.landed_state is MavLandedState.ON_GROUND
             and land.landed_t_s > self.armed_t_s
             and t - land.landed_t_s > p.COM_DISARM_LAND
         ):
@@ -255,14 +256,14 @@ class Commander:
             land.reset_ground_contact()
             tasks.land_thrust_scale = 1.0
         if (tasks.nav_kind(SetpointKind.TAKEOFF) and self.armed
-                and land.landed_state is LandedState.ON_GROUND):
-            land.landed_state = LandedState.TAKEOFF
+                and land.landed_state is MavLandedState.ON_GROUND):
+            land.landed_state = MavLandedState.TAKEOFF
             tasks.z_sp_ramp = s[2]
             tasks.hold_yaw = s[8]
             self._reset_controllers()
-        elif (land.landed_state is LandedState.TAKEOFF and self.mode is FlightMode.AUTO_MISSION
+        elif (land.landed_state is MavLandedState.TAKEOFF and self.mode is FlightMode.AUTO_MISSION
               and not tasks.nav_kind(SetpointKind.TAKEOFF)):
-            land.landed_state = LandedState.IN_AIR
+            land.landed_state = MavLandedState.IN_AIR
         req = out.request
         if req is None:
             return
@@ -302,14 +303,14 @@ class Commander:
         self._tasks.start_takeoff(s, home, alt)
         self.mode = FlightMode.AUTO_TAKEOFF
         if not self._land.in_air:
-            self._land.landed_state = LandedState.TAKEOFF
+            self._land.landed_state = MavLandedState.TAKEOFF
             self._reset_controllers()
 
     def _enter_land(self, s: list[float] | None) -> None:
         self._tasks.start_land(s)
         self.mode = FlightMode.AUTO_LAND
         if self.armed and self._land.in_air:
-            self._land.landed_state = LandedState.LANDING
+            self._land.landed_state = MavLandedState.LANDING
 
     def _enter_rtl(self, s: list[float] | None) -> None:
         assert s is not None and self.home is not None

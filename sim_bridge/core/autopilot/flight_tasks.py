@@ -13,8 +13,9 @@ from dataclasses import dataclass
 from typing import Final
 
 from pmpc_offboard.frames import Vec3
+from pmpc_offboard.mavlink_enums import MavLandedState
 from sim_bridge.core.autopilot.land_detector import LandDetector
-from sim_bridge.core.autopilot.modes import FlightMode, LandedState
+from sim_bridge.core.autopilot.modes import FlightMode
 from sim_bridge.core.autopilot.navigator_hooks import NavSetpoint, SetpointKind
 from sim_bridge.core.autopilot.offboard import OffboardKind, OffboardSetpoints
 from sim_bridge.core.autopilot.params import AutopilotParams
@@ -201,7 +202,7 @@ class FlightTasks:
         thrust_limit = max(p.MPC_THR_MIN * self.land_thrust_scale,
                            p.MPC_THR_MAX * self.land_thrust_scale)
         if armed and self._land.in_air:
-            self._land.landed_state = LandedState.LANDING
+            self._land.landed_state = MavLandedState.LANDING
         return (x, y, math.nan), (0.0, 0.0, p.MPC_LAND_SPEED), thrust_limit
 
     def rtl(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 
-from sim_bridge.core.autopilot.modes import LandedState
+from pmpc_offboard.mavlink_enums import MavLandedState
 from sim_bridge.core.autopilot.params import AutopilotParams
 from sim_bridge.core.autopilot.scalars import DEG
 
@@ -25,7 +25,7 @@ class LandDetector:
 
     def reset(self, t_s: float = 0.0) -> None:
         """Reset to on the ground at height 0 (NED z), landed at ``t_s`` [s]."""
-        self.landed_state = LandedState.ON_GROUND
+        self.landed_state = MavLandedState.ON_GROUND
         #: [m] NED z of the ground under the vehicle (set at arming and at each landing).
         self.ground_z = 0.0
         #: [s] when the last landing was detected.
@@ -37,7 +37,7 @@ class LandDetector:
     @property
     def in_air(self) -> bool:
         """Return True unless the vehicle is on the ground."""
-        return self.landed_state is not LandedState.ON_GROUND
+        return self.landed_state is not MavLandedState.ON_GROUND
 
     def reset_ground_contact(self) -> None:
         """Forget ground contact (a new descent starts)."""
@@ -67,14 +67,15 @@ class LandDetector:
         Disarmed, "maybe landed" needs only 0.1 s.
         """
         ls = self.landed_state
-        if ls is LandedState.ON_GROUND:
+        if ls is MavLandedState.ON_GROUND:
             if armed and self.lifted(s):
-                self.landed_state = LandedState.TAKEOFF if takeoff_mode else LandedState.IN_AIR
+                self.landed_state = (MavLandedState.TAKEOFF if takeoff_mode
+                                     else MavLandedState.IN_AIR)
                 self._maybe_landed_since = None
                 _LOG.info("take-off detected at t=%.3f s", t)
             return False
-        if ls is LandedState.TAKEOFF and not takeoff_mode and not mission_takeoff:
-            self.landed_state = ls = LandedState.IN_AIR
+        if ls is MavLandedState.TAKEOFF and not takeoff_mode and not mission_takeoff:
+            self.landed_state = ls = MavLandedState.IN_AIR
         vz, vxy2 = s[5], s[3] * s[3] + s[4] * s[4]
         rot2 = s[9] * s[9] + s[10] * s[10] + s[11] * s[11]
         vert_low = abs(vz) < p.LNDMC_Z_VEL_MAX
@@ -96,7 +97,7 @@ class LandDetector:
             elif t - self._maybe_landed_since >= p.LNDMC_TRIG_TIME or (not armed and (
                 t - self._maybe_landed_since >= 0.1
             )):
-                self.landed_state = LandedState.ON_GROUND
+                self.landed_state = MavLandedState.ON_GROUND
                 self.landed_t_s = t
                 self.ground_z = s[2]
                 self._maybe_landed_since = None

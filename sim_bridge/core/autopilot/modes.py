@@ -1,14 +1,14 @@
-"""The autopilot's flight modes, command results and landed states (PX4's numbers)."""
+"""The autopilot's flight modes and offboard-loss actions (PX4's numbers and names)."""
 
 from __future__ import annotations
 
-from enum import IntEnum, StrEnum
+from enum import StrEnum
 from typing import Final
 
 from pmpc_offboard.errors import InputError
 from pmpc_offboard.px4_modes import PX4_MODES, px4_custom_mode, px4_mode_numbers, px4_mode_of
 
-__all__ = ["OBL_ACTIONS", "CommandResult", "FlightMode", "LandedState"]
+__all__ = ["OBL_ACTIONS", "FlightMode"]
 
 
 class FlightMode(StrEnum):
@@ -54,27 +54,6 @@ class FlightMode(StrEnum):
     def from_custom_mode(cls, custom_mode: int) -> FlightMode:
         """Return the mode of a HEARTBEAT ``custom_mode``; InputError if unsupported."""
         return cls.from_px4(*px4_mode_numbers(custom_mode))
-
-
-class CommandResult(IntEnum):
-    """Outcome of a commander request, with MAV_RESULT values (for COMMAND_ACK)."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-    IN_PROGRESS = 5
-
-
-class LandedState(IntEnum):
-    """MAV_LANDED_STATE values (EXTENDED_SYS_STATE.landed_state)."""
-
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
 
 
 #: COM_OBL_RC_ACT values (PX4) -> the mode this vehicle falls back to. There is no altitude or

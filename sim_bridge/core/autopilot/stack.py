@@ -22,13 +22,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from pmpc_offboard.errors import ConfigError, InputError
 from pmpc_offboard.frames import Quat, Vec3, body_rates_from_euler_rates_f, quat_from_euler_f
+from pmpc_offboard.mavlink_enums import MavLandedState, MavResult
 from sim_bridge.core.airframe import Airframe, TrueParams
 from sim_bridge.core.autopilot.attitude_control import AttitudeControl
 from sim_bridge.core.autopilot.commander import Commander
 from sim_bridge.core.autopilot.control_allocation import AllocationModel, EscMap, Mixer
 from sim_bridge.core.autopilot.flight_tasks import FlightTasks
 from sim_bridge.core.autopilot.land_detector import LandDetector
-from sim_bridge.core.autopilot.modes import CommandResult, FlightMode, LandedState
+from sim_bridge.core.autopilot.modes import FlightMode
 from sim_bridge.core.autopilot.navigator_hooks import NavigatorHook
 from sim_bridge.core.autopilot.offboard import OffboardKind, OffboardSetpoints
 from sim_bridge.core.autopilot.params import AutopilotParams
@@ -48,7 +49,7 @@ from sim_bridge.core.rotor_maps import torque_inputs_to_rotor_speeds
 
 __all__ = ["Autopilot"]
 
-_ON_GROUND = LandedState.ON_GROUND
+_ON_GROUND = MavLandedState.ON_GROUND
 _OFFBOARD = FlightMode.OFFBOARD
 
 
@@ -57,7 +58,7 @@ class Autopilot:
 
     Every setter takes the simulation time ``t_s`` [s] at which the request arrives; the
     commander's timing rules (offboard stream, loss, auto-disarm) use these times and the ``t_s``
-    of ``update``. Requests return a ``CommandResult`` (an expected outcome, not an exception);
+    of ``update``. Requests return a ``MavResult`` (an expected outcome, not an exception);
     malformed input (non-finite, wrong shape, out of range) raises ``InputError``.
     """
 
@@ -186,7 +187,7 @@ class Autopilot:
             home = finite_vec("home_ned_m", home_ned_m, 3)
             home3 = (s[0], s[1], 0.0) if home is None else (home[0], home[1], home[2])
             self._commander.start_in_air(t, s, home3)
-            self._land.landed_state = LandedState.IN_AIR
+            self._land.landed_state = MavLandedState.IN_AIR
             self._land.ground_z = home3[2]
             self._tasks.hold_pos = (s[0], s[1], s[2])
             self._tasks.hold_yaw = s[8]
@@ -210,7 +211,7 @@ class Autopilot:
         return self._commander.armed
 
     @property
-    def landed_state(self) -> LandedState:
+    def landed_state(self) -> MavLandedState:
         """Return the land detector's state (MAV_LANDED_STATE)."""
         return self._land.landed_state
 
@@ -289,7 +290,7 @@ class Autopilot:
         self._t_s = max(self._t_s, t)
         return t
 
-    def arm(self, t_s: float, force: bool = False) -> CommandResult:
+    def arm(self, t_s: float, force: bool = False) -> MavResult:
         """Arm (MAV_CMD_COMPONENT_ARM_DISARM 1); home is set here.
 
         DENIED (unless ``force``) in AUTO.RTL / AUTO.LAND, in OFFBOARD without a live setpoint
@@ -297,12 +298,12 @@ class Autopilot:
         """
         return self._commander.arm(self._touch(t_s), force, self._last_state)
 
-    def disarm(self, t_s: float, force: bool = False) -> CommandResult:
+    def disarm(self, t_s: float, force: bool = False) -> MavResult:
         """Disarm (MAV_CMD_COMPONENT_ARM_DISARM 0); DENIED in the air unless ``force``."""
         self._touch(t_s)
         return self._commander.disarm(self._t_s, force)
 
-    def set_mode(self, t_s: float, mode: FlightMode | str) -> CommandResult:
+    def set_mode(self, t_s: float, mode: FlightMode | str) -> MavResult:
         """Switch flight mode (MAV_CMD_DO_SET_MODE); OFFBOARD needs a live setpoint stream."""
         t = self._touch(t_s)
         try:
@@ -311,7 +312,7 @@ class Autopilot:
             raise InputError(f"mode: {mode!r} is not a FlightMode") from exc
         return self._commander.set_mode(t, m, self._last_state)
 
-    def takeoff(self, t_s: float, alt_m: float | None = None) -> CommandResult:
+    def takeoff(self, t_s: float, alt_m: float | None = None) -> MavResult:
         """Take off to ``alt_m`` [m] above home (None/NaN: MIS_TAKEOFF_ALT), then AUTO.LOITER.
 
         Disarmed, it only selects AUTO.TAKEOFF and the take-off starts at arming (as PX4).
@@ -319,12 +320,12 @@ class Autopilot:
         t = self._touch(t_s)
         return self._commander.takeoff(t, alt_m, self._last_state)
 
-    def land(self, t_s: float) -> CommandResult:
+    def land(self, t_s: float) -> MavResult:
         """Land where the vehicle is (MAV_CMD_NAV_LAND): descend at MPC_LAND_SPEED, disarm."""
         self._touch(t_s)
         return self._commander.land(self._last_state)
 
-    def return_to_launch(self, t_s: float) -> CommandResult:
+    def return_to_launch(self, t_s: float) -> MavResult:
         """Return home (MAV_CMD_NAV_RETURN_TO_LAUNCH): climb to RTL_RETURN_ALT, fly home, land.
 
         DENIED when disarmed or on the ground.
