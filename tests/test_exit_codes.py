@@ -30,7 +30,7 @@ from pmpc_offboard.errors import (
     UriError,
     VehicleError,
 )
-from pmpc_offboard.service.supervisor import Outcome
+from pmpc_offboard.service.flight_outcome import Outcome
 
 ROOT = Path(__file__).resolve().parents[1]
 

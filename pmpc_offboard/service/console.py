@@ -15,7 +15,8 @@ from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.state_assembly import StateAssembler
-from pmpc_offboard.service.supervisor import Supervisor, VehicleStatus
+from pmpc_offboard.service.supervisor import Supervisor
+from pmpc_offboard.service.vehicle_status import VehicleStatus
 
 
 class FlightView(Protocol):

@@ -23,12 +23,16 @@ requested) no further setpoint is sent — also not one whose step was already r
 Each tracking tick is checked by the ground watch (``ground_watch.GroundWatch``) before the step:
 a sample in ground contact is passed to the step as such (the pool never learns it), and the
 first contact or altitude-floor breach sets ``safety_event`` (the supervisor ends the flight).
+
+The tick's parts, each in its own module: ``step_runner`` (the step's worker thread, budget and
+keep-alive), ``plan_fallback`` (the input of a tick without a fresh step), ``input_delay`` (the
+sample -> in-effect delay the step learns and compensates with), ``overrun`` (lost tick
+boundaries, ``overrun_event``) and ``tick_records`` (the ``controller.csv`` row).
 """
 
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures
 import contextlib
 import functools
 import logging
@@ -44,9 +48,12 @@ from pmpc_offboard.algorithm.layout import POS, YAW, Interface
 from pmpc_offboard.service.events import EventLog
 from pmpc_offboard.service.ground_watch import GroundWatch
 from pmpc_offboard.service.hover_thrust import HoverThrustEstimator
+from pmpc_offboard.service.input_delay import InputDelay
 from pmpc_offboard.service.loop_types import LoopMode, LoopStats, SetpointSink, StepController
+from pmpc_offboard.service.overrun import OverrunWindow
 from pmpc_offboard.service.plan import FlightPlan
-from pmpc_offboard.service.recorder import ControllerLog, TickRecord
+from pmpc_offboard.service.plan_fallback import PlanFallback
+from pmpc_offboard.service.recorder import ControllerLog
 from pmpc_offboard.service.safety import (
     SafetyFlag,
     SafetyLimits,
@@ -54,48 +61,18 @@ from pmpc_offboard.service.safety import (
     hover_setpoint,
 )
 from pmpc_offboard.service.state_assembly import AssembledState, StateAssembler
+from pmpc_offboard.service.step_result import status_name, step_field
+from pmpc_offboard.service.step_runner import (
+    StepLate,
+    StepRunner,
+    deferred_preparation,
+    run_preparation,
+)
+from pmpc_offboard.service.tick_records import flag_names, tick_record
 
 FloatArray = NDArray[np.float64]
 
 log = logging.getLogger(__name__)
-
-
-
-#: weight of the newest tick in the expected-delay average (≈ the last 5 ticks)
-_DELAY_EWMA_ALPHA = 0.2
-
-
-class _StepLate(Exception):
-    """The control step missed its wall-clock budget (an expected outcome: a fallback follows)."""
-
-def _run_preparation(prepare: Callable[[], None]) -> None:
-    """Run a controller's preparation phase; a failure is logged (the next step runs cold)."""
-    try:
-        prepare()
-    except Exception:
-        log.exception("preparation of the next tick failed; the next step prepares itself")
-
-
-def _field(obj: Any, name: str, default: Any) -> Any:
-    return getattr(obj, name, default) if obj is not None else default
-
-
-def _float_or_nan(v: Any) -> float:
-    try:
-        return float(v) if v is not None else math.nan
-    except (TypeError, ValueError):
-        return math.nan
-
-
-def _flag_names(flags: int) -> str:
-    """Return the names of the safety flags set, comma-separated."""
-    return ",".join(f.name for f in SafetyFlag if f.value and flags & f and f.name)
-
-
-def _status_name(status: Any) -> str:
-    if status is None:
-        return ""
-    return str(getattr(status, "name", status)).lower()
 
 
 class ControlLoop:
@@ -152,32 +129,25 @@ class ControlLoop:
         self.clock = clock
         #: the vehicle advances one period per setpoint (module docstring)
         self.lockstep = lockstep
-        self.overrun_fraction = overrun_fraction
-        self.overrun_window = overrun_window
+        #: lost tick boundaries over the last ``overrun_window`` (``overrun_event``)
+        self.overrun = OverrunWindow(overrun_fraction, overrun_window)
         #: [s] wall-clock budget of a step run in the worker thread: ``step_budget_fraction`` of
         #: the period (a late step is replaced within its tick, so the stream
         #: never has a gap longer than one period). None: wait for it (the simulator's
         #: lockstep, where vehicle time waits for the setpoint).
         self.step_budget_s = (None if step_budget_fraction is None
                               else step_budget_fraction * period_s / time_scale)
-        self._inflight: asyncio.Future[Any] | None = None
         self._last_sent_u: FloatArray | None = None
-        #: [s] vehicle time the unmeasured legs add to the measured receive -> send latency
-        #: (telemetry and setpoint transport, the autopilot picking the setpoint up); None: no
-        #: delay compensation (the simulator's lockstep, where vehicle time waits for it)
-        self.transport_delay_s = transport_delay_s
-        #: [s] sample -> in-effect delay of the last setpoint sent on a track tick, and its EWMA
-        self._applied_delay_s: float | None = None
-        self._delay_ewma_s: float | None = None
+        #: sample -> in-effect delay of the setpoints sent (``transport_delay_s`` [s] vehicle
+        #: time of the unmeasured legs; None: no delay compensation, the simulator's lockstep)
+        self.delay = InputDelay(transport_delay_s, time_scale)
         self._last_send_wall = -math.inf
         #: [s] wall time the last track tick spent on its step (lost boundaries count as an
         #: overrun only when it exceeded a period)
         self._last_tick_busy_s = 0.0
-        #: the last fresh step's input plan (N, 4) and the ticks flown since it was solved
-        self._plan_u: FloatArray | None = None
-        self._plan_age = 0
-        self._window: list[int] = []
-        #: set once when too many tick boundaries were lost while tracking (see _note_boundaries).
+        #: the input of a tick without a fresh step (the last step's plan)
+        self._fallback = PlanFallback()
+        #: set once when too many tick boundaries were lost while tracking (``overrun``).
         self.overrun_event = asyncio.Event()
         self.stats = LoopStats()
         self._mode = LoopMode.OFF
@@ -188,11 +158,7 @@ class ControlLoop:
         self._last_tick_wall = -math.inf
         self._last_normal_tick_wall = -math.inf
         self._stale = False
-        self._executor = (
-            concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="pmpc-step")
-            if step_in_thread
-            else None
-        )
+        self._steps = StepRunner(in_thread=step_in_thread, clock=clock)
         #: the last track tick's ControlStep (console, summary).
         self.last_step: Any = None
         self.last_error_m = math.nan
@@ -299,7 +265,8 @@ class ControlLoop:
                 # only boundaries that passed while the previous tick was still busy mean the
                 # step cannot keep the rate; samples lost on the link (packet loss) do not
                 busy = self._last_tick_busy_s > self.period_s / self.time_scale
-                self._note_boundaries(lost if busy else 0)
+                if self.overrun.note_boundaries(lost if busy else 0):
+                    self.overrun_event.set()
         self._last_k = k
         if self._stale:
             log.warning("telemetry fresh again: resume (%d stale holds so far)",
@@ -307,27 +274,6 @@ class ControlLoop:
             self._stale = False
             self.events.span("stale_hold", False, st.t_s)
         await self._tick(st, kind=str(self._mode))
-
-    def _note_boundaries(self, lost: int) -> None:
-        """Track lost tick boundaries over the last ``overrun_window`` boundaries.
-
-        Inputs held over several periods break the MPC's one-period model (eq. 19): when more
-        than ``overrun_fraction`` of the window was lost, ``overrun_event`` is set once.
-        """
-        self._window.extend([1] * min(lost, self.overrun_window))
-        self._window.append(0)
-        excess = len(self._window) - self.overrun_window
-        if excess > 0:
-            del self._window[:excess]
-        self._check_overrun()
-
-    def _check_overrun(self) -> None:
-        if len(self._window) == self.overrun_window and not self.overrun_event.is_set():
-            frac = sum(self._window) / self.overrun_window
-            if frac > self.overrun_fraction:
-                log.error("control loop overrun: %.0f %% of the last %d tick boundaries lost",
-                          100 * frac, self.overrun_window)
-                self.overrun_event.set()
 
     def _check_stale(self, now: float, silence_wall_s: float) -> bool:
         """Handle missing telemetry; return True if this wake-up was a stale-hold tick."""
@@ -356,9 +302,9 @@ class ControlLoop:
         x = st.x if st is not None else np.full(12, math.nan)
         t = st.t_newest_s if st is not None else math.nan
         hover = self._hover_thrust(x)
-        u = hover_setpoint(self.interface, float(x[YAW]), hover, self.limits)
+        u = self._hover_u(x, hover)
         safe = filter_setpoint(u, self.interface, x, self.limits, hover)
-        self._plan_u = None  # the plan is for a state before the gap
+        self._fallback.clear()  # the plan is for a state before the gap
         self._send(safe.u, t)
         self._last_tick_wall = now
         self.stats.stale_hold_ticks += 1
@@ -412,90 +358,40 @@ class ControlLoop:
         return obs.contact
 
     async def _run_step(self, x: FloatArray, t_s: float, contact: bool = False) -> Any:
-        """Run the step; raise ``_StepLate`` if it misses its budget or one is still running."""
+        """Run the step; raise ``StepLate`` if it misses its budget or one is still running."""
         # what the vehicle flew since the previous step: the safety filter's output, or the
         # plan's input that replaced a late step (the pool must learn from what was flown)
         applied = None if self._last_sent_u is None else self._last_sent_u.copy()
-        expected = self._delay_ewma_s if self._delay_ewma_s is not None else 0.0
-        kwargs: dict[str, Any] = {"input_delay_s": expected,
-                                  "applied_delay_s": self._applied_delay_s}
+        kwargs: dict[str, Any] = {"input_delay_s": self.delay.expected_s,
+                                  "applied_delay_s": self.delay.applied_s}
         if contact:
             kwargs["ground_contact"] = True
         call = functools.partial(self.controller.step, x, t_s, applied, **kwargs)
-        if self._executor is None:
-            return call()
-        if self._inflight is not None and not self._inflight.done():
-            raise _StepLate("the previous step is still running")
-        loop = asyncio.get_running_loop()
-        fut = loop.run_in_executor(self._executor, call)
-        self._inflight = fut
-        if self.step_budget_s is None:
-            return await fut
-        deadline = self.clock() + self.step_budget_s
-        period_wall = self.period_s / self.time_scale
-        while True:
-            now = self.clock()
-            if now >= deadline:
-                raise _StepLate(f"step over its {1e3 * self.step_budget_s:.1f} ms budget")
-            # wake one period after the last send to keep the stream alive, or at the deadline
-            keep_at = self._last_send_wall + period_wall
-            wake = keep_at if self._last_sent_u is not None and keep_at < deadline else deadline
-            done, _ = await asyncio.wait({fut}, timeout=max(0.0, wake - now))
-            if done:
-                return fut.result()
-            if wake < deadline and self._mode is not LoopMode.OFF:
-                self._keepalive()
+        return await self._steps.run(call, budget_s=self.step_budget_s,
+                                     keepalive_at=self._keepalive_at, keepalive=self._keepalive)
 
-    def _note_delay(self, latency_wall_s: float) -> float:
-        """Record the sample -> in-effect delay of the setpoint just sent (vehicle time, s).
-
-        Returns the delay the pool will use for it (the next step's ``applied_delay_s``; 0.0
-        without delay compensation): ``controller.csv``'s ``input_delay_s``, from which a
-        replay rebuilds the pool's delayed transitions.
-        """
-        if self.transport_delay_s is None or not math.isfinite(latency_wall_s):
-            return 0.0 if self._applied_delay_s is None else self._applied_delay_s
-        d = max(0.0, latency_wall_s) * self.time_scale + self.transport_delay_s
-        self._applied_delay_s = d
-        prev = self._delay_ewma_s
-        self._delay_ewma_s = d if prev is None else prev + _DELAY_EWMA_ALPHA * (d - prev)
-        return d
+    def _keepalive_at(self) -> float | None:
+        """Return the wall time [s] the stream needs a setpoint again (None before any)."""
+        if self._last_sent_u is None:
+            return None
+        return self._last_send_wall + self.period_s / self.time_scale
 
     def _keepalive(self) -> None:
         """Re-send the last setpoint unchanged (a step is still running a period after it).
 
         The vehicle already flies this setpoint, so nothing changes physically (and the pool's
         record of the applied input stays true); the stream just never goes silent for longer
-        than one period.
+        than one period. Nothing is sent once the loop is off.
         """
+        if self._mode is LoopMode.OFF:
+            return
         assert self._last_sent_u is not None
         self.stats.keepalives += 1
         self._send(self._last_sent_u.copy(), math.nan)
 
-    def _fallback_input(self, x: FloatArray, hover: float) -> FloatArray:
-        """Return the input for a tick without a fresh step (over budget).
-
-        The last fresh step's plan (eq. 19) as of this tick, i.e. what the MPC meant to apply
-        now; once the plan is used up (N ticks), the last setpoint; before any, hover.
-        """
-        self._plan_age += 1
-        plan = self._plan_u
-        if plan is not None and self._plan_age < len(plan):
-            return np.asarray(plan[self._plan_age], dtype=float).copy()
-        if self._last_sent_u is not None:
-            return self._last_sent_u.copy()
+    def _hover_u(self, x: FloatArray, hover: float) -> FloatArray:
+        """Return the level hover setpoint at the state's yaw."""
         return hover_setpoint(self.interface, float(x[YAW]), hover, self.limits)
-
-    def _remember_plan(self, res: Any) -> None:
-        """Keep a fresh step's input plan (N, 4) for the fallback of later late ticks."""
-        plan = _field(_field(res, "mpc", None), "u_plan", None)
-        try:
-            arr = np.asarray(plan, dtype=float)
-        except (TypeError, ValueError):
-            arr = np.empty(0)
-        ok = arr.ndim == 2 and arr.shape[1] == 4 and bool(np.isfinite(arr).all())
-        self._plan_u = arr if ok else None
-        self._plan_age = 0
 
     async def _tick(self, st: AssembledState, kind: str) -> None:
         x = st.x
@@ -509,17 +405,18 @@ class ControlLoop:
             try:
                 res = await self._run_step(x.copy(), t, contact)
                 u_raw = np.asarray(res.u, dtype=float)
-            except _StepLate as late:
+            except StepLate as late:
                 # Solver over budget: fall back within this tick to the last
                 # plan's input for now (the setpoint sent if none, hover before any); the late
                 # result is dropped when it comes.
                 self.stats.step_overruns += 1
                 self.stats.fallbacks += 1
-                if self._window:  # a tick flown on a held input counts as a lost boundary
-                    self._window[-1] = 1
-                    self._check_overrun()
+                # a tick flown on a held input counts as a lost boundary
+                if self.overrun.mark_held_tick():
+                    self.overrun_event.set()
                 log.debug("tick at t=%.3f s: %s; the plan's input flown instead", t, late)
-                u_raw = self._fallback_input(x, hover)
+                u_raw = self._fallback.next_input(self._last_sent_u,
+                                                  lambda: self._hover_u(x, hover))
                 res = None
             except Exception as exc:
                 if getattr(exc, "fatal", False):
@@ -528,24 +425,24 @@ class ControlLoop:
                 log.exception("ParallelMPC.step failed at t=%.3f s: hover setpoint", t)
                 self.stats.step_errors += 1
                 self.stats.fallbacks += 1
-                u_raw = hover_setpoint(self.interface, float(x[YAW]), hover, self.limits)
+                u_raw = self._hover_u(x, hover)
                 res = None
             step_s = self.clock() - t0
             self._last_tick_busy_s = step_s
             self.stats.step_s.append(step_s)
             self.stats.track_ticks += 1
             if res is not None:
-                status = _status_name(_field(res, "status", None))
+                status = status_name(step_field(res, "status", None))
                 if status and status not in ("solved", "ok"):
                     self.stats.fallbacks += 1
-                version = _field(res, "model_version", None)
+                version = step_field(res, "model_version", None)
                 if version is not None:
                     self.stats.model_versions.add(int(version))
                 self.last_step = res
-                self._remember_plan(res)
+                self._fallback.remember(res)
         else:
-            u_raw = hover_setpoint(self.interface, float(x[YAW]), hover, self.limits)
-            self._plan_u = None
+            u_raw = self._hover_u(x, hover)
+            self._fallback.clear()
         if self._mode is LoopMode.OFF:
             # switched off while the step ran: send nothing, but record the tick (its state is
             # S_k of the transition the step stored in the pool); u_sent NaN = not sent
@@ -559,7 +456,7 @@ class ControlLoop:
         done = self.clock()
         if res is not None:
             self._prepare_next()
-        delay_s = self._note_delay(done - st.rx_s)
+        delay_s = self.delay.note(done - st.rx_s)
         self._last_tick_wall = done
         self._last_normal_tick_wall = done
         latency = done - st.rx_s
@@ -578,24 +475,15 @@ class ControlLoop:
         t_traj = self.plan.trajectory_time_s(t)
         if t_traj is not None:
             self.track_log.append((t_traj, x[POS].copy(), ref))
-        self.events.span("safety_filter", bool(safe.flags), t, _flag_names(safe.flags), t_traj)
+        self.events.span("safety_filter", bool(safe.flags), t, flag_names(safe.flags), t_traj)
         self._record(st, x, t, kind, u_raw, safe.u, int(safe.flags), res, step_s, latency, miss,
                      delay_s)
 
     def _prepare_next(self) -> None:
-        """Start the next tick's preparation phase now that the setpoint is out.
-
-        Only for a controller that defers it (``ParallelMPC.defer_preparation``; the
-        controller process runs its own): on the step thread, queued before the next step, so
-        the linearisation and the learning of the transition happen between ticks.
-        """
-        prepare = getattr(self.controller, "prepare_next", None)
-        if prepare is None or not getattr(self.controller, "defer_preparation", False):
-            return
-        if self._executor is None:
-            _run_preparation(prepare)
-            return
-        self._executor.submit(_run_preparation, prepare)
+        """Start the next tick's preparation now that the setpoint is out (``step_runner``)."""
+        prepare = deferred_preparation(self.controller)
+        if prepare is not None:
+            self._steps.run_later(functools.partial(run_preparation, prepare))
 
     def _send(self, u: FloatArray, t_s: float) -> None:
         try:
@@ -631,40 +519,14 @@ class ControlLoop:
     ) -> None:
         if self.recorder is None:
             return
-        phase, mode, armed, in_air = self.status_fn()
+        vehicle = self.status_fn()
         t_traj = self.plan.trajectory_time_s(t) if math.isfinite(t) else None
         ref = self.plan.ref_position(t) if math.isfinite(t) else np.full(3, math.nan)
-        self.recorder.write(
-            TickRecord(
-                t_vehicle_s=t,
-                t_traj_s=math.nan if t_traj is None else t_traj,
-                phase=phase,
-                mode=mode,
-                armed=armed,
-                in_air=in_air,
-                offboard=mode.upper() == "OFFBOARD",
-                kind=kind,
-                state=tuple(float(v) for v in x),
-                ref_pos_ned_m=(float(ref[0]), float(ref[1]), float(ref[2])),
-                u_raw=tuple(float(v) for v in u_raw),  # type: ignore[arg-type]
-                u_sent=tuple(float(v) for v in u_sent),  # type: ignore[arg-type]
-                safety_flags=flags,
-                status=_status_name(_field(res, "status", None)),
-                model_source=str(_field(res, "model_source", "")),
-                model_version=int(_field(res, "model_version", -1)),
-                pred_err_m=_float_or_nan(_field(res, "onestep_pred_error_m", None)),
-                pool_size=int(_field(res, "pool_size", -1)),
-                step_ms=step_s * 1e3,
-                latency_ms=latency_s * 1e3,
-                pos_age_s=st.pos_age_s if st is not None else math.nan,
-                att_age_s=st.att_age_s if st is not None else math.nan,
-                deadline_miss=miss,
-                input_delay_s=input_delay_s,
-            )
-        )
+        self.recorder.write(tick_record(
+            st=st, x=x, t=t, kind=kind, u_raw=u_raw, u_sent=u_sent, flags=flags, res=res,
+            step_s=step_s, latency_s=latency_s, miss=miss, input_delay_s=input_delay_s,
+            vehicle=vehicle, t_traj=t_traj, ref=ref))
 
     def close(self) -> None:
         """Shut the step worker thread down (idempotent)."""
-        if self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=True)
-            self._executor = None
+        self._steps.close()

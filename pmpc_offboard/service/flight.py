@@ -36,14 +36,16 @@ from pmpc_offboard.service.controller_setup import (
     check_reference_above_floor,
 )
 from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.flight_outcome import SupervisorReport
 from pmpc_offboard.service.ground_watch import GroundWatch, GroundWatchConfig
 from pmpc_offboard.service.hover_thrust import HoverThrustEstimator
 from pmpc_offboard.service.mission_setup import MissionSetup
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import ControllerLog
 from pmpc_offboard.service.state_assembly import StateAssembler
-from pmpc_offboard.service.supervisor import Supervisor, SupervisorReport, VehicleStatus
+from pmpc_offboard.service.supervisor import Supervisor
 from pmpc_offboard.service.vehicle_adapter import Px4Vehicle
+from pmpc_offboard.service.vehicle_status import VehicleStatus
 
 log = logging.getLogger(__name__)
 

@@ -12,7 +12,7 @@ import numpy as np
 from pmpc_offboard.metrics import PhaseSchedule, percentiles_ms, tracking_metrics
 from pmpc_offboard.service.flight import Flight
 from pmpc_offboard.service.flight_config import FlightConfig
-from pmpc_offboard.service.supervisor import SupervisorReport
+from pmpc_offboard.service.flight_outcome import SupervisorReport
 
 
 def schedule_for(cfg: FlightConfig, is_simulator: bool) -> PhaseSchedule:

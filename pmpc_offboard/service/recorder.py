@@ -68,7 +68,7 @@ class TickRecord:
     deadline_miss: bool
     #: [s, vehicle time] sample -> in-effect delay d_k of ``u_sent``: the delay with which the
     #: experience pool takes this input to have acted (``ParallelMPC.step``'s next
-    #: ``applied_delay_s``; ``ControlLoop._note_delay``). 0.0 without delay compensation
+    #: ``applied_delay_s``; ``input_delay.InputDelay.note``). 0.0 without delay compensation
     #: (lockstep); nan where nothing was sent by a step or hover tick (``stale_hold``,
     #: ``not_sent``). A replay rebuilds the pool's delayed transitions from it.
     input_delay_s: float = math.nan

@@ -36,6 +36,7 @@ from pmpc_offboard.service.controller_setup import build_pmpc_config
 from pmpc_offboard.service.flight import Flight, FlightTask
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.flight_figures import tracking_figure
+from pmpc_offboard.service.flight_outcome import Outcome
 from pmpc_offboard.service.flight_summary import jsonable, schedule_for, summarize, track_arrays
 from pmpc_offboard.service.mission_setup import (
     MISSION_TRAJECTORIES,
@@ -45,7 +46,6 @@ from pmpc_offboard.service.mission_setup import (
     load_plan,
 )
 from pmpc_offboard.service.recorder import TlogRecorder
-from pmpc_offboard.service.supervisor import Outcome
 from pmpc_offboard.sim_airframe import nominal_params_of
 
 log = logging.getLogger(__name__)

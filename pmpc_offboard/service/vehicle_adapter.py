@@ -31,7 +31,7 @@ from pmpc_offboard.link.decoding import (
 )
 from pmpc_offboard.link.px4 import Px4Client
 from pmpc_offboard.service.state_assembly import AttitudeSample, PositionSample, StateAssembler
-from pmpc_offboard.service.supervisor import VehicleStatus
+from pmpc_offboard.service.vehicle_status import VehicleStatus
 
 FloatArray = NDArray[np.float64]
 

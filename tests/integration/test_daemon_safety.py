@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.service.flight import Flight
+from pmpc_offboard.service.flight_outcome import Outcome, Phase
 from pmpc_offboard.service.runner import SimHooks, fly
-from pmpc_offboard.service.supervisor import Outcome, Phase
 from tests.integration.test_daemon_flight import hover_config, track_errors_m
 from tests.service.loopback import CutRelay, GroundStation
 from tests.waiting import sim_seconds, until

@@ -18,8 +18,8 @@ import pytest
 
 from pmpc_offboard.checkpoint import load_checkpoint
 from pmpc_offboard.commands.exit_codes import exit_code_of_outcome
+from pmpc_offboard.service.flight_outcome import Outcome
 from pmpc_offboard.service.runner import SimHooks, fly
-from pmpc_offboard.service.supervisor import Outcome
 from sim_bridge.core.airframe import Airframe, TrueParams
 from sim_bridge.core.scenario import Scenario
 from sim_bridge.core.scenario_events import Impulse

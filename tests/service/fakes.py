@@ -16,7 +16,7 @@ import numpy as np
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.errors import VehicleError
 from pmpc_offboard.service.state_assembly import AttitudeSample, PositionSample, StateAssembler
-from pmpc_offboard.service.supervisor import VehicleStatus
+from pmpc_offboard.service.vehicle_status import VehicleStatus
 
 
 @dataclass

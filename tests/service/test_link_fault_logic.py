@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from pmpc_offboard.service.supervisor import Outcome, Phase
+from pmpc_offboard.service.flight_outcome import Outcome, Phase
 from tests.service.test_supervisor import build, fly
 from tests.virtual_time import virtual_time
 from tests.waiting import until

@@ -100,9 +100,10 @@ def test_console_rows_and_progress_from_flight_objects():
     from types import SimpleNamespace
 
     from pmpc_offboard.service.console import status_rows, track_progress
+    from pmpc_offboard.service.flight_outcome import Phase
     from pmpc_offboard.service.loop_types import LoopStats
     from pmpc_offboard.service.state_assembly import StateAssembler
-    from pmpc_offboard.service.supervisor import Phase, VehicleStatus
+    from pmpc_offboard.service.vehicle_status import VehicleStatus
 
     plan = FlightPlan(build_reference(FlightConfig()), FlightConfig().safety)
     plan.track(8.0)

@@ -12,9 +12,11 @@ import pytest
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.flight_config import FlightConfig
+from pmpc_offboard.service.flight_outcome import Outcome, Phase
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.state_assembly import StateAssembler
-from pmpc_offboard.service.supervisor import Outcome, Phase, Supervisor, VehicleStatus
+from pmpc_offboard.service.supervisor import Supervisor
+from pmpc_offboard.service.vehicle_status import VehicleStatus
 from tests.service.fakes import FakeController, FakeVehicle
 from tests.virtual_time import spend, virtual_time
 from tests.waiting import until
