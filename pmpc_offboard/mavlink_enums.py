@@ -61,8 +61,9 @@ AIRBORNE_LANDED_STATES: Final = frozenset(
 
 
 class MavCmd(IntEnum):
-    """MAV_CMD ids the daemon sends (COMMAND_LONG)."""
+    """MAV_CMD ids the daemon sends (COMMAND_LONG), and RTL, which the restart campaign watches."""
 
+    NAV_RETURN_TO_LAUNCH = 20
     NAV_LAND = 21
     NAV_TAKEOFF = 22
     DO_SET_MODE = 176

@@ -310,7 +310,8 @@ class ControlLoop:
         self.stats.stale_hold_ticks += 1
         self.events.span("stale_hold", True, t, "", self._traj_time(t))
         self._count_flags(safe.flags)
-        self._record(st, x, t, "stale_hold", u, safe.u, int(safe.flags), None, 0.0, math.nan, False)
+        self._record(t, st=st, x=x, kind="stale_hold", u_raw=u, u_sent=safe.u,
+                     flags=int(safe.flags), res=None, step_s=0.0, latency_s=math.nan, miss=False)
 
     def _hover_thrust(self, x: FloatArray) -> float:
         try:
@@ -447,8 +448,9 @@ class ControlLoop:
             # switched off while the step ran: send nothing, but record the tick (its state is
             # S_k of the transition the step stored in the pool); u_sent NaN = not sent
             self.stats.not_sent_ticks += 1
-            self._record(st, x, t, "not_sent", u_raw, np.full(4, math.nan), 0, res, step_s,
-                         math.nan, False)
+            self._record(t, st=st, x=x, kind="not_sent", u_raw=u_raw,
+                         u_sent=np.full(4, math.nan), flags=0, res=res, step_s=step_s,
+                         latency_s=math.nan, miss=False)
             return
         safe = filter_setpoint(u_raw, self.interface, x, self.limits, hover)
         self._send(safe.u, t)
@@ -476,8 +478,8 @@ class ControlLoop:
         if t_traj is not None:
             self.track_log.append((t_traj, x[POS].copy(), ref))
         self.events.span("safety_filter", bool(safe.flags), t, flag_names(safe.flags), t_traj)
-        self._record(st, x, t, kind, u_raw, safe.u, int(safe.flags), res, step_s, latency, miss,
-                     delay_s)
+        self._record(t, st=st, x=x, kind=kind, u_raw=u_raw, u_sent=safe.u, flags=int(safe.flags),
+                     res=res, step_s=step_s, latency_s=latency, miss=miss, input_delay_s=delay_s)
 
     def _prepare_next(self) -> None:
         """Start the next tick's preparation now that the setpoint is out (``step_runner``)."""
@@ -502,30 +504,14 @@ class ControlLoop:
             if f.value and flags & f and f.name:
                 self.stats.safety_limited[f.name] = self.stats.safety_limited.get(f.name, 0) + 1
 
-    def _record(
-        self,
-        st: AssembledState | None,
-        x: FloatArray,
-        t: float,
-        kind: str,
-        u_raw: FloatArray,
-        u_sent: FloatArray,
-        flags: int,
-        res: Any,
-        step_s: float,
-        latency_s: float,
-        miss: bool,
-        input_delay_s: float = math.nan,
-    ) -> None:
+    def _record(self, t: float, **fields: Any) -> None:
+        """Write the tick at vehicle time ``t`` [s] to controller.csv (``tick_record``'s fields)."""
         if self.recorder is None:
             return
-        vehicle = self.status_fn()
         t_traj = self.plan.trajectory_time_s(t) if math.isfinite(t) else None
         ref = self.plan.ref_position(t) if math.isfinite(t) else np.full(3, math.nan)
-        self.recorder.write(tick_record(
-            st=st, x=x, t=t, kind=kind, u_raw=u_raw, u_sent=u_sent, flags=flags, res=res,
-            step_s=step_s, latency_s=latency_s, miss=miss, input_delay_s=input_delay_s,
-            vehicle=vehicle, t_traj=t_traj, ref=ref))
+        self.recorder.write(tick_record(t=t, vehicle=self.status_fn(), t_traj=t_traj, ref=ref,
+                                        **fields))
 
     def close(self) -> None:
         """Shut the step worker thread down (idempotent)."""

@@ -90,7 +90,6 @@ class Supervisor:
         self.plan = plan
         self.is_simulator = is_simulator
         self.time_scale = time_scale
-        self.poll_s = poll_s
         #: awaited once the pre-stream runs (the runner re-phases the simulator's streams).
         self.on_prestream = on_prestream
         self.phase = Phase.CONNECT

@@ -34,7 +34,7 @@ def tick_record(
     step_s: float,
     latency_s: float,
     miss: bool,
-    input_delay_s: float,
+    input_delay_s: float = math.nan,
     vehicle: tuple[str, str, bool, bool],
     t_traj: float | None,
     ref: FloatArray,

@@ -20,6 +20,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from pmpc_offboard.errors import ConfigError
+from pmpc_offboard.mavlink_enums import MavCmd
 from pmpc_offboard.reliability.restarts.analysis import analyse_record
 from pmpc_offboard.reliability.restarts.command_tap import CommandTap
 from pmpc_offboard.reliability.restarts.flight_logs import check_flight_dir
@@ -28,8 +29,6 @@ from pmpc_offboard.reliability.restarts.report import format_restart_row, format
 from pmpc_offboard.reliability.restarts.runner import run_restart_soak
 from pmpc_offboard.reliability.restarts.scenario import (
     ALREADY_ARMED,
-    CMD_ARM_DISARM,
-    CMD_TAKEOFF,
     RestartKind,
     RestartSoakConfig,
     daemon_config_toml,
@@ -83,7 +82,7 @@ class _FakeVehicle:
     def command(self, command, p):
         ap = self.simulation.autopilot
         before = ap.armed
-        if command == CMD_ARM_DISARM:
+        if command == MavCmd.COMPONENT_ARM_DISARM:
             ap.armed = round(p[0]) == 1
         event = CommandEvent(self.simulation.t_s, command, p, 0, before, ap.armed, 0)
         assert self.command_observer is not None
@@ -96,8 +95,8 @@ def test_command_tap_counts_arms_and_arms_while_armed():
     tap = CommandTap(veh)
     nan = math.nan
     # WHEN it gets: a stream request, an arm, a second arm (already armed), a disarm
-    for t, cmd, p1 in ((0.5, 511, 32.0), (1.0, CMD_ARM_DISARM, 1.0), (2.0, CMD_ARM_DISARM, 1.0),
-                       (3.0, CMD_ARM_DISARM, 0.0)):
+    arm = MavCmd.COMPONENT_ARM_DISARM
+    for t, cmd, p1 in ((0.5, 511, 32.0), (1.0, arm, 1.0), (2.0, arm, 1.0), (3.0, arm, 0.0)):
         veh.simulation.t_s = t
         assert veh.command(cmd, (p1, nan, nan, nan, nan, nan, nan)) is None  # result kept
     # THEN the tap saw every command and classifies the arms
@@ -196,7 +195,8 @@ def test_a_clean_resumed_daemon_passes_and_an_arm_or_takeoff_is_flagged(tmp_path
                    resume_expected=True)
     assert "no offboard-loss failsafe after the kill" in rec.problems
     # GIVEN one that re-armed the airborne vehicle and sent a take-off
-    run, rec = _resume_run(tmp_path / "b", [(0.5, CMD_ARM_DISARM, 1.0), (0.6, CMD_TAKEOFF, 0.0)])
+    run, rec = _resume_run(tmp_path / "b", [(0.5, MavCmd.COMPONENT_ARM_DISARM, 1.0),
+                                            (0.6, MavCmd.NAV_TAKEOFF, 0.0)])
     analyse_record(run, rec, 3.2, 1_700_000_000.5, hover_expected=False,  # type: ignore[arg-type]
                    resume_expected=True)
     # THEN both are problems and the arm counts as an arm while armed

@@ -7,6 +7,7 @@ from typing import Protocol
 
 import numpy as np
 
+from pmpc_offboard.mavlink_enums import MavCmd
 from pmpc_offboard.reliability.restarts.command_tap import CommandTap
 from pmpc_offboard.reliability.restarts.flight_logs import (
     check_flight_dir,
@@ -16,8 +17,6 @@ from pmpc_offboard.reliability.restarts.flight_logs import (
 from pmpc_offboard.reliability.restarts.records import RestartRecord, Sample
 from pmpc_offboard.reliability.restarts.scenario import (
     ALREADY_ARMED,
-    CMD_ARM_DISARM,
-    CMD_TAKEOFF,
     HOVER_NED_M,
     MAX_CSV_GAP_S,
     MAX_RECOVERY_ERROR_M,
@@ -26,6 +25,10 @@ from pmpc_offboard.reliability.restarts.scenario import (
     RestartKind,
     RestartSoakConfig,
 )
+
+#: commands that fly the vehicle: none may reach one a failsafe holds
+_FLIGHT_COMMANDS = (MavCmd.COMPONENT_ARM_DISARM, MavCmd.DO_SET_MODE, MavCmd.NAV_LAND,
+                    MavCmd.NAV_TAKEOFF, MavCmd.NAV_RETURN_TO_LAUNCH)
 
 
 class RunView(Protocol):
@@ -98,7 +101,7 @@ def analyse_record(run: RunView, rec: RestartRecord, t1_s: float, t_stop_unix: f
             rec.pos_error_max_m = float(err.max())
         if rec.arm_commands:
             p.append(f"{rec.arm_commands} ARM command(s) to an airborne vehicle")
-        flight_cmds = sorted({c for c in cmds if c in (CMD_ARM_DISARM, 176, 21, 22, 20)})
+        flight_cmds = sorted({c for c in cmds if c in _FLIGHT_COMMANDS})
         if flight_cmds:
             p.append(f"flight commands sent to the failsafe-holding vehicle: {flight_cmds}")
         if not all(s.armed and not s.on_ground for s in win):
@@ -160,7 +163,7 @@ def _analyse_resumed(run: RunView, rec: RestartRecord, win: list[Sample], rows: 
     p = rec.problems
     if rec.arm_commands:
         p.append(f"{rec.arm_commands} ARM command(s) while resuming (no second arm allowed)")
-    if CMD_TAKEOFF in cmds:
+    if MavCmd.NAV_TAKEOFF in cmds:
         p.append("a take-off command while resuming")
     if rec.offboard_entries != 1:
         p.append(f"{rec.offboard_entries} switches to OFFBOARD (expected 1)")

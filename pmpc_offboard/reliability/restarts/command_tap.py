@@ -11,8 +11,8 @@ import math
 import time
 from typing import Any
 
+from pmpc_offboard.mavlink_enums import MavCmd
 from pmpc_offboard.reliability.restarts.records import ArmCommand
-from pmpc_offboard.reliability.restarts.scenario import CMD_ARM_DISARM
 
 
 class CommandTap:
@@ -30,7 +30,7 @@ class CommandTap:
         """Record one ``CommandEvent``; returning None keeps the vehicle's result."""
         self.commands.append((ev.t_s, ev.command))
         self.commands_wall_s.append(time.monotonic())
-        if ev.command == CMD_ARM_DISARM and math.isfinite(ev.params[0]):
+        if ev.command == MavCmd.COMPONENT_ARM_DISARM and math.isfinite(ev.params[0]):
             self.arm_commands.append(ArmCommand(ev.t_s, round(ev.params[0]) == 1,
                                                 ev.armed_before, ev.armed_after, ev.result))
 

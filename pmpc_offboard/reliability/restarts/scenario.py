@@ -9,7 +9,7 @@ OFFBOARD; then the daemon is stopped and a new one started, ``restarts`` times:
 - ``sigkill``: each daemon is killed with SIGKILL (no clean-up at all). The first kill leaves
   the vehicle in PX4's offboard-loss failsafe (``COM_OBL_RC_ACT``, default 5 = hold, so it
   stays in the air). Every restarted daemon must reconnect, see the vehicle armed and in the
-  air, and take the documented path of ``service/supervisor.py`` for that case: *refuse* ("the
+  air, and take the documented path of ``service/resume_policy.py`` for that case: *refuse* ("the
   vehicle is already armed: land and disarm it first", outcome ``aborted``): no ARM, no mode
   command, no OFFBOARD. It is killed a seeded random time (``kill_window_s``) after it
   reconnected if it has not exited by itself. The failsafe is never fought: the vehicle stays
@@ -47,8 +47,6 @@ from typing import Any
 
 from pmpc_offboard.errors import ConfigError
 
-#: MAV_CMD_COMPONENT_ARM_DISARM
-CMD_ARM_DISARM = 400
 #: [m] NED hover point every daemon flies (take-off altitude 1 m: no approach leg)
 HOVER_NED_M = (0.0, 0.0, -1.0)
 #: the supervisor's refusal when it finds the vehicle armed (service/supervisor.py)
@@ -58,11 +56,7 @@ ALREADY_ARMED = "already armed"
 HOLD_ACTIONS = (0, 1, 2, 5)
 #: [m] largest position error accepted after a recovery (PX4 hold / the new daemon's track)
 MAX_RECOVERY_ERROR_M = 0.5
-#: MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LAND, MAV_CMD_DO_SET_MODE
-CMD_TAKEOFF = 22
-CMD_LAND = 21
-CMD_SET_MODE = 176
-#: the resume path's phase name in summary.json (service/supervisor.py Phase.RESUME)
+#: the resume path's phase name in summary.json (service/flight_outcome.py Phase.RESUME)
 RESUME_PHASE = "resume"
 #: [s] the controller log is flushed per row, the tlog every 0.5 s: what a kill may lose
 MAX_CSV_GAP_S = 0.5
@@ -122,7 +116,7 @@ class RestartSoakConfig:
                               f"{self.offboard_loss_action!r}")
         if self.kind is RestartKind.RESUME and self.offboard_loss_action != 5:
             raise ConfigError("offboard_loss_action must be 5 (AUTO.LOITER) for kind resume: "
-                              "a daemon resumes only from PX4's Hold (service/supervisor.py), "
+                              "a daemon resumes only from PX4's Hold (service/resume_policy.py), "
                               f"got {self.offboard_loss_action!r}")
 
 
