@@ -15,6 +15,7 @@ import numpy as np
 
 from pmpc_offboard.algorithm.layout import Interface
 from pmpc_offboard.errors import VehicleError
+from pmpc_offboard.mavlink_enums import MavLandedState
 from pmpc_offboard.service.state_assembly import AttitudeSample, PositionSample, StateAssembler
 from pmpc_offboard.service.vehicle_status import VehicleStatus
 
@@ -82,7 +83,7 @@ class FakeVehicle:
     t_s: float = 0.0
     mode: str = "AUTO_LOITER"
     armed: bool = False
-    landed_state: int = 1
+    landed_state: int = MavLandedState.ON_GROUND
     pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
     vel: np.ndarray = field(default_factory=lambda: np.zeros(3))
     yaw: float = 0.0
@@ -134,7 +135,7 @@ class FakeVehicle:
 
     async def disarm(self, force=False):
         self.commands.append("disarm")
-        if self.landed_state != 1 and not force:
+        if self.landed_state != MavLandedState.ON_GROUND and not force:
             raise VehicleError("disarm denied in air")
         self.armed = False
         self._hb()
@@ -144,7 +145,7 @@ class FakeVehicle:
         if not self.armed:
             raise VehicleError("takeoff denied: disarmed")
         self.mode = "AUTO_TAKEOFF"
-        self.landed_state = 3
+        self.landed_state = MavLandedState.TAKEOFF
         self._hb()
 
     async def set_mode_offboard(self):
@@ -164,7 +165,7 @@ class FakeVehicle:
     async def land(self):
         self.commands.append("land")
         self.mode = "AUTO_LAND"
-        self.landed_state = 4
+        self.landed_state = MavLandedState.LANDING
         self._hb()
 
     def gcs_set_mode(self, mode: str) -> None:
@@ -189,14 +190,14 @@ class FakeVehicle:
             if -self.pos[2] >= self.takeoff_target_m:
                 self.vel[:] = 0.0
                 self.mode = "AUTO_LOITER"
-                self.landed_state = 2
+                self.landed_state = MavLandedState.IN_AIR
                 self._hb()
         elif self.mode == "AUTO_LAND":
             self.vel = np.array([0.0, 0.0, 0.7])
             if self.pos[2] >= 0.0:
                 self.pos[2] = 0.0
                 self.vel[:] = 0.0
-                self.landed_state = 1
+                self.landed_state = MavLandedState.ON_GROUND
                 if self._landed_t is None:
                     self._landed_t = self.t_s
                 if self.armed and self.t_s - self._landed_t > self.disarm_after_land_s:
