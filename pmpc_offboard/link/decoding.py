@@ -32,6 +32,7 @@ from pmpc_offboard.mavlink_enums import (
     AIRBORNE_LANDED_STATES,
     ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
     MavFrame,
+    MavLandedState,
 )
 from pmpc_offboard.px4_modes import MAV_MODE_FLAG_SAFETY_ARMED, px4_mode_name
 
@@ -244,6 +245,7 @@ def _ms(t_ms: Any) -> float:
 
 
 _UINT16_MAX: Final = 0xFFFF
+_LANDED_STATES: Final = frozenset(int(v) for v in MavLandedState)
 
 
 def _decode_heartbeat(m: Any) -> Heartbeat:
@@ -304,7 +306,7 @@ def _decode_odometry(m: Any) -> Odometry:
 
 def _decode_ext_sys_state(m: Any) -> ExtendedSysState:
     landed = int(m.landed_state)
-    if not 0 <= landed <= 4:
+    if landed not in _LANDED_STATES:
         raise _Reject(DropReason.OUT_OF_RANGE, "landed_state")
     return ExtendedSysState(landed_state=landed, vtol_state=int(m.vtol_state))
 
