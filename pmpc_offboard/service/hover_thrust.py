@@ -24,11 +24,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pmpc_offboard.algorithm.layout import EULER, VEL
+from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
-
-GRAVITY_M_S2 = 9.81
 
 
 @dataclass(frozen=True)
