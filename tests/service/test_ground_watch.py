@@ -9,14 +9,11 @@ import numpy as np
 import pytest
 
 from pmpc_offboard.algorithm.layout import Interface
+from pmpc_offboard.constants import GRAVITY_M_S2
 from pmpc_offboard.errors import ConfigError
 from pmpc_offboard.service.control_loop import ControlLoop
 from pmpc_offboard.service.ground_watch import GroundEvent, GroundWatch, GroundWatchConfig
-from pmpc_offboard.service.hover_thrust import (
-    GRAVITY_M_S2,
-    HoverEstimateConfig,
-    HoverThrustEstimator,
-)
+from pmpc_offboard.service.hover_thrust import HoverEstimateConfig, HoverThrustEstimator
 from pmpc_offboard.service.loop_types import LoopMode
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.safety import SafetyLimits
