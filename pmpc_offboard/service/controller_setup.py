@@ -101,6 +101,7 @@ def build_controller(
     model_params: QuadrotorParams | None = None,
     *,
     is_simulator: bool = True,
+    train: bool = True,
 ) -> tuple[ParallelMPC, Any]:
     """Return (ParallelMPC, nominal model) for a flight.
 
@@ -109,17 +110,21 @@ def build_controller(
     On the simulator they are made ``cfg.sim_model_error_fraction`` off with ``cfg.seed``: the
     same construction as the in-process reproduction's ``pmpc`` controller, so the two compare.
     The learner is ``LearnerConfig.product()`` unless ``cfg.pmpc["learner"]`` names another
-    preset or overrides fields (``LearnerConfig.from_table``).
+    preset or overrides fields (``LearnerConfig.from_table``). ``train`` False: the same
+    controller that never trains and starts from no checkpoint (no worker thread; the
+    start-up step timing of ``step_margin``).
     """
     dt = 1.0 / cfg.rate_hz
     nominal = build_nominal(cfg, model_params, is_simulator=is_simulator)
     lcfg = LearnerConfig.from_table(cfg.pmpc.get("learner", {}), where="pmpc.learner")
     learner = ArtificialSystem(lcfg, interface=cfg.interface, dt_s=dt, nominal=nominal)
     pcfg = build_pmpc_config(cfg, is_simulator=is_simulator)
+    if not train:
+        pcfg = replace(pcfg, train_every_ticks=0)
     runner: ThreadedFitRunner[Any] | None = (
-        ThreadedFitRunner() if pcfg.mode is TrainingMode.WORKER else None)
+        ThreadedFitRunner() if pcfg.mode is TrainingMode.WORKER and train else None)
     pm = ParallelMPC(pcfg, nominal, learner, reference, fit_runner=runner)
-    if cfg.model_path:
+    if cfg.model_path and train:
         from pmpc_offboard.checkpoint import load_checkpoint
 
         _, snap = load_checkpoint(cfg.model_path)

@@ -42,6 +42,11 @@ from pmpc_offboard.service.mission_setup import MissionSetup
 from pmpc_offboard.service.plan import FlightPlan
 from pmpc_offboard.service.recorder import ControllerLog
 from pmpc_offboard.service.state_assembly import StateAssembler
+from pmpc_offboard.service.step_margin import (
+    NOT_CHECKED_LOCKSTEP,
+    check_step_margin,
+    probe_step_times,
+)
 from pmpc_offboard.service.supervisor import Supervisor, SupervisorReport, VehicleStatus
 from pmpc_offboard.service.vehicle_adapter import Px4Vehicle
 
@@ -69,6 +74,7 @@ class Flight:
         home_alt_amsl_m: float | None = None,
         model_params: QuadrotorParams | None = None,
         mission: MissionSetup | None = None,
+        step_probe: Callable[[], Sequence[float]] | None = None,
     ) -> None:
         self.cfg = cfg
         self.client = client
@@ -85,6 +91,13 @@ class Flight:
         self.mission_info = mission.info if mission is not None else None
         self.plan = FlightPlan(self.reference, self.limits)
         lockstep = is_simulator and cfg.sim_time_mode == "lockstep"
+        #: the start-up step timing (``step_margin``): step times in s; None in lockstep
+        self._step_probe: Callable[[], Sequence[float]] | None = None
+        if not lockstep:
+            self._step_probe = step_probe or functools.partial(
+                probe_step_times, cfg, self.reference, model_params, is_simulator=is_simulator)
+        #: summary.json's ``step_margin``: set as the flight starts (``run``)
+        self.step_margin: dict[str, Any] = dict(NOT_CHECKED_LOCKSTEP)
         self.pmpc: ParallelMPC | ControllerProcess
         if cfg.controller_process and not lockstep:
             # the step gets its own interpreter lock (controller_process.py)
@@ -209,6 +222,10 @@ class Flight:
                 except VehicleError as exc:
                     hint = _signing_hint(self.client.link.stats.drops)
                     raise LinkError(f"no vehicle answered: {exc}{hint}") from exc
+                if self._step_probe is not None:
+                    # before the supervisor arms anything; in a thread: the loop keeps serving
+                    self.step_margin = await asyncio.to_thread(
+                        check_step_margin, self._step_probe, self.cfg.rate_hz)
                 await self.vehicle.request_streams(self.cfg.rate_hz)
                 report = await self.supervisor.run()
                 if self.task_failure and not report.reason:

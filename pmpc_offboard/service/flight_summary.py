@@ -53,6 +53,8 @@ def summarize(flight: Flight, report: SupervisorReport, schedule: PhaseSchedule)
             if st.ticks else None
         ),
         "late_ticks": st.deadline_misses,
+        # the MPC step timed before arming against the control period (step_margin.py)
+        "step_margin": flight.step_margin,
         "skipped_boundaries": st.skipped_boundaries,
         "learner_updates": int(getattr(flight.pmpc, "fits", 0)),
         # the experience pool's and gate's counters (transitions skipped, transients dropped...)

@@ -55,6 +55,9 @@ async def test_short_flight_take_off_to_disarm_writes_complete_logs(tmp_path):
     assert set(lat) == {"p50", "p99", "max"} and 0.0 < lat["p50"] <= lat["p99"] <= lat["max"]
     assert 0 <= summary["deadline_misses"] <= summary["ticks"]
     assert summary["learner_updates"] > 0 and summary["fallbacks"] == 0
+    # lockstep ticks have no wall deadline: no start-up step timing, and summary.json says why
+    assert summary["step_margin"]["checked"] is False
+    assert "lockstep" in summary["step_margin"]["reason"]
     # the summary's RMSE starts after the 5 s settle window, which a 3 s track never reaches
     assert summary["rmse_m"]["full"] is None
     with (tmp_path / "controller.csv").open() as fh:

@@ -27,6 +27,7 @@ from pmpc_offboard.replay.timeseries import TIME_BASE_TICKS
 from pmpc_offboard.service.controller_setup import build_controller, build_reference
 from pmpc_offboard.service.flight_config import FlightConfig
 from pmpc_offboard.service.runner import FlightSummary, fly
+from pmpc_offboard.service.step_margin import DISCARDED_STEPS, WARMUP_STEPS
 
 pytestmark = pytest.mark.integration
 
@@ -132,6 +133,12 @@ def test_realtime_flights_replay_the_pools_delayed_transitions(
     realtime_flight: FlightSummary, tmp_path: Path
 ) -> None:
     d = realtime_flight.out_dir
+    # a real-time flight timed its steps before arming (structure only: the figures are this
+    # machine's)
+    margin = realtime_flight.summary["step_margin"]
+    assert margin["checked"] and margin["rate_hz"] == 50.0
+    assert margin["steps"] == WARMUP_STEPS - DISCARDED_STEPS
+    assert margin["step_high_ms"] >= margin["step_p50_ms"] > 0.0
     # GIVEN the live pool of a real-time flight (setpoints act d_k after their sample)
     # (a loaded machine holds inputs and so breaks chains: the pool then holds fewer, each
     # still compared bit for bit)
