@@ -90,6 +90,7 @@ async def bench_loop(
             "step_in_thread": step_in_thread,
             "controller_process": controller_process,
             "outcome": str(res.outcome),
+            "reason": res.reason,
             "ticks": s["ticks"],
             "tick_latency_ms": s["tick_latency_ms"],
             "step_time_ms": s["step_time_ms"],
@@ -102,6 +103,8 @@ async def bench_loop(
             "max_err_m": s.get("max_err_m"),
             "step_overruns": s.get("step_overruns"),
             "keepalives": s.get("keepalives"),
+            # the daemon's start-up step timing against the period (service/step_margin.py)
+            "step_margin": s.get("step_margin"),
         }
     finally:
         stop_process(proc)

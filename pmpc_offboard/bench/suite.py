@@ -174,16 +174,16 @@ _TITLES: Final = {
 }
 
 
-def _clean(o: Any) -> Any:
+def json_ready(o: Any) -> Any:
     """Return ``o`` JSON-ready (NaN/inf -> None, numpy scalars -> Python)."""
     if isinstance(o, float):
         return o if math.isfinite(o) else None
     if isinstance(o, dict):
-        return {str(k): _clean(v) for k, v in o.items()}
+        return {str(k): json_ready(v) for k, v in o.items()}
     if isinstance(o, list | tuple):
-        return [_clean(v) for v in o]
+        return [json_ready(v) for v in o]
     if isinstance(o, np.generic):
-        return _clean(o.item())
+        return json_ready(o.item())
     return o
 
 
@@ -245,5 +245,5 @@ def run_suite(
         *sections,
     ]
     (out_dir / "bench.md").write_text("\n".join(md))
-    (out_dir / "bench.json").write_text(json.dumps(_clean(result), indent=2) + "\n")
+    (out_dir / "bench.json").write_text(json.dumps(json_ready(result), indent=2) + "\n")
     return result

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from pmpc_offboard.commands import rate_check
 from pmpc_offboard.commands.console_progress import progress_bars
 from pmpc_offboard.commands.exit_codes import EXIT_FAILURE, EXIT_OK
 
@@ -16,14 +17,16 @@ solver: Clarabel, OSQP, CasADi+IPOPT NMPC), tracking (PMPC vs baselines on the s
 learning (artificial-system variants after a dynamics change), loop (daemon tick latency),
 scaling (horizon, pool size, network width). Needs the bench extra: pip install -e '.[bench]'.
 
-exit codes: 0 every item ran, 1 an item failed (its error is in DIR/bench.json)."""
+exit codes: 0 every item ran, 1 an item failed (its error is in DIR/bench.json).
+
+"""
 
 
 def register(subparsers: Any) -> None:
     """Add the ``bench`` subcommand to an ``argparse`` subparsers object."""
     p = subparsers.add_parser(
         "bench", help="run the benchmark suite (solvers, tracking, learning, loop, scaling)",
-        description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+        description=HELP + rate_check.HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("out/bench"), metavar="DIR",
                    help="output directory (default out/bench)")
     p.add_argument("--quick", action="store_true",
@@ -35,10 +38,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--interface", default=None, choices=["attitude", "rates", "torque"],
                    help="step_time: the control interface (default attitude)")
     p.add_argument("--load", default="idle", choices=["idle", "busy-core"],
-                   help="loop: busy-core runs one busy process on another CPU meanwhile")
+                   help="loop and --check-rate: busy-core runs one busy process on another CPU "
+                        "meanwhile")
     p.add_argument("--one-core", action="store_true",
-                   help="loop: pin the daemon, its controller process and the simulator to one "
-                        "CPU")
+                   help="loop and --check-rate: pin the daemon, its controller process and the "
+                        "simulator to one CPU")
+    rate_check.add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -63,19 +68,31 @@ def step_time_config(horizons: str | None, interface: str | None) -> Any:
     return StepTimeConfig(**kw)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the suite with a rich progress bar; return 0, or 1 if an item failed."""
-    from rich.console import Console
-
-    from pmpc_offboard.bench.suite import parse_only, run_suite
-
-    only = parse_only(args.only)
-    step_time = step_time_config(args.horizons, args.interface)
+def load_of(args: argparse.Namespace) -> str:
+    """Return the load condition of ``--load`` / ``--one-core`` (ConfigError if both)."""
     if args.one_core and args.load != "idle":
         from pmpc_offboard.errors import ConfigError
 
         raise ConfigError("--one-core and --load busy-core are separate conditions: give one")
-    loop_load = "one-core" if args.one_core else args.load
+    return "one-core" if args.one_core else str(args.load)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the suite with a rich progress bar (0, or 1 if an item failed), or the rate check."""
+    from rich.console import Console
+
+    from pmpc_offboard.bench.suite import parse_only, run_suite
+
+    loop_load = load_of(args)
+    if args.check_rate:
+        if args.only or args.quick or args.horizons or args.interface:
+            from pmpc_offboard.errors import ConfigError
+
+            raise ConfigError("--check-rate runs alone: --only, --quick, --horizons and "
+                              "--interface are the suite's options")
+        return rate_check.run(args, loop_load)
+    only = parse_only(args.only)
+    step_time = step_time_config(args.horizons, args.interface)
     console = Console(stderr=True)
     # one bar per item: its labels start with the item's name
     with progress_bars(console, key=lambda label: label.split(" ", 1)[0]) as progress:
