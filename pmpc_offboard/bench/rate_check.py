@@ -264,8 +264,10 @@ def markdown(result: dict[str, Any]) -> str:
         st = r.get("step_time_ms") or {}
         frac = r.get("deadline_miss_fraction")
         sm = r.get("step_margin") or {}
+        cpu = ("" if sm.get("step_cpu_p50_ms") is None
+               else f", CPU p50 {_f(sm.get('step_cpu_p50_ms'))} ms")
         margin = (f"{_f(sm.get('margin'))}x (p{sm.get('high_percentile'):g} "
-                  f"{_f(sm.get('step_high_ms'))} ms)" if sm.get("checked") else "—")
+                  f"{_f(sm.get('step_high_ms'))} ms{cpu})" if sm.get("checked") else "—")
         lines.append(
             f"| {r['rate_hz']:g} | {r['run']} | {r.get('ticks')} | {r.get('deadline_misses')} "
             f"({'—' if frac is None else f'{100 * frac:.2f} %'}) | {_f(lat.get('p50'))} / "

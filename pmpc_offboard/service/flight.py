@@ -44,6 +44,7 @@ from pmpc_offboard.service.recorder import ControllerLog
 from pmpc_offboard.service.state_assembly import StateAssembler
 from pmpc_offboard.service.step_margin import (
     NOT_CHECKED_LOCKSTEP,
+    StepTimes,
     check_step_margin,
     probe_step_times,
 )
@@ -74,7 +75,7 @@ class Flight:
         home_alt_amsl_m: float | None = None,
         model_params: QuadrotorParams | None = None,
         mission: MissionSetup | None = None,
-        step_probe: Callable[[], Sequence[float]] | None = None,
+        step_probe: Callable[[], StepTimes] | None = None,
     ) -> None:
         self.cfg = cfg
         self.client = client
@@ -91,8 +92,8 @@ class Flight:
         self.mission_info = mission.info if mission is not None else None
         self.plan = FlightPlan(self.reference, self.limits)
         lockstep = is_simulator and cfg.sim_time_mode == "lockstep"
-        #: the start-up step timing (``step_margin``): step times in s; None in lockstep
-        self._step_probe: Callable[[], Sequence[float]] | None = None
+        #: the start-up step timing (``step_margin``); None in lockstep
+        self._step_probe: Callable[[], StepTimes] | None = None
         if not lockstep:
             self._step_probe = step_probe or functools.partial(
                 probe_step_times, cfg, self.reference, model_params, is_simulator=is_simulator)

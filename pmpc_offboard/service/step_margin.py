@@ -21,8 +21,8 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
-from typing import Any
+from dataclasses import asdict, dataclass, field
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -44,6 +44,14 @@ NOT_CHECKED_LOCKSTEP: dict[str, Any] = {
 }
 
 
+class StepTimes(NamedTuple):
+    """Timed steps, in the order run: wall time and the stepping thread's CPU time [s]."""
+
+    wall_s: Sequence[float]
+    #: empty when not measured; wall much above CPU means the step waited for a CPU
+    cpu_s: Sequence[float] = ()
+
+
 @dataclass(frozen=True)
 class StepMargin:
     """The start-up verdict: the measured step time against the control period."""
@@ -63,6 +71,8 @@ class StepMargin:
     ok: bool
     #: the highest rate at which the measured step keeps the required margin [Hz]
     max_rate_hz: float
+    #: p50 of the counted steps' CPU time (None: not measured)
+    step_cpu_p50_ms: float | None = field(default=None)
 
     def as_dict(self) -> dict[str, Any]:
         """Return summary.json's ``step_margin`` table (``checked`` true)."""
@@ -77,6 +87,7 @@ def judge_margin(
     step_times_s: Sequence[float],
     rate_hz: float,
     *,
+    cpu_times_s: Sequence[float] = (),
     factor: float = MARGIN_FACTOR,
     discard: int = DISCARDED_STEPS,
     percentile: float = HIGH_PERCENTILE,
@@ -85,6 +96,7 @@ def judge_margin(
 
     The first ``discard`` times are left out (all are used if that would leave none); the
     margin is period / (``percentile`` of the rest) and is ok when >= ``factor``.
+    ``cpu_times_s``: the same steps' CPU times, reported beside (their p50), not judged.
     Raises ValueError on no step times or a rate <= 0.
     """
     if rate_hz <= 0 or not math.isfinite(rate_hz):
@@ -92,8 +104,10 @@ def judge_margin(
     times = np.asarray(step_times_s, dtype=float)
     if times.size == 0:
         raise ValueError("no step times to judge")
+    cpu = np.asarray(cpu_times_s, dtype=float)
     if times.size > discard:
         times = times[discard:]
+        cpu = cpu[discard:]
     high_s = float(np.percentile(times, percentile))
     period_s = 1.0 / rate_hz
     margin = period_s / high_s if high_s > 0 else math.inf
@@ -108,15 +122,18 @@ def judge_margin(
         required_margin=float(factor),
         ok=margin >= factor,
         max_rate_hz=1.0 / (factor * high_s) if high_s > 0 else math.inf,
+        step_cpu_p50_ms=float(np.percentile(cpu, 50)) * 1e3 if cpu.size else None,
     )
 
 
 def warning_text(m: StepMargin) -> str:
     """Return the start-up warning for a verdict that failed (what was measured, what to do)."""
+    cpu = ("" if m.step_cpu_p50_ms is None
+           else f", CPU time p50 {m.step_cpu_p50_ms:.1f} ms: the rest is waiting for a CPU")
     return (
         f"compute margin below {m.required_margin:g}x: the MPC step takes "
         f"{m.step_high_ms:.1f} ms (p{m.high_percentile:g} of {m.steps} warm-up steps; p50 "
-        f"{m.step_p50_ms:.1f} ms) against a {m.period_ms:.1f} ms period at {m.rate_hz:g} Hz "
+        f"{m.step_p50_ms:.1f} ms{cpu}) against a {m.period_ms:.1f} ms period at {m.rate_hz:g} Hz "
         f"({m.margin:.2f}x). Ticks may miss their deadline under any other load: lower --rate "
         f"(this computer keeps {m.required_margin:g}x up to about {m.max_rate_hz:.0f} Hz), and "
         "check the rate with `pmpc-offboard bench --check-rate`")
@@ -137,20 +154,26 @@ def time_steps(
     dt_s: float,
     n_steps: int = WARMUP_STEPS,
     clock: Callable[[], float] = time.perf_counter,
-) -> list[float]:
-    """Return the wall time [s] of ``n_steps`` calls of ``controller.step``, one period apart.
+    cpu_clock: Callable[[], float] = time.thread_time,
+) -> StepTimes:
+    """Return the wall and CPU time [s] of ``n_steps`` calls of ``controller.step``.
+
+    One period apart in vehicle time; ``clock`` and ``cpu_clock`` are read before and after
+    each step.
 
     The states are the reference's own target states at t = k dt (a vehicle on its reference:
     the QP is as hard as on a tracked trajectory, not an artificial worst case).
     """
     t = np.arange(n_steps) * dt_s
     states = np.asarray(reference.target_states(t), dtype=float)
-    out: list[float] = []
+    wall: list[float] = []
+    cpu: list[float] = []
     for k in range(n_steps):
-        t0 = clock()
+        t0, c0 = clock(), cpu_clock()
         controller.step(states[k], float(t[k]))
-        out.append(clock() - t0)
-    return out
+        wall.append(clock() - t0)
+        cpu.append(cpu_clock() - c0)
+    return StepTimes(wall, cpu)
 
 
 def probe_step_times(
@@ -161,7 +184,7 @@ def probe_step_times(
     is_simulator: bool,
     n_steps: int = WARMUP_STEPS,
     clock: Callable[[], float] = time.perf_counter,
-) -> list[float]:
+) -> StepTimes:
     """Build a throwaway parallel MPC like the flight's and time ``n_steps`` steps of it [s].
 
     ``controller_setup.build_controller`` with ``train=False``: the same MPC, nominal model
@@ -176,17 +199,15 @@ def probe_step_times(
         return time_steps(pm, reference, cfg.period_s, n_steps, clock)
 
 
-def check_step_margin(
-    measure: Callable[[], Sequence[float]], rate_hz: float
-) -> dict[str, Any]:
-    """Measure (``measure()`` -> step times in s), judge, log; return ``step_margin``'s table.
+def check_step_margin(measure: Callable[[], StepTimes], rate_hz: float) -> dict[str, Any]:
+    """Measure (``measure()``: the timed steps), judge, log; return ``step_margin``'s table.
 
     A probe that raises is logged and recorded (``checked`` false, ``reason``): the check
     informs, it never stops a flight.
     """
     try:
         times = measure()
-        m = judge_margin(times, rate_hz)
+        m = judge_margin(times.wall_s, rate_hz, cpu_times_s=times.cpu_s)
     except Exception as exc:
         log.warning("compute margin not measured: %s", exc)
         return {"checked": False, "reason": f"probe failed: {type(exc).__name__}: {exc}"}
@@ -195,5 +216,5 @@ def check_step_margin(
 
 
 __all__ = ["DISCARDED_STEPS", "HIGH_PERCENTILE", "MARGIN_FACTOR", "NOT_CHECKED_LOCKSTEP",
-           "WARMUP_STEPS", "StepMargin", "check_step_margin", "judge_margin", "probe_step_times",
-           "report_margin", "time_steps", "warning_text"]
+           "WARMUP_STEPS", "StepMargin", "StepTimes", "check_step_margin", "judge_margin",
+           "probe_step_times", "report_margin", "time_steps", "warning_text"]
