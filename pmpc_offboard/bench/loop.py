@@ -49,7 +49,7 @@ async def bench_loop(
     """Fly ``duration_s`` of the helix at ``rate_hz`` against a real-time simulator process.
 
     Returns the figures: tick latency p50/p99/max in ms, deadline misses (count and fraction),
-    step time, learner updates, outcome.
+    step time, learner updates, outcome, the daemon's start-up step margin.
     """
     port = _free_udp_port()
     gcs_sink = _free_udp_port()  # the simulator's GCS link sends here; nobody listens
