@@ -32,6 +32,10 @@ The MPC keeps the vehicle above an altitude floor (altitude_floor_m, 0.3 m above
 ground by default) and the safety filter never lets it descend near it; ground contact or a
 breach of the floor while tracking is a safety stop: the daemon lands the vehicle.
 
+In real time the daemon times a few MPC steps before arming and warns when a step takes more
+than half the control period (summary.json: step_margin); `pmpc-offboard bench --check-rate`
+finds the highest rate this computer holds.
+
 exit codes: 0 completed or interrupted and landed; 1 aborted or failed; 2 bad usage or
 configuration (e.g. a bad URI, a key file others may read); 3 no vehicle / link error; 4 the
 vehicle refused a command, a pilot or ground station took over, PX4's failsafe acted, or a
@@ -83,7 +87,9 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    help="tracking duration (default 40 s; a mission or plan flies to its end)")
     p.add_argument("--interface", choices=["attitude", "rates"],
                    help="SET_ATTITUDE_TARGET with attitude + thrust (default) or rates + thrust")
-    p.add_argument("--rate", type=float, metavar="HZ", help="control rate (default 50 Hz)")
+    p.add_argument("--rate", type=float, metavar="HZ",
+                   help="control rate (default 50 Hz; `bench --check-rate` finds the highest "
+                        "this computer holds)")
     p.add_argument("--scenario", help="built-in simulator scenario: paper (default), nominal, "
                                       "payload, rotor_loss, wind, battery")
     p.add_argument("--learner", choices=list(LEARNER_PRESETS),
