@@ -2,7 +2,8 @@
 
 - 0  success (also after a Ctrl-C that ended in a clean landing)
 - 1  the run failed or was aborted (the vehicle did not complete the flight, a run raised,
-  a campaign was interrupted, a benchmark item failed)
+  a campaign was interrupted, a benchmark item failed, ``bench --check-rate`` found no rate
+  that holds)
 - 2  bad usage or configuration (the message names the option or key)
 - 3  link error (URI, port, serial device) or no vehicle answered
 - 4  the vehicle refused a command (arming, mode switch), a pilot or ground station took over,
