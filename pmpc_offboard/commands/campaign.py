@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 HELP = """\
@@ -17,7 +21,8 @@ is a hash of the cell's configuration), DIR/journal.jsonl, and at the end the re
 DIR/campaign.json, DIR/campaign.md and DIR/figures/*.png (mean ± sd, median, worst, 95 %
 intervals, diverged fraction, paired ratios and win rates; schemas in docs/output-formats.md).
 
-Ctrl-C stops at once: only the cells in flight are lost; --resume runs what is missing.
+Ctrl-C (or SIGTERM) stops at once: only the cells in flight are lost, the workers are
+stopped; --resume runs what is missing.
 `pmpc-offboard campaign report DIR` rebuilds the report from the cells (bit for bit).
 
 exit codes: 0 every cell finished (failed cells are reported, not fatal), 1 interrupted,
@@ -27,6 +32,20 @@ REPORT_HELP = """\
 Rebuild DIR/campaign.json, DIR/campaign.md and DIR/figures from DIR/plan.json and DIR/cells
 alone. The output depends on the cells only (fixed order, no clock), so it is the same bit for
 bit every time; cells not run yet are reported as such."""
+
+
+def _terminate(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM (``kill PID``, a service manager) stops the campaign like Ctrl-C does."""
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def register(sub: Any) -> None:
@@ -96,9 +115,10 @@ def run(args: argparse.Namespace) -> int:
         console.print(line)
     view = LiveView(console)
     try:
-        outcome = run_campaign(plan, args.out, engine, resume=args.resume,
-                               retry_failed=args.retry_failed,
-                               source_text=args.config.read_text(), observer=view)
+        with _sigterm_as_interrupt():
+            outcome = run_campaign(plan, args.out, engine, resume=args.resume,
+                                   retry_failed=args.retry_failed,
+                                   source_text=args.config.read_text(), observer=view)
     except KeyboardInterrupt:  # while preparing DIR, before any cell was handed out
         console.print("interrupted before the campaign started; continue with --resume",
                       soft_wrap=True)

@@ -230,3 +230,42 @@ def test_ctrl_c_loses_at_most_the_cells_in_flight_and_resume_reruns_nothing_fini
                        for line in (tmp_path / "ex").read_text().splitlines())
     seeds_done_before = {json.loads(d)["seed"] for d in done_before.values()}
     assert seeds_run == sorted(set(range(6)) - seeds_done_before)
+
+
+def test_sigterm_to_the_command_stops_it_like_ctrl_c_and_leaves_no_worker_running(tmp_path):
+    # GIVEN a campaign running from the CLI in its own process group
+    (tmp_path / "c.toml").write_text(textwrap.dedent("""
+        [campaign]
+        controllers = ["px4_cascade"]
+        seeds = {start = 0, stop = 6}
+        [experiment]
+        duration_s = 2.0
+    """))
+    out_dir = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cli = [sys.executable, "-m", "pmpc_offboard.cli", "campaign", "--config",
+           str(tmp_path / "c.toml"), "--out", str(out_dir), "--workers", "1"]
+    proc = subprocess.Popen(cli, env=env, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        _wait_for(lambda: len(list((out_dir / "cells").glob("*.json"))) >= 1, 120,
+                  "a finished cell")
+        # WHEN only the command's own process gets SIGTERM (kill PID, a service manager)
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=60)
+
+        # THEN it ends as an interrupted campaign, resumable, and its worker pool is gone too
+        def group_gone() -> bool:
+            try:
+                os.killpg(proc.pid, 0)
+            except ProcessLookupError:
+                return True
+            return False
+
+        _wait_for(group_gone, 30, "the campaign's workers to exit")
+    finally:
+        if proc.poll() is None or not group_gone():
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 1, stderr.decode()
+    assert b"continue with --resume" in stderr
+    journal = [json.loads(line) for line in (out_dir / "journal.jsonl").read_text().splitlines()]
+    assert [e for e in journal if e["event"] == "interrupted"]
