@@ -165,8 +165,10 @@ class ControlLoop:
         #: set once when the stale limit is crossed (the supervisor waits on it).
         self.stale_limit_event = asyncio.Event()
         self.last_state: AssembledState | None = None
-        #: (trajectory time s, position m NED, reference position m NED) of every tracking tick.
+        #: (trajectory time s, position m NED, reference position m NED) of every tracking tick
+        #: before :meth:`end_tracking` (the tracking figures of the summary).
         self.track_log: list[tuple[float, FloatArray, FloatArray]] = []
+        self._tracking_ended = False
         #: checks every tracking tick for ground contact and altitude-floor breaches
         self.ground_watch = ground_watch
         #: PX4's MAV_LANDED_STATE now (0: unknown)
@@ -202,6 +204,15 @@ class ControlLoop:
             log.info("control loop: %s -> %s", self._mode, mode)
         self._mode = mode
         self._wake.set()
+
+    def end_tracking(self) -> None:
+        """Close the tracking window: later ticks are not tracking figures.
+
+        The supervisor calls it when it asks PX4 to land: from then on the vehicle follows
+        PX4's landing, and until PX4's answer arrives the loop keeps streaming (module
+        docstring), but the error to the reference is no longer the controller's.
+        """
+        self._tracking_ended = True
 
     def stop_commanding(self, reason: str) -> None:
         """Stop sending setpoints at once and for good (never switches back by itself)."""
@@ -475,7 +486,7 @@ class ControlLoop:
         ref = self.plan.ref_position(t)
         self.last_error_m = float(np.linalg.norm(x[POS] - ref))
         t_traj = self.plan.trajectory_time_s(t)
-        if t_traj is not None:
+        if t_traj is not None and not self._tracking_ended:
             self.track_log.append((t_traj, x[POS].copy(), ref))
         self.events.span("safety_filter", bool(safe.flags), t, flag_names(safe.flags), t_traj)
         self._record(t, st=st, x=x, kind=kind, u_raw=u_raw, u_sent=safe.u, flags=int(safe.flags),

@@ -345,6 +345,7 @@ class Supervisor:
         cfg = self.config
         self._set_phase(Phase.LAND)
         self._expect_mode_exit = True
+        self.loop.end_tracking()
         await self._command("land", self.vehicle.land())
         self.loop.stop_commanding("landing")
         self._commanding_offboard = False

@@ -280,3 +280,37 @@ def test_flight_config_from_dict_and_validation():
     ]:
         with pytest.raises(ConfigError, match=field):
             FlightConfig.from_dict(bad)
+
+
+class ClosingSim(LockstepSim):
+    """A LockstepSim that closes the loop's tracking window at its 25th setpoint, stops at 50."""
+
+    def send_setpoint(self, u, interface, t_vehicle_s):
+        if len(self.sent) == 25:
+            self.tracked_before_close = len(self.loop.track_log)
+            self.loop.end_tracking()
+        if len(self.sent) < 50:
+            super().send_setpoint(u, interface, t_vehicle_s)
+
+
+@pytest.mark.timeout(30)
+@virtual_time
+async def test_ticks_after_the_tracking_window_closes_are_sent_but_not_tracking_figures():
+    # GIVEN a loop tracking a trajectory in lockstep
+    a = StateAssembler()
+    sim = ClosingSim(a)
+    loop = _loop(a, sim, FakeController())
+    loop.plan.track(0.0)
+    sim.loop = loop
+    loop.set_mode(LoopMode.TRACK)
+    task = asyncio.create_task(loop.run())
+    sim.publish()
+    # WHEN the tracking window closes after 25 setpoints (the supervisor asked PX4 to land)
+    # and the loop streams 25 more
+    await until(lambda: len(sim.sent) >= 50, what="50 setpoints")
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    # THEN the tracking figures hold the ticks before the close only
+    assert sim.tracked_before_close == 25
+    assert len(loop.track_log) == 25  # 50 without the close
