@@ -85,47 +85,62 @@ def test_the_readme_and_the_error_message_give_the_same_mlp_install_steps():
 
 # -- the headline table and its conclusions match docs/results -------------------------------
 
-#: column header of the headline table -> the ``rmse_m`` window of reproduce's summary.json
-WINDOWS = {"pre-change": "pre_change", "change 10–12 s": "change_transient",
-           "post-change": "post_change", "post-disturbance": "post_disturbance", "full": "full"}
+#: column header of the headline table -> the campaign metric of its cells
+WINDOWS = {"pre-change": "rmse_m.pre_change", "change 10–12 s": "rmse_m.change_transient",
+           "post-change": "rmse_m.post_change", "post-disturbance": "rmse_m.post_disturbance",
+           "full": "rmse_m.full"}
+HEADLINE_CONTROLLERS = ("pmpc", "nominal_mpc", "frozen_nn_mpc", "oracle_mpc", "px4_cascade")
+HEADLINE_CAMPAIGN = "docs/results/campaign/paper_grid/campaign.json"
 
 
 def _number(cell: str) -> str:
     return cell.replace("**", "").strip()
 
 
+def _condition(report: dict, **values: str) -> dict:
+    """Return the campaign report's condition whose swept values are ``values``."""
+    return next(c for c in report["conditions"] if c["values"] == values)
+
+
+def headline_rows(report: dict) -> list[list[str]]:
+    """Return the headline table's rows (helix, attitude interface) from a campaign report."""
+    cond = _condition(report, trajectory="helix", interface="attitude")
+    rows = []
+    for name in HEADLINE_CONTROLLERS:
+        ctl = cond["controllers"][name]
+        cells = [f"{ctl['metrics'][m]['mean']:.3f} ± {ctl['metrics'][m]['sd']:.3f}"
+                 for m in WINDOWS.values()]
+        rows.append([name, *cells, f"{ctl['cells']['diverged']} of {ctl['cells']['ok']}"])
+    return rows
+
+
+def post_change_ratio(report: dict, interface: str) -> float:
+    """Return the median paired post-change ratio PMPC / nominal MPC on the helix."""
+    cond = _condition(report, trajectory="helix", interface=interface)
+    (r,) = [r for r in cond["ratios"] if r["controller"] == "pmpc"
+            and r["reference"] == "nominal_mpc" and r["metric"] == "rmse_m.post_change"]
+    return float(r["stats"]["median"])
+
+
 def check_headline_table(text: str) -> None:
-    """Raise AssertionError unless every cell of the Results table is its summary.json figure."""
+    """Raise AssertionError unless every cell of the Results table is its campaign figure."""
     body = _section(text, "Results")
-    source = re.search(r"source:\s*\[[^]]*\]\((docs/results/[^)]+/summary\.json)\)", body)
-    assert source, "the Results section names no summary.json source"
-    controllers = _load(source.group(1))["controllers"]
+    source = re.search(r"source:\s*\[[^]]*\]\((docs/results/campaign/[^)]+/campaign\.json)\)",
+                       body)
+    assert source and source.group(1) == HEADLINE_CAMPAIGN, "the Results section's source"
+    report = _load(source.group(1))
+    assert report["cells"]["pending"] == 0 and report["cells"]["failed"] == 0
     header, *rows = _table(body, "headline table")
-    assert header[0] == "controller" and set(header[1:]) <= set(WINDOWS), header
-    assert {r[0] for r in rows} >= {"pmpc", "nominal_mpc", "frozen_nn_mpc", "oracle_mpc",
-                                    "px4_cascade", "pmpc_paper"}
-    for row in rows:
-        run = controllers[row[0]]
-        if run["diverged"]:
-            assert row[1] == f"diverged at {run['diverged_at_s']:.2f} s", row
-            continue
-        assert len(row) == len(header), row
-        for col, cell in zip(header[1:], row[1:], strict=True):
-            assert _number(cell) == f"{run['rmse_m'][WINDOWS[col]]:.3f}", (row[0], col, cell)
+    assert header == ["controller", *WINDOWS, "diverged"], header
+    assert [[_number(c) for c in row] for row in rows] == headline_rows(report)
 
 
 def check_headline_conclusions(text: str) -> None:
     """Raise AssertionError unless the three conclusions' figures follow from the result files."""
     body = _section(text, "Results")
-    att = _load("docs/results/reproduce_attitude/summary.json")["controllers"]
-    tor = _load("docs/results/reproduce_torque/summary.json")["controllers"]
-    post = "post_change"
-
-    def ratio(runs: dict, a: str, b: str) -> float:
-        return float(runs[a]["rmse_m"][post] / runs[b]["rmse_m"][post])
-
-    assert f"at {ratio(att, 'pmpc', 'nominal_mpc'):.2f}x the nominal MPC's error" in body
-    assert f"({ratio(tor, 'pmpc', 'nominal_mpc'):.2f}x with the" in body
+    report = _load(HEADLINE_CAMPAIGN)
+    assert f"a median {post_change_ratio(report, 'attitude'):.2f}x the nominal MPC's" in body
+    assert f"({post_change_ratio(report, 'torque'):.2f}x with the" in body
     verdict = _load("docs/results/learner_safety/campaign/summary.json")["verdict"]
     cells = _load("docs/results/learner_safety/campaign/summary.json")["cells"].values()
     assert f"{verdict['runs_within_1_05']} of {verdict['runs']} paired runs" in body
@@ -196,8 +211,8 @@ def test_the_readme_figures_are_the_committed_results(check):
 
 
 @pytest.mark.parametrize(("check", "figure"), [
-    (check_headline_table, "| pmpc | 0.004 | 0.055 | **0.030** |"),
-    (check_headline_conclusions, "0.53x the nominal MPC's error"),
+    (check_headline_table, "| pmpc | 0.013 ± 0.006 | 0.074 ± 0.011 | **0.040 ± 0.006** |"),
+    (check_headline_conclusions, "a median 0.51x the nominal MPC's"),
     (check_headline_conclusions, "234 of 240 paired runs"),
     (check_performance_table, "p99 **9.14 ms**"),
 ])
