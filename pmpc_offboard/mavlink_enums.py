@@ -1,8 +1,8 @@
 """MAVLink common-dialect enum values shared by the daemon, log replay and simulator, written once.
 
 The numbers are MAVLink's (``common.xml``); the daemon's link, its supervisor and ground watch,
-the tlog reader and the simulator's autopilot and MAVLink front end all take them from here.
-Pure: no pymavlink, no I/O (the simulator's core imports it).
+its mission model, the tlog reader and the simulator's autopilot, mission store and MAVLink
+front end all take them from here. Pure: no pymavlink, no I/O (the simulator's core imports it).
 """
 
 from __future__ import annotations
@@ -17,6 +17,8 @@ __all__ = [
     "MavCmd",
     "MavFrame",
     "MavLandedState",
+    "MavMissionResult",
+    "MavMissionType",
     "MavResult",
     "MavState",
     "MavType",
@@ -61,15 +63,58 @@ AIRBORNE_LANDED_STATES: Final = frozenset(
 
 
 class MavCmd(IntEnum):
-    """MAV_CMD ids the daemon sends (COMMAND_LONG), and RTL, which the restart campaign watches."""
+    """MAV_CMD ids used here: commands the daemon sends, and mission items it and the sim know."""
 
+    NAV_WAYPOINT = 16
+    NAV_LOITER_UNLIM = 17
+    NAV_LOITER_TIME = 19
     NAV_RETURN_TO_LAUNCH = 20
     NAV_LAND = 21
     NAV_TAKEOFF = 22
+    NAV_LOITER_TO_ALT = 31
+    NAV_ROI = 80
+    NAV_VTOL_TAKEOFF = 84
+    NAV_VTOL_LAND = 85
+    NAV_DELAY = 93
+    CONDITION_DELAY = 112
     DO_SET_MODE = 176
+    DO_JUMP = 177
+    DO_CHANGE_SPEED = 178
+    DO_SET_ROI_LOCATION = 195
+    DO_SET_ROI = 201
     COMPONENT_ARM_DISARM = 400
     SET_MESSAGE_INTERVAL = 511
     REQUEST_MESSAGE = 512
+    NAV_FENCE_RETURN_POINT = 5000
+    NAV_FENCE_POLYGON_VERTEX_INCLUSION = 5001
+    NAV_FENCE_POLYGON_VERTEX_EXCLUSION = 5002
+    NAV_FENCE_CIRCLE_INCLUSION = 5003
+    NAV_FENCE_CIRCLE_EXCLUSION = 5004
+    NAV_RALLY_POINT = 5100
+
+
+class MavMissionType(IntEnum):
+    """MAV_MISSION_TYPE."""
+
+    MISSION = 0
+    FENCE = 1
+    RALLY = 2
+    ALL = 255
+
+
+class MavMissionResult(IntEnum):
+    """MAV_MISSION_RESULT (MISSION_ACK ``type``)."""
+
+    ACCEPTED = 0
+    ERROR = 1
+    UNSUPPORTED_FRAME = 2
+    UNSUPPORTED = 3
+    NO_SPACE = 4
+    INVALID = 5
+    INVALID_PARAM1 = 6
+    INVALID_SEQUENCE = 13
+    DENIED = 14
+    OPERATION_CANCELLED = 15
 
 
 class MavState(IntEnum):
@@ -95,9 +140,14 @@ class MavAutopilot(IntEnum):
 
 
 class MavFrame(IntEnum):
-    """MAV_FRAME values of the setpoint and odometry messages used here."""
+    """MAV_FRAME values used here: of the setpoint and odometry messages, and of mission items."""
 
+    GLOBAL = 0
     LOCAL_NED = 1
+    MISSION = 2
+    GLOBAL_RELATIVE_ALT = 3
+    GLOBAL_INT = 5
+    GLOBAL_RELATIVE_ALT_INT = 6
     BODY_FRD = 12
 
 

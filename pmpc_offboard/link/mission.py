@@ -17,7 +17,7 @@ from typing import Any, Final
 
 from pmpc_offboard.errors import VehicleError
 from pmpc_offboard.link.px4 import Px4Client
-from pmpc_offboard.mavlink_enums import MavCmd
+from pmpc_offboard.mavlink_enums import MavCmd, MavMissionType
 from pmpc_offboard.mission import items as mi
 from pmpc_offboard.mission.items import FRAME_MISSION, FenceZone, MissionItem
 from pmpc_offboard.mission.path import Home
@@ -26,9 +26,9 @@ from pymavlink.dialects.v20 import common as mavlink  # isort: skip
 
 log = logging.getLogger(__name__)
 
-MISSION: Final = 0
-FENCE: Final = 1
-RALLY: Final = 2
+MISSION: Final = MavMissionType.MISSION
+FENCE: Final = MavMissionType.FENCE
+RALLY: Final = MavMissionType.RALLY
 _INT_FRAMES: Final = frozenset({5, 6})
 _HOME_POSITION_ID: Final = 242
 _MAV = mavlink.MAVLink(None)

@@ -24,6 +24,7 @@ import numpy as np
 
 from pmpc_offboard.errors import LogFormatError
 from pmpc_offboard.frames import euler_from_quat_array
+from pmpc_offboard.link import message_ids as msg_id
 from pmpc_offboard.link.tlog_io import TlogScan, scan_tlog
 from pmpc_offboard.mavlink_enums import (
     ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
@@ -42,27 +43,18 @@ from pmpc_offboard.replay.timeseries import (
 
 _LOG = logging.getLogger(__name__)
 
-_MSG_HEARTBEAT = 0
-_MSG_ATTITUDE = 30
-_MSG_ATTITUDE_QUATERNION = 31
-_MSG_LOCAL_POSITION_NED = 32
-_MSG_SET_ATTITUDE_TARGET = 82
-_MSG_ATTITUDE_TARGET = 83
-_MSG_SET_POSITION_TARGET_LOCAL_NED = 84
-_MSG_POSITION_TARGET_LOCAL_NED = 85
-_MSG_EXTENDED_SYS_STATE = 245
 #: The messages replay decodes from a tlog.
 WANTED_MESSAGES = frozenset(
     {
-        _MSG_HEARTBEAT,
-        _MSG_ATTITUDE,
-        _MSG_ATTITUDE_QUATERNION,
-        _MSG_LOCAL_POSITION_NED,
-        _MSG_SET_ATTITUDE_TARGET,
-        _MSG_ATTITUDE_TARGET,
-        _MSG_SET_POSITION_TARGET_LOCAL_NED,
-        _MSG_POSITION_TARGET_LOCAL_NED,
-        _MSG_EXTENDED_SYS_STATE,
+        msg_id.HEARTBEAT,
+        msg_id.ATTITUDE,
+        msg_id.ATTITUDE_QUATERNION,
+        msg_id.LOCAL_POSITION_NED,
+        msg_id.SET_ATTITUDE_TARGET,
+        msg_id.ATTITUDE_TARGET,
+        msg_id.SET_POSITION_TARGET_LOCAL_NED,
+        msg_id.POSITION_TARGET_LOCAL_NED,
+        msg_id.EXTENDED_SYS_STATE,
     }
 )
 #: landed states the ``air`` channel counts as airborne (taking off does not count)
@@ -74,7 +66,7 @@ def _autopilot_sysid(scan: TlogScan) -> int | None:
     """Return the system id of the vehicle (the first non-GCS HEARTBEAT), if any."""
     for _, m in scan.messages:
         if (
-            m.get_msgId() == _MSG_HEARTBEAT
+            m.get_msgId() == msg_id.HEARTBEAT
             and m.type != MavType.GCS
             and m.autopilot != MavAutopilot.INVALID
         ):
@@ -132,10 +124,10 @@ def tlog_to_raw(scan: TlogScan, source: str) -> RawLog:
         if (
             sysid is not None
             and src != sysid
-            and mid not in (_MSG_SET_ATTITUDE_TARGET, _MSG_SET_POSITION_TARGET_LOCAL_NED)
+            and mid not in (msg_id.SET_ATTITUDE_TARGET, msg_id.SET_POSITION_TARGET_LOCAL_NED)
         ):
             continue
-        if mid == _MSG_HEARTBEAT:
+        if mid == msg_id.HEARTBEAT:
             if (
                 m.type == MavType.GCS
                 or m.autopilot == MavAutopilot.INVALID
@@ -149,11 +141,11 @@ def tlog_to_raw(scan: TlogScan, source: str) -> RawLog:
                 main_mode, _ = px4_mode_numbers(int(m.custom_mode))
                 rows["offb"].append([t_vehicle, float(main_mode == Px4MainMode.OFFBOARD)])
             continue
-        if mid == _MSG_EXTENDED_SYS_STATE:
+        if mid == msg_id.EXTENDED_SYS_STATE:
             if t_vehicle is not None:
                 rows["air"].append([t_vehicle, float(m.landed_state in _LANDED_IN_AIR)])
             continue
-        sent = mid in (_MSG_SET_ATTITUDE_TARGET, _MSG_SET_POSITION_TARGET_LOCAL_NED)
+        sent = mid in (msg_id.SET_ATTITUDE_TARGET, msg_id.SET_POSITION_TARGET_LOCAL_NED)
         if sent:
             # The controller's own time_boot_ms is not the vehicle clock: stamp a setpoint
             # with the latest vehicle time (when the vehicle got it, to the log's resolution).
@@ -163,15 +155,15 @@ def tlog_to_raw(scan: TlogScan, source: str) -> RawLog:
         else:
             t = vehicle_time(m.time_boot_ms * 1e-3)
             t_vehicle = t
-        if mid == _MSG_LOCAL_POSITION_NED:
+        if mid == msg_id.LOCAL_POSITION_NED:
             rows["pos"].append([t, m.x, m.y, m.z])
             rows["vel"].append([t, m.vx, m.vy, m.vz])
-        elif mid == _MSG_ATTITUDE:
+        elif mid == msg_id.ATTITUDE:
             rows["euler"].append([t, m.roll, m.pitch, m.yaw])
             rows["rates"].append([t, m.rollspeed, m.pitchspeed, m.yawspeed])
-        elif mid == _MSG_ATTITUDE_QUATERNION:
+        elif mid == msg_id.ATTITUDE_QUATERNION:
             rows["q"].append([t, m.q1, m.q2, m.q3, m.q4])
-        elif mid in (_MSG_ATTITUDE_TARGET, _MSG_SET_ATTITUDE_TARGET):
+        elif mid in (msg_id.ATTITUDE_TARGET, msg_id.SET_ATTITUDE_TARGET):
             pre = "s_" if sent else ""
             rows[pre + "thr"].append([t, m.thrust])
             if m.type_mask & ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
@@ -182,7 +174,8 @@ def tlog_to_raw(scan: TlogScan, source: str) -> RawLog:
                 q = np.asarray(m.q, dtype=float).reshape(1, 4)
                 if np.linalg.norm(q) > 0.5:
                     rows[pre + "attsp"].append([t, *euler_from_quat_array(q)[0]])
-        elif mid in (_MSG_POSITION_TARGET_LOCAL_NED, _MSG_SET_POSITION_TARGET_LOCAL_NED) and not (
+        elif mid in (msg_id.POSITION_TARGET_LOCAL_NED,
+                     msg_id.SET_POSITION_TARGET_LOCAL_NED) and not (
             m.type_mask & 0x7  # position not ignored
         ):
             rows["possp"].append([t, m.x, m.y, m.z])

@@ -14,71 +14,18 @@ import math
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Final
 
+from pmpc_offboard.mavlink_enums import MavCmd, MavFrame, MavMissionResult, MavMissionType
 from sim_bridge.core.px4crc import crc32_part
 
-
-class MissionType(IntEnum):
-    """MAV_MISSION_TYPE."""
-
-    MISSION = 0
-    FENCE = 1
-    RALLY = 2
-    ALL = 255
-
-
-class MissionResult(IntEnum):
-    """MAV_MISSION_RESULT (MISSION_ACK.type)."""
-
-    ACCEPTED = 0
-    ERROR = 1
-    UNSUPPORTED_FRAME = 2
-    UNSUPPORTED = 3
-    NO_SPACE = 4
-    INVALID = 5
-    INVALID_PARAM1 = 6
-    INVALID_SEQUENCE = 13
-    DENIED = 14
-    OPERATION_CANCELLED = 15
-
-
-class Frame(IntEnum):
-    """MAV_FRAME values a mission item may use."""
-
-    GLOBAL = 0
-    MISSION = 2
-    GLOBAL_RELATIVE_ALT = 3
-    GLOBAL_INT = 5
-    GLOBAL_RELATIVE_ALT_INT = 6
-
-
-class Cmd(IntEnum):
-    """MAV_CMD values the executor acts on (others are stored and passed over)."""
-
-    NAV_WAYPOINT = 16
-    NAV_LOITER_UNLIM = 17
-    NAV_LOITER_TIME = 19
-    NAV_RETURN_TO_LAUNCH = 20
-    NAV_LAND = 21
-    NAV_TAKEOFF = 22
-    NAV_LOITER_TO_ALT = 31
-    NAV_ROI = 80
-    NAV_VTOL_TAKEOFF = 84
-    NAV_VTOL_LAND = 85
-    NAV_DELAY = 93
-    CONDITION_DELAY = 112
-    DO_JUMP = 177
-    DO_CHANGE_SPEED = 178
-    DO_SET_ROI_LOCATION = 195
-    DO_SET_ROI = 201
-    NAV_FENCE_RETURN_POINT = 5000
-    NAV_FENCE_POLYGON_VERTEX_INCLUSION = 5001
-    NAV_FENCE_POLYGON_VERTEX_EXCLUSION = 5002
-    NAV_FENCE_CIRCLE_INCLUSION = 5003
-    NAV_FENCE_CIRCLE_EXCLUSION = 5004
-    NAV_RALLY_POINT = 5100
+#: The mission protocol's numbers, under the names this module uses (``mavlink_enums``).
+MissionType = MavMissionType
+MissionResult = MavMissionResult
+#: MAV_FRAME values a mission item may use (global, relative, mission, and their INT forms).
+Frame = MavFrame
+#: MAV_CMD values the executor acts on (others are stored and passed over).
+Cmd = MavCmd
 
 
 #: Commands PX4 accepts with a global position (x/y latitude/longitude, z altitude).
@@ -95,8 +42,9 @@ _MISSION_FRAME_COMMANDS: Final = frozenset({
 #: Fence commands (only in fence transfers) and the rally command (only in rally transfers).
 FENCE_COMMANDS: Final = frozenset({5000, 5001, 5002, 5003, 5004})
 POSITION_COMMANDS: Final = frozenset({16, 17, 19, 21, 22, 31, 84, 85})
-_GLOBAL_FRAMES: Final = frozenset({0, 3, 5, 6})
-_INT_FRAMES: Final = frozenset({5, 6})
+_GLOBAL_FRAMES: Final = frozenset({Frame.GLOBAL, Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_INT,
+                                   Frame.GLOBAL_RELATIVE_ALT_INT})
+_INT_FRAMES: Final = frozenset({Frame.GLOBAL_INT, Frame.GLOBAL_RELATIVE_ALT_INT})
 
 
 @dataclass(frozen=True)
@@ -156,7 +104,7 @@ def parse_item(w: WireItem, int_mode: bool) -> tuple[MissionResult, MissionItem 
     """
     frame, cmd = int(w.frame), int(w.command)
     params = (float(w.param1), float(w.param2), float(w.param3), float(w.param4))
-    if frame in (0, 3) or (frame in _INT_FRAMES and int_mode):
+    if frame in (Frame.GLOBAL, Frame.GLOBAL_RELATIVE_ALT) or (frame in _INT_FRAMES and int_mode):
         if cmd not in _GLOBAL_COMMANDS:
             return MissionResult.UNSUPPORTED, None
         if cmd in (80, 201) and _nan_round(params[0]) not in (0, 3):  # MAV_ROI_NONE / LOCATION
@@ -168,7 +116,8 @@ def parse_item(w: WireItem, int_mode: bool) -> tuple[MissionResult, MissionItem 
         if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90.0
                 and abs(lon) <= 180.0):
             return MissionResult.INVALID, None
-        kind = Frame.GLOBAL if frame in (0, 5) else Frame.GLOBAL_RELATIVE_ALT
+        absolute = frame in (Frame.GLOBAL, Frame.GLOBAL_INT)
+        kind = Frame.GLOBAL if absolute else Frame.GLOBAL_RELATIVE_ALT
         return MissionResult.ACCEPTED, MissionItem(
             cmd, kind, bool(w.autocontinue), params, lat, lon, float(w.z))
     if frame == Frame.MISSION:

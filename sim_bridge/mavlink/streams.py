@@ -11,23 +11,25 @@ import math
 from collections.abc import Mapping
 from typing import Final
 
-# MAVLink message ids of the streams the vehicle can send.
-HEARTBEAT: Final = 0
-SYS_STATUS: Final = 1
-SYSTEM_TIME: Final = 2
-GPS_RAW_INT: Final = 24
-ATTITUDE: Final = 30
-ATTITUDE_QUATERNION: Final = 31
-LOCAL_POSITION_NED: Final = 32
-GLOBAL_POSITION_INT: Final = 33
-ATTITUDE_TARGET: Final = 83
-POSITION_TARGET_LOCAL_NED: Final = 85
-HIGHRES_IMU: Final = 105
-BATTERY_STATUS: Final = 147
-AUTOPILOT_VERSION: Final = 148
-HOME_POSITION: Final = 242
-EXTENDED_SYS_STATE: Final = 245
-ODOMETRY: Final = 331
+from pymavlink.dialects.v20 import common as mavlink
+
+# MAVLink message ids of the streams the vehicle can send (pymavlink's common dialect).
+HEARTBEAT: Final = int(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+SYS_STATUS: Final = int(mavlink.MAVLINK_MSG_ID_SYS_STATUS)
+SYSTEM_TIME: Final = int(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME)
+GPS_RAW_INT: Final = int(mavlink.MAVLINK_MSG_ID_GPS_RAW_INT)
+ATTITUDE: Final = int(mavlink.MAVLINK_MSG_ID_ATTITUDE)
+ATTITUDE_QUATERNION: Final = int(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+LOCAL_POSITION_NED: Final = int(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+GLOBAL_POSITION_INT: Final = int(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+ATTITUDE_TARGET: Final = int(mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET)
+POSITION_TARGET_LOCAL_NED: Final = int(mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
+HIGHRES_IMU: Final = int(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
+BATTERY_STATUS: Final = int(mavlink.MAVLINK_MSG_ID_BATTERY_STATUS)
+AUTOPILOT_VERSION: Final = int(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+HOME_POSITION: Final = int(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+EXTENDED_SYS_STATE: Final = int(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+ODOMETRY: Final = int(mavlink.MAVLINK_MSG_ID_ODOMETRY)
 
 #: Messages that can be streamed or requested once.
 STREAMABLE: Final = frozenset(
