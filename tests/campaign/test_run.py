@@ -180,7 +180,8 @@ def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def test_ctrl_c_loses_at_most_the_cells_in_flight_and_resume_reruns_nothing_finished(tmp_path):
+def _six_cell_cli(tmp_path: Path) -> tuple[list[str], dict[str, str], Path]:
+    """Write a six-cell campaign file; return the CLI that runs it (one worker), env, out dir."""
     (tmp_path / "c.toml").write_text(textwrap.dedent("""
         [campaign]
         controllers = ["px4_cascade"]
@@ -188,11 +189,15 @@ def test_ctrl_c_loses_at_most_the_cells_in_flight_and_resume_reruns_nothing_fini
         [experiment]
         duration_s = 2.0
     """))
-    (tmp_path / "resume.py").write_text(RESUME)
     out_dir = tmp_path / "out"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     cli = [sys.executable, "-m", "pmpc_offboard.cli", "campaign", "--config",
            str(tmp_path / "c.toml"), "--out", str(out_dir), "--workers", "1"]
+    return cli, {**os.environ, "PYTHONPATH": str(ROOT)}, out_dir
+
+
+def test_ctrl_c_loses_at_most_the_cells_in_flight_and_resume_reruns_nothing_finished(tmp_path):
+    cli, env, out_dir = _six_cell_cli(tmp_path)
+    (tmp_path / "resume.py").write_text(RESUME)
     # a new session: the signal goes to the CLI and its pool, as Ctrl-C in a terminal does
     # with Ctrl-C's default action even when this test runs in a background job (a shell starts
     # those with SIGINT ignored, and a child inherits that)
@@ -234,17 +239,7 @@ def test_ctrl_c_loses_at_most_the_cells_in_flight_and_resume_reruns_nothing_fini
 
 def test_sigterm_to_the_command_stops_it_like_ctrl_c_and_leaves_no_worker_running(tmp_path):
     # GIVEN a campaign running from the CLI in its own process group
-    (tmp_path / "c.toml").write_text(textwrap.dedent("""
-        [campaign]
-        controllers = ["px4_cascade"]
-        seeds = {start = 0, stop = 6}
-        [experiment]
-        duration_s = 2.0
-    """))
-    out_dir = tmp_path / "out"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    cli = [sys.executable, "-m", "pmpc_offboard.cli", "campaign", "--config",
-           str(tmp_path / "c.toml"), "--out", str(out_dir), "--workers", "1"]
+    cli, env, out_dir = _six_cell_cli(tmp_path)
     proc = subprocess.Popen(cli, env=env, stderr=subprocess.PIPE, start_new_session=True)
     try:
         _wait_for(lambda: len(list((out_dir / "cells").glob("*.json"))) >= 1, 120,
